@@ -1,0 +1,668 @@
+//! Least-squares B-spline reference surface (the F-operator) with parameter
+//! correction, and the foot points of the measured lattice on it.
+//!
+//! 1. Lattice parameters by chord length averaged over rows/columns
+//!    (P&T §9.2.5) and knots by P&T eq. 9.68–9.69, so every knot span holds
+//!    data (Schoenberg–Whitney).
+//! 2. Plain least squares. A complete lattice separates exactly:
+//!    `P = N_u⁺ Q N_vᵀ⁺`. Otherwise (holes, or per-point parameters after
+//!    correction) the sparse normal equations are solved by Cholesky.
+//! 3. Parameter correction: every measured point is projected onto the
+//!    surface by safeguarded Newton iteration (P&T §6.1) and the surface is
+//!    refitted at the projected parameters. Each pass can only lower the
+//!    orthogonal RMS (the refit minimises the sum of squares at the old foot
+//!    parameters, whose value there is the old orthogonal sum; the projection
+//!    then only shortens each distance), so the loop stops on a small
+//!    relative change or the pass limit.
+
+use super::bspline::{cross, dot, norm, sub, unit, BSplineSurface, KnotVector, MAX_DEGREE};
+use crate::scan::Scan;
+use nalgebra::DMatrix;
+use rayon::prelude::*;
+use std::fmt;
+
+/// What to fit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitSettings {
+    /// Degree in u (along lattice index i) and v (along j).
+    pub degree: (usize, usize),
+    /// Control-point counts in u and v.
+    pub control_points: (usize, usize),
+    /// Maximum number of parameter-correction passes (0 = none).
+    pub max_corrections: usize,
+    /// Stop when a pass lowers the orthogonal RMS by less than this fraction.
+    pub tolerance: f64,
+}
+
+impl Default for FitSettings {
+    fn default() -> Self {
+        FitSettings {
+            degree: (3, 3),
+            control_points: (14, 17),
+            max_corrections: 10,
+            tolerance: 1e-4,
+        }
+    }
+}
+
+/// The foot point of one measured node on the reference surface.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FootPoint {
+    pub u: f64,
+    pub v: f64,
+    pub point: [f64; 3],
+    pub normal: [f64; 3],
+    /// Signed normal distance `(measured − foot) · n`, mm.
+    pub residual: f64,
+}
+
+/// A fitted reference surface and the measured nodes projected onto it.
+#[derive(Clone, Debug)]
+pub struct Fit {
+    pub surface: BSplineSurface,
+    /// One per measured node, in `Scan::iter_measured` order.
+    pub feet: Vec<FootPoint>,
+    /// Orthogonal RMS after each fit: `[uncorrected, pass 1, pass 2, ...]`.
+    pub rms_history: Vec<f64>,
+    pub rms: f64,
+    pub max_abs: f64,
+    /// Parameter-correction passes carried out.
+    pub iterations: usize,
+    /// Whether the RMS change fell below the tolerance within the pass limit.
+    pub converged: bool,
+}
+
+/// Why no reference surface could be fitted.
+#[derive(Clone, Debug, PartialEq)]
+pub enum FitError {
+    BadSettings(String),
+    TooFewPoints { direction: char, nodes: usize, control_points: usize },
+    Degenerate(String),
+    RankDeficient(String),
+    NonFinite(String),
+}
+
+impl fmt::Display for FitError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            FitError::BadSettings(s) => write!(f, "invalid fit settings: {s}"),
+            FitError::TooFewPoints {
+                direction,
+                nodes,
+                control_points,
+            } => write!(
+                f,
+                "too many control points for the data: {control_points} control points in {direction} \
+                 but the lattice has only {nodes} nodes in that direction"
+            ),
+            FitError::Degenerate(s) => write!(f, "the surface cannot be fitted: {s}"),
+            FitError::RankDeficient(s) => write!(f, "the fit is rank deficient: {s}"),
+            FitError::NonFinite(s) => write!(f, "the fit produced non-finite values: {s}"),
+        }
+    }
+}
+
+impl std::error::Error for FitError {}
+
+/// Fits the reference surface to a lattice scan.
+pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
+    let (p, q) = settings.degree;
+    let (ncu, ncv) = settings.control_points;
+    if p == 0 || q == 0 || p > MAX_DEGREE || q > MAX_DEGREE {
+        return Err(FitError::BadSettings(format!(
+            "degree must be between 1 and {MAX_DEGREE} in each direction, got ({p}, {q})"
+        )));
+    }
+    if ncu < p + 1 || ncv < q + 1 {
+        return Err(FitError::BadSettings(format!(
+            "a degree ({p}, {q}) surface needs at least ({}, {}) control points, got ({ncu}, {ncv})",
+            p + 1,
+            q + 1
+        )));
+    }
+    if !(settings.tolerance >= 0.0) {
+        return Err(FitError::BadSettings("tolerance must be >= 0".into()));
+    }
+    if ncu > scan.nu {
+        return Err(FitError::TooFewPoints {
+            direction: 'u',
+            nodes: scan.nu,
+            control_points: ncu,
+        });
+    }
+    if ncv > scan.nv {
+        return Err(FitError::TooFewPoints {
+            direction: 'v',
+            nodes: scan.nv,
+            control_points: ncv,
+        });
+    }
+    let measured: Vec<(usize, usize, [f64; 3])> = scan.iter_measured().collect();
+    if measured.len() < ncu * ncv {
+        return Err(FitError::RankDeficient(format!(
+            "{} measured points cannot determine {} x {} = {} control points",
+            measured.len(),
+            ncu,
+            ncv,
+            ncu * ncv
+        )));
+    }
+    let (ubar, vbar) = lattice_parameters(scan)?;
+    let knots_u = averaging_knots(&ubar, p, ncu);
+    let knots_v = averaging_knots(&vbar, q, ncv);
+
+    let mut params: Vec<(f64, f64)> = measured.iter().map(|&(i, j, _)| (ubar[i], vbar[j])).collect();
+    let points: Vec<[f64; 3]> = measured.iter().map(|m| m.2).collect();
+
+    let mut surface = if scan.is_complete() {
+        fit_separable(scan, &ubar, &vbar, &knots_u, &knots_v)?
+    } else {
+        fit_scattered(&points, &params, &knots_u, &knots_v)?
+    };
+    let mut feet = project_all(&surface, &points, &params);
+    let mut rms = rms_of(&feet);
+    check_finite(&feet)?;
+    let mut history = vec![rms];
+    let mut iterations = 0;
+    let mut converged = settings.max_corrections == 0;
+    for _ in 0..settings.max_corrections {
+        params = feet.iter().map(|f| (f.u, f.v)).collect();
+        let candidate = fit_scattered(&points, &params, &knots_u, &knots_v)?;
+        let cand_feet = project_all(&candidate, &points, &params);
+        check_finite(&cand_feet)?;
+        let cand_rms = rms_of(&cand_feet);
+        iterations += 1;
+        // Guard against round-off making a converged pass look like a rise.
+        if cand_rms > rms {
+            converged = true;
+            break;
+        }
+        let drop = rms - cand_rms;
+        surface = candidate;
+        feet = cand_feet;
+        rms = cand_rms;
+        history.push(rms);
+        if drop <= settings.tolerance * history[0].max(f64::MIN_POSITIVE) || rms == 0.0 {
+            converged = true;
+            break;
+        }
+    }
+    let max_abs = feet.iter().map(|f| f.residual.abs()).fold(0.0, f64::max);
+    Ok(Fit {
+        surface,
+        feet,
+        rms_history: history,
+        rms,
+        max_abs,
+        iterations,
+        converged,
+    })
+}
+
+fn rms_of(feet: &[FootPoint]) -> f64 {
+    (feet.iter().map(|f| f.residual * f.residual).sum::<f64>() / feet.len() as f64).sqrt()
+}
+
+fn check_finite(feet: &[FootPoint]) -> Result<(), FitError> {
+    match feet.iter().position(|f| !(f.residual.is_finite() && f.u.is_finite() && f.v.is_finite())) {
+        None => Ok(()),
+        Some(k) => Err(FitError::NonFinite(format!(
+            "foot point {k} could not be computed (the surface is singular there)"
+        ))),
+    }
+}
+
+/// Chord-length parameters averaged over the lattice rows and columns
+/// (P&T §9.2.5). Rows with missing nodes contribute the chords they have.
+pub fn lattice_parameters(scan: &Scan) -> Result<(Vec<f64>, Vec<f64>), FitError> {
+    let u = averaged_chords(scan.nu, scan.nv, |a, b| scan.get(a, b))
+        .ok_or_else(|| FitError::Degenerate("all points coincide along the lattice direction i".into()))?;
+    let v = averaged_chords(scan.nv, scan.nu, |a, b| scan.get(b, a))
+        .ok_or_else(|| FitError::Degenerate("all points coincide along the lattice direction j".into()))?;
+    Ok((u, v))
+}
+
+/// Parameters along an axis of length `n` (lines indexed by `m` across it).
+/// Complete lines are normalised and averaged as in P&T; lines with holes add
+/// their available steps (relative to the line's mean step) so that a lattice
+/// with scattered probe failures still gets chord-length parameters.
+fn averaged_chords(n: usize, m: usize, get: impl Fn(usize, usize) -> Option<[f64; 3]>) -> Option<Vec<f64>> {
+    if n == 1 {
+        return Some(vec![0.0]);
+    }
+    let mut step_sum = vec![0.0; n - 1];
+    let mut step_count = vec![0usize; n - 1];
+    let mut steps = vec![None; n - 1];
+    for line in 0..m {
+        let mut total = 0.0;
+        let mut count = 0usize;
+        for (k, s) in steps.iter_mut().enumerate() {
+            *s = match (get(k, line), get(k + 1, line)) {
+                (Some(a), Some(b)) => {
+                    let d = norm(sub(b, a));
+                    total += d;
+                    count += 1;
+                    Some(d)
+                }
+                _ => None,
+            };
+        }
+        if count == 0 || total <= 0.0 {
+            continue;
+        }
+        // Normalise by the line's estimated length: exact P&T normalisation
+        // for complete lines.
+        let length = total * (n - 1) as f64 / count as f64;
+        for (k, s) in steps.iter().enumerate() {
+            if let Some(d) = s {
+                step_sum[k] += d / length;
+                step_count[k] += 1;
+            }
+        }
+    }
+    let known: Vec<f64> = (0..n - 1)
+        .filter(|&k| step_count[k] > 0)
+        .map(|k| step_sum[k] / step_count[k] as f64)
+        .collect();
+    if known.is_empty() {
+        return None;
+    }
+    let fill = known.iter().sum::<f64>() / known.len() as f64;
+    let mut params = Vec::with_capacity(n);
+    params.push(0.0);
+    let mut acc = 0.0;
+    for k in 0..n - 1 {
+        acc += if step_count[k] > 0 {
+            step_sum[k] / step_count[k] as f64
+        } else {
+            fill
+        };
+        params.push(acc);
+    }
+    if !(acc > 0.0 && acc.is_finite()) {
+        return None;
+    }
+    for t in params.iter_mut() {
+        *t /= acc;
+    }
+    // Exact ends regardless of round-off.
+    params[n - 1] = 1.0;
+    Some(params)
+}
+
+/// Knots by averaging (P&T eq. 9.68–9.69) for `n_ctrl` control points.
+pub fn averaging_knots(params: &[f64], degree: usize, n_ctrl: usize) -> KnotVector {
+    let m1 = params.len() as f64; // m + 1 data points
+    let p = degree;
+    let n = n_ctrl - 1;
+    let d = m1 / (n - p + 1) as f64;
+    let mut knots = vec![0.0; p + 1];
+    for j in 1..=(n - p) {
+        let jd = j as f64 * d;
+        let i = jd.floor() as usize;
+        let alpha = jd - i as f64;
+        let k = (1.0 - alpha) * params[i - 1] + alpha * params[i.min(params.len() - 1)];
+        knots.push(k);
+    }
+    knots.extend(std::iter::repeat_n(1.0, p + 1));
+    KnotVector::new(p, knots)
+}
+
+/// Dense basis matrix `N[r][c] = N_c(t_r)`.
+fn basis_matrix(params: &[f64], knots: &KnotVector) -> DMatrix<f64> {
+    let p = knots.degree();
+    let mut m = DMatrix::zeros(params.len(), knots.n_ctrl());
+    let mut n = [0.0; MAX_DEGREE + 1];
+    for (r, &t) in params.iter().enumerate() {
+        let s = knots.find_span(t);
+        knots.basis(s, t, &mut n);
+        for k in 0..=p {
+            m[(r, s - p + k)] = n[k];
+        }
+    }
+    m
+}
+
+fn pseudo_inverse(n: DMatrix<f64>, direction: char) -> Result<DMatrix<f64>, FitError> {
+    let svd = n.svd(true, true);
+    let smax = svd.singular_values.max();
+    let smin = svd.singular_values.min();
+    if !(smin > 1e-10 * smax) {
+        return Err(FitError::RankDeficient(format!(
+            "the basis matrix in {direction} has condition number {:.1e}; use fewer control points",
+            smax / smin
+        )));
+    }
+    svd.pseudo_inverse(0.0).map_err(|e| FitError::RankDeficient(e.to_string()))
+}
+
+/// Exact separable least squares for a complete lattice: `P = N_u⁺ Q N_vᵀ⁺`.
+fn fit_separable(
+    scan: &Scan,
+    ubar: &[f64],
+    vbar: &[f64],
+    ku: &KnotVector,
+    kv: &KnotVector,
+) -> Result<BSplineSurface, FitError> {
+    let pu = pseudo_inverse(basis_matrix(ubar, ku), 'u')?;
+    let pv = pseudo_inverse(basis_matrix(vbar, kv), 'v')?;
+    let (ncu, ncv) = (ku.n_ctrl(), kv.n_ctrl());
+    let mut control = vec![[0.0; 3]; ncu * ncv];
+    for d in 0..3 {
+        let q = DMatrix::from_fn(scan.nu, scan.nv, |i, j| scan.get(i, j).map_or(0.0, |p| p[d]));
+        let c = &pu * q * pv.transpose();
+        for a in 0..ncu {
+            for b in 0..ncv {
+                control[a * ncv + b][d] = c[(a, b)];
+            }
+        }
+    }
+    Ok(BSplineSurface::new(ku.clone(), kv.clone(), control))
+}
+
+/// Least squares at per-point parameters via the sparse normal equations.
+fn fit_scattered(
+    points: &[[f64; 3]],
+    params: &[(f64, f64)],
+    ku: &KnotVector,
+    kv: &KnotVector,
+) -> Result<BSplineSurface, FitError> {
+    let (p, q) = (ku.degree(), kv.degree());
+    let (ncu, ncv) = (ku.n_ctrl(), kv.n_ctrl());
+    let n = ncu * ncv;
+    // Band storage: column c = (a, b) couples with rows (a + da, b + db),
+    // da in 0..=p, db in -q..=q, restricted to rows >= c.
+    let width = (p + 1) * (2 * q + 1);
+    let slot = |da: usize, db: isize| da * (2 * q + 1) + (db + q as isize) as usize;
+    let accumulate = |(mut gram, mut rhs): (Vec<f64>, Vec<[f64; 3]>), (pt, &(u, v)): (&[f64; 3], &(f64, f64))| {
+        let su = ku.find_span(u);
+        let sv = kv.find_span(v);
+        let mut nu = [0.0; MAX_DEGREE + 1];
+        let mut nv = [0.0; MAX_DEGREE + 1];
+        ku.basis(su, u, &mut nu);
+        kv.basis(sv, v, &mut nv);
+        for r1 in 0..=p {
+            for c1 in 0..=q {
+                let w1 = nu[r1] * nv[c1];
+                let a1 = su - p + r1;
+                let b1 = sv - q + c1;
+                let col = a1 * ncv + b1;
+                for d in 0..3 {
+                    rhs[col][d] += w1 * pt[d];
+                }
+                for r2 in r1..=p {
+                    for c2 in 0..=q {
+                        if r2 == r1 && c2 < c1 {
+                            continue;
+                        }
+                        let w = w1 * nu[r2] * nv[c2];
+                        gram[col * width + slot(r2 - r1, c2 as isize - c1 as isize)] += w;
+                    }
+                }
+            }
+        }
+        (gram, rhs)
+    };
+    let (gram, rhs) = points
+        .par_iter()
+        .zip(params.par_iter())
+        .with_min_len(4096)
+        .fold(|| (vec![0.0; n * width], vec![[0.0; 3]; n]), accumulate)
+        .reduce(
+            || (vec![0.0; n * width], vec![[0.0; 3]; n]),
+            |(mut g1, mut r1), (g2, r2)| {
+                g1.iter_mut().zip(&g2).for_each(|(a, b)| *a += b);
+                r1.iter_mut().zip(&r2).for_each(|(a, b)| {
+                    for d in 0..3 {
+                        a[d] += b[d];
+                    }
+                });
+                (g1, r1)
+            },
+        );
+    // A control point whose support holds no data makes the system singular.
+    let max_diag = (0..n).map(|c| gram[c * width + slot(0, 0)]).fold(0.0, f64::max);
+    if let Some(c) = (0..n).find(|&c| !(gram[c * width + slot(0, 0)] > 1e-12 * max_diag)) {
+        return Err(FitError::RankDeficient(format!(
+            "control point ({}, {}) has no measured point under its basis function \
+             (a hole is larger than a knot span); use fewer control points",
+            c / ncv,
+            c % ncv
+        )));
+    }
+    // Compress the band into a lower-triangular CSC matrix.
+    let mut col_ptr = Vec::with_capacity(n + 1);
+    let mut row_idx = Vec::with_capacity(n * width);
+    let mut values = Vec::with_capacity(n * width);
+    col_ptr.push(0usize);
+    for c in 0..n {
+        let (a, b) = (c / ncv, c % ncv);
+        for da in 0..=p {
+            for db in -(q as isize)..=(q as isize) {
+                let (a2, b2) = (a + da, b as isize + db);
+                if a2 >= ncu || b2 < 0 || b2 >= ncv as isize || (da == 0 && db < 0) {
+                    continue;
+                }
+                row_idx.push(a2 * ncv + b2 as usize);
+                values.push(gram[c * width + slot(da, db)]);
+            }
+        }
+        col_ptr.push(row_idx.len());
+    }
+    let control = crate::linalg::solve_spd(n, col_ptr, row_idx, values, &rhs).map_err(|_| {
+        FitError::RankDeficient(
+            "the normal equations are not positive definite (the data do not determine every \
+             control point); use fewer control points"
+                .into(),
+        )
+    })?;
+    if control.iter().any(|c| !c.iter().all(|x| x.is_finite())) {
+        return Err(FitError::NonFinite("control points".into()));
+    }
+    Ok(BSplineSurface::new(ku.clone(), kv.clone(), control))
+}
+
+/// Projects every point, starting from the given parameters.
+pub fn project_all(surface: &BSplineSurface, points: &[[f64; 3]], start: &[(f64, f64)]) -> Vec<FootPoint> {
+    points
+        .par_iter()
+        .zip(start.par_iter())
+        .with_min_len(1024)
+        .map(|(r, &(u, v))| project_point(surface, *r, u, v))
+        .collect()
+}
+
+/// Closest point on the surface to `r`, by Newton iteration on the
+/// orthogonality conditions (P&T §6.1) from `(u0, v0)`, clamped to the
+/// parameter square and safeguarded so that the distance never increases.
+pub fn project_point(surface: &BSplineSurface, r: [f64; 3], u0: f64, v0: f64) -> FootPoint {
+    let (mut u, mut v) = (u0.clamp(0.0, 1.0), v0.clamp(0.0, 1.0));
+    let mut d = surface.eval_derivs(u, v);
+    let mut e = sub(d.s, r);
+    let mut dist2 = dot(e, e);
+    for _ in 0..30 {
+        let f = dot(d.su, e);
+        let g = dot(d.sv, e);
+        let j11 = dot(d.su, d.su) + dot(e, d.suu);
+        let j12 = dot(d.su, d.sv) + dot(e, d.suv);
+        let j22 = dot(d.sv, d.sv) + dot(e, d.svv);
+        let det = j11 * j22 - j12 * j12;
+        let (mut du, mut dv) = if det > 0.0 && j11 > 0.0 {
+            (-(j22 * f - j12 * g) / det, -(j11 * g - j12 * f) / det)
+        } else {
+            // Not a local minimum model: fall back to Gauss–Newton (first
+            // fundamental form only), which is always a descent direction.
+            let g11 = dot(d.su, d.su);
+            let g12 = dot(d.su, d.sv);
+            let g22 = dot(d.sv, d.sv);
+            let gdet = g11 * g22 - g12 * g12;
+            if !(gdet > 0.0) {
+                break;
+            }
+            (-(g22 * f - g12 * g) / gdet, -(g11 * g - g12 * f) / gdet)
+        };
+        let mut accepted = false;
+        for _ in 0..20 {
+            let (un, vn) = ((u + du).clamp(0.0, 1.0), (v + dv).clamp(0.0, 1.0));
+            let dn = surface.eval_derivs(un, vn);
+            let en = sub(dn.s, r);
+            let dist2n = dot(en, en);
+            if dist2n <= dist2 {
+                let moved = (un - u).abs() + (vn - v).abs();
+                u = un;
+                v = vn;
+                d = dn;
+                e = en;
+                let improved = dist2 - dist2n;
+                dist2 = dist2n;
+                accepted = true;
+                if moved < 1e-15 || improved <= 1e-30 {
+                    accepted = false;
+                }
+                break;
+            }
+            du *= 0.5;
+            dv *= 0.5;
+        }
+        if !accepted {
+            break;
+        }
+        // Converged when the step in space is far below any metrology scale.
+        let step = norm([
+            du * d.su[0] + dv * d.sv[0],
+            du * d.su[1] + dv * d.sv[1],
+            du * d.su[2] + dv * d.sv[2],
+        ]);
+        if step < 1e-13 * (1.0 + norm(d.s)) {
+            break;
+        }
+    }
+    let normal = unit(cross(d.su, d.sv)).unwrap_or([f64::NAN; 3]);
+    let residual = dot(sub(r, d.s), normal);
+    FootPoint {
+        u,
+        v,
+        point: d.s,
+        normal,
+        residual,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lattice(nu: usize, nv: usize, f: impl Fn(usize, usize) -> [f64; 3]) -> Scan {
+        let mut s = Scan::new(nu, nv);
+        for i in 0..nu {
+            for j in 0..nv {
+                s.set(i, j, f(i, j));
+            }
+        }
+        s
+    }
+
+    fn settings(deg: usize, c: (usize, usize)) -> FitSettings {
+        FitSettings {
+            degree: (deg, deg),
+            control_points: c,
+            ..FitSettings::default()
+        }
+    }
+
+    #[test]
+    fn knots_hold_data_in_every_span() {
+        let params: Vec<f64> = (0..20).map(|i| (i as f64 / 19.0).powf(1.5)).collect();
+        let k = averaging_knots(&params, 3, 9);
+        assert_eq!(k.n_ctrl(), 9);
+        for w in k.knots()[3..k.knots().len() - 3].windows(2) {
+            if w[1] > w[0] {
+                assert!(params.iter().any(|&t| t >= w[0] && t < w[1] || (w[1] == 1.0 && t == 1.0)));
+            }
+        }
+    }
+
+    #[test]
+    fn plane_and_bilinear_patch_are_reproduced_to_1e9() {
+        // A tilted plane and a hyperbolic paraboloid z = xy are both exactly
+        // representable at degree >= (1, 1); the fit must return them with
+        // zero residual up to round-off (1e-9 mm is far above f64 noise at
+        // these magnitudes and far below any metrology tolerance).
+        let plane = lattice(25, 19, |i, j| {
+            let (x, y) = (i as f64 * 0.4, j as f64 * 0.3 + 0.01 * (i as f64).sin());
+            [x, y, 0.2 * x - 0.1 * y + 5.0]
+        });
+        let bilinear = lattice(21, 23, |i, j| {
+            let (x, y) = (i as f64 * 0.5 - 3.0, j as f64 * 0.45 - 2.0);
+            [x, y, 0.3 * x * y]
+        });
+        for (scan, deg, c) in [(&plane, 3, (8, 7)), (&bilinear, 3, (7, 9)), (&bilinear, 2, (5, 5))] {
+            let fit = fit_scan(scan, &settings(deg, c)).unwrap();
+            assert!(fit.max_abs < 1e-9, "max residual {}", fit.max_abs);
+            // Interior feet coincide with the data; on the lattice edge the
+            // fitted boundary curve need not pass through the edge points, so
+            // only the (zero) normal residual is asserted there.
+            for (foot, (i, j, r)) in fit.feet.iter().zip(scan.iter_measured()) {
+                if i > 0 && j > 0 && i + 1 < scan.nu && j + 1 < scan.nv {
+                    assert!(norm(sub(foot.point, r)) < 1e-9, "({i},{j})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn holes_are_fitted_through_the_normal_equations() {
+        let mut s = lattice(30, 30, |i, j| {
+            let (x, y) = (i as f64 * 0.2, j as f64 * 0.2);
+            [x, y, 0.3 * x * y - 0.1 * x]
+        });
+        for (i, j) in [(3, 4), (10, 10), (10, 11), (11, 10), (11, 11), (29, 0)] {
+            s.nodes[i * 30 + j] = None;
+        }
+        let fit = fit_scan(&s, &settings(3, (8, 8))).unwrap();
+        assert_eq!(fit.feet.len(), 900 - 6);
+        assert!(fit.max_abs < 1e-9, "{}", fit.max_abs);
+    }
+
+    #[test]
+    fn parameter_correction_lowers_rms_monotonically() {
+        // A cubic graph z = g(x, y) is exactly representable by any bicubic
+        // B-spline with x, y linear in (u, v), so the best orthogonal fit has
+        // zero residual. The lattice rows are spaced differently (as along a
+        // skewed scan path): averaged chord-length parameters are then wrong
+        // for every row, the uncorrected fit bends to absorb the tangential
+        // error, and correction removes it.
+        let (nu, nv) = (40, 30);
+        let s = lattice(nu, nv, |i, j| {
+            let t = i as f64 / (nu - 1) as f64;
+            let w = j as f64 / (nv - 1) as f64;
+            // Probe position jitter of +-40 % of the spacing (deterministic).
+            let jx = ((i * 7919 + j * 104729) % 1000) as f64 / 1000.0 - 0.5;
+            let jy = ((i * 15485863 + j * 32452843) % 1000) as f64 / 1000.0 - 0.5;
+            let x = 10.0 * (t + 0.8 * jx / (nu - 1) as f64);
+            let y = 8.0 * (w + 0.8 * jy / (nv - 1) as f64);
+            [x, y, 0.01 * x * x * x - 0.05 * x * y + 0.02 * y * y]
+        });
+        let fit = fit_scan(&s, &settings(3, (20, 15))).unwrap();
+        let h = &fit.rms_history;
+        assert!(h.len() >= 3, "{h:?}");
+        for w in h.windows(2) {
+            assert!(w[1] <= w[0], "RMS rose: {h:?}");
+        }
+        // Measured: 1.98e-3 -> 0.99e-3 mm in 10 passes. Point-distance
+        // correction converges linearly; the first pass does most of the work.
+        assert!(fit.rms < 0.6 * h[0], "{h:?}");
+    }
+
+    #[test]
+    fn bad_settings_and_data_are_named() {
+        let s = lattice(10, 10, |i, j| [i as f64, j as f64, 0.0]);
+        let e = fit_scan(&s, &settings(3, (12, 5))).unwrap_err();
+        assert!(e.to_string().contains("too many control points"), "{e}");
+        let e = fit_scan(&s, &settings(3, (3, 5))).unwrap_err();
+        assert!(e.to_string().contains("at least"), "{e}");
+        let line = lattice(10, 10, |i, _| [i as f64, 0.0, 0.0]);
+        let e = fit_scan(&line, &settings(3, (5, 5))).unwrap_err();
+        assert!(matches!(e, FitError::Degenerate(_)), "{e}");
+    }
+}
