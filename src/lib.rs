@@ -6,3 +6,5 @@
 pub mod linalg;
 pub mod scan;
 pub mod surface;
+pub mod diffusion;
+pub mod mesh;

@@ -1,0 +1,433 @@
+//! Heat diffusion `∂f/∂t = Δ_M f` of a function on the lattice mesh, at the
+//! times that correspond to Gaussian cut-off wavelengths.
+//!
+//! Semi-discretely, `M ḟ = −K f`, so `f(t) = exp(−t A) f(0)` with
+//! `A = M⁻¹K`; each generalised eigenmode `K φ = μ M φ` is damped by
+//! `exp(−μ t)`, which on a plane is the ISO Gaussian transmission when
+//! `t = ln 2 / (4π²) · λc²` (see [`time_for_cutoff`]).
+//!
+//! Two time integrators:
+//!
+//! * [`Scheme::BackwardEuler`]: `n` steps of `(M + δt K) f⁺ = M f`, the
+//!   paper's semi-implicit scheme; mode transmission `(1 + μt/n)⁻ⁿ`. One
+//!   factorisation per cut-off, `n` solves.
+//! * [`Scheme::Chebyshev`] (default): `exp(−t A)` is a function of the
+//!   resolvent `B = (M + τK)⁻¹ M`, whose eigenvalues are `y = 1/(1 + τμ)`
+//!   in `(0, 1]`; `exp(−μt) = g(y) = exp(−(t/τ)(1/y − 1))`. `g` is replaced
+//!   by its Chebyshev interpolant `p` of degree `d` on `[0, 1]` (Lobatto
+//!   nodes, so `p(0) = 0` and `p(1) = 1` exactly: constants stay constant
+//!   and the mass-weighted mean is preserved). Then `p(B) f` needs `d` solves
+//!   with a single factor of `M + τK` **shared by all cut-offs** (one pole
+//!   `τ` per group of cut-offs within a factor 100 in time), and the error of
+//!   every mode, at every frequency and on any mesh, is bounded by
+//!   `max_y |p(y) − g(y)|`, computed here and reported. There is no time
+//!   step error to accumulate.
+
+use crate::linalg::{LowerCsc, NotPositiveDefinite, SpdFactor};
+use crate::mesh::{Operators, NO_VERTEX};
+use std::f64::consts::PI;
+
+/// `t = σ²/2` with `λc = πσ√(2/ln 2)`: `t = ln 2 / (4π²) · λc²` (mm²).
+pub fn time_for_cutoff(cutoff_mm: f64) -> f64 {
+    std::f64::consts::LN_2 / (4.0 * PI * PI) * cutoff_mm * cutoff_mm
+}
+
+/// ISO 16610-61 areal Gaussian amplitude transmission at wavelength λ.
+pub fn gaussian_transmission(cutoff_mm: f64, wavelength_mm: f64) -> f64 {
+    let alpha2 = std::f64::consts::LN_2 / PI;
+    (-PI * alpha2 * (cutoff_mm / wavelength_mm).powi(2)).exp()
+}
+
+/// Time integrator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Scheme {
+    /// `steps` equal backward-Euler steps per cut-off.
+    BackwardEuler { steps: usize },
+    /// Chebyshev expansion in the shifted resolvent. `degree = None` picks
+    /// the smallest degree whose uniform error bound is below `tolerance`.
+    Chebyshev {
+        tolerance: f64,
+        degree: Option<usize>,
+    },
+}
+
+impl Default for Scheme {
+    fn default() -> Self {
+        Scheme::Chebyshev {
+            tolerance: 1e-5,
+            degree: None,
+        }
+    }
+}
+
+impl Scheme {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Scheme::BackwardEuler { .. } => "backward-euler",
+            Scheme::Chebyshev { .. } => "chebyshev-resolvent",
+        }
+    }
+}
+
+/// How one diffusion time was computed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TimeReport {
+    pub time: f64,
+    /// Solves attributable to this time (shared solves are counted for
+    /// every time that uses them).
+    pub steps: usize,
+    /// Pole `τ` (mm²) of the factorised matrix `M + τK`.
+    pub pole: f64,
+    /// Bound on `|transmission − exp(−μt)|` over all modes for the
+    /// Chebyshev scheme; for backward Euler the maximum of
+    /// `|(1 + x/n)⁻ⁿ − e⁻ˣ|` over x ≥ 0.
+    pub time_error_bound: f64,
+}
+
+/// Result of diffusing one function to several times.
+#[derive(Clone, Debug)]
+pub struct Diffused {
+    /// `values[k][v]`: the function at `times[k]` on vertex `v`; vertices
+    /// with no area (no triangle) keep their initial value.
+    pub values: Vec<Vec<f64>>,
+    pub reports: Vec<TimeReport>,
+    pub factorizations: usize,
+    pub solves: usize,
+    /// Non-zeros of the largest Cholesky factor.
+    pub factor_nnz: usize,
+    pub factor_ms: f64,
+    pub solve_ms: f64,
+}
+
+/// The system matrix could not be factorised.
+#[derive(Debug, Clone)]
+pub struct DiffusionError(pub String);
+
+impl std::fmt::Display for DiffusionError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "diffusion failed: {}", self.0)
+    }
+}
+
+impl std::error::Error for DiffusionError {}
+
+impl From<NotPositiveDefinite> for DiffusionError {
+    fn from(e: NotPositiveDefinite) -> Self {
+        DiffusionError(e.to_string())
+    }
+}
+
+/// Diffuses `f` (one value per mesh vertex) to each of `times` (mm²).
+pub fn diffuse(ops: &Operators, f: &[f64], times: &[f64], scheme: Scheme) -> Result<Diffused, DiffusionError> {
+    assert_eq!(f.len(), ops.n());
+    if let Some(t) = times.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
+        return Err(DiffusionError(format!("diffusion time {t} is not positive")));
+    }
+    // Vertices without area belong to no triangle: they have no neighbours
+    // in K either, so they are left out of the system.
+    let active: Vec<usize> = (0..ops.n()).filter(|&v| ops.mass[v] > 0.0).collect();
+    let mut index = vec![NO_VERTEX; ops.n()];
+    for (k, &v) in active.iter().enumerate() {
+        index[v] = k as u32;
+    }
+    let order = ops.nested_dissection(&index);
+    let m: Vec<f64> = active.iter().map(|&v| ops.mass[v]).collect();
+    let f0: Vec<f64> = active.iter().map(|&v| f[v]).collect();
+    let mut out = Diffused {
+        values: Vec::with_capacity(times.len()),
+        reports: Vec::with_capacity(times.len()),
+        factorizations: 0,
+        solves: 0,
+        factor_nnz: 0,
+        factor_ms: 0.0,
+        solve_ms: 0.0,
+    };
+    let mut results: Vec<Option<(Vec<f64>, TimeReport)>> = vec![None; times.len()];
+    if active.is_empty() {
+        for (k, &t) in times.iter().enumerate() {
+            results[k] = Some((
+                Vec::new(),
+                TimeReport {
+                    time: t,
+                    steps: 0,
+                    pole: 0.0,
+                    time_error_bound: 0.0,
+                },
+            ));
+        }
+    } else {
+        let mut factor: Option<SpdFactor> = None;
+        let factorize = |factor: &mut Option<SpdFactor>, tau: f64, out: &mut Diffused| -> Result<(), DiffusionError> {
+            let a: LowerCsc = ops.shifted_matrix(tau, &active, &index);
+            let t0 = std::time::Instant::now();
+            match factor.as_mut() {
+                Some(fac) => fac.refactor(&a)?,
+                None => *factor = Some(SpdFactor::new(&a, Some(&order))?),
+            }
+            out.factor_ms += t0.elapsed().as_secs_f64() * 1e3;
+            out.factorizations += 1;
+            out.factor_nnz = out.factor_nnz.max(factor.as_ref().map_or(0, |f| f.factor_nnz()));
+            Ok(())
+        };
+        match scheme {
+            Scheme::BackwardEuler { steps } => {
+                let steps = steps.max(1);
+                for (k, &t) in times.iter().enumerate() {
+                    let dt = t / steps as f64;
+                    factorize(&mut factor, dt, &mut out)?;
+                    let fac = factor.as_ref().ok_or_else(|| DiffusionError("no factor".into()))?;
+                    let t0 = std::time::Instant::now();
+                    let mut x = f0.clone();
+                    for _ in 0..steps {
+                        for (xi, mi) in x.iter_mut().zip(&m) {
+                            *xi *= mi;
+                        }
+                        fac.solve_in_place(&mut x, 1);
+                    }
+                    out.solve_ms += t0.elapsed().as_secs_f64() * 1e3;
+                    out.solves += steps;
+                    results[k] = Some((
+                        x,
+                        TimeReport {
+                            time: t,
+                            steps,
+                            pole: dt,
+                            time_error_bound: euler_error_bound(steps),
+                        },
+                    ));
+                }
+            }
+            Scheme::Chebyshev { tolerance, degree } => {
+                for group in group_times(times, MAX_GROUP_RATIO) {
+                    let tmin = group.iter().map(|&k| times[k]).fold(f64::INFINITY, f64::min);
+                    let tmax = group.iter().map(|&k| times[k]).fold(0.0, f64::max);
+                    let tau = (tmin * tmax).sqrt() / POLE_RATIO;
+                    let ratios: Vec<f64> = group.iter().map(|&k| times[k] / tau).collect();
+                    let (deg, coeffs, bounds) = match degree {
+                        Some(d) => {
+                            let d = d.max(2);
+                            let c: Vec<Vec<f64>> = ratios.iter().map(|&r| chebyshev_coefficients(r, d)).collect();
+                            let b = ratios.iter().zip(&c).map(|(&r, c)| uniform_error(r, c)).collect();
+                            (d, c, b)
+                        }
+                        None => choose_degree(&ratios, tolerance),
+                    };
+                    factorize(&mut factor, tau, &mut out)?;
+                    let fac = factor.as_ref().ok_or_else(|| DiffusionError("no factor".into()))?;
+                    let t0 = std::time::Instant::now();
+                    let sums = chebyshev_apply(fac, &m, &f0, &coeffs);
+                    out.solve_ms += t0.elapsed().as_secs_f64() * 1e3;
+                    out.solves += deg;
+                    for ((&k, x), b) in group.iter().zip(sums).zip(bounds) {
+                        results[k] = Some((
+                            x,
+                            TimeReport {
+                                time: times[k],
+                                steps: deg,
+                                pole: tau,
+                                time_error_bound: b,
+                            },
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    for r in results {
+        let (x, report) = r.ok_or_else(|| DiffusionError("a time was not computed".into()))?;
+        let mut full = f.to_vec();
+        for (&v, xv) in active.iter().zip(x) {
+            full[v] = xv;
+        }
+        out.values.push(full);
+        out.reports.push(report);
+    }
+    Ok(out)
+}
+
+/// Times in one Chebyshev group span at most this ratio (a decade of cut-off
+/// wavelength, 0.25 → 2.5 mm, is exactly 100 in time).
+const MAX_GROUP_RATIO: f64 = 110.0;
+/// The pole sits this factor below the geometric mean time of a group, so
+/// that `t/τ` spans about [0.5, 50] for a group spanning 100: the range
+/// where the interpolant converges fastest (see the module tests).
+const POLE_RATIO: f64 = 5.0;
+
+/// Groups time indices (ascending) so each group spans at most `ratio`.
+fn group_times(times: &[f64], ratio: f64) -> Vec<Vec<usize>> {
+    let mut idx: Vec<usize> = (0..times.len()).collect();
+    idx.sort_by(|&a, &b| times[a].total_cmp(&times[b]));
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for k in idx {
+        match groups.last_mut() {
+            Some(g) if times[k] <= times[g[0]] * ratio => g.push(k),
+            _ => groups.push(vec![k]),
+        }
+    }
+    groups
+}
+
+/// `g(y) = exp(−r (1/y − 1))`, the transmission of a mode with resolvent
+/// eigenvalue `y`, for `r = t/τ`.
+fn transfer(r: f64, y: f64) -> f64 {
+    if y <= 0.0 {
+        0.0
+    } else {
+        (-r * (1.0 / y - 1.0)).exp()
+    }
+}
+
+/// Chebyshev coefficients (in `x = 2y − 1`) of the degree-`d` interpolant
+/// of `g` at the Lobatto points.
+pub fn chebyshev_coefficients(r: f64, d: usize) -> Vec<f64> {
+    let n = d as f64;
+    let vals: Vec<f64> = (0..=d)
+        .map(|k| {
+            let x = (PI * k as f64 / n).cos();
+            transfer(r, 0.5 * (x + 1.0))
+        })
+        .collect();
+    (0..=d)
+        .map(|j| {
+            let mut s = 0.0;
+            for (k, &v) in vals.iter().enumerate() {
+                let w = if k == 0 || k == d { 0.5 } else { 1.0 };
+                s += w * v * (PI * (j * k) as f64 / n).cos();
+            }
+            let c = 2.0 * s / n;
+            if j == 0 || j == d {
+                0.5 * c
+            } else {
+                c
+            }
+        })
+        .collect()
+}
+
+/// Evaluates `Σ c_j T_j(x)` by Clenshaw.
+fn chebyshev_eval(c: &[f64], x: f64) -> f64 {
+    let (mut b1, mut b2) = (0.0, 0.0);
+    for &cj in c.iter().skip(1).rev() {
+        let b0 = 2.0 * x * b1 - b2 + cj;
+        b2 = b1;
+        b1 = b0;
+    }
+    x * b1 - b2 + c[0]
+}
+
+/// `max_y |p(y) − g(y)|` over a dense grid clustered at both ends.
+pub fn uniform_error(r: f64, c: &[f64]) -> f64 {
+    let n = 4000;
+    (0..=n)
+        .map(|k| {
+            let x = -(PI * k as f64 / n as f64).cos();
+            let y = 0.5 * (x + 1.0);
+            (chebyshev_eval(c, x) - transfer(r, y)).abs()
+        })
+        .fold(0.0, f64::max)
+}
+
+fn choose_degree(ratios: &[f64], tolerance: f64) -> (usize, Vec<Vec<f64>>, Vec<f64>) {
+    let mut last = None;
+    for d in (4..=256).step_by(2) {
+        let c: Vec<Vec<f64>> = ratios.iter().map(|&r| chebyshev_coefficients(r, d)).collect();
+        let b: Vec<f64> = ratios.iter().zip(&c).map(|(&r, c)| uniform_error(r, c)).collect();
+        let worst = b.iter().cloned().fold(0.0, f64::max);
+        if worst <= tolerance {
+            return (d, c, b);
+        }
+        last = Some((d, c, b));
+    }
+    last.unwrap_or_default()
+}
+
+/// Max over x ≥ 0 of `|(1 + x/n)⁻ⁿ − e⁻ˣ|`.
+fn euler_error_bound(n: usize) -> f64 {
+    let n = n as f64;
+    (0..=20000)
+        .map(|k| {
+            let x = k as f64 * 1e-3;
+            ((1.0 + x / n).powf(-n) - (-x).exp()).abs()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// `Σ_j c_j T_j(2B − I) f` for every coefficient set, `B = (M + τK)⁻¹ M`.
+fn chebyshev_apply(fac: &SpdFactor, m: &[f64], f: &[f64], coeffs: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let n = f.len();
+    let d = coeffs.iter().map(|c| c.len()).max().unwrap_or(1) - 1;
+    let mut sums: Vec<Vec<f64>> = coeffs.iter().map(|c| f.iter().map(|x| c[0] * x).collect()).collect();
+    // w_prev = T_0 f, w = T_1 f.
+    let mut w_prev = f.to_vec();
+    let mut w = vec![0.0; n];
+    let mut z = vec![0.0; n];
+    let apply_t = |x: &[f64], z: &mut Vec<f64>| {
+        // z = (2B − I) x
+        for k in 0..n {
+            z[k] = m[k] * x[k];
+        }
+        fac.solve_in_place(z, 1);
+        for k in 0..n {
+            z[k] = 2.0 * z[k] - x[k];
+        }
+    };
+    if d >= 1 {
+        apply_t(&w_prev, &mut w);
+        for (s, c) in sums.iter_mut().zip(coeffs) {
+            if c.len() > 1 {
+                s.iter_mut().zip(&w).for_each(|(a, b)| *a += c[1] * b);
+            }
+        }
+    }
+    for j in 2..=d {
+        apply_t(&w, &mut z);
+        // w_next = 2 T w − w_prev, stored into w_prev.
+        for k in 0..n {
+            w_prev[k] = 2.0 * z[k] - w_prev[k];
+        }
+        std::mem::swap(&mut w, &mut w_prev);
+        for (s, c) in sums.iter_mut().zip(coeffs) {
+            if c.len() > j {
+                s.iter_mut().zip(&w).for_each(|(a, b)| *a += c[j] * b);
+            }
+        }
+    }
+    sums
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn time_constant_is_exact() {
+        // ln 2 / (4π²) = 0.017557...; the paper rounds it to 0.0176.
+        assert!((time_for_cutoff(1.0) - 0.017_557_6).abs() < 1e-7);
+        // The Gaussian transmits 50 % at the cut-off and exp(-μt) reproduces
+        // it for μ = (2π/λ)².
+        assert!((gaussian_transmission(0.8, 0.8) - 0.5).abs() < 1e-15);
+        for &(lc, l) in &[(0.8, 0.4), (2.5, 5.0), (0.25, 1.0)] {
+            let mu = (2.0 * PI / l).powi(2);
+            let t = time_for_cutoff(lc);
+            assert!(((-mu * t).exp() - gaussian_transmission(lc, l)).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn chebyshev_interpolant_is_exact_at_both_ends_and_converges() {
+        for &r in &[0.5, 5.0, 50.0] {
+            let c = chebyshev_coefficients(r, 32);
+            assert!((chebyshev_eval(&c, 1.0) - 1.0).abs() < 1e-13);
+            assert!(chebyshev_eval(&c, -1.0).abs() < 1e-13);
+            assert!(uniform_error(r, &c) < 1e-4, "r = {r}");
+        }
+        let (d, _, b) = choose_degree(&[0.5, 5.0, 50.0], 1e-5);
+        assert!(d <= 40 && b.iter().all(|&e| e <= 1e-5), "degree {d}");
+    }
+
+    #[test]
+    fn groups_respect_the_ratio() {
+        let g = group_times(&[1.0, 500.0, 2.0, 90.0, 300.0], 100.0);
+        assert_eq!(g, vec![vec![0, 2, 3], vec![4, 1]]);
+    }
+}

@@ -1,0 +1,247 @@
+//! The diffusion filter against exact answers: discrete symbols on a plane,
+//! the ISO Gaussian transmission, geodesic sinusoids on a cylinder sampled
+//! on an instrument-plane grid, and zonal harmonics on a sphere.
+
+use freeformd::diffusion::{diffuse, gaussian_transmission, time_for_cutoff, Scheme};
+use freeformd::mesh::{LatticeMesh, MassKind};
+use std::f64::consts::PI;
+
+fn mesh_from(nu: usize, nv: usize, f: impl Fn(usize, usize) -> [f64; 3]) -> LatticeMesh {
+    let pos: Vec<_> = (0..nu * nv).map(|k| Some(f(k / nv, k % nv))).collect();
+    LatticeMesh::new(nu, nv, &pos)
+}
+
+/// Least-squares amplitude ratio of `out` to `inp` over the selected vertices,
+/// area weighted.
+fn transmission(inp: &[f64], out: &[f64], area: &[f64], select: impl Fn(usize) -> bool) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for v in 0..inp.len() {
+        if select(v) {
+            num += area[v] * inp[v] * out[v];
+            den += area[v] * inp[v] * inp[v];
+        }
+    }
+    num / den
+}
+
+#[test]
+fn backward_euler_on_a_plane_reproduces_the_five_point_symbol_to_round_off() {
+    // Products of cos(π m i/(nu−1)) are exact eigenvectors of the regular
+    // split's operator with the Meyer mass, boundary included, eigenvalue
+    // μ = (4/h²)(sin²(θu/2) + sin²(θv/2)); n backward-Euler steps multiply
+    // them by (1 + μt/n)^−n. Tolerance 1e-11: a few hundred solves' worth of
+    // round-off on values of order 1.
+    let (nu, nv, h) = (33, 25, 0.05);
+    let mesh = mesh_from(nu, nv, |i, j| [i as f64 * h, j as f64 * h, 7.0]);
+    let ops = mesh.operators(MassKind::Meyer);
+    for &(mu_i, mu_j, steps) in &[(3usize, 2usize, 1usize), (8, 0, 5), (1, 7, 50)] {
+        let tu = PI * mu_i as f64 / (nu - 1) as f64;
+        let tv = PI * mu_j as f64 / (nv - 1) as f64;
+        let f: Vec<f64> = mesh
+            .node_of_vertex
+            .iter()
+            .map(|&k| ((k / nv) as f64 * tu).cos() * ((k % nv) as f64 * tv).cos())
+            .collect();
+        let mu = 4.0 / (h * h) * ((tu / 2.0).sin().powi(2) + (tv / 2.0).sin().powi(2));
+        let t = time_for_cutoff(0.8);
+        let out = diffuse(&ops, &f, &[t], Scheme::BackwardEuler { steps }).unwrap();
+        let factor = (1.0 + mu * t / steps as f64).powi(-(steps as i32));
+        for (a, b) in out.values[0].iter().zip(&f) {
+            assert!((a - factor * b).abs() < 1e-11, "{a} vs {}", factor * b);
+        }
+    }
+}
+
+#[test]
+fn one_backward_euler_step_transmits_0_59_at_the_cutoff() {
+    // The paper's single semi-implicit step: 1/(1 + ln 2) = 0.5906 for the
+    // continuous symbol; why the default is not backward Euler.
+    let lc = 0.8;
+    let x = (2.0 * PI / lc).powi(2) * time_for_cutoff(lc);
+    assert!((1.0 / (1.0 + x) - 0.5906).abs() < 1e-4);
+    // n steps: about 0.5 + 0.12/n.
+    for n in [5, 10, 50] {
+        let tr = (1.0 + x / n as f64).powi(-n);
+        assert!((tr - (0.5 + 0.12 / n as f64)).abs() < 0.03 / n as f64, "n = {n}: {tr}");
+    }
+}
+
+#[test]
+fn default_scheme_meets_the_iso_gaussian_within_0_005_at_lambda_c_over_32() {
+    // h = λc/32 and cos(π m i/64) has wavelength 128 h / m = 4λc/m, so
+    // m = 8, 4, 2, 1 gives λ = 0.5, 1, 2, 4 λc: exact discrete eigenvectors.
+    let lc = 0.8;
+    let h = lc / 32.0;
+    let (nu, nv) = (65, 9);
+    let mesh = mesh_from(nu, nv, |i, j| [i as f64 * h, j as f64 * h, 0.0]);
+    for kind in [MassKind::Meyer, MassKind::Desbrun] {
+        let ops = mesh.operators(kind);
+        let interior = mesh.interior();
+        for m in [8usize, 4, 2, 1] {
+            let lambda = 4.0 * lc / m as f64;
+            let f: Vec<f64> = mesh
+                .node_of_vertex
+                .iter()
+                .map(|&k| (PI * m as f64 * (k / nv) as f64 / 64.0).cos())
+                .collect();
+            let out = diffuse(&ops, &f, &[time_for_cutoff(lc)], Scheme::default()).unwrap();
+            let tr = transmission(&f, &out.values[0], &ops.mass, |v| interior[v]);
+            let iso = gaussian_transmission(lc, lambda);
+            assert!(
+                (tr - iso).abs() <= 0.005,
+                "{kind:?} λ = {lambda}: transmission {tr}, ISO {iso}"
+            );
+            assert!(out.reports[0].time_error_bound <= 1e-5);
+        }
+    }
+}
+
+#[test]
+fn all_cutoffs_share_one_factorisation_and_agree_with_backward_euler_in_the_limit() {
+    // Cross-check the two integrators on a curved irregular mesh: backward
+    // Euler with many steps converges to exp(−tA) at rate O(1/n), so with
+    // n = 4000 it sits within ~1e-4 of the Chebyshev result.
+    let (nu, nv) = (30, 26);
+    let mesh = mesh_from(nu, nv, |i, j| {
+        let (x, y) = (i as f64 * 0.07 + 0.002 * (j * j) as f64, j as f64 * 0.08);
+        [x, y, (x * 2.0).sin() * 0.3 + y * y * 0.2]
+    });
+    let ops = mesh.operators(MassKind::Meyer);
+    let f: Vec<f64> = (0..mesh.n_vertices()).map(|v| ((v * 7919) % 101) as f64 / 50.0 - 1.0).collect();
+    let times: Vec<f64> = [0.25, 0.8, 2.5].iter().map(|&c| time_for_cutoff(c)).collect();
+    let cheb = diffuse(&ops, &f, &times, Scheme::default()).unwrap();
+    assert_eq!(cheb.factorizations, 1);
+    let be = diffuse(&ops, &f, &times, Scheme::BackwardEuler { steps: 4000 }).unwrap();
+    for k in 0..3 {
+        let err = cheb.values[k]
+            .iter()
+            .zip(&be.values[k])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 2e-4, "cut-off {k}: {err}");
+    }
+}
+
+#[test]
+fn diffusion_preserves_the_area_weighted_mean_and_constants() {
+    let (nu, nv) = (24, 31);
+    let mut pos: Vec<Option<[f64; 3]>> = (0..nu * nv)
+        .map(|k| {
+            let (i, j) = ((k / nv) as f64, (k % nv) as f64);
+            Some([i * 0.1 + 0.01 * j, j * 0.09, 0.5 * (i * 0.2).cos() * (j * 0.1).sin()])
+        })
+        .collect();
+    for k in [40, 41, 42, 71, 72, 300, 301, 331, 500] {
+        pos[k] = None;
+    }
+    let mesh = LatticeMesh::new(nu, nv, &pos);
+    let times: Vec<f64> = [0.25, 0.8, 2.5].iter().map(|&c| time_for_cutoff(c)).collect();
+    for kind in [MassKind::Meyer, MassKind::Desbrun] {
+        let ops = mesh.operators(kind);
+        let f: Vec<f64> = (0..mesh.n_vertices()).map(|v| (v as f64 * 0.37).sin()).collect();
+        let mean = |g: &[f64]| g.iter().zip(&ops.mass).map(|(a, m)| a * m).sum::<f64>();
+        for scheme in [Scheme::default(), Scheme::BackwardEuler { steps: 7 }] {
+            let out = diffuse(&ops, &f, &times, scheme).unwrap();
+            for vals in &out.values {
+                // Round-off of ~30 solves on values of order 1: 1e-12 of Σ M|f|.
+                assert!((mean(vals) - mean(&f)).abs() < 1e-12 * mean(&vec![1.0; f.len()]), "{scheme:?}");
+            }
+            let c = vec![-3.25; f.len()];
+            let out = diffuse(&ops, &c, &times, scheme).unwrap();
+            for vals in &out.values {
+                assert!(vals.iter().all(|x| (x + 3.25).abs() < 1e-11), "{scheme:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn cylinder_on_an_instrument_grid_transmits_half_at_the_cutoff_on_flanks_and_crown() {
+    // z = √(R² − x²) sampled on a uniform (x, y) grid as a CMM probes it; the
+    // texture is cos(2π s/λc) in the geodesic (arc-length) coordinate s. The
+    // x range makes the arc length a whole number of half waves, so the
+    // texture satisfies the zero-flux boundary exactly and transmits
+    // exp(−(2π/λc)² t) = 0.5 everywhere. Tolerance ±0.01 (issue): the
+    // operator error at ≥ 32 nodes per wavelength is about 1e-3.
+    let (r, lc) = (5.0f64, 2.5f64);
+    let half_waves = 9.0;
+    let smax = half_waves * lc / 4.0; // arc from the crown to one edge
+    let xmax = r * (smax / r).sin();
+    let (nu, nv) = (281, 41);
+    let dx = 2.0 * xmax / (nu - 1) as f64;
+    let dy = lc / 32.0;
+    let x_of = |i: usize| -xmax + i as f64 * dx;
+    let mesh = mesh_from(nu, nv, |i, j| {
+        let x = x_of(i);
+        [x, j as f64 * dy, (r * r - x * x).sqrt()]
+    });
+    let s_of = |x: f64| r * (x / r).asin() + smax;
+    let f: Vec<f64> = mesh
+        .node_of_vertex
+        .iter()
+        .map(|&k| (2.0 * PI * s_of(x_of(k / nv)) / lc).cos())
+        .collect();
+    let t = time_for_cutoff(lc);
+    let ops = mesh.operators(MassKind::Meyer);
+    let out = diffuse(&ops, &f, &[t], Scheme::default()).unwrap();
+    let xs: Vec<f64> = mesh.node_of_vertex.iter().map(|&k| x_of(k / nv)).collect();
+    let crown = transmission(&f, &out.values[0], &ops.mass, |v| xs[v].abs() < 1.5);
+    let flank = transmission(&f, &out.values[0], &ops.mass, |v| xs[v].abs() > 3.5);
+    assert!((crown - 0.5).abs() <= 0.01, "crown {crown}");
+    assert!((flank - 0.5).abs() <= 0.01, "flank {flank}");
+
+    // The same texture filtered as if the projected grid were the surface
+    // (a planar Gaussian on x, y): the flanks' wavelength looks shorter by
+    // cos φ and is over-attenuated.
+    let flat = mesh_from(nu, nv, |i, j| [x_of(i), j as f64 * dy, 0.0]);
+    let fops = flat.operators(MassKind::Meyer);
+    let fout = diffuse(&fops, &f, &[t], Scheme::default()).unwrap();
+    let pcrown = transmission(&f, &fout.values[0], &fops.mass, |v| xs[v].abs() < 1.5);
+    let pflank = transmission(&f, &fout.values[0], &fops.mass, |v| xs[v].abs() > 3.5);
+    assert!(pflank < 0.35, "planar flank {pflank}");
+    assert!((pcrown - 0.5).abs() < 0.1, "planar crown {pcrown}");
+    eprintln!("cylinder: freeform crown {crown:.4} flank {flank:.4}; planar crown {pcrown:.4} flank {pflank:.4}");
+}
+
+/// Legendre polynomial P_l(x) by the three-term recurrence.
+fn legendre(l: usize, x: f64) -> f64 {
+    let (mut p0, mut p1) = (1.0, x);
+    if l == 0 {
+        return 1.0;
+    }
+    for k in 1..l {
+        let p2 = ((2 * k + 1) as f64 * x * p1 - k as f64 * p0) / (k + 1) as f64;
+        p0 = p1;
+        p1 = p2;
+    }
+    p1
+}
+
+#[test]
+fn spherical_cap_zonal_harmonic_attenuates_as_exp_minus_l_l_plus_1_t_over_r2() {
+    // P_l(cos θ) is an eigenfunction of Δ on the sphere with eigenvalue
+    // −l(l+1)/R². R = 10 mm, l = 25 puts the geodesic wavelength
+    // 2πR/√(l(l+1)) = 2.46 mm near λc = 2.5 mm. Evaluated farther than
+    // 3.5σ (σ = √(2t)) from the cap's edge, where the boundary's influence
+    // is below 1e-3. Tolerance 1 % (issue).
+    let (r, l, lc) = (10.0f64, 25usize, 2.5f64);
+    let h = 0.06;
+    let n = 135;
+    let half = (n - 1) as f64 * h / 2.0;
+    let mesh = mesh_from(n, n, |i, j| {
+        let (x, y) = (i as f64 * h - half, j as f64 * h - half);
+        [x, y, (r * r - x * x - y * y).sqrt()]
+    });
+    let f: Vec<f64> = mesh.positions.iter().map(|p| legendre(l, p[2] / r)).collect();
+    let t = time_for_cutoff(lc);
+    let expected = (-((l * (l + 1)) as f64) * t / (r * r)).exp();
+    let dist = mesh.boundary_distance();
+    let margin = 3.5 * (2.0 * t).sqrt();
+    for kind in [MassKind::Meyer, MassKind::Desbrun] {
+        let ops = mesh.operators(kind);
+        let out = diffuse(&ops, &f, &[t], Scheme::default()).unwrap();
+        let tr = transmission(&f, &out.values[0], &ops.mass, |v| dist[v] >= margin);
+        assert!(((tr - expected) / expected).abs() < 0.01, "{kind:?}: {tr} vs {expected}");
+        eprintln!("sphere {kind:?}: {tr:.5} expected {expected:.5}");
+    }
+}
