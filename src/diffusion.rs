@@ -118,10 +118,17 @@ impl From<NotPositiveDefinite> for DiffusionError {
 }
 
 /// Diffuses `f` (one value per mesh vertex) to each of `times` (mm²).
-pub fn diffuse(ops: &Operators, f: &[f64], times: &[f64], scheme: Scheme) -> Result<Diffused, DiffusionError> {
+pub fn diffuse(
+    ops: &Operators,
+    f: &[f64],
+    times: &[f64],
+    scheme: Scheme,
+) -> Result<Diffused, DiffusionError> {
     assert_eq!(f.len(), ops.n());
     if let Some(t) = times.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
-        return Err(DiffusionError(format!("diffusion time {t} is not positive")));
+        return Err(DiffusionError(format!(
+            "diffusion time {t} is not positive"
+        )));
     }
     // Vertices without area belong to no triangle: they have no neighbours
     // in K either, so they are left out of the system.
@@ -157,7 +164,10 @@ pub fn diffuse(ops: &Operators, f: &[f64], times: &[f64], scheme: Scheme) -> Res
         }
     } else {
         let mut factor: Option<SpdFactor> = None;
-        let factorize = |factor: &mut Option<SpdFactor>, tau: f64, out: &mut Diffused| -> Result<(), DiffusionError> {
+        let factorize = |factor: &mut Option<SpdFactor>,
+                         tau: f64,
+                         out: &mut Diffused|
+         -> Result<(), DiffusionError> {
             let a: LowerCsc = ops.shifted_matrix(tau, &active, &index);
             let t0 = std::time::Instant::now();
             match factor.as_mut() {
@@ -166,7 +176,9 @@ pub fn diffuse(ops: &Operators, f: &[f64], times: &[f64], scheme: Scheme) -> Res
             }
             out.factor_ms += t0.elapsed().as_secs_f64() * 1e3;
             out.factorizations += 1;
-            out.factor_nnz = out.factor_nnz.max(factor.as_ref().map_or(0, |f| f.factor_nnz()));
+            out.factor_nnz = out
+                .factor_nnz
+                .max(factor.as_ref().map_or(0, |f| f.factor_nnz()));
             Ok(())
         };
         match scheme {
@@ -175,7 +187,9 @@ pub fn diffuse(ops: &Operators, f: &[f64], times: &[f64], scheme: Scheme) -> Res
                 for (k, &t) in times.iter().enumerate() {
                     let dt = t / steps as f64;
                     factorize(&mut factor, dt, &mut out)?;
-                    let fac = factor.as_ref().ok_or_else(|| DiffusionError("no factor".into()))?;
+                    let fac = factor
+                        .as_ref()
+                        .ok_or_else(|| DiffusionError("no factor".into()))?;
                     let t0 = std::time::Instant::now();
                     let mut x = f0.clone();
                     for _ in 0..steps {
@@ -199,21 +213,33 @@ pub fn diffuse(ops: &Operators, f: &[f64], times: &[f64], scheme: Scheme) -> Res
             }
             Scheme::Chebyshev { tolerance, degree } => {
                 for group in group_times(times, MAX_GROUP_RATIO) {
-                    let tmin = group.iter().map(|&k| times[k]).fold(f64::INFINITY, f64::min);
+                    let tmin = group
+                        .iter()
+                        .map(|&k| times[k])
+                        .fold(f64::INFINITY, f64::min);
                     let tmax = group.iter().map(|&k| times[k]).fold(0.0, f64::max);
                     let tau = (tmin * tmax).sqrt() / POLE_RATIO;
                     let ratios: Vec<f64> = group.iter().map(|&k| times[k] / tau).collect();
                     let (deg, coeffs, bounds) = match degree {
                         Some(d) => {
                             let d = d.max(2);
-                            let c: Vec<Vec<f64>> = ratios.iter().map(|&r| chebyshev_coefficients(r, d)).collect();
-                            let b = ratios.iter().zip(&c).map(|(&r, c)| uniform_error(r, c)).collect();
+                            let c: Vec<Vec<f64>> = ratios
+                                .iter()
+                                .map(|&r| chebyshev_coefficients(r, d))
+                                .collect();
+                            let b = ratios
+                                .iter()
+                                .zip(&c)
+                                .map(|(&r, c)| uniform_error(r, c))
+                                .collect();
                             (d, c, b)
                         }
                         None => choose_degree(&ratios, tolerance),
                     };
                     factorize(&mut factor, tau, &mut out)?;
-                    let fac = factor.as_ref().ok_or_else(|| DiffusionError("no factor".into()))?;
+                    let fac = factor
+                        .as_ref()
+                        .ok_or_else(|| DiffusionError("no factor".into()))?;
                     let t0 = std::time::Instant::now();
                     let sums = chebyshev_apply(fac, &m, &f0, &coeffs);
                     out.solve_ms += t0.elapsed().as_secs_f64() * 1e3;
@@ -330,8 +356,15 @@ pub fn uniform_error(r: f64, c: &[f64]) -> f64 {
 fn choose_degree(ratios: &[f64], tolerance: f64) -> (usize, Vec<Vec<f64>>, Vec<f64>) {
     let mut last = None;
     for d in (4..=256).step_by(2) {
-        let c: Vec<Vec<f64>> = ratios.iter().map(|&r| chebyshev_coefficients(r, d)).collect();
-        let b: Vec<f64> = ratios.iter().zip(&c).map(|(&r, c)| uniform_error(r, c)).collect();
+        let c: Vec<Vec<f64>> = ratios
+            .iter()
+            .map(|&r| chebyshev_coefficients(r, d))
+            .collect();
+        let b: Vec<f64> = ratios
+            .iter()
+            .zip(&c)
+            .map(|(&r, c)| uniform_error(r, c))
+            .collect();
         let worst = b.iter().cloned().fold(0.0, f64::max);
         if worst <= tolerance {
             return (d, c, b);
@@ -356,7 +389,10 @@ fn euler_error_bound(n: usize) -> f64 {
 fn chebyshev_apply(fac: &SpdFactor, m: &[f64], f: &[f64], coeffs: &[Vec<f64>]) -> Vec<Vec<f64>> {
     let n = f.len();
     let d = coeffs.iter().map(|c| c.len()).max().unwrap_or(1) - 1;
-    let mut sums: Vec<Vec<f64>> = coeffs.iter().map(|c| f.iter().map(|x| c[0] * x).collect()).collect();
+    let mut sums: Vec<Vec<f64>> = coeffs
+        .iter()
+        .map(|c| f.iter().map(|x| c[0] * x).collect())
+        .collect();
     // w_prev = T_0 f, w = T_1 f.
     let mut w_prev = f.to_vec();
     let mut w = vec![0.0; n];

@@ -1,1 +1,205 @@
-fn main() {}
+//! `freeformd`: command-line entry point.
+
+use clap::{Parser, Subcommand};
+use freeformd::config::{Config, Laplacian, SchemeName};
+use freeformd::pipeline::process;
+use freeformd::report::{points_csv, result_json, summary, write_atomic, InputInfo};
+use freeformd::scan::Scan;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(
+    name = "freeformd",
+    version,
+    about = "Freeform surface texture from CMM lattice scans"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Fit, filter and characterise one recorded lattice scan.
+    Process(ProcessArgs),
+    /// Validate a configuration file and print the effective configuration.
+    CheckConfig {
+        /// The TOML file.
+        file: PathBuf,
+    },
+}
+
+#[derive(clap::Args)]
+struct ProcessArgs {
+    /// Scan CSV with columns i,j,x,y,z (mm).
+    scan: PathBuf,
+    /// Directory for result.json and points.csv (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Configuration file; its [fit] and [filter] tables are used.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Degree in u,v, e.g. 3,3.
+    #[arg(long, value_parser = parse_pair)]
+    degree: Option<[usize; 2]>,
+    /// Control points in u,v, e.g. 14,17.
+    #[arg(long = "control-points", value_parser = parse_pair)]
+    control_points: Option<[usize; 2]>,
+    /// Cut-off wavelength in mm (repeat for several).
+    #[arg(long = "cutoff")]
+    cutoffs: Vec<f64>,
+    /// Lumped mass of the Laplace–Beltrami operator.
+    #[arg(long, value_enum)]
+    laplacian: Option<LaplacianArg>,
+    /// Time integrator.
+    #[arg(long, value_enum)]
+    scheme: Option<SchemeArg>,
+    /// Chebyshev degree or backward-Euler steps (0 = automatic/default).
+    #[arg(long)]
+    steps: Option<usize>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LaplacianArg {
+    Meyer,
+    Desbrun,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SchemeArg {
+    Chebyshev,
+    BackwardEuler,
+}
+
+fn parse_pair(s: &str) -> Result<[usize; 2], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    match parts.as_slice() {
+        [a, b] => match (a.parse(), b.parse()) {
+            (Ok(a), Ok(b)) => Ok([a, b]),
+            _ => Err(format!("{s:?} is not two whole numbers like 3,3")),
+        },
+        [a] => a
+            .parse()
+            .map(|a| [a, a])
+            .map_err(|_| format!("{s:?} is not a whole number")),
+        _ => Err(format!("{s:?} is not two whole numbers like 3,3")),
+    }
+}
+
+/// Exit codes: 0 success, 1 the data could not be processed, 2 bad usage or
+/// configuration.
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Process(args) => run_process(args),
+        Command::CheckConfig { file } => match Config::load(&file) {
+            Ok(cfg) => match toml::to_string_pretty(&cfg) {
+                Ok(text) => {
+                    println!("{text}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("freeformd: cannot print the configuration: {e}");
+                    ExitCode::from(2)
+                }
+            },
+            Err(e) => {
+                eprintln!("freeformd: {e}");
+                ExitCode::from(2)
+            }
+        },
+    }
+}
+
+fn run_process(args: ProcessArgs) -> ExitCode {
+    let started = Instant::now();
+    let mut cfg = match &args.config {
+        Some(path) => match Config::load(path) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("freeformd: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        None => Config::default(),
+    };
+    if let Some(d) = args.degree {
+        cfg.fit.degree = d;
+    }
+    if let Some(c) = args.control_points {
+        cfg.fit.control_points = c;
+    }
+    if !args.cutoffs.is_empty() {
+        cfg.filter.cutoffs_mm = args.cutoffs.clone();
+    }
+    if let Some(l) = args.laplacian {
+        cfg.filter.laplacian = match l {
+            LaplacianArg::Meyer => Laplacian::Meyer,
+            LaplacianArg::Desbrun => Laplacian::Desbrun,
+        };
+    }
+    if let Some(s) = args.scheme {
+        cfg.filter.scheme = match s {
+            SchemeArg::Chebyshev => SchemeName::Chebyshev,
+            SchemeArg::BackwardEuler => SchemeName::BackwardEuler,
+        };
+    }
+    if let Some(s) = args.steps {
+        cfg.filter.steps = s;
+    }
+
+    let t0 = Instant::now();
+    let bytes = match std::fs::read(&args.scan) {
+        Ok(b) => b,
+        Err(e) => return fail(&args.scan, &format!("cannot read the file: {e}")),
+    };
+    let text = match std::str::from_utf8(&bytes) {
+        Ok(t) => t,
+        Err(e) => return fail(&args.scan, &format!("the file is not UTF-8 text: {e}")),
+    };
+    let scan = match Scan::from_csv(text) {
+        Ok(s) => s,
+        Err(e) => return fail(&args.scan, &e.to_string()),
+    };
+    let read_ms = ms(t0);
+    let processed = match process(&scan, &cfg.process_settings()) {
+        Ok(p) => p,
+        Err(e) => return fail(&args.scan, &e.to_string()),
+    };
+    if let Err(e) = std::fs::create_dir_all(&args.out) {
+        return fail(
+            &args.out,
+            &format!("cannot create the output directory: {e}"),
+        );
+    }
+    let t0 = Instant::now();
+    let csv = points_csv(&processed);
+    if let Err(e) = write_atomic(&args.out.join("points.csv"), csv.as_bytes()) {
+        return fail(&args.out, &format!("cannot write points.csv: {e}"));
+    }
+    let write_ms = ms(t0);
+    let input = InputInfo::of(&args.scan, &bytes);
+    let mut json = result_json(&processed, &cfg, &input, read_ms, ms(started));
+    json["timings_ms"]["write"] = serde_json::json!(write_ms);
+    let text = match serde_json::to_string_pretty(&json) {
+        Ok(t) => t,
+        Err(e) => return fail(&args.out, &format!("cannot serialise result.json: {e}")),
+    };
+    if let Err(e) = write_atomic(&args.out.join("result.json"), (text + "\n").as_bytes()) {
+        return fail(&args.out, &format!("cannot write result.json: {e}"));
+    }
+    print!("{}", summary(&processed));
+    println!("results in {}", args.out.display());
+    ExitCode::SUCCESS
+}
+
+fn fail(path: &Path, message: &str) -> ExitCode {
+    eprintln!("freeformd: {}: {message}", path.display());
+    ExitCode::FAILURE
+}
+
+fn ms(t0: Instant) -> f64 {
+    t0.elapsed().as_secs_f64() * 1e3
+}

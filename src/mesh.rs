@@ -225,10 +225,14 @@ impl LatticeMesh {
             (lo, s)
         };
         self.for_each_triangle(|t| {
-            let p = [self.positions[t[0]], self.positions[t[1]], self.positions[t[2]]];
+            let p = [
+                self.positions[t[0]],
+                self.positions[t[1]],
+                self.positions[t[2]],
+            ];
             let area2 = norm(cross(sub(p[1], p[0]), sub(p[2], p[0])));
-            let scale = dot(sub(p[1], p[0]), sub(p[1], p[0]))
-                .max(dot(sub(p[2], p[0]), sub(p[2], p[0])));
+            let scale =
+                dot(sub(p[1], p[0]), sub(p[1], p[0])).max(dot(sub(p[2], p[0]), sub(p[2], p[0])));
             if !(area2 > 1e-12 * scale) {
                 degenerate += 1;
                 return;

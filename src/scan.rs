@@ -99,7 +99,11 @@ impl Scan {
             };
             let i = index(cols[0], "i")?;
             let j = index(cols[1], "j")?;
-            let p = [coord(cols[2], "x")?, coord(cols[3], "y")?, coord(cols[4], "z")?];
+            let p = [
+                coord(cols[2], "x")?,
+                coord(cols[3], "y")?,
+                coord(cols[4], "z")?,
+            ];
             rows.push((i, j, p, line_no));
         }
         if rows.is_empty() {
@@ -107,10 +111,10 @@ impl Scan {
         }
         let nu = rows.iter().map(|r| r.0).max().unwrap_or(0) + 1;
         let nv = rows.iter().map(|r| r.1).max().unwrap_or(0) + 1;
-        let cells = nu.checked_mul(nv).filter(|&c| c <= MAX_NODES).ok_or(CsvError::TooLarge {
-            nu,
-            nv,
-        })?;
+        let cells = nu
+            .checked_mul(nv)
+            .filter(|&c| c <= MAX_NODES)
+            .ok_or(CsvError::TooLarge { nu, nv })?;
         let mut scan = Scan {
             nu,
             nv,
@@ -162,9 +166,20 @@ pub enum CsvError {
     Empty,
     MissingColumn(String),
     NoRows,
-    Row { line: usize, reason: String },
-    Conflict { i: usize, j: usize, first: usize, second: usize },
-    TooLarge { nu: usize, nv: usize },
+    Row {
+        line: usize,
+        reason: String,
+    },
+    Conflict {
+        i: usize,
+        j: usize,
+        first: usize,
+        second: usize,
+    },
+    TooLarge {
+        nu: usize,
+        nv: usize,
+    },
 }
 
 impl fmt::Display for CsvError {
@@ -212,13 +227,19 @@ mod tests {
         s.set(1, 2, [123.456789012345, -0.0, 5.0]);
         let back = Scan::from_csv(&s.to_csv()).unwrap();
         assert_eq!(back.nodes[0], s.nodes[0]);
-        assert_eq!(back.get(1, 2).map(|p| p[0].to_bits()), Some(123.456789012345f64.to_bits()));
+        assert_eq!(
+            back.get(1, 2).map(|p| p[0].to_bits()),
+            Some(123.456789012345f64.to_bits())
+        );
     }
 
     #[test]
     fn rejects_bad_input_with_a_reason() {
         assert_eq!(Scan::from_csv(""), Err(CsvError::Empty));
-        assert!(matches!(Scan::from_csv("a,b,c\n1,2,3"), Err(CsvError::MissingColumn(_))));
+        assert!(matches!(
+            Scan::from_csv("a,b,c\n1,2,3"),
+            Err(CsvError::MissingColumn(_))
+        ));
         assert_eq!(Scan::from_csv("i,j,x,y,z\n"), Err(CsvError::NoRows));
         let nan = Scan::from_csv("i,j,x,y,z\n0,0,1,NaN,2\n").unwrap_err();
         assert!(nan.to_string().contains("line 2") && nan.to_string().contains("not finite"));

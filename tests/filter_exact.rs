@@ -62,7 +62,10 @@ fn one_backward_euler_step_transmits_0_59_at_the_cutoff() {
     // n steps: about 0.5 + 0.12/n.
     for n in [5, 10, 50] {
         let tr = (1.0 + x / n as f64).powi(-n);
-        assert!((tr - (0.5 + 0.12 / n as f64)).abs() < 0.03 / n as f64, "n = {n}: {tr}");
+        assert!(
+            (tr - (0.5 + 0.12 / n as f64)).abs() < 0.03 / n as f64,
+            "n = {n}: {tr}"
+        );
     }
 }
 
@@ -107,8 +110,13 @@ fn all_cutoffs_share_one_factorisation_and_agree_with_backward_euler_in_the_limi
         [x, y, (x * 2.0).sin() * 0.3 + y * y * 0.2]
     });
     let ops = mesh.operators(MassKind::Meyer);
-    let f: Vec<f64> = (0..mesh.n_vertices()).map(|v| ((v * 7919) % 101) as f64 / 50.0 - 1.0).collect();
-    let times: Vec<f64> = [0.25, 0.8, 2.5].iter().map(|&c| time_for_cutoff(c)).collect();
+    let f: Vec<f64> = (0..mesh.n_vertices())
+        .map(|v| ((v * 7919) % 101) as f64 / 50.0 - 1.0)
+        .collect();
+    let times: Vec<f64> = [0.25, 0.8, 2.5]
+        .iter()
+        .map(|&c| time_for_cutoff(c))
+        .collect();
     let cheb = diffuse(&ops, &f, &times, Scheme::default()).unwrap();
     assert_eq!(cheb.factorizations, 1);
     let be = diffuse(&ops, &f, &times, Scheme::BackwardEuler { steps: 4000 }).unwrap();
@@ -128,23 +136,35 @@ fn diffusion_preserves_the_area_weighted_mean_and_constants() {
     let mut pos: Vec<Option<[f64; 3]>> = (0..nu * nv)
         .map(|k| {
             let (i, j) = ((k / nv) as f64, (k % nv) as f64);
-            Some([i * 0.1 + 0.01 * j, j * 0.09, 0.5 * (i * 0.2).cos() * (j * 0.1).sin()])
+            Some([
+                i * 0.1 + 0.01 * j,
+                j * 0.09,
+                0.5 * (i * 0.2).cos() * (j * 0.1).sin(),
+            ])
         })
         .collect();
     for k in [40, 41, 42, 71, 72, 300, 301, 331, 500] {
         pos[k] = None;
     }
     let mesh = LatticeMesh::new(nu, nv, &pos);
-    let times: Vec<f64> = [0.25, 0.8, 2.5].iter().map(|&c| time_for_cutoff(c)).collect();
+    let times: Vec<f64> = [0.25, 0.8, 2.5]
+        .iter()
+        .map(|&c| time_for_cutoff(c))
+        .collect();
     for kind in [MassKind::Meyer, MassKind::Desbrun] {
         let ops = mesh.operators(kind);
-        let f: Vec<f64> = (0..mesh.n_vertices()).map(|v| (v as f64 * 0.37).sin()).collect();
+        let f: Vec<f64> = (0..mesh.n_vertices())
+            .map(|v| (v as f64 * 0.37).sin())
+            .collect();
         let mean = |g: &[f64]| g.iter().zip(&ops.mass).map(|(a, m)| a * m).sum::<f64>();
         for scheme in [Scheme::default(), Scheme::BackwardEuler { steps: 7 }] {
             let out = diffuse(&ops, &f, &times, scheme).unwrap();
             for vals in &out.values {
                 // Round-off of ~30 solves on values of order 1: 1e-12 of Σ M|f|.
-                assert!((mean(vals) - mean(&f)).abs() < 1e-12 * mean(&vec![1.0; f.len()]), "{scheme:?}");
+                assert!(
+                    (mean(vals) - mean(&f)).abs() < 1e-12 * mean(&vec![1.0; f.len()]),
+                    "{scheme:?}"
+                );
             }
             let c = vec![-3.25; f.len()];
             let out = diffuse(&ops, &c, &times, scheme).unwrap();
@@ -232,7 +252,11 @@ fn spherical_cap_zonal_harmonic_attenuates_as_exp_minus_l_l_plus_1_t_over_r2() {
         let (x, y) = (i as f64 * h - half, j as f64 * h - half);
         [x, y, (r * r - x * x - y * y).sqrt()]
     });
-    let f: Vec<f64> = mesh.positions.iter().map(|p| legendre(l, p[2] / r)).collect();
+    let f: Vec<f64> = mesh
+        .positions
+        .iter()
+        .map(|p| legendre(l, p[2] / r))
+        .collect();
     let t = time_for_cutoff(lc);
     let expected = (-((l * (l + 1)) as f64) * t / (r * r)).exp();
     let dist = mesh.boundary_distance();
@@ -241,7 +265,10 @@ fn spherical_cap_zonal_harmonic_attenuates_as_exp_minus_l_l_plus_1_t_over_r2() {
         let ops = mesh.operators(kind);
         let out = diffuse(&ops, &f, &[t], Scheme::default()).unwrap();
         let tr = transmission(&f, &out.values[0], &ops.mass, |v| dist[v] >= margin);
-        assert!(((tr - expected) / expected).abs() < 0.01, "{kind:?}: {tr} vs {expected}");
+        assert!(
+            ((tr - expected) / expected).abs() < 0.01,
+            "{kind:?}: {tr} vs {expected}"
+        );
         eprintln!("sphere {kind:?}: {tr:.5} expected {expected:.5}");
     }
 }

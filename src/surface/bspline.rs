@@ -319,7 +319,10 @@ mod tests {
 
     #[test]
     fn basis_is_a_partition_of_unity() {
-        let k = KnotVector::new(3, vec![0.0, 0.0, 0.0, 0.0, 0.2, 0.2, 0.6, 1.0, 1.0, 1.0, 1.0]);
+        let k = KnotVector::new(
+            3,
+            vec![0.0, 0.0, 0.0, 0.0, 0.2, 0.2, 0.6, 1.0, 1.0, 1.0, 1.0],
+        );
         for i in 0..=100 {
             let u = i as f64 / 100.0;
             let s = k.find_span(u);
@@ -352,7 +355,11 @@ mod tests {
                 // Central differences of a C^1 piecewise polynomial: error O(h^2 · |S'''|).
                 assert!((d.su[k] - su).abs() < 1e-6, "su");
                 assert!((d.sv[k] - sv).abs() < 1e-6, "sv");
-                assert!((d.suu[k] - suu).abs() < 1e-5, "suu at ({u},{v}): {} vs {suu}", d.suu[k]);
+                assert!(
+                    (d.suu[k] - suu).abs() < 1e-5,
+                    "suu at ({u},{v}): {} vs {suu}",
+                    d.suu[k]
+                );
                 assert!((d.suv[k] - suv).abs() < 1e-5, "suv");
                 assert!((d.svv[k] - svv).abs() < 1e-5, "svv");
             }

@@ -40,7 +40,7 @@ impl Default for FitSettings {
             degree: (3, 3),
             control_points: (14, 17),
             max_corrections: 10,
-            tolerance: 1e-4,
+            tolerance: 1e-3,
         }
     }
 }
@@ -70,13 +70,20 @@ pub struct Fit {
     pub iterations: usize,
     /// Whether the RMS change fell below the tolerance within the pass limit.
     pub converged: bool,
+    /// Wall time spent in least-squares solves and in point inversion (ms).
+    pub lsq_ms: f64,
+    pub projection_ms: f64,
 }
 
 /// Why no reference surface could be fitted.
 #[derive(Clone, Debug, PartialEq)]
 pub enum FitError {
     BadSettings(String),
-    TooFewPoints { direction: char, nodes: usize, control_points: usize },
+    TooFewPoints {
+        direction: char,
+        nodes: usize,
+        control_points: usize,
+    },
     Degenerate(String),
     RankDeficient(String),
     NonFinite(String),
@@ -147,19 +154,28 @@ pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
             ncu * ncv
         )));
     }
+    check_spans_a_surface(&measured)?;
     let (ubar, vbar) = lattice_parameters(scan)?;
     let knots_u = averaging_knots(&ubar, p, ncu);
     let knots_v = averaging_knots(&vbar, q, ncv);
 
-    let mut params: Vec<(f64, f64)> = measured.iter().map(|&(i, j, _)| (ubar[i], vbar[j])).collect();
+    let mut params: Vec<(f64, f64)> = measured
+        .iter()
+        .map(|&(i, j, _)| (ubar[i], vbar[j]))
+        .collect();
     let points: Vec<[f64; 3]> = measured.iter().map(|m| m.2).collect();
 
+    let clock = std::time::Instant::now;
+    let t0 = clock();
     let mut surface = if scan.is_complete() {
         fit_separable(scan, &ubar, &vbar, &knots_u, &knots_v)?
     } else {
         fit_scattered(&points, &params, &knots_u, &knots_v)?
     };
+    let mut lsq_ms = ms_since(t0);
+    let t0 = clock();
     let mut feet = project_all(&surface, &points, &params);
+    let mut projection_ms = ms_since(t0);
     let mut rms = rms_of(&feet);
     check_finite(&feet)?;
     let mut history = vec![rms];
@@ -167,8 +183,12 @@ pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
     let mut converged = settings.max_corrections == 0;
     for _ in 0..settings.max_corrections {
         params = feet.iter().map(|f| (f.u, f.v)).collect();
+        let t0 = clock();
         let candidate = fit_scattered(&points, &params, &knots_u, &knots_v)?;
+        lsq_ms += ms_since(t0);
+        let t0 = clock();
         let cand_feet = project_all(&candidate, &points, &params);
+        projection_ms += ms_since(t0);
         check_finite(&cand_feet)?;
         let cand_rms = rms_of(&cand_feet);
         iterations += 1;
@@ -196,7 +216,42 @@ pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
         max_abs,
         iterations,
         converged,
+        lsq_ms,
+        projection_ms,
     })
+}
+
+fn ms_since(t0: std::time::Instant) -> f64 {
+    t0.elapsed().as_secs_f64() * 1e3
+}
+
+/// Rejects point sets that lie on a line (or a point): no surface passes
+/// through them in a determined way, and the fit would be singular.
+fn check_spans_a_surface(measured: &[(usize, usize, [f64; 3])]) -> Result<(), FitError> {
+    let n = measured.len() as f64;
+    let mut mean = [0.0; 3];
+    for m in measured {
+        for d in 0..3 {
+            mean[d] += m.2[d] / n;
+        }
+    }
+    let mut cov = nalgebra::Matrix3::<f64>::zeros();
+    for m in measured {
+        let e = nalgebra::Vector3::new(m.2[0] - mean[0], m.2[1] - mean[1], m.2[2] - mean[2]);
+        cov += e * e.transpose() / n;
+    }
+    let mut ev: Vec<f64> = cov.symmetric_eigenvalues().iter().copied().collect();
+    ev.sort_by(|a, b| b.total_cmp(a));
+    if !(ev[0] > 0.0) {
+        return Err(FitError::Degenerate("all points coincide".into()));
+    }
+    // Spread across the main direction below 1e-7 of the spread along it.
+    if !(ev[1] > 1e-14 * ev[0]) {
+        return Err(FitError::Degenerate(
+            "the points are collinear: they span a line, not a surface".into(),
+        ));
+    }
+    Ok(())
 }
 
 fn rms_of(feet: &[FootPoint]) -> f64 {
@@ -204,7 +259,10 @@ fn rms_of(feet: &[FootPoint]) -> f64 {
 }
 
 fn check_finite(feet: &[FootPoint]) -> Result<(), FitError> {
-    match feet.iter().position(|f| !(f.residual.is_finite() && f.u.is_finite() && f.v.is_finite())) {
+    match feet
+        .iter()
+        .position(|f| !(f.residual.is_finite() && f.u.is_finite() && f.v.is_finite()))
+    {
         None => Ok(()),
         Some(k) => Err(FitError::NonFinite(format!(
             "foot point {k} could not be computed (the surface is singular there)"
@@ -215,10 +273,12 @@ fn check_finite(feet: &[FootPoint]) -> Result<(), FitError> {
 /// Chord-length parameters averaged over the lattice rows and columns
 /// (P&T §9.2.5). Rows with missing nodes contribute the chords they have.
 pub fn lattice_parameters(scan: &Scan) -> Result<(Vec<f64>, Vec<f64>), FitError> {
-    let u = averaged_chords(scan.nu, scan.nv, |a, b| scan.get(a, b))
-        .ok_or_else(|| FitError::Degenerate("all points coincide along the lattice direction i".into()))?;
-    let v = averaged_chords(scan.nv, scan.nu, |a, b| scan.get(b, a))
-        .ok_or_else(|| FitError::Degenerate("all points coincide along the lattice direction j".into()))?;
+    let u = averaged_chords(scan.nu, scan.nv, |a, b| scan.get(a, b)).ok_or_else(|| {
+        FitError::Degenerate("all points coincide along the lattice direction i".into())
+    })?;
+    let v = averaged_chords(scan.nv, scan.nu, |a, b| scan.get(b, a)).ok_or_else(|| {
+        FitError::Degenerate("all points coincide along the lattice direction j".into())
+    })?;
     Ok((u, v))
 }
 
@@ -226,7 +286,11 @@ pub fn lattice_parameters(scan: &Scan) -> Result<(Vec<f64>, Vec<f64>), FitError>
 /// Complete lines are normalised and averaged as in P&T; lines with holes add
 /// their available steps (relative to the line's mean step) so that a lattice
 /// with scattered probe failures still gets chord-length parameters.
-fn averaged_chords(n: usize, m: usize, get: impl Fn(usize, usize) -> Option<[f64; 3]>) -> Option<Vec<f64>> {
+fn averaged_chords(
+    n: usize,
+    m: usize,
+    get: impl Fn(usize, usize) -> Option<[f64; 3]>,
+) -> Option<Vec<f64>> {
     if n == 1 {
         return Some(vec![0.0]);
     }
@@ -333,7 +397,8 @@ fn pseudo_inverse(n: DMatrix<f64>, direction: char) -> Result<DMatrix<f64>, FitE
             smax / smin
         )));
     }
-    svd.pseudo_inverse(0.0).map_err(|e| FitError::RankDeficient(e.to_string()))
+    svd.pseudo_inverse(0.0)
+        .map_err(|e| FitError::RankDeficient(e.to_string()))
 }
 
 /// Exact separable least squares for a complete lattice: `P = N_u⁺ Q N_vᵀ⁺`.
@@ -349,7 +414,9 @@ fn fit_separable(
     let (ncu, ncv) = (ku.n_ctrl(), kv.n_ctrl());
     let mut control = vec![[0.0; 3]; ncu * ncv];
     for d in 0..3 {
-        let q = DMatrix::from_fn(scan.nu, scan.nv, |i, j| scan.get(i, j).map_or(0.0, |p| p[d]));
+        let q = DMatrix::from_fn(scan.nu, scan.nv, |i, j| {
+            scan.get(i, j).map_or(0.0, |p| p[d])
+        });
         let c = &pu * q * pv.transpose();
         for a in 0..ncu {
             for b in 0..ncv {
@@ -374,7 +441,8 @@ fn fit_scattered(
     // da in 0..=p, db in -q..=q, restricted to rows >= c.
     let width = (p + 1) * (2 * q + 1);
     let slot = |da: usize, db: isize| da * (2 * q + 1) + (db + q as isize) as usize;
-    let accumulate = |(mut gram, mut rhs): (Vec<f64>, Vec<[f64; 3]>), (pt, &(u, v)): (&[f64; 3], &(f64, f64))| {
+    let accumulate = |(mut gram, mut rhs): (Vec<f64>, Vec<[f64; 3]>),
+                      (pt, &(u, v)): (&[f64; 3], &(f64, f64))| {
         let su = ku.find_span(u);
         let sv = kv.find_span(v);
         let mut nu = [0.0; MAX_DEGREE + 1];
@@ -403,25 +471,32 @@ fn fit_scattered(
         }
         (gram, rhs)
     };
-    let (gram, rhs) = points
-        .par_iter()
-        .zip(params.par_iter())
-        .with_min_len(4096)
-        .fold(|| (vec![0.0; n * width], vec![[0.0; 3]; n]), accumulate)
-        .reduce(
-            || (vec![0.0; n * width], vec![[0.0; 3]; n]),
-            |(mut g1, mut r1), (g2, r2)| {
-                g1.iter_mut().zip(&g2).for_each(|(a, b)| *a += b);
-                r1.iter_mut().zip(&r2).for_each(|(a, b)| {
-                    for d in 0..3 {
-                        a[d] += b[d];
-                    }
-                });
-                (g1, r1)
-            },
-        );
+    // Fixed chunks summed in chunk order: the result does not depend on
+    // thread scheduling, so a rerun reproduces every digit.
+    const CHUNK: usize = 4096;
+    let partials: Vec<(Vec<f64>, Vec<[f64; 3]>)> = points
+        .par_chunks(CHUNK)
+        .zip(params.par_chunks(CHUNK))
+        .map(|(pts, prm)| {
+            pts.iter()
+                .zip(prm)
+                .fold((vec![0.0; n * width], vec![[0.0; 3]; n]), accumulate)
+        })
+        .collect();
+    let mut gram = vec![0.0; n * width];
+    let mut rhs = vec![[0.0; 3]; n];
+    for (g, r) in &partials {
+        gram.iter_mut().zip(g).for_each(|(a, b)| *a += b);
+        rhs.iter_mut().zip(r).for_each(|(a, b)| {
+            for d in 0..3 {
+                a[d] += b[d];
+            }
+        });
+    }
     // A control point whose support holds no data makes the system singular.
-    let max_diag = (0..n).map(|c| gram[c * width + slot(0, 0)]).fold(0.0, f64::max);
+    let max_diag = (0..n)
+        .map(|c| gram[c * width + slot(0, 0)])
+        .fold(0.0, f64::max);
     if let Some(c) = (0..n).find(|&c| !(gram[c * width + slot(0, 0)] > 1e-12 * max_diag)) {
         return Err(FitError::RankDeficient(format!(
             "control point ({}, {}) has no measured point under its basis function \
@@ -463,7 +538,11 @@ fn fit_scattered(
 }
 
 /// Projects every point, starting from the given parameters.
-pub fn project_all(surface: &BSplineSurface, points: &[[f64; 3]], start: &[(f64, f64)]) -> Vec<FootPoint> {
+pub fn project_all(
+    surface: &BSplineSurface,
+    points: &[[f64; 3]],
+    start: &[(f64, f64)],
+) -> Vec<FootPoint> {
     points
         .par_iter()
         .zip(start.par_iter())
@@ -577,7 +656,9 @@ mod tests {
         assert_eq!(k.n_ctrl(), 9);
         for w in k.knots()[3..k.knots().len() - 3].windows(2) {
             if w[1] > w[0] {
-                assert!(params.iter().any(|&t| t >= w[0] && t < w[1] || (w[1] == 1.0 && t == 1.0)));
+                assert!(params
+                    .iter()
+                    .any(|&t| t >= w[0] && t < w[1] || (w[1] == 1.0 && t == 1.0)));
             }
         }
     }
@@ -596,7 +677,11 @@ mod tests {
             let (x, y) = (i as f64 * 0.5 - 3.0, j as f64 * 0.45 - 2.0);
             [x, y, 0.3 * x * y]
         });
-        for (scan, deg, c) in [(&plane, 3, (8, 7)), (&bilinear, 3, (7, 9)), (&bilinear, 2, (5, 5))] {
+        for (scan, deg, c) in [
+            (&plane, 3, (8, 7)),
+            (&bilinear, 3, (7, 9)),
+            (&bilinear, 2, (5, 5)),
+        ] {
             let fit = fit_scan(scan, &settings(deg, c)).unwrap();
             assert!(fit.max_abs < 1e-9, "max residual {}", fit.max_abs);
             // Interior feet coincide with the data; on the lattice edge the

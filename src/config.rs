@@ -1,0 +1,406 @@
+//! TOML configuration. Every table denies unknown keys; errors name the
+//! file, line, column and key. `config/reference.toml` documents every key
+//! with its default.
+
+use crate::diffusion::Scheme;
+use crate::mesh::MassKind;
+use crate::pipeline::{FilterSettings, ProcessSettings};
+use crate::surface::FitSettings;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// The whole configuration file.
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(default)]
+    pub fit: FitConfig,
+    #[serde(default)]
+    pub filter: FilterConfig,
+    // Tables read by the daemon (`freeformd run`); accepted here so one file
+    // serves both `run` and `process --config`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub instrument: Option<toml::Table>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scan: Option<toml::Table>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub output: Option<toml::Table>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<toml::Table>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub simulated: Option<toml::Table>,
+}
+
+/// `[fit]`: the reference surface.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FitConfig {
+    /// Degree in u (lattice index i) and v (index j).
+    #[serde(default = "default_degree")]
+    pub degree: [usize; 2],
+    #[serde(default = "default_control_points")]
+    pub control_points: [usize; 2],
+    /// Parameter-correction passes (0 disables correction).
+    #[serde(default = "default_max_corrections")]
+    pub max_corrections: usize,
+    /// Stop correcting when a pass lowers the RMS by less than this fraction
+    /// of the uncorrected RMS.
+    #[serde(default = "default_correction_tolerance")]
+    pub correction_tolerance: f64,
+}
+
+fn default_degree() -> [usize; 2] {
+    [3, 3]
+}
+fn default_control_points() -> [usize; 2] {
+    [14, 17]
+}
+fn default_max_corrections() -> usize {
+    FitSettings::default().max_corrections
+}
+fn default_correction_tolerance() -> f64 {
+    FitSettings::default().tolerance
+}
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        FitConfig {
+            degree: default_degree(),
+            control_points: default_control_points(),
+            max_corrections: default_max_corrections(),
+            correction_tolerance: default_correction_tolerance(),
+        }
+    }
+}
+
+/// `laplacian = "meyer" | "desbrun"`.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Laplacian {
+    Meyer,
+    Desbrun,
+}
+
+/// `scheme = "chebyshev" | "backward-euler"`.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum SchemeName {
+    Chebyshev,
+    BackwardEuler,
+}
+
+/// `[filter]`: the diffusion filter.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FilterConfig {
+    #[serde(default = "default_cutoffs")]
+    pub cutoffs_mm: Vec<f64>,
+    #[serde(default = "default_laplacian")]
+    pub laplacian: Laplacian,
+    #[serde(default = "default_scheme")]
+    pub scheme: SchemeName,
+    /// Chebyshev: degree (solves shared by all cut-offs), 0 = automatic from
+    /// `tolerance`. Backward Euler: steps per cut-off (default 50).
+    #[serde(default)]
+    pub steps: usize,
+    /// Chebyshev: bound on the transmission error of every mode.
+    #[serde(default = "default_scheme_tolerance")]
+    pub tolerance: f64,
+    /// Areal parameters only at nodes this many cut-offs from the boundary.
+    #[serde(default = "default_margin")]
+    pub margin_cutoffs: f64,
+}
+
+fn default_cutoffs() -> Vec<f64> {
+    vec![0.25, 0.8, 2.5]
+}
+fn default_laplacian() -> Laplacian {
+    Laplacian::Meyer
+}
+fn default_scheme() -> SchemeName {
+    SchemeName::Chebyshev
+}
+fn default_scheme_tolerance() -> f64 {
+    1e-5
+}
+fn default_margin() -> f64 {
+    0.5
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        FilterConfig {
+            cutoffs_mm: default_cutoffs(),
+            laplacian: default_laplacian(),
+            scheme: default_scheme(),
+            steps: 0,
+            tolerance: default_scheme_tolerance(),
+            margin_cutoffs: default_margin(),
+        }
+    }
+}
+
+impl Config {
+    /// Settings for the numerical pipeline.
+    pub fn process_settings(&self) -> ProcessSettings {
+        let f = &self.fit;
+        let g = &self.filter;
+        ProcessSettings {
+            fit: FitSettings {
+                degree: (f.degree[0], f.degree[1]),
+                control_points: (f.control_points[0], f.control_points[1]),
+                max_corrections: f.max_corrections,
+                tolerance: f.correction_tolerance,
+            },
+            filter: FilterSettings {
+                cutoffs_mm: g.cutoffs_mm.clone(),
+                laplacian: match g.laplacian {
+                    Laplacian::Meyer => MassKind::Meyer,
+                    Laplacian::Desbrun => MassKind::Desbrun,
+                },
+                scheme: match g.scheme {
+                    SchemeName::Chebyshev => Scheme::Chebyshev {
+                        tolerance: g.tolerance,
+                        degree: (g.steps > 0).then_some(g.steps),
+                    },
+                    SchemeName::BackwardEuler => Scheme::BackwardEuler {
+                        steps: if g.steps == 0 { 50 } else { g.steps },
+                    },
+                },
+                margin_cutoffs: g.margin_cutoffs,
+            },
+        }
+    }
+
+    /// Parses configuration text; `origin` names the file in errors.
+    pub fn parse(text: &str, origin: &Path) -> Result<Config, ConfigError> {
+        let cfg: Config =
+            toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
+        cfg.validate(text, origin)?;
+        Ok(cfg)
+    }
+
+    /// Reads and parses a configuration file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: path.to_path_buf(),
+            line: None,
+            column: None,
+            key: None,
+            message: format!("cannot read the file: {e}"),
+        })?;
+        Config::parse(&text, path)
+    }
+
+    fn validate(&self, text: &str, origin: &Path) -> Result<(), ConfigError> {
+        let bad = |table: &str, key: &str, message: String| {
+            let line = find_key_line(text, table, key);
+            ConfigError {
+                file: origin.to_path_buf(),
+                line,
+                column: line.map(|_| 1),
+                key: Some(format!("{table}.{key}")),
+                message,
+            }
+        };
+        let f = &self.fit;
+        for (k, d) in f.degree.iter().enumerate() {
+            if *d == 0 || *d > crate::surface::bspline::MAX_DEGREE {
+                return Err(bad(
+                    "fit",
+                    "degree",
+                    format!(
+                        "degree {d} (entry {k}) must be between 1 and {}",
+                        crate::surface::bspline::MAX_DEGREE
+                    ),
+                ));
+            }
+        }
+        if f.control_points[0] <= f.degree[0] || f.control_points[1] <= f.degree[1] {
+            return Err(bad(
+                "fit",
+                "control_points",
+                format!(
+                    "a degree {:?} surface needs more than {:?} control points in each direction",
+                    f.degree, f.degree
+                ),
+            ));
+        }
+        if !(f.correction_tolerance >= 0.0) {
+            return Err(bad("fit", "correction_tolerance", "must be >= 0".into()));
+        }
+        let g = &self.filter;
+        if let Some(c) = g.cutoffs_mm.iter().find(|c| !(c.is_finite() && **c > 0.0)) {
+            return Err(bad(
+                "filter",
+                "cutoffs_mm",
+                format!("cut-off {c} is not a positive length in mm"),
+            ));
+        }
+        if !(g.tolerance > 0.0 && g.tolerance < 1.0) {
+            return Err(bad("filter", "tolerance", "must be between 0 and 1".into()));
+        }
+        if !(g.margin_cutoffs >= 0.0 && g.margin_cutoffs.is_finite()) {
+            return Err(bad(
+                "filter",
+                "margin_cutoffs",
+                "must be a non-negative number".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A configuration problem, located.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConfigError {
+    pub file: PathBuf,
+    pub line: Option<usize>,
+    pub column: Option<usize>,
+    /// `table.key` where known.
+    pub key: Option<String>,
+    pub message: String,
+}
+
+impl ConfigError {
+    fn from_toml(e: &toml::de::Error, text: &str, origin: &Path) -> ConfigError {
+        let (line, column, key) = match e.span() {
+            Some(span) => {
+                let (line, column) = line_col(text, span.start);
+                (Some(line), Some(column), key_at(text, span.start))
+            }
+            None => (None, None, None),
+        };
+        ConfigError {
+            file: origin.to_path_buf(),
+            line,
+            column,
+            key,
+            message: e.message().trim().to_string(),
+        }
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some(l) = self.line {
+            write!(f, ":{l}")?;
+            if let Some(c) = self.column {
+                write!(f, ":{c}")?;
+            }
+        }
+        if let Some(k) = &self.key {
+            write!(f, ": key {k}")?;
+        }
+        write!(f, ": {}", self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, col)
+}
+
+/// `table.key` of the assignment containing byte `offset`, found from the
+/// nearest `[table]` header above it and the text before `=` on its line.
+fn key_at(text: &str, offset: usize) -> Option<String> {
+    let offset = offset.min(text.len());
+    let line_start = text[..offset].rfind('\n').map_or(0, |p| p + 1);
+    let line_end = text[offset..].find('\n').map_or(text.len(), |p| offset + p);
+    let line = &text[line_start..line_end];
+    let table = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    let trimmed = line.trim();
+    if trimmed.starts_with('[') {
+        return Some(
+            trimmed
+                .trim_matches(|c| c == '[' || c == ']')
+                .trim()
+                .to_string(),
+        );
+    }
+    let key = line.split('=').next()?.trim();
+    if key.is_empty() {
+        return table;
+    }
+    Some(match table {
+        Some(t) => format!("{t}.{key}"),
+        None => key.to_string(),
+    })
+}
+
+fn find_key_line(text: &str, table: &str, key: &str) -> Option<usize> {
+    let mut current = String::new();
+    for (n, line) in text.lines().enumerate() {
+        let t = line.trim();
+        if t.starts_with('[') {
+            current = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+        } else if current == table && t.split('=').next().map(str::trim) == Some(key) {
+            return Some(n + 1);
+        }
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::parse(text, Path::new("part.toml"))
+    }
+
+    #[test]
+    fn empty_file_gives_documented_defaults() {
+        let c = parse("").unwrap();
+        assert_eq!(c.fit.degree, [3, 3]);
+        assert_eq!(c.fit.control_points, [14, 17]);
+        assert_eq!(c.filter.cutoffs_mm, vec![0.25, 0.8, 2.5]);
+        assert_eq!(c.filter.laplacian, Laplacian::Meyer);
+    }
+
+    #[test]
+    fn errors_name_file_line_column_and_key() {
+        let e = parse("[fit]\ndegree = [3, 3]\ncontrol_pionts = [5, 5]\n").unwrap_err();
+        let s = e.to_string();
+        assert!(
+            s.starts_with("part.toml:3:1: key fit.control_pionts"),
+            "{s}"
+        );
+        assert!(s.contains("unknown field"), "{s}");
+
+        let e = parse("[filter]\nlaplacian = \"cotan\"\n").unwrap_err();
+        assert_eq!(
+            (e.line, e.key.as_deref()),
+            (Some(2), Some("filter.laplacian")),
+            "{e}"
+        );
+
+        let e = parse("[fit]\ndegree = \"three\"\n").unwrap_err();
+        assert_eq!(
+            (e.line, e.key.as_deref()),
+            (Some(2), Some("fit.degree")),
+            "{e}"
+        );
+
+        let e = parse("[fit\ndegree = 3\n").unwrap_err();
+        assert_eq!(e.line, Some(1), "{e}");
+
+        let e = parse("[filter]\ncutoffs_mm = [0.8, -1.0]\n").unwrap_err();
+        assert_eq!(
+            (e.line, e.key.as_deref()),
+            (Some(2), Some("filter.cutoffs_mm")),
+            "{e}"
+        );
+    }
+}
