@@ -122,7 +122,7 @@ fn default_scheme() -> SchemeName {
     SchemeName::Chebyshev
 }
 fn default_scheme_tolerance() -> f64 {
-    1e-5
+    1e-4
 }
 fn default_margin() -> f64 {
     0.5

@@ -382,62 +382,6 @@ impl Operators {
             values,
         }
     }
-
-    /// Nested-dissection elimination order for the `active` vertices
-    /// (renumbered as in [`Operators::shifted_matrix`]). On a lattice a full
-    /// row or column of nodes separates the mesh, so recursive bisection
-    /// gives O(n log n) fill, far below minimum degree on large lattices.
-    pub fn nested_dissection(&self, index: &[u32]) -> Vec<usize> {
-        let mut order = Vec::with_capacity(index.iter().filter(|&&x| x != NO_VERTEX).count());
-        let node_index = |i: usize, j: usize| -> Option<usize> {
-            let v = self.vertex_of_node[i * self.nv + j];
-            if v == NO_VERTEX {
-                return None;
-            }
-            let r = index[v as usize];
-            (r != NO_VERTEX).then_some(r as usize)
-        };
-        // Explicit stack: (i0, i1, j0, j1, separator pending).
-        enum Task {
-            Block(usize, usize, usize, usize),
-            Emit(usize, usize, usize, usize),
-        }
-        let mut stack = vec![Task::Block(0, self.nu, 0, self.nv)];
-        while let Some(task) = stack.pop() {
-            match task {
-                Task::Emit(i0, i1, j0, j1) => {
-                    for i in i0..i1 {
-                        for j in j0..j1 {
-                            if let Some(r) = node_index(i, j) {
-                                order.push(r);
-                            }
-                        }
-                    }
-                }
-                Task::Block(i0, i1, j0, j1) => {
-                    let (h, w) = (i1 - i0, j1 - j0);
-                    if h == 0 || w == 0 {
-                        continue;
-                    }
-                    if h * w <= 64 || h < 3 && w < 3 {
-                        stack.push(Task::Emit(i0, i1, j0, j1));
-                    } else if h >= w {
-                        let m = i0 + h / 2;
-                        // Pushed in reverse: first half, second half, separator.
-                        stack.push(Task::Emit(m, m + 1, j0, j1));
-                        stack.push(Task::Block(m + 1, i1, j0, j1));
-                        stack.push(Task::Block(i0, m, j0, j1));
-                    } else {
-                        let m = j0 + w / 2;
-                        stack.push(Task::Emit(i0, i1, m, m + 1));
-                        stack.push(Task::Block(i0, i1, m + 1, j1));
-                        stack.push(Task::Block(i0, i1, j0, m));
-                    }
-                }
-            }
-        }
-        order
-    }
 }
 
 #[cfg(test)]
@@ -520,16 +464,5 @@ mod tests {
         assert!((d[v(1, 5)] - 0.5).abs() < 1e-12);
         assert!((d[v(2, 5)] - 1.0).abs() < 1e-12);
         assert!((d[v(5, 5)] - 2.5).abs() < 1e-12);
-    }
-
-    #[test]
-    fn nested_dissection_is_a_permutation() {
-        let m = plane(37, 23, 1.0);
-        let ops = m.operators(MassKind::Meyer);
-        let index: Vec<u32> = (0..m.n_vertices() as u32).collect();
-        let mut ord = ops.nested_dissection(&index);
-        assert_eq!(ord.len(), m.n_vertices());
-        ord.sort_unstable();
-        assert!(ord.iter().enumerate().all(|(k, &v)| k == v));
     }
 }

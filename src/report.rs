@@ -18,40 +18,67 @@ pub fn cutoff_label(c: f64) -> String {
     format!("{c}")
 }
 
-/// `points.csv`: one row per measured node in `(i, j)` order.
+/// `points.csv`: one row per measured node in `(i, j)` order. Rows are
+/// formatted in parallel chunks and joined in order.
 pub fn points_csv(p: &Processed) -> String {
-    let mut out = String::with_capacity(p.nodes.len() * (200 + 50 * p.filters.len()));
-    out.push_str("i,j,x,y,z,u,v,foot_x,foot_y,foot_z,residual,interior");
+    use rayon::prelude::*;
+    let mut header = String::from("i,j,x,y,z,u,v,foot_x,foot_y,foot_z,residual,interior");
     for f in &p.filters {
         let l = cutoff_label(f.cutoff_mm);
-        let _ = write!(out, ",smooth_{l},rough_{l}");
+        let _ = write!(header, ",smooth_{l},rough_{l}");
     }
-    out.push('\n');
-    for (k, (&(i, j), pt)) in p.nodes.iter().zip(&p.points).enumerate() {
-        let foot = &p.fit.feet[k];
-        let _ = write!(
-            out,
-            "{i},{j},{},{},{},{},{},{},{},{},{},{}",
-            pt[0],
-            pt[1],
-            pt[2],
-            foot.u,
-            foot.v,
-            foot.point[0],
-            foot.point[1],
-            foot.point[2],
-            foot.residual,
-            u8::from(p.interior[k])
-        );
-        for f in &p.filters {
-            match f.smooth[k] {
-                Some(s) => {
-                    let _ = write!(out, ",{s},{}", foot.residual - s);
+    header.push('\n');
+    const CHUNK: usize = 8192;
+    let chunks: Vec<String> = (0..p.nodes.len())
+        .collect::<Vec<_>>()
+        .par_chunks(CHUNK)
+        .map(|ks| {
+            let mut out = String::with_capacity(ks.len() * (220 + 50 * p.filters.len()));
+            let mut buf = ryu::Buffer::new();
+            let mut num = |out: &mut String, x: f64| {
+                out.push(',');
+                if x.is_finite() {
+                    out.push_str(buf.format_finite(x));
                 }
-                None => out.push_str(",,"),
+            };
+            for &k in ks {
+                let (i, j) = p.nodes[k];
+                let pt = p.points[k];
+                let foot = &p.fit.feet[k];
+                let _ = write!(out, "{i},{j}");
+                for x in [
+                    pt[0],
+                    pt[1],
+                    pt[2],
+                    foot.u,
+                    foot.v,
+                    foot.point[0],
+                    foot.point[1],
+                    foot.point[2],
+                    foot.residual,
+                ] {
+                    num(&mut out, x);
+                }
+                out.push_str(if p.interior[k] { ",1" } else { ",0" });
+                for f in &p.filters {
+                    match f.smooth[k] {
+                        Some(s) => {
+                            num(&mut out, s);
+                            num(&mut out, foot.residual - s);
+                        }
+                        None => out.push_str(",,"),
+                    }
+                }
+                out.push('\n');
             }
-        }
-        out.push('\n');
+            out
+        })
+        .collect();
+    let mut out =
+        String::with_capacity(header.len() + chunks.iter().map(|c| c.len()).sum::<usize>());
+    out.push_str(&header);
+    for c in &chunks {
+        out.push_str(c);
     }
     out
 }

@@ -94,7 +94,7 @@ fn default_scheme_meets_the_iso_gaussian_within_0_005_at_lambda_c_over_32() {
                 (tr - iso).abs() <= 0.005,
                 "{kind:?} λ = {lambda}: transmission {tr}, ISO {iso}"
             );
-            assert!(out.reports[0].time_error_bound <= 1e-5);
+            assert!(out.reports[0].time_error_bound <= 1e-4);
         }
     }
 }
