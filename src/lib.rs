@@ -14,6 +14,7 @@ pub mod diffusion;
 pub mod linalg;
 pub mod mesh;
 pub mod pipeline;
+pub mod protocol;
 pub mod report;
 pub mod scan;
 pub mod surface;

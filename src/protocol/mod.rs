@@ -1,0 +1,3 @@
+//! Wire protocols shared by the daemon and the simulated CMM.
+
+pub mod cmml;
