@@ -345,7 +345,7 @@ pub fn parse_host_line(line: &[u8]) -> Result<HostMessage, LineError> {
     let body = unframe(strip_eol(line))?;
     let mut f = body.split(',');
     let kind = f.next().unwrap_or("");
-    let seq = f.next().and_then(|s| parse_u32(s));
+    let seq = f.next().and_then(parse_u32);
     let extra = f.next().is_some();
     match (kind, seq, extra) {
         ("ACK", Some(s), false) => Ok(HostMessage::Ack(s)),
@@ -716,7 +716,8 @@ mod tests {
     #[test]
     fn malformed_lines_are_rejected_with_a_reason() {
         let good = "$GRID,2,7,100,100,RM*F10E";
-        let cases: Vec<(String, fn(&LineError) -> bool)> = vec![
+        type Check = fn(&LineError) -> bool;
+        let cases: Vec<(String, Check)> = vec![
             ("GRID,2,7,100,100,RM*F10E".into(), |e| {
                 *e == LineError::NoStart
             }),
