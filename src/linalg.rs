@@ -109,12 +109,15 @@ impl SpdFactor {
     /// `b.len() = n * k`).
     pub fn solve_in_place(&self, b: &mut [f64], k: usize) {
         assert_eq!(b.len(), self.n * k);
-        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(k, self.par));
+        // A single right-hand side is memory bound: the sequential solve is
+        // faster (233 ms against 300-360 ms on a 1000x1000 lattice, 2 cores).
+        let par = Par::Seq;
+        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(k, par));
         let rhs = MatMut::from_column_major_slice_mut(b, self.n, k);
         LltRef::<'_, usize, f64>::new(&self.symbolic, &self.values).solve_in_place_with_conj(
             Conj::No,
             rhs,
-            self.par,
+            par,
             MemStack::new(&mut buf),
         );
     }
