@@ -125,30 +125,27 @@ impl LatticeMesh {
         self.triangle_counts().into_iter().map(|c| c == 6).collect()
     }
 
-    /// Vertex neighbours along mesh edges (edges of existing triangles), as
-    /// `(vertex, edge length)`.
-    fn for_each_edge(&self, mut f: impl FnMut(usize, usize)) {
-        // Each lattice edge once: right (j+1), down (i+1), diagonal (i+1, j+1).
-        let (nu, nv) = (self.nu, self.nv);
-        let exists = |i: usize, j: usize| i < nu && j < nv && self.v(i, j) != NO_VERTEX;
-        for i in 0..nu {
-            for j in 0..nv {
-                if !exists(i, j) {
-                    continue;
-                }
-                let a = self.v(i, j) as usize;
-                // An edge exists when one of its (up to two) triangles does.
-                if exists(i, j + 1)
-                    && ((i + 1 < nu && exists(i + 1, j + 1)) || (i > 0 && exists(i - 1, j)))
-                {
-                    f(a, self.v(i, j + 1) as usize);
-                }
-                if exists(i + 1, j) && ((exists(i + 1, j + 1)) || (j > 0 && exists(i, j - 1))) {
-                    f(a, self.v(i + 1, j) as usize);
-                }
-                if exists(i + 1, j + 1) && (exists(i + 1, j) || exists(i, j + 1)) {
-                    f(a, self.v(i + 1, j + 1) as usize);
-                }
+    /// Mesh-edge neighbours of lattice node (i, j): an edge exists when one
+    /// of its (up to two) triangles does.
+    fn for_each_neighbour(&self, i: usize, j: usize, mut f: impl FnMut(usize)) {
+        let (nu, nv) = (self.nu as isize, self.nv as isize);
+        let has = |a: isize, b: isize| {
+            a >= 0 && b >= 0 && a < nu && b < nv && self.v(a as usize, b as usize) != NO_VERTEX
+        };
+        let (i, j) = (i as isize, j as isize);
+        // (neighbour offset, the third corners of its two triangles)
+        type Offset = (isize, isize);
+        const EDGES: [(Offset, Offset, Offset); 6] = [
+            ((0, 1), (1, 1), (-1, 0)),
+            ((0, -1), (-1, -1), (1, 0)),
+            ((1, 0), (1, 1), (0, -1)),
+            ((-1, 0), (-1, -1), (0, 1)),
+            ((1, 1), (1, 0), (0, 1)),
+            ((-1, -1), (-1, 0), (0, -1)),
+        ];
+        for ((di, dj), (ai, aj), (bi, bj)) in EDGES {
+            if has(i + di, j + dj) && (has(i + ai, j + aj) || has(i + bi, j + bj)) {
+                f(self.v((i + di) as usize, (j + dj) as usize) as usize);
             }
         }
     }
@@ -159,12 +156,6 @@ impl LatticeMesh {
     pub fn boundary_distance(&self) -> Vec<f64> {
         let n = self.n_vertices();
         let interior = self.interior();
-        let mut adj: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];
-        self.for_each_edge(|a, b| {
-            let l = norm(sub(self.positions[a], self.positions[b]));
-            adj[a].push((b as u32, l));
-            adj[b].push((a as u32, l));
-        });
         #[derive(PartialEq)]
         struct Item(f64, u32);
         impl Eq for Item {}
@@ -190,13 +181,15 @@ impl LatticeMesh {
             if d > dist[v as usize] {
                 continue;
             }
-            for &(w, l) in &adj[v as usize] {
-                let nd = d + l;
-                if nd < dist[w as usize] {
-                    dist[w as usize] = nd;
-                    heap.push(Item(nd, w));
+            let node = self.node_of_vertex[v as usize];
+            let pv = self.positions[v as usize];
+            self.for_each_neighbour(node / self.nv, node % self.nv, |w| {
+                let nd = d + norm(sub(self.positions[w], pv));
+                if nd < dist[w] {
+                    dist[w] = nd;
+                    heap.push(Item(nd, w as u32));
                 }
-            }
+            });
         }
         dist
     }

@@ -606,13 +606,15 @@ pub fn project_point(surface: &BSplineSurface, r: [f64; 3], u0: f64, v0: f64) ->
         if !accepted {
             break;
         }
-        // Converged when the step in space is far below any metrology scale.
+        // Newton converges quadratically: after a step of 1e-9 mm the
+        // remaining error is of order step²/R (R the radius of curvature),
+        // far below 1e-12 mm for any real part.
         let step = norm([
             du * d.su[0] + dv * d.sv[0],
             du * d.su[1] + dv * d.sv[1],
             du * d.su[2] + dv * d.sv[2],
         ]);
-        if step < 1e-13 * (1.0 + norm(d.s)) {
+        if step < 1e-9 {
             break;
         }
     }
