@@ -1,3 +1,4 @@
 //! Wire protocols shared by the daemon and the simulated CMM.
 
 pub mod cmml;
+pub mod modbus_map;
