@@ -365,3 +365,4 @@ mod tests {
         }
     }
 }
+pub mod serial;

@@ -1,0 +1,630 @@
+//! The CMML/1 serial device: streams scans over a pseudo-terminal pair (or a
+//! real serial device), optionally with host acknowledgements and a resend
+//! ring, and injects the faults real lines and controllers produce.
+//!
+//! The device writes to the pty master; the host opens the slave path
+//! (printed, or a stable symlink given by `link`). Every injected fault is
+//! logged through `tracing` and recorded in [`SerialSim::injected`] so tests
+//! can compare what the host saw with what was done.
+
+use crate::Rng;
+use freeformd::protocol::cmml::{
+    parse_host_line, Chunk, DeviceState, HostMessage, LineSplitter, Message, ScanOrder,
+};
+use freeformd::scan::Scan;
+use serialport::{SerialPort, TTYPort};
+use std::collections::VecDeque;
+use std::io::{self, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Fault probabilities (per message) and scheduled events (by point index
+/// across the whole session, counting from 0).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SerialFaults {
+    /// Random bytes before a line.
+    pub garbage: f64,
+    /// A line with a wrong checksum (the message is resent only on NAK).
+    pub bad_crc: f64,
+    /// A line cut short (no checksum, no end of line).
+    pub truncated: f64,
+    /// A line longer than the 200-byte limit.
+    pub overlong: f64,
+    /// A point that is never sent (a SEQ gap the host must notice).
+    pub drop: f64,
+    /// A point sent twice with the same seq (a resend).
+    pub duplicate_same: f64,
+    /// An extra point for an already sent node with different coordinates.
+    pub duplicate_different: f64,
+    /// A sequence number skipped (no message has it).
+    pub seq_gap: f64,
+    /// Points within each scan in random order (seq stays sequential).
+    pub out_of_order: bool,
+    /// Stall for the given time before sending point k.
+    pub stall: Option<(usize, Duration)>,
+    /// Close the port before point k, reopen after 1 s.
+    pub hangup_at: Option<usize>,
+    /// Reboot before point k: HELLO (SEQ back to 1) with resume_grid.
+    pub reboot_at: Option<usize>,
+}
+
+/// How the device behaves.
+#[derive(Clone, Debug)]
+pub struct SerialOptions {
+    pub device_id: String,
+    pub first_grid_id: u32,
+    pub order: ScanOrder,
+    /// Points per second (0 = as fast as the line takes them).
+    pub rate: f64,
+    /// Idle time between scans.
+    pub idle: Duration,
+    pub heartbeat: Duration,
+    /// Honour `$ACK`/`$NAK` and keep a resend ring.
+    pub acks: bool,
+    /// Resend ring size (messages); with acks the device stops producing
+    /// when this many messages are unacknowledged.
+    pub ring: usize,
+    /// Keep serving heartbeats after the last scan until stopped.
+    pub linger: bool,
+    /// A stable symlink to the current slave path.
+    pub link: Option<PathBuf>,
+    pub faults: SerialFaults,
+    pub seed: u64,
+}
+
+impl Default for SerialOptions {
+    fn default() -> Self {
+        SerialOptions {
+            device_id: "CMM01".into(),
+            first_grid_id: 1,
+            order: ScanOrder::Raster,
+            rate: 0.0,
+            idle: Duration::from_millis(200),
+            heartbeat: Duration::from_secs(5),
+            acks: false,
+            ring: 4096,
+            linger: false,
+            link: None,
+            faults: SerialFaults::default(),
+            seed: 1,
+        }
+    }
+}
+
+/// One injected fault.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Injected {
+    pub kind: &'static str,
+    pub seq: u32,
+    /// Point (i, j) concerned, if any.
+    pub node: Option<(u32, u32)>,
+}
+
+#[derive(Default)]
+struct HostState {
+    acked: u32,
+    nak: Option<u32>,
+}
+
+/// A running simulated serial device.
+pub struct SerialSim {
+    path: Arc<Mutex<PathBuf>>,
+    stop: Arc<AtomicBool>,
+    injected: Arc<Mutex<Vec<Injected>>>,
+    handle: Option<JoinHandle<io::Result<()>>>,
+}
+
+impl SerialSim {
+    /// Opens a pty pair and starts streaming `scans` in a thread.
+    pub fn start(scans: Vec<Scan>, opts: SerialOptions) -> io::Result<SerialSim> {
+        let (master, slave) = open_pair(opts.link.as_deref())?;
+        let path = Arc::new(Mutex::new(port_path(&slave, opts.link.as_deref())));
+        let stop = Arc::new(AtomicBool::new(false));
+        let injected = Arc::new(Mutex::new(Vec::new()));
+        let mut dev = Device {
+            opts,
+            master,
+            slave: Some(slave),
+            path: path.clone(),
+            stop: stop.clone(),
+            injected: injected.clone(),
+            host: Arc::new(Mutex::new(HostState::default())),
+            reader: None,
+            seq: 0,
+            ring: VecDeque::new(),
+            rng: Rng::new(0),
+        };
+        dev.rng = Rng::new(dev.opts.seed);
+        let handle = std::thread::Builder::new()
+            .name("cmm-sim-serial".into())
+            .spawn(move || dev.run(scans))?;
+        Ok(SerialSim {
+            path,
+            stop,
+            injected,
+            handle: Some(handle),
+        })
+    }
+
+    /// The path the host opens (the symlink when one was asked for).
+    pub fn path(&self) -> PathBuf {
+        self.path.lock().map(|p| p.clone()).unwrap_or_default()
+    }
+
+    pub fn injected(&self) -> Vec<Injected> {
+        self.injected.lock().map(|v| v.clone()).unwrap_or_default()
+    }
+
+    /// Whether the device has finished its scans (and, with acks, had all
+    /// of them acknowledged).
+    pub fn is_finished(&self) -> bool {
+        self.handle.as_ref().is_none_or(|h| h.is_finished())
+    }
+
+    /// Waits for the device to finish.
+    pub fn join(mut self) -> io::Result<()> {
+        match self.handle.take() {
+            Some(h) => h
+                .join()
+                .unwrap_or_else(|_| Err(io::Error::other("simulator thread panicked"))),
+            None => Ok(()),
+        }
+    }
+
+    /// Stops the device and closes the port.
+    pub fn stop(mut self) -> io::Result<()> {
+        self.stop.store(true, Ordering::SeqCst);
+        match self.handle.take() {
+            Some(h) => h
+                .join()
+                .unwrap_or_else(|_| Err(io::Error::other("simulator thread panicked"))),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for SerialSim {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+fn open_pair(link: Option<&Path>) -> io::Result<(TTYPort, TTYPort)> {
+    let (master, slave) = TTYPort::pair().map_err(io::Error::other)?;
+    if let (Some(link), Some(name)) = (link, slave.name()) {
+        let tmp = link.with_extension("tmp-link");
+        let _ = std::fs::remove_file(&tmp);
+        std::os::unix::fs::symlink(&name, &tmp)?;
+        std::fs::rename(&tmp, link)?;
+    }
+    Ok((master, slave))
+}
+
+fn port_path(slave: &TTYPort, link: Option<&Path>) -> PathBuf {
+    match link {
+        Some(l) => l.to_path_buf(),
+        None => PathBuf::from(slave.name().unwrap_or_default()),
+    }
+}
+
+struct Device {
+    opts: SerialOptions,
+    master: TTYPort,
+    /// Held open so the pty survives the host closing and reopening it.
+    slave: Option<TTYPort>,
+    path: Arc<Mutex<PathBuf>>,
+    stop: Arc<AtomicBool>,
+    injected: Arc<Mutex<Vec<Injected>>>,
+    host: Arc<Mutex<HostState>>,
+    reader: Option<(JoinHandle<()>, Arc<AtomicBool>)>,
+    seq: u32,
+    /// Sent messages not yet acknowledged (all recent ones without acks).
+    ring: VecDeque<(u32, Message)>,
+    rng: Rng,
+}
+
+impl Device {
+    fn stopped(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    fn inject(&self, kind: &'static str, seq: u32, node: Option<(u32, u32)>) {
+        tracing::info!(kind, seq, ?node, "injected fault");
+        if let Ok(mut v) = self.injected.lock() {
+            v.push(Injected { kind, seq, node });
+        }
+    }
+
+    fn start_reader(&mut self) -> io::Result<()> {
+        let mut port = self.master.try_clone_native().map_err(io::Error::other)?;
+        let host = self.host.clone();
+        let quit = Arc::new(AtomicBool::new(false));
+        let q = quit.clone();
+        let handle = std::thread::spawn(move || {
+            let mut splitter = LineSplitter::new();
+            let mut buf = [0u8; 512];
+            while !q.load(Ordering::SeqCst) {
+                match port.read(&mut buf) {
+                    Ok(0) => std::thread::sleep(Duration::from_millis(10)),
+                    Ok(n) => splitter.feed(&buf[..n], |c| {
+                        if let Chunk::Line(l) = c {
+                            if let (Ok(m), Ok(mut h)) = (parse_host_line(l), host.lock()) {
+                                match m {
+                                    HostMessage::Ack(s) => h.acked = h.acked.max(s),
+                                    HostMessage::Nak(s) => {
+                                        h.nak = Some(h.nak.map_or(s, |o| o.min(s)))
+                                    }
+                                }
+                            }
+                        }
+                    }),
+                    Err(e) if e.kind() == io::ErrorKind::TimedOut => {}
+                    Err(_) => std::thread::sleep(Duration::from_millis(20)),
+                }
+            }
+        });
+        self.reader = Some((handle, quit));
+        Ok(())
+    }
+
+    fn stop_reader(&mut self) {
+        if let Some((h, q)) = self.reader.take() {
+            q.store(true, Ordering::SeqCst);
+            let _ = h.join();
+        }
+    }
+
+    /// Writes raw bytes, waiting while the line is full.
+    fn write_raw(&mut self, bytes: &[u8]) -> io::Result<()> {
+        let mut off = 0;
+        while off < bytes.len() {
+            if self.stopped() {
+                return Err(io::Error::new(io::ErrorKind::Interrupted, "stopped"));
+            }
+            match self.master.write(&bytes[off..]) {
+                Ok(n) => off += n,
+                Err(e)
+                    if e.kind() == io::ErrorKind::TimedOut
+                        || e.kind() == io::ErrorKind::WouldBlock =>
+                {
+                    self.service_host()?;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(())
+    }
+
+    /// Handles acknowledgements and resend requests.
+    fn service_host(&mut self) -> io::Result<()> {
+        if !self.opts.acks {
+            return Ok(());
+        }
+        let (acked, nak) = match self.host.lock() {
+            Ok(mut h) => (h.acked, h.nak.take()),
+            Err(_) => return Ok(()),
+        };
+        while self.ring.front().is_some_and(|(s, _)| *s <= acked) {
+            self.ring.pop_front();
+        }
+        if let Some(from) = nak {
+            let resend: Vec<String> = self
+                .ring
+                .iter()
+                .filter(|(s, _)| *s >= from)
+                .map(|(_, m)| m.encode())
+                .collect();
+            tracing::debug!(from, count = resend.len(), "resending on NAK");
+            for line in resend {
+                let mut off = 0;
+                let bytes = line.as_bytes();
+                while off < bytes.len() {
+                    match self.master.write(&bytes[off..]) {
+                        Ok(n) => off += n,
+                        Err(e) if e.kind() == io::ErrorKind::TimedOut => {
+                            if self.stopped() {
+                                return Ok(());
+                            }
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn next_seq(&mut self) -> u32 {
+        self.seq += 1;
+        self.seq
+    }
+
+    /// Assigns the next seq, stores the message for resending and writes it
+    /// (with any faults drawn for it).
+    fn send(&mut self, make: impl FnOnce(u32) -> Message) -> io::Result<u32> {
+        // Flow control: with acks, never hold more than `ring` unacked.
+        while self.opts.acks && self.ring.len() >= self.opts.ring {
+            self.service_host()?;
+            if self.stopped() {
+                return Err(io::Error::new(io::ErrorKind::Interrupted, "stopped"));
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let f = self.opts.faults.clone();
+        if f.seq_gap > 0.0 && self.rng.uniform() < f.seq_gap {
+            let skipped = self.next_seq();
+            self.inject("seq_gap", skipped, None);
+        }
+        let seq = self.next_seq();
+        let msg = make(seq);
+        let node = match &msg {
+            Message::Point { i, j, .. } => Some((*i, *j)),
+            _ => None,
+        };
+        self.ring.push_back((seq, msg.clone()));
+        if !self.opts.acks && self.ring.len() > self.opts.ring {
+            self.ring.pop_front();
+        }
+        let is_point = node.is_some();
+        if is_point && f.drop > 0.0 && self.rng.uniform() < f.drop {
+            self.inject("drop", seq, node);
+            return Ok(seq);
+        }
+        let mut line = msg.encode();
+        if f.garbage > 0.0 && self.rng.uniform() < f.garbage {
+            let n = 1 + (self.rng.next_u64() % 20) as usize;
+            // Anything but '$', which would start a line.
+            let junk: Vec<u8> = (0..n)
+                .map(|_| (self.rng.next_u64() % 255) as u8)
+                .map(|b| if b == b'$' { b'#' } else { b })
+                .collect();
+            self.inject("garbage", seq, node);
+            self.write_raw(&junk)?;
+        }
+        if f.bad_crc > 0.0 && self.rng.uniform() < f.bad_crc {
+            let k = line.len() - 3; // last hex digit before \r\n
+            let c = line.as_bytes()[k];
+            let flipped = if c == b'0' { '1' } else { '0' };
+            line.replace_range(k..k + 1, &flipped.to_string());
+            self.inject("bad_crc", seq, node);
+        } else if f.truncated > 0.0 && self.rng.uniform() < f.truncated {
+            let cut = 1 + (self.rng.next_u64() as usize) % (line.len() - 3);
+            line.truncate(cut);
+            self.inject("truncated", seq, node);
+        } else if f.overlong > 0.0 && self.rng.uniform() < f.overlong {
+            line = format!("${}*0000\r\n", "9".repeat(250));
+            self.inject("overlong", seq, node);
+        }
+        self.write_raw(line.as_bytes())?;
+        if is_point && f.duplicate_same > 0.0 && self.rng.uniform() < f.duplicate_same {
+            self.inject("duplicate_same", seq, node);
+            self.write_raw(msg.encode().as_bytes())?;
+        }
+        if let Message::Point {
+            grid_id, i, j, xyz, ..
+        } = msg
+        {
+            if f.duplicate_different > 0.0 && self.rng.uniform() < f.duplicate_different {
+                let dup_seq = self.next_seq();
+                let moved = Message::Point {
+                    seq: dup_seq,
+                    grid_id,
+                    i,
+                    j,
+                    xyz: [xyz[0], xyz[1], xyz[2] + 0.5],
+                    probe_dir: None,
+                };
+                self.ring.push_back((dup_seq, moved.clone()));
+                self.inject("duplicate_different", dup_seq, Some((i, j)));
+                self.write_raw(moved.encode().as_bytes())?;
+            }
+        }
+        self.service_host()?;
+        Ok(seq)
+    }
+
+    fn hello(&mut self, resume: Option<u32>) -> io::Result<()> {
+        self.seq = 0;
+        self.ring.clear();
+        let id = self.opts.device_id.clone();
+        self.send(|seq| Message::Hello {
+            seq,
+            proto: 1,
+            device_id: id,
+            units: "mm".into(),
+            resume_grid: resume,
+        })?;
+        Ok(())
+    }
+
+    fn hang_up(&mut self) -> io::Result<()> {
+        self.stop_reader();
+        // Closing both ends makes the host see the port vanish.
+        let _ = self.slave.take();
+        let (m, s) = open_pair(self.opts.link.as_deref())?;
+        // The old master is dropped here, after the new pair exists, so the
+        // new pts number differs from the old one.
+        self.master = m;
+        std::thread::sleep(Duration::from_secs(1));
+        if let Ok(mut p) = self.path.lock() {
+            *p = port_path(&s, self.opts.link.as_deref());
+        }
+        self.slave = Some(s);
+        self.start_reader()
+    }
+
+    fn idle(&mut self, dur: Duration) -> io::Result<()> {
+        let end = Instant::now() + dur;
+        let mut next_hb = Instant::now();
+        while Instant::now() < end && !self.stopped() {
+            if Instant::now() >= next_hb {
+                self.send(|seq| Message::Heartbeat {
+                    seq,
+                    state: DeviceState::Idle,
+                })?;
+                next_hb = Instant::now() + self.opts.heartbeat;
+            }
+            self.service_host()?;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok(())
+    }
+
+    fn run(mut self, scans: Vec<Scan>) -> io::Result<()> {
+        self.start_reader()?;
+        let result = self.session(scans);
+        self.stop_reader();
+        match result {
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => Ok(()),
+            r => r,
+        }
+    }
+
+    fn session(&mut self, scans: Vec<Scan>) -> io::Result<()> {
+        self.hello(None)?;
+        let mut point_index = 0usize;
+        let interval = if self.opts.rate > 0.0 {
+            Some(Duration::from_secs_f64(1.0 / self.opts.rate))
+        } else {
+            None
+        };
+        for (n, scan) in scans.iter().enumerate() {
+            let grid_id = self.opts.first_grid_id + n as u32;
+            let (nu, nv) = (scan.nu as u32, scan.nv as u32);
+            let order = self.opts.order;
+            self.send(|seq| Message::Grid {
+                seq,
+                grid_id,
+                nu,
+                nv,
+                order,
+            })?;
+            let mut nodes: Vec<(usize, usize)> = (0..scan.nu * scan.nv)
+                .map(|k| order.node(k, scan.nv))
+                .collect();
+            if self.opts.faults.out_of_order {
+                for k in (1..nodes.len()).rev() {
+                    let r = (self.rng.next_u64() % (k as u64 + 1)) as usize;
+                    nodes.swap(k, r);
+                }
+                self.inject("out_of_order", self.seq, None);
+            }
+            let mut sent = 0u32;
+            let mut next = Instant::now();
+            let mut k = 0;
+            while k < nodes.len() {
+                if self.stopped() {
+                    return Ok(());
+                }
+                let (i, j) = nodes[k];
+                let f = self.opts.faults.clone();
+                if f.stall.is_some_and(|(at, _)| at == point_index) {
+                    let d = f.stall.map_or(Duration::ZERO, |s| s.1);
+                    self.inject("stall", self.seq, None);
+                    let end = Instant::now() + d;
+                    while Instant::now() < end && !self.stopped() {
+                        self.service_host()?;
+                        std::thread::sleep(Duration::from_millis(10));
+                    }
+                    next = Instant::now();
+                }
+                if f.hangup_at == Some(point_index) {
+                    self.inject("hangup", self.seq, None);
+                    self.opts.faults.hangup_at = None;
+                    self.hang_up()?;
+                }
+                if f.reboot_at == Some(point_index) {
+                    self.inject("reboot", self.seq, None);
+                    self.opts.faults.reboot_at = None;
+                    // Seqs restart after a reboot, so the host cannot NAK
+                    // what it missed: with acks the device re-sends, under
+                    // new seqs, the grid's points still unacknowledged.
+                    let pending: Vec<(u32, u32, [f64; 3])> = if self.opts.acks {
+                        self.service_host()?;
+                        self.ring
+                            .iter()
+                            .filter_map(|(_, m)| match m {
+                                Message::Point {
+                                    grid_id: g,
+                                    i,
+                                    j,
+                                    xyz,
+                                    ..
+                                } if *g == grid_id => Some((*i, *j, *xyz)),
+                                _ => None,
+                            })
+                            .collect()
+                    } else {
+                        Vec::new()
+                    };
+                    self.hello(Some(grid_id))?;
+                    for (i, j, xyz) in pending {
+                        self.send(|seq| Message::Point {
+                            seq,
+                            grid_id,
+                            i,
+                            j,
+                            xyz,
+                            probe_dir: None,
+                        })?;
+                    }
+                }
+                point_index += 1;
+                if let Some(p) = scan.get(i, j) {
+                    let (iu, ju) = (i as u32, j as u32);
+                    self.send(|seq| Message::Point {
+                        seq,
+                        grid_id,
+                        i: iu,
+                        j: ju,
+                        xyz: p,
+                        probe_dir: None,
+                    })?;
+                    sent += 1;
+                }
+                k += 1;
+                if let Some(iv) = interval {
+                    next += iv;
+                    while Instant::now() < next {
+                        self.service_host()?;
+                        let left = next.saturating_duration_since(Instant::now());
+                        std::thread::sleep(left.min(Duration::from_millis(2)));
+                    }
+                }
+            }
+            let n_points = if self.opts.acks {
+                scan.measured() as u32
+            } else {
+                sent
+            };
+            self.send(|seq| Message::End {
+                seq,
+                grid_id,
+                n_points,
+            })?;
+            self.idle(self.opts.idle)?;
+        }
+        // With acks, hold the session open until the host has everything.
+        let deadline = Instant::now() + Duration::from_secs(600);
+        // Heartbeats stay in the ring (a resend must not leave seq gaps) but
+        // need no acknowledgement to finish.
+        let unacked = |ring: &VecDeque<(u32, Message)>| {
+            ring.iter()
+                .any(|(_, m)| !matches!(m, Message::Heartbeat { .. }))
+        };
+        while self.opts.acks && unacked(&self.ring) && !self.stopped() && Instant::now() < deadline
+        {
+            self.idle(Duration::from_millis(50))?;
+        }
+        while self.opts.linger && !self.stopped() {
+            self.idle(self.opts.heartbeat)?;
+        }
+        Ok(())
+    }
+}
