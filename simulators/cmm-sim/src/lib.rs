@@ -365,4 +365,5 @@ mod tests {
         }
     }
 }
+pub mod modbus;
 pub mod serial;
