@@ -73,7 +73,7 @@ impl ScanSpec {
             jitter,
             texture: Texture {
                 sine: None,
-                random: Some((0.001, 0.3)),
+                random: Some((0.001, 0.1)),
             },
             seed: 1,
         }

@@ -1,9 +1,15 @@
 //! `cmm-sim`: the simulated CMM.
 
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
+use cmm_sim::modbus::{ModbusFaults, ModbusOptions, ModbusSim};
+use cmm_sim::serial::{SerialFaults, SerialOptions, SerialSim};
 use cmm_sim::{generate, truth_csv, ScanSpec, Surface, Texture};
+use freeformd::protocol::cmml::ScanOrder;
+use freeformd::protocol::modbus_map::WordOrder;
+use freeformd::scan::Scan;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
@@ -19,11 +25,22 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Write a lattice scan (and optionally its ground truth) as CSV.
-    Generate(GenerateArgs),
+    Generate {
+        #[command(flatten)]
+        part: PartArgs,
+        /// Scan CSV to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Ground-truth CSV to write.
+        #[arg(long)]
+        truth: Option<PathBuf>,
+    },
+    /// Play the instrument: stream scans over serial (CMML/1) or Modbus.
+    Serve(Box<ServeArgs>),
 }
 
-#[derive(clap::Args)]
-struct GenerateArgs {
+#[derive(clap::Args, Clone)]
+struct PartArgs {
     /// paper | knee | plane | sphere | cylinder | file:PATH
     #[arg(long, default_value = "knee")]
     surface: String,
@@ -43,7 +60,7 @@ struct GenerateArgs {
     #[arg(long, default_value_t = 0.001)]
     sq: f64,
     /// Correlation length of the random texture (mm).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = 0.1)]
     correlation: f64,
     /// Sinusoid amplitude (mm), with --wavelength (geodesic, mm).
     #[arg(long)]
@@ -52,39 +69,139 @@ struct GenerateArgs {
     wavelength: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Scan CSV to write.
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Transport {
+    Serial,
+    ModbusTcp,
+    ModbusRtu,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Order {
+    Raster,
+    Serpentine,
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    #[command(flatten)]
+    part: PartArgs,
+    #[arg(long, value_enum, default_value = "serial")]
+    transport: Transport,
+    /// Stable symlink to the pty (serial, modbus-rtu).
     #[arg(long)]
-    out: PathBuf,
-    /// Ground-truth CSV to write.
+    link: Option<PathBuf>,
+    /// Listen address (modbus-tcp); port 0 picks a free one.
+    #[arg(long, default_value = "127.0.0.1:1502")]
+    listen: String,
+    #[arg(long, default_value_t = 1)]
+    unit_id: u8,
+    #[arg(long, default_value = "ABCD")]
+    word_order: String,
+    #[arg(long, default_value = "CMM01")]
+    device_id: String,
+    /// Honour $ACK/$NAK and keep a resend ring (serial).
     #[arg(long)]
-    truth: Option<PathBuf>,
+    acks: bool,
+    /// Points per second (0 = as fast as the link allows).
+    #[arg(long, default_value_t = 2000.0)]
+    rate: f64,
+    /// Number of scans (0 = forever).
+    #[arg(long, default_value_t = 1)]
+    scans: usize,
+    /// Idle time between scans (ms).
+    #[arg(long, default_value_t = 1000)]
+    idle_ms: u64,
+    #[arg(long, value_enum, default_value = "raster")]
+    order: Order,
+    /// Modbus device queue (points).
+    #[arg(long, default_value_t = 65536)]
+    queue: usize,
+    /// Modbus: drop points when the queue is full (sets the overrun bit).
+    #[arg(long)]
+    overrun: bool,
+    // Serial faults (probabilities per message).
+    #[arg(long, default_value_t = 0.0)]
+    garbage: f64,
+    #[arg(long, default_value_t = 0.0)]
+    bad_crc: f64,
+    #[arg(long, default_value_t = 0.0)]
+    truncated: f64,
+    #[arg(long, default_value_t = 0.0)]
+    overlong: f64,
+    #[arg(long, default_value_t = 0.0)]
+    drop: f64,
+    #[arg(long, default_value_t = 0.0)]
+    dup_same: f64,
+    #[arg(long, default_value_t = 0.0)]
+    dup_different: f64,
+    #[arg(long, default_value_t = 0.0)]
+    seq_gap: f64,
+    #[arg(long)]
+    out_of_order: bool,
+    /// Stall before point K for S seconds: K:S.
+    #[arg(long)]
+    stall: Option<String>,
+    /// Close the port (serial) or drop connections (modbus-tcp) at point K.
+    #[arg(long)]
+    hangup_at: Option<usize>,
+    /// Reboot (HELLO with resume_grid) before point K (serial).
+    #[arg(long)]
+    reboot_at: Option<usize>,
+    // Modbus faults.
+    /// Probability of a slow reply, and its delay: P:MS.
+    #[arg(long)]
+    slow: Option<String>,
+    #[arg(long, default_value_t = 0.0)]
+    missing: f64,
+    #[arg(long, default_value_t = 0.0)]
+    exception: f64,
+    /// Encode floats in this order regardless of --word-order.
+    #[arg(long)]
+    wrong_word_order: Option<String>,
 }
 
 fn main() -> ExitCode {
-    let Command::Generate(a) = Cli::parse().command;
-    if let Some(path) = a.surface.strip_prefix("file:") {
-        // Replay a recorded scan unchanged.
-        return match std::fs::copy(path, &a.out) {
-            Ok(_) => ExitCode::SUCCESS,
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Generate { part, out, truth } => run_generate(&part, &out, truth.as_ref()),
+        Command::Serve(args) => match run_serve(*args) {
+            Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
-                eprintln!("cmm-sim: {path}: {e}");
-                ExitCode::FAILURE
+                eprintln!("cmm-sim: {e}");
+                ExitCode::from(2)
             }
-        };
+        },
     }
-    let surface = match a.surface.as_str() {
+}
+
+fn spec_of(part: &PartArgs) -> Result<ScanSpec, String> {
+    let surface = match part.surface.as_str() {
         "paper" => Surface::Paper,
         "knee" => Surface::Knee,
         "plane" => Surface::Plane,
-        "sphere" => Surface::Sphere { radius: a.radius },
-        "cylinder" => Surface::Cylinder { radius: a.radius },
+        "sphere" => Surface::Sphere {
+            radius: part.radius,
+        },
+        "cylinder" => Surface::Cylinder {
+            radius: part.radius,
+        },
         other => {
-            eprintln!("cmm-sim: unknown surface {other:?} (paper, knee, plane, sphere, cylinder, file:PATH)");
-            return ExitCode::from(2);
+            return Err(format!(
+                "unknown surface {other:?} (paper, knee, plane, sphere, cylinder, file:PATH)"
+            ))
         }
     };
     let mut spec = ScanSpec::for_surface(surface);
-    if let Some(l) = &a.lattice {
+    if let Some(l) = &part.lattice {
         let parts: Vec<Option<usize>> = l.split(',').map(|s| s.trim().parse().ok()).collect();
         match parts.as_slice() {
             [Some(nu), Some(nv)] if *nu >= 2 && *nv >= 2 => {
@@ -92,32 +209,214 @@ fn main() -> ExitCode {
                 spec.nv = *nv;
             }
             _ => {
-                eprintln!("cmm-sim: --lattice {l:?} is not two whole numbers >= 2 like 60,35");
-                return ExitCode::from(2);
+                return Err(format!(
+                    "--lattice {l:?} is not two whole numbers >= 2 like 60,35"
+                ))
             }
         }
     }
-    if let Some(s) = a.spacing {
+    if let Some(s) = part.spacing {
         spec.spacing = s;
     }
-    if let Some(j) = a.jitter {
+    if let Some(j) = part.jitter {
         spec.jitter = j;
     }
-    spec.seed = a.seed;
+    spec.seed = part.seed;
     spec.texture = Texture {
-        sine: a.amplitude.map(|amp| (amp, a.wavelength)),
-        random: (a.sq > 0.0).then_some((a.sq, a.correlation)),
+        sine: part.amplitude.map(|amp| (amp, part.wavelength)),
+        random: (part.sq > 0.0).then_some((part.sq, part.correlation)),
+    };
+    Ok(spec)
+}
+
+/// The scan(s) a part describes: a replayed file, or generated ones
+/// (seed + k for the k-th scan, so repeated scans differ like real ones).
+fn scans_of(part: &PartArgs, count: usize) -> Result<Vec<Scan>, String> {
+    if let Some(path) = part.surface.strip_prefix("file:") {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;
+        let scan = Scan::from_csv(&text).map_err(|e| format!("{path}: {e}"))?;
+        return Ok(vec![scan; count]);
+    }
+    let spec = spec_of(part)?;
+    Ok((0..count as u64)
+        .map(|k| {
+            generate(&ScanSpec {
+                seed: spec.seed + k,
+                ..spec.clone()
+            })
+            .scan
+        })
+        .collect())
+}
+
+fn run_generate(part: &PartArgs, out: &PathBuf, truth: Option<&PathBuf>) -> ExitCode {
+    if let Some(path) = part.surface.strip_prefix("file:") {
+        // Replay a recorded scan unchanged.
+        return match std::fs::copy(path, out) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("cmm-sim: {path}: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
+    let spec = match spec_of(part) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("cmm-sim: {e}");
+            return ExitCode::from(2);
+        }
     };
     let g = generate(&spec);
-    if let Err(e) = std::fs::write(&a.out, g.scan.to_csv()) {
-        eprintln!("cmm-sim: {}: {e}", a.out.display());
+    if let Err(e) = std::fs::write(out, g.scan.to_csv()) {
+        eprintln!("cmm-sim: {}: {e}", out.display());
         return ExitCode::FAILURE;
     }
-    if let Some(t) = &a.truth {
+    if let Some(t) = truth {
         if let Err(e) = std::fs::write(t, truth_csv(&g)) {
             eprintln!("cmm-sim: {}: {e}", t.display());
             return ExitCode::FAILURE;
         }
     }
     ExitCode::SUCCESS
+}
+
+fn parse_pair<A: std::str::FromStr, B: std::str::FromStr>(
+    s: &str,
+    what: &str,
+) -> Result<(A, B), String> {
+    let (a, b) = s
+        .split_once(':')
+        .ok_or_else(|| format!("--{what} {s:?}: expected A:B"))?;
+    match (a.parse(), b.parse()) {
+        (Ok(a), Ok(b)) => Ok((a, b)),
+        _ => Err(format!("--{what} {s:?}: expected two numbers A:B")),
+    }
+}
+
+fn run_serve(a: ServeArgs) -> Result<(), String> {
+    let forever = a.scans == 0;
+    // "Forever" replays a long run of distinct scans.
+    let scans = scans_of(&a.part, if forever { 10_000 } else { a.scans })?;
+    let order = match a.order {
+        Order::Raster => ScanOrder::Raster,
+        Order::Serpentine => ScanOrder::Serpentine,
+    };
+    let word_order = WordOrder::parse(&a.word_order).ok_or_else(|| {
+        format!(
+            "--word-order {:?}: one of ABCD CDAB BADC DCBA",
+            a.word_order
+        )
+    })?;
+    let stall = a
+        .stall
+        .as_deref()
+        .map(|s| {
+            parse_pair::<usize, f64>(s, "stall").map(|(k, secs)| (k, Duration::from_secs_f64(secs)))
+        })
+        .transpose()?;
+    match a.transport {
+        Transport::Serial => {
+            let opts = SerialOptions {
+                device_id: a.device_id.clone(),
+                order,
+                rate: a.rate,
+                idle: Duration::from_millis(a.idle_ms),
+                acks: a.acks,
+                linger: forever,
+                link: a.link.clone(),
+                faults: SerialFaults {
+                    garbage: a.garbage,
+                    bad_crc: a.bad_crc,
+                    truncated: a.truncated,
+                    overlong: a.overlong,
+                    drop: a.drop,
+                    duplicate_same: a.dup_same,
+                    duplicate_different: a.dup_different,
+                    seq_gap: a.seq_gap,
+                    out_of_order: a.out_of_order,
+                    stall,
+                    hangup_at: a.hangup_at,
+                    reboot_at: a.reboot_at,
+                },
+                seed: a.part.seed,
+                ..SerialOptions::default()
+            };
+            let sim = SerialSim::start(scans, opts)
+                .map_err(|e| format!("cannot open a pty pair: {e}"))?;
+            println!("{}", sim.path().display());
+            sim.join().map_err(|e| e.to_string())
+        }
+        Transport::ModbusTcp | Transport::ModbusRtu => {
+            let (slow, slow_ms) = match a.slow.as_deref() {
+                Some(s) => parse_pair::<f64, u64>(s, "slow")?,
+                None => (0.0, 0),
+            };
+            let wrong = a
+                .wrong_word_order
+                .as_deref()
+                .map(|w| {
+                    WordOrder::parse(w).ok_or_else(|| {
+                        format!("--wrong-word-order {w:?}: one of ABCD CDAB BADC DCBA")
+                    })
+                })
+                .transpose()?;
+            let device_id = a
+                .device_id
+                .trim_start_matches(|c: char| !c.is_ascii_digit())
+                .parse()
+                .unwrap_or(1);
+            let opts = ModbusOptions {
+                device_id,
+                unit_id: a.unit_id,
+                word_order,
+                order,
+                rate: a.rate,
+                idle: Duration::from_millis(a.idle_ms),
+                queue: a.queue,
+                overrun: a.overrun,
+                faults: ModbusFaults {
+                    slow,
+                    slow_ms,
+                    missing: a.missing,
+                    exception: a.exception,
+                    wrong_word_order: wrong,
+                    hangup_after: a.hangup_at.map(|k| k as u32),
+                },
+                seed: a.part.seed,
+                ..ModbusOptions::default()
+            };
+            let sim = match a.transport {
+                Transport::ModbusTcp => {
+                    let addr = a.listen.parse().map_err(|_| {
+                        format!(
+                            "--listen {:?} is not an address like 127.0.0.1:1502",
+                            a.listen
+                        )
+                    })?;
+                    let sim = ModbusSim::start_tcp(scans, opts, addr)
+                        .map_err(|e| format!("cannot listen on {}: {e}", a.listen))?;
+                    println!("{}", sim.addr.map(|a| a.to_string()).unwrap_or_default());
+                    sim
+                }
+                _ => {
+                    let sim = ModbusSim::start_rtu(scans, opts, a.link.clone())
+                        .map_err(|e| format!("cannot open a pty pair: {e}"))?;
+                    println!(
+                        "{}",
+                        sim.path
+                            .as_ref()
+                            .map(|p| p.display().to_string())
+                            .unwrap_or_default()
+                    );
+                    sim
+                }
+            };
+            while forever || !sim.finished() {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            sim.stop();
+            Ok(())
+        }
+    }
 }
