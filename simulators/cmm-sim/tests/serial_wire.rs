@@ -129,8 +129,13 @@ fn with_acks_the_device_resends_on_nak_and_finishes_once_everything_is_acked() {
     let (again, _, _) = read_until(&mut f, |_, m| {
         m.iter().filter(|m| m.seq() == end_seq).count() >= 1
     });
-    let resent: Vec<u32> = again.iter().map(|m| m.seq()).filter(|&s| s >= 5).collect();
-    assert_eq!(resent.first(), Some(&5), "{resent:?}");
+    // Heartbeats after END carry new seqs; the resend is 5..=END in order.
+    let resent: Vec<u32> = again
+        .iter()
+        .map(|m| m.seq())
+        .filter(|&s| (5..=end_seq).contains(&s))
+        .collect();
+    assert_eq!(resent, (5..=end_seq).collect::<Vec<_>>());
     assert!(!sim.is_finished());
     f.write_all(HostMessage::Ack(end_seq).encode().as_bytes())
         .unwrap();
@@ -193,5 +198,125 @@ fn injected_line_faults_are_logged_and_every_good_line_still_parses() {
             }
         }
     }
+    sim.stop().unwrap();
+}
+
+#[test]
+fn reboot_says_hello_with_resume_grid_and_restarts_seq() {
+    let faults = SerialFaults {
+        reboot_at: Some(5),
+        ..SerialFaults::default()
+    };
+    let sim = SerialSim::start(
+        vec![small_scan(3, 4)],
+        SerialOptions {
+            faults,
+            ..SerialOptions::default()
+        },
+    )
+    .unwrap();
+    let mut f = open(&sim.path());
+    let (msgs, _, _) = read_until(&mut f, |_, m| {
+        m.iter().any(|m| matches!(m, Message::End { .. }))
+    });
+    let hellos: Vec<&Message> = msgs
+        .iter()
+        .filter(|m| matches!(m, Message::Hello { .. }))
+        .collect();
+    assert_eq!(hellos.len(), 2);
+    assert!(matches!(
+        hellos[1],
+        Message::Hello {
+            seq: 1,
+            resume_grid: Some(1),
+            ..
+        }
+    ));
+    let points = msgs
+        .iter()
+        .filter(|m| matches!(m, Message::Point { .. }))
+        .count();
+    assert_eq!(
+        points, 12,
+        "no point lost or repeated across the reboot without acks"
+    );
+    assert_eq!(
+        sim.injected().iter().filter(|i| i.kind == "reboot").count(),
+        1
+    );
+    sim.stop().unwrap();
+}
+
+#[test]
+fn hang_up_closes_the_port_and_a_new_one_appears_behind_the_link() {
+    let dir = std::env::temp_dir().join(format!("cmm-sim-hangup-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let link = dir.join("cmm");
+    let faults = SerialFaults {
+        hangup_at: Some(4),
+        ..SerialFaults::default()
+    };
+    let opts = SerialOptions {
+        faults,
+        link: Some(link.clone()),
+        ..SerialOptions::default()
+    };
+    let sim = SerialSim::start(vec![small_scan(3, 3)], opts).unwrap();
+    assert_eq!(sim.path(), link);
+    let first_target = std::fs::read_link(&link).unwrap();
+    let mut f = open(&link);
+    // Read until the old port dies (EIO or end of file).
+    let mut buf = [0u8; 1024];
+    let mut before = Vec::new();
+    let t0 = Instant::now();
+    loop {
+        match f.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => before.extend_from_slice(&buf[..n]),
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "port never closed");
+    }
+    // The link now points at a new pty carrying the rest of the scan.
+    let t0 = Instant::now();
+    while std::fs::read_link(&link).unwrap() == first_target {
+        assert!(t0.elapsed() < Duration::from_secs(10));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut g = open(&link);
+    let (after, _, _) = read_until(&mut g, |_, m| {
+        m.iter().any(|m| matches!(m, Message::End { .. }))
+    });
+    assert!(after.iter().any(|m| matches!(m, Message::Point { .. })));
+    assert!(String::from_utf8_lossy(&before).contains("$GRID"));
+    sim.stop().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn stall_pauses_the_stream() {
+    let faults = SerialFaults {
+        stall: Some((3, Duration::from_millis(800))),
+        ..SerialFaults::default()
+    };
+    let sim = SerialSim::start(
+        vec![small_scan(2, 4)],
+        SerialOptions {
+            faults,
+            ..SerialOptions::default()
+        },
+    )
+    .unwrap();
+    let mut f = open(&sim.path());
+    let t0 = Instant::now();
+    let (msgs, _, _) = read_until(&mut f, |_, m| {
+        m.iter().any(|m| matches!(m, Message::End { .. }))
+    });
+    assert!(t0.elapsed() >= Duration::from_millis(800));
+    assert_eq!(
+        msgs.iter()
+            .filter(|m| matches!(m, Message::Point { .. }))
+            .count(),
+        8
+    );
     sim.stop().unwrap();
 }
