@@ -17,4 +17,5 @@ pub mod pipeline;
 pub mod protocol;
 pub mod report;
 pub mod scan;
+pub mod sim;
 pub mod surface;

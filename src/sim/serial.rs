@@ -7,11 +7,11 @@
 //! logged through `tracing` and recorded in [`SerialSim::injected`] so tests
 //! can compare what the host saw with what was done.
 
-use crate::Rng;
-use freeformd::protocol::cmml::{
+use crate::protocol::cmml::{
     parse_host_line, Chunk, DeviceState, HostMessage, LineSplitter, Message, ScanOrder,
 };
-use freeformd::scan::Scan;
+use crate::scan::Scan;
+use crate::sim::Rng;
 use serialport::{SerialPort, TTYPort};
 use std::collections::VecDeque;
 use std::io::{self, Read, Write};

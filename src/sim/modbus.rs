@@ -4,12 +4,12 @@
 //! injection: slow and missing replies, exception responses, a wrong word
 //! order, and dropped connections.
 
-use crate::Rng;
-use freeformd::protocol::cmml::ScanOrder;
-use freeformd::protocol::modbus_map::{
+use crate::protocol::cmml::ScanOrder;
+use crate::protocol::modbus_map::{
     self as map, command, encode_u32, encode_window, holding, input, status, Record, WordOrder,
 };
-use freeformd::scan::Scan;
+use crate::scan::Scan;
+use crate::sim::Rng;
 use std::collections::VecDeque;
 use std::io;
 use std::net::SocketAddr;
