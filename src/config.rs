@@ -18,18 +18,265 @@ pub struct Config {
     pub fit: FitConfig,
     #[serde(default)]
     pub filter: FilterConfig,
-    // Tables read by the daemon (`freeformd run`); accepted here so one file
-    // serves both `run` and `process --config`.
+    #[serde(default)]
+    pub instrument: InstrumentConfig,
+    #[serde(default)]
+    pub scan: ScanConfig,
+    #[serde(default)]
+    pub output: OutputConfig,
+    #[serde(default)]
+    pub state: StateConfig,
+    #[serde(default)]
+    pub simulated: SimulatedConfig,
+    #[serde(default)]
+    pub log: LogConfig,
+}
+
+/// `transport = ...`
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum TransportKind {
+    Serial,
+    ModbusTcp,
+    ModbusRtu,
+    Simulated,
+}
+
+/// `ack = "none" | "cumulative"` (serial).
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum AckMode {
+    None,
+    Cumulative,
+}
+
+/// `[instrument]`: which device and how to talk to it.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct InstrumentConfig {
+    /// Used in result paths, logs and topics.
+    #[serde(default = "default_name")]
+    pub name: String,
+    #[serde(default = "default_transport")]
+    pub transport: TransportKind,
+    /// Serial device (serial, modbus-rtu).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub instrument: Option<toml::Table>,
+    pub path: Option<PathBuf>,
+    #[serde(default = "default_baud")]
+    pub baud: u32,
+    #[serde(default = "default_ack")]
+    pub ack: AckMode,
+    /// host:port (modbus-tcp).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub scan: Option<toml::Table>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub output: Option<toml::Table>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub state: Option<toml::Table>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub simulated: Option<toml::Table>,
+    pub address: Option<String>,
+    #[serde(default = "default_unit_id")]
+    pub unit_id: u8,
+    #[serde(default = "default_word_order")]
+    pub word_order: String,
+    #[serde(default = "default_poll_interval")]
+    pub poll_interval_ms: u64,
+    #[serde(default = "default_timeout")]
+    pub timeout_ms: u64,
+}
+
+fn default_name() -> String {
+    "cmm-01".into()
+}
+fn default_transport() -> TransportKind {
+    TransportKind::Serial
+}
+fn default_baud() -> u32 {
+    115_200
+}
+fn default_ack() -> AckMode {
+    AckMode::None
+}
+fn default_unit_id() -> u8 {
+    1
+}
+fn default_word_order() -> String {
+    "ABCD".into()
+}
+fn default_poll_interval() -> u64 {
+    20
+}
+fn default_timeout() -> u64 {
+    1000
+}
+
+impl Default for InstrumentConfig {
+    fn default() -> Self {
+        InstrumentConfig {
+            name: default_name(),
+            transport: default_transport(),
+            path: None,
+            baud: default_baud(),
+            ack: default_ack(),
+            address: None,
+            unit_id: default_unit_id(),
+            word_order: default_word_order(),
+            poll_interval_ms: default_poll_interval(),
+            timeout_ms: default_timeout(),
+        }
+    }
+}
+
+/// `[scan]`: when a grid is complete, stalled or refused.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ScanConfig {
+    /// No point for this long during a grid: stalled (journal kept).
+    #[serde(default = "default_stall")]
+    pub stall_timeout_s: f64,
+    /// A GRID larger than this is refused.
+    #[serde(default = "default_max_points")]
+    pub max_points: usize,
+    /// Fraction of nodes needed to process an incomplete grid.
+    #[serde(default = "default_min_coverage")]
+    pub min_coverage: f64,
+}
+
+fn default_stall() -> f64 {
+    30.0
+}
+fn default_max_points() -> usize {
+    4_000_000
+}
+fn default_min_coverage() -> f64 {
+    1.0
+}
+
+impl Default for ScanConfig {
+    fn default() -> Self {
+        ScanConfig {
+            stall_timeout_s: default_stall(),
+            max_points: default_max_points(),
+            min_coverage: default_min_coverage(),
+        }
+    }
+}
+
+/// `[output]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    /// Results go to `<dir>/<instrument>/<grid>/`.
+    #[serde(default = "default_output_dir")]
+    pub dir: PathBuf,
+}
+
+fn default_output_dir() -> PathBuf {
+    PathBuf::from("/var/lib/freeformd/results")
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        OutputConfig { dir: default_output_dir() }
+    }
+}
+
+/// `[state]`: journals and the pending-grid queue.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct StateConfig {
+    #[serde(default = "default_state_dir")]
+    pub dir: PathBuf,
+    /// Sync the journal after this many points...
+    #[serde(default = "default_sync_points")]
+    pub sync_points: usize,
+    /// ...or this long after the first unsynced one.
+    #[serde(default = "default_sync_ms")]
+    pub sync_ms: u64,
+}
+
+fn default_state_dir() -> PathBuf {
+    PathBuf::from("/var/lib/freeformd/state")
+}
+fn default_sync_points() -> usize {
+    256
+}
+fn default_sync_ms() -> u64 {
+    50
+}
+
+impl Default for StateConfig {
+    fn default() -> Self {
+        StateConfig {
+            dir: default_state_dir(),
+            sync_points: default_sync_points(),
+            sync_ms: default_sync_ms(),
+        }
+    }
+}
+
+/// `[simulated]`: the built-in instrument of `transport = "simulated"`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SimulatedConfig {
+    /// paper | knee | plane | sphere | cylinder
+    #[serde(default = "default_sim_surface")]
+    pub surface: String,
+    /// Points per second.
+    #[serde(default = "default_sim_rate")]
+    pub rate: f64,
+    /// Scans to play (0 = forever).
+    #[serde(default)]
+    pub scans: usize,
+    #[serde(default = "default_sim_idle")]
+    pub idle_ms: u64,
+    /// Random texture Sq (mm).
+    #[serde(default = "default_sim_sq")]
+    pub sq_mm: f64,
+    #[serde(default = "default_sim_seed")]
+    pub seed: u64,
+}
+
+fn default_sim_surface() -> String {
+    "knee".into()
+}
+fn default_sim_rate() -> f64 {
+    5000.0
+}
+fn default_sim_idle() -> u64 {
+    1000
+}
+fn default_sim_sq() -> f64 {
+    0.001
+}
+fn default_sim_seed() -> u64 {
+    1
+}
+
+impl Default for SimulatedConfig {
+    fn default() -> Self {
+        SimulatedConfig {
+            surface: default_sim_surface(),
+            rate: default_sim_rate(),
+            scans: 0,
+            idle_ms: default_sim_idle(),
+            sq_mm: default_sim_sq(),
+            seed: default_sim_seed(),
+        }
+    }
+}
+
+/// `[log]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LogConfig {
+    /// tracing filter, e.g. "info" or "freeformd=debug"; RUST_LOG wins.
+    #[serde(default = "default_log_level")]
+    pub level: String,
+}
+
+fn default_log_level() -> String {
+    "info".into()
+}
+
+impl Default for LogConfig {
+    fn default() -> Self {
+        LogConfig { level: default_log_level() }
+    }
 }
 
 /// `[fit]`: the reference surface.
@@ -193,6 +440,86 @@ impl Config {
         Config::parse(&text, path)
     }
 
+    /// Reads a configuration for the daemon: everything `load` checks, plus
+    /// the instrument, scan, state and simulated tables.
+    pub fn load_daemon(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: path.to_path_buf(),
+            line: None,
+            column: None,
+            key: None,
+            message: format!("cannot read the file: {e}"),
+        })?;
+        let cfg = Config::parse(&text, path)?;
+        cfg.validate_daemon(&text, path)?;
+        Ok(cfg)
+    }
+
+    fn validate_daemon(&self, text: &str, origin: &Path) -> Result<(), ConfigError> {
+        let bad = |table: &str, key: &str, message: String| {
+            let line = find_key_line(text, table, key).or_else(|| find_table_line(text, table));
+            ConfigError {
+                file: origin.to_path_buf(),
+                line,
+                column: line.map(|_| 1),
+                key: Some(format!("{table}.{key}")),
+                message,
+            }
+        };
+        let ins = &self.instrument;
+        match ins.transport {
+            TransportKind::Serial | TransportKind::ModbusRtu if ins.path.is_none() => {
+                return Err(bad(
+                    "instrument",
+                    "path",
+                    format!("transport {:?} needs the serial device, e.g. path = \"/dev/ttyUSB0\"", ins.transport),
+                ))
+            }
+            TransportKind::ModbusTcp => match &ins.address {
+                None => {
+                    return Err(bad(
+                        "instrument",
+                        "address",
+                        "transport \"modbus-tcp\" needs the device address, e.g. address = \"192.168.0.20:502\"".into(),
+                    ))
+                }
+                Some(a) if !a.contains(':') => return Err(bad("instrument", "address", format!("{a:?} is not host:port"))),
+                _ => {}
+            },
+            _ => {}
+        }
+        if crate::protocol::modbus_map::WordOrder::parse(&ins.word_order).is_none() {
+            return Err(bad("instrument", "word_order", format!("{:?} is not one of ABCD, CDAB, BADC, DCBA", ins.word_order)));
+        }
+        if ins.name.is_empty() || ins.name.contains(['/', '\\']) || ins.name.starts_with('.') {
+            return Err(bad("instrument", "name", format!("{:?} cannot be used as a directory name", ins.name)));
+        }
+        if ins.baud == 0 {
+            return Err(bad("instrument", "baud", "must be positive".into()));
+        }
+        if ins.timeout_ms == 0 {
+            return Err(bad("instrument", "timeout_ms", "must be positive".into()));
+        }
+        let sc = &self.scan;
+        if !(sc.min_coverage > 0.0 && sc.min_coverage <= 1.0) {
+            return Err(bad("scan", "min_coverage", "must be in (0, 1]".into()));
+        }
+        if !(sc.stall_timeout_s > 0.0 && sc.stall_timeout_s.is_finite()) {
+            return Err(bad("scan", "stall_timeout_s", "must be a positive number of seconds".into()));
+        }
+        if self.state.sync_points == 0 {
+            return Err(bad("state", "sync_points", "must be at least 1".into()));
+        }
+        if !matches!(self.simulated.surface.as_str(), "paper" | "knee" | "plane" | "sphere" | "cylinder") {
+            return Err(bad(
+                "simulated",
+                "surface",
+                format!("{:?} is not one of paper, knee, plane, sphere, cylinder", self.simulated.surface),
+            ));
+        }
+        Ok(())
+    }
+
     fn validate(&self, text: &str, origin: &Path) -> Result<(), ConfigError> {
         let bad = |table: &str, key: &str, message: String| {
             let line = find_key_line(text, table, key);
@@ -339,6 +666,12 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
     })
 }
 
+fn find_table_line(text: &str, table: &str) -> Option<usize> {
+    text.lines()
+        .position(|l| l.trim().starts_with('[') && l.trim().trim_matches(|c| c == '[' || c == ']').trim() == table)
+        .map(|n| n + 1)
+}
+
 fn find_key_line(text: &str, table: &str, key: &str) -> Option<usize> {
     let mut current = String::new();
     for (n, line) in text.lines().enumerate() {
@@ -357,7 +690,11 @@ mod tests {
     use super::*;
 
     fn parse(text: &str) -> Result<Config, ConfigError> {
-        Config::parse(text, Path::new("part.toml"))
+        Config::parse(&format!("[instrument]\ntransport = \"simulated\"\n{text}"), Path::new("part.toml"))
+            .map_err(|mut e| {
+                e.line = e.line.map(|l| l - 2);
+                e
+            })
     }
 
     #[test]

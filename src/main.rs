@@ -94,7 +94,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Process(args) => run_process(args),
-        Command::CheckConfig { file } => match Config::load(&file) {
+        Command::CheckConfig { file } => match Config::load_daemon(&file) {
             Ok(cfg) => match toml::to_string_pretty(&cfg) {
                 Ok(text) => {
                     println!("{text}");
