@@ -24,6 +24,15 @@ struct Cli {
 enum Command {
     /// Fit, filter and characterise one recorded lattice scan.
     Process(ProcessArgs),
+    /// Run the acquisition daemon for one instrument.
+    Run {
+        /// The instrument's TOML configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// Stop by itself after this many grids have a result (or a recorded failure).
+        #[arg(long)]
+        scans: Option<usize>,
+    },
     /// Validate a configuration file and print the effective configuration.
     CheckConfig {
         /// The TOML file.
@@ -94,6 +103,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Process(args) => run_process(args),
+        Command::Run { config, scans } => freeformd::daemon::run(&config, freeformd::daemon::RunOptions { scans }),
         Command::CheckConfig { file } => match Config::load_daemon(&file) {
             Ok(cfg) => match toml::to_string_pretty(&cfg) {
                 Ok(text) => {

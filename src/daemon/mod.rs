@@ -1,0 +1,436 @@
+//! `freeformd run`: the long-running service, one per instrument.
+//!
+//! ```text
+//!  source thread ──Event──▶ accumulator thread ──pending/──▶ worker thread
+//!  (serial | modbus)  bounded   (journal, grids)   (on disk)   (pipeline, results)
+//!        ▲                          │
+//!        └──── Durable watermark ◀──┘  (acks only after the journal sync)
+//! ```
+//!
+//! The main thread supervises: signals, the systemd watchdog and status,
+//! `--scans`, and an orderly shutdown.
+
+pub mod accumulator;
+pub mod async_tty;
+pub mod events;
+pub mod journal;
+pub mod source_modbus;
+pub mod source_serial;
+pub mod worker;
+
+use crate::config::{AckMode, Config, TransportKind};
+use crate::protocol::modbus_map::WordOrder;
+use events::{Durable, Event};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex, RwLock};
+use std::time::{Duration, Instant};
+
+/// State shared by the daemon's threads.
+pub struct Shared {
+    pub instrument: String,
+    config: RwLock<Config>,
+    pub shutdown: AtomicBool,
+    /// An unrecoverable error (the journal cannot be written): exit non-zero
+    /// so systemd restarts us.
+    pub fatal: AtomicBool,
+    pub grids_closed: AtomicUsize,
+    /// Grids with a result or a recorded failure on disk.
+    pub results: AtomicUsize,
+    status: Mutex<String>,
+    work: (Mutex<bool>, Condvar),
+}
+
+impl Shared {
+    pub fn new(cfg: Config) -> Shared {
+        Shared {
+            instrument: cfg.instrument.name.clone(),
+            config: RwLock::new(cfg),
+            shutdown: AtomicBool::new(false),
+            fatal: AtomicBool::new(false),
+            grids_closed: AtomicUsize::new(0),
+            results: AtomicUsize::new(0),
+            status: Mutex::new("starting".into()),
+            work: (Mutex::new(false), Condvar::new()),
+        }
+    }
+
+    /// A snapshot of the current configuration.
+    pub fn config(&self) -> Config {
+        match self.config.read() {
+            Ok(c) => c.clone(),
+            Err(p) => p.into_inner().clone(),
+        }
+    }
+
+    pub fn set_config(&self, cfg: Config) {
+        if let Ok(mut c) = self.config.write() {
+            *c = cfg;
+        }
+    }
+
+    pub fn set_status(&self, s: String) {
+        if let Ok(mut st) = self.status.lock() {
+            *st = s;
+        }
+    }
+
+    pub fn status(&self) -> String {
+        self.status.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    pub fn wake_worker(&self) {
+        if let Ok(mut w) = self.work.0.lock() {
+            *w = true;
+            self.work.1.notify_all();
+        }
+    }
+
+    pub fn wait_for_work(&self, timeout: Duration) {
+        if let Ok(w) = self.work.0.lock() {
+            if let Ok((mut w, _)) = self.work.1.wait_timeout_while(w, timeout, |w| !*w && !self.shutdown.load(Ordering::SeqCst)) {
+                *w = false;
+            }
+        }
+    }
+
+    /// Sleeps, waking early on shutdown.
+    pub fn sleep(&self, d: Duration) {
+        let end = Instant::now() + d;
+        while Instant::now() < end && !self.shutdown.load(Ordering::SeqCst) {
+            std::thread::sleep((end - Instant::now()).min(Duration::from_millis(50)));
+        }
+    }
+}
+
+/// Exponential backoff with jitter (±20 %).
+pub struct Backoff {
+    min: Duration,
+    max: Duration,
+    cur: Duration,
+    seed: u64,
+}
+
+impl Backoff {
+    pub fn new(min: Duration, max: Duration) -> Backoff {
+        Backoff {
+            min,
+            max,
+            cur: min,
+            seed: now_ms() | 1,
+        }
+    }
+
+    pub fn next(&mut self) -> Duration {
+        self.seed ^= self.seed << 13;
+        self.seed ^= self.seed >> 7;
+        self.seed ^= self.seed << 17;
+        let jitter = 0.8 + 0.4 * ((self.seed >> 11) as f64 / (1u64 << 53) as f64);
+        let d = self.cur.mul_f64(jitter);
+        self.cur = (self.cur * 2).min(self.max);
+        d
+    }
+
+    pub fn reset(&mut self) {
+        self.cur = self.min;
+    }
+}
+
+pub fn now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
+}
+
+/// `YYYY-MM-DDTHH:MM:SS.mmmZ` from Unix milliseconds.
+pub fn iso8601(ms: u64) -> String {
+    let secs = (ms / 1000) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil from days (H. Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{:03}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60,
+        ms % 1000
+    )
+}
+
+pub fn write_json_atomic(path: &Path, v: &impl serde::Serialize) -> std::io::Result<()> {
+    let text = serde_json::to_string_pretty(v).map_err(std::io::Error::other)?;
+    crate::report::write_atomic(path, (text + "\n").as_bytes())
+}
+
+/// systemd notification (`sd_notify`) over `$NOTIFY_SOCKET`; a no-op when
+/// not run by systemd.
+pub fn sd_notify(msg: &str) {
+    use std::os::unix::net::UnixDatagram;
+    let Some(path) = std::env::var_os("NOTIFY_SOCKET") else { return };
+    let Ok(sock) = UnixDatagram::unbound() else { return };
+    let bytes = path.as_encoded_bytes();
+    let _ = if let Some(name) = bytes.strip_prefix(b"@") {
+        use std::os::linux::net::SocketAddrExt;
+        std::os::unix::net::SocketAddr::from_abstract_name(name).and_then(|a| sock.send_to_addr(msg.as_bytes(), &a))
+    } else {
+        sock.send_to(msg.as_bytes(), PathBuf::from(path))
+    };
+}
+
+/// Options of `freeformd run` beyond the configuration file.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Stop by itself after this many grids have a result or a recorded
+    /// failure.
+    pub scans: Option<usize>,
+}
+
+fn init_logging(level: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+/// Runs the daemon; returns the process exit code.
+pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
+    let cfg = match Config::load_daemon(config_path) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    init_logging(&cfg.log.level);
+    let instrument = cfg.instrument.name.clone();
+    let _span = tracing::info_span!("freeformd", instrument = %instrument).entered();
+    let state_dir = cfg.state.dir.join(&instrument);
+    if let Err(e) = std::fs::create_dir_all(&state_dir).and_then(|_| std::fs::create_dir_all(&cfg.output.dir)) {
+        tracing::error!(state = %state_dir.display(), output = %cfg.output.dir.display(), error = %e, "cannot create the state or output directory");
+        return ExitCode::from(1);
+    }
+    let shared = Arc::new(Shared::new(cfg.clone()));
+    let durable = Arc::new(Durable::default());
+
+    // Signals first, so a SIGTERM during recovery is not lost.
+    let term = Arc::new(AtomicBool::new(false));
+    let hup = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        let _ = signal_hook::flag::register(sig, term.clone());
+    }
+    let _ = signal_hook::flag::register(signal_hook::consts::SIGHUP, hup.clone());
+
+    let (acc, resume) = match accumulator::Accumulator::recover(shared.clone(), durable.clone(), state_dir.clone()) {
+        Ok(x) => x,
+        Err(e) => {
+            tracing::error!(state = %state_dir.display(), error = %e, "journal recovery failed");
+            return ExitCode::from(1);
+        }
+    };
+    if let Some(g) = resume.grid_id {
+        tracing::info!(grid = g, token = resume.token.unwrap_or(0), "resuming the open grid from its journal");
+    }
+    sd_notify("READY=1\nSTATUS=journals recovered, connecting to the instrument");
+
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Event>(4096);
+    let acc_thread = std::thread::Builder::new().name("accumulator".into()).spawn(move || acc.run(rx));
+    let worker = worker::Worker::new(shared.clone(), &state_dir, &cfg.output.dir);
+    let worker_thread = std::thread::Builder::new().name("worker".into()).spawn(move || worker.run());
+
+    // The built-in simulated instrument, on a pty pair behind a link in the
+    // state directory.
+    let mut sim = None;
+    let ins = cfg.instrument.clone();
+    let (transport, serial_path) = match ins.transport {
+        TransportKind::Simulated => {
+            let link = state_dir.join("simulated.pty");
+            match start_simulator(&cfg, &link) {
+                Ok(s) => {
+                    tracing::info!(pty = %link.display(), surface = %cfg.simulated.surface, "simulated CMM started");
+                    sim = Some(s);
+                    (TransportKind::Serial, Some(link))
+                }
+                Err(e) => {
+                    tracing::error!(error = %e, "cannot start the simulated CMM");
+                    return ExitCode::from(1);
+                }
+            }
+        }
+        t => (t, ins.path.clone()),
+    };
+    let acks = ins.ack == AckMode::Cumulative || ins.transport == TransportKind::Simulated;
+    let source_thread = {
+        let shared = shared.clone();
+        let durable = durable.clone();
+        let timeout = Duration::from_millis(ins.timeout_ms);
+        let poll = Duration::from_millis(ins.poll_interval_ms);
+        let word_order = WordOrder::parse(&ins.word_order).unwrap_or_default();
+        std::thread::Builder::new().name("source".into()).spawn(move || match transport {
+            TransportKind::ModbusTcp | TransportKind::ModbusRtu => {
+                let link = if transport == TransportKind::ModbusTcp {
+                    source_modbus::Link::Tcp(ins.address.clone().unwrap_or_default())
+                } else {
+                    source_modbus::Link::Rtu {
+                        path: serial_path.unwrap_or_default(),
+                        baud: ins.baud,
+                    }
+                };
+                source_modbus::ModbusSource {
+                    link,
+                    unit_id: ins.unit_id,
+                    word_order,
+                    poll,
+                    timeout,
+                    shared,
+                    durable,
+                    tx,
+                }
+                .run()
+            }
+            _ => source_serial::SerialSource {
+                path: serial_path.unwrap_or_default(),
+                baud: ins.baud,
+                acks,
+                shared,
+                durable,
+                tx,
+                resume_token: resume.token,
+            }
+            .run(),
+        })
+    };
+    let (Ok(acc_thread), Ok(worker_thread), Ok(source_thread)) = (acc_thread, worker_thread, source_thread) else {
+        tracing::error!("cannot start the daemon threads");
+        return ExitCode::from(1);
+    };
+
+    let watchdog = std::env::var("WATCHDOG_USEC")
+        .ok()
+        .and_then(|u| u.parse::<u64>().ok())
+        .map(|u| Duration::from_micros(u / 2));
+    let mut last_ping = Instant::now();
+    let mut last_status = String::new();
+    let mut exit = ExitCode::SUCCESS;
+    loop {
+        std::thread::sleep(Duration::from_millis(50));
+        if term.load(Ordering::SeqCst) {
+            tracing::info!("termination requested");
+            break;
+        }
+        if hup.swap(false, Ordering::SeqCst) {
+            reload(&shared, config_path);
+        }
+        if shared.fatal.load(Ordering::SeqCst) {
+            tracing::error!("stopping after an unrecoverable error");
+            exit = ExitCode::from(1);
+            break;
+        }
+        if source_thread.is_finished() || acc_thread.is_finished() {
+            tracing::error!("an acquisition thread stopped unexpectedly");
+            exit = ExitCode::from(1);
+            break;
+        }
+        if let Some(n) = opts.scans {
+            if shared.results.load(Ordering::SeqCst) >= n {
+                tracing::info!(results = n, "requested number of scans done");
+                break;
+            }
+        }
+        if let Some(w) = watchdog {
+            if last_ping.elapsed() >= w {
+                sd_notify("WATCHDOG=1");
+                last_ping = Instant::now();
+            }
+        }
+        let st = shared.status();
+        if st != last_status {
+            sd_notify(&format!("STATUS={st}"));
+            last_status = st;
+        }
+    }
+
+    sd_notify("STOPPING=1");
+    shared.shutdown.store(true, Ordering::SeqCst);
+    shared.wake_worker();
+    // The source closes its port and drops its sender; the accumulator then
+    // drains the channel and syncs the journal.
+    let _ = source_thread.join();
+    let _ = acc_thread.join();
+    if let Some(s) = sim.take() {
+        let _ = s.stop();
+    }
+    // Give a running job a few seconds; otherwise it stays parked in the
+    // pending queue and is redone at the next start.
+    let t0 = Instant::now();
+    while !worker_thread.is_finished() && t0.elapsed() < Duration::from_secs(3) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    if worker_thread.is_finished() {
+        let _ = worker_thread.join();
+    } else {
+        tracing::warn!("processing parked: it resumes at the next start");
+    }
+    tracing::info!("stopped");
+    exit
+}
+
+fn reload(shared: &Shared, path: &Path) {
+    match Config::load_daemon(path) {
+        Ok(new) => {
+            let old = shared.config();
+            if new.instrument != old.instrument || new.state != old.state || new.output != old.output {
+                tracing::warn!("[instrument], [state] and [output] changes take effect at the next restart");
+            }
+            let mut merged = new;
+            merged.instrument = old.instrument;
+            merged.state = old.state;
+            merged.output = old.output;
+            shared.set_config(merged);
+            tracing::info!(config = %path.display(), "configuration reloaded");
+        }
+        Err(e) => tracing::error!(error = %e, "configuration not reloaded; keeping the old one"),
+    }
+}
+
+fn start_simulator(cfg: &Config, link: &Path) -> std::io::Result<crate::sim::serial::SerialSim> {
+    use crate::sim::{generate, ScanSpec, Surface};
+    let s = &cfg.simulated;
+    let surface = match s.surface.as_str() {
+        "paper" => Surface::Paper,
+        "plane" => Surface::Plane,
+        "sphere" => Surface::Sphere { radius: 10.0 },
+        "cylinder" => Surface::Cylinder { radius: 10.0 },
+        _ => Surface::Knee,
+    };
+    let spec = ScanSpec::for_surface(surface);
+    let count = if s.scans == 0 { 1000 } else { s.scans };
+    let scans = (0..count as u64)
+        .map(|k| {
+            let mut sp = spec.clone();
+            sp.seed = s.seed + k;
+            if let Some(r) = sp.texture.random.as_mut() {
+                r.0 = s.sq_mm;
+            }
+            generate(&sp).scan
+        })
+        .collect();
+    let opts = crate::sim::serial::SerialOptions {
+        rate: s.rate,
+        idle: Duration::from_millis(s.idle_ms),
+        acks: true,
+        linger: true,
+        link: Some(link.to_path_buf()),
+        seed: s.seed,
+        ..Default::default()
+    };
+    crate::sim::serial::SerialSim::start(scans, opts)
+}

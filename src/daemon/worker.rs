@@ -1,0 +1,147 @@
+//! The processing worker: takes finished grids from the persisted pending
+//! queue (oldest first), runs the numerical pipeline and writes the results
+//! atomically to `<output>/<instrument>/<grid>/`. A grid leaves the queue
+//! only after its result (or its recorded failure) is on disk, so a crash at
+//! any point reprocesses it instead of losing it.
+
+use super::accumulator::{sync_dir, GridMeta};
+use super::{iso8601, write_json_atomic, Shared};
+use crate::pipeline::process;
+use crate::report::{points_csv, result_json, write_atomic, InputInfo};
+use crate::scan::Scan;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Instant;
+
+pub struct Worker {
+    shared: Arc<Shared>,
+    pending: PathBuf,
+    output: PathBuf,
+}
+
+impl Worker {
+    pub fn new(shared: Arc<Shared>, state_dir: &Path, output_dir: &Path) -> Worker {
+        Worker {
+            shared,
+            pending: state_dir.join("pending"),
+            output: output_dir.to_path_buf(),
+        }
+    }
+
+    fn next(&self) -> Option<PathBuf> {
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(&self.pending)
+            .ok()?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir() && !p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with('.')))
+            .collect();
+        entries.sort();
+        entries.into_iter().next()
+    }
+
+    pub fn run(self) {
+        while !self.shared.shutdown.load(Ordering::SeqCst) {
+            match self.next() {
+                Some(dir) => {
+                    if let Err(e) = self.handle(&dir) {
+                        tracing::error!(pending = %dir.display(), error = %e, "cannot write the result; will retry");
+                        self.shared.wait_for_work(std::time::Duration::from_secs(5));
+                    }
+                }
+                None => self.shared.wait_for_work(std::time::Duration::from_millis(500)),
+            }
+        }
+    }
+
+    fn handle(&self, dir: &Path) -> std::io::Result<()> {
+        let t0 = Instant::now();
+        let scan_bytes = std::fs::read(dir.join("scan.csv"))?;
+        let meta: GridMeta = serde_json::from_slice(&std::fs::read(dir.join("meta.json"))?)
+            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e))?;
+        let out = self.result_dir(&meta)?;
+        std::fs::create_dir_all(&out)?;
+        write_json_atomic(&out.join("grid.json"), &meta)?;
+        write_atomic(&out.join("scan.csv"), &scan_bytes)?;
+        let cfg = self.shared.config();
+        let input = InputInfo::of(&out.join("scan.csv"), &scan_bytes);
+        let daemon = json!({
+            "instrument": meta.instrument,
+            "grid_id": meta.grid_id,
+            "device_id": meta.device_id,
+            "started": iso8601(meta.started_ms),
+            "ended": iso8601(meta.ended_ms),
+            "coverage": meta.coverage,
+            "complete": meta.complete,
+            "reason": meta.reason,
+            "counters": meta.counters,
+        });
+        let text = String::from_utf8_lossy(&scan_bytes);
+        let outcome = if !meta.process {
+            Err(meta.reason.clone().unwrap_or_else(|| "not processed".into()))
+        } else {
+            match Scan::from_csv(&text) {
+                Err(e) => Err(format!("the collected scan cannot be read back: {e}")),
+                Ok(scan) => process(&scan, &cfg.process_settings()).map_err(|e| e.to_string()),
+            }
+        };
+        match outcome {
+            Ok(p) => {
+                write_atomic(&out.join("points.csv"), points_csv(&p).as_bytes())?;
+                let mut r = result_json(&p, &cfg, &input, 0.0, t0.elapsed().as_secs_f64() * 1e3);
+                if let (Some(obj), Some(d)) = (r.as_object_mut(), daemon.as_object()) {
+                    for (k, v) in d {
+                        obj.insert(k.clone(), v.clone());
+                    }
+                }
+                write_json_atomic(&out.join("result.json"), &r)?;
+                tracing::info!(
+                    grid = meta.grid_id,
+                    dir = %out.display(),
+                    rms_um = p.fit.rms * 1e3,
+                    ms = t0.elapsed().as_millis() as u64,
+                    "result written"
+                );
+            }
+            Err(reason) => {
+                let mut f = daemon.clone();
+                f["failure"] = json!(reason);
+                f["input"] = json!({ "sha256": input.sha256, "bytes": input.bytes });
+                write_json_atomic(&out.join("failure.json"), &f)?;
+                tracing::error!(grid = meta.grid_id, dir = %out.display(), %reason, "grid failed");
+            }
+        }
+        sync_dir(&out)?;
+        std::fs::remove_dir_all(dir)?;
+        sync_dir(&self.pending)?;
+        self.shared.results.fetch_add(1, Ordering::SeqCst);
+        Ok(())
+    }
+
+    /// `<output>/<instrument>/<grid>`, or `<grid>.<n>` when that directory
+    /// already holds a different scan (grid ids can repeat across device
+    /// reboots). The same scan again (a retried job) reuses its directory.
+    fn result_dir(&self, meta: &GridMeta) -> std::io::Result<PathBuf> {
+        let base = self.output.join(&meta.instrument);
+        std::fs::create_dir_all(&base)?;
+        for n in 0.. {
+            let name = if n == 0 { meta.grid_id.to_string() } else { format!("{}.{n}", meta.grid_id) };
+            let dir = base.join(name);
+            let done = dir.join("result.json").exists() || dir.join("failure.json").exists();
+            if !dir.exists() || !done {
+                return Ok(dir);
+            }
+            let same = std::fs::read(dir.join("grid.json"))
+                .ok()
+                .and_then(|b| serde_json::from_slice::<GridMeta>(&b).ok())
+                .is_some_and(|m| m.started_ms == meta.started_ms && m.grid_id == meta.grid_id);
+            if same {
+                return Ok(dir);
+            }
+            if n > 10_000 {
+                break;
+            }
+        }
+        Err(std::io::Error::other("no free result directory"))
+    }
+}
