@@ -171,7 +171,9 @@ fn default_output_dir() -> PathBuf {
 
 impl Default for OutputConfig {
     fn default() -> Self {
-        OutputConfig { dir: default_output_dir() }
+        OutputConfig {
+            dir: default_output_dir(),
+        }
     }
 }
 
@@ -275,7 +277,9 @@ fn default_log_level() -> String {
 
 impl Default for LogConfig {
     fn default() -> Self {
-        LogConfig { level: default_log_level() }
+        LogConfig {
+            level: default_log_level(),
+        }
     }
 }
 
@@ -489,10 +493,18 @@ impl Config {
             _ => {}
         }
         if crate::protocol::modbus_map::WordOrder::parse(&ins.word_order).is_none() {
-            return Err(bad("instrument", "word_order", format!("{:?} is not one of ABCD, CDAB, BADC, DCBA", ins.word_order)));
+            return Err(bad(
+                "instrument",
+                "word_order",
+                format!("{:?} is not one of ABCD, CDAB, BADC, DCBA", ins.word_order),
+            ));
         }
         if ins.name.is_empty() || ins.name.contains(['/', '\\']) || ins.name.starts_with('.') {
-            return Err(bad("instrument", "name", format!("{:?} cannot be used as a directory name", ins.name)));
+            return Err(bad(
+                "instrument",
+                "name",
+                format!("{:?} cannot be used as a directory name", ins.name),
+            ));
         }
         if ins.baud == 0 {
             return Err(bad("instrument", "baud", "must be positive".into()));
@@ -505,16 +517,26 @@ impl Config {
             return Err(bad("scan", "min_coverage", "must be in (0, 1]".into()));
         }
         if !(sc.stall_timeout_s > 0.0 && sc.stall_timeout_s.is_finite()) {
-            return Err(bad("scan", "stall_timeout_s", "must be a positive number of seconds".into()));
+            return Err(bad(
+                "scan",
+                "stall_timeout_s",
+                "must be a positive number of seconds".into(),
+            ));
         }
         if self.state.sync_points == 0 {
             return Err(bad("state", "sync_points", "must be at least 1".into()));
         }
-        if !matches!(self.simulated.surface.as_str(), "paper" | "knee" | "plane" | "sphere" | "cylinder") {
+        if !matches!(
+            self.simulated.surface.as_str(),
+            "paper" | "knee" | "plane" | "sphere" | "cylinder"
+        ) {
             return Err(bad(
                 "simulated",
                 "surface",
-                format!("{:?} is not one of paper, knee, plane, sphere, cylinder", self.simulated.surface),
+                format!(
+                    "{:?} is not one of paper, knee, plane, sphere, cylinder",
+                    self.simulated.surface
+                ),
             ));
         }
         Ok(())
@@ -668,7 +690,10 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
 
 fn find_table_line(text: &str, table: &str) -> Option<usize> {
     text.lines()
-        .position(|l| l.trim().starts_with('[') && l.trim().trim_matches(|c| c == '[' || c == ']').trim() == table)
+        .position(|l| {
+            l.trim().starts_with('[')
+                && l.trim().trim_matches(|c| c == '[' || c == ']').trim() == table
+        })
         .map(|n| n + 1)
 }
 
@@ -690,11 +715,14 @@ mod tests {
     use super::*;
 
     fn parse(text: &str) -> Result<Config, ConfigError> {
-        Config::parse(&format!("[instrument]\ntransport = \"simulated\"\n{text}"), Path::new("part.toml"))
-            .map_err(|mut e| {
-                e.line = e.line.map(|l| l - 2);
-                e
-            })
+        Config::parse(
+            &format!("[instrument]\ntransport = \"simulated\"\n{text}"),
+            Path::new("part.toml"),
+        )
+        .map_err(|mut e| {
+            e.line = e.line.map(|l| l - 2);
+            e
+        })
     }
 
     #[test]

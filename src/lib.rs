@@ -10,6 +10,7 @@
 
 pub mod areal;
 pub mod config;
+pub mod daemon;
 pub mod diffusion;
 pub mod linalg;
 pub mod mesh;
@@ -19,4 +20,3 @@ pub mod report;
 pub mod scan;
 pub mod sim;
 pub mod surface;
-pub mod daemon;

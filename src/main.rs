@@ -103,7 +103,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Process(args) => run_process(args),
-        Command::Run { config, scans } => freeformd::daemon::run(&config, freeformd::daemon::RunOptions { scans }),
+        Command::Run { config, scans } => {
+            freeformd::daemon::run(&config, freeformd::daemon::RunOptions { scans })
+        }
         Command::CheckConfig { file } => match Config::load_daemon(&file) {
             Ok(cfg) => match toml::to_string_pretty(&cfg) {
                 Ok(text) => {

@@ -294,12 +294,24 @@ fn bad_config_names_file_line_and_key_and_exits_2() {
     let o = run(&["check-config", cfg.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("part.toml:1:1") && err.contains("instrument.path"), "{err}");
+    assert!(
+        err.contains("part.toml:1:1") && err.contains("instrument.path"),
+        "{err}"
+    );
     std::fs::write(&cfg, "[instrument]\nbaud = \"fast\"\n").unwrap();
     let o = run(&["check-config", cfg.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.code() == Some(2) && err.contains("part.toml:2:") && err.contains("instrument.baud"), "{err}");
-    std::fs::write(&cfg, "[instrument]\ntransport = \"simulated\"\n[filter]\ncutoffs_mm = [0.8]\n").unwrap();
+    assert!(
+        o.status.code() == Some(2)
+            && err.contains("part.toml:2:")
+            && err.contains("instrument.baud"),
+        "{err}"
+    );
+    std::fs::write(
+        &cfg,
+        "[instrument]\ntransport = \"simulated\"\n[filter]\ncutoffs_mm = [0.8]\n",
+    )
+    .unwrap();
     let o = run(&["check-config", cfg.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stdout).contains("cutoffs_mm = [0.8]"));

@@ -78,7 +78,11 @@ pub struct Accumulator {
 impl Accumulator {
     /// Replays the journals in `state_dir` and returns the accumulator with
     /// the open grid restored, plus what the source needs to resume.
-    pub fn recover(shared: Arc<Shared>, durable: Arc<Durable>, state_dir: PathBuf) -> std::io::Result<(Accumulator, Resume)> {
+    pub fn recover(
+        shared: Arc<Shared>,
+        durable: Arc<Durable>,
+        state_dir: PathBuf,
+    ) -> std::io::Result<(Accumulator, Resume)> {
         std::fs::create_dir_all(state_dir.join("pending"))?;
         std::fs::create_dir_all(state_dir.join("failed"))?;
         let mut acc = Accumulator {
@@ -107,7 +111,11 @@ impl Accumulator {
                     if truncated > 0 {
                         tracing::warn!(journal = %path.display(), truncated, "torn journal tail truncated");
                     }
-                    tracing::info!(grid = record.grid_id, points = record.points.len(), "journal replayed");
+                    tracing::info!(
+                        grid = record.grid_id,
+                        points = record.points.len(),
+                        "journal replayed"
+                    );
                     records.push((path, record));
                 }
                 Replay::Quarantined { to, reason } => {
@@ -124,7 +132,10 @@ impl Accumulator {
             let mut g = acc.open_from(&path, r)?;
             g.counters.gaps += 0;
             acc.grid = Some(g);
-            acc.finish(false, Some("left open by an earlier run that stopped before the grid ended".into()))?;
+            acc.finish(
+                false,
+                Some("left open by an earlier run that stopped before the grid ended".into()),
+            )?;
         }
         if let Some((path, r)) = last {
             let ended = r.end;
@@ -135,7 +146,10 @@ impl Accumulator {
             acc.grid = Some(acc.open_from(&path, r)?);
             if let Some(n) = ended {
                 let complete = acc.grid.as_ref().is_some_and(|g| g.received == n as usize);
-                acc.finish(complete, (!complete).then(|| format!("END announced {n} points")))?;
+                acc.finish(
+                    complete,
+                    (!complete).then(|| format!("END announced {n} points")),
+                )?;
             } else if let Some(code) = aborted {
                 acc.finish(false, Some(format!("aborted by the device ({code})")))?;
             }
@@ -203,13 +217,17 @@ impl Accumulator {
 
     fn tick(&mut self) -> std::io::Result<()> {
         let sync_ms = self.shared.config().state.sync_ms;
-        if self.first_unsynced.is_some_and(|t| t.elapsed() >= Duration::from_millis(sync_ms)) {
+        if self
+            .first_unsynced
+            .is_some_and(|t| t.elapsed() >= Duration::from_millis(sync_ms))
+        {
             self.sync()?;
         }
         let stall = Duration::from_secs_f64(self.shared.config().scan.stall_timeout_s);
         if let Some(g) = self.grid.as_mut() {
             if g.progress_at.elapsed() >= Duration::from_secs(2) && g.received != g.progress_count {
-                let rate = (g.received - g.progress_count) as f64 / g.progress_at.elapsed().as_secs_f64();
+                let rate =
+                    (g.received - g.progress_count) as f64 / g.progress_at.elapsed().as_secs_f64();
                 let total = g.nodes.len();
                 tracing::info!(
                     grid = g.grid_id,
@@ -270,18 +288,30 @@ impl Accumulator {
 
     fn handle(&mut self, ev: Event) -> std::io::Result<()> {
         match ev {
-            Event::Hello { device_id, resume_grid, token } => {
+            Event::Hello {
+                device_id,
+                resume_grid,
+                token,
+            } => {
                 tracing::info!(device = %device_id, ?resume_grid, "device session started");
                 self.device_id = device_id;
                 if let Some(g) = &self.grid {
                     if resume_grid != Some(g.grid_id) {
                         let id = g.grid_id;
-                        self.finish(false, Some(format!("the device restarted without resuming grid {id}")))?;
+                        self.finish(
+                            false,
+                            Some(format!("the device restarted without resuming grid {id}")),
+                        )?;
                     }
                 }
                 self.note_token(token);
             }
-            Event::GridStarted { grid_id, nu, nv, token } => {
+            Event::GridStarted {
+                grid_id,
+                nu,
+                nv,
+                token,
+            } => {
                 if self.grid.as_ref().is_some_and(|g| g.grid_id == grid_id) {
                     // The same grid announced again (reconnect, resend).
                     self.note_token(token);
@@ -289,7 +319,10 @@ impl Accumulator {
                 }
                 if let Some(g) = &self.grid {
                     let old = g.grid_id;
-                    self.finish(false, Some(format!("grid {grid_id} began before grid {old} ended")))?;
+                    self.finish(
+                        false,
+                        Some(format!("grid {grid_id} began before grid {old} ended")),
+                    )?;
                 }
                 let cells = nu as u64 * nv as u64;
                 let max = self.shared.config().scan.max_points as u64;
@@ -303,7 +336,8 @@ impl Accumulator {
                 }
                 let path = self.state_dir.join(format!("grid-{grid_id}.journal"));
                 let started_ms = now_ms();
-                let journal = JournalWriter::create(&path, grid_id, nu, nv, &self.device_id, started_ms)?;
+                let journal =
+                    JournalWriter::create(&path, grid_id, nu, nv, &self.device_id, started_ms)?;
                 tracing::info!(grid = grid_id, nu, nv, "grid started");
                 self.grid = Some(OpenGrid {
                     grid_id,
@@ -321,7 +355,13 @@ impl Accumulator {
                 });
                 self.note_token(token);
             }
-            Event::Point { grid_id, i, j, xyz, token } => {
+            Event::Point {
+                grid_id,
+                i,
+                j,
+                xyz,
+                token,
+            } => {
                 let Some(g) = self.grid.as_mut().filter(|g| g.grid_id == grid_id) else {
                     if self.refused_grid != Some(grid_id) {
                         self.loose.rejected_lines += 1;
@@ -351,12 +391,21 @@ impl Accumulator {
                     }
                     Some(_) => {
                         g.counters.conflicts += 1;
-                        tracing::warn!(grid = grid_id, i, j, "conflicting duplicate point: first value kept");
+                        tracing::warn!(
+                            grid = grid_id,
+                            i,
+                            j,
+                            "conflicting duplicate point: first value kept"
+                        );
                         self.note_token(token);
                     }
                 }
             }
-            Event::GridEnded { grid_id, n_points, token } => {
+            Event::GridEnded {
+                grid_id,
+                n_points,
+                token,
+            } => {
                 self.last_token = self.last_token.max(token);
                 if let Some(g) = self.grid.as_mut().filter(|g| g.grid_id == grid_id) {
                     let received = g.received;
@@ -371,7 +420,11 @@ impl Accumulator {
                     self.note_token(token);
                 }
             }
-            Event::Aborted { grid_id, code, token } => {
+            Event::Aborted {
+                grid_id,
+                code,
+                token,
+            } => {
                 self.last_token = self.last_token.max(token);
                 if self.grid.as_ref().is_some_and(|g| g.grid_id == grid_id) {
                     if let Some(g) = self.grid.as_mut() {
@@ -401,13 +454,19 @@ impl Accumulator {
     /// its journal.
     fn finish(&mut self, complete: bool, reason: Option<String>) -> std::io::Result<()> {
         self.sync()?;
-        let Some(g) = self.grid.take() else { return Ok(()) };
+        let Some(g) = self.grid.take() else {
+            return Ok(());
+        };
         let total = g.nodes.len();
         let coverage = g.received as f64 / total.max(1) as f64;
         let min = self.shared.config().scan.min_coverage;
         let process = complete || coverage >= min;
         let reason = match (&reason, process) {
-            (Some(r), false) => Some(format!("{r}; coverage {:.1} % is below min_coverage {:.1} %", coverage * 100.0, min * 100.0)),
+            (Some(r), false) => Some(format!(
+                "{r}; coverage {:.1} % is below min_coverage {:.1} %",
+                coverage * 100.0,
+                min * 100.0
+            )),
             _ => reason,
         };
         let scan = Scan {
@@ -433,7 +492,13 @@ impl Accumulator {
         if complete {
             tracing::info!(grid = g.grid_id, points = g.received, "grid complete");
         } else {
-            tracing::warn!(grid = g.grid_id, points = g.received, reason = reason.as_deref().unwrap_or(""), process, "grid incomplete");
+            tracing::warn!(
+                grid = g.grid_id,
+                points = g.received,
+                reason = reason.as_deref().unwrap_or(""),
+                process,
+                "grid incomplete"
+            );
         }
         self.enqueue(&scan, &meta)?;
         let journal = g.journal.path().to_path_buf();
@@ -459,7 +524,14 @@ impl Accumulator {
         Ok(())
     }
 
-    fn record_failure(&mut self, grid_id: u32, nu: u32, nv: u32, scan: &Scan, reason: &str) -> std::io::Result<()> {
+    fn record_failure(
+        &mut self,
+        grid_id: u32,
+        nu: u32,
+        nv: u32,
+        scan: &Scan,
+        reason: &str,
+    ) -> std::io::Result<()> {
         let meta = GridMeta {
             instrument: self.shared.instrument.clone(),
             grid_id,
@@ -483,7 +555,12 @@ fn next_pending_seq(dir: &Path) -> u64 {
     std::fs::read_dir(dir)
         .map(|rd| {
             rd.filter_map(|e| e.ok())
-                .filter_map(|e| e.file_name().to_str().and_then(|n| n.split('-').next()).and_then(|n| n.parse::<u64>().ok()))
+                .filter_map(|e| {
+                    e.file_name()
+                        .to_str()
+                        .and_then(|n| n.split('-').next())
+                        .and_then(|n| n.parse::<u64>().ok())
+                })
                 .max()
                 .unwrap_or(0)
         })

@@ -49,7 +49,11 @@ fn set_nonblocking(f: &File) -> io::Result<()> {
 }
 
 impl AsyncRead for AsyncTty {
-    fn poll_read(self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
+    fn poll_read(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<io::Result<()>> {
         loop {
             let mut guard = match self.fd.poll_read_ready(cx) {
                 Poll::Ready(g) => g?,
@@ -69,7 +73,11 @@ impl AsyncRead for AsyncTty {
 }
 
 impl AsyncWrite for AsyncTty {
-    fn poll_write(self: Pin<&mut Self>, cx: &mut Context<'_>, data: &[u8]) -> Poll<io::Result<usize>> {
+    fn poll_write(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        data: &[u8],
+    ) -> Poll<io::Result<usize>> {
         loop {
             let mut guard = match self.fd.poll_write_ready(cx) {
                 Poll::Ready(g) => g?,

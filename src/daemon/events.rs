@@ -41,18 +41,11 @@ pub enum Event {
         token: u64,
     },
     /// Heartbeat or device error: nothing to store, but covered by acks.
-    Device {
-        state: String,
-        token: u64,
-    },
+    Device { state: String, token: u64 },
     /// A line or frame was rejected (bad CRC, truncated, over-long, ...).
-    Rejected {
-        reason: String,
-    },
+    Rejected { reason: String },
     /// `missing` sequence numbers never arrived (acks off).
-    Gap {
-        missing: u64,
-    },
+    Gap { missing: u64 },
     /// Make everything received so far durable now (Modbus, before ACK).
     Sync,
 }
@@ -81,8 +74,13 @@ impl Durable {
 
     /// Waits until the watermark reaches `token` or `timeout` passes.
     pub fn wait_for(&self, token: u64, timeout: Duration) -> bool {
-        let Ok(guard) = self.token.lock() else { return false };
-        match self.changed.wait_timeout_while(guard, timeout, |t| *t < token) {
+        let Ok(guard) = self.token.lock() else {
+            return false;
+        };
+        match self
+            .changed
+            .wait_timeout_while(guard, timeout, |t| *t < token)
+        {
             Ok((t, _)) => *t >= token,
             Err(_) => false,
         }

@@ -63,8 +63,19 @@ fn push_record(buf: &mut Vec<u8>, kind: u8, payload: &[u8]) {
 
 impl JournalWriter {
     /// Creates a new journal with its header record, durably.
-    pub fn create(path: &Path, grid_id: u32, nu: u32, nv: u32, device_id: &str, started_ms: u64) -> io::Result<JournalWriter> {
-        let file = OpenOptions::new().create(true).write(true).truncate(true).open(path)?;
+    pub fn create(
+        path: &Path,
+        grid_id: u32,
+        nu: u32,
+        nv: u32,
+        device_id: &str,
+        started_ms: u64,
+    ) -> io::Result<JournalWriter> {
+        let file = OpenOptions::new()
+            .create(true)
+            .write(true)
+            .truncate(true)
+            .open(path)?;
         let mut w = JournalWriter {
             file,
             path: path.to_path_buf(),
@@ -121,7 +132,13 @@ impl JournalWriter {
     pub fn mark(&mut self, token: u64, c: &Counters) {
         let mut p = Vec::with_capacity(48);
         p.extend_from_slice(&token.to_le_bytes());
-        for v in [c.rejected_lines, c.duplicates, c.conflicts, c.out_of_range, c.gaps] {
+        for v in [
+            c.rejected_lines,
+            c.duplicates,
+            c.conflicts,
+            c.out_of_range,
+            c.gaps,
+        ] {
             p.extend_from_slice(&v.to_le_bytes());
         }
         push_record(&mut self.buf, MARK, &p);
@@ -178,7 +195,9 @@ pub fn replay(path: &Path) -> io::Result<Replay> {
         }
         let len = read_u32(&bytes, off) as usize;
         if len == 0 || len > 1 << 20 || off + 4 + len + 4 > bytes.len() {
-            bad = Some(format!("record at byte {off} runs past the end of the file"));
+            bad = Some(format!(
+                "record at byte {off} runs past the end of the file"
+            ));
             break;
         }
         let body = &bytes[off + 4..off + 4 + len];
@@ -204,7 +223,12 @@ pub fn replay(path: &Path) -> io::Result<Replay> {
                 });
             }
             (POINT, Some(r)) if p.len() == 40 => {
-                r.points.push((read_u64(p, 0), read_u32(p, 8), read_u32(p, 12), [read_f64(p, 16), read_f64(p, 24), read_f64(p, 32)]));
+                r.points.push((
+                    read_u64(p, 0),
+                    read_u32(p, 8),
+                    read_u32(p, 12),
+                    [read_f64(p, 16), read_f64(p, 24), read_f64(p, 32)],
+                ));
             }
             (END, Some(r)) if p.len() == 4 => r.end = Some(read_u32(p, 0)),
             (ABORT, Some(r)) => r.abort = Some(String::from_utf8_lossy(p).into_owned()),
@@ -240,7 +264,10 @@ pub fn replay(path: &Path) -> io::Result<Replay> {
         }
     };
     match (record, bad) {
-        (Some(record), None) => Ok(Replay::Grid { record, truncated: 0 }),
+        (Some(record), None) => Ok(Replay::Grid {
+            record,
+            truncated: 0,
+        }),
         (Some(record), Some(_)) if torn_tail => {
             let f = OpenOptions::new().write(true).open(path)?;
             f.set_len(off as u64)?;
@@ -266,7 +293,8 @@ mod tests {
     use super::*;
 
     fn tmp(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("freeformd-journal-{}-{name}", std::process::id()));
+        let d =
+            std::env::temp_dir().join(format!("freeformd-journal-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d.join("grid-7.journal")
@@ -275,9 +303,21 @@ mod tests {
     fn write_sample(path: &Path) {
         let mut w = JournalWriter::create(path, 7, 3, 2, "CMM01", 1234).unwrap();
         for k in 0..6u32 {
-            w.point(10 + k as u64, k / 2, k % 2, [k as f64, -0.5, 1e-9 * k as f64]);
+            w.point(
+                10 + k as u64,
+                k / 2,
+                k % 2,
+                [k as f64, -0.5, 1e-9 * k as f64],
+            );
         }
-        w.mark(15, &Counters { rejected_lines: 2, gaps: 1, ..Counters::default() });
+        w.mark(
+            15,
+            &Counters {
+                rejected_lines: 2,
+                gaps: 1,
+                ..Counters::default()
+            },
+        );
         w.end(6);
         w.sync().unwrap();
     }
@@ -289,7 +329,15 @@ mod tests {
         match replay(&p).unwrap() {
             Replay::Grid { record, truncated } => {
                 assert_eq!(truncated, 0);
-                assert_eq!((record.grid_id, record.nu, record.nv, record.device_id.as_str()), (7, 3, 2, "CMM01"));
+                assert_eq!(
+                    (
+                        record.grid_id,
+                        record.nu,
+                        record.nv,
+                        record.device_id.as_str()
+                    ),
+                    (7, 3, 2, "CMM01")
+                );
                 assert_eq!(record.points.len(), 6);
                 assert_eq!(record.points[5], (15, 2, 1, [5.0, -0.5, 5e-9]));
                 assert_eq!(record.mark, 15);
@@ -316,7 +364,10 @@ mod tests {
                         assert_eq!(pt.3[0], k as f64);
                     }
                     // The truncated file replays cleanly again.
-                    assert!(matches!(replay(&p).unwrap(), Replay::Grid { truncated: 0, .. }));
+                    assert!(matches!(
+                        replay(&p).unwrap(),
+                        Replay::Grid { truncated: 0, .. }
+                    ));
                 }
                 other => panic!("cut {cut}: {other:?}"),
             }

@@ -89,7 +89,11 @@ impl Shared {
 
     pub fn wait_for_work(&self, timeout: Duration) {
         if let Ok(w) = self.work.0.lock() {
-            if let Ok((mut w, _)) = self.work.1.wait_timeout_while(w, timeout, |w| !*w && !self.shutdown.load(Ordering::SeqCst)) {
+            if let Ok((mut w, _)) = self
+                .work
+                .1
+                .wait_timeout_while(w, timeout, |w| !*w && !self.shutdown.load(Ordering::SeqCst))
+            {
                 *w = false;
             }
         }
@@ -122,7 +126,7 @@ impl Backoff {
         }
     }
 
-    pub fn next(&mut self) -> Duration {
+    pub fn next_delay(&mut self) -> Duration {
         self.seed ^= self.seed << 13;
         self.seed ^= self.seed >> 7;
         self.seed ^= self.seed << 17;
@@ -176,12 +180,17 @@ pub fn write_json_atomic(path: &Path, v: &impl serde::Serialize) -> std::io::Res
 /// not run by systemd.
 pub fn sd_notify(msg: &str) {
     use std::os::unix::net::UnixDatagram;
-    let Some(path) = std::env::var_os("NOTIFY_SOCKET") else { return };
-    let Ok(sock) = UnixDatagram::unbound() else { return };
+    let Some(path) = std::env::var_os("NOTIFY_SOCKET") else {
+        return;
+    };
+    let Ok(sock) = UnixDatagram::unbound() else {
+        return;
+    };
     let bytes = path.as_encoded_bytes();
     let _ = if let Some(name) = bytes.strip_prefix(b"@") {
         use std::os::linux::net::SocketAddrExt;
-        std::os::unix::net::SocketAddr::from_abstract_name(name).and_then(|a| sock.send_to_addr(msg.as_bytes(), &a))
+        std::os::unix::net::SocketAddr::from_abstract_name(name)
+            .and_then(|a| sock.send_to_addr(msg.as_bytes(), &a))
     } else {
         sock.send_to(msg.as_bytes(), PathBuf::from(path))
     };
@@ -198,7 +207,10 @@ pub struct RunOptions {
 fn init_logging(level: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
 }
 
 /// Runs the daemon; returns the process exit code.
@@ -214,7 +226,9 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     let instrument = cfg.instrument.name.clone();
     let _span = tracing::info_span!("freeformd", instrument = %instrument).entered();
     let state_dir = cfg.state.dir.join(&instrument);
-    if let Err(e) = std::fs::create_dir_all(&state_dir).and_then(|_| std::fs::create_dir_all(&cfg.output.dir)) {
+    if let Err(e) =
+        std::fs::create_dir_all(&state_dir).and_then(|_| std::fs::create_dir_all(&cfg.output.dir))
+    {
         tracing::error!(state = %state_dir.display(), output = %cfg.output.dir.display(), error = %e, "cannot create the state or output directory");
         return ExitCode::from(1);
     }
@@ -229,7 +243,11 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     }
     let _ = signal_hook::flag::register(signal_hook::consts::SIGHUP, hup.clone());
 
-    let (acc, resume) = match accumulator::Accumulator::recover(shared.clone(), durable.clone(), state_dir.clone()) {
+    let (acc, resume) = match accumulator::Accumulator::recover(
+        shared.clone(),
+        durable.clone(),
+        state_dir.clone(),
+    ) {
         Ok(x) => x,
         Err(e) => {
             tracing::error!(state = %state_dir.display(), error = %e, "journal recovery failed");
@@ -237,14 +255,22 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         }
     };
     if let Some(g) = resume.grid_id {
-        tracing::info!(grid = g, token = resume.token.unwrap_or(0), "resuming the open grid from its journal");
+        tracing::info!(
+            grid = g,
+            token = resume.token.unwrap_or(0),
+            "resuming the open grid from its journal"
+        );
     }
     sd_notify("READY=1\nSTATUS=journals recovered, connecting to the instrument");
 
     let (tx, rx) = std::sync::mpsc::sync_channel::<Event>(4096);
-    let acc_thread = std::thread::Builder::new().name("accumulator".into()).spawn(move || acc.run(rx));
+    let acc_thread = std::thread::Builder::new()
+        .name("accumulator".into())
+        .spawn(move || acc.run(rx));
     let worker = worker::Worker::new(shared.clone(), &state_dir, &cfg.output.dir);
-    let worker_thread = std::thread::Builder::new().name("worker".into()).spawn(move || worker.run());
+    let worker_thread = std::thread::Builder::new()
+        .name("worker".into())
+        .spawn(move || worker.run());
 
     // The built-in simulated instrument, on a pty pair behind a link in the
     // state directory.
@@ -274,41 +300,45 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         let timeout = Duration::from_millis(ins.timeout_ms);
         let poll = Duration::from_millis(ins.poll_interval_ms);
         let word_order = WordOrder::parse(&ins.word_order).unwrap_or_default();
-        std::thread::Builder::new().name("source".into()).spawn(move || match transport {
-            TransportKind::ModbusTcp | TransportKind::ModbusRtu => {
-                let link = if transport == TransportKind::ModbusTcp {
-                    source_modbus::Link::Tcp(ins.address.clone().unwrap_or_default())
-                } else {
-                    source_modbus::Link::Rtu {
-                        path: serial_path.unwrap_or_default(),
-                        baud: ins.baud,
+        std::thread::Builder::new()
+            .name("source".into())
+            .spawn(move || match transport {
+                TransportKind::ModbusTcp | TransportKind::ModbusRtu => {
+                    let link = if transport == TransportKind::ModbusTcp {
+                        source_modbus::Link::Tcp(ins.address.clone().unwrap_or_default())
+                    } else {
+                        source_modbus::Link::Rtu {
+                            path: serial_path.unwrap_or_default(),
+                            baud: ins.baud,
+                        }
+                    };
+                    source_modbus::ModbusSource {
+                        link,
+                        unit_id: ins.unit_id,
+                        word_order,
+                        poll,
+                        timeout,
+                        shared,
+                        durable,
+                        tx,
                     }
-                };
-                source_modbus::ModbusSource {
-                    link,
-                    unit_id: ins.unit_id,
-                    word_order,
-                    poll,
-                    timeout,
+                    .run()
+                }
+                _ => source_serial::SerialSource {
+                    path: serial_path.unwrap_or_default(),
+                    baud: ins.baud,
+                    acks,
                     shared,
                     durable,
                     tx,
+                    resume_token: resume.token,
                 }
-                .run()
-            }
-            _ => source_serial::SerialSource {
-                path: serial_path.unwrap_or_default(),
-                baud: ins.baud,
-                acks,
-                shared,
-                durable,
-                tx,
-                resume_token: resume.token,
-            }
-            .run(),
-        })
+                .run(),
+            })
     };
-    let (Ok(acc_thread), Ok(worker_thread), Ok(source_thread)) = (acc_thread, worker_thread, source_thread) else {
+    let (Ok(acc_thread), Ok(worker_thread), Ok(source_thread)) =
+        (acc_thread, worker_thread, source_thread)
+    else {
         tracing::error!("cannot start the daemon threads");
         return ExitCode::from(1);
     };
@@ -387,8 +417,13 @@ fn reload(shared: &Shared, path: &Path) {
     match Config::load_daemon(path) {
         Ok(new) => {
             let old = shared.config();
-            if new.instrument != old.instrument || new.state != old.state || new.output != old.output {
-                tracing::warn!("[instrument], [state] and [output] changes take effect at the next restart");
+            if new.instrument != old.instrument
+                || new.state != old.state
+                || new.output != old.output
+            {
+                tracing::warn!(
+                    "[instrument], [state] and [output] changes take effect at the next restart"
+                );
             }
             let mut merged = new;
             merged.instrument = old.instrument;

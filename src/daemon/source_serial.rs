@@ -56,9 +56,10 @@ impl SerialSource {
             let mut port = match port {
                 Ok(p) => p,
                 Err(e) => {
-                    let wait = backoff.next();
+                    let wait = backoff.next_delay();
                     tracing::warn!(path = %self.path.display(), attempt, error = %e, retry_in_ms = wait.as_millis() as u64, "cannot open the serial port");
-                    self.shared.set_status(format!("waiting for {} ({e})", self.path.display()));
+                    self.shared
+                        .set_status(format!("waiting for {} ({e})", self.path.display()));
                     self.shared.sleep(wait);
                     continue;
                 }
@@ -78,7 +79,7 @@ impl SerialSource {
             tracing::warn!(path = %self.path.display(), %reason, "serial port closed; the open grid is kept");
             drop(port);
             if !self.shared.shutdown.load(Ordering::SeqCst) {
-                self.shared.sleep(backoff.next());
+                self.shared.sleep(backoff.next_delay());
             }
         }
     }
@@ -99,7 +100,9 @@ impl SerialSource {
                     splitter.feed(&buf[..n], |c| match c {
                         Chunk::Line(l) => match parse_line(l) {
                             Ok(m) => self.on_message(m, st, &mut events, &mut naks),
-                            Err(e) => events.push(Event::Rejected { reason: e.to_string() }),
+                            Err(e) => events.push(Event::Rejected {
+                                reason: e.to_string(),
+                            }),
                         },
                         Chunk::Garbage(n) => events.push(Event::Rejected {
                             reason: format!("{n} bytes outside any line"),
@@ -145,9 +148,20 @@ impl SerialSource {
         }
     }
 
-    fn on_message(&self, m: Message, st: &mut SeqState, events: &mut Vec<Event>, naks: &mut Vec<u32>) {
+    fn on_message(
+        &self,
+        m: Message,
+        st: &mut SeqState,
+        events: &mut Vec<Event>,
+        naks: &mut Vec<u32>,
+    ) {
         let seq = m.seq();
-        if let Message::Hello { device_id, resume_grid, .. } = &m {
+        if let Message::Hello {
+            device_id,
+            resume_grid,
+            ..
+        } = &m
+        {
             st.session += 1;
             st.expected = Some(seq.wrapping_add(1));
             st.last_nak = None;
@@ -164,33 +178,63 @@ impl SerialSource {
             Some(e) if seq > e => {
                 if self.acks {
                     // Go back N: drop until the missing message is resent.
-                    let recent = st.last_nak.is_some_and(|(n, at)| n == e && at.elapsed() < Duration::from_millis(200));
+                    let recent = st
+                        .last_nak
+                        .is_some_and(|(n, at)| n == e && at.elapsed() < Duration::from_millis(200));
                     if !recent {
                         naks.push(e);
                         st.last_nak = Some((e, Instant::now()));
                     }
                     return;
                 }
-                events.push(Event::Gap { missing: (seq - e) as u64 });
+                events.push(Event::Gap {
+                    missing: (seq - e) as u64,
+                });
             }
             _ => {}
         }
         st.expected = Some(seq.wrapping_add(1));
         let token = st.token(seq);
         events.push(match m {
-            Message::Grid { grid_id, nu, nv, .. } => Event::GridStarted { grid_id, nu, nv, token },
-            Message::Point { grid_id, i, j, xyz, .. } => Event::Point { grid_id, i, j, xyz, token },
-            Message::End { grid_id, n_points, .. } => Event::GridEnded {
+            Message::Grid {
+                grid_id, nu, nv, ..
+            } => Event::GridStarted {
+                grid_id,
+                nu,
+                nv,
+                token,
+            },
+            Message::Point {
+                grid_id, i, j, xyz, ..
+            } => Event::Point {
+                grid_id,
+                i,
+                j,
+                xyz,
+                token,
+            },
+            Message::End {
+                grid_id, n_points, ..
+            } => Event::GridEnded {
                 grid_id,
                 n_points: Some(n_points),
                 token,
             },
-            Message::Abort { grid_id, code, .. } => Event::Aborted { grid_id, code, token },
+            Message::Abort { grid_id, code, .. } => Event::Aborted {
+                grid_id,
+                code,
+                token,
+            },
             Message::Heartbeat { state, .. } => Event::Device {
                 state: format!("{state:?}"),
                 token,
             },
-            Message::Error { severity, code, text, .. } => {
+            Message::Error {
+                severity,
+                code,
+                text,
+                ..
+            } => {
                 tracing::warn!(severity, %code, %text, "device error");
                 Event::Device {
                     state: format!("error {code}: {text}"),

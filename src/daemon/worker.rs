@@ -34,7 +34,13 @@ impl Worker {
         let mut entries: Vec<PathBuf> = std::fs::read_dir(&self.pending)
             .ok()?
             .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_dir() && !p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with('.')))
+            .filter(|p| {
+                p.is_dir()
+                    && !p
+                        .file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with('.'))
+            })
             .collect();
         entries.sort();
         entries.into_iter().next()
@@ -49,7 +55,9 @@ impl Worker {
                         self.shared.wait_for_work(std::time::Duration::from_secs(5));
                     }
                 }
-                None => self.shared.wait_for_work(std::time::Duration::from_millis(500)),
+                None => self
+                    .shared
+                    .wait_for_work(std::time::Duration::from_millis(500)),
             }
         }
     }
@@ -78,7 +86,10 @@ impl Worker {
         });
         let text = String::from_utf8_lossy(&scan_bytes);
         let outcome = if !meta.process {
-            Err(meta.reason.clone().unwrap_or_else(|| "not processed".into()))
+            Err(meta
+                .reason
+                .clone()
+                .unwrap_or_else(|| "not processed".into()))
         } else {
             match Scan::from_csv(&text) {
                 Err(e) => Err(format!("the collected scan cannot be read back: {e}")),
@@ -125,7 +136,11 @@ impl Worker {
         let base = self.output.join(&meta.instrument);
         std::fs::create_dir_all(&base)?;
         for n in 0.. {
-            let name = if n == 0 { meta.grid_id.to_string() } else { format!("{}.{n}", meta.grid_id) };
+            let name = if n == 0 {
+                meta.grid_id.to_string()
+            } else {
+                format!("{}.{n}", meta.grid_id)
+            };
             let dir = base.join(name);
             let done = dir.join("result.json").exists() || dir.join("failure.json").exists();
             if !dir.exists() || !done {

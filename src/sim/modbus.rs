@@ -158,6 +158,10 @@ impl RegisterDevice {
     /// Advances production to `now`.
     pub fn tick(&mut self, now: Instant) {
         if self.current.is_none() {
+            if self.idle_since.is_none() && self.acked == self.produced {
+                // The host has everything: the idle time before the next grid starts now.
+                self.idle_since = Some(now);
+            }
             let idle_done = self
                 .idle_since
                 .is_some_and(|t| now.duration_since(t) >= self.opts.idle);
@@ -555,6 +559,8 @@ impl ModbusSim {
     ) -> io::Result<ModbusSim> {
         use serialport::{SerialPort, TTYPort};
         let (mut master, slave) = TTYPort::pair().map_err(io::Error::other)?;
+        crate::sim::serial::set_cloexec(&master)?;
+        crate::sim::serial::set_cloexec(&slave)?;
         let name = slave.name().unwrap_or_default();
         let path = match link {
             Some(l) => {

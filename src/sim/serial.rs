@@ -197,6 +197,8 @@ impl Drop for SerialSim {
 
 fn open_pair(link: Option<&Path>) -> io::Result<(TTYPort, TTYPort)> {
     let (master, slave) = TTYPort::pair().map_err(io::Error::other)?;
+    set_cloexec(&master)?;
+    set_cloexec(&slave)?;
     if let (Some(link), Some(name)) = (link, slave.name()) {
         let tmp = link.with_extension("tmp-link");
         let _ = std::fs::remove_file(&tmp);
@@ -204,6 +206,25 @@ fn open_pair(link: Option<&Path>) -> io::Result<(TTYPort, TTYPort)> {
         std::fs::rename(&tmp, link)?;
     }
     Ok((master, slave))
+}
+
+/// `TTYPort::pair` opens both ends without `O_CLOEXEC`: a child process
+/// (a daemon under test, spawned by the process hosting the simulator) would
+/// inherit the master and keep the pty alive after a simulated hang-up.
+pub(crate) fn set_cloexec(port: &TTYPort) -> io::Result<()> {
+    use std::os::fd::AsRawFd;
+    let fd = port.as_raw_fd();
+    // SAFETY: fcntl with F_GETFD/F_SETFD on a descriptor the port owns and
+    // keeps open for this call; only integer arguments are passed.
+    let flags = unsafe { libc::fcntl(fd, libc::F_GETFD) };
+    if flags < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    // SAFETY: as above.
+    if unsafe { libc::fcntl(fd, libc::F_SETFD, flags | libc::FD_CLOEXEC) } < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
 }
 
 fn port_path(slave: &TTYPort, link: Option<&Path>) -> PathBuf {
@@ -444,7 +465,9 @@ impl Device {
     }
 
     fn hang_up(&mut self) -> io::Result<()> {
+        tracing::debug!("hang-up: stopping the reader");
         self.stop_reader();
+        tracing::debug!("hang-up: closing the port");
         // Closing both ends makes the host see the port vanish.
         let _ = self.slave.take();
         let (m, s) = open_pair(self.opts.link.as_deref())?;
@@ -456,6 +479,7 @@ impl Device {
             *p = port_path(&s, self.opts.link.as_deref());
         }
         self.slave = Some(s);
+        tracing::debug!(path = ?self.path.lock().map(|p| p.clone()).ok(), "hang-up: new port open");
         self.start_reader()
     }
 

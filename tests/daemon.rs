@@ -1,0 +1,636 @@
+//! `freeformd run` end to end against the simulated CMM over real pty pairs
+//! and loopback TCP: whole scans, faults, crash recovery, bad configs.
+
+use freeformd::protocol::modbus_map::WordOrder;
+use freeformd::scan::Scan;
+use freeformd::sim::modbus::{ModbusFaults, ModbusOptions, ModbusSim};
+use freeformd::sim::serial::{SerialFaults, SerialOptions, SerialSim};
+use freeformd::sim::{generate, ScanSpec, Surface};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_freeformd")
+}
+
+struct Env {
+    dir: PathBuf,
+}
+
+impl Env {
+    fn new(name: &str) -> Env {
+        let dir =
+            std::env::temp_dir().join(format!("freeformd-daemon-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Env { dir }
+    }
+
+    /// Writes the config: `instrument` is the body of the [instrument] table.
+    fn config(&self, instrument: &str, extra: &str) -> PathBuf {
+        let p = self.dir.join("cmm.toml");
+        let text = format!(
+            "[instrument]\nname = \"cmm-t\"\n{instrument}\n\n[output]\ndir = \"{}\"\n\n[state]\ndir = \"{}\"\n\n{extra}\n",
+            self.dir.join("results").display(),
+            self.dir.join("state").display()
+        );
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    fn spawn(&self, cfg: &Path, scans: usize) -> Child {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join("daemon.log"))
+            .unwrap();
+        Command::new(bin())
+            .args([
+                "run",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--scans",
+                &scans.to_string(),
+            ])
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap()
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.dir.join("daemon.log")).unwrap_or_default()
+    }
+
+    fn grid_dir(&self, grid: u32) -> PathBuf {
+        self.dir
+            .join("results")
+            .join("cmm-t")
+            .join(grid.to_string())
+    }
+
+    fn result(&self, grid: u32) -> serde_json::Value {
+        let text = std::fs::read_to_string(self.grid_dir(grid).join("result.json"))
+            .unwrap_or_else(|e| panic!("no result for grid {grid}: {e}\n{}", self.log()));
+        serde_json::from_str(&text).unwrap()
+    }
+
+    fn failure(&self, grid: u32) -> serde_json::Value {
+        let text = std::fs::read_to_string(self.grid_dir(grid).join("failure.json"))
+            .unwrap_or_else(|e| panic!("no failure record for grid {grid}: {e}\n{}", self.log()));
+        serde_json::from_str(&text).unwrap()
+    }
+
+    /// The daemon's stored scan must be `expected` exactly, and its result
+    /// must equal `freeformd process` of that scan to the last digit.
+    fn assert_matches_process(&self, grid: u32, cfg: &Path, expected: &Scan) {
+        let dir = self.grid_dir(grid);
+        let stored =
+            Scan::from_csv(&std::fs::read_to_string(dir.join("scan.csv")).unwrap()).unwrap();
+        let failure = std::fs::read_to_string(dir.join("failure.json")).unwrap_or_default();
+        assert!(
+            &stored == expected,
+            "grid {grid}: stored scan ({} of {} points) differs from what the device measured ({}); {failure}\n{}",
+            stored.measured(),
+            stored.nodes.len(),
+            expected.measured(),
+            self.log()
+        );
+        let out = self.dir.join(format!("reprocess-{grid}"));
+        let o = Command::new(bin())
+            .args([
+                "process",
+                dir.join("scan.csv").to_str().unwrap(),
+                "--config",
+                cfg.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(
+            std::fs::read_to_string(dir.join("points.csv")).unwrap(),
+            std::fs::read_to_string(out.join("points.csv")).unwrap(),
+            "grid {grid}: points.csv differs from freeformd process"
+        );
+        let a = self.result(grid);
+        let b: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("result.json")).unwrap())
+                .unwrap();
+        assert_eq!(a["fit"], b["fit"]);
+        assert_eq!(a["filters"], b["filters"]);
+    }
+}
+
+impl Drop for Env {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+fn wait(child: &mut Child, limit: Duration) -> Option<i32> {
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        if let Ok(Some(st)) = child.try_wait() {
+            return st.code();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    None
+}
+
+fn part(surface: Surface, seed: u64) -> Scan {
+    let mut spec = ScanSpec::for_surface(surface);
+    spec.seed = seed;
+    generate(&spec).scan
+}
+
+fn small(nu: usize, nv: usize, seed: u64) -> Scan {
+    let mut spec = ScanSpec::for_surface(Surface::Knee);
+    spec.nu = nu;
+    spec.nv = nv;
+    spec.seed = seed;
+    generate(&spec).scan
+}
+
+const FAST: &str = "[fit]\ncontrol_points = [8, 8]\n";
+
+fn serial(scans: Vec<Scan>, acks: bool, faults: SerialFaults) -> SerialSim {
+    let opts = SerialOptions {
+        acks,
+        faults,
+        idle: Duration::from_millis(300),
+        linger: true,
+        ..SerialOptions::default()
+    };
+    SerialSim::start(scans, opts).unwrap()
+}
+
+fn serial_instrument(sim: &SerialSim, acks: bool) -> String {
+    format!(
+        "transport = \"serial\"\npath = \"{}\"\nack = \"{}\"",
+        sim.path().display(),
+        if acks { "cumulative" } else { "none" }
+    )
+}
+
+#[test]
+fn serial_paper_and_knee_scans_arrive_whole_and_equal_process() {
+    let env = Env::new("serial-whole");
+    let scans = vec![part(Surface::Paper, 1), part(Surface::Knee, 2)];
+    let sim = serial(scans.clone(), true, SerialFaults::default());
+    let cfg = env.config(&serial_instrument(&sim, true), "");
+    let mut d = env.spawn(&cfg, 2);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    env.assert_matches_process(1, &cfg, &scans[0]);
+    env.assert_matches_process(2, &cfg, &scans[1]);
+    let r = env.result(2);
+    assert_eq!(r["instrument"], "cmm-t");
+    assert_eq!(r["complete"], true);
+    assert_eq!(r["coverage"], 1.0);
+    sim.stop().unwrap();
+}
+
+fn modbus_run(name: &str, rtu: bool, order: WordOrder) {
+    let env = Env::new(name);
+    let scans = vec![part(Surface::Knee, 3), part(Surface::Paper, 4)];
+    let opts = ModbusOptions {
+        word_order: order,
+        idle: Duration::from_millis(200),
+        unit_id: 3,
+        ..ModbusOptions::default()
+    };
+    let (sim, instrument) = if rtu {
+        let sim = ModbusSim::start_rtu(scans.clone(), opts, None).unwrap();
+        let p = sim.path.clone().unwrap();
+        (sim, format!("transport = \"modbus-rtu\"\npath = \"{}\"\nunit_id = 3\nword_order = \"{order:?}\"\nbaud = 115200", p.display()))
+    } else {
+        let sim =
+            ModbusSim::start_tcp(scans.clone(), opts, "127.0.0.1:0".parse().unwrap()).unwrap();
+        let a = sim.addr.unwrap();
+        (sim, format!("transport = \"modbus-tcp\"\naddress = \"{a}\"\nunit_id = 3\nword_order = \"{order:?}\"\npoll_interval_ms = 5"))
+    };
+    let cfg = env.config(&instrument, "");
+    let mut d = env.spawn(&cfg, 2);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(120)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    env.assert_matches_process(1, &cfg, &scans[0]);
+    env.assert_matches_process(2, &cfg, &scans[1]);
+    sim.stop();
+}
+
+#[test]
+fn modbus_tcp_scans_arrive_whole_and_equal_process() {
+    modbus_run("modbus-tcp", false, WordOrder::CDAB);
+}
+
+#[test]
+fn modbus_rtu_over_a_pty_scans_arrive_whole_and_equal_process() {
+    modbus_run("modbus-rtu", true, WordOrder::ABCD);
+}
+
+#[test]
+fn serial_line_faults_with_acks_lose_nothing_and_are_counted() {
+    let env = Env::new("serial-faults-acks");
+    let scan = small(30, 25, 5);
+    let faults = SerialFaults {
+        garbage: 0.02,
+        bad_crc: 0.02,
+        truncated: 0.02,
+        overlong: 0.01,
+        drop: 0.02,
+        duplicate_same: 0.02,
+        duplicate_different: 0.02,
+        seq_gap: 0.0,
+        out_of_order: true,
+        ..SerialFaults::default()
+    };
+    let sim = serial(vec![scan.clone()], true, faults);
+    let cfg = env.config(&serial_instrument(&sim, true), FAST);
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    let injected = sim.injected();
+    env.assert_matches_process(1, &cfg, &scan);
+    let r = env.result(1);
+    let c = &r["counters"];
+    let kinds = |k: &str| injected.iter().filter(|i| i.kind == k).count() as u64;
+    assert!(
+        c["rejected_lines"].as_u64().unwrap() >= kinds("bad_crc"),
+        "{c} vs {injected:?}"
+    );
+    assert_eq!(
+        c["conflicts"].as_u64().unwrap(),
+        kinds("duplicate_different"),
+        "{c}"
+    );
+    assert_eq!(r["complete"], true);
+    sim.stop().unwrap();
+}
+
+#[test]
+fn without_acks_a_lost_point_makes_the_grid_incomplete_with_the_reason() {
+    let env = Env::new("serial-drop-noack");
+    let scan = small(20, 20, 6);
+    let faults = SerialFaults {
+        drop: 0.05,
+        ..SerialFaults::default()
+    };
+    let sim = serial(vec![scan.clone()], false, faults);
+    // Processed anyway at 90 % coverage, marked incomplete.
+    let cfg = env.config(
+        &serial_instrument(&sim, false),
+        &format!("{FAST}\n[scan]\nmin_coverage = 0.9\n"),
+    );
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    let dropped = sim.injected().iter().filter(|i| i.kind == "drop").count();
+    assert!(dropped > 0);
+    let r = env.result(1);
+    assert_eq!(r["complete"], false);
+    assert_eq!(r["points"].as_u64().unwrap() as usize, 400 - dropped);
+    assert_eq!(r["counters"]["gaps"].as_u64().unwrap() as usize, dropped);
+    assert!(
+        r["reason"].as_str().unwrap().contains("END announced"),
+        "{}",
+        r["reason"]
+    );
+    sim.stop().unwrap();
+}
+
+#[test]
+fn a_grid_below_min_coverage_is_kept_as_failed_with_its_reason() {
+    let env = Env::new("serial-abort");
+    let scan = small(12, 10, 7);
+    let faults = SerialFaults {
+        drop: 0.2,
+        ..SerialFaults::default()
+    };
+    let sim = serial(vec![scan], false, faults);
+    let cfg = env.config(&serial_instrument(&sim, false), FAST);
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    let f = env.failure(1);
+    let why = f["failure"].as_str().unwrap();
+    assert!(why.contains("below min_coverage"), "{why}");
+    assert!(
+        env.grid_dir(1).join("scan.csv").exists(),
+        "the collected points are kept"
+    );
+    sim.stop().unwrap();
+}
+
+#[test]
+fn a_hang_up_is_survived_by_reopening_the_port() {
+    let env = Env::new("serial-hangup");
+    let scan = small(20, 15, 8);
+    let link = env.dir.join("cmm.pty");
+    // A paced device (400 points/s): the daemon is reading when the line
+    // drops at point 120, as on a shop floor. (A daemon that was never
+    // connected cannot ask for what was streamed into a closed port.)
+    let opts = SerialOptions {
+        acks: true,
+        link: Some(link.clone()),
+        linger: true,
+        rate: 400.0,
+        faults: SerialFaults {
+            hangup_at: Some(120),
+            ..SerialFaults::default()
+        },
+        ..SerialOptions::default()
+    };
+    let sim = SerialSim::start(vec![scan.clone()], opts).unwrap();
+    let cfg = env.config(
+        &format!(
+            "transport = \"serial\"\npath = \"{}\"\nack = \"cumulative\"",
+            link.display()
+        ),
+        FAST,
+    );
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    env.assert_matches_process(1, &cfg, &scan);
+    assert!(env.log().contains("serial port closed"), "{}", env.log());
+    sim.stop().unwrap();
+}
+
+#[test]
+fn a_device_reboot_resuming_the_grid_completes_it() {
+    let env = Env::new("serial-reboot");
+    let scan = small(20, 15, 9);
+    let sim = serial(
+        vec![scan.clone()],
+        true,
+        SerialFaults {
+            reboot_at: Some(150),
+            ..SerialFaults::default()
+        },
+    );
+    let cfg = env.config(&serial_instrument(&sim, true), FAST);
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    env.assert_matches_process(1, &cfg, &scan);
+    sim.stop().unwrap();
+}
+
+#[test]
+fn a_stalled_grid_is_recorded_as_failed() {
+    let env = Env::new("serial-stall");
+    let scan = small(10, 10, 10);
+    let faults = SerialFaults {
+        stall: Some((50, Duration::from_secs(30))),
+        ..SerialFaults::default()
+    };
+    let sim = serial(vec![scan], true, faults);
+    let cfg = env.config(
+        &serial_instrument(&sim, true),
+        &format!("{FAST}\n[scan]\nstall_timeout_s = 1\n"),
+    );
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(30)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    assert!(env.failure(1)["failure"]
+        .as_str()
+        .unwrap()
+        .contains("stalled"));
+    drop(sim);
+}
+
+#[test]
+fn kill_9_mid_scan_with_acks_loses_no_point() {
+    let env = Env::new("kill9");
+    let scan = part(Surface::Paper, 11);
+    let opts = SerialOptions {
+        acks: true,
+        rate: 1500.0,
+        linger: true,
+        ..SerialOptions::default()
+    };
+    let sim = SerialSim::start(vec![scan.clone()], opts).unwrap();
+    let cfg = env.config(&serial_instrument(&sim, true), "");
+    let mut d = env.spawn(&cfg, 1);
+    // Wait until a good part of the grid is journaled, then kill -9.
+    let journal = env.dir.join("state/cmm-t/grid-1.journal");
+    let t0 = Instant::now();
+    while std::fs::metadata(&journal).map_or(0, |m| m.len()) < 40_000 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "journal never grew\n{}",
+            env.log()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    d.kill().unwrap(); // SIGKILL
+    let _ = d.wait();
+    std::thread::sleep(Duration::from_millis(300));
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    assert!(
+        env.log().contains("resuming the open grid"),
+        "{}",
+        env.log()
+    );
+    env.assert_matches_process(1, &cfg, &scan);
+    sim.stop().unwrap();
+}
+
+#[test]
+fn modbus_faults_are_survived_by_reconnecting() {
+    let env = Env::new("modbus-faults");
+    let scan = small(25, 20, 12);
+    let faults = ModbusFaults {
+        slow: 0.05,
+        slow_ms: 50,
+        missing: 0.02,
+        exception: 0.02,
+        hangup_after: Some(200),
+        ..ModbusFaults::default()
+    };
+    let opts = ModbusOptions {
+        faults,
+        idle: Duration::from_millis(200),
+        ..ModbusOptions::default()
+    };
+    let sim =
+        ModbusSim::start_tcp(vec![scan.clone()], opts, "127.0.0.1:0".parse().unwrap()).unwrap();
+    let instrument = format!(
+        "transport = \"modbus-tcp\"\naddress = \"{}\"\ntimeout_ms = 200\npoll_interval_ms = 5",
+        sim.addr.unwrap()
+    );
+    let cfg = env.config(&instrument, FAST);
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(90)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    env.assert_matches_process(1, &cfg, &scan);
+    let log = env.log();
+    assert!(
+        log.contains("Modbus session ended"),
+        "no reconnect logged:\n{log}"
+    );
+    sim.stop();
+}
+
+#[test]
+fn a_wrong_word_order_is_refused_with_a_clear_error() {
+    let env = Env::new("modbus-order");
+    let opts = ModbusOptions {
+        word_order: WordOrder::DCBA,
+        ..ModbusOptions::default()
+    };
+    let sim =
+        ModbusSim::start_tcp(vec![small(5, 5, 13)], opts, "127.0.0.1:0".parse().unwrap()).unwrap();
+    let cfg = env.config(
+        &format!(
+            "transport = \"modbus-tcp\"\naddress = \"{}\"\nword_order = \"ABCD\"",
+            sim.addr.unwrap()
+        ),
+        FAST,
+    );
+    let mut d = env.spawn(&cfg, 1);
+    std::thread::sleep(Duration::from_millis(1500));
+    let _ = nix_term(&d);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(10)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    let log = env.log();
+    assert!(
+        log.contains("word order mismatch: the device sends floats as DCBA"),
+        "{log}"
+    );
+    assert!(
+        !env.grid_dir(1).exists(),
+        "data in the wrong word order was accepted"
+    );
+    sim.stop();
+}
+
+fn nix_term(child: &Child) -> std::io::Result<()> {
+    let st = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()?;
+    if st.success() {
+        Ok(())
+    } else {
+        Err(std::io::Error::other("kill failed"))
+    }
+}
+
+#[test]
+fn sigterm_stops_the_daemon_cleanly_within_seconds() {
+    let env = Env::new("sigterm");
+    let sim = serial(
+        vec![part(Surface::Paper, 14)],
+        true,
+        SerialFaults::default(),
+    );
+    let cfg = env.config(&serial_instrument(&sim, true), "");
+    let mut d = env.spawn(&cfg, 5);
+    std::thread::sleep(Duration::from_millis(700));
+    nix_term(&d).unwrap();
+    let t0 = Instant::now();
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(10)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    assert!(env.log().contains("journal synced"), "{}", env.log());
+    sim.stop().unwrap();
+}
+
+#[test]
+fn bad_config_files_exit_2_naming_the_key_and_line_and_start_nothing() {
+    let env = Env::new("badcfg");
+    let cases = [
+        ("[instrument\nname = \"x\"\n", "cmm.toml:1:"),
+        (
+            "[instrument]\ntransport = \"serial\"\npath = \"/dev/null\"\nspeed = 9600\n",
+            "instrument.speed",
+        ),
+        (
+            "[instrument]\ntransport = \"serial\"\npath = \"/dev/null\"\nbaud = \"fast\"\n",
+            "instrument.baud",
+        ),
+        (
+            "[instrument]\ntransport = \"modbus-tcp\"\n",
+            "instrument.address",
+        ),
+        ("[instrument]\ntransport = \"serial\"\n", "instrument.path"),
+    ];
+    for (text, needle) in cases {
+        let p = env.dir.join("cmm.toml");
+        std::fs::write(
+            &p,
+            format!(
+                "{text}\n[state]\ndir = \"{}\"\n",
+                env.dir.join("state").display()
+            ),
+        )
+        .unwrap();
+        let o = Command::new(bin())
+            .args(["run", "--config", p.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{text}: {err}");
+        assert!(err.contains(needle), "{text}: {err:?} lacks {needle}");
+        assert!(!env.dir.join("state").exists(), "something was started");
+    }
+}
