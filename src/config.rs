@@ -77,6 +77,54 @@ pub struct InstrumentConfig {
     pub poll_interval_ms: u64,
     #[serde(default = "default_timeout")]
     pub timeout_ms: u64,
+    /// Serial line protocol: "cmml" (CMML/1) or "xyz" (plain point lists).
+    #[serde(default = "default_protocol")]
+    pub protocol: LineProtocol,
+    /// xyz: field separator, "auto" (commas, semicolons or whitespace) or
+    /// a single character.
+    #[serde(default = "default_separator")]
+    pub separator: String,
+    /// xyz: lines to skip at the start of every grid (a controller's header).
+    #[serde(default)]
+    pub skip_header: usize,
+    /// xyz: lattice size; a grid ends after nu * nv points.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lattice: Option<[u32; 2]>,
+    /// xyz: "raster" or "serpentine" order of the points in the lattice.
+    #[serde(default = "default_order")]
+    pub order: OrderName,
+    /// xyz: a gap this long ends the grid early (incomplete).
+    #[serde(default = "default_idle_gap")]
+    pub idle_gap_ms: u64,
+}
+
+/// `protocol = "cmml" | "xyz"`.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum LineProtocol {
+    Cmml,
+    Xyz,
+}
+
+/// `order = "raster" | "serpentine"`.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum OrderName {
+    Raster,
+    Serpentine,
+}
+
+fn default_protocol() -> LineProtocol {
+    LineProtocol::Cmml
+}
+fn default_separator() -> String {
+    "auto".into()
+}
+fn default_order() -> OrderName {
+    OrderName::Raster
+}
+fn default_idle_gap() -> u64 {
+    2000
 }
 
 fn default_name() -> String {
@@ -117,6 +165,12 @@ impl Default for InstrumentConfig {
             word_order: default_word_order(),
             poll_interval_ms: default_poll_interval(),
             timeout_ms: default_timeout(),
+            protocol: default_protocol(),
+            separator: default_separator(),
+            skip_header: 0,
+            lattice: None,
+            order: default_order(),
+            idle_gap_ms: default_idle_gap(),
         }
     }
 }
@@ -491,6 +545,42 @@ impl Config {
                 _ => {}
             },
             _ => {}
+        }
+        if ins.protocol == LineProtocol::Xyz {
+            if !matches!(ins.transport, TransportKind::Serial) {
+                return Err(bad(
+                    "instrument",
+                    "protocol",
+                    "protocol \"xyz\" is a serial line protocol (transport = \"serial\")".into(),
+                ));
+            }
+            match ins.lattice {
+                None => {
+                    return Err(bad(
+                        "instrument",
+                        "lattice",
+                        "protocol \"xyz\" needs the lattice size, e.g. lattice = [60, 35]".into(),
+                    ))
+                }
+                Some([nu, nv]) if nu < 2 || nv < 2 => {
+                    return Err(bad(
+                        "instrument",
+                        "lattice",
+                        format!("lattice [{nu}, {nv}] needs at least 2 nodes per direction"),
+                    ))
+                }
+                _ => {}
+            }
+            if ins.separator != "auto" && ins.separator.chars().count() != 1 {
+                return Err(bad(
+                    "instrument",
+                    "separator",
+                    format!(
+                        "{:?} is neither \"auto\" nor a single character",
+                        ins.separator
+                    ),
+                ));
+            }
         }
         if crate::protocol::modbus_map::WordOrder::parse(&ins.word_order).is_none() {
             return Err(bad(

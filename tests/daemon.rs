@@ -634,3 +634,48 @@ fn bad_config_files_exit_2_naming_the_key_and_line_and_start_nothing() {
         assert!(!env.dir.join("state").exists(), "something was started");
     }
 }
+
+#[test]
+fn plain_xyz_point_lists_fill_the_lattice_in_serpentine_order() {
+    use std::io::Write;
+    let env = Env::new("xyz");
+    let (nu, nv) = (12usize, 10usize);
+    let scan = small(nu, nv, 15);
+    let (mut master, slave) = serialport::TTYPort::pair().unwrap();
+    let path = serialport::SerialPort::name(&slave).unwrap();
+    let cfg = env.config(
+        &format!(
+            "transport = \"serial\"\npath = \"{path}\"\nprotocol = \"xyz\"\nlattice = [{nu}, {nv}]\norder = \"serpentine\"\nskip_header = 2\nidle_gap_ms = 500"
+        ),
+        FAST,
+    );
+    let mut d = env.spawn(&cfg, 2);
+    std::thread::sleep(Duration::from_millis(500));
+    // Grid 1: complete, with a controller header and one garbage line.
+    let mut text = String::from("PROGRAM KNEE-7\nX Y Z\n");
+    for k in 0..nu * nv {
+        let (i, j) = freeformd::protocol::cmml::ScanOrder::Serpentine.node(k, nv);
+        let p = scan.get(i, j).unwrap();
+        text.push_str(&format!("{} {} {}\n", p[0], p[1], p[2]));
+        if k == 40 {
+            text.push_str("probe retract\n");
+        }
+    }
+    master.write_all(text.as_bytes()).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    // Grid 2: cut short by an idle gap.
+    master.write_all(b"H1\nH2\n1 2 3\n4 5 6\n").unwrap();
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(30)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    env.assert_matches_process(1, &cfg, &scan);
+    assert_eq!(env.result(1)["counters"]["rejected_lines"], 1);
+    assert!(env.failure(2)["failure"]
+        .as_str()
+        .unwrap()
+        .contains("below min_coverage"));
+    drop(slave);
+}

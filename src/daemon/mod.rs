@@ -16,9 +16,11 @@ pub mod events;
 pub mod journal;
 pub mod source_modbus;
 pub mod source_serial;
+pub mod source_xyz;
 pub mod worker;
 
-use crate::config::{AckMode, Config, TransportKind};
+use crate::config::{AckMode, Config, LineProtocol, OrderName, TransportKind};
+use crate::protocol::cmml::ScanOrder;
 use crate::protocol::modbus_map::WordOrder;
 use events::{Durable, Event};
 use std::path::{Path, PathBuf};
@@ -300,6 +302,7 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         let timeout = Duration::from_millis(ins.timeout_ms);
         let poll = Duration::from_millis(ins.poll_interval_ms);
         let word_order = WordOrder::parse(&ins.word_order).unwrap_or_default();
+        let grid_counter = state_dir.join("xyz-next-grid");
         std::thread::Builder::new()
             .name("source".into())
             .spawn(move || match transport {
@@ -321,6 +324,30 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
                         shared,
                         durable,
                         tx,
+                    }
+                    .run()
+                }
+                _ if ins.protocol == LineProtocol::Xyz => {
+                    let [nu, nv] = ins.lattice.unwrap_or([2, 2]);
+                    source_xyz::XyzSource {
+                        path: serial_path.unwrap_or_default(),
+                        baud: ins.baud,
+                        separator: if ins.separator == "auto" {
+                            None
+                        } else {
+                            ins.separator.chars().next()
+                        },
+                        skip_header: ins.skip_header,
+                        nu,
+                        nv,
+                        order: match ins.order {
+                            OrderName::Raster => ScanOrder::Raster,
+                            OrderName::Serpentine => ScanOrder::Serpentine,
+                        },
+                        idle_gap: Duration::from_millis(ins.idle_gap_ms),
+                        shared,
+                        tx,
+                        grid_counter,
                     }
                     .run()
                 }
