@@ -19,7 +19,11 @@ fn parser() {
                 grid_id: 7,
                 i: k / 1000,
                 j: k % 1000,
-                xyz: [k as f64 * 0.0137, -(k as f64) * 0.0021, 40.0 + (k % 97) as f64 * 1e-4],
+                xyz: [
+                    k as f64 * 0.0137,
+                    -(k as f64) * 0.0021,
+                    40.0 + (k % 97) as f64 * 1e-4,
+                ],
                 probe_dir: None,
             }
             .encode()
@@ -48,8 +52,15 @@ fn parser() {
     }
     let split = t0.elapsed().as_secs_f64();
     assert_eq!((ok, ok2), (1_000_000, 1_000_000));
-    println!("| line parser (parse_line) | 1 000 000 lines | {:.2} M lines/s |", 1.0 / parse);
-    println!("| splitter + parser, 4 KiB chunks | {} MB | {:.2} M lines/s |", stream.len() / 1_000_000, 1.0 / split);
+    println!(
+        "| line parser (parse_line) | 1 000 000 lines | {:.2} M lines/s |",
+        1.0 / parse
+    );
+    println!(
+        "| splitter + parser, 4 KiB chunks | {} MB | {:.2} M lines/s |",
+        stream.len() / 1_000_000,
+        1.0 / split
+    );
 }
 
 fn daemon_run(instrument: &str, dir: &std::path::Path) -> serde_json::Value {
@@ -64,7 +75,13 @@ fn daemon_run(instrument: &str, dir: &std::path::Path) -> serde_json::Value {
     )
     .expect("config");
     let o = Command::new(env!("CARGO_BIN_EXE_freeformd"))
-        .args(["run", "--config", cfg.to_str().unwrap_or_default(), "--scans", "1"])
+        .args([
+            "run",
+            "--config",
+            cfg.to_str().unwrap_or_default(),
+            "--scans",
+            "1",
+        ])
         .env("RUST_LOG", "warn")
         .output()
         .expect("run daemon");
@@ -90,18 +107,39 @@ fn transports() {
     std::fs::create_dir_all(&dir).expect("dir");
     let sim = SerialSim::start(
         vec![scan.clone()],
-        SerialOptions { acks: true, linger: true, idle: Duration::from_millis(100), ..SerialOptions::default() },
+        SerialOptions {
+            acks: true,
+            linger: true,
+            idle: Duration::from_millis(100),
+            ..SerialOptions::default()
+        },
     )
     .expect("sim");
-    let meta = daemon_run(&format!("transport = \"serial\"\npath = \"{}\"\nack = \"cumulative\"", sim.path().display()), &dir);
+    let meta = daemon_run(
+        &format!(
+            "transport = \"serial\"\npath = \"{}\"\nack = \"cumulative\"",
+            sim.path().display()
+        ),
+        &dir,
+    );
     let (n, r) = rate(&meta);
-    println!("| serial CMML/1 over a pty, acks after journal sync | {n} points | {r:.0} points/s |");
+    println!(
+        "| serial CMML/1 over a pty, acks after journal sync | {n} points | {r:.0} points/s |"
+    );
     drop(sim);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("dir");
-    let sim = ModbusSim::start_tcp(vec![scan], ModbusOptions::default(), "127.0.0.1:0".parse().expect("addr")).expect("sim");
+    let sim = ModbusSim::start_tcp(
+        vec![scan],
+        ModbusOptions::default(),
+        "127.0.0.1:0".parse().expect("addr"),
+    )
+    .expect("sim");
     let addr = sim.addr.map(|a| a.to_string()).unwrap_or_default();
-    let meta = daemon_run(&format!("transport = \"modbus-tcp\"\naddress = \"{addr}\"\npoll_interval_ms = 1"), &dir);
+    let meta = daemon_run(
+        &format!("transport = \"modbus-tcp\"\naddress = \"{addr}\"\npoll_interval_ms = 1"),
+        &dir,
+    );
     let (n, r) = rate(&meta);
     println!("| Modbus TCP on loopback, 7-point windows, ack after sync | {n} points | {r:.0} points/s |");
     sim.stop();

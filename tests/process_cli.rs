@@ -316,3 +316,16 @@ fn bad_config_names_file_line_and_key_and_exits_2() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stdout).contains("cutoffs_mm = [0.8]"));
 }
+
+#[test]
+fn shipped_config_files_are_valid() {
+    for f in ["config/reference.toml", "config/demo.toml"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(f);
+        let o = run(&["check-config", path.to_str().unwrap()]);
+        assert!(
+            o.status.success(),
+            "{f}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+}

@@ -226,7 +226,6 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     };
     init_logging(&cfg.log.level);
     let instrument = cfg.instrument.name.clone();
-    let _span = tracing::info_span!("freeformd", instrument = %instrument).entered();
     let state_dir = cfg.state.dir.join(&instrument);
     if let Err(e) =
         std::fs::create_dir_all(&state_dir).and_then(|_| std::fs::create_dir_all(&cfg.output.dir))
@@ -266,13 +265,18 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     sd_notify("READY=1\nSTATUS=journals recovered, connecting to the instrument");
 
     let (tx, rx) = std::sync::mpsc::sync_channel::<Event>(4096);
+    // Every thread logs inside the instrument's span: each line carries the
+    // structured field `instrument`.
+    let span = tracing::info_span!("freeformd", instrument = %instrument);
+    let sp = span.clone();
     let acc_thread = std::thread::Builder::new()
         .name("accumulator".into())
-        .spawn(move || acc.run(rx));
+        .spawn(move || sp.in_scope(|| acc.run(rx)));
     let worker = worker::Worker::new(shared.clone(), &state_dir, &cfg.output.dir);
+    let sp = span.clone();
     let worker_thread = std::thread::Builder::new()
         .name("worker".into())
-        .spawn(move || worker.run());
+        .spawn(move || sp.in_scope(|| worker.run()));
 
     // The built-in simulated instrument, on a pty pair behind a link in the
     // state directory.
@@ -297,6 +301,7 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     };
     let acks = ins.ack == AckMode::Cumulative || ins.transport == TransportKind::Simulated;
     let source_thread = {
+        let sp = span.clone();
         let shared = shared.clone();
         let durable = durable.clone();
         let timeout = Duration::from_millis(ins.timeout_ms);
@@ -305,62 +310,64 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         let grid_counter = state_dir.join("xyz-next-grid");
         std::thread::Builder::new()
             .name("source".into())
-            .spawn(move || match transport {
-                TransportKind::ModbusTcp | TransportKind::ModbusRtu => {
-                    let link = if transport == TransportKind::ModbusTcp {
-                        source_modbus::Link::Tcp(ins.address.clone().unwrap_or_default())
-                    } else {
-                        source_modbus::Link::Rtu {
+            .spawn(move || {
+                sp.in_scope(|| match transport {
+                    TransportKind::ModbusTcp | TransportKind::ModbusRtu => {
+                        let link = if transport == TransportKind::ModbusTcp {
+                            source_modbus::Link::Tcp(ins.address.clone().unwrap_or_default())
+                        } else {
+                            source_modbus::Link::Rtu {
+                                path: serial_path.unwrap_or_default(),
+                                baud: ins.baud,
+                            }
+                        };
+                        source_modbus::ModbusSource {
+                            link,
+                            unit_id: ins.unit_id,
+                            word_order,
+                            poll,
+                            timeout,
+                            shared,
+                            durable,
+                            tx,
+                        }
+                        .run()
+                    }
+                    _ if ins.protocol == LineProtocol::Xyz => {
+                        let [nu, nv] = ins.lattice.unwrap_or([2, 2]);
+                        source_xyz::XyzSource {
                             path: serial_path.unwrap_or_default(),
                             baud: ins.baud,
+                            separator: if ins.separator == "auto" {
+                                None
+                            } else {
+                                ins.separator.chars().next()
+                            },
+                            skip_header: ins.skip_header,
+                            nu,
+                            nv,
+                            order: match ins.order {
+                                OrderName::Raster => ScanOrder::Raster,
+                                OrderName::Serpentine => ScanOrder::Serpentine,
+                            },
+                            idle_gap: Duration::from_millis(ins.idle_gap_ms),
+                            shared,
+                            tx,
+                            grid_counter,
                         }
-                    };
-                    source_modbus::ModbusSource {
-                        link,
-                        unit_id: ins.unit_id,
-                        word_order,
-                        poll,
-                        timeout,
+                        .run()
+                    }
+                    _ => source_serial::SerialSource {
+                        path: serial_path.unwrap_or_default(),
+                        baud: ins.baud,
+                        acks,
                         shared,
                         durable,
                         tx,
+                        resume_token: resume.token,
                     }
-                    .run()
-                }
-                _ if ins.protocol == LineProtocol::Xyz => {
-                    let [nu, nv] = ins.lattice.unwrap_or([2, 2]);
-                    source_xyz::XyzSource {
-                        path: serial_path.unwrap_or_default(),
-                        baud: ins.baud,
-                        separator: if ins.separator == "auto" {
-                            None
-                        } else {
-                            ins.separator.chars().next()
-                        },
-                        skip_header: ins.skip_header,
-                        nu,
-                        nv,
-                        order: match ins.order {
-                            OrderName::Raster => ScanOrder::Raster,
-                            OrderName::Serpentine => ScanOrder::Serpentine,
-                        },
-                        idle_gap: Duration::from_millis(ins.idle_gap_ms),
-                        shared,
-                        tx,
-                        grid_counter,
-                    }
-                    .run()
-                }
-                _ => source_serial::SerialSource {
-                    path: serial_path.unwrap_or_default(),
-                    baud: ins.baud,
-                    acks,
-                    shared,
-                    durable,
-                    tx,
-                    resume_token: resume.token,
-                }
-                .run(),
+                    .run(),
+                })
             })
     };
     let (Ok(acc_thread), Ok(worker_thread), Ok(source_thread)) =
@@ -370,6 +377,7 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         return ExitCode::from(1);
     };
 
+    let _main_span = span.enter();
     let watchdog = std::env::var("WATCHDOG_USEC")
         .ok()
         .and_then(|u| u.parse::<u64>().ok())
