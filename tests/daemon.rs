@@ -245,23 +245,15 @@ fn modbus_rtu_over_a_pty_scans_arrive_whole_and_equal_process() {
     modbus_run("modbus-rtu", true, WordOrder::ABCD);
 }
 
-#[test]
-fn serial_line_faults_with_acks_lose_nothing_and_are_counted() {
-    let env = Env::new("serial-faults-acks");
-    let scan = small(30, 25, 5);
-    let faults = SerialFaults {
-        garbage: 0.02,
-        bad_crc: 0.02,
-        truncated: 0.02,
-        overlong: 0.01,
-        drop: 0.02,
-        duplicate_same: 0.02,
-        duplicate_different: 0.02,
-        seq_gap: 0.0,
-        out_of_order: true,
-        ..SerialFaults::default()
-    };
-    let sim = serial(vec![scan.clone()], true, faults);
+/// Runs one serial fault with acks on: every point must arrive and the
+/// result equal `process`; returns the result and what was injected.
+fn serial_fault(
+    name: &str,
+    faults: SerialFaults,
+) -> (serde_json::Value, Vec<freeformd::sim::serial::Injected>) {
+    let env = Env::new(name);
+    let scan = small(24, 20, 5);
+    let sim = serial(vec![scan.clone()], true, SerialFaults { ..faults });
     let cfg = env.config(&serial_instrument(&sim, true), FAST);
     let mut d = env.spawn(&cfg, 1);
     assert_eq!(
@@ -270,22 +262,135 @@ fn serial_line_faults_with_acks_lose_nothing_and_are_counted() {
         "{}",
         env.log()
     );
-    let injected = sim.injected();
     env.assert_matches_process(1, &cfg, &scan);
+    let injected = sim.injected();
     let r = env.result(1);
-    let c = &r["counters"];
-    let kinds = |k: &str| injected.iter().filter(|i| i.kind == k).count() as u64;
-    assert!(
-        c["rejected_lines"].as_u64().unwrap() >= kinds("bad_crc"),
-        "{c} vs {injected:?}"
+    assert!(!injected.is_empty(), "{name}: nothing injected");
+    assert_eq!(r["complete"], true, "{name}");
+    sim.stop().unwrap();
+    (r, injected)
+}
+
+fn count(injected: &[freeformd::sim::serial::Injected], kind: &str) -> u64 {
+    injected.iter().filter(|i| i.kind == kind).count() as u64
+}
+
+#[test]
+fn fault_garbage_bytes_are_skipped_and_counted() {
+    let (r, inj) = serial_fault(
+        "f-garbage",
+        SerialFaults {
+            garbage: 0.05,
+            ..SerialFaults::default()
+        },
     );
     assert_eq!(
-        c["conflicts"].as_u64().unwrap(),
-        kinds("duplicate_different"),
-        "{c}"
+        r["counters"]["rejected_lines"].as_u64().unwrap(),
+        count(&inj, "garbage")
     );
-    assert_eq!(r["complete"], true);
-    sim.stop().unwrap();
+}
+
+#[test]
+fn fault_bad_crc_lines_are_rejected_and_resent() {
+    let (r, inj) = serial_fault(
+        "f-crc",
+        SerialFaults {
+            bad_crc: 0.05,
+            ..SerialFaults::default()
+        },
+    );
+    assert!(r["counters"]["rejected_lines"].as_u64().unwrap() >= count(&inj, "bad_crc"));
+}
+
+#[test]
+fn fault_truncated_lines_are_rejected_and_resent() {
+    let (r, _) = serial_fault(
+        "f-trunc",
+        SerialFaults {
+            truncated: 0.05,
+            ..SerialFaults::default()
+        },
+    );
+    assert!(r["counters"]["rejected_lines"].as_u64().unwrap() > 0);
+}
+
+#[test]
+fn fault_overlong_lines_are_rejected_and_resent() {
+    let (r, inj) = serial_fault(
+        "f-long",
+        SerialFaults {
+            overlong: 0.03,
+            ..SerialFaults::default()
+        },
+    );
+    assert!(r["counters"]["rejected_lines"].as_u64().unwrap() >= count(&inj, "overlong"));
+}
+
+#[test]
+fn fault_dropped_points_are_asked_for_again() {
+    serial_fault(
+        "f-drop",
+        SerialFaults {
+            drop: 0.05,
+            ..SerialFaults::default()
+        },
+    );
+}
+
+#[test]
+fn fault_resent_duplicates_are_ignored() {
+    let (r, _) = serial_fault(
+        "f-dup",
+        SerialFaults {
+            duplicate_same: 0.05,
+            ..SerialFaults::default()
+        },
+    );
+    assert_eq!(r["counters"]["conflicts"], 0);
+}
+
+#[test]
+fn fault_conflicting_duplicates_keep_the_first_value_and_are_counted() {
+    let (r, inj) = serial_fault(
+        "f-conflict",
+        SerialFaults {
+            duplicate_different: 0.05,
+            ..SerialFaults::default()
+        },
+    );
+    assert_eq!(
+        r["counters"]["conflicts"].as_u64().unwrap(),
+        count(&inj, "duplicate_different")
+    );
+}
+
+#[test]
+fn fault_out_of_order_points_land_on_their_nodes() {
+    serial_fault(
+        "f-order",
+        SerialFaults {
+            out_of_order: true,
+            ..SerialFaults::default()
+        },
+    );
+}
+
+#[test]
+fn fault_a_seq_the_device_skipped_is_given_up_and_counted() {
+    let (r, inj) = serial_fault(
+        "f-seqgap",
+        SerialFaults {
+            seq_gap: 0.01,
+            ..SerialFaults::default()
+        },
+    );
+    // Gaps drawn after END (between heartbeats) belong to no grid.
+    let gaps = r["counters"]["gaps"].as_u64().unwrap();
+    assert!(
+        gaps >= 1 && gaps <= count(&inj, "seq_gap"),
+        "{gaps} of {}",
+        count(&inj, "seq_gap")
+    );
 }
 
 #[test]

@@ -411,7 +411,9 @@ impl Accumulator {
                     let received = g.received;
                     let n = n_points.unwrap_or(received as u32);
                     g.journal.end(n);
-                    let complete = received == n as usize && g.counters.gaps == 0;
+                    // A skipped SEQ with every point present is still complete; the
+                    // gap stays in the counters.
+                    let complete = received == n as usize;
                     let reason = (!complete).then(|| {
                         format!("END announced {n} points, {received} arrived ({} sequence numbers missing)", g.counters.gaps)
                     });

@@ -23,12 +23,17 @@ pub struct SerialSource {
     pub resume_token: Option<u64>,
 }
 
+/// NAKs for one SEQ before it is given up as never sent.
+const NAK_ATTEMPTS: u32 = 4;
+
 /// SEQ bookkeeping of one device session.
 struct SeqState {
     session: u64,
     /// Next SEQ expected; `None` until the first message of a fresh start.
     expected: Option<u32>,
     last_nak: Option<(u32, Instant)>,
+    /// NAKs sent for the SEQ in `last_nak`.
+    nak_attempts: u32,
     last_ack: u64,
 }
 
@@ -45,6 +50,7 @@ impl SerialSource {
             session: self.resume_token.map_or(1, |t| (t >> 32).max(1)),
             expected: self.resume_token.map(|t| (t as u32).wrapping_add(1)),
             last_nak: None,
+            nak_attempts: 0,
             last_ack: self.resume_token.unwrap_or(0),
         };
         let mut attempt = 0u32;
@@ -176,16 +182,34 @@ impl SerialSource {
         match st.expected {
             Some(e) if seq < e => return, // a resend of something we have
             Some(e) if seq > e => {
-                if self.acks {
-                    // Go back N: drop until the missing message is resent.
+                // Go back N: drop until the missing message is resent. A
+                // device that skipped the SEQ itself cannot resend it: after
+                // NAK_ATTEMPTS requests the gap is accepted and counted.
+                let gave_up =
+                    st.nak_attempts >= NAK_ATTEMPTS && st.last_nak.is_some_and(|(n, _)| n == e);
+                if self.acks && !gave_up {
                     let recent = st
                         .last_nak
                         .is_some_and(|(n, at)| n == e && at.elapsed() < Duration::from_millis(200));
                     if !recent {
+                        st.nak_attempts = if st.last_nak.is_some_and(|(n, _)| n == e) {
+                            st.nak_attempts + 1
+                        } else {
+                            1
+                        };
                         naks.push(e);
                         st.last_nak = Some((e, Instant::now()));
                     }
                     return;
+                }
+                if gave_up {
+                    tracing::warn!(
+                        seq = e,
+                        missing = seq - e,
+                        "the device does not resend this SEQ; gap counted"
+                    );
+                    st.nak_attempts = 0;
+                    st.last_nak = None;
                 }
                 events.push(Event::Gap {
                     missing: (seq - e) as u64,
