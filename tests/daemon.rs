@@ -784,3 +784,57 @@ fn plain_xyz_point_lists_fill_the_lattice_in_serpentine_order() {
         .contains("below min_coverage"));
     drop(slave);
 }
+
+#[test]
+fn sighup_reloads_a_valid_config_and_keeps_the_old_one_otherwise() {
+    let env = Env::new("sighup");
+    let opts = SerialOptions {
+        acks: true,
+        rate: 200.0,
+        linger: true,
+        ..SerialOptions::default()
+    };
+    let sim = SerialSim::start(vec![part(Surface::Knee, 16)], opts).unwrap();
+    let instrument = serial_instrument(&sim, true);
+    let cfg = env.config(&instrument, FAST);
+    let mut d = env.spawn(&cfg, 1);
+    let signal = |sig: &str| {
+        assert!(Command::new("kill")
+            .args([sig, &d.id().to_string()])
+            .status()
+            .unwrap()
+            .success());
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    let good = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(&cfg, good.replace("[fit]", "[fit]\ndegre = 3")).unwrap();
+    signal("-HUP");
+    let t0 = Instant::now();
+    while !env.log().contains("configuration not reloaded") {
+        assert!(t0.elapsed() < Duration::from_secs(5), "{}", env.log());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(env.log().contains("fit.degre"), "{}", env.log());
+    std::fs::write(
+        &cfg,
+        good.replace("[fit]", "[filter]\ncutoffs_mm = [2.5]\n\n[fit]"),
+    )
+    .unwrap();
+    signal("-HUP");
+    let t0 = Instant::now();
+    while !env.log().contains("configuration reloaded") {
+        assert!(t0.elapsed() < Duration::from_secs(5), "{}", env.log());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Still acquiring, and the grid is processed with the reloaded filter.
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    let r = env.result(1);
+    assert_eq!(r["filters"].as_array().unwrap().len(), 1);
+    assert_eq!(r["filters"][0]["cutoff_mm"], 2.5);
+    sim.stop().unwrap();
+}
