@@ -20,3 +20,4 @@ pub mod report;
 pub mod scan;
 pub mod sim;
 pub mod surface;
+pub mod unix;

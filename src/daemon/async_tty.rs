@@ -35,17 +35,7 @@ impl AsyncTty {
 
 fn set_nonblocking(f: &File) -> io::Result<()> {
     use std::os::fd::AsRawFd;
-    let fd = f.as_raw_fd();
-    // SAFETY: fcntl on a descriptor we own, with integer arguments only.
-    let flags = unsafe { libc::fcntl(fd, libc::F_GETFL) };
-    if flags < 0 {
-        return Err(io::Error::last_os_error());
-    }
-    // SAFETY: as above.
-    if unsafe { libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) } < 0 {
-        return Err(io::Error::last_os_error());
-    }
-    Ok(())
+    crate::unix::add_fd_flag(f.as_raw_fd(), crate::unix::FdFlag::NonBlocking)
 }
 
 impl AsyncRead for AsyncTty {

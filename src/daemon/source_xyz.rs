@@ -65,6 +65,16 @@ impl XyzSource {
         id
     }
 
+    /// Ends a grid, announcing every lattice node as sent.
+    fn end_grid(&self, grid_id: u32, token: &mut u64) {
+        *token += 1;
+        let _ = self.tx.send(Event::GridEnded {
+            grid_id,
+            n_points: Some(self.nu * self.nv),
+            token: *token,
+        });
+    }
+
     pub fn run(self) {
         let mut backoff = Backoff::new(Duration::from_millis(500), Duration::from_secs(30));
         let mut grid: Option<Grid> = None;
@@ -139,12 +149,8 @@ impl XyzSource {
                                 token,
                             });
                             if g.next == total {
-                                token += 1;
-                                let _ = self.tx.send(Event::GridEnded {
-                                    grid_id: g.id,
-                                    n_points: Some(total as u32),
-                                    token,
-                                });
+                                let id = g.id;
+                                self.end_grid(id, &mut token);
                                 grid = None;
                             }
                         }
@@ -172,13 +178,10 @@ impl XyzSource {
                             of = total,
                             "idle gap: grid ended early"
                         );
-                        token += 1;
-                        // Announce the full lattice: the missing points make it incomplete.
-                        let _ = self.tx.send(Event::GridEnded {
-                            grid_id: g.id,
-                            n_points: Some(total as u32),
-                            token,
-                        });
+                        // The full lattice is announced: the missing points
+                        // make the grid incomplete.
+                        let id = g.id;
+                        self.end_grid(id, &mut token);
                         grid = None;
                     }
                 }

@@ -213,18 +213,7 @@ fn open_pair(link: Option<&Path>) -> io::Result<(TTYPort, TTYPort)> {
 /// inherit the master and keep the pty alive after a simulated hang-up.
 pub(crate) fn set_cloexec(port: &TTYPort) -> io::Result<()> {
     use std::os::fd::AsRawFd;
-    let fd = port.as_raw_fd();
-    // SAFETY: fcntl with F_GETFD/F_SETFD on a descriptor the port owns and
-    // keeps open for this call; only integer arguments are passed.
-    let flags = unsafe { libc::fcntl(fd, libc::F_GETFD) };
-    if flags < 0 {
-        return Err(io::Error::last_os_error());
-    }
-    // SAFETY: as above.
-    if unsafe { libc::fcntl(fd, libc::F_SETFD, flags | libc::FD_CLOEXEC) } < 0 {
-        return Err(io::Error::last_os_error());
-    }
-    Ok(())
+    crate::unix::add_fd_flag(port.as_raw_fd(), crate::unix::FdFlag::CloseOnExec)
 }
 
 fn port_path(slave: &TTYPort, link: Option<&Path>) -> PathBuf {
