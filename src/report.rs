@@ -153,11 +153,12 @@ pub fn result_json(
             p.degenerate_triangles
         ));
     }
+    let (nu, nv) = fit_lattice(p);
     json!({
         "software": { "name": "freeformd", "version": env!("CARGO_PKG_VERSION") },
         "input": { "path": input.path, "bytes": input.bytes, "sha256": input.sha256 },
         "points": p.nodes.len(),
-        "lattice": [fit_lattice(p).0, fit_lattice(p).1],
+        "lattice": [nu, nv],
         "interior_points": p.interior.iter().filter(|&&b| b).count(),
         "median_spacing_mm": p.median_spacing_mm,
         "fit": {

@@ -120,8 +120,7 @@ impl Scan {
             nv,
             nodes: vec![None; cells],
         };
-        let mut first_line = vec![0usize; 0];
-        first_line.resize(cells, 0);
+        let mut first_line = vec![0usize; cells];
         for (i, j, p, line) in rows {
             let k = i * nv + j;
             match scan.nodes[k] {

@@ -129,9 +129,7 @@ impl Accumulator {
         for (path, r) in records {
             // Only one grid is open at a time; an older open journal was
             // left by a run that crashed before closing it.
-            let mut g = acc.open_from(&path, r)?;
-            g.counters.gaps += 0;
-            acc.grid = Some(g);
+            acc.grid = Some(acc.open_from(&path, r)?);
             acc.finish(
                 false,
                 Some("left open by an earlier run that stopped before the grid ended".into()),
