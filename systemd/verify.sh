@@ -3,8 +3,9 @@
 # (the unit's ExecStart path only exists on an installed system).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bin="$PWD/target/release/freeformd"
-[ -x "$bin" ] || cargo build --release --bin freeformd
+# Any build of the binary will do: verify only needs ExecStart to exist.
+bin="${1:-$PWD/target/debug/freeformd}"
+[ -x "$bin" ] || cargo build --bin freeformd
 dir=$(mktemp -d)
 trap 'rm -rf "$dir"' EXIT
 sed "s#/usr/local/bin/freeformd#$bin#" systemd/freeformd@.service > "$dir/freeformd@ci.service"
