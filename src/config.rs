@@ -243,6 +243,14 @@ pub struct StateConfig {
     /// ...or this long after the first unsynced one.
     #[serde(default = "default_sync_ms")]
     pub sync_ms: u64,
+    /// Finished grids waiting for processing; at this many, acquisition
+    /// pauses (the device holds its data) until the worker catches up.
+    #[serde(default = "default_max_pending")]
+    pub max_pending: usize,
+}
+
+fn default_max_pending() -> usize {
+    16
 }
 
 fn default_state_dir() -> PathBuf {
@@ -261,6 +269,7 @@ impl Default for StateConfig {
             dir: default_state_dir(),
             sync_points: default_sync_points(),
             sync_ms: default_sync_ms(),
+            max_pending: default_max_pending(),
         }
     }
 }
@@ -612,6 +621,9 @@ impl Config {
                 "stall_timeout_s",
                 "must be a positive number of seconds".into(),
             ));
+        }
+        if self.state.max_pending == 0 {
+            return Err(bad("state", "max_pending", "must be at least 1".into()));
         }
         if self.state.sync_points == 0 {
             return Err(bad("state", "sync_points", "must be at least 1".into()));

@@ -521,6 +521,20 @@ impl Accumulator {
         std::fs::rename(&tmp, pending.join(&name))?;
         sync_dir(&pending)?;
         self.shared.wake_worker();
+        // Backpressure: a bounded queue pauses acquisition (the channel
+        // fills, the source stops reading, the device keeps its data).
+        let max = self.shared.config().state.max_pending;
+        let mut warned = false;
+        while pending_count(&pending) >= max && !self.shared.shutdown.load(Ordering::SeqCst) {
+            if !warned {
+                tracing::warn!(
+                    pending = max,
+                    "processing backlog: acquisition paused until the worker catches up"
+                );
+                warned = true;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
         Ok(())
     }
 
@@ -549,6 +563,16 @@ impl Accumulator {
         };
         self.enqueue(scan, &meta)
     }
+}
+
+fn pending_count(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
+                .count()
+        })
+        .unwrap_or(0)
 }
 
 fn next_pending_seq(dir: &Path) -> u64 {
