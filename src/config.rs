@@ -30,6 +30,8 @@ pub struct Config {
     pub simulated: SimulatedConfig,
     #[serde(default)]
     pub log: LogConfig,
+    #[serde(default, skip_serializing_if = "crate::verdict::Tolerance::is_empty")]
+    pub tolerance: crate::verdict::Tolerance,
 }
 
 /// `transport = ...`
@@ -691,6 +693,59 @@ impl Config {
         }
         if !(g.tolerance > 0.0 && g.tolerance < 1.0) {
             return Err(bad("filter", "tolerance", "must be between 0 and 1".into()));
+        }
+        let t = &self.tolerance;
+        let positive = |v: Option<f64>| v.is_none_or(|x| x > 0.0 && x.is_finite());
+        if !positive(t.form_max_abs_mm) {
+            return Err(bad(
+                "tolerance",
+                "form_max_abs_mm",
+                "must be a positive length in mm".into(),
+            ));
+        }
+        if !positive(t.fit_rms_max_mm) {
+            return Err(bad(
+                "tolerance",
+                "fit_rms_max_mm",
+                "must be a positive length in mm".into(),
+            ));
+        }
+        if !(t.min_coverage > 0.0 && t.min_coverage <= 1.0) {
+            return Err(bad("tolerance", "min_coverage", "must be in (0, 1]".into()));
+        }
+        for fl in &t.filters {
+            if !g.cutoffs_mm.contains(&fl.cutoff_mm) {
+                return Err(bad(
+                    "tolerance.filter",
+                    "cutoff_mm",
+                    format!(
+                        "cut-off {} mm has limits but is not in [filter] cutoffs_mm {:?}",
+                        fl.cutoff_mm, g.cutoffs_mm
+                    ),
+                ));
+            }
+            let all = [
+                fl.roughness.Sa_max_mm,
+                fl.roughness.Sq_max_mm,
+                fl.roughness.Sz_max_mm,
+                fl.roughness.Sp_max_mm,
+                fl.roughness.Sv_max_mm,
+                fl.waviness.Sa_max_mm,
+                fl.waviness.Sq_max_mm,
+                fl.waviness.Sz_max_mm,
+                fl.waviness.Sp_max_mm,
+                fl.waviness.Sv_max_mm,
+            ];
+            if !all.iter().all(|v| positive(*v)) {
+                return Err(bad(
+                    "tolerance.filter",
+                    "cutoff_mm",
+                    format!(
+                        "limits at {} mm must be positive lengths in mm",
+                        fl.cutoff_mm
+                    ),
+                ));
+            }
         }
         if !(g.margin_cutoffs >= 0.0 && g.margin_cutoffs.is_finite()) {
             return Err(bad(

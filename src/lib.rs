@@ -21,3 +21,4 @@ pub mod scan;
 pub mod sim;
 pub mod surface;
 pub mod unix;
+pub mod verdict;

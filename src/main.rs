@@ -193,7 +193,9 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     }
     let write_ms = ms(t0);
     let input = InputInfo::of(&args.scan, &bytes);
-    let mut json = result_json(&processed, &cfg, &input, read_ms, ms(started));
+    let coverage = scan.measured() as f64 / (scan.nu * scan.nv).max(1) as f64;
+    let verdict = freeformd::verdict::judge(&processed, coverage, &cfg.tolerance);
+    let mut json = result_json(&processed, &cfg, &input, &verdict, read_ms, ms(started));
     json["timings_ms"]["write"] = serde_json::json!(write_ms);
     let text = match serde_json::to_string_pretty(&json) {
         Ok(t) => t,
@@ -202,7 +204,7 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     if let Err(e) = write_atomic(&args.out.join("result.json"), (text + "\n").as_bytes()) {
         return fail(&args.out, &format!("cannot write result.json: {e}"));
     }
-    print!("{}", summary(&processed));
+    print!("{}", summary(&processed, &verdict));
     println!("results in {}", args.out.display());
     ExitCode::SUCCESS
 }

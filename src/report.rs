@@ -114,6 +114,7 @@ pub fn result_json(
     p: &Processed,
     cfg: &Config,
     input: &InputInfo,
+    verdict: &crate::verdict::Verdict,
     read_ms: f64,
     total_ms: f64,
 ) -> Value {
@@ -185,6 +186,7 @@ pub fn result_json(
             "solves": t.solves,
             "total": total_ms,
         },
+        "verdict": verdict,
         "warnings": warnings,
         "config": cfg,
     })
@@ -197,7 +199,7 @@ fn fit_lattice(p: &Processed) -> (usize, usize) {
 }
 
 /// A few lines for a person at a terminal.
-pub fn summary(p: &Processed) -> String {
+pub fn summary(p: &Processed, verdict: &crate::verdict::Verdict) -> String {
     let mut s = String::new();
     let fit = &p.fit;
     let _ = writeln!(
@@ -239,6 +241,34 @@ pub fn summary(p: &Processed) -> String {
         }
         for w in &f.warnings {
             let _ = writeln!(s, "  warning: {w}");
+        }
+    }
+    let status = serde_json::to_value(verdict.status)
+        .ok()
+        .and_then(|v| v.as_str().map(String::from))
+        .unwrap_or_default();
+    match (&verdict.reason, verdict.violated.is_empty()) {
+        (Some(r), _) => {
+            let _ = writeln!(s, "verdict: {status} ({r})");
+        }
+        (None, true) => {
+            let _ = writeln!(
+                s,
+                "verdict: {status} ({} limits checked)",
+                verdict.checks.len()
+            );
+        }
+        (None, false) => {
+            let _ = writeln!(s, "verdict: {status}");
+            for c in &verdict.violated {
+                let _ = writeln!(
+                    s,
+                    "  {}: {:.4} µm > limit {:.4} µm",
+                    c.name,
+                    c.measured * 1e3,
+                    c.limit * 1e3
+                );
+            }
         }
     }
     s

@@ -197,6 +197,7 @@ fn serial_paper_and_knee_scans_arrive_whole_and_equal_process() {
     env.assert_matches_process(1, &cfg, &scans[0]);
     env.assert_matches_process(2, &cfg, &scans[1]);
     let r = env.result(2);
+    assert_eq!(r["verdict"]["status"], "NOT_EVALUATED");
     assert_eq!(r["instrument"], "cmm-t");
     assert_eq!(r["complete"], true);
     assert_eq!(r["coverage"], 1.0);

@@ -329,3 +329,51 @@ fn shipped_config_files_are_valid() {
         );
     }
 }
+
+#[test]
+fn tolerance_limits_give_a_verdict_and_bad_limits_are_located() {
+    let dir = tmpdir("tolerance");
+    let cfg = dir.join("part.toml");
+    std::fs::write(
+        &cfg,
+        "[fit]\ncontrol_points = [8, 7]\n[filter]\ncutoffs_mm = [0.8]\n[tolerance]\nfit_rms_max_mm = 1e-9\n[[tolerance.filter]]\ncutoff_mm = 0.8\nroughness = { Sq_max_mm = 1.0 }\n",
+    )
+    .unwrap();
+    let scan = dir.join("scan.csv");
+    write_csv(&scan, &curved_scan(30, 25));
+    let out = dir.join("out");
+    let o = run(&[
+        "process",
+        scan.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("verdict: FAIL"));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("result.json")).unwrap()).unwrap();
+    assert_eq!(r["verdict"]["status"], "FAIL");
+    assert_eq!(r["verdict"]["violated"][0]["name"], "fit RMS");
+    assert_eq!(r["verdict"]["checks"].as_array().unwrap().len(), 2);
+    std::fs::write(
+        &cfg,
+        "[filter]\ncutoffs_mm = [0.8]\n[[tolerance.filter]]\ncutoff_mm = 2.5\n",
+    )
+    .unwrap();
+    let o = run(&[
+        "process",
+        scan.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("tolerance.filter.cutoff_mm") && err.contains("not in [filter]"),
+        "{err}"
+    );
+}

@@ -99,7 +99,15 @@ impl Worker {
         match outcome {
             Ok(p) => {
                 write_atomic(&out.join("points.csv"), points_csv(&p).as_bytes())?;
-                let mut r = result_json(&p, &cfg, &input, 0.0, t0.elapsed().as_secs_f64() * 1e3);
+                let verdict = crate::verdict::judge(&p, meta.coverage, &cfg.tolerance);
+                let mut r = result_json(
+                    &p,
+                    &cfg,
+                    &input,
+                    &verdict,
+                    0.0,
+                    t0.elapsed().as_secs_f64() * 1e3,
+                );
                 if let (Some(obj), Some(d)) = (r.as_object_mut(), daemon.as_object()) {
                     for (k, v) in d {
                         obj.insert(k.clone(), v.clone());
@@ -116,6 +124,7 @@ impl Worker {
             }
             Err(reason) => {
                 let mut f = daemon.clone();
+                f["verdict"] = json!(crate::verdict::Verdict::not_evaluated(reason.clone()));
                 f["failure"] = json!(reason);
                 f["input"] = json!({ "sha256": input.sha256, "bytes": input.bytes });
                 write_json_atomic(&out.join("failure.json"), &f)?;

@@ -1,0 +1,275 @@
+//! Tolerances and the verdict of a result: PASS, FAIL or NOT_EVALUATED, with
+//! every checked limit listed as measured value beside limit. Pure.
+
+use crate::areal::ArealParameters;
+use crate::pipeline::Processed;
+use serde::{Deserialize, Serialize};
+
+/// Limits on the areal parameters of one texture component (mm).
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+#[allow(non_snake_case)]
+pub struct ArealLimits {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub Sa_max_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub Sq_max_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub Sz_max_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub Sp_max_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub Sv_max_mm: Option<f64>,
+}
+
+impl ArealLimits {
+    fn limits(&self) -> [(&'static str, Option<f64>); 5] {
+        [
+            ("Sa", self.Sa_max_mm),
+            ("Sq", self.Sq_max_mm),
+            ("Sz", self.Sz_max_mm),
+            ("Sp", self.Sp_max_mm),
+            ("Sv", self.Sv_max_mm),
+        ]
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.limits().iter().all(|l| l.1.is_none())
+    }
+}
+
+fn value(p: &ArealParameters, name: &str) -> f64 {
+    match name {
+        "Sa" => p.Sa,
+        "Sq" => p.Sq,
+        "Sz" => p.Sz,
+        "Sp" => p.Sp,
+        _ => p.Sv,
+    }
+}
+
+/// Limits for one cut-off.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FilterLimits {
+    pub cutoff_mm: f64,
+    #[serde(default)]
+    pub roughness: ArealLimits,
+    #[serde(default)]
+    pub waviness: ArealLimits,
+}
+
+/// `[tolerance]`: every limit optional.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Tolerance {
+    /// Largest allowed |residual| (form deviation from the reference), mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub form_max_abs_mm: Option<f64>,
+    /// Largest allowed fit RMS, mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_rms_max_mm: Option<f64>,
+    /// Coverage below this is NOT_EVALUATED.
+    #[serde(default = "default_coverage")]
+    pub min_coverage: f64,
+    #[serde(default, rename = "filter", skip_serializing_if = "Vec::is_empty")]
+    pub filters: Vec<FilterLimits>,
+}
+
+fn default_coverage() -> f64 {
+    1.0
+}
+
+impl Default for Tolerance {
+    fn default() -> Self {
+        Tolerance {
+            form_max_abs_mm: None,
+            fit_rms_max_mm: None,
+            min_coverage: default_coverage(),
+            filters: Vec::new(),
+        }
+    }
+}
+
+impl Tolerance {
+    pub fn is_empty(&self) -> bool {
+        self.form_max_abs_mm.is_none()
+            && self.fit_rms_max_mm.is_none()
+            && self
+                .filters
+                .iter()
+                .all(|f| f.roughness.is_empty() && f.waviness.is_empty())
+    }
+}
+
+/// One checked limit.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Check {
+    pub name: String,
+    pub measured: f64,
+    pub limit: f64,
+    pub pass: bool,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum Status {
+    Pass,
+    Fail,
+    NotEvaluated,
+}
+
+/// The verdict: status, the violated limits, every check, and why a result
+/// was not evaluated.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Verdict {
+    pub status: Status,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    pub violated: Vec<Check>,
+    pub checks: Vec<Check>,
+}
+
+impl Verdict {
+    pub fn not_evaluated(reason: impl Into<String>) -> Verdict {
+        Verdict {
+            status: Status::NotEvaluated,
+            reason: Some(reason.into()),
+            violated: Vec::new(),
+            checks: Vec::new(),
+        }
+    }
+}
+
+/// Judges a processed scan of the given coverage against the tolerances.
+pub fn judge(p: &Processed, coverage: f64, tol: &Tolerance) -> Verdict {
+    if tol.is_empty() {
+        return Verdict::not_evaluated("no tolerance is configured");
+    }
+    if coverage < tol.min_coverage {
+        return Verdict::not_evaluated(format!(
+            "coverage {:.1} % is below the tolerance's min_coverage {:.1} %",
+            coverage * 100.0,
+            tol.min_coverage * 100.0
+        ));
+    }
+    let mut checks = Vec::new();
+    let mut check = |name: String, measured: f64, limit: f64| {
+        checks.push(Check {
+            name,
+            measured,
+            limit,
+            pass: measured <= limit,
+        })
+    };
+    if let Some(l) = tol.form_max_abs_mm {
+        check("form max |residual|".into(), p.fit.max_abs, l);
+    }
+    if let Some(l) = tol.fit_rms_max_mm {
+        check("fit RMS".into(), p.fit.rms, l);
+    }
+    for fl in &tol.filters {
+        let Some(f) = p.filters.iter().find(|f| f.cutoff_mm == fl.cutoff_mm) else {
+            return Verdict::not_evaluated(format!(
+                "no filter with cut-off {} mm was computed",
+                fl.cutoff_mm
+            ));
+        };
+        for (component, limits, params) in [
+            ("roughness", &fl.roughness, &f.roughness),
+            ("waviness", &fl.waviness, &f.waviness),
+        ] {
+            for (name, limit) in limits.limits() {
+                let Some(limit) = limit else { continue };
+                let Some(params) = params else {
+                    return Verdict::not_evaluated(format!(
+                        "{component} at {} mm has no evaluated points (no node beyond the margin)",
+                        fl.cutoff_mm
+                    ));
+                };
+                check(
+                    format!("{component} {name} at {} mm", fl.cutoff_mm),
+                    value(params, name),
+                    limit,
+                );
+            }
+        }
+    }
+    let violated: Vec<Check> = checks.iter().filter(|c| !c.pass).cloned().collect();
+    Verdict {
+        status: if violated.is_empty() {
+            Status::Pass
+        } else {
+            Status::Fail
+        },
+        reason: None,
+        violated,
+        checks,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::{process, ProcessSettings};
+    use crate::scan::Scan;
+    use crate::surface::FitSettings;
+
+    fn processed() -> Processed {
+        let mut s = Scan::new(30, 30);
+        for i in 0..30 {
+            for j in 0..30 {
+                let (x, y) = (i as f64 * 0.1, j as f64 * 0.1);
+                s.set(i, j, [x, y, 0.001 * (7.0 * x).sin() * (5.0 * y).cos()]);
+            }
+        }
+        let mut settings = ProcessSettings {
+            fit: FitSettings {
+                control_points: (5, 5),
+                ..FitSettings::default()
+            },
+            ..ProcessSettings::default()
+        };
+        settings.filter.cutoffs_mm = vec![0.8];
+        process(&s, &settings).unwrap()
+    }
+
+    #[test]
+    fn pass_fail_and_not_evaluated() {
+        let p = processed();
+        let rms = p.fit.rms;
+        let r = p.filters[0].roughness.unwrap();
+        let limits = |sq: f64| Tolerance {
+            fit_rms_max_mm: Some(2.0 * rms),
+            filters: vec![FilterLimits {
+                cutoff_mm: 0.8,
+                roughness: ArealLimits {
+                    Sq_max_mm: Some(sq),
+                    ..ArealLimits::default()
+                },
+                waviness: ArealLimits::default(),
+            }],
+            ..Tolerance::default()
+        };
+        let pass = judge(&p, 1.0, &limits(2.0 * r.Sq));
+        assert_eq!(pass.status, Status::Pass);
+        assert_eq!(pass.checks.len(), 2);
+        let fail = judge(&p, 1.0, &limits(0.5 * r.Sq));
+        assert_eq!(fail.status, Status::Fail);
+        assert_eq!(fail.violated.len(), 1);
+        assert_eq!(fail.violated[0].name, "roughness Sq at 0.8 mm");
+        assert_eq!(
+            (fail.violated[0].measured, fail.violated[0].limit),
+            (r.Sq, 0.5 * r.Sq)
+        );
+        let low = judge(&p, 0.9, &limits(2.0 * r.Sq));
+        assert_eq!(low.status, Status::NotEvaluated);
+        assert!(low.reason.unwrap().contains("coverage 90.0 %"));
+        assert_eq!(
+            judge(&p, 1.0, &Tolerance::default()).status,
+            Status::NotEvaluated
+        );
+        let json = serde_json::to_value(&fail).unwrap();
+        assert_eq!(json["status"], "FAIL");
+    }
+}
