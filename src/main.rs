@@ -33,6 +33,12 @@ enum Command {
         #[arg(long)]
         scans: Option<usize>,
     },
+    /// Show what the instance of a configuration is doing (from its state directory).
+    Status {
+        /// The instrument's TOML configuration.
+        #[arg(long)]
+        config: PathBuf,
+    },
     /// Validate a configuration file and print the effective configuration.
     CheckConfig {
         /// The TOML file.
@@ -103,6 +109,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Process(args) => run_process(args),
+        Command::Status { config } => freeformd::daemon::status(&config),
         Command::Run { config, scans } => {
             freeformd::daemon::run(&config, freeformd::daemon::RunOptions { scans })
         }

@@ -827,6 +827,24 @@ fn sighup_reloads_a_valid_config_and_keeps_the_old_one_otherwise() {
         assert!(t0.elapsed() < Duration::from_secs(5), "{}", env.log());
         std::thread::sleep(Duration::from_millis(20));
     }
+    // `freeformd status` sees the running instance from its state directory.
+    std::thread::sleep(Duration::from_millis(700));
+    let status = || {
+        let o = Command::new(bin())
+            .args(["status", "--config", cfg.to_str().unwrap()])
+            .output()
+            .unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stdout).into_owned(),
+        )
+    };
+    let (code, text) = status();
+    assert_eq!(code, Some(0), "{text}");
+    assert!(
+        text.contains("instrument cmm-t: running") && text.contains("grid 1"),
+        "{text}"
+    );
     // Still acquiring, and the grid is processed with the reloaded filter.
     assert_eq!(
         wait(&mut d, Duration::from_secs(60)),
@@ -837,5 +855,11 @@ fn sighup_reloads_a_valid_config_and_keeps_the_old_one_otherwise() {
     let r = env.result(1);
     assert_eq!(r["filters"].as_array().unwrap().len(), 1);
     assert_eq!(r["filters"][0]["cutoff_mm"], 2.5);
+    let (code, text) = status();
+    assert_eq!(code, Some(3), "{text}");
+    assert!(
+        text.contains("not running") && text.contains("last:     grid 1"),
+        "{text}"
+    );
     sim.stop().unwrap();
 }

@@ -35,6 +35,10 @@ pub struct GridMeta {
     /// Why the grid is incomplete or failed.
     pub reason: Option<String>,
     pub counters: Counters,
+    /// The grid was begun by an earlier run of the daemon (replayed from
+    /// its journal).
+    #[serde(default)]
+    pub recovered: bool,
 }
 
 struct OpenGrid {
@@ -50,6 +54,7 @@ struct OpenGrid {
     last_point: Instant,
     progress_at: Instant,
     progress_count: usize,
+    recovered: bool,
 }
 
 /// What the source needs to resume after a restart.
@@ -179,6 +184,7 @@ impl Accumulator {
             last_point: Instant::now(),
             progress_at: Instant::now(),
             progress_count: received,
+            recovered: true,
         })
     }
 
@@ -350,6 +356,7 @@ impl Accumulator {
                     last_point: Instant::now(),
                     progress_at: Instant::now(),
                     progress_count: 0,
+                    recovered: false,
                 });
                 self.note_token(token);
             }
@@ -488,6 +495,7 @@ impl Accumulator {
             process,
             reason: reason.clone(),
             counters: g.counters,
+            recovered: g.recovered,
         };
         if complete {
             tracing::info!(grid = g.grid_id, points = g.received, "grid complete");
@@ -506,6 +514,10 @@ impl Accumulator {
         std::fs::remove_file(&journal)?;
         sync_dir(&self.state_dir)?;
         self.shared.grids_closed.fetch_add(1, Ordering::SeqCst);
+        self.shared.set_status(format!(
+            "idle: grid {} closed, waiting for the next",
+            meta.grid_id
+        ));
         Ok(())
     }
 
@@ -560,6 +572,7 @@ impl Accumulator {
             process: false,
             reason: Some(reason.to_string()),
             counters: Counters::default(),
+            recovered: false,
         };
         self.enqueue(scan, &meta)
     }

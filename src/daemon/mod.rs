@@ -41,6 +41,8 @@ pub struct Shared {
     /// Grids with a result or a recorded failure on disk.
     pub results: AtomicUsize,
     status: Mutex<String>,
+    /// The newest result or failure written (for `freeformd status`).
+    pub last_result: Mutex<Option<serde_json::Value>>,
     work: (Mutex<bool>, Condvar),
 }
 
@@ -54,6 +56,7 @@ impl Shared {
             grids_closed: AtomicUsize::new(0),
             results: AtomicUsize::new(0),
             status: Mutex::new("starting".into()),
+            last_result: Mutex::new(None),
             work: (Mutex::new(false), Condvar::new()),
         }
     }
@@ -384,6 +387,8 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         .map(|u| Duration::from_micros(u / 2));
     let mut last_ping = Instant::now();
     let mut last_status = String::new();
+    let mut last_status_file = Instant::now() - Duration::from_secs(10);
+    let started_ms = now_ms();
     let mut exit = ExitCode::SUCCESS;
     loop {
         std::thread::sleep(Duration::from_millis(50));
@@ -421,9 +426,15 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
             sd_notify(&format!("STATUS={st}"));
             last_status = st;
         }
+        if last_status_file.elapsed() >= Duration::from_millis(500) {
+            write_status_file(&shared, &state_dir, started_ms);
+            last_status_file = Instant::now();
+        }
     }
 
     sd_notify("STOPPING=1");
+    shared.set_status("stopped".into());
+    write_status_file(&shared, &state_dir, started_ms);
     shared.shutdown.store(true, Ordering::SeqCst);
     shared.wake_worker();
     // The source closes its port and drops its sender; the accumulator then
@@ -446,6 +457,32 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     }
     tracing::info!("stopped");
     exit
+}
+
+/// `status.json` in the instrument's state directory, rewritten twice a
+/// second: what `freeformd status` shows. Not fsynced: it is a snapshot.
+fn write_status_file(shared: &Shared, state_dir: &Path, started_ms: u64) {
+    let last = shared.last_result.lock().ok().and_then(|l| l.clone());
+    let v = serde_json::json!({
+        "pid": std::process::id(),
+        "instrument": shared.instrument,
+        "started": iso8601(started_ms),
+        "updated": iso8601(now_ms()),
+        "updated_ms": now_ms(),
+        "status": shared.status(),
+        "grids_closed": shared.grids_closed.load(Ordering::SeqCst),
+        "results": shared.results.load(Ordering::SeqCst),
+        "last_result": last,
+    });
+    let path = state_dir.join("status.json");
+    let tmp = state_dir.join(".status.json.tmp");
+    let text = serde_json::to_string_pretty(&v).unwrap_or_default();
+    if std::fs::write(&tmp, text)
+        .and_then(|_| std::fs::rename(&tmp, &path))
+        .is_err()
+    {
+        tracing::debug!(path = %path.display(), "cannot write the status file");
+    }
 }
 
 fn reload(shared: &Shared, path: &Path) {
@@ -503,4 +540,95 @@ fn start_simulator(cfg: &Config, link: &Path) -> std::io::Result<crate::sim::ser
         ..Default::default()
     };
     crate::sim::serial::SerialSim::start(scans, opts)
+}
+
+/// `freeformd status`: what the instance configured by `config_path` is
+/// doing, read from its state directory (no connection to the daemon).
+/// Exit code 0 when it is running, 3 when it is not (as `systemctl status`).
+pub fn status(config_path: &Path) -> ExitCode {
+    let cfg = match Config::load_daemon(config_path) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let name = &cfg.instrument.name;
+    let state_dir = cfg.state.dir.join(name);
+    let snapshot: Option<serde_json::Value> = std::fs::read(state_dir.join("status.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    let running = snapshot.as_ref().is_some_and(|s| {
+        let pid = s["pid"].as_u64().unwrap_or(0);
+        let fresh = now_ms().saturating_sub(s["updated_ms"].as_u64().unwrap_or(0)) < 5_000;
+        fresh && s["status"] != "stopped" && Path::new(&format!("/proc/{pid}")).exists()
+    });
+    println!(
+        "instrument {name}: {}",
+        if running { "running" } else { "not running" }
+    );
+    if let Some(s) = &snapshot {
+        println!("  status:   {}", s["status"].as_str().unwrap_or(""));
+        println!(
+            "  since:    {} (pid {})",
+            s["started"].as_str().unwrap_or("?"),
+            s["pid"]
+        );
+        println!("  updated:  {}", s["updated"].as_str().unwrap_or("?"));
+        println!(
+            "  grids:    {} closed, {} with a result or failure",
+            s["grids_closed"], s["results"]
+        );
+        if let Some(l) = s["last_result"].as_object() {
+            println!(
+                "  last:     grid {} at {}: {} ({})",
+                l.get("grid_id").unwrap_or(&serde_json::Value::Null),
+                l.get("ended").and_then(|v| v.as_str()).unwrap_or("?"),
+                l.get("verdict").and_then(|v| v.as_str()).unwrap_or("?"),
+                l.get("failure")
+                    .and_then(|v| v.as_str())
+                    .unwrap_or("result written"),
+            );
+        }
+    } else {
+        println!(
+            "  no status file in {} (never started here?)",
+            state_dir.display()
+        );
+    }
+    let list = |dir: &Path, ext: Option<&str>| -> Vec<(String, u64)> {
+        let mut v: Vec<(String, u64)> = std::fs::read_dir(dir)
+            .map(|rd| {
+                rd.filter_map(|e| e.ok())
+                    .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
+                    .filter(|e| ext.is_none_or(|x| e.path().extension().is_some_and(|y| y == x)))
+                    .map(|e| {
+                        (
+                            e.file_name().to_string_lossy().into_owned(),
+                            e.metadata().map(|m| m.len()).unwrap_or(0),
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        v.sort();
+        v
+    };
+    for (j, bytes) in list(&state_dir, Some("journal")) {
+        // Each point record is 49 bytes: an estimate, without replaying.
+        println!("  open grid journal {j}: about {} points", bytes / 49);
+    }
+    let pending = list(&state_dir.join("pending"), None);
+    println!("  pending processing: {}", pending.len());
+    for (p, _) in pending.iter().take(5) {
+        println!("    {p}");
+    }
+    for (c, _) in list(&state_dir, Some("corrupt")) {
+        println!("  quarantined journal: {c}");
+    }
+    if running {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    }
 }

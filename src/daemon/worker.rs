@@ -96,6 +96,7 @@ impl Worker {
                 Ok(scan) => process(&scan, &cfg.process_settings()).map_err(|e| e.to_string()),
             }
         };
+        let produced_result = outcome.is_ok();
         match outcome {
             Ok(p) => {
                 write_atomic(&out.join("points.csv"), points_csv(&p).as_bytes())?;
@@ -114,6 +115,12 @@ impl Worker {
                     }
                 }
                 write_json_atomic(&out.join("result.json"), &r)?;
+                self.remember(
+                    &meta,
+                    &out,
+                    serde_json::to_value(verdict.status).unwrap_or_default(),
+                    None,
+                );
                 tracing::info!(
                     grid = meta.grid_id,
                     dir = %out.display(),
@@ -128,14 +135,40 @@ impl Worker {
                 f["failure"] = json!(reason);
                 f["input"] = json!({ "sha256": input.sha256, "bytes": input.bytes });
                 write_json_atomic(&out.join("failure.json"), &f)?;
+                self.remember(&meta, &out, json!("NOT_EVALUATED"), Some(reason.clone()));
                 tracing::error!(grid = meta.grid_id, dir = %out.display(), %reason, "grid failed");
             }
         }
         sync_dir(&out)?;
         std::fs::remove_dir_all(dir)?;
         sync_dir(&self.pending)?;
-        self.shared.results.fetch_add(1, Ordering::SeqCst);
+        // `--scans` counts this run's outcomes; a leftover grid of an earlier
+        // run that fails now (say, the device restarted without resuming it)
+        // is recorded but not counted.
+        if !(meta.recovered && !produced_result) {
+            self.shared.results.fetch_add(1, Ordering::SeqCst);
+        }
         Ok(())
+    }
+
+    fn remember(
+        &self,
+        meta: &GridMeta,
+        dir: &Path,
+        verdict: serde_json::Value,
+        failure: Option<String>,
+    ) {
+        if let Ok(mut l) = self.shared.last_result.lock() {
+            *l = Some(json!({
+                "grid_id": meta.grid_id,
+                "dir": dir.display().to_string(),
+                "ended": iso8601(meta.ended_ms),
+                "points": meta.points,
+                "coverage": meta.coverage,
+                "verdict": verdict,
+                "failure": failure,
+            }));
+        }
     }
 
     /// `<output>/<instrument>/<grid>`, or `<grid>.<n>` when that directory
