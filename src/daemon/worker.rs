@@ -145,7 +145,7 @@ impl Worker {
         // `--scans` counts this run's outcomes; a leftover grid of an earlier
         // run that fails now (say, the device restarted without resuming it)
         // is recorded but not counted.
-        if !(meta.recovered && !produced_result) {
+        if !meta.recovered || produced_result {
             self.shared.results.fetch_add(1, Ordering::SeqCst);
         }
         Ok(())
