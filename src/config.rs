@@ -32,6 +32,9 @@ pub struct Config {
     pub log: LogConfig,
     #[serde(default, skip_serializing_if = "crate::verdict::Tolerance::is_empty")]
     pub tolerance: crate::verdict::Tolerance,
+    /// Modbus TCP registers for a PLC; present = enabled.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plc: Option<crate::daemon::plc::PlcConfig>,
 }
 
 /// `transport = ...`
@@ -623,6 +626,22 @@ impl Config {
                 "stall_timeout_s",
                 "must be a positive number of seconds".into(),
             ));
+        }
+        if let Some(plc) = &self.plc {
+            if plc.listen.parse::<std::net::SocketAddr>().is_err() {
+                return Err(bad(
+                    "plc",
+                    "listen",
+                    format!("{:?} is not an address like 127.0.0.1:1503", plc.listen),
+                ));
+            }
+            if crate::protocol::modbus_map::WordOrder::parse(&plc.word_order).is_none() {
+                return Err(bad(
+                    "plc",
+                    "word_order",
+                    format!("{:?} is not one of ABCD, CDAB, BADC, DCBA", plc.word_order),
+                ));
+            }
         }
         if self.state.max_pending == 0 {
             return Err(bad("state", "max_pending", "must be at least 1".into()));

@@ -863,3 +863,92 @@ fn sighup_reloads_a_valid_config_and_keeps_the_old_one_otherwise() {
     );
     sim.stop().unwrap();
 }
+
+/// Reads input registers with a hand-built Modbus TCP request (an
+/// implementation independent of the tokio-modbus server under test).
+fn raw_read_input(addr: &str, start: u16, count: u16) -> Vec<u16> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let mut req = vec![0x12, 0x34, 0, 0, 0, 6, 1, 4];
+    req.extend_from_slice(&start.to_be_bytes());
+    req.extend_from_slice(&count.to_be_bytes());
+    s.write_all(&req).unwrap();
+    let mut hdr = [0u8; 9];
+    s.read_exact(&mut hdr).unwrap();
+    assert_eq!(&hdr[..2], &[0x12, 0x34]);
+    assert_eq!(hdr[7], 4, "exception {:?}", hdr);
+    let mut body = vec![0u8; hdr[8] as usize];
+    s.read_exact(&mut body).unwrap();
+    body.chunks(2)
+        .map(|c| u16::from_be_bytes([c[0], c[1]]))
+        .collect()
+}
+
+#[test]
+fn plc_registers_show_the_latest_result() {
+    let env = Env::new("plc");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let plc = format!("127.0.0.1:{port}");
+    let opts = SerialOptions {
+        acks: true,
+        rate: 100.0,
+        linger: true,
+        ..SerialOptions::default()
+    };
+    let sim = SerialSim::start(vec![small(10, 10, 17), small(15, 15, 18)], opts).unwrap();
+    let extra = format!(
+        "{FAST}\n[filter]\ncutoffs_mm = [0.8, 2.5]\n[tolerance]\nfit_rms_max_mm = 1.0\n[plc]\nlisten = \"{plc}\"\nword_order = \"CDAB\"\n"
+    );
+    let cfg = env.config(&serial_instrument(&sim, true), &extra);
+    let mut d = env.spawn(&cfg, 2);
+    let t0 = Instant::now();
+    while !env.grid_dir(1).join("result.json").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "{}", env.log());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let r = raw_read_input(&plc, 0, 42);
+    let res = env.result(1);
+    let f64_cdab = |w: &[u16]| {
+        let be = [w[2], w[3], w[0], w[1]];
+        let mut b = [0u8; 8];
+        for k in 0..4 {
+            b[2 * k..2 * k + 2].copy_from_slice(&be[k].to_be_bytes());
+        }
+        f64::from_be_bytes(b)
+    };
+    assert_eq!(r[0], 0x4646, "MAGIC");
+    assert_eq!(r[5], 1, "result counter");
+    assert_eq!(((r[6] as u32) << 16) | r[7] as u32, 1, "grid id");
+    assert_eq!(r[8], 1, "verdict PASS");
+    assert_eq!(r[9], 2, "cut-offs");
+    assert_eq!(f64_cdab(&r[10..14]), 1.0);
+    assert_eq!(f64_cdab(&r[14..18]), res["fit"]["rms"].as_f64().unwrap());
+    assert_eq!(f64_cdab(&r[18..22]), 0.8);
+    assert_eq!(
+        f64_cdab(&r[22..26]),
+        res["filters"][0]["roughness"]["Sq"].as_f64().unwrap()
+    );
+    assert_eq!(
+        f64_cdab(&r[26..30]),
+        res["filters"][0]["roughness"]["Sa"].as_f64().unwrap()
+    );
+    assert_eq!(f64_cdab(&r[30..34]), 2.5);
+    assert!(
+        r[4] == 1 || r[4] == 2,
+        "state {}: idle or acquiring the second grid",
+        r[4]
+    );
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    sim.stop().unwrap();
+}

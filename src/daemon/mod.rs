@@ -14,6 +14,7 @@ pub mod accumulator;
 pub mod async_tty;
 pub mod events;
 pub mod journal;
+pub mod plc;
 pub mod source_modbus;
 pub mod source_serial;
 pub mod source_xyz;
@@ -43,6 +44,8 @@ pub struct Shared {
     status: Mutex<String>,
     /// The newest result or failure written (for `freeformd status`).
     pub last_result: Mutex<Option<serde_json::Value>>,
+    /// What the PLC registers show.
+    pub plc: Arc<Mutex<plc::PlcState>>,
     work: (Mutex<bool>, Condvar),
 }
 
@@ -57,6 +60,7 @@ impl Shared {
             results: AtomicUsize::new(0),
             status: Mutex::new("starting".into()),
             last_result: Mutex::new(None),
+            plc: Arc::new(Mutex::new(plc::PlcState::default())),
             work: (Mutex::new(false), Condvar::new()),
         }
     }
@@ -281,6 +285,19 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         .name("worker".into())
         .spawn(move || sp.in_scope(|| worker.run()));
 
+    if let Some(pc) = &cfg.plc {
+        if let Ok(mut st) = shared.plc.lock() {
+            st.result = newest_result(&cfg.output.dir.join(&instrument))
+                .map(|r| plc::PlcResult::from_json(&r));
+        }
+        match plc::start(pc, shared.clone(), shared.plc.clone()) {
+            Ok(addr) => tracing::info!(%addr, "PLC registers served"),
+            Err(e) => {
+                tracing::error!(listen = %pc.listen, error = %e, "cannot serve the PLC registers; acquisition continues")
+            }
+        }
+    }
+
     // The built-in simulated instrument, on a pty pair behind a link in the
     // state directory.
     let mut sim = None;
@@ -457,6 +474,22 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     }
     tracing::info!("stopped");
     exit
+}
+
+/// The newest `result.json` below `dir` (by the grid's end time), so the PLC
+/// registers show the last result again after a restart.
+fn newest_result(dir: &Path) -> Option<serde_json::Value> {
+    std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let text = std::fs::read(e.path().join("result.json")).ok()?;
+            let v: serde_json::Value = serde_json::from_slice(&text).ok()?;
+            let ended = v["ended"].as_str().unwrap_or("").to_string();
+            Some((ended, v))
+        })
+        .max_by(|a, b| a.0.cmp(&b.0))
+        .map(|x| x.1)
 }
 
 /// `status.json` in the instrument's state directory, rewritten twice a

@@ -115,6 +115,7 @@ impl Worker {
                     }
                 }
                 write_json_atomic(&out.join("result.json"), &r)?;
+                self.publish_plc(&r);
                 self.remember(
                     &meta,
                     &out,
@@ -135,6 +136,7 @@ impl Worker {
                 f["failure"] = json!(reason);
                 f["input"] = json!({ "sha256": input.sha256, "bytes": input.bytes });
                 write_json_atomic(&out.join("failure.json"), &f)?;
+                self.publish_plc(&f);
                 self.remember(&meta, &out, json!("NOT_EVALUATED"), Some(reason.clone()));
                 tracing::error!(grid = meta.grid_id, dir = %out.display(), %reason, "grid failed");
             }
@@ -149,6 +151,13 @@ impl Worker {
             self.shared.results.fetch_add(1, Ordering::SeqCst);
         }
         Ok(())
+    }
+
+    fn publish_plc(&self, r: &serde_json::Value) {
+        if let Ok(mut st) = self.shared.plc.lock() {
+            st.result = Some(super::plc::PlcResult::from_json(r));
+            st.counter = st.counter.wrapping_add(1);
+        }
     }
 
     fn remember(
