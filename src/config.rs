@@ -32,6 +32,8 @@ pub struct Config {
     pub log: LogConfig,
     #[serde(default, skip_serializing_if = "crate::verdict::Tolerance::is_empty")]
     pub tolerance: crate::verdict::Tolerance,
+    #[serde(default)]
+    pub plots: PlotsConfig,
     /// Modbus TCP registers for a PLC; present = enabled.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plc: Option<crate::daemon::plc::PlcConfig>,
@@ -326,6 +328,33 @@ impl Default for SimulatedConfig {
             idle_ms: default_sim_idle(),
             sq_mm: default_sim_sq(),
             seed: default_sim_seed(),
+        }
+    }
+}
+
+/// `[plots]`: PNG and SVG figures with every result.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PlotsConfig {
+    #[serde(default = "default_true")]
+    pub enabled: bool,
+    /// TrueType font for the labels (Debian: fonts-dejavu-core).
+    #[serde(default = "default_font")]
+    pub font: PathBuf,
+}
+
+fn default_true() -> bool {
+    true
+}
+fn default_font() -> PathBuf {
+    PathBuf::from(crate::plots::DEFAULT_FONT)
+}
+
+impl Default for PlotsConfig {
+    fn default() -> Self {
+        PlotsConfig {
+            enabled: true,
+            font: default_font(),
         }
     }
 }

@@ -15,6 +15,7 @@ pub mod diffusion;
 pub mod linalg;
 pub mod mesh;
 pub mod pipeline;
+pub mod plots;
 pub mod protocol;
 pub mod report;
 pub mod scan;

@@ -208,6 +208,22 @@ fn run_process(args: ProcessArgs) -> ExitCode {
         Ok(t) => t,
         Err(e) => return fail(&args.out, &format!("cannot serialise result.json: {e}")),
     };
+    if cfg.plots.enabled {
+        let labels = freeformd::plots::Labels {
+            instrument: "process".into(),
+            grid: args
+                .scan
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            verdict: json["verdict"]["status"].as_str().unwrap_or("").to_string(),
+        };
+        if let Err(e) =
+            freeformd::plots::write_plots(&args.out, &processed, &labels, &cfg.plots.font)
+        {
+            eprintln!("freeformd: warning: no plots: {e}");
+        }
+    }
     if let Err(e) = write_atomic(&args.out.join("result.json"), (text + "\n").as_bytes()) {
         return fail(&args.out, &format!("cannot write result.json: {e}"));
     }

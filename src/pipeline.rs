@@ -51,6 +51,8 @@ pub struct FilterOutcome {
     pub evaluated_points: usize,
     /// Smooth (long-wave) part per measured node; `None` where not interior.
     pub smooth: Vec<Option<f64>>,
+    /// Nodes the areal parameters use (interior and beyond the margin).
+    pub evaluated: Vec<bool>,
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
     pub warnings: Vec<String>,
@@ -214,6 +216,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
                 pole: report.pole,
                 margin_mm,
                 evaluated_points,
+                evaluated: (0..interior.len()).map(evaluated).collect(),
                 smooth: smooth_all
                     .iter()
                     .enumerate()

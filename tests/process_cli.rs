@@ -377,3 +377,42 @@ fn tolerance_limits_give_a_verdict_and_bad_limits_are_located() {
         "{err}"
     );
 }
+
+#[test]
+fn plots_decode_have_the_expected_size_and_are_not_blank() {
+    let dir = tmpdir("plots");
+    let (_, json) = process(&dir, &curved_scan(40, 30), &[]);
+    let out = dir.join("out");
+    let mut names = vec!["residual".to_string()];
+    for f in json["filters"].as_array().unwrap() {
+        let l = f["cutoff_mm"].as_f64().unwrap();
+        names.push(format!("smooth_{l}"));
+        names.push(format!("rough_{l}"));
+    }
+    for n in names {
+        let img = image::open(out.join(format!("{n}.png")))
+            .unwrap_or_else(|e| panic!("{n}.png: {e}"))
+            .to_rgb8();
+        assert_eq!(
+            img.dimensions(),
+            (freeformd::plots::WIDTH, freeformd::plots::HEIGHT),
+            "{n}"
+        );
+        let mut colours = std::collections::HashSet::new();
+        for p in img.pixels() {
+            colours.insert(p.0);
+        }
+        // A heat map of a textured surface has hundreds of shades; a blank
+        // or single-colour image has a handful.
+        assert!(
+            colours.len() > 100,
+            "{n}.png has only {} colours",
+            colours.len()
+        );
+        let svg = std::fs::read_to_string(out.join(format!("{n}.svg"))).unwrap();
+        assert!(
+            svg.starts_with("<svg") && svg.contains("<rect") && svg.contains("µm"),
+            "{n}.svg"
+        );
+    }
+}

@@ -114,6 +114,20 @@ impl Worker {
                         obj.insert(k.clone(), v.clone());
                     }
                 }
+                if cfg.plots.enabled {
+                    let labels = crate::plots::Labels {
+                        instrument: meta.instrument.clone(),
+                        grid: meta.grid_id.to_string(),
+                        verdict: serde_json::to_value(verdict.status)
+                            .ok()
+                            .and_then(|v| v.as_str().map(String::from))
+                            .unwrap_or_default(),
+                    };
+                    // Plots are for people: a missing font never costs a result.
+                    if let Err(e) = crate::plots::write_plots(&out, &p, &labels, &cfg.plots.font) {
+                        tracing::warn!(grid = meta.grid_id, error = %e, "no plots");
+                    }
+                }
                 write_json_atomic(&out.join("result.json"), &r)?;
                 self.publish_plc(&r);
                 self.remember(
