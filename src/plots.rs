@@ -108,28 +108,39 @@ where
         uv[i as usize * nv + j as usize]
     };
     let grey = RGBColor(190, 190, 190);
-    let cells = p.nodes.iter().enumerate().map(|(k, &(i, j))| {
-        let (i, j) = (i as isize, j as isize);
-        let (u, v) = (p.fit.feet[k].u, p.fit.feet[k].v);
-        let half =
-            |a: Option<(f64, f64)>, b: Option<(f64, f64)>, axis: usize, own: f64| match (a, b) {
+    // Large lattices are drawn at every `step`-th node (at most ~40 000
+    // cells): a 900-pixel figure cannot show more, and a million SVG
+    // rectangles help nobody.
+    let step = ((p.nodes.len() as f64 / 40_000.0).sqrt().ceil() as usize).max(1);
+    let st = step as isize;
+    let cells = p
+        .nodes
+        .iter()
+        .enumerate()
+        .filter(|(_, &(i, j))| i % step == 0 && j % step == 0)
+        .map(|(k, &(i, j))| {
+            let (i, j) = (i as isize, j as isize);
+            let (u, v) = (p.fit.feet[k].u, p.fit.feet[k].v);
+            let half = |a: Option<(f64, f64)>, b: Option<(f64, f64)>, axis: usize, own: f64| match (
+                a, b,
+            ) {
                 (Some(a), _) => (own + if axis == 0 { a.0 } else { a.1 }) / 2.0,
                 (None, Some(b)) => own - (if axis == 0 { b.0 } else { b.1 } - own) / 2.0,
                 (None, None) => own,
             };
-        let u0 = half(coord(i - 1, j), coord(i + 1, j), 0, u);
-        let u1 = half(coord(i + 1, j), coord(i - 1, j), 0, u);
-        let v0 = half(coord(i, j - 1), coord(i, j + 1), 1, v);
-        let v1 = half(coord(i, j + 1), coord(i, j - 1), 1, v);
-        let color = match f.values[k] {
-            Some(x) => diverging(x / scale),
-            None => grey,
-        };
-        Rectangle::new(
-            [(u0.min(u1), v0.min(v1)), (u0.max(u1), v0.max(v1))],
-            color.filled(),
-        )
-    });
+            let u0 = half(coord(i - st, j), coord(i + st, j), 0, u);
+            let u1 = half(coord(i + st, j), coord(i - st, j), 0, u);
+            let v0 = half(coord(i, j - st), coord(i, j + st), 1, v);
+            let v1 = half(coord(i, j + st), coord(i, j - st), 1, v);
+            let color = match f.values[k] {
+                Some(x) => diverging(x / scale),
+                None => grey,
+            };
+            Rectangle::new(
+                [(u0.min(u1), v0.min(v1)), (u0.max(u1), v0.max(v1))],
+                color.filled(),
+            )
+        });
     chart.draw_series(cells).map_err(err)?;
 
     // Colour bar in µm.
