@@ -531,26 +531,14 @@ impl Config {
 
     /// Reads and parses a configuration file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: path.to_path_buf(),
-            line: None,
-            column: None,
-            key: None,
-            message: format!("cannot read the file: {e}"),
-        })?;
+        let text = read_config_text(path)?;
         Config::parse(&text, path)
     }
 
     /// Reads a configuration for the daemon: everything `load` checks, plus
     /// the instrument, scan, state and simulated tables.
     pub fn load_daemon(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: path.to_path_buf(),
-            line: None,
-            column: None,
-            key: None,
-            message: format!("cannot read the file: {e}"),
-        })?;
+        let text = read_config_text(path)?;
         let cfg = Config::parse(&text, path)?;
         cfg.validate_daemon(&text, path)?;
         Ok(cfg)
@@ -890,6 +878,16 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
     Some(match table {
         Some(t) => format!("{t}.{key}"),
         None => key.to_string(),
+    })
+}
+
+fn read_config_text(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|e| ConfigError {
+        file: path.to_path_buf(),
+        line: None,
+        column: None,
+        key: None,
+        message: format!("cannot read the file: {e}"),
     })
 }
 
