@@ -243,10 +243,7 @@ pub fn summary(p: &Processed, verdict: &crate::verdict::Verdict) -> String {
             let _ = writeln!(s, "  warning: {w}");
         }
     }
-    let status = serde_json::to_value(verdict.status)
-        .ok()
-        .and_then(|v| v.as_str().map(String::from))
-        .unwrap_or_default();
+    let status = verdict.status.as_str();
     match (&verdict.reason, verdict.violated.is_empty()) {
         (Some(r), _) => {
             let _ = writeln!(s, "verdict: {status} ({r})");

@@ -119,6 +119,17 @@ pub enum Status {
     NotEvaluated,
 }
 
+impl Status {
+    /// The name written to result.json and shown to people.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Pass => "PASS",
+            Status::Fail => "FAIL",
+            Status::NotEvaluated => "NOT_EVALUATED",
+        }
+    }
+}
+
 /// The verdict: status, the violated limits, every check, and why a result
 /// was not evaluated.
 #[derive(Clone, Debug, Serialize, PartialEq)]

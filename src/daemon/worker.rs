@@ -118,10 +118,7 @@ impl Worker {
                     let labels = crate::plots::Labels {
                         instrument: meta.instrument.clone(),
                         grid: meta.grid_id.to_string(),
-                        verdict: serde_json::to_value(verdict.status)
-                            .ok()
-                            .and_then(|v| v.as_str().map(String::from))
-                            .unwrap_or_default(),
+                        verdict: verdict.status.as_str().to_string(),
                     };
                     // Plots are for people: a missing font never costs a result.
                     if let Err(e) = crate::plots::write_plots(&out, &p, &labels, &cfg.plots.font) {
@@ -130,12 +127,7 @@ impl Worker {
                 }
                 write_json_atomic(&out.join("result.json"), &r)?;
                 self.publish_plc(&r);
-                self.remember(
-                    &meta,
-                    &out,
-                    serde_json::to_value(verdict.status).unwrap_or_default(),
-                    None,
-                );
+                self.remember(&meta, &out, json!(verdict.status.as_str()), None);
                 tracing::info!(
                     grid = meta.grid_id,
                     dir = %out.display(),

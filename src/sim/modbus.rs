@@ -557,21 +557,9 @@ impl ModbusSim {
         opts: ModbusOptions,
         link: Option<PathBuf>,
     ) -> io::Result<ModbusSim> {
-        use serialport::{SerialPort, TTYPort};
-        let (mut master, slave) = TTYPort::pair().map_err(io::Error::other)?;
-        crate::sim::serial::set_cloexec(&master)?;
-        crate::sim::serial::set_cloexec(&slave)?;
-        let name = slave.name().unwrap_or_default();
-        let path = match link {
-            Some(l) => {
-                let tmp = l.with_extension("tmp-link");
-                let _ = std::fs::remove_file(&tmp);
-                std::os::unix::fs::symlink(&name, &tmp)?;
-                std::fs::rename(&tmp, &l)?;
-                l
-            }
-            None => PathBuf::from(name),
-        };
+        use serialport::SerialPort;
+        let (mut master, slave) = crate::sim::serial::open_pair(link.as_deref())?;
+        let path = crate::sim::serial::port_path(&slave, link.as_deref());
         master
             .set_timeout(Duration::from_millis(5))
             .map_err(io::Error::other)?;

@@ -195,7 +195,8 @@ impl Drop for SerialSim {
     }
 }
 
-fn open_pair(link: Option<&Path>) -> io::Result<(TTYPort, TTYPort)> {
+/// A pty pair, close-on-exec, with `link` (if given) pointing at the slave.
+pub(crate) fn open_pair(link: Option<&Path>) -> io::Result<(TTYPort, TTYPort)> {
     let (master, slave) = TTYPort::pair().map_err(io::Error::other)?;
     set_cloexec(&master)?;
     set_cloexec(&slave)?;
@@ -216,7 +217,7 @@ pub(crate) fn set_cloexec(port: &TTYPort) -> io::Result<()> {
     crate::unix::add_fd_flag(port.as_raw_fd(), crate::unix::FdFlag::CloseOnExec)
 }
 
-fn port_path(slave: &TTYPort, link: Option<&Path>) -> PathBuf {
+pub(crate) fn port_path(slave: &TTYPort, link: Option<&Path>) -> PathBuf {
     match link {
         Some(l) => l.to_path_buf(),
         None => PathBuf::from(slave.name().unwrap_or_default()),
