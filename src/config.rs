@@ -37,6 +37,12 @@ pub struct Config {
     /// Modbus TCP registers for a PLC; present = enabled.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plc: Option<crate::daemon::plc::PlcConfig>,
+    /// MQTT result/status/progress topics; present = enabled.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mqtt: Option<crate::sinks::mqtt::MqttConfig>,
+    /// A QIF 3.0 Results document with every result; present = enabled.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qif: Option<crate::sinks::qif::QifConfig>,
 }
 
 /// `transport = ...`
@@ -780,6 +786,18 @@ impl Config {
                         "limits at {} mm must be positive lengths in mm",
                         fl.cutoff_mm
                     ),
+                ));
+            }
+        }
+        if let Some(m) = &self.mqtt {
+            if let Some((key, message)) = m.problem() {
+                return Err(bad("mqtt", key, message));
+            }
+            if self.instrument.name.contains(['/', '+', '#']) {
+                return Err(bad(
+                    "instrument",
+                    "name",
+                    "is part of the MQTT topics and must not contain /, + or #".into(),
                 ));
             }
         }

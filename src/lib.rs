@@ -20,6 +20,7 @@ pub mod protocol;
 pub mod report;
 pub mod scan;
 pub mod sim;
+pub mod sinks;
 pub mod surface;
 pub mod unix;
 pub mod verdict;

@@ -911,8 +911,13 @@ fn plc_registers_show_the_latest_result() {
         assert!(t0.elapsed() < Duration::from_secs(30), "{}", env.log());
         std::thread::sleep(Duration::from_millis(20));
     }
-    std::thread::sleep(Duration::from_millis(100));
-    let r = raw_read_input(&plc, 0, 42);
+    // The registers follow the PLC outbox, a moment after the file.
+    let mut r = raw_read_input(&plc, 0, 42);
+    while r[5] == 0 {
+        assert!(t0.elapsed() < Duration::from_secs(30), "{}", env.log());
+        std::thread::sleep(Duration::from_millis(20));
+        r = raw_read_input(&plc, 0, 42);
+    }
     let res = env.result(1);
     let f64_cdab = |w: &[u16]| {
         let be = [w[2], w[3], w[0], w[1]];

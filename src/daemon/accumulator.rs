@@ -250,6 +250,13 @@ impl Accumulator {
                 g.received,
                 g.nodes.len()
             ));
+            self.shared.set_progress(serde_json::json!({
+                "state": "acquiring",
+                "grid_id": g.grid_id,
+                "points": g.received,
+                "lattice_points": g.nodes.len(),
+                "coverage": g.received as f64 / g.nodes.len().max(1) as f64,
+            }));
             if g.last_point.elapsed() >= stall {
                 let secs = stall.as_secs_f64();
                 tracing::warn!(grid = g.grid_id, "no point for {secs} s: grid stalled");
@@ -518,6 +525,11 @@ impl Accumulator {
             "idle: grid {} closed, waiting for the next",
             meta.grid_id
         ));
+        self.shared.set_progress(serde_json::json!({
+            "state": "idle",
+            "last_grid_id": meta.grid_id,
+            "coverage": meta.coverage,
+        }));
         Ok(())
     }
 

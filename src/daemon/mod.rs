@@ -38,6 +38,9 @@ pub struct Shared {
     /// An unrecoverable error (the journal cannot be written): exit non-zero
     /// so systemd restarts us.
     pub fatal: AtomicBool,
+    /// Set after the worker has stopped, so the sinks can still deliver the
+    /// last results of an orderly shutdown.
+    pub sinks_stop: AtomicBool,
     pub grids_closed: AtomicUsize,
     /// Grids with a result or a recorded failure on disk.
     pub results: AtomicUsize,
@@ -46,6 +49,10 @@ pub struct Shared {
     pub last_result: Mutex<Option<serde_json::Value>>,
     /// What the PLC registers show.
     pub plc: Arc<Mutex<plc::PlcState>>,
+    /// The grid being acquired (for the MQTT progress topic).
+    progress: Mutex<serde_json::Value>,
+    /// Each sink's connection state and queue length (for `status`).
+    sinks: Mutex<std::collections::BTreeMap<String, serde_json::Value>>,
     work: (Mutex<bool>, Condvar),
 }
 
@@ -56,11 +63,14 @@ impl Shared {
             config: RwLock::new(cfg),
             shutdown: AtomicBool::new(false),
             fatal: AtomicBool::new(false),
+            sinks_stop: AtomicBool::new(false),
             grids_closed: AtomicUsize::new(0),
             results: AtomicUsize::new(0),
             status: Mutex::new("starting".into()),
             last_result: Mutex::new(None),
             plc: Arc::new(Mutex::new(plc::PlcState::default())),
+            progress: Mutex::new(serde_json::json!({ "state": "starting" })),
+            sinks: Mutex::new(Default::default()),
             work: (Mutex::new(false), Condvar::new()),
         }
     }
@@ -87,6 +97,32 @@ impl Shared {
 
     pub fn status(&self) -> String {
         self.status.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    pub fn set_progress(&self, v: serde_json::Value) {
+        if let Ok(mut p) = self.progress.lock() {
+            *p = v;
+        }
+    }
+
+    pub fn progress(&self) -> serde_json::Value {
+        self.progress
+            .lock()
+            .map(|p| p.clone())
+            .unwrap_or(serde_json::Value::Null)
+    }
+
+    pub fn set_sink_state(&self, sink: &str, v: serde_json::Value) {
+        if let Ok(mut m) = self.sinks.lock() {
+            m.insert(sink.to_string(), v);
+        }
+    }
+
+    pub fn sink_states(&self) -> serde_json::Value {
+        self.sinks
+            .lock()
+            .map(|m| serde_json::json!(*m))
+            .unwrap_or(serde_json::Value::Null)
     }
 
     pub fn wake_worker(&self) {
@@ -298,6 +334,37 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         }
     }
 
+    let mut sink_threads = Vec::new();
+    if cfg.plc.is_some() {
+        match crate::sinks::Outbox::open(&crate::sinks::outbox_dir(&state_dir, "plc")) {
+            Ok(ob) => {
+                let shared = shared.clone();
+                let sp = span.clone();
+                sink_threads.push(
+                    std::thread::Builder::new()
+                        .name("sink-plc".into())
+                        .spawn(move || sp.in_scope(|| plc::feed(ob, shared))),
+                );
+            }
+            Err(e) => tracing::error!(error = %e, "cannot open the PLC outbox"),
+        }
+    }
+    if let Some(mc) = cfg.mqtt.clone() {
+        match crate::sinks::Outbox::open(&crate::sinks::outbox_dir(&state_dir, "mqtt")) {
+            Ok(ob) => {
+                let sink = crate::sinks::mqtt::MqttSink::new(mc, &instrument, ob, true);
+                let shared = shared.clone();
+                let sp = span.clone();
+                sink_threads.push(
+                    std::thread::Builder::new()
+                        .name("sink-mqtt".into())
+                        .spawn(move || sp.in_scope(|| sink.run(shared))),
+                );
+            }
+            Err(e) => tracing::error!(error = %e, "cannot open the MQTT outbox"),
+        }
+    }
+
     // The built-in simulated instrument, on a pty pair behind a link in the
     // state directory.
     let mut sim = None;
@@ -472,6 +539,18 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     } else {
         tracing::warn!("processing parked: it resumes at the next start");
     }
+    // Sinks get a few seconds to deliver what is queued (and to say
+    // `offline`); anything left is delivered after the next start.
+    shared.sinks_stop.store(true, Ordering::SeqCst);
+    for t in sink_threads.into_iter().flatten() {
+        let t0 = Instant::now();
+        while !t.is_finished() && t0.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        if t.is_finished() {
+            let _ = t.join();
+        }
+    }
     tracing::info!("stopped");
     exit
 }
@@ -506,6 +585,7 @@ fn write_status_file(shared: &Shared, state_dir: &Path, started_ms: u64) {
         "grids_closed": shared.grids_closed.load(Ordering::SeqCst),
         "results": shared.results.load(Ordering::SeqCst),
         "last_result": last,
+        "sinks": shared.sink_states(),
     });
     let path = state_dir.join("status.json");
     let tmp = state_dir.join(".status.json.tmp");

@@ -49,6 +49,26 @@ pub struct PlcResult {
     pub cutoffs: Vec<(f64, f64, f64)>,
 }
 
+/// Shows each queued publication in the registers (and bumps the counter
+/// the PLC watches), oldest first, until shutdown. Fed by the worker and by
+/// `freeformd replay`.
+pub fn feed(outbox: crate::sinks::Outbox, shared: Arc<Shared>) {
+    while !shared.sinks_stop.load(Ordering::SeqCst) {
+        let Some(e) = outbox.oldest() else {
+            std::thread::sleep(std::time::Duration::from_millis(100));
+            continue;
+        };
+        if let Ok(mut st) = shared.plc.lock() {
+            st.result = Some(PlcResult::from_json(&e.publication.summary));
+            st.counter = st.counter.wrapping_add(1);
+        }
+        if let Err(err) = outbox.remove(&e) {
+            tracing::error!(entry = %e.path.display(), error = %err, "cannot remove the PLC outbox entry");
+            std::thread::sleep(std::time::Duration::from_secs(1));
+        }
+    }
+}
+
 impl PlcResult {
     /// From a result.json (or failure.json) value.
     pub fn from_json(r: &serde_json::Value) -> PlcResult {

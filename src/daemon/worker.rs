@@ -17,6 +17,7 @@ use std::time::Instant;
 
 pub struct Worker {
     shared: Arc<Shared>,
+    state_dir: PathBuf,
     pending: PathBuf,
     output: PathBuf,
 }
@@ -25,6 +26,7 @@ impl Worker {
     pub fn new(shared: Arc<Shared>, state_dir: &Path, output_dir: &Path) -> Worker {
         Worker {
             shared,
+            state_dir: state_dir.to_path_buf(),
             pending: state_dir.join("pending"),
             output: output_dir.to_path_buf(),
         }
@@ -126,7 +128,11 @@ impl Worker {
                     }
                 }
                 write_json_atomic(&out.join("result.json"), &r)?;
-                self.publish_plc(&r);
+                if let Some(q) = &cfg.qif {
+                    let doc = crate::sinks::qif::document(&r, &p);
+                    write_atomic(&out.join(&q.file), doc.as_bytes())?;
+                }
+                self.publish(&cfg, &out, &r, meta.ended_ms)?;
                 self.remember(&meta, &out, json!(verdict.status.as_str()), None);
                 tracing::info!(
                     grid = meta.grid_id,
@@ -142,7 +148,7 @@ impl Worker {
                 f["failure"] = json!(reason);
                 f["input"] = json!({ "sha256": input.sha256, "bytes": input.bytes });
                 write_json_atomic(&out.join("failure.json"), &f)?;
-                self.publish_plc(&f);
+                self.publish(&cfg, &out, &f, meta.ended_ms)?;
                 self.remember(&meta, &out, json!("NOT_EVALUATED"), Some(reason.clone()));
                 tracing::error!(grid = meta.grid_id, dir = %out.display(), %reason, "grid failed");
             }
@@ -159,11 +165,21 @@ impl Worker {
         Ok(())
     }
 
-    fn publish_plc(&self, r: &serde_json::Value) {
-        if let Ok(mut st) = self.shared.plc.lock() {
-            st.result = Some(super::plc::PlcResult::from_json(r));
-            st.counter = st.counter.wrapping_add(1);
+    /// Queues the result for every configured sink (durably, before the
+    /// pending grid is removed: a crash in between re-queues the same key).
+    fn publish(
+        &self,
+        cfg: &crate::config::Config,
+        dir: &Path,
+        r: &serde_json::Value,
+        order: u64,
+    ) -> std::io::Result<()> {
+        let sinks = crate::sinks::enabled(cfg);
+        if sinks.is_empty() {
+            return Ok(());
         }
+        let p = crate::sinks::publication(dir, r);
+        crate::sinks::enqueue(&self.state_dir, &sinks, order, &p)
     }
 
     fn remember(

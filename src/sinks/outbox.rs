@@ -1,0 +1,197 @@
+//! A persisted queue of messages for one sink.
+//!
+//! One file per message in `<state>/<instrument>/outbox/<sink>/`, named
+//! `<order:013>-<key>.json`: `order` is the grid's end time in ms (so the
+//! directory lists oldest first) and `key` the result directory's name (the
+//! grid id, or `<grid>.<n>` after a device reboot reused it). Writing the
+//! same message again (a reprocessed grid, a replay) replaces the file
+//! instead of adding a second one, so a crash between "result written" and
+//! "pending grid removed" costs at most one extra delivery, never a loss.
+//!
+//! Entries are written to a temporary name, fsynced and renamed; the
+//! directory is fsynced after every rename and removal. An entry that cannot
+//! be parsed is renamed `*.bad` and skipped, so one damaged file never stops
+//! delivery of the rest.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// What every sink publishes about one grid.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+pub struct Publication {
+    /// Unique per result: the result directory's name.
+    pub key: String,
+    pub grid_id: u32,
+    /// Where the files of the result are.
+    pub result_dir: String,
+    /// The JSON summary (see [`super::summary`]).
+    pub summary: serde_json::Value,
+}
+
+/// One queued message.
+#[derive(Clone, Debug)]
+pub struct Entry {
+    pub path: PathBuf,
+    pub publication: Publication,
+}
+
+#[derive(Clone, Debug)]
+pub struct Outbox {
+    dir: PathBuf,
+}
+
+impl Outbox {
+    /// Opens (creating) the outbox in `dir`; removes temporaries left by a
+    /// crash.
+    pub fn open(dir: &Path) -> std::io::Result<Outbox> {
+        std::fs::create_dir_all(dir)?;
+        for e in std::fs::read_dir(dir)?.flatten() {
+            if e.file_name().to_string_lossy().starts_with('.') {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+        Ok(Outbox {
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn file_name(order: u64, key: &str) -> String {
+        let safe: String = key
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '.' || c == '-' || c == '_' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        format!("{order:013}-{safe}.json")
+    }
+
+    /// Queues `p` durably (returns after the fsyncs).
+    pub fn push(&self, order: u64, p: &Publication) -> std::io::Result<PathBuf> {
+        let name = Self::file_name(order, &p.key);
+        let path = self.dir.join(&name);
+        let tmp = self.dir.join(format!(".{name}.tmp"));
+        let text = serde_json::to_vec_pretty(p).map_err(std::io::Error::other)?;
+        {
+            use std::io::Write;
+            let mut f = std::fs::File::create(&tmp)?;
+            f.write_all(&text)?;
+            f.sync_all()?;
+        }
+        std::fs::rename(&tmp, &path)?;
+        sync_dir(&self.dir)?;
+        Ok(path)
+    }
+
+    fn names(&self) -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(&self.dir)
+            .map(|rd| {
+                rd.flatten()
+                    .map(|e| e.path())
+                    .filter(|p| {
+                        let n = p
+                            .file_name()
+                            .map(|n| n.to_string_lossy())
+                            .unwrap_or_default();
+                        !n.starts_with('.') && n.ends_with(".json")
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        v.sort();
+        v
+    }
+
+    /// Number of queued messages.
+    pub fn len(&self) -> usize {
+        self.names().len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The oldest readable entry. Unreadable ones are set aside as `*.bad`.
+    pub fn oldest(&self) -> Option<Entry> {
+        for path in self.names() {
+            let parsed = std::fs::read(&path)
+                .map_err(|e| e.to_string())
+                .and_then(|b| serde_json::from_slice::<Publication>(&b).map_err(|e| e.to_string()));
+            match parsed {
+                Ok(publication) => return Some(Entry { path, publication }),
+                Err(e) => {
+                    // Gone meanwhile (delivered by another process): not damage.
+                    if !path.exists() {
+                        continue;
+                    }
+                    let bad = path.with_extension("bad");
+                    tracing::error!(entry = %path.display(), error = %e, "unreadable outbox entry set aside");
+                    let _ = std::fs::rename(&path, &bad);
+                }
+            }
+        }
+        None
+    }
+
+    /// Removes a delivered entry (durably).
+    pub fn remove(&self, e: &Entry) -> std::io::Result<()> {
+        match std::fs::remove_file(&e.path) {
+            Ok(()) => {}
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+            Err(err) => return Err(err),
+        }
+        sync_dir(&self.dir)
+    }
+}
+
+fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    std::fs::File::open(dir)?.sync_all()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn publication(key: &str, grid: u32) -> Publication {
+        Publication {
+            key: key.into(),
+            grid_id: grid,
+            result_dir: format!("/r/{key}"),
+            summary: serde_json::json!({ "grid_id": grid }),
+        }
+    }
+
+    #[test]
+    fn oldest_first_and_same_key_replaces() {
+        let dir = std::env::temp_dir().join(format!("freeformd-outbox-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let ob = Outbox::open(&dir).unwrap();
+        ob.push(2000, &publication("7", 7)).unwrap();
+        ob.push(1000, &publication("6", 6)).unwrap();
+        ob.push(2000, &publication("7", 7)).unwrap();
+        assert_eq!(ob.len(), 2);
+        let e = ob.oldest().unwrap();
+        assert_eq!(e.publication, publication("6", 6));
+        ob.remove(&e).unwrap();
+        // A damaged entry is set aside, not delivered and not blocking.
+        std::fs::write(dir.join("0000000000500-x.json"), b"{ not json").unwrap();
+        let e = ob.oldest().unwrap();
+        assert_eq!(e.publication.grid_id, 7);
+        assert!(dir.join("0000000000500-x.bad").exists());
+        ob.remove(&e).unwrap();
+        assert!(ob.is_empty() && ob.oldest().is_none());
+        // Temporaries of a crash are cleaned at open.
+        std::fs::write(dir.join(".0000000000001-1.json.tmp"), b"half").unwrap();
+        let ob = Outbox::open(&dir).unwrap();
+        assert!(ob.is_empty());
+        assert!(!dir.join(".0000000000001-1.json.tmp").exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
