@@ -1,0 +1,170 @@
+//! Helpers shared by the integration tests that run `freeformd run`.
+// Each test crate uses its own subset.
+#![allow(dead_code)]
+
+use freeformd::scan::Scan;
+use freeformd::sim::serial::SerialSim;
+use freeformd::sim::{generate, ScanSpec, Surface};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_freeformd")
+}
+
+pub struct Env {
+    pub dir: PathBuf,
+}
+
+impl Env {
+    pub fn new(name: &str) -> Env {
+        let dir =
+            std::env::temp_dir().join(format!("freeformd-daemon-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Env { dir }
+    }
+
+    /// Writes the config: `instrument` is the body of the [instrument] table.
+    pub fn config(&self, instrument: &str, extra: &str) -> PathBuf {
+        let p = self.dir.join("cmm.toml");
+        let text = format!(
+            "[instrument]\nname = \"cmm-t\"\n{instrument}\n\n[output]\ndir = \"{}\"\n\n[state]\ndir = \"{}\"\n\n{extra}\n",
+            self.dir.join("results").display(),
+            self.dir.join("state").display()
+        );
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    pub fn spawn(&self, cfg: &Path, scans: usize) -> Child {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join("daemon.log"))
+            .unwrap();
+        Command::new(bin())
+            .args([
+                "run",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--scans",
+                &scans.to_string(),
+            ])
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap()
+    }
+
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(self.dir.join("daemon.log")).unwrap_or_default()
+    }
+
+    pub fn grid_dir(&self, grid: u32) -> PathBuf {
+        self.dir
+            .join("results")
+            .join("cmm-t")
+            .join(grid.to_string())
+    }
+
+    pub fn result(&self, grid: u32) -> serde_json::Value {
+        let text = std::fs::read_to_string(self.grid_dir(grid).join("result.json"))
+            .unwrap_or_else(|e| panic!("no result for grid {grid}: {e}\n{}", self.log()));
+        serde_json::from_str(&text).unwrap()
+    }
+
+    pub fn failure(&self, grid: u32) -> serde_json::Value {
+        let text = std::fs::read_to_string(self.grid_dir(grid).join("failure.json"))
+            .unwrap_or_else(|e| panic!("no failure record for grid {grid}: {e}\n{}", self.log()));
+        serde_json::from_str(&text).unwrap()
+    }
+
+    /// The daemon's stored scan must be `expected` exactly, and its result
+    /// must equal `freeformd process` of that scan to the last digit.
+    pub fn assert_matches_process(&self, grid: u32, cfg: &Path, expected: &Scan) {
+        let dir = self.grid_dir(grid);
+        let stored =
+            Scan::from_csv(&std::fs::read_to_string(dir.join("scan.csv")).unwrap()).unwrap();
+        let failure = std::fs::read_to_string(dir.join("failure.json")).unwrap_or_default();
+        assert!(
+            &stored == expected,
+            "grid {grid}: stored scan ({} of {} points) differs from what the device measured ({}); {failure}\n{}",
+            stored.measured(),
+            stored.nodes.len(),
+            expected.measured(),
+            self.log()
+        );
+        let out = self.dir.join(format!("reprocess-{grid}"));
+        let o = Command::new(bin())
+            .args([
+                "process",
+                dir.join("scan.csv").to_str().unwrap(),
+                "--config",
+                cfg.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(
+            std::fs::read_to_string(dir.join("points.csv")).unwrap(),
+            std::fs::read_to_string(out.join("points.csv")).unwrap(),
+            "grid {grid}: points.csv differs from freeformd process"
+        );
+        let a = self.result(grid);
+        let b: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("result.json")).unwrap())
+                .unwrap();
+        assert_eq!(a["fit"], b["fit"]);
+        assert_eq!(a["filters"], b["filters"]);
+    }
+}
+
+impl Drop for Env {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+pub fn wait(child: &mut Child, limit: Duration) -> Option<i32> {
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        if let Ok(Some(st)) = child.try_wait() {
+            return st.code();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    None
+}
+
+pub fn part(surface: Surface, seed: u64) -> Scan {
+    let mut spec = ScanSpec::for_surface(surface);
+    spec.seed = seed;
+    generate(&spec).scan
+}
+
+pub fn small(nu: usize, nv: usize, seed: u64) -> Scan {
+    let mut spec = ScanSpec::for_surface(Surface::Knee);
+    spec.nu = nu;
+    spec.nv = nv;
+    spec.seed = seed;
+    generate(&spec).scan
+}
+
+pub const FAST: &str = "[fit]\ncontrol_points = [8, 8]\n";
+
+pub fn serial_instrument(sim: &SerialSim, acks: bool) -> String {
+    format!(
+        "transport = \"serial\"\npath = \"{}\"\nack = \"{}\"",
+        sim.path().display(),
+        if acks { "cumulative" } else { "none" }
+    )
+}

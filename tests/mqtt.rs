@@ -1,0 +1,395 @@
+//! The MQTT sink against a real broker on loopback (Debian's `mosquitto`,
+//! installed by `.ci/run`), checked with an independent client
+//! (`mosquitto_sub`): delivery of results, status and progress; the broker
+//! going away while a result is made and coming back; a daemon stopped with
+//! undelivered results delivering them after its restart; the last will.
+
+use freeformd::sim::serial::{SerialOptions, SerialSim};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+mod common;
+use common::*;
+
+fn find(names: &[&str]) -> PathBuf {
+    for n in names {
+        for dir in ["/usr/sbin", "/usr/bin", "/usr/local/sbin", "/usr/local/bin"] {
+            let p = Path::new(dir).join(n);
+            if p.exists() {
+                return p;
+            }
+        }
+    }
+    panic!("{names:?} not found: install the Debian packages mosquitto and mosquitto-clients (.ci/run does)");
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A mosquitto on 127.0.0.1:`port` whose persistence (sessions of offline
+/// subscribers, their queued QoS 1 messages) survives a restart.
+struct Broker {
+    child: Option<Child>,
+    port: u16,
+    dir: PathBuf,
+}
+
+impl Broker {
+    fn new(dir: &Path, port: u16) -> Broker {
+        let dir = dir.join("broker");
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("mosquitto.conf"),
+            format!(
+                "listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\npersistence_location {}/\nlog_dest file {}/broker.log\n",
+                dir.display(),
+                dir.display()
+            ),
+        )
+        .unwrap();
+        Broker {
+            child: None,
+            port,
+            dir,
+        }
+    }
+
+    fn start(&mut self) {
+        let child = Command::new(find(&["mosquitto"]))
+            .arg("-c")
+            .arg(self.dir.join("mosquitto.conf"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        self.child = Some(child);
+        let t0 = Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "mosquitto did not start"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// SIGTERM: mosquitto writes its persistence file and exits.
+    fn stop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            send_signal(c.id(), "TERM");
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for Broker {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn send_signal(pid: u32, sig: &str) {
+    let _ = Command::new("kill")
+        .args([&format!("-{sig}"), &pid.to_string()])
+        .status();
+}
+
+/// `mosquitto_sub` with a persistent session (`-c -i id`, QoS 1), printing
+/// `topic payload` lines to a file.
+struct Subscriber {
+    child: Child,
+    out: PathBuf,
+}
+
+impl Subscriber {
+    fn start(port: u16, id: &str, topic: &str, out: &Path) -> Subscriber {
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(out)
+            .unwrap();
+        let child = Command::new(find(&["mosquitto_sub"]))
+            .args(["-h", "127.0.0.1", "-p", &port.to_string()])
+            .args(["-i", id, "-c", "-q", "1", "-v", "-t", topic])
+            .stdout(file)
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        Subscriber {
+            child,
+            out: out.to_path_buf(),
+        }
+    }
+
+    /// Complete lines only: the subscriber may be halfway through one.
+    fn lines(&self) -> Vec<(String, String)> {
+        let text = std::fs::read_to_string(&self.out).unwrap_or_default();
+        let complete = text.rfind('\n').map_or("", |k| &text[..k]);
+        complete
+            .lines()
+            .filter_map(|l| {
+                let (t, p) = l.split_once(' ')?;
+                Some((t.to_string(), p.to_string()))
+            })
+            .collect()
+    }
+
+    /// Publishes a probe on `topic` until the subscriber prints it: after
+    /// that the subscription is in place.
+    fn wait_subscribed(&self, port: u16, topic: &str) {
+        let t0 = Instant::now();
+        loop {
+            let _ = Command::new(find(&["mosquitto_pub"]))
+                .args(["-h", "127.0.0.1", "-p", &port.to_string()])
+                .args(["-q", "1", "-t", topic, "-m", "probe"])
+                .status();
+            std::thread::sleep(Duration::from_millis(100));
+            if self.lines().iter().any(|(_, p)| p == "probe") {
+                return;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(10), "subscriber not up");
+        }
+    }
+
+    fn results(&self) -> Vec<serde_json::Value> {
+        self.lines()
+            .into_iter()
+            .filter(|(t, p)| t.ends_with("/result") && p != "probe")
+            .map(|(_, p)| serde_json::from_str(&p).expect("result payload is JSON"))
+            .collect()
+    }
+
+    fn wait_results(&self, n: usize, env: &Env, limit: Duration) -> Vec<serde_json::Value> {
+        let t0 = Instant::now();
+        loop {
+            let r = self.results();
+            if r.len() >= n {
+                return r;
+            }
+            assert!(
+                t0.elapsed() < limit,
+                "{} of {n} results arrived\n{}",
+                r.len(),
+                env.log()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Subscriber {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The retained status as a fresh client sees it.
+fn retained_status(port: u16) -> String {
+    let o = Command::new(find(&["mosquitto_sub"]))
+        .args(["-h", "127.0.0.1", "-p", &port.to_string()])
+        .args(["-t", "freeformd/cmm-t/status", "-C", "1", "-W", "5"])
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&o.stdout).trim().to_string()
+}
+
+fn outbox_len(env: &Env) -> usize {
+    std::fs::read_dir(env.dir.join("state/cmm-t/outbox/mqtt"))
+        .map(|rd| {
+            rd.flatten()
+                .filter(|e| e.file_name().to_string_lossy().ends_with(".json"))
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+fn mqtt_table(port: u16) -> String {
+    format!(
+        "{FAST}\n[tolerance]\nfit_rms_max_mm = 1.0\n\n[qif]\n\n[mqtt]\nport = {port}\nbackoff_min_ms = 100\nbackoff_max_ms = 800\nprogress_interval_ms = 100\n"
+    )
+}
+
+fn sim(scans: usize, idle: Duration) -> SerialSim {
+    let opts = SerialOptions {
+        acks: true,
+        rate: 2000.0,
+        idle,
+        linger: true,
+        ..SerialOptions::default()
+    };
+    let scans = (0..scans).map(|k| small(15, 15, 40 + k as u64)).collect();
+    SerialSim::start(scans, opts).unwrap()
+}
+
+#[test]
+fn results_status_and_progress_reach_the_broker() {
+    let env = Env::new("mqtt-deliver");
+    let port = free_port();
+    let mut broker = Broker::new(&env.dir, port);
+    broker.start();
+    let sub = Subscriber::start(port, "t-all", "freeformd/cmm-t/#", &env.dir.join("sub.txt"));
+    sub.wait_subscribed(port, "freeformd/cmm-t/result");
+    let sim = sim(2, Duration::from_millis(300));
+    let cfg = env.config(&serial_instrument(&sim, true), &mqtt_table(port));
+    let mut d = env.spawn(&cfg, 2);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    let results = sub.wait_results(2, &env, Duration::from_secs(10));
+    // No fault: exactly once, in grid order, equal to the files.
+    let keys: Vec<&str> = results.iter().map(|r| r["key"].as_str().unwrap()).collect();
+    assert_eq!(keys, ["1", "2"]);
+    for (k, m) in results.iter().enumerate() {
+        let file = env.result(k as u32 + 1);
+        assert_eq!(m["schema"], "freeformd.result/1");
+        assert_eq!(m["grid_id"], file["grid_id"]);
+        assert_eq!(m["instrument"], "cmm-t");
+        assert_eq!(m["verdict"]["status"], "PASS");
+        assert_eq!(m["verdict"], file["verdict"]);
+        assert_eq!(m["fit"]["rms"], file["fit"]["rms"]);
+        assert_eq!(
+            m["filters"][0]["roughness"],
+            file["filters"][0]["roughness"]
+        );
+        assert_eq!(m["files"]["qif"], "result.qif");
+        assert_eq!(m["input_sha256"], file["input"]["sha256"]);
+    }
+    let lines = sub.lines();
+    let status: Vec<&str> = lines
+        .iter()
+        .filter(|(t, _)| t == "freeformd/cmm-t/status")
+        .map(|(_, p)| p.as_str())
+        .collect();
+    assert_eq!(status.first(), Some(&"online"), "{lines:?}");
+    assert_eq!(status.last(), Some(&"offline"), "{lines:?}");
+    let acquiring = lines
+        .iter()
+        .filter(|(t, _)| t == "freeformd/cmm-t/progress")
+        .filter_map(|(_, p)| serde_json::from_str::<serde_json::Value>(p).ok())
+        .filter(|p| p["state"] == "acquiring")
+        .count();
+    assert!(acquiring >= 1, "no progress message: {lines:?}");
+    // Retained: a client connecting now learns the daemon is offline.
+    assert_eq!(retained_status(port), "offline");
+    assert_eq!(outbox_len(&env), 0);
+    sim.stop().unwrap();
+    broker.stop();
+}
+
+#[test]
+fn a_result_made_while_the_broker_is_down_is_delivered_when_it_is_back() {
+    let env = Env::new("mqtt-outage");
+    let port = free_port();
+    let mut broker = Broker::new(&env.dir, port);
+    broker.start();
+    let out = env.dir.join("sub.txt");
+    let sub = Subscriber::start(port, "t-outage", "freeformd/cmm-t/result", &out);
+    sub.wait_subscribed(port, "freeformd/cmm-t/result");
+    // Grid 2 starts 4 s after grid 1: time to take the broker down.
+    let sim = sim(2, Duration::from_secs(4));
+    let cfg = env.config(&serial_instrument(&sim, true), &mqtt_table(port));
+    let mut d = env.spawn(&cfg, 99);
+    let first = sub.wait_results(1, &env, Duration::from_secs(30));
+    assert_eq!(first[0]["key"], "1");
+    assert!(
+        !env.grid_dir(2).join("result.json").exists(),
+        "grid 2 finished before the broker could be stopped; the scenario needs a longer idle"
+    );
+    drop(sub);
+    broker.stop();
+    let t0 = Instant::now();
+    while !(env.grid_dir(2).join("result.json").exists() && outbox_len(&env) == 1) {
+        assert!(t0.elapsed() < Duration::from_secs(30), "{}", env.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // Nobody to deliver to: it stays queued (and acquisition goes on).
+    std::thread::sleep(Duration::from_millis(1500));
+    assert_eq!(outbox_len(&env), 1);
+    broker.start();
+    // The subscriber's session was persisted by the broker; reconnecting
+    // with the same id collects what was published meanwhile.
+    let sub = Subscriber::start(port, "t-outage", "freeformd/cmm-t/result", &out);
+    let all = sub.wait_results(2, &env, Duration::from_secs(30));
+    assert_eq!(all[1]["key"], "2");
+    assert_eq!(all[1]["grid_id"], 2);
+    let t0 = Instant::now();
+    while outbox_len(&env) != 0 {
+        assert!(t0.elapsed() < Duration::from_secs(10), "{}", env.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(env.log().contains("MQTT: not connected"), "{}", env.log());
+    send_signal(d.id(), "TERM");
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(20)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    sim.stop().unwrap();
+    broker.stop();
+}
+
+#[test]
+fn undelivered_results_go_out_after_a_restart_and_a_crash_leaves_the_last_will() {
+    let env = Env::new("mqtt-restart");
+    let port = free_port();
+    let mut broker = Broker::new(&env.dir, port);
+    broker.start();
+    let out = env.dir.join("sub.txt");
+    let sub = Subscriber::start(port, "t-restart", "freeformd/cmm-t/result", &out);
+    sub.wait_subscribed(port, "freeformd/cmm-t/result");
+    drop(sub);
+    broker.stop();
+
+    // First run: the broker is down throughout; the result stays queued.
+    let sim = sim(1, Duration::from_millis(300));
+    let cfg = env.config(&serial_instrument(&sim, true), &mqtt_table(port));
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    assert!(env.grid_dir(1).join("result.json").exists());
+    assert_eq!(outbox_len(&env), 1, "{}", env.log());
+
+    // Second run, broker back: the queued result goes out.
+    broker.start();
+    let sub = Subscriber::start(port, "t-restart", "freeformd/cmm-t/result", &out);
+    let mut d = env.spawn(&cfg, 99);
+    let got = sub.wait_results(1, &env, Duration::from_secs(30));
+    assert_eq!(got[0]["key"], "1");
+    assert_eq!(got[0]["fit"]["rms"], env.result(1)["fit"]["rms"]);
+    let t0 = Instant::now();
+    while outbox_len(&env) != 0 || retained_status(port) != "online" {
+        assert!(t0.elapsed() < Duration::from_secs(10), "{}", env.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(sub.results().len(), 1, "delivered more than once");
+
+    // kill -9: no goodbye, the broker publishes the last will.
+    let _ = d.kill();
+    let _ = d.wait();
+    let t0 = Instant::now();
+    while retained_status(port) != "offline" {
+        assert!(t0.elapsed() < Duration::from_secs(10), "no last will");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    sim.stop().unwrap();
+    broker.stop();
+}
