@@ -39,6 +39,20 @@ enum Command {
         #[arg(long)]
         config: PathBuf,
     },
+    /// Publish stored results again to the configured sinks (MQTT, PLC
+    /// registers; a missing QIF file is regenerated).
+    Replay {
+        /// The instrument's TOML configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// Result directories (`<output>/<instrument>/<grid>`).
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Without a running daemon: how long to try to deliver before
+        /// leaving the rest queued.
+        #[arg(long, default_value_t = 30)]
+        timeout_s: u64,
+    },
     /// Validate a configuration file and print the effective configuration.
     CheckConfig {
         /// The TOML file.
@@ -110,6 +124,15 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Process(args) => run_process(args),
         Command::Status { config } => freeformd::daemon::status(&config),
+        Command::Replay {
+            config,
+            dirs,
+            timeout_s,
+        } => freeformd::daemon::replay::replay(
+            &config,
+            &dirs,
+            std::time::Duration::from_secs(timeout_s),
+        ),
         Command::Run { config, scans } => {
             freeformd::daemon::run(&config, freeformd::daemon::RunOptions { scans })
         }
@@ -226,6 +249,12 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     }
     if let Err(e) = write_atomic(&args.out.join("result.json"), (text + "\n").as_bytes()) {
         return fail(&args.out, &format!("cannot write result.json: {e}"));
+    }
+    if let Some(q) = &cfg.qif {
+        let doc = freeformd::sinks::qif::document(&json, &processed);
+        if let Err(e) = write_atomic(&args.out.join(&q.file), doc.as_bytes()) {
+            return fail(&args.out, &format!("cannot write {}: {e}", q.file));
+        }
     }
     print!("{}", summary(&processed, &verdict));
     println!("results in {}", args.out.display());

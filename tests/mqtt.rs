@@ -285,8 +285,41 @@ fn results_status_and_progress_reach_the_broker() {
     // Retained: a client connecting now learns the daemon is offline.
     assert_eq!(retained_status(port), "offline");
     assert_eq!(outbox_len(&env), 0);
-    sim.stop().unwrap();
+
+    // `replay` without a daemon delivers by itself: same key, marked.
+    let replay = |dir: &Path| {
+        Command::new(bin())
+            .args([
+                "replay",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--timeout-s",
+                "3",
+            ])
+            .arg(dir)
+            .output()
+            .unwrap()
+    };
+    let o = replay(&env.grid_dir(1));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let results = sub.wait_results(3, &env, Duration::from_secs(10));
+    assert_eq!(results[2]["key"], "1");
+    assert_eq!(results[2]["replayed"], true);
+    assert_eq!(results[2]["fit"], results[0]["fit"]);
+    // It does not pose as the instrument: the status stays offline.
+    assert_eq!(retained_status(port), "offline");
+    // Broker down: it says so, exits 1 and leaves the result queued.
     broker.stop();
+    let o = replay(&env.grid_dir(2));
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("stay queued"), "{err}");
+    assert_eq!(outbox_len(&env), 1);
+    // A directory without a result is refused by name.
+    let o = replay(&env.dir);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no result.json"));
+    sim.stop().unwrap();
 }
 
 #[test]
@@ -331,6 +364,19 @@ fn a_result_made_while_the_broker_is_down_is_delivered_when_it_is_back() {
         std::thread::sleep(Duration::from_millis(50));
     }
     assert!(env.log().contains("MQTT: not connected"), "{}", env.log());
+    // `replay` next to a running daemon leaves the delivery to it.
+    let o = Command::new(bin())
+        .args(["replay", "--config", cfg.to_str().unwrap()])
+        .arg(env.grid_dir(1))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("running daemon"));
+    let all = sub.wait_results(3, &env, Duration::from_secs(10));
+    assert_eq!(
+        (all[2]["key"].as_str(), all[2]["replayed"].as_bool()),
+        (Some("1"), Some(true))
+    );
     send_signal(d.id(), "TERM");
     assert_eq!(
         wait(&mut d, Duration::from_secs(20)),

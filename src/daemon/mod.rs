@@ -15,6 +15,7 @@ pub mod async_tty;
 pub mod events;
 pub mod journal;
 pub mod plc;
+pub mod replay;
 pub mod source_modbus;
 pub mod source_serial;
 pub mod source_xyz;
@@ -655,6 +656,22 @@ fn start_simulator(cfg: &Config, link: &Path) -> std::io::Result<crate::sim::ser
     crate::sim::serial::SerialSim::start(scans, opts)
 }
 
+fn status_snapshot(state_dir: &Path) -> Option<serde_json::Value> {
+    std::fs::read(state_dir.join("status.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+}
+
+/// The pid of the daemon running on `state_dir`, judged by its status file
+/// (rewritten twice a second) and `/proc`.
+pub fn running_pid(state_dir: &Path) -> Option<u64> {
+    let s = status_snapshot(state_dir)?;
+    let pid = s["pid"].as_u64()?;
+    let fresh = now_ms().saturating_sub(s["updated_ms"].as_u64().unwrap_or(0)) < 5_000;
+    (fresh && s["status"] != "stopped" && Path::new(&format!("/proc/{pid}")).exists())
+        .then_some(pid)
+}
+
 /// `freeformd status`: what the instance configured by `config_path` is
 /// doing, read from its state directory (no connection to the daemon).
 /// Exit code 0 when it is running, 3 when it is not (as `systemctl status`).
@@ -668,14 +685,8 @@ pub fn status(config_path: &Path) -> ExitCode {
     };
     let name = &cfg.instrument.name;
     let state_dir = cfg.state.dir.join(name);
-    let snapshot: Option<serde_json::Value> = std::fs::read(state_dir.join("status.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok());
-    let running = snapshot.as_ref().is_some_and(|s| {
-        let pid = s["pid"].as_u64().unwrap_or(0);
-        let fresh = now_ms().saturating_sub(s["updated_ms"].as_u64().unwrap_or(0)) < 5_000;
-        fresh && s["status"] != "stopped" && Path::new(&format!("/proc/{pid}")).exists()
-    });
+    let snapshot = status_snapshot(&state_dir);
+    let running = running_pid(&state_dir).is_some();
     println!(
         "instrument {name}: {}",
         if running { "running" } else { "not running" }
@@ -738,6 +749,31 @@ pub fn status(config_path: &Path) -> ExitCode {
     }
     for (c, _) in list(&state_dir, Some("corrupt")) {
         println!("  quarantined journal: {c}");
+    }
+    for sink in crate::sinks::QUEUED_SINKS {
+        let dir = crate::sinks::outbox_dir(&state_dir, sink);
+        if !dir.exists() {
+            continue;
+        }
+        let queued = list(&dir, Some("json")).len();
+        let state = snapshot
+            .as_ref()
+            .and_then(|s| s["sinks"][sink].as_object().cloned());
+        let how = match state {
+            Some(st) if running => format!(
+                ", {}{}",
+                st.get("state").and_then(|v| v.as_str()).unwrap_or("?"),
+                st.get("detail")
+                    .and_then(|v| v.as_str())
+                    .map(|d| format!(" ({d})"))
+                    .unwrap_or_default()
+            ),
+            _ => String::new(),
+        };
+        println!("  sink {sink}: {queued} queued{how}");
+        for (bad, _) in list(&dir, Some("bad")) {
+            println!("    unreadable entry set aside: {bad}");
+        }
     }
     if running {
         ExitCode::SUCCESS
