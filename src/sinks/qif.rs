@@ -150,7 +150,9 @@ pub fn document(r: &Value, p: &Processed) -> String {
 
     let instrument = r["instrument"].as_str().unwrap_or("");
     let grid = r["grid_id"].to_string();
-    let when = r["ended"].as_str().unwrap_or("1970-01-01T00:00:00Z");
+    // `process` of a file has no acquisition time: no time stamps then, so
+    // the same input gives the same bytes.
+    let when = r["ended"].as_str();
     let sha = r["input"]["sha256"].as_str().unwrap_or("");
     let overall = match r["verdict"]["status"].as_str() {
         Some("PASS") => "PASS",
@@ -166,11 +168,13 @@ pub fn document(r: &Value, p: &Processed) -> String {
         r#"<QIFDocument xmlns="{NAMESPACE}" xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:schemaLocation="{NAMESPACE} ../QIFApplications/QIFDocument.xsd" versionQIF="3.0.0" idMax="{id_max}">"#
     );
     let _ = writeln!(x, "  <QPId>{}</QPId>", qpid(&format!("doc:{sha}:{grid}")));
-    let _ = writeln!(
-        x,
-        "  <Version>\n    <TimeCreated>{}</TimeCreated>\n  </Version>",
-        esc(when)
-    );
+    if let Some(when) = when {
+        let _ = writeln!(
+            x,
+            "  <Version>\n    <TimeCreated>{}</TimeCreated>\n  </Version>",
+            esc(when)
+        );
+    }
     let _ = writeln!(
         x,
         "  <Header>\n    <Application>\n      <Name>freeformd</Name>\n      <Organization>freeformd</Organization>\n      <Version>{}</Version>\n    </Application>\n  </Header>",
@@ -243,9 +247,11 @@ pub fn document(r: &Value, p: &Processed) -> String {
     );
     let _ = writeln!(
         x,
-        "        <MeasuredFeatures>\n          <FeatureMeasurements n=\"1\">\n            <OtherShapeFeatureMeasurement id=\"{fmeas}\">\n              <FeatureItemId>{fitem}</FeatureItemId>\n              <TimeStamp>{}</TimeStamp>",
-        esc(when)
+        "        <MeasuredFeatures>\n          <FeatureMeasurements n=\"1\">\n            <OtherShapeFeatureMeasurement id=\"{fmeas}\">\n              <FeatureItemId>{fitem}</FeatureItemId>"
     );
+    if let Some(when) = when {
+        let _ = writeln!(x, "              <TimeStamp>{}</TimeStamp>", esc(when));
+    }
     let _ = writeln!(
         x,
         "              <PointList>\n                <MeasuredPoints n=\"{}\">",
