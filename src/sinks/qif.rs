@@ -198,17 +198,20 @@ pub fn document(r: &Value, p: &Processed) -> String {
         "  <Characteristics>\n    <CharacteristicDefinitions n=\"{n}\">"
     );
     for (c, d) in chars.iter().zip(&cdefs) {
-        let _ = writeln!(
-            x,
-            "      <UserDefinedLinearCharacteristicDefinition id=\"{d}\">"
-        );
-        if let Some(l) = c.limit {
-            let _ = writeln!(
-                x,
-                "        <Tolerance>\n          <MaxValue>{l}</MaxValue>\n          <MinValue>0</MinValue>\n        </Tolerance>"
-            );
+        match c.limit {
+            Some(l) => {
+                let _ = writeln!(
+                    x,
+                    "      <UserDefinedLinearCharacteristicDefinition id=\"{d}\">\n        <Tolerance>\n          <MaxValue>{l}</MaxValue>\n          <MinValue>0</MinValue>\n        </Tolerance>\n      </UserDefinedLinearCharacteristicDefinition>"
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    x,
+                    "      <UserDefinedLinearCharacteristicDefinition id=\"{d}\"/>"
+                );
+            }
         }
-        let _ = writeln!(x, "      </UserDefinedLinearCharacteristicDefinition>");
     }
     let _ = writeln!(
         x,
