@@ -42,12 +42,21 @@ struct Broker {
 
 impl Broker {
     fn new(dir: &Path, port: u16) -> Broker {
+        Broker::with(dir, port, "allow_anonymous true\n")
+    }
+
+    /// `settings` follow the `listener` line (TLS, authentication).
+    fn with(dir: &Path, port: u16, settings: &str) -> Broker {
         let dir = dir.join("broker");
         std::fs::create_dir_all(&dir).unwrap();
+        // Started as root, mosquitto switches to the user `mosquitto`, who
+        // cannot read the test's files; stay who we are.
+        let user = Command::new("id").arg("-un").output().unwrap();
+        let user = String::from_utf8_lossy(&user.stdout).trim().to_string();
         std::fs::write(
             dir.join("mosquitto.conf"),
             format!(
-                "listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\npersistence_location {}/\nlog_dest file {}/broker.log\n",
+                "user {user}\nlistener {port} 127.0.0.1\n{settings}persistence true\npersistence_location {}/\nlog_dest file {}/broker.log\n",
                 dir.display(),
                 dir.display()
             ),
@@ -112,6 +121,11 @@ struct Subscriber {
 
 impl Subscriber {
     fn start(port: u16, id: &str, topic: &str, out: &Path) -> Subscriber {
+        Subscriber::with(port, id, topic, out, &[])
+    }
+
+    /// `extra`: TLS and credential options.
+    fn with(port: u16, id: &str, topic: &str, out: &Path, extra: &[&str]) -> Subscriber {
         let file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
@@ -120,6 +134,7 @@ impl Subscriber {
         let child = Command::new(find(&["mosquitto_sub"]))
             .args(["-h", "127.0.0.1", "-p", &port.to_string()])
             .args(["-i", id, "-c", "-q", "1", "-v", "-t", topic])
+            .args(extra)
             .stdout(file)
             .stderr(Stdio::null())
             .spawn()
@@ -436,6 +451,159 @@ fn undelivered_results_go_out_after_a_restart_and_a_crash_leaves_the_last_will()
         assert!(t0.elapsed() < Duration::from_secs(10), "no last will");
         std::thread::sleep(Duration::from_millis(100));
     }
+    sim.stop().unwrap();
+    broker.stop();
+}
+
+fn openssl(dir: &Path, args: &[&str]) {
+    let o = Command::new("openssl")
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("openssl (the Debian package openssl; .ci/run installs it)");
+    assert!(
+        o.status.success(),
+        "openssl {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// A CA and a server certificate for 127.0.0.1 signed by it.
+fn certificates(dir: &Path) {
+    std::fs::create_dir_all(dir).unwrap();
+    openssl(
+        dir,
+        &[
+            "req",
+            "-x509",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-days",
+            "2",
+            "-subj",
+            "/CN=freeformd test CA",
+            "-keyout",
+            "ca.key",
+            "-out",
+            "ca.crt",
+        ],
+    );
+    openssl(
+        dir,
+        &[
+            "req",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-subj",
+            "/CN=127.0.0.1",
+            "-keyout",
+            "server.key",
+            "-out",
+            "server.csr",
+        ],
+    );
+    std::fs::write(
+        dir.join("san.ext"),
+        "subjectAltName = IP:127.0.0.1, DNS:localhost\n",
+    )
+    .unwrap();
+    openssl(
+        dir,
+        &[
+            "x509",
+            "-req",
+            "-in",
+            "server.csr",
+            "-CA",
+            "ca.crt",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-days",
+            "2",
+            "-extfile",
+            "san.ext",
+            "-out",
+            "server.crt",
+        ],
+    );
+}
+
+#[test]
+fn tls_with_username_and_password_file() {
+    let env = Env::new("mqtt-tls");
+    let port = free_port();
+    let pki = env.dir.join("pki");
+    certificates(&pki);
+    let passwd = pki.join("passwd");
+    let o = Command::new(find(&["mosquitto_passwd"]))
+        .arg("-b")
+        .arg("-c")
+        .arg(&passwd)
+        .args(["line-7", "s3cret"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut broker = Broker::with(
+        &env.dir,
+        port,
+        &format!(
+            "cafile {0}/ca.crt\ncertfile {0}/server.crt\nkeyfile {0}/server.key\nallow_anonymous false\npassword_file {1}\n",
+            pki.display(),
+            passwd.display()
+        ),
+    );
+    broker.start();
+    let ca = pki.join("ca.crt").display().to_string();
+    let sub = Subscriber::with(
+        port,
+        "t-tls",
+        "freeformd/cmm-t/result",
+        &env.dir.join("sub.txt"),
+        &["--cafile", &ca, "-u", "line-7", "-P", "s3cret"],
+    );
+    std::fs::write(pki.join("mqtt.pass"), "wrong\n").unwrap();
+    let sim = sim(1, Duration::from_millis(300));
+    let table = |password_file: &str| {
+        format!(
+            "{FAST}\n[mqtt]\nport = {port}\ntls = true\nca_file = \"{}\"\nusername = \"line-7\"\npassword_file = \"{password_file}\"\nbackoff_min_ms = 100\nbackoff_max_ms = 400\n",
+            pki.join("ca.crt").display()
+        )
+    };
+    // Wrong password: refused, said so, kept.
+    let cfg = env.config(
+        &serial_instrument(&sim, true),
+        &table(&pki.join("mqtt.pass").display().to_string()),
+    );
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    assert_eq!(outbox_len(&env), 1);
+    let log = env.log();
+    assert!(log.contains("MQTT: not connected"), "{log}");
+    // Right password: delivered over TLS after the restart.
+    std::fs::write(pki.join("mqtt.pass"), "s3cret\n").unwrap();
+    let mut d = env.spawn(&cfg, 99);
+    let got = sub.wait_results(1, &env, Duration::from_secs(30));
+    assert_eq!(got[0]["key"], "1");
+    let t0 = Instant::now();
+    while outbox_len(&env) != 0 {
+        assert!(t0.elapsed() < Duration::from_secs(10), "{}", env.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    send_signal(d.id(), "TERM");
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(20)),
+        Some(0),
+        "{}",
+        env.log()
+    );
     sim.stop().unwrap();
     broker.stop();
 }
