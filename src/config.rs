@@ -690,7 +690,8 @@ impl Config {
 
     fn validate(&self, text: &str, origin: &Path) -> Result<(), ConfigError> {
         let bad = |table: &str, key: &str, message: String| {
-            let line = find_key_line(text, table, key);
+            // A key left out (a default) is located at its table.
+            let line = find_key_line(text, table, key).or_else(|| find_table_line(text, table));
             ConfigError {
                 file: origin.to_path_buf(),
                 line,
@@ -988,5 +989,43 @@ mod tests {
             (Some(2), Some("filter.cutoffs_mm")),
             "{e}"
         );
+    }
+
+    #[test]
+    fn sink_tables_are_checked_and_located() {
+        let c = parse("[mqtt]\nhost = \"broker.plant\"\n[qif]\n").unwrap();
+        let m = c.mqtt.unwrap();
+        assert_eq!(
+            (m.port(), m.topic("cmm-01", "result").as_str()),
+            (1883, "freeformd/cmm-01/result")
+        );
+        assert_eq!(c.qif.unwrap().file, "result.qif");
+        let e = parse("[mqtt]\nport = 8883\npassword = \"x\"\n").unwrap_err();
+        assert_eq!(
+            (e.line, e.key.as_deref()),
+            (Some(3), Some("mqtt.password")),
+            "{e}"
+        );
+        let e = parse("[mqtt]\ntopic_prefix = \"plant/#\"\n").unwrap_err();
+        assert_eq!(
+            (e.line, e.key.as_deref()),
+            (Some(2), Some("mqtt.topic_prefix")),
+            "{e}"
+        );
+        let e = parse("[mqtt]\nbrokr = \"x\"\n").unwrap_err();
+        assert_eq!(
+            (e.line, e.key.as_deref()),
+            (Some(2), Some("mqtt.brokr")),
+            "{e}"
+        );
+        let e = parse("[mqtt]\nca_file = \"/etc/ca.pem\"\n").unwrap_err();
+        assert_eq!(
+            (e.line, e.key.as_deref()),
+            (Some(2), Some("mqtt.ca_file")),
+            "{e}"
+        );
+        // The password never reaches result.json's config echo.
+        let c = parse("[mqtt]\nusername = \"u\"\npassword = \"hunter2\"\n").unwrap();
+        assert!(!serde_json::to_string(&c).unwrap().contains("hunter2"));
     }
 }

@@ -139,8 +139,13 @@ impl MqttConfig {
                 "give either password or password_file, not both".into(),
             ));
         }
-        if (self.password.is_some() || self.password_file.is_some()) && self.username.is_none() {
-            return Some(("username", "a password needs a username".into()));
+        if self.username.is_none() {
+            if self.password.is_some() {
+                return Some(("password", "a password needs a username".into()));
+            }
+            if self.password_file.is_some() {
+                return Some(("password_file", "a password needs a username".into()));
+            }
         }
         if self.client_cert.is_some() != self.client_key.is_some() {
             return Some((
@@ -148,8 +153,13 @@ impl MqttConfig {
                 "client_cert and client_key go together".into(),
             ));
         }
-        if !self.tls && (self.ca_file.is_some() || self.client_cert.is_some()) {
-            return Some(("tls", "certificates are given but tls = false".into()));
+        if !self.tls {
+            if self.ca_file.is_some() {
+                return Some(("ca_file", "certificates need tls = true".into()));
+            }
+            if self.client_cert.is_some() {
+                return Some(("client_cert", "certificates need tls = true".into()));
+            }
         }
         None
     }
