@@ -260,12 +260,44 @@ pub fn document(r: &Value, p: &Processed) -> String {
         "              <PointList>\n                <MeasuredPoints n=\"{}\">",
         p.points.len()
     );
+    // ryu: shortest round-trip digits, several times faster than Display
+    // (a 1000 x 1000 lattice is 6 M numbers).
+    let mut buf = ryu::Buffer::new();
+    let mut nums = |x: &mut String, open: &str, close: &str, v: &[f64]| {
+        x.push_str(open);
+        for (k, &c) in v.iter().enumerate() {
+            if k > 0 {
+                x.push(' ');
+            }
+            x.push_str(if c.is_finite() {
+                buf.format_finite(c)
+            } else {
+                "NaN"
+            });
+        }
+        x.push_str(close);
+    };
     for (pt, foot) in p.points.iter().zip(&p.fit.feet) {
-        let _ = writeln!(
-            x,
-            "                  <MeasuredPoint>\n                    <Location>{} {} {}</Location>\n                    <Normal>{} {} {}</Normal>\n                    <Deviation>{}</Deviation>\n                  </MeasuredPoint>",
-            pt[0], pt[1], pt[2], foot.normal[0], foot.normal[1], foot.normal[2], foot.residual
+        x.push_str("                  <MeasuredPoint>\n");
+        nums(
+            &mut x,
+            "                    <Location>",
+            "</Location>\n",
+            pt,
         );
+        nums(
+            &mut x,
+            "                    <Normal>",
+            "</Normal>\n",
+            &foot.normal,
+        );
+        nums(
+            &mut x,
+            "                    <Deviation>",
+            "</Deviation>\n",
+            &[foot.residual],
+        );
+        x.push_str("                  </MeasuredPoint>\n");
     }
     let _ = writeln!(
         x,
