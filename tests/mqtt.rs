@@ -427,6 +427,12 @@ fn undelivered_results_go_out_after_a_restart_and_a_crash_leaves_the_last_will()
     );
     assert!(env.grid_dir(1).join("result.json").exists());
     assert_eq!(outbox_len(&env), 1, "{}", env.log());
+    let o = Command::new(bin())
+        .args(["status", "--config", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("sink mqtt: 1 queued"), "{text}");
 
     // Second run, broker back: the queued result goes out.
     broker.start();
