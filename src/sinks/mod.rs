@@ -130,3 +130,46 @@ pub fn enqueue(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn failures_and_results_share_one_shape() {
+        let dir = Path::new("/results/cmm-01/12.1");
+        let failure = json!({
+            "instrument": "cmm-01", "grid_id": 12, "coverage": 0.4,
+            "verdict": { "status": "NOT_EVALUATED", "reason": "coverage 40 % < 95 %" },
+            "failure": "coverage 40 % < 95 %",
+            "input": { "sha256": "ab" },
+        });
+        let p = publication(dir, &failure);
+        assert_eq!((p.key.as_str(), p.grid_id), ("12.1", 12));
+        let s = &p.summary;
+        assert_eq!(s["key"], "12.1");
+        assert_eq!(s["verdict"]["status"], "NOT_EVALUATED");
+        assert_eq!(s["failure"], "coverage 40 % < 95 %");
+        assert!(s.get("fit").is_none() && s.get("filters").is_none());
+        assert_eq!(s["input_sha256"], "ab");
+
+        let result = json!({
+            "instrument": "cmm-01", "grid_id": 13, "coverage": 1.0, "points": 4,
+            "verdict": { "status": "PASS", "violated": [], "checks": [] },
+            "fit": { "rms": 0.001, "max_abs": 0.003, "degree": [3, 3],
+                     "control_points": [8, 8], "converged": true, "knots_u": [0.0] },
+            "filters": [{ "cutoff_mm": 0.8, "time": 0.01, "evaluated_points": 3,
+                          "roughness": { "Sq": 0.0002 }, "waviness": { "Sq": 0.001 } }],
+        });
+        let s = summary(&result, "13", Path::new("/results/cmm-01/13"));
+        assert_eq!(s["fit"]["rms"], 0.001);
+        // Per-point and solver detail stay in result.json.
+        assert!(s["fit"].get("knots_u").is_none());
+        assert!(s["filters"][0].get("time").is_none());
+        assert_eq!(s["filters"][0]["roughness"]["Sq"], 0.0002);
+        assert!(s.get("failure").is_none());
+        // The PLC reads the same fields from the summary as from result.json.
+        let plc = crate::daemon::plc::PlcResult::from_json(&s);
+        assert_eq!((plc.grid_id, plc.verdict, plc.fit_rms_mm), (13, 1, 0.001));
+    }
+}
