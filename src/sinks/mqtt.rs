@@ -437,6 +437,9 @@ impl MqttSink {
                                 }
                                 tracing::info!(grid = e.publication.grid_id, key = %e.publication.key, ms = t0.elapsed().as_millis() as u64, "MQTT: result delivered");
                                 self.set_state(shared, "connected", None);
+                                // A backlog goes out at the broker's pace,
+                                // not one per tick.
+                                tick.reset_immediately();
                             }
                         }
                     }
