@@ -611,6 +611,9 @@ fn reload(shared: &Shared, path: &Path) {
                     "[instrument], [state] and [output] changes take effect at the next restart"
                 );
             }
+            if new.mqtt != old.mqtt || new.plc != old.plc {
+                tracing::warn!("[mqtt] and [plc] changes take effect at the next restart");
+            }
             let mut merged = new;
             merged.instrument = old.instrument;
             merged.state = old.state;
