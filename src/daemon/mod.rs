@@ -543,8 +543,8 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     // Sinks get a few seconds to deliver what is queued (and to say
     // `offline`); anything left is delivered after the next start.
     shared.sinks_stop.store(true, Ordering::SeqCst);
+    let t0 = Instant::now();
     for t in sink_threads.into_iter().flatten() {
-        let t0 = Instant::now();
         while !t.is_finished() && t0.elapsed() < Duration::from_secs(5) {
             std::thread::sleep(Duration::from_millis(20));
         }
