@@ -5,7 +5,8 @@
 //! document is parsed (well-formed XML in the QIF 3.0 namespace) and held to
 //! the rules the schema and the QIF model state that can be checked without
 //! it: ids unique and at most `idMax`; every `n` equal to the number of
-//! children; every reference naming an element of the right kind; and the
+//! children and every `count` to the number of listed values; every
+//! reference naming an element of the right kind; and the
 //! content equal to result.json (point count and coordinates, deviations,
 //! characteristic values and PASS/FAIL per limit).
 
@@ -98,6 +99,9 @@ fn qif_document_follows_the_structure_rules_and_the_result() {
         let kind = if name == "Id" {
             let parent = n.parent_element().unwrap().tag_name().name();
             parent.strip_suffix("Ids").unwrap().to_string()
+        } else if name.ends_with("PointSetId") {
+            // Whole/Range/SinglePointSetId name a point set.
+            "PointSet".to_string()
         } else if name.ends_with("Id") && !name.ends_with("QPId") {
             name.strip_suffix("Id").unwrap().to_string()
         } else {
@@ -126,12 +130,32 @@ fn qif_document_follows_the_structure_rules_and_the_result() {
         assert_eq!(t.matches('-').count(), 4);
     }
 
-    // The measured points are the scan's, with the result's deviations.
-    let pts: Vec<roxmltree::Node> = doc
+    // The measured point set is the scan's points, with unit normals and
+    // the result's deviations; `count` matches every list.
+    let set = doc
         .descendants()
-        .filter(|n| n.has_tag_name((NS, "MeasuredPoint")))
-        .collect();
-    assert_eq!(pts.len(), r["points"].as_u64().unwrap() as usize);
+        .find(|n| n.has_tag_name((NS, "MeasuredPointSet")))
+        .unwrap();
+    let n_points = r["points"].as_u64().unwrap() as usize;
+    assert_eq!(set.attribute("count"), Some(n_points.to_string().as_str()));
+    let numbers = |tag: &str| -> Vec<f64> {
+        let e = set.children().find(|c| c.has_tag_name((NS, tag))).unwrap();
+        assert_eq!(
+            e.attribute("count"),
+            Some(n_points.to_string().as_str()),
+            "{tag}"
+        );
+        e.text()
+            .unwrap()
+            .split_whitespace()
+            .map(|v| v.parse().unwrap())
+            .collect()
+    };
+    let (pts, normals, devs) = (numbers("Points"), numbers("Normals"), numbers("Deviations"));
+    assert_eq!(
+        (pts.len(), normals.len(), devs.len()),
+        (3 * n_points, 3 * n_points, n_points)
+    );
     let scan = std::fs::read_to_string(dir.join("scan.csv")).unwrap();
     let first: Vec<f64> = scan
         .lines()
@@ -141,16 +165,12 @@ fn qif_document_follows_the_structure_rules_and_the_result() {
         .skip(2)
         .map(|v| v.parse().unwrap())
         .collect();
-    let loc: Vec<f64> = text(pts[0], "Location")
-        .unwrap()
-        .split(' ')
-        .map(|v| v.parse().unwrap())
-        .collect();
-    assert_eq!(loc, first);
-    let max_dev = pts
-        .iter()
-        .map(|p| text(*p, "Deviation").unwrap().parse::<f64>().unwrap().abs())
-        .fold(0.0, f64::max);
+    assert_eq!(pts[..3], first[..]);
+    for nrm in normals.chunks(3) {
+        let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
+        assert!((len - 1.0).abs() < 1e-12, "normal length {len}");
+    }
+    let max_dev = devs.iter().map(|d| d.abs()).fold(0.0, f64::max);
     assert_eq!(max_dev, r["fit"]["max_abs"].as_f64().unwrap());
 
     // Characteristics: name → (value, status), against result.json.

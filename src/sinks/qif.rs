@@ -4,11 +4,15 @@
 //! cut-off) as a characteristic with its limit and PASS/FAIL status.
 //!
 //! Structure follows the QIF 3.0 information model: Features and
-//! Characteristics each as definition → nominal → item, measured values in
-//! `Results/MeasurementResultsSet/MeasurementResults`, every element with an
-//! `id` unique in the document, `idMax` at least the largest id, every list's
-//! `n` attribute equal to its number of children, and references (`…Id`)
-//! naming existing ids. The official XSDs are not in any package registry
+//! Characteristics each as definition → nominal → item; in
+//! `Results/MeasurementResultsSet/MeasurementResults` the feature
+//! measurement (its `PointList` names the point set), the
+//! `MeasuredPointSet` (`Points`, `Normals`, `Deviations`) and the
+//! characteristic measurements; every element with an `id` unique in the
+//! document, `idMax` the largest id, every list's `n` (and every point
+//! list's `count`) equal to its length, and references (`…Id`) naming
+//! existing ids. A limit is a `Tolerance` with `DefinedAsLimit`; a number
+//! without one is `NonTolerance MEASURED`, status INDETERMINATE. The official XSDs are not in any package registry
 //! reachable here, so tests check those rules (see `tests/qif.rs`) rather
 //! than `xmllint --schema`.
 //!
@@ -145,6 +149,7 @@ pub fn document(r: &Value, p: &Processed) -> String {
     let citems: Vec<u32> = chars.iter().map(|_| id()).collect();
     let results_id = id();
     let fmeas = id();
+    let pset = id();
     let cmeas: Vec<u32> = chars.iter().map(|_| id()).collect();
     let id_max = next;
 
@@ -202,13 +207,13 @@ pub fn document(r: &Value, p: &Processed) -> String {
             Some(l) => {
                 let _ = writeln!(
                     x,
-                    "      <UserDefinedLinearCharacteristicDefinition id=\"{d}\">\n        <Tolerance>\n          <MaxValue>{l}</MaxValue>\n          <MinValue>0</MinValue>\n        </Tolerance>\n      </UserDefinedLinearCharacteristicDefinition>"
+                    "      <UserDefinedLinearCharacteristicDefinition id=\"{d}\">\n        <Tolerance>\n          <MaxValue>{l}</MaxValue>\n          <MinValue>0</MinValue>\n          <DefinedAsLimit>true</DefinedAsLimit>\n        </Tolerance>\n      </UserDefinedLinearCharacteristicDefinition>"
                 );
             }
             None => {
                 let _ = writeln!(
                     x,
-                    "      <UserDefinedLinearCharacteristicDefinition id=\"{d}\"/>"
+                    "      <UserDefinedLinearCharacteristicDefinition id=\"{d}\">\n        <NonTolerance>MEASURED</NonTolerance>\n      </UserDefinedLinearCharacteristicDefinition>"
                 );
             }
         }
@@ -250,58 +255,56 @@ pub fn document(r: &Value, p: &Processed) -> String {
     );
     let _ = writeln!(
         x,
-        "        <MeasuredFeatures>\n          <FeatureMeasurements n=\"1\">\n            <OtherShapeFeatureMeasurement id=\"{fmeas}\">\n              <FeatureItemId>{fitem}</FeatureItemId>"
+        "        <MeasuredFeatures n=\"1\">\n          <OtherShapeFeatureMeasurement id=\"{fmeas}\">\n            <FeatureItemId>{fitem}</FeatureItemId>"
     );
     if let Some(when) = when {
-        let _ = writeln!(x, "              <TimeStamp>{}</TimeStamp>", esc(when));
+        let _ = writeln!(x, "            <TimeStamp>{}</TimeStamp>", esc(when));
     }
     let _ = writeln!(
         x,
-        "              <PointList>\n                <MeasuredPoints n=\"{}\">",
-        p.points.len()
+        "            <PointList n=\"1\">\n              <WholePointSetId>{pset}</WholePointSetId>\n            </PointList>\n          </OtherShapeFeatureMeasurement>\n        </MeasuredFeatures>"
+    );
+    // The point set: coordinates, unit normals of the reference surface at
+    // the foot points, and the signed normal deviations, one point per line.
+    let count = p.points.len();
+    let _ = writeln!(
+        x,
+        "        <MeasuredPointSets n=\"1\">\n          <MeasuredPointSet id=\"{pset}\" count=\"{count}\">"
     );
     // ryu: shortest round-trip digits, several times faster than Display
-    // (a 1000 x 1000 lattice is 6 M numbers).
+    // (a 1000 x 1000 lattice is 7 M numbers).
     let mut buf = ryu::Buffer::new();
-    let mut nums = |x: &mut String, open: &str, close: &str, v: &[f64]| {
-        x.push_str(open);
-        for (k, &c) in v.iter().enumerate() {
-            if k > 0 {
-                x.push(' ');
+    let mut list = |x: &mut String, tag: &str, rows: &mut dyn Iterator<Item = &[f64]>| {
+        let _ = write!(x, "            <{tag} count=\"{count}\">");
+        for row in rows {
+            x.push_str("\n              ");
+            for (k, &c) in row.iter().enumerate() {
+                if k > 0 {
+                    x.push(' ');
+                }
+                x.push_str(if c.is_finite() {
+                    buf.format_finite(c)
+                } else {
+                    "NaN"
+                });
             }
-            x.push_str(if c.is_finite() {
-                buf.format_finite(c)
-            } else {
-                "NaN"
-            });
         }
-        x.push_str(close);
+        let _ = writeln!(x, "\n            </{tag}>");
     };
-    for (pt, foot) in p.points.iter().zip(&p.fit.feet) {
-        x.push_str("                  <MeasuredPoint>\n");
-        nums(
-            &mut x,
-            "                    <Location>",
-            "</Location>\n",
-            pt,
-        );
-        nums(
-            &mut x,
-            "                    <Normal>",
-            "</Normal>\n",
-            &foot.normal,
-        );
-        nums(
-            &mut x,
-            "                    <Deviation>",
-            "</Deviation>\n",
-            &[foot.residual],
-        );
-        x.push_str("                  </MeasuredPoint>\n");
-    }
+    list(&mut x, "Points", &mut p.points.iter().map(|q| &q[..]));
+    list(
+        &mut x,
+        "Normals",
+        &mut p.fit.feet.iter().map(|f| &f.normal[..]),
+    );
+    list(
+        &mut x,
+        "Deviations",
+        &mut p.fit.feet.iter().map(|f| std::slice::from_ref(&f.residual)),
+    );
     let _ = writeln!(
         x,
-        "                </MeasuredPoints>\n              </PointList>\n            </OtherShapeFeatureMeasurement>\n          </FeatureMeasurements>\n        </MeasuredFeatures>"
+        "          </MeasuredPointSet>\n        </MeasuredPointSets>"
     );
     let _ = writeln!(
         x,
