@@ -28,6 +28,9 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// A session at least this long counts as a working connection.
+const HEALTHY_SESSION: Duration = Duration::from_secs(10);
+
 /// How long an orderly stop waits for queued results to be acknowledged.
 const STOP_GRACE: Duration = Duration::from_secs(3);
 
@@ -260,9 +263,9 @@ enum Label {
 
 enum End {
     Shutdown,
-    /// The session ended; `connected` says whether it got as far as CONNACK.
+    /// The session ended; `since` is when it got its CONNACK, if it did.
     Lost {
-        connected: bool,
+        since: Option<Instant>,
         reason: String,
     },
 }
@@ -322,8 +325,11 @@ impl MqttSink {
                     self.set_state(&shared, "stopped", None);
                     return;
                 }
-                End::Lost { connected, reason } => {
-                    if connected {
+                End::Lost { since, reason } => {
+                    // Only a session that lasted resets the backoff: a
+                    // broker that accepts and drops at once (a duplicate
+                    // client id, a full queue) is retried ever more slowly.
+                    if since.is_some_and(|t| t.elapsed() >= HEALTHY_SESSION) {
                         backoff.reset();
                         failures = 0;
                     }
@@ -361,7 +367,7 @@ impl MqttSink {
             Ok(o) => o,
             Err(reason) => {
                 return End::Lost {
-                    connected: false,
+                    since: None,
                     reason,
                 }
             }
@@ -377,9 +383,9 @@ impl MqttSink {
                 }
             }
         });
-        let lost = |connected: bool, reason: String| {
+        let lost = |since: Option<Instant>, reason: String| {
             driver.abort();
-            End::Lost { connected, reason }
+            End::Lost { since, reason }
         };
 
         // CONNACK, within the connect timeout rumqttc applies (5 s) plus a margin.
@@ -396,9 +402,10 @@ impl MqttSink {
         .await;
         match connack {
             Ok(Ok(())) => {}
-            Ok(Err(reason)) => return lost(false, reason),
-            Err(_) => return lost(false, "no CONNACK within 10 s".into()),
+            Ok(Err(reason)) => return lost(None, reason),
+            Err(_) => return lost(None, "no CONNACK within 10 s".into()),
         }
+        let since = Some(Instant::now());
         tracing::info!(broker = %format!("{}:{}", self.cfg.host, self.cfg.port()), client_id = %self.client_id, queued = self.outbox.len(), "MQTT connected");
         self.set_state(shared, "connected", None);
 
@@ -413,7 +420,7 @@ impl MqttSink {
                 .publish(&status_topic, QoS::AtLeastOnce, true, "online")
                 .await
             {
-                return lost(true, e.to_string());
+                return lost(since, e.to_string());
             }
             sent.push_back(Label::Status);
         }
@@ -444,11 +451,11 @@ impl MqttSink {
                         }
                     }
                     Some(Ok(Event::Incoming(Packet::Disconnect))) => {
-                        return lost(true, "the broker disconnected".into())
+                        return lost(since, "the broker disconnected".into())
                     }
                     Some(Ok(_)) => {}
-                    Some(Err(e)) => return lost(true, e.to_string()),
-                    None => return lost(true, "connection closed".into()),
+                    Some(Err(e)) => return lost(since, e.to_string()),
+                    None => return lost(since, "connection closed".into()),
                 },
                 _ = tick.tick() => {
                     if shared.sinks_stop.load(Ordering::SeqCst) {
@@ -465,12 +472,12 @@ impl MqttSink {
                     if let Some((e, t0)) = &inflight {
                         if t0.elapsed() > ack_timeout {
                             let reason = format!("no PUBACK for grid {} within {} ms", e.publication.grid_id, ack_timeout.as_millis());
-                            return lost(true, reason);
+                            return lost(since, reason);
                         }
                     } else if let Some(e) = self.outbox.oldest() {
                         let payload = serde_json::to_vec(&e.publication.summary).unwrap_or_default();
                         if let Err(err) = client.publish(&result_topic, QoS::AtLeastOnce, false, payload).await {
-                            return lost(true, err.to_string());
+                            return lost(since, err.to_string());
                         }
                         sent.push_back(Label::Result);
                         inflight = Some((e, Instant::now()));
