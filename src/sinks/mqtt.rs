@@ -8,8 +8,9 @@
 //! - `<p>/<i>/status`: `online`, retained, published on every connect;
 //!   `offline` retained as the last will (broker-detected loss) and on an
 //!   orderly stop.
-//! - `<p>/<i>/progress`: JSON while a grid is acquired (QoS 0, at most one
-//!   per `progress_interval_ms`).
+//! - `<p>/<i>/progress`: JSON while a grid is acquired and whenever the
+//!   daemon's state changes (QoS 0, at most one per `progress_interval_ms`),
+//!   with the status line `freeformd status` and systemd show.
 //!
 //! rumqttc reconnects when polled again after an error but without any
 //! delay; here every session starts from a fresh client, and the pause
@@ -483,7 +484,10 @@ impl MqttSink {
                         inflight = Some((e, Instant::now()));
                     }
                     if self.announce {
-                        let p = shared.progress();
+                        // With the daemon's own words, so a dashboard sees
+                        // why a machine went quiet ("waiting for /dev/...").
+                        let mut p = shared.progress();
+                        p["status"] = serde_json::json!(shared.status());
                         let due = last_progress.as_ref().is_none_or(|(v, t)| *v != p && t.elapsed() >= progress_every);
                         if due {
                             let body = serde_json::to_vec(&p).unwrap_or_default();
