@@ -295,6 +295,10 @@ fn results_status_and_progress_reach_the_broker() {
         .filter(|(t, _)| t == "freeformd/cmm-t/progress")
         .filter_map(|(_, p)| serde_json::from_str::<serde_json::Value>(p).ok())
         .filter(|p| p["state"] == "acquiring")
+        .inspect(|p| {
+            let status = p["status"].as_str().unwrap_or("");
+            assert!(status.starts_with("grid "), "status line {p}");
+        })
         .count();
     assert!(acquiring >= 1, "no progress message: {lines:?}");
     // Retained: a client connecting now learns the daemon is offline.
