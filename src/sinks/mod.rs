@@ -112,6 +112,18 @@ pub fn summary(r: &Value, key: &str, dir: &Path) -> Value {
             files[k] = json!(name);
         }
     }
+    let mut plots: Vec<String> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".png"))
+                .collect()
+        })
+        .unwrap_or_default();
+    if !plots.is_empty() {
+        plots.sort();
+        files["plots"] = json!(plots);
+    }
     s["files"] = files;
     s["input_sha256"] = r["input"]["sha256"].clone();
     s
