@@ -617,3 +617,134 @@ fn tls_with_username_and_password_file() {
     sim.stop().unwrap();
     broker.stop();
 }
+
+/// One MQTT 3.1.1 packet from `s`: (first byte, body).
+fn read_packet(s: &mut std::net::TcpStream) -> Option<(u8, Vec<u8>)> {
+    use std::io::Read;
+    let mut b = [0u8; 1];
+    s.read_exact(&mut b).ok()?;
+    let (mut len, mut shift) = (0usize, 0);
+    loop {
+        let mut d = [0u8; 1];
+        s.read_exact(&mut d).ok()?;
+        len |= ((d[0] & 0x7f) as usize) << shift;
+        if d[0] & 0x80 == 0 {
+            break;
+        }
+        shift += 7;
+    }
+    let mut body = vec![0u8; len];
+    s.read_exact(&mut body).ok()?;
+    Some((b[0], body))
+}
+
+/// What a hand-written broker saw: (connection number, topic, payload).
+type Seen = std::sync::Arc<std::sync::Mutex<Vec<(usize, String, Vec<u8>)>>>;
+
+/// A broker written from the MQTT 3.1.1 specification, independent of
+/// rumqttc and mosquitto, that on its first connection acknowledges
+/// everything except results (the PUBACK "gets lost"), and on later ones
+/// acknowledges everything.
+fn withholding_broker() -> (u16, Seen) {
+    use std::io::Write;
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let seen: Seen = Default::default();
+    let log = seen.clone();
+    std::thread::spawn(move || {
+        for (conn, stream) in listener.incoming().enumerate() {
+            let Ok(mut s) = stream else { return };
+            let log = log.clone();
+            std::thread::spawn(move || {
+                while let Some((first, body)) = read_packet(&mut s) {
+                    match first >> 4 {
+                        1 => {
+                            let _ = s.write_all(&[0x20, 0x02, 0x00, 0x00]); // CONNACK
+                        }
+                        3 => {
+                            let qos = (first >> 1) & 3;
+                            let tlen = u16::from_be_bytes([body[0], body[1]]) as usize;
+                            let topic = String::from_utf8_lossy(&body[2..2 + tlen]).to_string();
+                            let mut at = 2 + tlen;
+                            let pkid = if qos > 0 {
+                                at += 2;
+                                Some([body[at - 2], body[at - 1]])
+                            } else {
+                                None
+                            };
+                            let withhold = conn == 0 && topic.ends_with("/result");
+                            log.lock().unwrap().push((conn, topic, body[at..].to_vec()));
+                            if let (Some(id), false) = (pkid, withhold) {
+                                let _ = s.write_all(&[0x40, 0x02, id[0], id[1]]);
+                                // PUBACK
+                            }
+                        }
+                        12 => {
+                            let _ = s.write_all(&[0xD0, 0x00]); // PINGRESP
+                        }
+                        14 => return, // DISCONNECT
+                        _ => {}
+                    }
+                }
+            });
+        }
+    });
+    (port, seen)
+}
+
+#[test]
+fn a_result_whose_puback_is_lost_stays_queued_and_is_sent_again() {
+    let env = Env::new("mqtt-puback");
+    let (port, seen) = withholding_broker();
+    let sim = sim(1, Duration::from_millis(300));
+    let table = format!(
+        "{FAST}\n[mqtt]\nport = {port}\nack_timeout_ms = 1000\nbackoff_min_ms = 100\nbackoff_max_ms = 400\n"
+    );
+    let cfg = env.config(&serial_instrument(&sim, true), &table);
+    let mut d = env.spawn(&cfg, 99);
+    let results = |conn: usize| -> Vec<Vec<u8>> {
+        seen.lock()
+            .unwrap()
+            .iter()
+            .filter(|(c, t, _)| *c == conn && t == "freeformd/cmm-t/result")
+            .map(|(_, _, p)| p.clone())
+            .collect()
+    };
+    let t0 = Instant::now();
+    while results(1).is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "{}", env.log());
+        // Unacknowledged, it must stay queued.
+        if !results(0).is_empty() {
+            assert_eq!(outbox_len(&env), 1, "removed without a PUBACK");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The same message again, on the next connection, and then it is gone.
+    assert_eq!(results(0).len(), 1);
+    assert_eq!(results(0)[0], results(1)[0]);
+    let m: serde_json::Value = serde_json::from_slice(&results(1)[0]).unwrap();
+    assert_eq!(m["key"], "1");
+    let t0 = Instant::now();
+    while outbox_len(&env) != 0 {
+        assert!(t0.elapsed() < Duration::from_secs(10), "{}", env.log());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(env.log().contains("no PUBACK"), "{}", env.log());
+    send_signal(d.id(), "TERM");
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(20)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    // The clean stop said goodbye on the status topic.
+    let status: Vec<Vec<u8>> = seen
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(_, t, _)| t == "freeformd/cmm-t/status")
+        .map(|(_, _, p)| p.clone())
+        .collect();
+    assert_eq!(status.last().map(|p| p.as_slice()), Some(&b"offline"[..]));
+    sim.stop().unwrap();
+}
