@@ -362,11 +362,11 @@ fn a_result_made_while_the_broker_is_down_is_delivered_when_it_is_back() {
     );
     drop(sub);
     broker.stop();
-    let t0 = Instant::now();
-    while !(env.grid_dir(2).join("result.json").exists() && outbox_len(&env) == 1) {
-        assert!(t0.elapsed() < Duration::from_secs(30), "{}", env.log());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    env.wait_until(
+        Duration::from_secs(30),
+        "grid 2 never had a result waiting in the outbox",
+        || env.grid_dir(2).join("result.json").exists() && outbox_len(&env) == 1,
+    );
     // Nobody to deliver to: it stays queued (and acquisition goes on).
     std::thread::sleep(Duration::from_millis(1500));
     assert_eq!(outbox_len(&env), 1);
@@ -377,11 +377,9 @@ fn a_result_made_while_the_broker_is_down_is_delivered_when_it_is_back() {
     let all = sub.wait_results(2, &env, Duration::from_secs(30));
     assert_eq!(all[1]["key"], "2");
     assert_eq!(all[1]["grid_id"], 2);
-    let t0 = Instant::now();
-    while outbox_len(&env) != 0 {
-        assert!(t0.elapsed() < Duration::from_secs(10), "{}", env.log());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    env.wait_until(Duration::from_secs(10), "the outbox never emptied", || {
+        outbox_len(&env) == 0
+    });
     assert!(env.log().contains("MQTT: not connected"), "{}", env.log());
     // `replay` next to a running daemon leaves the delivery to it.
     let o = Command::new(bin())
@@ -445,11 +443,11 @@ fn undelivered_results_go_out_after_a_restart_and_a_crash_leaves_the_last_will()
     let got = sub.wait_results(1, &env, Duration::from_secs(30));
     assert_eq!(got[0]["key"], "1");
     assert_eq!(got[0]["fit"]["rms"], env.result(1)["fit"]["rms"]);
-    let t0 = Instant::now();
-    while outbox_len(&env) != 0 || retained_status(port) != "online" {
-        assert!(t0.elapsed() < Duration::from_secs(10), "{}", env.log());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    env.wait_until(
+        Duration::from_secs(10),
+        "the queued result was not delivered, or the status is not online",
+        || outbox_len(&env) == 0 && retained_status(port) == "online",
+    );
     std::thread::sleep(Duration::from_millis(300));
     assert_eq!(sub.results().len(), 1, "delivered more than once");
 
@@ -602,11 +600,9 @@ fn tls_with_username_and_password_file() {
     let mut d = env.spawn(&cfg, 99);
     let got = sub.wait_results(1, &env, Duration::from_secs(30));
     assert_eq!(got[0]["key"], "1");
-    let t0 = Instant::now();
-    while outbox_len(&env) != 0 {
-        assert!(t0.elapsed() < Duration::from_secs(10), "{}", env.log());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    env.wait_until(Duration::from_secs(10), "the outbox never emptied", || {
+        outbox_len(&env) == 0
+    });
     send_signal(d.id(), "TERM");
     assert_eq!(
         wait(&mut d, Duration::from_secs(20)),
@@ -724,11 +720,9 @@ fn a_result_whose_puback_is_lost_stays_queued_and_is_sent_again() {
     assert_eq!(results(0)[0], results(1)[0]);
     let m: serde_json::Value = serde_json::from_slice(&results(1)[0]).unwrap();
     assert_eq!(m["key"], "1");
-    let t0 = Instant::now();
-    while outbox_len(&env) != 0 {
-        assert!(t0.elapsed() < Duration::from_secs(10), "{}", env.log());
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    env.wait_until(Duration::from_secs(10), "the outbox never emptied", || {
+        outbox_len(&env) == 0
+    });
     assert!(env.log().contains("no PUBACK"), "{}", env.log());
     send_signal(d.id(), "TERM");
     assert_eq!(
