@@ -339,6 +339,7 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     if cfg.plc.is_some() {
         match crate::sinks::Outbox::open(&crate::sinks::outbox_dir(&state_dir, "plc")) {
             Ok(ob) => {
+                ob.remove_stale_temporaries();
                 let shared = shared.clone();
                 let sp = span.clone();
                 sink_threads.push(
@@ -353,6 +354,7 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     if let Some(mc) = cfg.mqtt.clone() {
         match crate::sinks::Outbox::open(&crate::sinks::outbox_dir(&state_dir, "mqtt")) {
             Ok(ob) => {
+                ob.remove_stale_temporaries();
                 let sink = crate::sinks::mqtt::MqttSink::new(mc, &instrument, ob, true);
                 let shared = shared.clone();
                 let sp = span.clone();

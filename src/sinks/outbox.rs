@@ -9,7 +9,8 @@
 //! "pending grid removed" costs at most one extra delivery, never a loss.
 //!
 //! Entries are written to a temporary name, fsynced and renamed; the
-//! directory is fsynced after every rename and removal. An entry that cannot
+//! directory is fsynced after every rename and removal. The daemon clears
+//! stale temporaries when its sinks start. An entry that cannot
 //! be parsed is renamed `*.bad` and skipped, so one damaged file never stops
 //! delivery of the rest.
 
@@ -41,18 +42,32 @@ pub struct Outbox {
 }
 
 impl Outbox {
-    /// Opens (creating) the outbox in `dir`; removes temporaries left by a
-    /// crash.
+    /// Opens (creating) the outbox in `dir`.
     pub fn open(dir: &Path) -> std::io::Result<Outbox> {
         std::fs::create_dir_all(dir)?;
-        for e in std::fs::read_dir(dir)?.flatten() {
-            if e.file_name().to_string_lossy().starts_with('.') {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
         Ok(Outbox {
             dir: dir.to_path_buf(),
         })
+    }
+
+    /// Removes temporaries a crash left behind: only ones older than a
+    /// minute, so a `replay` writing into the same outbox from another
+    /// process at that moment keeps its file.
+    pub fn remove_stale_temporaries(&self) {
+        let Ok(rd) = std::fs::read_dir(&self.dir) else {
+            return;
+        };
+        for e in rd.flatten() {
+            let stale = e
+                .metadata()
+                .and_then(|m| m.modified())
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .is_some_and(|age| age >= std::time::Duration::from_secs(60));
+            if e.file_name().to_string_lossy().starts_with('.') && stale {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
     }
 
     pub fn dir(&self) -> &Path {
@@ -77,7 +92,8 @@ impl Outbox {
     pub fn push(&self, order: u64, p: &Publication) -> std::io::Result<PathBuf> {
         let name = Self::file_name(order, &p.key);
         let path = self.dir.join(&name);
-        let tmp = self.dir.join(format!(".{name}.tmp"));
+        // Per process: a replay and the daemon may queue the same key at once.
+        let tmp = self.dir.join(format!(".{name}.{}.tmp", std::process::id()));
         let text = serde_json::to_vec_pretty(p).map_err(std::io::Error::other)?;
         {
             use std::io::Write;
@@ -187,11 +203,21 @@ mod tests {
         assert!(dir.join("0000000000500-x.bad").exists());
         ob.remove(&e).unwrap();
         assert!(ob.is_empty() && ob.oldest().is_none());
-        // Temporaries of a crash are cleaned at open.
-        std::fs::write(dir.join(".0000000000001-1.json.tmp"), b"half").unwrap();
-        let ob = Outbox::open(&dir).unwrap();
+        // Temporaries are never delivered; stale ones (a crash's) are
+        // cleaned, fresh ones (a concurrent writer's) kept.
+        let (fresh, stale) = (dir.join(".2-2.json.tmp"), dir.join(".1-1.json.tmp"));
+        std::fs::write(&fresh, b"half").unwrap();
+        std::fs::write(&stale, b"half").unwrap();
+        let old = std::time::SystemTime::now() - std::time::Duration::from_secs(120);
+        std::fs::File::options()
+            .write(true)
+            .open(&stale)
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
         assert!(ob.is_empty());
-        assert!(!dir.join(".0000000000001-1.json.tmp").exists());
+        ob.remove_stale_temporaries();
+        assert!(fresh.exists() && !stale.exists());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
