@@ -742,3 +742,55 @@ fn a_result_whose_puback_is_lost_stays_queued_and_is_sent_again() {
     assert_eq!(status.last().map(|p| p.as_slice()), Some(&b"offline"[..]));
     sim.stop().unwrap();
 }
+
+#[test]
+fn a_grid_that_cannot_be_evaluated_is_published_with_its_reason() {
+    use freeformd::sim::serial::SerialFaults;
+    let env = Env::new("mqtt-failure");
+    let port = free_port();
+    let mut broker = Broker::new(&env.dir, port);
+    broker.start();
+    let sub = Subscriber::start(
+        port,
+        "t-fail",
+        "freeformd/cmm-t/result",
+        &env.dir.join("sub.txt"),
+    );
+    sub.wait_subscribed(port, "freeformd/cmm-t/result");
+    // No acks and a fifth of the points lost: coverage below min_coverage.
+    let opts = SerialOptions {
+        acks: false,
+        linger: true,
+        faults: SerialFaults {
+            drop: 0.2,
+            ..SerialFaults::default()
+        },
+        ..SerialOptions::default()
+    };
+    let sim = SerialSim::start(vec![small(12, 10, 7)], opts).unwrap();
+    let cfg = env.config(&serial_instrument(&sim, false), &mqtt_table(port));
+    let mut d = env.spawn(&cfg, 1);
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    let m = &sub.wait_results(1, &env, Duration::from_secs(10))[0];
+    let file = env.failure(1);
+    assert_eq!(m["key"], "1");
+    assert_eq!(m["verdict"]["status"], "NOT_EVALUATED");
+    assert_eq!(m["failure"], file["failure"]);
+    assert!(
+        m["failure"]
+            .as_str()
+            .unwrap()
+            .contains("below min_coverage"),
+        "{m}"
+    );
+    assert!(m.get("fit").is_none() && m.get("filters").is_none(), "{m}");
+    assert_eq!(m["files"]["failure"], "failure.json");
+    assert_eq!(outbox_len(&env), 0);
+    sim.stop().unwrap();
+    broker.stop();
+}
