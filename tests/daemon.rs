@@ -799,3 +799,54 @@ fn plc_registers_show_the_latest_result() {
     );
     sim.stop().unwrap();
 }
+
+#[test]
+fn replay_next_to_a_running_daemon_shows_a_stored_result_to_the_plc_again() {
+    let env = Env::new("plc-replay");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let plc = format!("127.0.0.1:{port}");
+    let opts = SerialOptions {
+        acks: true,
+        linger: true,
+        ..SerialOptions::default()
+    };
+    let sim = SerialSim::start(vec![small(10, 10, 21)], opts).unwrap();
+    let extra = format!("{FAST}\n[plc]\nlisten = \"{plc}\"\n");
+    let cfg = env.config(&serial_instrument(&sim, true), &extra);
+    let mut d = env.spawn(&cfg, 99);
+    let counter = || {
+        std::net::TcpStream::connect(&plc)
+            .ok()
+            .map(|_| raw_read_input(&plc, 0, 8))
+    };
+    env.wait_until(
+        Duration::from_secs(30),
+        "no result in the registers",
+        || counter().is_some_and(|r| r[5] == 1),
+    );
+    let o = Command::new(bin())
+        .args(["replay", "--config", cfg.to_str().unwrap()])
+        .arg(env.grid_dir(1))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("running daemon"));
+    // The PLC sees a new result event for the same grid.
+    env.wait_until(
+        Duration::from_secs(10),
+        "the replay never reached the registers",
+        || counter().is_some_and(|r| r[5] == 2 && ((r[6] as u32) << 16 | r[7] as u32) == 1),
+    );
+    nix_term(&d).unwrap();
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(20)),
+        Some(0),
+        "{}",
+        env.log()
+    );
+    sim.stop().unwrap();
+}
