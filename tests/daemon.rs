@@ -6,7 +6,7 @@ use freeformd::scan::Scan;
 use freeformd::sim::modbus::{ModbusFaults, ModbusOptions, ModbusSim};
 use freeformd::sim::serial::{SerialFaults, SerialOptions, SerialSim};
 use freeformd::sim::Surface;
-use std::process::{Child, Command};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
@@ -489,7 +489,7 @@ fn a_wrong_word_order_is_refused_with_a_clear_error() {
     );
     let mut d = env.spawn(&cfg, 1);
     std::thread::sleep(Duration::from_millis(1500));
-    let _ = nix_term(&d);
+    let _ = terminate(d.id());
     assert_eq!(
         wait(&mut d, Duration::from_secs(10)),
         Some(0),
@@ -508,17 +508,6 @@ fn a_wrong_word_order_is_refused_with_a_clear_error() {
     sim.stop();
 }
 
-fn nix_term(child: &Child) -> std::io::Result<()> {
-    let st = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()?;
-    if st.success() {
-        Ok(())
-    } else {
-        Err(std::io::Error::other("kill failed"))
-    }
-}
-
 #[test]
 fn sigterm_stops_the_daemon_cleanly_within_seconds() {
     let env = Env::new("sigterm");
@@ -530,7 +519,7 @@ fn sigterm_stops_the_daemon_cleanly_within_seconds() {
     let cfg = env.config(&serial_instrument(&sim, true), "");
     let mut d = env.spawn(&cfg, 5);
     std::thread::sleep(Duration::from_millis(700));
-    nix_term(&d).unwrap();
+    terminate(d.id()).unwrap();
     let t0 = Instant::now();
     assert_eq!(
         wait(&mut d, Duration::from_secs(10)),
@@ -841,7 +830,7 @@ fn replay_next_to_a_running_daemon_shows_a_stored_result_to_the_plc_again() {
         "the replay never reached the registers",
         || counter().is_some_and(|r| r[5] == 2 && ((r[6] as u32) << 16 | r[7] as u32) == 1),
     );
-    nix_term(&d).unwrap();
+    terminate(d.id()).unwrap();
     assert_eq!(
         wait(&mut d, Duration::from_secs(20)),
         Some(0),

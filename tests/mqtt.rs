@@ -91,7 +91,7 @@ impl Broker {
     /// SIGTERM: mosquitto writes its persistence file and exits.
     fn stop(&mut self) {
         if let Some(mut c) = self.child.take() {
-            send_signal(c.id(), "TERM");
+            let _ = terminate(c.id());
             let _ = c.wait();
         }
     }
@@ -104,12 +104,6 @@ impl Drop for Broker {
             let _ = c.wait();
         }
     }
-}
-
-fn send_signal(pid: u32, sig: &str) {
-    let _ = Command::new("kill")
-        .args([&format!("-{sig}"), &pid.to_string()])
-        .status();
 }
 
 /// `mosquitto_sub` with a persistent session (`-c -i id`, QoS 1), printing
@@ -246,14 +240,21 @@ fn sim(scans: usize, idle: Duration) -> SerialSim {
     SerialSim::start(scans, opts).unwrap()
 }
 
-#[test]
-fn results_status_and_progress_reach_the_broker() {
-    let env = Env::new("mqtt-deliver");
+/// A broker on a free port and a persistent subscriber (`id`) on `topic`,
+/// its output in `sub.txt`, known to be subscribed.
+fn broker_and_subscriber(env: &Env, id: &str, topic: &str) -> (u16, Broker, Subscriber) {
     let port = free_port();
     let mut broker = Broker::new(&env.dir, port);
     broker.start();
-    let sub = Subscriber::start(port, "t-all", "freeformd/cmm-t/#", &env.dir.join("sub.txt"));
+    let sub = Subscriber::start(port, id, topic, &env.dir.join("sub.txt"));
     sub.wait_subscribed(port, "freeformd/cmm-t/result");
+    (port, broker, sub)
+}
+
+#[test]
+fn results_status_and_progress_reach_the_broker() {
+    let env = Env::new("mqtt-deliver");
+    let (port, mut broker, sub) = broker_and_subscriber(&env, "t-all", "freeformd/cmm-t/#");
     let sim = sim(2, Duration::from_millis(300));
     let cfg = env.config(&serial_instrument(&sim, true), &mqtt_table(port));
     let mut d = env.spawn(&cfg, 2);
@@ -344,12 +345,8 @@ fn results_status_and_progress_reach_the_broker() {
 #[test]
 fn a_result_made_while_the_broker_is_down_is_delivered_when_it_is_back() {
     let env = Env::new("mqtt-outage");
-    let port = free_port();
-    let mut broker = Broker::new(&env.dir, port);
-    broker.start();
-    let out = env.dir.join("sub.txt");
-    let sub = Subscriber::start(port, "t-outage", "freeformd/cmm-t/result", &out);
-    sub.wait_subscribed(port, "freeformd/cmm-t/result");
+    let (port, mut broker, sub) = broker_and_subscriber(&env, "t-outage", "freeformd/cmm-t/result");
+    let out = sub.out.clone();
     // Grid 2 starts 4 s after grid 1: time to take the broker down.
     let sim = sim(2, Duration::from_secs(4));
     let cfg = env.config(&serial_instrument(&sim, true), &mqtt_table(port));
@@ -394,7 +391,7 @@ fn a_result_made_while_the_broker_is_down_is_delivered_when_it_is_back() {
         (all[2]["key"].as_str(), all[2]["replayed"].as_bool()),
         (Some("1"), Some(true))
     );
-    send_signal(d.id(), "TERM");
+    terminate(d.id()).unwrap();
     assert_eq!(
         wait(&mut d, Duration::from_secs(20)),
         Some(0),
@@ -408,12 +405,9 @@ fn a_result_made_while_the_broker_is_down_is_delivered_when_it_is_back() {
 #[test]
 fn undelivered_results_go_out_after_a_restart_and_a_crash_leaves_the_last_will() {
     let env = Env::new("mqtt-restart");
-    let port = free_port();
-    let mut broker = Broker::new(&env.dir, port);
-    broker.start();
-    let out = env.dir.join("sub.txt");
-    let sub = Subscriber::start(port, "t-restart", "freeformd/cmm-t/result", &out);
-    sub.wait_subscribed(port, "freeformd/cmm-t/result");
+    let (port, mut broker, sub) =
+        broker_and_subscriber(&env, "t-restart", "freeformd/cmm-t/result");
+    let out = sub.out.clone();
     drop(sub);
     broker.stop();
 
@@ -603,7 +597,7 @@ fn tls_with_username_and_password_file() {
     env.wait_until(Duration::from_secs(10), "the outbox never emptied", || {
         outbox_len(&env) == 0
     });
-    send_signal(d.id(), "TERM");
+    terminate(d.id()).unwrap();
     assert_eq!(
         wait(&mut d, Duration::from_secs(20)),
         Some(0),
@@ -724,7 +718,7 @@ fn a_result_whose_puback_is_lost_stays_queued_and_is_sent_again() {
         outbox_len(&env) == 0
     });
     assert!(env.log().contains("no PUBACK"), "{}", env.log());
-    send_signal(d.id(), "TERM");
+    terminate(d.id()).unwrap();
     assert_eq!(
         wait(&mut d, Duration::from_secs(20)),
         Some(0),
@@ -747,16 +741,7 @@ fn a_result_whose_puback_is_lost_stays_queued_and_is_sent_again() {
 fn a_grid_that_cannot_be_evaluated_is_published_with_its_reason() {
     use freeformd::sim::serial::SerialFaults;
     let env = Env::new("mqtt-failure");
-    let port = free_port();
-    let mut broker = Broker::new(&env.dir, port);
-    broker.start();
-    let sub = Subscriber::start(
-        port,
-        "t-fail",
-        "freeformd/cmm-t/result",
-        &env.dir.join("sub.txt"),
-    );
-    sub.wait_subscribed(port, "freeformd/cmm-t/result");
+    let (port, mut broker, sub) = broker_and_subscriber(&env, "t-fail", "freeformd/cmm-t/result");
     // No acks and a fifth of the points lost: coverage below min_coverage.
     let opts = SerialOptions {
         acks: false,

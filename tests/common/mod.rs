@@ -155,6 +155,18 @@ pub fn wait(child: &mut Child, limit: Duration) -> Option<i32> {
     None
 }
 
+/// SIGTERM through kill(1) (no libc in the tests).
+pub fn terminate(pid: u32) -> std::io::Result<()> {
+    let st = Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status()?;
+    if st.success() {
+        Ok(())
+    } else {
+        Err(std::io::Error::other(format!("kill -TERM {pid} failed")))
+    }
+}
+
 pub fn part(surface: Surface, seed: u64) -> Scan {
     let mut spec = ScanSpec::for_surface(surface);
     spec.seed = seed;
