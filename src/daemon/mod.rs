@@ -335,37 +335,32 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         }
     }
 
+    // One thread per queued sink the configuration enables, each
+    // delivering from its own outbox.
     let mut sink_threads = Vec::new();
-    if cfg.plc.is_some() {
-        match crate::sinks::Outbox::open(&crate::sinks::outbox_dir(&state_dir, "plc")) {
-            Ok(ob) => {
-                ob.remove_stale_temporaries();
-                let shared = shared.clone();
-                let sp = span.clone();
-                sink_threads.push(
-                    std::thread::Builder::new()
-                        .name("sink-plc".into())
-                        .spawn(move || sp.in_scope(|| plc::feed(ob, shared))),
-                );
+    for name in crate::sinks::enabled(&cfg) {
+        let ob = match crate::sinks::Outbox::open(&crate::sinks::outbox_dir(&state_dir, name)) {
+            Ok(ob) => ob,
+            Err(e) => {
+                tracing::error!(sink = name, error = %e, "cannot open the outbox; results stay in the files");
+                continue;
             }
-            Err(e) => tracing::error!(error = %e, "cannot open the PLC outbox"),
-        }
-    }
-    if let Some(mc) = cfg.mqtt.clone() {
-        match crate::sinks::Outbox::open(&crate::sinks::outbox_dir(&state_dir, "mqtt")) {
-            Ok(ob) => {
-                ob.remove_stale_temporaries();
+        };
+        ob.remove_stale_temporaries();
+        let deliver: Box<dyn FnOnce(Arc<Shared>) + Send> = match (name, cfg.mqtt.clone()) {
+            ("mqtt", Some(mc)) => {
                 let sink = crate::sinks::mqtt::MqttSink::new(mc, &instrument, ob, true);
-                let shared = shared.clone();
-                let sp = span.clone();
-                sink_threads.push(
-                    std::thread::Builder::new()
-                        .name("sink-mqtt".into())
-                        .spawn(move || sp.in_scope(|| sink.run(shared))),
-                );
+                Box::new(move |shared| sink.run(shared))
             }
-            Err(e) => tracing::error!(error = %e, "cannot open the MQTT outbox"),
-        }
+            ("plc", _) => Box::new(move |shared| plc::feed(ob, shared)),
+            _ => continue,
+        };
+        let (shared, sp) = (shared.clone(), span.clone());
+        sink_threads.push(
+            std::thread::Builder::new()
+                .name(format!("sink-{name}"))
+                .spawn(move || sp.in_scope(|| deliver(shared))),
+        );
     }
 
     // The built-in simulated instrument, on a pty pair behind a link in the
