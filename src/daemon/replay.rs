@@ -137,7 +137,7 @@ pub fn replay(config_path: &Path, dirs: &[PathBuf], timeout: Duration) -> ExitCo
     };
     let mut sink = MqttSink::new(mc, &cfg.instrument.name, outbox.clone(), false);
     sink.client_id.push_str("-replay");
-    let broker = format!("{}:{}", sink.cfg.host, sink.cfg.port());
+    let broker = sink.cfg.broker();
     let shared = Arc::new(Shared::new(cfg));
     let s2 = shared.clone();
     let thread = std::thread::spawn(move || sink.run(s2));

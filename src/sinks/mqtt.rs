@@ -109,6 +109,11 @@ impl MqttConfig {
         self.port.unwrap_or(if self.tls { 8883 } else { 1883 })
     }
 
+    /// `host:port`, for logs and messages.
+    pub fn broker(&self) -> String {
+        format!("{}:{}", self.host, self.port())
+    }
+
     pub fn topic(&self, instrument: &str, leaf: &str) -> String {
         format!("{}/{instrument}/{leaf}", self.topic_prefix)
     }
@@ -305,7 +310,7 @@ impl MqttSink {
         shared.set_sink_state(
             "mqtt",
             serde_json::json!({
-                "broker": format!("{}:{}", self.cfg.host, self.cfg.port()),
+                "broker": self.cfg.broker(),
                 "state": state,
                 "detail": detail,
                 "queued": self.outbox.len(),
@@ -339,7 +344,7 @@ impl MqttSink {
                     // Loud once, then quiet: a broker down for a night must
                     // not fill the journal.
                     if failures <= 1 {
-                        tracing::warn!(broker = %format!("{}:{}", self.cfg.host, self.cfg.port()), %reason, queued = self.outbox.len(), "MQTT: not connected; results stay queued");
+                        tracing::warn!(broker = %self.cfg.broker(), %reason, queued = self.outbox.len(), "MQTT: not connected; results stay queued");
                     } else {
                         tracing::debug!(%reason, retry_ms = delay.as_millis() as u64, "MQTT: still not connected");
                     }
@@ -407,7 +412,7 @@ impl MqttSink {
             Err(_) => return lost(None, "no CONNACK within 10 s".into()),
         }
         let since = Some(Instant::now());
-        tracing::info!(broker = %format!("{}:{}", self.cfg.host, self.cfg.port()), client_id = %self.client_id, queued = self.outbox.len(), "MQTT connected");
+        tracing::info!(broker = %self.cfg.broker(), client_id = %self.client_id, queued = self.outbox.len(), "MQTT connected");
         self.set_state(shared, "connected", None);
 
         let mut sent: VecDeque<Label> = VecDeque::new();
