@@ -303,11 +303,13 @@ fn a_hang_up_is_survived_by_reopening_the_port() {
     let env = Env::new("serial-hangup");
     let scan = small(20, 15, 8);
     let link = env.dir.join("cmm.pty");
-    // A paced device (400 points/s): the daemon is reading when the line
-    // drops at point 120, as on a shop floor. (A daemon that was never
+    // The daemon is reading when the line drops at point 120, as on a shop
+    // floor: with a ring of 64 the device cannot get there before the
+    // daemon has acknowledged what came first. (A daemon that was never
     // connected cannot ask for what was streamed into a closed port.)
     let opts = SerialOptions {
         acks: true,
+        ring: 64,
         link: Some(link.clone()),
         linger: true,
         rate: 400.0,
@@ -488,7 +490,9 @@ fn a_wrong_word_order_is_refused_with_a_clear_error() {
         FAST,
     );
     let mut d = env.spawn(&cfg, 1);
-    std::thread::sleep(Duration::from_millis(1500));
+    env.wait_until(Duration::from_secs(20), "no word order check", || {
+        env.log().contains("word order mismatch")
+    });
     let _ = terminate(d.id());
     assert_eq!(
         wait(&mut d, Duration::from_secs(10)),
@@ -518,7 +522,10 @@ fn sigterm_stops_the_daemon_cleanly_within_seconds() {
     );
     let cfg = env.config(&serial_instrument(&sim, true), "");
     let mut d = env.spawn(&cfg, 5);
-    std::thread::sleep(Duration::from_millis(700));
+    let journal = env.dir.join("state/cmm-t/grid-1.journal");
+    env.wait_until(Duration::from_secs(20), "no journal", || {
+        std::fs::metadata(&journal).is_ok_and(|m| m.len() > 0)
+    });
     terminate(d.id()).unwrap();
     let t0 = Instant::now();
     assert_eq!(
@@ -587,7 +594,9 @@ fn plain_xyz_point_lists_fill_the_lattice_in_serpentine_order() {
         FAST,
     );
     let mut d = env.spawn(&cfg, 2);
-    std::thread::sleep(Duration::from_millis(500));
+    env.wait_until(Duration::from_secs(20), "the port was never opened", || {
+        env.log().contains("serial port open")
+    });
     // Grid 1: complete, with a controller header and one garbage line.
     let mut text = String::from("PROGRAM KNEE-7\nX Y Z\n");
     for k in 0..nu * nv {
@@ -637,7 +646,10 @@ fn sighup_reloads_a_valid_config_and_keeps_the_old_one_otherwise() {
             .unwrap()
             .success());
     };
-    std::thread::sleep(Duration::from_millis(500));
+    // The signal handlers are installed before the port is opened.
+    env.wait_until(Duration::from_secs(20), "the port was never opened", || {
+        env.log().contains("serial port open")
+    });
     let good = std::fs::read_to_string(&cfg).unwrap();
     std::fs::write(&cfg, good.replace("[fit]", "[fit]\ndegre = 3")).unwrap();
     signal("-HUP");
@@ -659,7 +671,6 @@ fn sighup_reloads_a_valid_config_and_keeps_the_old_one_otherwise() {
         std::thread::sleep(Duration::from_millis(20));
     }
     // `freeformd status` sees the running instance from its state directory.
-    std::thread::sleep(Duration::from_millis(700));
     let status = || {
         let o = Command::new(bin())
             .args(["status", "--config", cfg.to_str().unwrap()])
@@ -670,7 +681,14 @@ fn sighup_reloads_a_valid_config_and_keeps_the_old_one_otherwise() {
             String::from_utf8_lossy(&o.stdout).into_owned(),
         )
     };
-    let (code, text) = status();
+    let t0 = Instant::now();
+    let (code, text) = loop {
+        let (code, text) = status();
+        if text.contains("grid 1") || t0.elapsed() > Duration::from_secs(10) {
+            break (code, text);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
     assert_eq!(code, Some(0), "{text}");
     assert!(
         text.contains("instrument cmm-t: running") && text.contains("grid 1"),

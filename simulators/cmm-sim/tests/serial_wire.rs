@@ -256,8 +256,15 @@ fn hang_up_closes_the_port_and_a_new_one_appears_behind_the_link() {
         hangup_at: Some(4),
         ..SerialFaults::default()
     };
+    // With acks and a ring of two the device stops after HELLO and GRID
+    // until the host acknowledges: the hang-up at point 4 cannot happen
+    // before this test has the first port open (without this the device
+    // could hang up before the test opened the link, and the test would
+    // read the second port as if it were the first).
     let opts = SerialOptions {
         faults,
+        acks: true,
+        ring: 2,
         link: Some(link.clone()),
         ..SerialOptions::default()
     };
@@ -265,10 +272,24 @@ fn hang_up_closes_the_port_and_a_new_one_appears_behind_the_link() {
     assert_eq!(sim.path(), link);
     let first_target = std::fs::read_link(&link).unwrap();
     let mut f = open(&link);
-    // Read until the old port dies (EIO or end of file).
     let mut buf = [0u8; 1024];
     let mut before = Vec::new();
     let t0 = Instant::now();
+    while !String::from_utf8_lossy(&before).contains("$GRID") {
+        match f.read(&mut buf) {
+            Ok(n) if n > 0 => before.extend_from_slice(&buf[..n]),
+            other => panic!("the first port ended before GRID: {other:?}"),
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "no GRID");
+    }
+    assert!(
+        sim.injected().iter().all(|i| i.kind != "hangup"),
+        "flow control held the device before the hang-up"
+    );
+    // Acknowledging far ahead lifts flow control for the rest of the test.
+    f.write_all(HostMessage::Ack(1_000_000).encode().as_bytes())
+        .unwrap();
+    // Read until the old port dies (EIO or end of file).
     loop {
         match f.read(&mut buf) {
             Ok(0) | Err(_) => break,
@@ -287,7 +308,11 @@ fn hang_up_closes_the_port_and_a_new_one_appears_behind_the_link() {
         m.iter().any(|m| matches!(m, Message::End { .. }))
     });
     assert!(after.iter().any(|m| matches!(m, Message::Point { .. })));
-    assert!(String::from_utf8_lossy(&before).contains("$GRID"));
+    assert!(after.iter().any(|m| matches!(m, Message::End { .. })));
+    assert_eq!(
+        sim.injected().iter().filter(|i| i.kind == "hangup").count(),
+        1
+    );
     sim.stop().unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }
