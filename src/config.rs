@@ -436,10 +436,12 @@ pub enum Laplacian {
     Desbrun,
 }
 
-/// `scheme = "chebyshev" | "backward-euler"`.
+/// `scheme = "auto" | "polynomial" | "chebyshev" | "backward-euler"`.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "kebab-case")]
 pub enum SchemeName {
+    Auto,
+    Polynomial,
     Chebyshev,
     BackwardEuler,
 }
@@ -473,7 +475,7 @@ fn default_laplacian() -> Laplacian {
     Laplacian::Meyer
 }
 fn default_scheme() -> SchemeName {
-    SchemeName::Chebyshev
+    SchemeName::Auto
 }
 fn default_scheme_tolerance() -> f64 {
     1e-4
@@ -514,6 +516,12 @@ impl Config {
                     Laplacian::Desbrun => MassKind::Desbrun,
                 },
                 scheme: match g.scheme {
+                    SchemeName::Auto => Scheme::Auto {
+                        tolerance: g.tolerance,
+                    },
+                    SchemeName::Polynomial => Scheme::Polynomial {
+                        tolerance: g.tolerance,
+                    },
                     SchemeName::Chebyshev => Scheme::Chebyshev {
                         tolerance: g.tolerance,
                         degree: (g.steps > 0).then_some(g.steps),

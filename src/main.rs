@@ -98,6 +98,8 @@ enum LaplacianArg {
 
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum SchemeArg {
+    Auto,
+    Polynomial,
     Chebyshev,
     BackwardEuler,
 }
@@ -184,6 +186,8 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     }
     if let Some(s) = args.scheme {
         cfg.filter.scheme = match s {
+            SchemeArg::Auto => SchemeName::Auto,
+            SchemeArg::Polynomial => SchemeName::Polynomial,
             SchemeArg::Chebyshev => SchemeName::Chebyshev,
             SchemeArg::BackwardEuler => SchemeName::BackwardEuler,
         };

@@ -312,6 +312,11 @@ impl Operators {
         self.mass.len()
     }
 
+    /// Lattice size `(nu, nv)` and the node (`i·nv + j`) of each vertex.
+    pub fn lattice(&self) -> (usize, usize, &[usize]) {
+        (self.nu, self.nv, &self.node_of_vertex)
+    }
+
     /// Forward neighbour vertex of `v` in slot `s`, if it exists.
     fn neighbour(&self, v: usize, s: usize) -> Option<usize> {
         let node = self.node_of_vertex[v];

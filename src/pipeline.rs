@@ -46,7 +46,10 @@ pub struct FilterOutcome {
     pub time: f64,
     pub steps: usize,
     pub time_error_bound: f64,
-    pub pole: f64,
+    /// The scheme used for this cut-off (`Scheme::name`).
+    pub scheme: &'static str,
+    pub pole: Option<f64>,
+    pub spectral_bound: Option<f64>,
     pub margin_mm: f64,
     pub evaluated_points: usize,
     /// Smooth (long-wave) part per measured node; `None` where not interior.
@@ -67,6 +70,8 @@ pub struct StageTimings {
     pub operators: f64,
     pub factorisation: f64,
     pub solves: f64,
+    /// The polynomial scheme's stencil products.
+    pub polynomial: f64,
 }
 
 /// The processed scan.
@@ -180,6 +185,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     if let Some(d) = &diffused {
         timings.factorisation = d.factor_ms;
         timings.solves = d.solve_ms;
+        timings.polynomial = d.matvec_ms;
         factorizations = d.factorizations;
         factor_nnz = d.factor_nnz;
         for (k, &cutoff) in filter.cutoffs_mm.iter().enumerate() {
@@ -213,7 +219,9 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
                 time: report.time,
                 steps: report.steps,
                 time_error_bound: report.time_error_bound,
+                scheme: report.scheme,
                 pole: report.pole,
+                spectral_bound: report.spectral_bound,
                 margin_mm,
                 evaluated_points,
                 evaluated: (0..interior.len()).map(evaluated).collect(),

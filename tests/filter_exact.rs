@@ -6,6 +6,15 @@ use freeformd::diffusion::{diffuse, gaussian_transmission, time_for_cutoff, Sche
 use freeformd::mesh::{LatticeMesh, MassKind};
 use std::f64::consts::PI;
 
+/// The two schemes with a bound on every mode's error.
+const BOUNDED: [Scheme; 2] = [
+    Scheme::Polynomial { tolerance: 1e-4 },
+    Scheme::Chebyshev {
+        tolerance: 1e-4,
+        degree: None,
+    },
+];
+
 fn mesh_from(nu: usize, nv: usize, f: impl Fn(usize, usize) -> [f64; 3]) -> LatticeMesh {
     let pos: Vec<_> = (0..nu * nv).map(|k| Some(f(k / nv, k % nv))).collect();
     LatticeMesh::new(nu, nv, &pos)
@@ -53,6 +62,49 @@ fn backward_euler_on_a_plane_reproduces_the_five_point_symbol_to_round_off() {
 }
 
 #[test]
+fn bounded_schemes_reproduce_exp_minus_mu_t_on_plane_eigenvectors() {
+    // The same exact eigenvectors: both bounded schemes must give
+    // exp(−μt)·f within their reported bound (asked for 1e-10 here) plus
+    // round-off (1e-11, as above), for three cut-offs at once.
+    let (nu, nv, h) = (33, 25, 0.05);
+    let mesh = mesh_from(nu, nv, |i, j| [i as f64 * h, j as f64 * h, 7.0]);
+    let ops = mesh.operators(MassKind::Meyer);
+    let times: Vec<f64> = [0.25, 0.8, 2.5].map(time_for_cutoff).to_vec();
+    let schemes = [
+        Scheme::Polynomial { tolerance: 1e-10 },
+        Scheme::Chebyshev {
+            tolerance: 1e-10,
+            degree: None,
+        },
+    ];
+    for &(mu_i, mu_j) in &[(3usize, 2usize), (8, 0), (1, 7), (32, 24)] {
+        let tu = PI * mu_i as f64 / (nu - 1) as f64;
+        let tv = PI * mu_j as f64 / (nv - 1) as f64;
+        let f: Vec<f64> = mesh
+            .node_of_vertex
+            .iter()
+            .map(|&k| ((k / nv) as f64 * tu).cos() * ((k % nv) as f64 * tv).cos())
+            .collect();
+        let mu = 4.0 / (h * h) * ((tu / 2.0).sin().powi(2) + (tv / 2.0).sin().powi(2));
+        for scheme in schemes {
+            let out = diffuse(&ops, &f, &times, scheme).unwrap();
+            for (k, &t) in times.iter().enumerate() {
+                let r = &out.reports[k];
+                assert!(r.time_error_bound <= 1e-10, "{scheme:?}: {r:?}");
+                let factor = (-mu * t).exp();
+                for (a, b) in out.values[k].iter().zip(&f) {
+                    assert!(
+                        (a - factor * b).abs() < r.time_error_bound + 1e-11,
+                        "{scheme:?} mode ({mu_i}, {mu_j}) t {t}: {a} vs {}",
+                        factor * b
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn one_backward_euler_step_transmits_0_59_at_the_cutoff() {
     // The paper's single semi-implicit step: 1/(1 + ln 2) = 0.5906 for the
     // continuous symbol; why the default is not backward Euler.
@@ -70,14 +122,25 @@ fn one_backward_euler_step_transmits_0_59_at_the_cutoff() {
 }
 
 #[test]
-fn default_scheme_meets_the_iso_gaussian_within_0_005_at_lambda_c_over_32() {
+fn bounded_schemes_meet_the_iso_gaussian_within_0_005_at_lambda_c_over_32() {
     // h = λc/32 and cos(π m i/64) has wavelength 128 h / m = 4λc/m, so
     // m = 8, 4, 2, 1 gives λ = 0.5, 1, 2, 4 λc: exact discrete eigenvectors.
     let lc = 0.8;
     let h = lc / 32.0;
     let (nu, nv) = (65, 9);
     let mesh = mesh_from(nu, nv, |i, j| [i as f64 * h, j as f64 * h, 0.0]);
-    for kind in [MassKind::Meyer, MassKind::Desbrun] {
+    let schemes = [
+        Scheme::default(),
+        Scheme::Polynomial { tolerance: 1e-4 },
+        Scheme::Chebyshev {
+            tolerance: 1e-4,
+            degree: None,
+        },
+    ];
+    for (kind, scheme) in [MassKind::Meyer, MassKind::Desbrun]
+        .into_iter()
+        .flat_map(|k| schemes.map(|s| (k, s)))
+    {
         let ops = mesh.operators(kind);
         let interior = mesh.interior();
         for m in [8usize, 4, 2, 1] {
@@ -87,12 +150,12 @@ fn default_scheme_meets_the_iso_gaussian_within_0_005_at_lambda_c_over_32() {
                 .iter()
                 .map(|&k| (PI * m as f64 * (k / nv) as f64 / 64.0).cos())
                 .collect();
-            let out = diffuse(&ops, &f, &[time_for_cutoff(lc)], Scheme::default()).unwrap();
+            let out = diffuse(&ops, &f, &[time_for_cutoff(lc)], scheme).unwrap();
             let tr = transmission(&f, &out.values[0], &ops.mass, |v| interior[v]);
             let iso = gaussian_transmission(lc, lambda);
             assert!(
                 (tr - iso).abs() <= 0.005,
-                "{kind:?} λ = {lambda}: transmission {tr}, ISO {iso}"
+                "{kind:?} {scheme:?} λ = {lambda}: transmission {tr}, ISO {iso}"
             );
             assert!(out.reports[0].time_error_bound <= 1e-4);
         }
@@ -101,9 +164,9 @@ fn default_scheme_meets_the_iso_gaussian_within_0_005_at_lambda_c_over_32() {
 
 #[test]
 fn all_cutoffs_share_one_factorisation_and_agree_with_backward_euler_in_the_limit() {
-    // Cross-check the two integrators on a curved irregular mesh: backward
+    // Cross-check the integrators on a curved irregular mesh: backward
     // Euler with many steps converges to exp(−tA) at rate O(1/n), so with
-    // n = 4000 it sits within ~1e-4 of the Chebyshev result.
+    // n = 4000 it sits within ~1e-4 of both bounded schemes.
     let (nu, nv) = (30, 26);
     let mesh = mesh_from(nu, nv, |i, j| {
         let (x, y) = (i as f64 * 0.07 + 0.002 * (j * j) as f64, j as f64 * 0.08);
@@ -117,16 +180,30 @@ fn all_cutoffs_share_one_factorisation_and_agree_with_backward_euler_in_the_limi
         .iter()
         .map(|&c| time_for_cutoff(c))
         .collect();
-    let cheb = diffuse(&ops, &f, &times, Scheme::default()).unwrap();
+    let cheb = diffuse(
+        &ops,
+        &f,
+        &times,
+        Scheme::Chebyshev {
+            tolerance: 1e-4,
+            degree: None,
+        },
+    )
+    .unwrap();
     assert_eq!(cheb.factorizations, 1);
+    let poly = diffuse(&ops, &f, &times, Scheme::Polynomial { tolerance: 1e-4 }).unwrap();
+    assert_eq!(poly.factorizations, 0);
+    assert_eq!(poly.solves, 0);
     let be = diffuse(&ops, &f, &times, Scheme::BackwardEuler { steps: 4000 }).unwrap();
     for k in 0..3 {
-        let err = cheb.values[k]
-            .iter()
-            .zip(&be.values[k])
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
-        assert!(err < 2e-4, "cut-off {k}: {err}");
+        for (name, out) in [("resolvent", &cheb), ("polynomial", &poly)] {
+            let err = out.values[k]
+                .iter()
+                .zip(&be.values[k])
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(err < 2e-4, "{name}, cut-off {k}: {err}");
+        }
     }
 }
 
@@ -157,7 +234,14 @@ fn diffusion_preserves_the_area_weighted_mean_and_constants() {
             .map(|v| (v as f64 * 0.37).sin())
             .collect();
         let mean = |g: &[f64]| g.iter().zip(&ops.mass).map(|(a, m)| a * m).sum::<f64>();
-        for scheme in [Scheme::default(), Scheme::BackwardEuler { steps: 7 }] {
+        for scheme in [
+            Scheme::Polynomial { tolerance: 1e-4 },
+            Scheme::Chebyshev {
+                tolerance: 1e-4,
+                degree: None,
+            },
+            Scheme::BackwardEuler { steps: 7 },
+        ] {
             let out = diffuse(&ops, &f, &times, scheme).unwrap();
             for vals in &out.values {
                 // Round-off of ~30 solves on values of order 1: 1e-12 of Σ M|f|.
@@ -203,12 +287,15 @@ fn cylinder_on_an_instrument_grid_transmits_half_at_the_cutoff_on_flanks_and_cro
         .collect();
     let t = time_for_cutoff(lc);
     let ops = mesh.operators(MassKind::Meyer);
-    let out = diffuse(&ops, &f, &[t], Scheme::default()).unwrap();
     let xs: Vec<f64> = mesh.node_of_vertex.iter().map(|&k| x_of(k / nv)).collect();
-    let crown = transmission(&f, &out.values[0], &ops.mass, |v| xs[v].abs() < 1.5);
-    let flank = transmission(&f, &out.values[0], &ops.mass, |v| xs[v].abs() > 3.5);
-    assert!((crown - 0.5).abs() <= 0.01, "crown {crown}");
-    assert!((flank - 0.5).abs() <= 0.01, "flank {flank}");
+    let (mut crown, mut flank) = (0.0, 0.0);
+    for scheme in BOUNDED {
+        let out = diffuse(&ops, &f, &[t], scheme).unwrap();
+        crown = transmission(&f, &out.values[0], &ops.mass, |v| xs[v].abs() < 1.5);
+        flank = transmission(&f, &out.values[0], &ops.mass, |v| xs[v].abs() > 3.5);
+        assert!((crown - 0.5).abs() <= 0.01, "{scheme:?}: crown {crown}");
+        assert!((flank - 0.5).abs() <= 0.01, "{scheme:?}: flank {flank}");
+    }
 
     // The same texture filtered as if the projected grid were the surface
     // (a planar Gaussian on x, y): the flanks' wavelength looks shorter by
@@ -261,14 +348,54 @@ fn spherical_cap_zonal_harmonic_attenuates_as_exp_minus_l_l_plus_1_t_over_r2() {
     let expected = (-((l * (l + 1)) as f64) * t / (r * r)).exp();
     let dist = mesh.boundary_distance();
     let margin = 3.5 * (2.0 * t).sqrt();
-    for kind in [MassKind::Meyer, MassKind::Desbrun] {
+    for (kind, scheme) in [MassKind::Meyer, MassKind::Desbrun]
+        .into_iter()
+        .flat_map(|k| BOUNDED.map(|s| (k, s)))
+    {
         let ops = mesh.operators(kind);
-        let out = diffuse(&ops, &f, &[t], Scheme::default()).unwrap();
+        let out = diffuse(&ops, &f, &[t], scheme).unwrap();
         let tr = transmission(&f, &out.values[0], &ops.mass, |v| dist[v] >= margin);
         assert!(
             ((tr - expected) / expected).abs() < 0.01,
-            "{kind:?}: {tr} vs {expected}"
+            "{kind:?} {scheme:?}: {tr} vs {expected}"
         );
-        eprintln!("sphere {kind:?}: {tr:.5} expected {expected:.5}");
+        eprintln!(
+            "sphere {kind:?} {}: {tr:.5} expected {expected:.5}",
+            scheme.name()
+        );
+    }
+}
+
+#[test]
+fn auto_uses_the_polynomial_unless_its_degree_would_exceed_the_limit() {
+    use freeformd::diffusion::AUTO_MAX_POLYNOMIAL_DEGREE;
+    // 0.01 mm lattice, 2.5 mm cut-off: degree about 200, polynomial. The same
+    // cut-off on a 0.0005 mm lattice (L 400× larger, degree ~20× higher)
+    // goes to the resolvent; both report the scheme they used.
+    for (h, expect) in [
+        (0.01, "chebyshev-polynomial"),
+        (0.0005, "chebyshev-resolvent"),
+    ] {
+        let mesh = mesh_from(12, 10, |i, j| [i as f64 * h, j as f64 * h, 0.0]);
+        let ops = mesh.operators(MassKind::Meyer);
+        let f: Vec<f64> = (0..mesh.n_vertices()).map(|v| (v % 7) as f64).collect();
+        let out = diffuse(&ops, &f, &[time_for_cutoff(2.5)], Scheme::default()).unwrap();
+        let r = &out.reports[0];
+        assert_eq!(r.scheme, expect, "{r:?}");
+        assert!(r.time_error_bound <= 1e-4);
+        match expect {
+            "chebyshev-polynomial" => {
+                assert!(
+                    r.steps <= AUTO_MAX_POLYNOMIAL_DEGREE && r.steps > 100,
+                    "{r:?}"
+                );
+                assert_eq!(out.factorizations, 0);
+                assert_eq!(out.matvecs, r.steps);
+            }
+            _ => {
+                assert_eq!(out.factorizations, 1);
+                assert!(r.pole.is_some());
+            }
+        }
     }
 }

@@ -22,6 +22,18 @@
 //!   every mode, at every frequency and on any mesh, is bounded by
 //!   `max_y |p(y) − g(y)|`, computed here and reported. There is no time
 //!   step error to accumulate.
+//! * [`Scheme::Polynomial`]: `exp(−tA)` as a Chebyshev polynomial in `A`
+//!   itself on `[0, L]`, `L` a Gershgorin bound of the spectrum
+//!   ([`polynomial`]): no factorisation, one stencil product per degree,
+//!   degree ∝ cut-off / node spacing, the same kind of bound.
+//! * [`Scheme::Auto`] (default): the polynomial while its degree is at most
+//!   [`AUTO_MAX_POLYNOMIAL_DEGREE`], otherwise the resolvent.
+//!
+//! Sign convention: `K` is positive semi-definite (`K = −Δ` discretised, the
+//! cotangent stiffness), so `A = M⁻¹K` has eigenvalues `μ ≥ 0` and diffusion
+//! damps every mode by `exp(−μt)`.
+
+pub mod polynomial;
 
 use crate::linalg::{LowerCsc, NotPositiveDefinite, SpdFactor};
 use crate::mesh::{Operators, NO_VERTEX};
@@ -49,14 +61,16 @@ pub enum Scheme {
         tolerance: f64,
         degree: Option<usize>,
     },
+    /// Chebyshev polynomial in `M⁻¹K`, degree per time from `tolerance`.
+    Polynomial { tolerance: f64 },
+    /// [`Scheme::Polynomial`] if its degree is at most
+    /// [`AUTO_MAX_POLYNOMIAL_DEGREE`], else [`Scheme::Chebyshev`].
+    Auto { tolerance: f64 },
 }
 
 impl Default for Scheme {
     fn default() -> Self {
-        Scheme::Chebyshev {
-            tolerance: 1e-4,
-            degree: None,
-        }
+        Scheme::Auto { tolerance: 1e-4 }
     }
 }
 
@@ -65,19 +79,35 @@ impl Scheme {
         match self {
             Scheme::BackwardEuler { .. } => "backward-euler",
             Scheme::Chebyshev { .. } => "chebyshev-resolvent",
+            Scheme::Polynomial { .. } => "chebyshev-polynomial",
+            Scheme::Auto { .. } => "auto",
         }
     }
 }
+
+/// Above this degree `Auto` factorises instead. Measured on 10⁶ nodes
+/// (docs/benchmarks.md): one degree costs about 1/20 of a resolvent solve,
+/// and the factorisation about 20 solves, so 600 stencil products cost
+/// about what the resolvent's one factorisation and 20 solves cost. The
+/// resolvent's share grows with the lattice (fill-in ∝ n log n), the
+/// polynomial's does not.
+pub const AUTO_MAX_POLYNOMIAL_DEGREE: usize = 600;
 
 /// How one diffusion time was computed.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TimeReport {
     pub time: f64,
+    /// The scheme that computed it ([`Scheme::name`]; never "auto").
+    pub scheme: &'static str,
     /// Solves attributable to this time (shared solves are counted for
     /// every time that uses them).
     pub steps: usize,
-    /// Pole `τ` (mm²) of the factorised matrix `M + τK`.
-    pub pole: f64,
+    /// Pole `τ` (mm²) of the factorised matrix `M + τK`; `None` for the
+    /// polynomial scheme.
+    pub pole: Option<f64>,
+    /// Gershgorin bound `L` (1/mm²) on the spectrum of `M⁻¹K`, for the
+    /// polynomial scheme.
+    pub spectral_bound: Option<f64>,
     /// Bound on `|transmission − exp(−μt)|` over all modes for the
     /// Chebyshev scheme; for backward Euler the maximum of
     /// `|(1 + x/n)⁻ⁿ − e⁻ˣ|` over x ≥ 0.
@@ -97,6 +127,9 @@ pub struct Diffused {
     pub factor_nnz: usize,
     pub factor_ms: f64,
     pub solve_ms: f64,
+    /// Stencil products of the polynomial scheme and their time.
+    pub matvecs: usize,
+    pub matvec_ms: f64,
 }
 
 /// The system matrix could not be factorised.
@@ -147,6 +180,48 @@ pub fn diffuse(
         factor_nnz: 0,
         factor_ms: 0.0,
         solve_ms: 0.0,
+        matvecs: 0,
+        matvec_ms: 0.0,
+    };
+    let scheme = match scheme {
+        Scheme::Polynomial { tolerance } | Scheme::Auto { tolerance } if !active.is_empty() => {
+            let t0 = std::time::Instant::now();
+            let stencil = polynomial::Stencil::new(ops);
+            let bound = stencil.spectral_bound();
+            let polys: Vec<polynomial::Polynomial> = times
+                .iter()
+                .map(|&t| polynomial::Polynomial::new(t, bound, tolerance))
+                .collect();
+            let degree = polys.iter().map(|p| p.degree()).max().unwrap_or(0);
+            if matches!(scheme, Scheme::Polynomial { .. }) || degree <= AUTO_MAX_POLYNOMIAL_DEGREE {
+                let (values, matvecs) = polynomial::apply(&stencil, bound, f, &polys);
+                out.values = values;
+                out.reports = times
+                    .iter()
+                    .zip(&polys)
+                    .map(|(&time, p)| TimeReport {
+                        time,
+                        scheme: "chebyshev-polynomial",
+                        steps: p.degree(),
+                        pole: None,
+                        spectral_bound: Some(bound),
+                        time_error_bound: p.error_bound,
+                    })
+                    .collect();
+                out.matvecs = matvecs;
+                out.matvec_ms = t0.elapsed().as_secs_f64() * 1e3;
+                return Ok(out);
+            }
+            Scheme::Chebyshev {
+                tolerance,
+                degree: None,
+            }
+        }
+        Scheme::Polynomial { tolerance } | Scheme::Auto { tolerance } => Scheme::Chebyshev {
+            tolerance,
+            degree: None,
+        },
+        s => s,
     };
     let mut results: Vec<Option<(Vec<f64>, TimeReport)>> = vec![None; times.len()];
     if active.is_empty() {
@@ -155,8 +230,10 @@ pub fn diffuse(
                 Vec::new(),
                 TimeReport {
                     time: t,
+                    scheme: scheme.name(),
                     steps: 0,
-                    pole: 0.0,
+                    pole: None,
+                    spectral_bound: None,
                     time_error_bound: 0.0,
                 },
             ));
@@ -205,12 +282,19 @@ pub fn diffuse(
                         x,
                         TimeReport {
                             time: t,
+                            scheme: scheme.name(),
                             steps,
-                            pole: dt,
+                            pole: Some(dt),
+                            spectral_bound: None,
                             time_error_bound: euler_error_bound(steps),
                         },
                     ));
                 }
+            }
+            Scheme::Polynomial { .. } | Scheme::Auto { .. } => {
+                return Err(DiffusionError(
+                    "the polynomial scheme was not resolved before factorising".into(),
+                ))
             }
             Scheme::Chebyshev { tolerance, degree } => {
                 for group in group_times(times, MAX_GROUP_RATIO) {
@@ -250,8 +334,10 @@ pub fn diffuse(
                             x,
                             TimeReport {
                                 time: times[k],
+                                scheme: scheme.name(),
                                 steps: deg,
-                                pole: tau,
+                                pole: Some(tau),
+                                spectral_bound: None,
                                 time_error_bound: b,
                             },
                         ));
