@@ -103,6 +103,12 @@ fn run_case(c: &Case, bin: &Path, dir: &Path) -> String {
             "--cutoff",
             "2.5",
         ])
+        // BENCH_SCHEME=chebyshev (or polynomial, backward-euler) to compare.
+        .args(
+            std::env::var("BENCH_SCHEME")
+                .map(|s| vec!["--scheme".to_string(), s])
+                .unwrap_or_default(),
+        )
         .output()
         .expect("run freeformd");
     let wall = t0.elapsed().as_secs_f64();
@@ -113,9 +119,18 @@ fn run_case(c: &Case, bin: &Path, dir: &Path) -> String {
             .expect("json");
     let t = &r["timings_ms"];
     let g = |k: &str| t[k].as_f64().unwrap_or(f64::NAN);
-    let steps = r["filters"][0]["steps"].as_u64().unwrap_or(0);
+    let steps = r["filters"].as_array().map_or(0, |f| {
+        f.iter()
+            .filter_map(|f| f["steps"].as_u64())
+            .max()
+            .unwrap_or(0)
+    });
+    let scheme = r["filters"][0]["scheme"]
+        .as_str()
+        .unwrap_or("?")
+        .to_string();
     format!(
-        "| {} | {} | {:.3} | {:.0} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {} |",
+        "| {} | {} | {:.3} | {:.0} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {} |",
         c.name,
         c.control_points,
         wall,
@@ -124,6 +139,8 @@ fn run_case(c: &Case, bin: &Path, dir: &Path) -> String {
         g("fit"),
         g("foot_points"),
         g("mesh") + g("operators"),
+        scheme,
+        g("polynomial"),
         g("factorisation"),
         g("solves"),
         g("write"),
@@ -141,8 +158,8 @@ fn main() {
     let bin = PathBuf::from(env!("CARGO_BIN_EXE_freeformd"));
     let dir = std::env::temp_dir().join(format!("freeformd-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp dir");
-    println!("| lattice | ctrl | wall s | peak RSS MiB | read ms | fit ms | feet ms | mesh+ops ms | factor ms | solves ms | write ms | corrections | factorisations | solves |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| lattice | ctrl | wall s | peak RSS MiB | read ms | fit ms | feet ms | mesh+ops ms | scheme | polynomial ms | factor ms | solves ms | write ms | corrections | factorisations | degree |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for c in CASES
         .iter()
         .filter(|c| filter.is_empty() || filter.iter().any(|f| f == c.name))

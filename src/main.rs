@@ -3,7 +3,9 @@
 use clap::{Parser, Subcommand};
 use freeformd::config::{Config, Laplacian, SchemeName};
 use freeformd::pipeline::process;
-use freeformd::report::{points_csv, result_json, summary, write_atomic, InputInfo};
+use freeformd::report::{
+    points_csv, result_json, summary, write_atomic, write_atomic_parts, InputInfo,
+};
 use freeformd::scan::Scan;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -222,7 +224,7 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     }
     let t0 = Instant::now();
     let csv = points_csv(&processed);
-    if let Err(e) = write_atomic(&args.out.join("points.csv"), csv.as_bytes()) {
+    if let Err(e) = write_atomic_parts(&args.out.join("points.csv"), &csv) {
         return fail(&args.out, &format!("cannot write points.csv: {e}"));
     }
     let write_ms = ms(t0);

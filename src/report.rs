@@ -18,9 +18,11 @@ pub fn cutoff_label(c: f64) -> String {
     format!("{c}")
 }
 
-/// `points.csv`: one row per measured node in `(i, j)` order. Rows are
-/// formatted in parallel chunks and joined in order.
-pub fn points_csv(p: &Processed) -> String {
+/// `points.csv`: one row per measured node in `(i, j)` order, as the header
+/// and then chunks of rows formatted in parallel; the file is their
+/// concatenation ([`write_atomic_parts`] writes them without joining: at
+/// 10⁶ nodes that saves copying 300 MB).
+pub fn points_csv(p: &Processed) -> Vec<String> {
     use rayon::prelude::*;
     let mut header = String::from("i,j,x,y,z,u,v,foot_x,foot_y,foot_z,residual,interior");
     for f in &p.filters {
@@ -35,6 +37,7 @@ pub fn points_csv(p: &Processed) -> String {
         .map(|ks| {
             let mut out = String::with_capacity(ks.len() * (220 + 50 * p.filters.len()));
             let mut buf = ryu::Buffer::new();
+            let mut int = itoa::Buffer::new();
             let mut num = |out: &mut String, x: f64| {
                 out.push(',');
                 if x.is_finite() {
@@ -45,7 +48,9 @@ pub fn points_csv(p: &Processed) -> String {
                 let (i, j) = p.nodes[k];
                 let pt = p.points[k];
                 let foot = &p.fit.feet[k];
-                let _ = write!(out, "{i},{j}");
+                out.push_str(int.format(i));
+                out.push(',');
+                out.push_str(int.format(j));
                 for x in [
                     pt[0],
                     pt[1],
@@ -74,13 +79,10 @@ pub fn points_csv(p: &Processed) -> String {
             out
         })
         .collect();
-    let mut out =
-        String::with_capacity(header.len() + chunks.iter().map(|c| c.len()).sum::<usize>());
-    out.push_str(&header);
-    for c in &chunks {
-        out.push_str(c);
-    }
-    out
+    let mut parts = Vec::with_capacity(chunks.len() + 1);
+    parts.push(header);
+    parts.extend(chunks);
+    parts
 }
 
 /// Where the input came from, for the result's provenance.
@@ -275,6 +277,11 @@ pub fn summary(p: &Processed, verdict: &crate::verdict::Verdict) -> String {
 
 /// Writes `bytes` to `path` atomically and durably.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    write_atomic_parts(path, &[bytes])
+}
+
+/// Writes the concatenation of `parts` to `path` atomically and durably.
+pub fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std::io::Result<()> {
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
@@ -283,7 +290,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     {
         let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
+        for part in parts {
+            f.write_all(part.as_ref())?;
+        }
         f.sync_all()?;
     }
     std::fs::rename(&tmp, path)?;

@@ -7,7 +7,7 @@
 use super::accumulator::{sync_dir, GridMeta};
 use super::{iso8601, write_json_atomic, Shared};
 use crate::pipeline::process;
-use crate::report::{points_csv, result_json, write_atomic, InputInfo};
+use crate::report::{points_csv, result_json, write_atomic, write_atomic_parts, InputInfo};
 use crate::scan::Scan;
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -101,7 +101,7 @@ impl Worker {
         let produced_result = outcome.is_ok();
         match outcome {
             Ok(p) => {
-                write_atomic(&out.join("points.csv"), points_csv(&p).as_bytes())?;
+                write_atomic_parts(&out.join("points.csv"), &points_csv(&p))?;
                 let verdict = crate::verdict::judge(&p, meta.coverage, &cfg.tolerance);
                 let mut r = result_json(
                     &p,

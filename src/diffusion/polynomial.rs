@@ -191,26 +191,33 @@ fn scaled_bessel_i(beta: f64) -> Vec<f64> {
 /// Node rows per parallel task.
 const ROWS_PER_TASK: usize = 16;
 
-/// `p_k(A) f` for every polynomial, sharing one Chebyshev recurrence
+/// `p_q(A) f` for every polynomial, sharing one Chebyshev recurrence
 /// `w_{j+1} = 2 S w_j − w_{j−1}`, `S = (2/L) A − I`. Returns one vector per
 /// polynomial in vertex numbering (vertices without area keep `f`) and the
 /// number of stencil products.
+///
+/// One pass over the lattice per degree computes `w_{j+1}` and adds it to
+/// the partial sums of the polynomials whose degree reaches `j + 1`; a
+/// short polynomial stops costing memory traffic once it is complete.
 pub(super) fn apply(
     stencil: &Stencil,
     spectral_bound: f64,
     f: &[f64],
     polynomials: &[Polynomial],
 ) -> (Vec<Vec<f64>>, usize) {
-    let k = polynomials.len();
-    let degree = polynomials
-        .iter()
-        .map(Polynomial::degree)
-        .max()
-        .unwrap_or(0);
-    let len = stencil.diag.len();
+    let nodes = stencil.nodes;
     let pad = stencil.pad;
-    let coefficient =
-        |j: usize, q: usize| -> f64 { polynomials[q].coefficients.get(j).copied().unwrap_or(0.0) };
+    let len = stencil.diag.len();
+    // Longest first, so the polynomials still running are a prefix.
+    let mut order: Vec<usize> = (0..polynomials.len()).collect();
+    order.sort_by_key(|&q| std::cmp::Reverse(polynomials[q].degree()));
+    let degree = order.first().map_or(0, |&q| polynomials[q].degree());
+    let running = |j: usize| {
+        order
+            .iter()
+            .take_while(|&&q| polynomials[q].degree() >= j)
+            .count()
+    };
     // S x at position p = scale[p]·(K x)[p] − x[p].
     let scale: Vec<f64> = stencil
         .inv_mass
@@ -221,68 +228,72 @@ pub(super) fn apply(
     for (v, &p) in stencil.position_of_vertex.iter().enumerate() {
         w_prev[p] = f[v];
     }
-    // sums[(p − pad)·k + q]: the partial sum of polynomial q at position p.
-    let mut sums = vec![0.0; stencil.nodes * k];
-    let mut w = vec![0.0; len];
-    let chunk = ROWS_PER_TASK * stencil.nv.max(1);
-    // w = S f, sums = c_0 f + c_1 w.
-    {
-        let x = &w_prev;
-        w[pad..pad + stencil.nodes]
-            .par_chunks_mut(chunk)
-            .zip(sums.par_chunks_mut(chunk * k))
-            .enumerate()
-            .for_each(|(c, (out, s))| {
-                let start = pad + c * chunk;
-                for (o, (wp, sp)) in out.iter_mut().zip(s.chunks_mut(k)).enumerate() {
-                    let p = start + o;
-                    *wp = scale[p] * stencil.apply_at(x, p) - x[p];
-                    for (q, sq) in sp.iter_mut().enumerate() {
-                        *sq = coefficient(0, q) * x[p] + coefficient(1, q) * *wp;
-                    }
-                }
-            });
-    }
-    let table: Vec<f64> = (0..=degree)
-        .flat_map(|j| (0..k).map(move |q| (j, q)))
-        .map(|(j, q)| coefficient(j, q))
-        .collect();
-    for j in 2..=degree {
-        let c = &table[j * k..(j + 1) * k];
-        let x = &w;
-        w_prev[pad..pad + stencil.nodes]
-            .par_chunks_mut(chunk)
-            .zip(sums.par_chunks_mut(chunk * k))
-            .enumerate()
-            .for_each(|(t, (out, s))| {
-                let start = pad + t * chunk;
-                for (o, (wp, sp)) in out.iter_mut().zip(s.chunks_mut(k)).enumerate() {
-                    let p = start + o;
-                    let next = 2.0 * (scale[p] * stencil.apply_at(x, p) - x[p]) - *wp;
-                    *wp = next;
-                    for (sq, cq) in sp.iter_mut().zip(c) {
-                        *sq += cq * next;
-                    }
-                }
-            });
-        std::mem::swap(&mut w, &mut w_prev);
-    }
-    let values = (0..k)
+    let c = |q: usize, j: usize| polynomials[order[q]].coefficients[j];
+    // sums[q][p − pad]: partial sum of polynomial order[q]; c_0 f to start.
+    let mut sums: Vec<Vec<f64>> = (0..order.len())
         .map(|q| {
-            stencil
-                .position_of_vertex
+            w_prev[pad..pad + nodes]
                 .iter()
-                .enumerate()
-                .map(|(v, &p)| {
-                    if stencil.inv_mass[p] > 0.0 {
-                        sums[(p - pad) * k + q]
-                    } else {
-                        f[v]
-                    }
-                })
+                .map(|x| c(q, 0) * x)
                 .collect()
         })
         .collect();
+    let mut w = vec![0.0; len];
+    let chunk = ROWS_PER_TASK * stencil.nv.max(1);
+    for j in 1..=degree {
+        let active = running(j);
+        let coefficients: Vec<f64> = (0..active).map(|q| c(q, j)).collect();
+        let mut sum_chunks: Vec<Vec<&mut [f64]>> = (0..nodes.div_ceil(chunk))
+            .map(|_| Vec::with_capacity(active))
+            .collect();
+        for sum in sums.iter_mut().take(active) {
+            for (t, part) in sum.chunks_mut(chunk).enumerate() {
+                sum_chunks[t].push(part);
+            }
+        }
+        // j = 1: w_1 = S w_0 (into `w`); then w_{j+1} = 2 S w_j − w_{j−1}
+        // (into `w_prev`, which is then swapped in).
+        let first = j == 1;
+        let (x, out): (&[f64], &mut [f64]) = if first {
+            (&w_prev, &mut w)
+        } else {
+            (&w, &mut w_prev)
+        };
+        out[pad..pad + nodes]
+            .par_chunks_mut(chunk)
+            .zip(sum_chunks.par_iter_mut())
+            .enumerate()
+            .for_each(|(t, (out, parts))| {
+                let start = pad + t * chunk;
+                for (o, wp) in out.iter_mut().enumerate() {
+                    let p = start + o;
+                    let sx = scale[p] * stencil.apply_at(x, p) - x[p];
+                    let next = if first { sx } else { 2.0 * sx - *wp };
+                    *wp = next;
+                    for (part, cq) in parts.iter_mut().zip(&coefficients) {
+                        part[o] += cq * next;
+                    }
+                }
+            });
+        if !first {
+            std::mem::swap(&mut w, &mut w_prev);
+        }
+    }
+    let mut values = vec![Vec::new(); polynomials.len()];
+    for (q, sum) in sums.iter().enumerate() {
+        values[order[q]] = stencil
+            .position_of_vertex
+            .iter()
+            .enumerate()
+            .map(|(v, &p)| {
+                if stencil.inv_mass[p] > 0.0 {
+                    sum[p - pad]
+                } else {
+                    f[v]
+                }
+            })
+            .collect();
+    }
     (values, degree.max(1))
 }
 
