@@ -375,6 +375,7 @@ fn auto_uses_the_polynomial_unless_its_degree_would_exceed_the_limit() {
     for (h, expect) in [
         (0.01, "chebyshev-polynomial"),
         (0.0005, "chebyshev-resolvent"),
+        (1e-5, "chebyshev-resolvent"),
     ] {
         let mesh = mesh_from(12, 10, |i, j| [i as f64 * h, j as f64 * h, 0.0]);
         let ops = mesh.operators(MassKind::Meyer);
@@ -398,4 +399,16 @@ fn auto_uses_the_polynomial_unless_its_degree_would_exceed_the_limit() {
             }
         }
     }
+}
+
+#[test]
+fn the_polynomial_scheme_refuses_a_degree_it_cannot_afford_and_says_why() {
+    // 1e-5 mm spacing under a 2.5 mm cut-off: degree ~ 10⁵.
+    let h = 1e-5;
+    let mesh = mesh_from(12, 10, |i, j| [i as f64 * h, j as f64 * h, 0.0]);
+    let ops = mesh.operators(MassKind::Meyer);
+    let f = vec![1.0; mesh.n_vertices()];
+    let t = time_for_cutoff(2.5);
+    let e = diffuse(&ops, &f, &[t], Scheme::Polynomial { tolerance: 1e-4 }).unwrap_err();
+    assert!(e.to_string().contains("use scheme = \"auto\""), "{e}");
 }

@@ -188,12 +188,27 @@ pub fn diffuse(
             let t0 = std::time::Instant::now();
             let stencil = polynomial::Stencil::new(ops);
             let bound = stencil.spectral_bound();
-            let polys: Vec<polynomial::Polynomial> = times
-                .iter()
-                .map(|&t| polynomial::Polynomial::new(t, bound, tolerance))
-                .collect();
-            let degree = polys.iter().map(|p| p.degree()).max().unwrap_or(0);
-            if matches!(scheme, Scheme::Polynomial { .. }) || degree <= AUTO_MAX_POLYNOMIAL_DEGREE {
+            let tmax = times.iter().cloned().fold(0.0, f64::max);
+            let beta = 0.5 * tmax * bound;
+            let feasible = beta.is_finite() && beta <= polynomial::MAX_BETA;
+            if !feasible && matches!(scheme, Scheme::Polynomial { .. }) {
+                return Err(DiffusionError(format!(
+                    "the polynomial scheme would need a degree in the tens of thousands \
+                     (spectral bound {bound:.3e} /mm² from the smallest vertex areas, \
+                     time {tmax:.3e} mm²); use scheme = \"auto\" or \"chebyshev\""
+                )));
+            }
+            let polys: Vec<polynomial::Polynomial> = if feasible {
+                times
+                    .iter()
+                    .map(|&t| polynomial::Polynomial::new(t, bound, tolerance))
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            let degree = polys.iter().map(|p| p.degree()).max();
+            let short = degree.is_some_and(|d| d <= AUTO_MAX_POLYNOMIAL_DEGREE);
+            if feasible && (matches!(scheme, Scheme::Polynomial { .. }) || short) {
                 let (values, matvecs) = polynomial::apply(&stencil, bound, f, &polys);
                 out.values = values;
                 out.reports = times

@@ -104,6 +104,10 @@ impl Stencil {
     }
 }
 
+/// Largest `β = tL/2` the polynomial scheme takes on: degree about
+/// `√(2β·ln(1/tolerance))`, some 20 000 at 1e-4.
+pub(super) const MAX_BETA: f64 = 2.0e7;
+
 /// Degree and coefficients of the polynomial for one time.
 #[derive(Clone, Debug, PartialEq)]
 pub(super) struct Polynomial {
