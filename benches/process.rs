@@ -103,6 +103,14 @@ fn run_case(c: &Case, bin: &Path, dir: &Path) -> String {
             "--cutoff",
             "2.5",
         ])
+        // BENCH_PLOTS=0: without the figures (the 20 ms target at 60x35).
+        .args(if std::env::var("BENCH_PLOTS").is_ok_and(|v| v == "0") {
+            let cfg = dir.join("no-plots.toml");
+            std::fs::write(&cfg, "[plots]\nenabled = false\n").expect("write config");
+            vec!["--config".to_string(), cfg.display().to_string()]
+        } else {
+            Vec::new()
+        })
         // BENCH_SCHEME=chebyshev (or polynomial, backward-euler) to compare.
         .args(
             std::env::var("BENCH_SCHEME")
