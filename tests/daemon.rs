@@ -335,7 +335,12 @@ fn a_hang_up_is_survived_by_reopening_the_port() {
         env.log()
     );
     env.assert_matches_process(1, &cfg, &scan);
-    assert!(env.log().contains("serial port closed"), "{}", env.log());
+    assert!(
+        env.log()
+            .contains("serial port closed; the open grid is kept"),
+        "{}",
+        env.log()
+    );
     sim.stop().unwrap();
 }
 

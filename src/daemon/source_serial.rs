@@ -82,7 +82,11 @@ impl SerialSource {
                 }
             }
             let reason = self.read_port(&mut port, &mut st);
-            tracing::warn!(path = %self.path.display(), %reason, "serial port closed; the open grid is kept");
+            if self.shared.shutdown.load(Ordering::SeqCst) {
+                tracing::info!(path = %self.path.display(), "serial port closed for the stop");
+            } else {
+                tracing::warn!(path = %self.path.display(), %reason, "serial port closed; the open grid is kept");
+            }
             drop(port);
             if !self.shared.shutdown.load(Ordering::SeqCst) {
                 self.shared.sleep(backoff.next_delay());

@@ -186,8 +186,10 @@ impl XyzSource {
                     }
                 }
             };
-            tracing::warn!(path = %self.path.display(), %reason, "serial port closed");
-            if !self.shared.shutdown.load(Ordering::SeqCst) {
+            if self.shared.shutdown.load(Ordering::SeqCst) {
+                tracing::info!(path = %self.path.display(), "serial port closed for the stop");
+            } else {
+                tracing::warn!(path = %self.path.display(), %reason, "serial port closed");
                 self.shared.sleep(backoff.next_delay());
             }
         }
