@@ -90,11 +90,20 @@ impl KnotVector {
         }
     }
 
-    /// Basis functions and their derivatives up to order 2 (P&T A2.3):
+    /// Basis functions and their derivatives up to order 2:
     /// `ders[d][r]` is the d-th derivative of `N[span-p+r]` at `u`.
+    ///
+    /// The triangular table of P&T A2.2/A2.3 gives the basis functions of
+    /// degrees p, p−1 and p−2 and the knot differences; the derivatives then
+    /// follow from `N'_{i,p} = p (N_{i,p−1}/(u_{i+p}−u_i) − N_{i+1,p−1}/(u_{i+p+1}−u_{i+1}))`
+    /// applied once and twice, with the same divisions A2.3 makes but
+    /// without its general-order bookkeeping (it is the inner loop of every
+    /// foot-point projection). Checked against A2.3 in the tests.
     pub fn basis_derivs2(&self, span: usize, u: f64, ders: &mut [[f64; MAX_DEGREE + 1]; 3]) {
         let p = self.degree;
         let k = &self.knots;
+        // ndu[r][j] (r ≤ j): N[span−j+r] of degree j; ndu[j][r] (r < j): the
+        // knot difference that divides it.
         let mut ndu = [[0.0f64; MAX_DEGREE + 1]; MAX_DEGREE + 1];
         let mut left = [0.0f64; MAX_DEGREE + 1];
         let mut right = [0.0f64; MAX_DEGREE + 1];
@@ -114,48 +123,44 @@ impl KnotVector {
         for row in ders.iter_mut() {
             row.fill(0.0);
         }
-        for j in 0..=p {
-            ders[0][j] = ndu[j][p];
-        }
-        let n = 2.min(p);
-        let mut a = [[0.0f64; MAX_DEGREE + 1]; 2];
         for r in 0..=p {
-            let (mut s1, mut s2) = (0usize, 1usize);
-            a[0][0] = 1.0;
-            for kk in 1..=n {
-                let mut d = 0.0;
-                let rk = r as isize - kk as isize;
-                let pk = p - kk;
-                if r >= kk {
-                    a[s2][0] = a[s1][0] / ndu[pk + 1][rk as usize];
-                    d = a[s2][0] * ndu[rk as usize][pk];
-                }
-                let j1 = if rk >= -1 { 1 } else { (-rk) as usize };
-                let j2 = if (r as isize - 1) <= pk as isize {
-                    kk - 1
-                } else {
-                    p - r
-                };
-                for j in j1..=j2 {
-                    let idx = (rk + j as isize) as usize;
-                    a[s2][j] = (a[s1][j] - a[s1][j - 1]) / ndu[pk + 1][idx];
-                    d += a[s2][j] * ndu[idx][pk];
-                }
-                if r <= pk {
-                    a[s2][kk] = -a[s1][kk - 1] / ndu[pk + 1][r];
-                    d += a[s2][kk] * ndu[r][pk];
-                }
-                ders[kk][r] = d;
-                std::mem::swap(&mut s1, &mut s2);
-            }
+            ders[0][r] = ndu[r][p];
         }
-        let mut factor = p as f64;
-        for (kk, row) in ders.iter_mut().enumerate().take(n + 1).skip(1) {
-            for v in row.iter_mut().take(p + 1) {
-                *v *= factor;
-            }
-            factor *= (p - kk) as f64;
+        if p == 0 {
+            return;
         }
+        // First derivatives: q_r = N_{r, p−1} / D_r, D_r = ndu[p][r].
+        let mut q = [0.0f64; MAX_DEGREE + 1];
+        for r in 0..p {
+            q[r] = ndu[r][p - 1] / ndu[p][r];
+        }
+        let pf = p as f64;
+        ders[1][0] = -pf * q[0];
+        for r in 1..p {
+            ders[1][r] = pf * (q[r - 1] - q[r]);
+        }
+        ders[1][p] = pf * q[p - 1];
+        if p == 1 {
+            return;
+        }
+        // Second: g_s = N_{s, p−2} / E_s (E_s = ndu[p−1][s]), the degree
+        // p−1 derivatives (p−1)(g_{r−1} − g_r), each divided by D_r.
+        let mut g = [0.0f64; MAX_DEGREE + 1];
+        for s in 0..p - 1 {
+            g[s] = ndu[s][p - 2] / ndu[p - 1][s];
+        }
+        let mut h = [0.0f64; MAX_DEGREE + 1];
+        let p1 = (p - 1) as f64;
+        for r in 0..p {
+            let below = if r >= 1 { g[r - 1] } else { 0.0 };
+            let above = if r < p - 1 { g[r] } else { 0.0 };
+            h[r] = p1 * (below - above) / ndu[p][r];
+        }
+        ders[2][0] = -pf * h[0];
+        for r in 1..p {
+            ders[2][r] = pf * (h[r - 1] - h[r]);
+        }
+        ders[2][p] = pf * h[p - 1];
     }
 }
 
@@ -303,6 +308,109 @@ pub(crate) fn unit(a: [f64; 3]) -> Option<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// P&T A2.3 as printed, the reference for `basis_derivs2`.
+    fn reference_derivs2(
+        kv: &KnotVector,
+        span: usize,
+        u: f64,
+        ders: &mut [[f64; MAX_DEGREE + 1]; 3],
+    ) {
+        let p = kv.degree;
+        let k = &kv.knots;
+        let mut ndu = [[0.0f64; MAX_DEGREE + 1]; MAX_DEGREE + 1];
+        let mut left = [0.0f64; MAX_DEGREE + 1];
+        let mut right = [0.0f64; MAX_DEGREE + 1];
+        ndu[0][0] = 1.0;
+        for j in 1..=p {
+            left[j] = u - k[span + 1 - j];
+            right[j] = k[span + j] - u;
+            let mut saved = 0.0;
+            for r in 0..j {
+                ndu[j][r] = right[r + 1] + left[j - r];
+                let temp = ndu[r][j - 1] / ndu[j][r];
+                ndu[r][j] = saved + right[r + 1] * temp;
+                saved = left[j - r] * temp;
+            }
+            ndu[j][j] = saved;
+        }
+        for row in ders.iter_mut() {
+            row.fill(0.0);
+        }
+        for j in 0..=p {
+            ders[0][j] = ndu[j][p];
+        }
+        let n = 2.min(p);
+        let mut a = [[0.0f64; MAX_DEGREE + 1]; 2];
+        for r in 0..=p {
+            let (mut s1, mut s2) = (0usize, 1usize);
+            a[0][0] = 1.0;
+            for kk in 1..=n {
+                let mut d = 0.0;
+                let rk = r as isize - kk as isize;
+                let pk = p - kk;
+                if r >= kk {
+                    a[s2][0] = a[s1][0] / ndu[pk + 1][rk as usize];
+                    d = a[s2][0] * ndu[rk as usize][pk];
+                }
+                let j1 = if rk >= -1 { 1 } else { (-rk) as usize };
+                let j2 = if (r as isize - 1) <= pk as isize {
+                    kk - 1
+                } else {
+                    p - r
+                };
+                for j in j1..=j2 {
+                    let idx = (rk + j as isize) as usize;
+                    a[s2][j] = (a[s1][j] - a[s1][j - 1]) / ndu[pk + 1][idx];
+                    d += a[s2][j] * ndu[idx][pk];
+                }
+                if r <= pk {
+                    a[s2][kk] = -a[s1][kk - 1] / ndu[pk + 1][r];
+                    d += a[s2][kk] * ndu[r][pk];
+                }
+                ders[kk][r] = d;
+                std::mem::swap(&mut s1, &mut s2);
+            }
+        }
+        let mut factor = p as f64;
+        for (kk, row) in ders.iter_mut().enumerate().take(n + 1).skip(1) {
+            for v in row.iter_mut().take(p + 1) {
+                *v *= factor;
+            }
+            factor *= (p - kk) as f64;
+        }
+    }
+
+    #[test]
+    fn second_order_basis_derivatives_equal_the_p_and_t_algorithm() {
+        // Degrees 1..=7, a repeated interior knot, every span, 1e-12
+        // relative: the two compute the same quantities in another order.
+        for p in 1..=MAX_DEGREE {
+            let mut knots = vec![0.0; p + 1];
+            knots.extend([0.13, 0.3, 0.3, 0.58, 0.71, 0.9]);
+            knots.extend(vec![1.0; p + 1]);
+            let kv = KnotVector::new(p, knots);
+            for i in 0..=200 {
+                let u = i as f64 / 200.0;
+                let span = kv.find_span(u);
+                let mut fast = [[0.0; MAX_DEGREE + 1]; 3];
+                let mut slow = [[0.0; MAX_DEGREE + 1]; 3];
+                kv.basis_derivs2(span, u, &mut fast);
+                reference_derivs2(&kv, span, u, &mut slow);
+                for d in 0..3 {
+                    let scale = slow[d].iter().fold(1.0f64, |m, x| m.max(x.abs()));
+                    for r in 0..=p {
+                        assert!(
+                            (fast[d][r] - slow[d][r]).abs() <= 1e-12 * scale,
+                            "p {p} u {u} d {d} r {r}: {} vs {}",
+                            fast[d][r],
+                            slow[d][r]
+                        );
+                    }
+                }
+            }
+        }
+    }
 
     fn sample_surface() -> BSplineSurface {
         let ku = KnotVector::new(3, vec![0.0, 0.0, 0.0, 0.0, 0.3, 0.7, 1.0, 1.0, 1.0, 1.0]);
