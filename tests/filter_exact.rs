@@ -33,6 +33,27 @@ fn transmission(inp: &[f64], out: &[f64], area: &[f64], select: impl Fn(usize) -
     num / den
 }
 
+/// cos(π m_i i/(nu−1))·cos(π m_j j/(nv−1)) on a regular plane lattice of
+/// spacing `h` and its eigenvalue μ = (4/h²)(sin²(θu/2) + sin²(θv/2)).
+fn plane_eigenvector(
+    mesh: &LatticeMesh,
+    nu: usize,
+    nv: usize,
+    h: f64,
+    mu_i: usize,
+    mu_j: usize,
+) -> (Vec<f64>, f64) {
+    let tu = PI * mu_i as f64 / (nu - 1) as f64;
+    let tv = PI * mu_j as f64 / (nv - 1) as f64;
+    let f = mesh
+        .node_of_vertex
+        .iter()
+        .map(|&k| ((k / nv) as f64 * tu).cos() * ((k % nv) as f64 * tv).cos())
+        .collect();
+    let mu = 4.0 / (h * h) * ((tu / 2.0).sin().powi(2) + (tv / 2.0).sin().powi(2));
+    (f, mu)
+}
+
 #[test]
 fn backward_euler_on_a_plane_reproduces_the_five_point_symbol_to_round_off() {
     // Products of cos(π m i/(nu−1)) are exact eigenvectors of the regular
@@ -44,14 +65,7 @@ fn backward_euler_on_a_plane_reproduces_the_five_point_symbol_to_round_off() {
     let mesh = mesh_from(nu, nv, |i, j| [i as f64 * h, j as f64 * h, 7.0]);
     let ops = mesh.operators(MassKind::Meyer);
     for &(mu_i, mu_j, steps) in &[(3usize, 2usize, 1usize), (8, 0, 5), (1, 7, 50)] {
-        let tu = PI * mu_i as f64 / (nu - 1) as f64;
-        let tv = PI * mu_j as f64 / (nv - 1) as f64;
-        let f: Vec<f64> = mesh
-            .node_of_vertex
-            .iter()
-            .map(|&k| ((k / nv) as f64 * tu).cos() * ((k % nv) as f64 * tv).cos())
-            .collect();
-        let mu = 4.0 / (h * h) * ((tu / 2.0).sin().powi(2) + (tv / 2.0).sin().powi(2));
+        let (f, mu) = plane_eigenvector(&mesh, nu, nv, h, mu_i, mu_j);
         let t = time_for_cutoff(0.8);
         let out = diffuse(&ops, &f, &[t], Scheme::BackwardEuler { steps }).unwrap();
         let factor = (1.0 + mu * t / steps as f64).powi(-(steps as i32));
@@ -78,14 +92,7 @@ fn bounded_schemes_reproduce_exp_minus_mu_t_on_plane_eigenvectors() {
         },
     ];
     for &(mu_i, mu_j) in &[(3usize, 2usize), (8, 0), (1, 7), (32, 24)] {
-        let tu = PI * mu_i as f64 / (nu - 1) as f64;
-        let tv = PI * mu_j as f64 / (nv - 1) as f64;
-        let f: Vec<f64> = mesh
-            .node_of_vertex
-            .iter()
-            .map(|&k| ((k / nv) as f64 * tu).cos() * ((k % nv) as f64 * tv).cos())
-            .collect();
-        let mu = 4.0 / (h * h) * ((tu / 2.0).sin().powi(2) + (tv / 2.0).sin().powi(2));
+        let (f, mu) = plane_eigenvector(&mesh, nu, nv, h, mu_i, mu_j);
         for scheme in schemes {
             let out = diffuse(&ops, &f, &times, scheme).unwrap();
             for (k, &t) in times.iter().enumerate() {

@@ -90,20 +90,12 @@ impl KnotVector {
         }
     }
 
-    /// Basis functions and their derivatives up to order 2:
-    /// `ders[d][r]` is the d-th derivative of `N[span-p+r]` at `u`.
-    ///
-    /// The triangular table of P&T A2.2/A2.3 gives the basis functions of
-    /// degrees p, p−1 and p−2 and the knot differences; the derivatives then
-    /// follow from `N'_{i,p} = p (N_{i,p−1}/(u_{i+p}−u_i) − N_{i+1,p−1}/(u_{i+p+1}−u_{i+1}))`
-    /// applied once and twice, with the same divisions A2.3 makes but
-    /// without its general-order bookkeeping (it is the inner loop of every
-    /// foot-point projection). Checked against A2.3 in the tests.
-    pub fn basis_derivs2(&self, span: usize, u: f64, ders: &mut [[f64; MAX_DEGREE + 1]; 3]) {
+    /// The triangular table of P&T A2.3: `ndu[r][j]` (r ≤ j) is
+    /// `N[span−j+r]` of degree j, `ndu[j][r]` (r < j) the knot difference
+    /// that divides it.
+    fn basis_triangle(&self, span: usize, u: f64) -> [[f64; MAX_DEGREE + 1]; MAX_DEGREE + 1] {
         let p = self.degree;
         let k = &self.knots;
-        // ndu[r][j] (r ≤ j): N[span−j+r] of degree j; ndu[j][r] (r < j): the
-        // knot difference that divides it.
         let mut ndu = [[0.0f64; MAX_DEGREE + 1]; MAX_DEGREE + 1];
         let mut left = [0.0f64; MAX_DEGREE + 1];
         let mut right = [0.0f64; MAX_DEGREE + 1];
@@ -120,6 +112,21 @@ impl KnotVector {
             }
             ndu[j][j] = saved;
         }
+        ndu
+    }
+
+    /// Basis functions and their derivatives up to order 2:
+    /// `ders[d][r]` is the d-th derivative of `N[span-p+r]` at `u`.
+    ///
+    /// The triangular table of P&T A2.2/A2.3 gives the basis functions of
+    /// degrees p, p−1 and p−2 and the knot differences; the derivatives then
+    /// follow from `N'_{i,p} = p (N_{i,p−1}/(u_{i+p}−u_i) − N_{i+1,p−1}/(u_{i+p+1}−u_{i+1}))`
+    /// applied once and twice, with the same divisions A2.3 makes but
+    /// without its general-order bookkeeping (it is the inner loop of every
+    /// foot-point projection). Checked against A2.3 in the tests.
+    pub fn basis_derivs2(&self, span: usize, u: f64, ders: &mut [[f64; MAX_DEGREE + 1]; 3]) {
+        let p = self.degree;
+        let ndu = self.basis_triangle(span, u);
         for row in ders.iter_mut() {
             row.fill(0.0);
         }
@@ -316,24 +323,10 @@ mod tests {
         u: f64,
         ders: &mut [[f64; MAX_DEGREE + 1]; 3],
     ) {
+        // The table is shared (it is A2.2's); the derivative part below is
+        // A2.3's as printed.
         let p = kv.degree;
-        let k = &kv.knots;
-        let mut ndu = [[0.0f64; MAX_DEGREE + 1]; MAX_DEGREE + 1];
-        let mut left = [0.0f64; MAX_DEGREE + 1];
-        let mut right = [0.0f64; MAX_DEGREE + 1];
-        ndu[0][0] = 1.0;
-        for j in 1..=p {
-            left[j] = u - k[span + 1 - j];
-            right[j] = k[span + j] - u;
-            let mut saved = 0.0;
-            for r in 0..j {
-                ndu[j][r] = right[r + 1] + left[j - r];
-                let temp = ndu[r][j - 1] / ndu[j][r];
-                ndu[r][j] = saved + right[r + 1] * temp;
-                saved = left[j - r] * temp;
-            }
-            ndu[j][j] = saved;
-        }
+        let ndu = kv.basis_triangle(span, u);
         for row in ders.iter_mut() {
             row.fill(0.0);
         }
