@@ -853,12 +853,6 @@ fn replay_next_to_a_running_daemon_shows_a_stored_result_to_the_plc_again() {
         "the replay never reached the registers",
         || counter().is_some_and(|r| r[5] == 2 && ((r[6] as u32) << 16 | r[7] as u32) == 1),
     );
-    terminate(d.id()).unwrap();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(20)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.stop(&mut d);
     sim.stop().unwrap();
 }

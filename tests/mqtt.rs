@@ -391,13 +391,7 @@ fn a_result_made_while_the_broker_is_down_is_delivered_when_it_is_back() {
         (all[2]["key"].as_str(), all[2]["replayed"].as_bool()),
         (Some("1"), Some(true))
     );
-    terminate(d.id()).unwrap();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(20)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.stop(&mut d);
     sim.stop().unwrap();
     broker.stop();
 }
@@ -597,13 +591,7 @@ fn tls_with_username_and_password_file() {
     env.wait_until(Duration::from_secs(10), "the outbox never emptied", || {
         outbox_len(&env) == 0
     });
-    terminate(d.id()).unwrap();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(20)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.stop(&mut d);
     sim.stop().unwrap();
     broker.stop();
 }
@@ -718,13 +706,7 @@ fn a_result_whose_puback_is_lost_stays_queued_and_is_sent_again() {
         outbox_len(&env) == 0
     });
     assert!(env.log().contains("no PUBACK"), "{}", env.log());
-    terminate(d.id()).unwrap();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(20)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.stop(&mut d);
     // The clean stop said goodbye on the status topic.
     let status: Vec<Vec<u8>> = seen
         .lock()

@@ -69,6 +69,17 @@ impl Env {
         }
     }
 
+    /// SIGTERM, then the daemon must exit 0 within 20 s (the log on failure).
+    pub fn stop(&self, daemon: &mut Child) {
+        terminate(daemon.id()).unwrap();
+        assert_eq!(
+            wait(daemon, Duration::from_secs(20)),
+            Some(0),
+            "{}",
+            self.log()
+        );
+    }
+
     pub fn log(&self) -> String {
         std::fs::read_to_string(self.dir.join("daemon.log")).unwrap_or_default()
     }
