@@ -19,7 +19,7 @@
 //! any mesh because it holds on all of `[0, L]`.
 //!
 //! The degree grows like `√(tL)`, i.e. like cut-off / node spacing: about
-//! 230 for a 2.5 mm cut-off on a regular 0.01 mm lattice, 298 on the
+//! 270 for a 2.5 mm cut-off on a regular 0.01 mm lattice, 298 on the
 //! benchmark's lattice with 10 % probe jitter (closer nodes raise `L`). Each degree costs one pass
 //! over the lattice (memory bound, both cores), against a factor with
 //! ~55 non-zeros per node read twice per solve for the resolvent scheme; see
