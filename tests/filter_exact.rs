@@ -419,3 +419,46 @@ fn the_polynomial_scheme_refuses_a_degree_it_cannot_afford_and_says_why() {
     let e = diffuse(&ops, &f, &[t], Scheme::Polynomial { tolerance: 1e-4 }).unwrap_err();
     assert!(e.to_string().contains("use scheme = \"auto\""), "{e}");
 }
+
+#[test]
+fn auto_splits_the_cut_offs_between_the_polynomial_and_the_resolvent() {
+    // h = 0.002 mm: the 0.25 mm cut-off needs degree ~130, the 2.5 mm one
+    // ~1300 (over the limit). Each time must come out exactly as its own
+    // scheme computes it alone: the split only routes.
+    let h = 0.002;
+    let mesh = mesh_from(14, 11, |i, j| {
+        let (x, y) = (i as f64 * h, j as f64 * h * 1.1);
+        [x, y, 0.3 * x * x - 0.2 * y]
+    });
+    let ops = mesh.operators(MassKind::Meyer);
+    let f: Vec<f64> = (0..mesh.n_vertices())
+        .map(|v| ((v * 37) % 11) as f64)
+        .collect();
+    let times = [time_for_cutoff(2.5), time_for_cutoff(0.25)];
+    let out = diffuse(&ops, &f, &times, Scheme::default()).unwrap();
+    assert_eq!(out.reports[0].scheme, "chebyshev-resolvent");
+    assert_eq!(out.reports[1].scheme, "chebyshev-polynomial");
+    assert_eq!(out.factorizations, 1);
+    assert_eq!(out.matvecs, out.reports[1].steps);
+    let long = diffuse(
+        &ops,
+        &f,
+        &times[..1],
+        Scheme::Chebyshev {
+            tolerance: 1e-4,
+            degree: None,
+        },
+    )
+    .unwrap();
+    let short = diffuse(
+        &ops,
+        &f,
+        &times[1..],
+        Scheme::Polynomial { tolerance: 1e-4 },
+    )
+    .unwrap();
+    assert_eq!(out.values[0], long.values[0]);
+    assert_eq!(out.values[1], short.values[0]);
+    assert_eq!(out.reports[0], long.reports[0]);
+    assert_eq!(out.reports[1], short.reports[0]);
+}

@@ -26,8 +26,9 @@
 //!   itself on `[0, L]`, `L` a Gershgorin bound of the spectrum
 //!   ([`polynomial`]): no factorisation, one stencil product per degree,
 //!   degree ∝ cut-off / node spacing, the same kind of bound.
-//! * [`Scheme::Auto`] (default): the polynomial while its degree is at most
-//!   [`AUTO_MAX_POLYNOMIAL_DEGREE`], otherwise the resolvent.
+//! * [`Scheme::Auto`] (default): per time, the polynomial while its degree
+//!   is at most [`AUTO_MAX_POLYNOMIAL_DEGREE`], otherwise the resolvent (the
+//!   short polynomials share one recurrence, the long times their factors).
 //!
 //! Sign convention: `K` is positive semi-definite (`K = −Δ` discretised, the
 //! cotangent stiffness), so `A = M⁻¹K` has eigenvalues `μ ≥ 0` and diffusion
@@ -63,7 +64,7 @@ pub enum Scheme {
     },
     /// Chebyshev polynomial in `M⁻¹K`, degree per time from `tolerance`.
     Polynomial { tolerance: f64 },
-    /// [`Scheme::Polynomial`] if its degree is at most
+    /// Per time, [`Scheme::Polynomial`] if its degree is at most
     /// [`AUTO_MAX_POLYNOMIAL_DEGREE`], else [`Scheme::Chebyshev`].
     Auto { tolerance: f64 },
 }
@@ -185,46 +186,80 @@ pub fn diffuse(
     };
     let scheme = match scheme {
         Scheme::Polynomial { tolerance } | Scheme::Auto { tolerance } if !active.is_empty() => {
-            let t0 = std::time::Instant::now();
+            let forced = matches!(scheme, Scheme::Polynomial { .. });
             let stencil = polynomial::Stencil::new(ops);
             let bound = stencil.spectral_bound();
-            let tmax = times.iter().cloned().fold(0.0, f64::max);
-            let beta = 0.5 * tmax * bound;
-            let feasible = beta.is_finite() && beta <= polynomial::MAX_BETA;
-            if !feasible && matches!(scheme, Scheme::Polynomial { .. }) {
-                return Err(DiffusionError(format!(
-                    "the polynomial scheme would need a degree in the tens of thousands \
-                     (spectral bound {bound:.3e} /mm² from the smallest vertex areas, \
-                     time {tmax:.3e} mm²); use scheme = \"auto\" or \"chebyshev\""
-                )));
+            // Per time: its polynomial, if affordable at all.
+            let polys: Vec<Option<polynomial::Polynomial>> = times
+                .iter()
+                .map(|&t| {
+                    let beta = 0.5 * t * bound;
+                    (beta.is_finite() && beta <= polynomial::MAX_BETA)
+                        .then(|| polynomial::Polynomial::new(t, bound, tolerance))
+                })
+                .collect();
+            if forced {
+                if let Some(k) = polys.iter().position(Option::is_none) {
+                    return Err(DiffusionError(format!(
+                        "the polynomial scheme would need a degree in the tens of thousands \
+                         (spectral bound {bound:.3e} /mm² from the smallest vertex areas, \
+                         time {:.3e} mm²); use scheme = \"auto\" or \"chebyshev\"",
+                        times[k]
+                    )));
+                }
             }
-            let polys: Vec<polynomial::Polynomial> = if feasible {
-                times
-                    .iter()
-                    .map(|&t| polynomial::Polynomial::new(t, bound, tolerance))
-                    .collect()
-            } else {
-                Vec::new()
-            };
-            let degree = polys.iter().map(|p| p.degree()).max();
-            let short = degree.is_some_and(|d| d <= AUTO_MAX_POLYNOMIAL_DEGREE);
-            if feasible && (matches!(scheme, Scheme::Polynomial { .. }) || short) {
-                let (values, matvecs) = polynomial::apply(&stencil, bound, f, &polys);
-                out.values = values;
-                out.reports = times
-                    .iter()
-                    .zip(&polys)
-                    .map(|(&time, p)| TimeReport {
-                        time,
+            // `auto`: the polynomial for the times it does cheaply, the
+            // resolvent (one factor per group) for the others.
+            let (short, long): (Vec<usize>, Vec<usize>) = (0..times.len()).partition(|&k| {
+                polys[k]
+                    .as_ref()
+                    .is_some_and(|p| forced || p.degree() <= AUTO_MAX_POLYNOMIAL_DEGREE)
+            });
+            if !short.is_empty() {
+                let t0 = std::time::Instant::now();
+                let chosen: Vec<polynomial::Polynomial> =
+                    short.iter().filter_map(|&k| polys[k].clone()).collect();
+                let (values, matvecs) = polynomial::apply(&stencil, bound, f, &chosen);
+                out.matvecs = matvecs;
+                out.matvec_ms = t0.elapsed().as_secs_f64() * 1e3;
+                let mut slots: Vec<Option<(Vec<f64>, TimeReport)>> = vec![None; times.len()];
+                for ((&k, x), p) in short.iter().zip(values).zip(&chosen) {
+                    let report = TimeReport {
+                        time: times[k],
                         scheme: "chebyshev-polynomial",
                         steps: p.degree(),
                         pole: None,
                         spectral_bound: Some(bound),
                         time_error_bound: p.error_bound,
-                    })
-                    .collect();
-                out.matvecs = matvecs;
-                out.matvec_ms = t0.elapsed().as_secs_f64() * 1e3;
+                    };
+                    slots[k] = Some((x, report));
+                }
+                if !long.is_empty() {
+                    let long_times: Vec<f64> = long.iter().map(|&k| times[k]).collect();
+                    let rest = diffuse(
+                        ops,
+                        f,
+                        &long_times,
+                        Scheme::Chebyshev {
+                            tolerance,
+                            degree: None,
+                        },
+                    )?;
+                    out.factorizations = rest.factorizations;
+                    out.solves = rest.solves;
+                    out.factor_nnz = rest.factor_nnz;
+                    out.factor_ms = rest.factor_ms;
+                    out.solve_ms = rest.solve_ms;
+                    for ((&k, x), r) in long.iter().zip(rest.values).zip(rest.reports) {
+                        slots[k] = Some((x, r));
+                    }
+                }
+                for slot in slots {
+                    let (x, r) =
+                        slot.ok_or_else(|| DiffusionError("a time was not computed".into()))?;
+                    out.values.push(x);
+                    out.reports.push(r);
+                }
                 return Ok(out);
             }
             Scheme::Chebyshev {
