@@ -164,6 +164,120 @@ pub fn diffuse(
             "diffusion time {t} is not positive"
         )));
     }
+    match scheme {
+        Scheme::Polynomial { tolerance } => routed(ops, f, times, tolerance, true),
+        Scheme::Auto { tolerance } => routed(ops, f, times, tolerance, false),
+        s => factorised(ops, f, times, s),
+    }
+}
+
+fn empty_output(times: usize) -> Diffused {
+    Diffused {
+        values: Vec::with_capacity(times),
+        reports: Vec::with_capacity(times),
+        factorizations: 0,
+        solves: 0,
+        factor_nnz: 0,
+        factor_ms: 0.0,
+        solve_ms: 0.0,
+        matvecs: 0,
+        matvec_ms: 0.0,
+    }
+}
+
+/// The polynomial for every time it does cheaply (all of them if
+/// `forced`), the resolvent for the rest.
+fn routed(
+    ops: &Operators,
+    f: &[f64],
+    times: &[f64],
+    tolerance: f64,
+    forced: bool,
+) -> Result<Diffused, DiffusionError> {
+    let resolvent = Scheme::Chebyshev {
+        tolerance,
+        degree: None,
+    };
+    if ops.mass.iter().all(|&m| !(m > 0.0)) {
+        return factorised(ops, f, times, resolvent);
+    }
+    let stencil = polynomial::Stencil::new(ops);
+    let bound = stencil.spectral_bound();
+    // Per time: its polynomial, if affordable at all.
+    let polys: Vec<Option<polynomial::Polynomial>> = times
+        .iter()
+        .map(|&t| {
+            let beta = 0.5 * t * bound;
+            (beta.is_finite() && beta <= polynomial::MAX_BETA)
+                .then(|| polynomial::Polynomial::new(t, bound, tolerance))
+        })
+        .collect();
+    if forced {
+        if let Some(k) = polys.iter().position(Option::is_none) {
+            return Err(DiffusionError(format!(
+                "the polynomial scheme would need a degree in the tens of thousands \
+                 (spectral bound {bound:.3e} /mm² from the smallest vertex areas, \
+                 time {:.3e} mm²); use scheme = \"auto\" or \"chebyshev\"",
+                times[k]
+            )));
+        }
+    }
+    // The polynomials share one recurrence; the other times get the
+    // resolvent's factors (one per group).
+    let (short, long): (Vec<usize>, Vec<usize>) = (0..times.len()).partition(|&k| {
+        polys[k]
+            .as_ref()
+            .is_some_and(|p| forced || p.degree() <= AUTO_MAX_POLYNOMIAL_DEGREE)
+    });
+    if short.is_empty() {
+        return factorised(ops, f, times, resolvent);
+    }
+    let mut out = empty_output(times.len());
+    let t0 = std::time::Instant::now();
+    let chosen: Vec<polynomial::Polynomial> =
+        short.iter().filter_map(|&k| polys[k].clone()).collect();
+    let (values, matvecs) = polynomial::apply(&stencil, bound, f, &chosen);
+    out.matvecs = matvecs;
+    out.matvec_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let mut slots: Vec<Option<(Vec<f64>, TimeReport)>> = vec![None; times.len()];
+    for ((&k, x), p) in short.iter().zip(values).zip(&chosen) {
+        let report = TimeReport {
+            time: times[k],
+            scheme: "chebyshev-polynomial",
+            steps: p.degree(),
+            pole: None,
+            spectral_bound: Some(bound),
+            time_error_bound: p.error_bound,
+        };
+        slots[k] = Some((x, report));
+    }
+    if !long.is_empty() {
+        let long_times: Vec<f64> = long.iter().map(|&k| times[k]).collect();
+        let rest = factorised(ops, f, &long_times, resolvent)?;
+        out.factorizations = rest.factorizations;
+        out.solves = rest.solves;
+        out.factor_nnz = rest.factor_nnz;
+        out.factor_ms = rest.factor_ms;
+        out.solve_ms = rest.solve_ms;
+        for ((&k, x), r) in long.iter().zip(rest.values).zip(rest.reports) {
+            slots[k] = Some((x, r));
+        }
+    }
+    for slot in slots {
+        let (x, r) = slot.ok_or_else(|| DiffusionError("a time was not computed".into()))?;
+        out.values.push(x);
+        out.reports.push(r);
+    }
+    Ok(out)
+}
+
+/// Backward Euler or the Chebyshev resolvent: factorisations and solves.
+fn factorised(
+    ops: &Operators,
+    f: &[f64],
+    times: &[f64],
+    scheme: Scheme,
+) -> Result<Diffused, DiffusionError> {
     // Vertices without area belong to no triangle: they have no neighbours
     // in K either, so they are left out of the system.
     let active: Vec<usize> = (0..ops.n()).filter(|&v| ops.mass[v] > 0.0).collect();
@@ -173,106 +287,7 @@ pub fn diffuse(
     }
     let m: Vec<f64> = active.iter().map(|&v| ops.mass[v]).collect();
     let f0: Vec<f64> = active.iter().map(|&v| f[v]).collect();
-    let mut out = Diffused {
-        values: Vec::with_capacity(times.len()),
-        reports: Vec::with_capacity(times.len()),
-        factorizations: 0,
-        solves: 0,
-        factor_nnz: 0,
-        factor_ms: 0.0,
-        solve_ms: 0.0,
-        matvecs: 0,
-        matvec_ms: 0.0,
-    };
-    let scheme = match scheme {
-        Scheme::Polynomial { tolerance } | Scheme::Auto { tolerance } if !active.is_empty() => {
-            let forced = matches!(scheme, Scheme::Polynomial { .. });
-            let stencil = polynomial::Stencil::new(ops);
-            let bound = stencil.spectral_bound();
-            // Per time: its polynomial, if affordable at all.
-            let polys: Vec<Option<polynomial::Polynomial>> = times
-                .iter()
-                .map(|&t| {
-                    let beta = 0.5 * t * bound;
-                    (beta.is_finite() && beta <= polynomial::MAX_BETA)
-                        .then(|| polynomial::Polynomial::new(t, bound, tolerance))
-                })
-                .collect();
-            if forced {
-                if let Some(k) = polys.iter().position(Option::is_none) {
-                    return Err(DiffusionError(format!(
-                        "the polynomial scheme would need a degree in the tens of thousands \
-                         (spectral bound {bound:.3e} /mm² from the smallest vertex areas, \
-                         time {:.3e} mm²); use scheme = \"auto\" or \"chebyshev\"",
-                        times[k]
-                    )));
-                }
-            }
-            // `auto`: the polynomial for the times it does cheaply, the
-            // resolvent (one factor per group) for the others.
-            let (short, long): (Vec<usize>, Vec<usize>) = (0..times.len()).partition(|&k| {
-                polys[k]
-                    .as_ref()
-                    .is_some_and(|p| forced || p.degree() <= AUTO_MAX_POLYNOMIAL_DEGREE)
-            });
-            if !short.is_empty() {
-                let t0 = std::time::Instant::now();
-                let chosen: Vec<polynomial::Polynomial> =
-                    short.iter().filter_map(|&k| polys[k].clone()).collect();
-                let (values, matvecs) = polynomial::apply(&stencil, bound, f, &chosen);
-                out.matvecs = matvecs;
-                out.matvec_ms = t0.elapsed().as_secs_f64() * 1e3;
-                let mut slots: Vec<Option<(Vec<f64>, TimeReport)>> = vec![None; times.len()];
-                for ((&k, x), p) in short.iter().zip(values).zip(&chosen) {
-                    let report = TimeReport {
-                        time: times[k],
-                        scheme: "chebyshev-polynomial",
-                        steps: p.degree(),
-                        pole: None,
-                        spectral_bound: Some(bound),
-                        time_error_bound: p.error_bound,
-                    };
-                    slots[k] = Some((x, report));
-                }
-                if !long.is_empty() {
-                    let long_times: Vec<f64> = long.iter().map(|&k| times[k]).collect();
-                    let rest = diffuse(
-                        ops,
-                        f,
-                        &long_times,
-                        Scheme::Chebyshev {
-                            tolerance,
-                            degree: None,
-                        },
-                    )?;
-                    out.factorizations = rest.factorizations;
-                    out.solves = rest.solves;
-                    out.factor_nnz = rest.factor_nnz;
-                    out.factor_ms = rest.factor_ms;
-                    out.solve_ms = rest.solve_ms;
-                    for ((&k, x), r) in long.iter().zip(rest.values).zip(rest.reports) {
-                        slots[k] = Some((x, r));
-                    }
-                }
-                for slot in slots {
-                    let (x, r) =
-                        slot.ok_or_else(|| DiffusionError("a time was not computed".into()))?;
-                    out.values.push(x);
-                    out.reports.push(r);
-                }
-                return Ok(out);
-            }
-            Scheme::Chebyshev {
-                tolerance,
-                degree: None,
-            }
-        }
-        Scheme::Polynomial { tolerance } | Scheme::Auto { tolerance } => Scheme::Chebyshev {
-            tolerance,
-            degree: None,
-        },
-        s => s,
-    };
+    let mut out = empty_output(times.len());
     let mut results: Vec<Option<(Vec<f64>, TimeReport)>> = vec![None; times.len()];
     if active.is_empty() {
         for (k, &t) in times.iter().enumerate() {
@@ -343,7 +358,7 @@ pub fn diffuse(
             }
             Scheme::Polynomial { .. } | Scheme::Auto { .. } => {
                 return Err(DiffusionError(
-                    "the polynomial scheme was not resolved before factorising".into(),
+                    "factorised() is only for backward Euler and the resolvent".into(),
                 ))
             }
             Scheme::Chebyshev { tolerance, degree } => {
