@@ -106,7 +106,13 @@ fn serial_fault(
         env.log()
     );
     env.assert_matches_process(1, &cfg, &scan);
-    let injected = sim.injected();
+    // Faults drawn on the heartbeats after END reach no grid's counters
+    // (and may still be happening while this reads the list).
+    let injected: Vec<_> = sim
+        .injected()
+        .into_iter()
+        .filter(|i| !i.on_heartbeat)
+        .collect();
     let r = env.result(1);
     assert!(!injected.is_empty(), "{name}: nothing injected");
     assert_eq!(r["complete"], true, "{name}");
@@ -227,7 +233,7 @@ fn fault_a_seq_the_device_skipped_is_given_up_and_counted() {
             ..SerialFaults::default()
         },
     );
-    // Gaps drawn after END (between heartbeats) belong to no grid.
+    // A gap drawn on HELLO or GRID can fall outside the grid.
     let gaps = r["counters"]["gaps"].as_u64().unwrap();
     assert!(
         gaps >= 1 && gaps <= count(&inj, "seq_gap"),

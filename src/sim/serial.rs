@@ -101,6 +101,8 @@ pub struct Injected {
     pub seq: u32,
     /// Point (i, j) concerned, if any.
     pub node: Option<(u32, u32)>,
+    /// Drawn on a heartbeat: between grids, so no grid's counters see it.
+    pub on_heartbeat: bool,
 }
 
 #[derive(Default)]
@@ -246,9 +248,24 @@ impl Device {
     }
 
     fn inject(&self, kind: &'static str, seq: u32, node: Option<(u32, u32)>) {
-        tracing::info!(kind, seq, ?node, "injected fault");
+        self.inject_on(kind, seq, node, false);
+    }
+
+    fn inject_on(
+        &self,
+        kind: &'static str,
+        seq: u32,
+        node: Option<(u32, u32)>,
+        on_heartbeat: bool,
+    ) {
+        tracing::info!(kind, seq, ?node, on_heartbeat, "injected fault");
         if let Ok(mut v) = self.injected.lock() {
-            v.push(Injected { kind, seq, node });
+            v.push(Injected {
+                kind,
+                seq,
+                node,
+                on_heartbeat,
+            });
         }
     }
 
@@ -368,16 +385,17 @@ impl Device {
             std::thread::sleep(Duration::from_millis(2));
         }
         let f = self.opts.faults.clone();
-        if f.seq_gap > 0.0 && self.rng.uniform() < f.seq_gap {
-            let skipped = self.next_seq();
-            self.inject("seq_gap", skipped, None);
-        }
+        let skipped = (f.seq_gap > 0.0 && self.rng.uniform() < f.seq_gap).then(|| self.next_seq());
         let seq = self.next_seq();
         let msg = make(seq);
         let node = match &msg {
             Message::Point { i, j, .. } => Some((*i, *j)),
             _ => None,
         };
+        let hb = matches!(msg, Message::Heartbeat { .. });
+        if let Some(skipped) = skipped {
+            self.inject_on("seq_gap", skipped, None, hb);
+        }
         self.ring.push_back((seq, msg.clone()));
         if !self.opts.acks && self.ring.len() > self.opts.ring {
             self.ring.pop_front();
@@ -390,12 +408,18 @@ impl Device {
         let mut line = msg.encode();
         if f.garbage > 0.0 && self.rng.uniform() < f.garbage {
             let n = 1 + (self.rng.next_u64() % 20) as usize;
-            // Anything but '$', which would start a line.
+            // Line noise between two lines: anything but '$', which would
+            // start a line, and CR/LF, which would cut the burst into
+            // several (a line cut short is the `truncated` fault). One
+            // burst is then exactly one run of bytes outside any line.
             let junk: Vec<u8> = (0..n)
                 .map(|_| (self.rng.next_u64() % 255) as u8)
-                .map(|b| if b == b'$' { b'#' } else { b })
+                .map(|b| match b {
+                    b'$' | b'\r' | b'\n' => b'#',
+                    b => b,
+                })
                 .collect();
-            self.inject("garbage", seq, node);
+            self.inject_on("garbage", seq, node, hb);
             self.write_raw(&junk)?;
         }
         if f.bad_crc > 0.0 && self.rng.uniform() < f.bad_crc {
@@ -403,14 +427,14 @@ impl Device {
             let c = line.as_bytes()[k];
             let flipped = if c == b'0' { '1' } else { '0' };
             line.replace_range(k..k + 1, &flipped.to_string());
-            self.inject("bad_crc", seq, node);
+            self.inject_on("bad_crc", seq, node, hb);
         } else if f.truncated > 0.0 && self.rng.uniform() < f.truncated {
             let cut = 1 + (self.rng.next_u64() as usize) % (line.len() - 3);
             line.truncate(cut);
-            self.inject("truncated", seq, node);
+            self.inject_on("truncated", seq, node, hb);
         } else if f.overlong > 0.0 && self.rng.uniform() < f.overlong {
             line = format!("${}*0000\r\n", "9".repeat(250));
-            self.inject("overlong", seq, node);
+            self.inject_on("overlong", seq, node, hb);
         }
         self.write_raw(line.as_bytes())?;
         if is_point && f.duplicate_same > 0.0 && self.rng.uniform() < f.duplicate_same {
