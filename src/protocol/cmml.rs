@@ -539,11 +539,17 @@ fn parse_body(body: &str) -> Result<Message, LineError> {
 /// bytes before a `$` are garbage, a line longer than [`MAX_LINE`] is
 /// reported and discarded up to its end, and a `$` inside a line starts a new
 /// one (the previous was truncated). Memory is bounded by `MAX_LINE`.
+///
+/// A run of garbage is reported once, when the `$` that ends it arrives,
+/// however the bytes were split between reads (a run still open when the
+/// stream ends is not reported: it held no line).
 #[derive(Debug, Default)]
 pub struct LineSplitter {
     buf: Vec<u8>,
     in_line: bool,
     overflow: bool,
+    /// Garbage bytes of the run in progress.
+    garbage: usize,
 }
 
 /// What the splitter found in the stream.
@@ -566,12 +572,11 @@ impl LineSplitter {
 
     /// Feeds bytes; `sink` receives every chunk found, in order.
     pub fn feed(&mut self, data: &[u8], mut sink: impl FnMut(Chunk<'_>)) {
-        let mut garbage = 0usize;
         for &b in data {
             if b == b'$' {
-                if garbage > 0 {
-                    sink(Chunk::Garbage(garbage));
-                    garbage = 0;
+                if self.garbage > 0 {
+                    sink(Chunk::Garbage(self.garbage));
+                    self.garbage = 0;
                 }
                 if self.in_line && !self.overflow {
                     sink(Chunk::Truncated);
@@ -584,7 +589,7 @@ impl LineSplitter {
             }
             if !self.in_line {
                 if b != b'\r' && b != b'\n' {
-                    garbage += 1;
+                    self.garbage += 1;
                 }
                 continue;
             }
@@ -609,9 +614,6 @@ impl LineSplitter {
                 continue;
             }
             self.buf.push(b);
-        }
-        if garbage > 0 {
-            sink(Chunk::Garbage(garbage));
         }
     }
 }
@@ -809,12 +811,9 @@ mod tests {
                 })
             });
         }
-        let garbage: usize = got
-            .iter()
-            .filter_map(|g| g.strip_prefix('G'))
-            .map(|n| n.parse::<usize>().unwrap())
-            .sum();
-        assert_eq!(garbage, 4);
+        // Four bytes fed one at a time are still one run.
+        let garbage: Vec<&String> = got.iter().filter(|g| g.starts_with('G')).collect();
+        assert_eq!(garbage, ["G4"], "{got:?}");
         let rest: Vec<&String> = got.iter().filter(|g| !g.starts_with('G')).collect();
         assert_eq!(rest.len(), 4, "{got:?}");
         assert!(rest[0].starts_with("L:$HB,1,IDLE*"));

@@ -408,16 +408,10 @@ impl Device {
         let mut line = msg.encode();
         if f.garbage > 0.0 && self.rng.uniform() < f.garbage {
             let n = 1 + (self.rng.next_u64() % 20) as usize;
-            // Line noise between two lines: anything but '$', which would
-            // start a line, and CR/LF, which would cut the burst into
-            // several (a line cut short is the `truncated` fault). One
-            // burst is then exactly one run of bytes outside any line.
+            // Anything but '$', which would start a line.
             let junk: Vec<u8> = (0..n)
                 .map(|_| (self.rng.next_u64() % 255) as u8)
-                .map(|b| match b {
-                    b'$' | b'\r' | b'\n' => b'#',
-                    b => b,
-                })
+                .map(|b| if b == b'$' { b'#' } else { b })
                 .collect();
             self.inject_on("garbage", seq, node, hb);
             self.write_raw(&junk)?;
