@@ -22,6 +22,37 @@ proptest! {
     }
 
     #[test]
+    fn how_reads_split_the_stream_does_not_change_what_the_splitter_reports(
+        bytes in proptest::collection::vec(
+            prop_oneof![any::<u8>(), Just(b'$'), Just(b'\n'), Just(b'\r')], 0..600),
+        cuts in proptest::collection::vec(0usize..600, 0..12),
+    ) {
+        fn chunks(parts: &[&[u8]]) -> Vec<String> {
+            let mut s = LineSplitter::new();
+            let mut got = Vec::new();
+            for part in parts {
+                s.feed(part, |c| got.push(match c {
+                    Chunk::Line(l) => format!("L{l:?}"),
+                    Chunk::Garbage(n) => format!("G{n}"),
+                    Chunk::Overlong => "O".into(),
+                    Chunk::Truncated => "T".into(),
+                }));
+            }
+            got
+        }
+        let mut cuts: Vec<usize> = cuts.into_iter().map(|c| c.min(bytes.len())).collect();
+        cuts.sort_unstable();
+        let mut parts = Vec::new();
+        let mut from = 0;
+        for c in cuts {
+            parts.push(&bytes[from..c]);
+            from = c;
+        }
+        parts.push(&bytes[from..]);
+        prop_assert_eq!(chunks(&parts), chunks(&[&bytes]));
+    }
+
+    #[test]
     fn points_round_trip_bit_for_bit(
         seq in 1u32.., grid in any::<u32>(), i in 0u32..100_000, j in 0u32..100_000,
         x in -1e4f64..1e4, y in -1e4f64..1e4, z in -1e4f64..1e4,
