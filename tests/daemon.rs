@@ -533,9 +533,10 @@ fn sigterm_stops_the_daemon_cleanly_within_seconds() {
     );
     let cfg = env.config(&serial_instrument(&sim, true), "");
     let mut d = env.spawn(&cfg, 5);
-    let journal = env.dir.join("state/cmm-t/grid-1.journal");
-    env.wait_until(Duration::from_secs(20), "no journal", || {
-        std::fs::metadata(&journal).is_ok_and(|m| m.len() > 0)
+    // Acquiring (the device streams as fast as the pty takes it, so a
+    // grid's journal may come and go between two polls: wait for the log).
+    env.wait_until(Duration::from_secs(20), "no grid started", || {
+        env.log().contains("grid started")
     });
     terminate(d.id()).unwrap();
     let t0 = Instant::now();
@@ -846,13 +847,7 @@ fn replay_next_to_a_running_daemon_shows_a_stored_result_to_the_plc_again() {
         "no result in the registers",
         || counter().is_some_and(|r| r[5] == 1),
     );
-    let o = Command::new(bin())
-        .args(["replay", "--config", cfg.to_str().unwrap()])
-        .arg(env.grid_dir(1))
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("running daemon"));
+    env.replay_through_the_daemon(&cfg, 1);
     // The PLC sees a new result event for the same grid.
     env.wait_until(
         Duration::from_secs(10),

@@ -379,13 +379,7 @@ fn a_result_made_while_the_broker_is_down_is_delivered_when_it_is_back() {
     });
     assert!(env.log().contains("MQTT: not connected"), "{}", env.log());
     // `replay` next to a running daemon leaves the delivery to it.
-    let o = Command::new(bin())
-        .args(["replay", "--config", cfg.to_str().unwrap()])
-        .arg(env.grid_dir(1))
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("running daemon"));
+    env.replay_through_the_daemon(&cfg, 1);
     let all = sub.wait_results(3, &env, Duration::from_secs(10));
     assert_eq!(
         (all[2]["key"].as_str(), all[2]["replayed"].as_bool()),

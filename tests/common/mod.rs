@@ -80,6 +80,18 @@ impl Env {
         );
     }
 
+    /// `freeformd replay` of grid `grid` next to the running daemon: it must
+    /// succeed and say it left the delivery to that daemon.
+    pub fn replay_through_the_daemon(&self, cfg: &Path, grid: u32) {
+        let o = Command::new(bin())
+            .args(["replay", "--config", cfg.to_str().unwrap()])
+            .arg(self.grid_dir(grid))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("running daemon"));
+    }
+
     pub fn log(&self) -> String {
         std::fs::read_to_string(self.dir.join("daemon.log")).unwrap_or_default()
     }
