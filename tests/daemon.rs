@@ -749,12 +749,7 @@ fn raw_read_input(addr: &str, start: u16, count: u16) -> Vec<u16> {
 #[test]
 fn plc_registers_show_the_latest_result() {
     let env = Env::new("plc");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let plc = format!("127.0.0.1:{port}");
+    let plc = format!("127.0.0.1:{}", free_port());
     let opts = SerialOptions {
         acks: true,
         rate: 100.0,
@@ -822,12 +817,7 @@ fn plc_registers_show_the_latest_result() {
 #[test]
 fn replay_next_to_a_running_daemon_shows_a_stored_result_to_the_plc_again() {
     let env = Env::new("plc-replay");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let plc = format!("127.0.0.1:{port}");
+    let plc = format!("127.0.0.1:{}", free_port());
     let opts = SerialOptions {
         acks: true,
         linger: true,

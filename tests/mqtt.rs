@@ -24,14 +24,6 @@ fn find(names: &[&str]) -> PathBuf {
     panic!("{names:?} not found: install the Debian packages mosquitto and mosquitto-clients (.ci/run does)");
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// A mosquitto on 127.0.0.1:`port` whose persistence (sessions of offline
 /// subscribers, their queued QoS 1 messages) survives a restart.
 struct Broker {

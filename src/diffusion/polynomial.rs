@@ -152,15 +152,7 @@ impl Polynomial {
     /// `p` at `x ∈ [0, L]` (Clenshaw), for tests.
     #[cfg(test)]
     fn eval(&self, x: f64, spectral_bound: f64) -> f64 {
-        let s = 2.0 * x / spectral_bound - 1.0;
-        let c = &self.coefficients;
-        let (mut b1, mut b2) = (0.0, 0.0);
-        for &cj in c.iter().skip(1).rev() {
-            let b0 = 2.0 * s * b1 - b2 + cj;
-            b2 = b1;
-            b1 = b0;
-        }
-        s * b1 - b2 + c[0]
+        super::chebyshev_eval(&self.coefficients, 2.0 * x / spectral_bound - 1.0)
     }
 }
 

@@ -178,6 +178,15 @@ pub fn wait(child: &mut Child, limit: Duration) -> Option<i32> {
     None
 }
 
+/// A loopback TCP port that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 /// SIGTERM through kill(1) (no libc in the tests).
 pub fn terminate(pid: u32) -> std::io::Result<()> {
     let st = Command::new("kill")
