@@ -29,13 +29,7 @@ fn serial_paper_and_knee_scans_arrive_whole_and_equal_process() {
     let scans = vec![part(Surface::Paper, 1), part(Surface::Knee, 2)];
     let sim = serial(scans.clone(), true, SerialFaults::default());
     let cfg = env.config(&serial_instrument(&sim, true), "");
-    let mut d = env.spawn(&cfg, 2);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 2, Duration::from_secs(60));
     env.assert_matches_process(1, &cfg, &scans[0]);
     env.assert_matches_process(2, &cfg, &scans[1]);
     let r = env.result(2);
@@ -66,13 +60,7 @@ fn modbus_run(name: &str, rtu: bool, order: WordOrder) {
         (sim, format!("transport = \"modbus-tcp\"\naddress = \"{a}\"\nunit_id = 3\nword_order = \"{order:?}\"\npoll_interval_ms = 5"))
     };
     let cfg = env.config(&instrument, "");
-    let mut d = env.spawn(&cfg, 2);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(120)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 2, Duration::from_secs(120));
     env.assert_matches_process(1, &cfg, &scans[0]);
     env.assert_matches_process(2, &cfg, &scans[1]);
     sim.stop();
@@ -98,13 +86,7 @@ fn serial_fault(
     let scan = small(24, 20, 5);
     let sim = serial(vec![scan.clone()], true, SerialFaults { ..faults });
     let cfg = env.config(&serial_instrument(&sim, true), FAST);
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(60));
     env.assert_matches_process(1, &cfg, &scan);
     // Faults drawn on the heartbeats after END reach no grid's counters
     // (and may still be happening while this reads the list).
@@ -256,13 +238,7 @@ fn without_acks_a_lost_point_makes_the_grid_incomplete_with_the_reason() {
         &serial_instrument(&sim, false),
         &format!("{FAST}\n[scan]\nmin_coverage = 0.9\n"),
     );
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(60));
     let dropped = sim.injected().iter().filter(|i| i.kind == "drop").count();
     assert!(dropped > 0);
     let r = env.result(1);
@@ -287,13 +263,7 @@ fn a_grid_below_min_coverage_is_kept_as_failed_with_its_reason() {
     };
     let sim = serial(vec![scan], false, faults);
     let cfg = env.config(&serial_instrument(&sim, false), FAST);
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(60));
     let f = env.failure(1);
     let why = f["failure"].as_str().unwrap();
     assert!(why.contains("below min_coverage"), "{why}");
@@ -333,13 +303,7 @@ fn a_hang_up_is_survived_by_reopening_the_port() {
         ),
         FAST,
     );
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(60));
     env.assert_matches_process(1, &cfg, &scan);
     assert!(
         env.log()
@@ -363,13 +327,7 @@ fn a_device_reboot_resuming_the_grid_completes_it() {
         },
     );
     let cfg = env.config(&serial_instrument(&sim, true), FAST);
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(60));
     env.assert_matches_process(1, &cfg, &scan);
     sim.stop().unwrap();
 }
@@ -387,13 +345,7 @@ fn a_stalled_grid_is_recorded_as_failed() {
         &serial_instrument(&sim, true),
         &format!("{FAST}\n[scan]\nstall_timeout_s = 1\n"),
     );
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(30)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(30));
     assert!(env.failure(1)["failure"]
         .as_str()
         .unwrap()
@@ -428,13 +380,7 @@ fn kill_9_mid_scan_with_acks_loses_no_point() {
     d.kill().unwrap(); // SIGKILL
     let _ = d.wait();
     std::thread::sleep(Duration::from_millis(300));
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(60));
     assert!(
         env.log().contains("resuming the open grid"),
         "{}",
@@ -468,13 +414,7 @@ fn modbus_faults_are_survived_by_reconnecting() {
         sim.addr.unwrap()
     );
     let cfg = env.config(&instrument, FAST);
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(90)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(90));
     env.assert_matches_process(1, &cfg, &scan);
     let log = env.log();
     assert!(

@@ -249,13 +249,7 @@ fn results_status_and_progress_reach_the_broker() {
     let (port, mut broker, sub) = broker_and_subscriber(&env, "t-all", "freeformd/cmm-t/#");
     let sim = sim(2, Duration::from_millis(300));
     let cfg = env.config(&serial_instrument(&sim, true), &mqtt_table(port));
-    let mut d = env.spawn(&cfg, 2);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 2, Duration::from_secs(60));
     let results = sub.wait_results(2, &env, Duration::from_secs(10));
     // No fault: exactly once, in grid order, equal to the files.
     let keys: Vec<&str> = results.iter().map(|r| r["key"].as_str().unwrap()).collect();
@@ -394,13 +388,7 @@ fn undelivered_results_go_out_after_a_restart_and_a_crash_leaves_the_last_will()
     // First run: the broker is down throughout; the result stays queued.
     let sim = sim(1, Duration::from_millis(300));
     let cfg = env.config(&serial_instrument(&sim, true), &mqtt_table(port));
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(60));
     assert!(env.grid_dir(1).join("result.json").exists());
     assert_eq!(outbox_len(&env), 1, "{}", env.log());
     let o = Command::new(bin())
@@ -559,13 +547,7 @@ fn tls_with_username_and_password_file() {
         &serial_instrument(&sim, true),
         &table(&pki.join("mqtt.pass").display().to_string()),
     );
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(60));
     assert_eq!(outbox_len(&env), 1);
     let log = env.log();
     assert!(log.contains("MQTT: not connected"), "{log}");
@@ -722,13 +704,7 @@ fn a_grid_that_cannot_be_evaluated_is_published_with_its_reason() {
     };
     let sim = SerialSim::start(vec![small(12, 10, 7)], opts).unwrap();
     let cfg = env.config(&serial_instrument(&sim, false), &mqtt_table(port));
-    let mut d = env.spawn(&cfg, 1);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.run(&cfg, 1, Duration::from_secs(60));
     let m = &sub.wait_results(1, &env, Duration::from_secs(10))[0];
     let file = env.failure(1);
     assert_eq!(m["key"], "1");

@@ -69,6 +69,13 @@ impl Env {
         }
     }
 
+    /// Runs the daemon for `scans` results; it must exit 0 within `limit`
+    /// (the log on failure).
+    pub fn run(&self, cfg: &Path, scans: usize, limit: Duration) {
+        let mut d = self.spawn(cfg, scans);
+        assert_eq!(wait(&mut d, limit), Some(0), "{}", self.log());
+    }
+
     /// SIGTERM, then the daemon must exit 0 within 20 s (the log on failure).
     pub fn stop(&self, daemon: &mut Child) {
         terminate(daemon.id()).unwrap();
