@@ -69,6 +69,9 @@ pub struct SinkState {
     pub queued: usize,
 }
 
+/// How many of a run's results `Shared::run_results` keeps.
+pub const RUN_RESULTS_KEPT: usize = 1000;
+
 /// The newest result or failure written, for `freeformd status`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LastResult {
@@ -98,6 +101,9 @@ pub struct Shared {
     status: Mutex<(DaemonState, String)>,
     /// The newest result or failure written.
     last_result: Mutex<Option<LastResult>>,
+    /// The results of this run, oldest first (at most `RUN_RESULTS_KEPT`),
+    /// for the table `run --scans N` ends with.
+    run_results: Mutex<Vec<LastResult>>,
     progress: Mutex<Progress>,
     sinks: Mutex<BTreeMap<String, SinkState>>,
     work: (Mutex<bool>, Condvar),
@@ -115,6 +121,7 @@ impl Shared {
             results: AtomicUsize::new(0),
             status: Mutex::new((DaemonState::Starting, "starting".into())),
             last_result: Mutex::new(None),
+            run_results: Mutex::new(Vec::new()),
             progress: Mutex::new(Progress::Starting),
             sinks: Mutex::new(BTreeMap::new()),
             work: (Mutex::new(false), Condvar::new()),
@@ -180,7 +187,21 @@ impl Shared {
         self.last_result.lock().ok().and_then(|l| l.clone())
     }
 
+    /// The results of this run, oldest first.
+    pub fn run_results(&self) -> Vec<LastResult> {
+        self.run_results
+            .lock()
+            .map(|l| l.clone())
+            .unwrap_or_default()
+    }
+
     pub fn set_last_result(&self, r: LastResult) {
+        if let Ok(mut l) = self.run_results.lock() {
+            if l.len() == RUN_RESULTS_KEPT {
+                l.remove(0);
+            }
+            l.push(r.clone());
+        }
         if let Ok(mut l) = self.last_result.lock() {
             *l = Some(r);
         }

@@ -31,7 +31,7 @@ fn logs_to_a_file_carry_no_colour_codes_and_start_with_what_runs() {
         "{first}"
     );
     assert!(
-        first.contains("transport=Simulated") && first.contains("sinks=none"),
+        first.contains("transport=simulated") && first.contains("sinks=none"),
         "{first}"
     );
 }

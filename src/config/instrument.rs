@@ -16,6 +16,24 @@ pub enum TransportKind {
     Simulated,
 }
 
+impl TransportKind {
+    /// The name the configuration uses.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TransportKind::Serial => "serial",
+            TransportKind::ModbusTcp => "modbus-tcp",
+            TransportKind::ModbusRtu => "modbus-rtu",
+            TransportKind::Simulated => "simulated",
+        }
+    }
+}
+
+impl std::fmt::Display for TransportKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// `ack = "none" | "cumulative"` (serial).
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "kebab-case")]
@@ -180,6 +198,24 @@ impl Default for InstrumentConfig {
 pub const MAX_NAME_LEN: usize = 64;
 
 impl InstrumentConfig {
+    /// Where the instrument is, for people: the device path or the
+    /// address the transport uses.
+    pub fn device_label(&self) -> String {
+        let path = || self.path.as_ref().map(|p| p.display().to_string());
+        let label = match self.transport {
+            TransportKind::Serial => path().map(|p| format!("{p} at {} baud", self.baud)),
+            TransportKind::ModbusRtu => {
+                path().map(|p| format!("{p} at {} baud, unit {}", self.baud, self.unit_id))
+            }
+            TransportKind::ModbusTcp => self
+                .address
+                .as_ref()
+                .map(|a| format!("{a}, unit {}", self.unit_id)),
+            TransportKind::Simulated => Some("built-in pseudo-terminal".into()),
+        };
+        label.unwrap_or_else(|| "not set".into())
+    }
+
     pub(super) fn problem(&self) -> Problem {
         self.link_problem()
             .or_else(|| self.xyz_problem())

@@ -15,8 +15,8 @@ pub use error::ConfigError;
 pub use instrument::{AckMode, InstrumentConfig, LineProtocol, Separator, TransportKind};
 pub use processing::{FilterConfig, FitConfig, SchemeName};
 pub use service::{
-    LogConfig, LogFormat, OutputConfig, PlotsConfig, ScanConfig, SimulatedConfig, StateConfig,
-    DEFAULT_FONT,
+    LogConfig, LogFormat, OutputConfig, PlotsConfig, ScanConfig, SimulatedConfig,
+    SimulatedWaviness, StateConfig, DEFAULT_FONT,
 };
 pub use sinks::{
     aqdef_text_problem, is_figure_name, AqdefCharacteristic, AqdefConfig, MqttConfig, PlcConfig,
@@ -219,6 +219,7 @@ impl Config {
             .or_else(|| self.scan.memory_problem(service::cgroup_memory_limit()))
             .or_else(|| self.plc.as_ref().and_then(PlcConfig::problem))
             .or_else(|| self.state.problem())
+            .or_else(|| self.simulated.problem(self.scan.max_points))
     }
 
     fn mqtt_problem(&self, m: &MqttConfig) -> Problem {

@@ -134,6 +134,14 @@ pub struct SimulatedConfig {
     /// paper | knee | plane | sphere | cylinder
     #[serde(default = "default_sim_surface")]
     pub surface: SurfaceName,
+    /// Nodes along the two lattice directions; the surface's own lattice
+    /// (the paper's) when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lattice: Option<[usize; 2]>,
+    /// Node spacing on the instrument grid (mm); the surface's own when
+    /// absent. Ignored by `paper`, whose lattice is in parameter space.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spacing_mm: Option<f64>,
     /// Points per second.
     #[serde(default = "default_sim_rate")]
     pub rate: f64,
@@ -142,11 +150,58 @@ pub struct SimulatedConfig {
     pub scans: usize,
     #[serde(default = "default_sim_idle")]
     pub idle_ms: u64,
-    /// Random texture Sq (mm).
-    #[serde(default = "default_sim_sq")]
-    pub sq_mm: f64,
+    /// Random texture Sq (mm): one number, or one per part, cycled (a
+    /// worn tool: `[0.0008, 0.0015]` makes every second part rougher).
+    #[serde(
+        default = "default_sim_sq",
+        deserialize_with = "one_or_many",
+        serialize_with = "one_or_many_out"
+    )]
+    pub sq_mm: Vec<f64>,
+    /// Correlation length of the random texture (mm).
+    #[serde(default = "default_sim_correlation")]
+    pub correlation_mm: f64,
+    /// A sinusoidal waviness along the first lattice direction; none when
+    /// absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waviness: Option<SimulatedWaviness>,
     #[serde(default = "default_sim_seed")]
     pub seed: u64,
+}
+
+/// `[simulated.waviness]`: `amplitude_mm * cos(2 pi s / wavelength_mm)`
+/// along the normal, s the arc length along the first lattice direction.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SimulatedWaviness {
+    pub wavelength_mm: f64,
+    pub amplitude_mm: f64,
+}
+
+/// A number or an array of numbers (at least one).
+fn one_or_many<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum OneOrMany {
+        One(f64),
+        Many(Vec<f64>),
+    }
+    match OneOrMany::deserialize(d) {
+        Ok(OneOrMany::One(x)) => Ok(vec![x]),
+        Ok(OneOrMany::Many(v)) if !v.is_empty() => Ok(v),
+        Ok(OneOrMany::Many(_)) => Err(serde::de::Error::custom("must hold at least one number")),
+        Err(_) => Err(serde::de::Error::custom(
+            "must be a number of mm or an array of them, one per part",
+        )),
+    }
+}
+
+/// One number as a number, more as an array (the way they were written).
+fn one_or_many_out<S: serde::Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+    match v {
+        [one] => s.serialize_f64(*one),
+        many => many.serialize(s),
+    }
 }
 
 fn default_sim_surface() -> SurfaceName {
@@ -158,8 +213,11 @@ fn default_sim_rate() -> f64 {
 fn default_sim_idle() -> u64 {
     1000
 }
-fn default_sim_sq() -> f64 {
-    0.001
+fn default_sim_sq() -> Vec<f64> {
+    vec![0.001]
+}
+fn default_sim_correlation() -> f64 {
+    0.1
 }
 fn default_sim_seed() -> u64 {
     1
@@ -169,12 +227,67 @@ impl Default for SimulatedConfig {
     fn default() -> Self {
         SimulatedConfig {
             surface: default_sim_surface(),
+            lattice: None,
+            spacing_mm: None,
             rate: default_sim_rate(),
             scans: 0,
             idle_ms: default_sim_idle(),
             sq_mm: default_sim_sq(),
+            correlation_mm: default_sim_correlation(),
+            waviness: None,
             seed: default_sim_seed(),
         }
+    }
+}
+
+impl SimulatedConfig {
+    /// Texture Sq of the `k`-th part (0-based), cycling through `sq_mm`.
+    pub fn sq_of_part(&self, k: usize) -> f64 {
+        self.sq_mm[k % self.sq_mm.len()]
+    }
+
+    pub(super) fn problem(&self, max_points: usize) -> Problem {
+        let positive = |x: f64| x > 0.0 && x.is_finite();
+        let bad = |key, msg: &str| Some(("simulated", key, msg.to_string()));
+        if !positive(self.rate) {
+            return bad("rate", "must be a positive number of points per second");
+        }
+        if let Some([nu, nv]) = self.lattice {
+            if nu < 4 || nv < 4 {
+                return bad("lattice", "needs at least 4 nodes in each direction");
+            }
+            if nu.saturating_mul(nv) > max_points {
+                return Some((
+                    "simulated",
+                    "lattice",
+                    format!(
+                        "has {} nodes, more than [scan] max_points = {max_points}",
+                        nu.saturating_mul(nv)
+                    ),
+                ));
+            }
+        }
+        if self.spacing_mm.is_some_and(|h| !positive(h)) {
+            return bad("spacing_mm", "must be a positive length in mm");
+        }
+        if self.sq_mm.iter().any(|&q| !(q >= 0.0 && q.is_finite())) {
+            return bad("sq_mm", "must be zero or a positive length in mm");
+        }
+        if !positive(self.correlation_mm) {
+            return bad("correlation_mm", "must be a positive length in mm");
+        }
+        if let Some(w) = self.waviness {
+            if !positive(w.wavelength_mm) {
+                return bad("waviness", "wavelength_mm must be a positive length in mm");
+            }
+            if !(w.amplitude_mm >= 0.0 && w.amplitude_mm.is_finite()) {
+                return bad(
+                    "waviness",
+                    "amplitude_mm must be zero or a positive length in mm",
+                );
+            }
+        }
+        None
     }
 }
 
@@ -187,6 +300,21 @@ pub struct PlotsConfig {
     /// TrueType font for the labels (Debian: fonts-dejavu-core).
     #[serde(default = "default_font")]
     pub font: PathBuf,
+    /// An SVG beside every PNG: `true`, `false`, or absent for "up to
+    /// 100 000 nodes" (an SVG of a larger lattice is tens of MB that no
+    /// browser draws quickly).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub svg: Option<bool>,
+}
+
+impl PlotsConfig {
+    /// Nodes above which SVG figures are off unless `svg = true`.
+    pub const SVG_AUTO_MAX_NODES: usize = 100_000;
+
+    /// Whether a lattice of `nodes` gets SVG figures.
+    pub fn svg_for(&self, nodes: usize) -> bool {
+        self.svg.unwrap_or(nodes <= Self::SVG_AUTO_MAX_NODES)
+    }
 }
 
 fn default_true() -> bool {
@@ -201,6 +329,7 @@ impl Default for PlotsConfig {
         PlotsConfig {
             enabled: true,
             font: default_font(),
+            svg: None,
         }
     }
 }

@@ -583,7 +583,7 @@ impl Accumulator {
         resume_grid: Option<u32>,
         token: u64,
     ) -> std::io::Result<()> {
-        tracing::info!(device = %device_id, ?resume_grid, "device session started");
+        tracing::info!(device = %device_id, resume_grid = %resume_grid.map_or("none".into(), |g| g.to_string()), "device session started");
         if std::mem::take(&mut self.refused_session) && self.grid.is_none() {
             self.shared.set_status(
                 DaemonState::Idle,
@@ -748,14 +748,14 @@ impl Accumulator {
                 g.counters.rejected_lines += 1;
                 g.rejected += 1;
                 if g.rejected == 1 {
-                    tracing::warn!(grid = grid_id, ?node, %reason, "point rejected (counted; its node stays empty)");
+                    tracing::warn!(grid = grid_id, node = %format_args!("({}, {})", node.0, node.1), %reason, "point rejected (counted; its node stays empty)");
                 } else {
-                    tracing::debug!(grid = grid_id, ?node, %reason, "point rejected");
+                    tracing::debug!(grid = grid_id, node = %format_args!("({}, {})", node.0, node.1), %reason, "point rejected");
                 }
             }
             None => {
                 self.loose.rejected_lines += 1;
-                tracing::warn!(grid = grid_id, ?node, %reason, "point rejected (for a grid that is not open)");
+                tracing::warn!(grid = grid_id, node = %format_args!("({}, {})", node.0, node.1), %reason, "point rejected (for a grid that is not open)");
             }
         }
         self.note_token(token);
@@ -899,11 +899,15 @@ impl Accumulator {
         self.last_short = Some(now);
         match self.burst.as_mut() {
             Some(b) => {
-                tracing::debug!(grid = meta.grid_id, reason = ?meta.reason, "short-lived grid merged");
+                tracing::debug!(
+                    grid = meta.grid_id,
+                    reason = meta.reason.as_deref().unwrap_or("complete"),
+                    "short-lived grid merged"
+                );
                 merge(&mut b.meta, &meta);
             }
             None if follows => {
-                tracing::warn!(grid = meta.grid_id, reason = ?meta.reason, "short-lived grids follow each other: they are merged into one record until the device settles");
+                tracing::warn!(grid = meta.grid_id, reason = meta.reason.as_deref().unwrap_or("complete"), "short-lived grids follow each other: they are merged into one record until the device settles");
                 self.burst = Some(Burst {
                     meta: merged_record(meta),
                     started: now,
@@ -1109,6 +1113,7 @@ fn merged_reason(m: &Merged, last: &str) -> String {
 }
 
 fn log_closed(meta: &GridMeta) {
+    warn_rejected_rate(meta);
     if meta.complete {
         tracing::info!(grid = meta.grid_id, points = meta.points, "grid complete");
     } else {
@@ -1118,6 +1123,25 @@ fn log_closed(meta: &GridMeta) {
             reason = meta.reason.as_deref().unwrap_or(""),
             process = meta.process,
             "grid incomplete"
+        );
+    }
+}
+
+/// Above this fraction of rejected lines per point a grid's link is
+/// suspect (noise, wrong baud, a wrong format) and says so, even when the
+/// grid completes.
+const REJECTED_RATE_WARNING: f64 = 0.01;
+
+fn warn_rejected_rate(meta: &GridMeta) {
+    let rejected = meta.counters.rejected_lines;
+    let rate = rejected as f64 / (meta.points as f64).max(1.0);
+    if rate > REJECTED_RATE_WARNING {
+        tracing::warn!(
+            grid = meta.grid_id,
+            rejected,
+            points = meta.points,
+            rate_pct = %crate::util::num::sig(rate * 100.0, 3),
+            "many lines of this grid were rejected (more than 1 % of its points): check the link and the device's format"
         );
     }
 }

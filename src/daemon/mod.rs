@@ -75,7 +75,15 @@ impl Signals {
 /// Runs the daemon; returns the process exit code.
 pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     let cfg = match Config::load_daemon(config_path) {
-        Ok(c) => c,
+        Ok(mut c) => {
+            // `--scans N` on the built-in instrument: it measures N parts and
+            // no more, so the run does not stop in the middle of part N + 1
+            // (and the next run does not find that part half measured).
+            if let (Some(n), 0) = (opts.scans, c.simulated.scans) {
+                c.simulated.scans = n;
+            }
+            c
+        }
         Err(e) => {
             eprintln!("freeformd: {e}");
             return ExitCode::from(2);
@@ -90,7 +98,9 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         version = env!("CARGO_PKG_VERSION"),
         config = %config_path.display(),
         instrument = %cfg.instrument.name,
-        transport = ?cfg.instrument.transport,
+        transport = %cfg.instrument.transport,
+        device = %cfg.instrument.device_label(),
+        listen = %listen_addresses(&cfg),
         sinks = %if sinks.is_empty() { "none".to_string() } else { sinks.join(",") },
         output = %cfg.output.dir.display(),
         "freeformd starting"
@@ -116,14 +126,31 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         Err(code) => return code,
     };
     let exit = supervise(&running, &signals, config_path, &opts);
-    let last = running.shared.last_result();
+    let results = running.shared.run_results();
     stop(running);
     if opts.scans.is_some() {
-        if let Some(l) = last {
-            print!("{}", last_result_summary(&l));
+        if results.len() > 1 {
+            print!("{}", run_table(&results));
+        }
+        if let Some(l) = results.last() {
+            print!("{}", last_result_summary(l));
         }
     }
     exit
+}
+
+/// What the daemon serves, for the start-up line: `plc=ADDR` or `none`.
+fn listen_addresses(cfg: &Config) -> String {
+    let listens: Vec<String> = cfg
+        .plc
+        .iter()
+        .map(|p| format!("plc={}", p.listen))
+        .collect();
+    if listens.is_empty() {
+        "none".into()
+    } else {
+        listens.join(",")
+    }
 }
 
 /// Recovers the journals and starts every thread.
@@ -162,7 +189,7 @@ fn start(cfg: Config, state_dir: PathBuf) -> Result<Running, ExitCode> {
     let w = worker::Worker::new(shared.clone(), &state_dir, &cfg.output.dir);
     let worker = in_span("worker", Box::new(move || w.run()));
     let sinks = span.in_scope(|| start_sinks(&cfg, &shared, &state_dir));
-    let (simulator, link) = span.in_scope(|| start_simulator(&cfg, &state_dir))?;
+    let (simulator, link) = span.in_scope(|| start_simulator(&cfg, &state_dir, resume.grid_id))?;
     let ctx = crate::sources::Context {
         shared: shared.clone(),
         durable,
@@ -312,13 +339,56 @@ fn stop(r: Running) {
 
 /// What `run --scans N` prints when it is done: the last grid, then the
 /// summary `freeformd process` prints, and where the files are.
+/// One row per result of this run: grid, verdict, coverage and Sq of the
+/// roughness and waviness per cut-off (µm), then a blank line.
+fn run_table(results: &[crate::runtime::LastResult]) -> String {
+    use crate::util::num::sig;
+    use std::fmt::Write as _;
+    let mut s = String::from("this run's results (Sq in µm per cut-off, roughness / waviness):\n");
+    let _ = writeln!(
+        s,
+        "  {:>6}  {:<13}  {:>8}  parameters",
+        "grid", "verdict", "coverage"
+    );
+    for l in results {
+        let params = match Record::load(Path::new(&l.dir)) {
+            Ok(Record::Result(r)) => r
+                .filters
+                .iter()
+                .map(|f| {
+                    let sq = |a: &Option<crate::areal::ArealParameters>| {
+                        a.map_or("-".into(), |a| sig(a.Sq * 1e3, 3))
+                    };
+                    format!(
+                        "{} mm {} / {}",
+                        sig(f.cutoff_mm, 3),
+                        sq(&f.roughness),
+                        sq(&f.waviness)
+                    )
+                })
+                .collect::<Vec<_>>()
+                .join(", "),
+            Ok(Record::Failure(f)) => f.failure,
+            Err(e) => e.to_string(),
+        };
+        let coverage = format!("{} %", sig(l.coverage * 100.0, 3));
+        let _ = writeln!(
+            s,
+            "  {:>6}  {:<13}  {:>8}  {params}",
+            l.grid_id, l.verdict, coverage
+        );
+    }
+    s.push('\n');
+    s
+}
+
 fn last_result_summary(l: &crate::runtime::LastResult) -> String {
     use std::fmt::Write as _;
     let mut s = format!(
-        "grid {} ({} points, coverage {:.1} %): {}\n",
+        "grid {} ({} points, coverage {} %): {}\n",
         l.grid_id,
         l.points,
-        l.coverage * 100.0,
+        crate::util::num::sig(l.coverage * 100.0, 3),
         l.verdict
     );
     match Record::load(Path::new(&l.dir)) {
@@ -396,14 +466,15 @@ fn reload(shared: &Shared, path: &Path) {
 fn start_simulator(
     cfg: &Config,
     state_dir: &Path,
+    open_grid: Option<u32>,
 ) -> Result<(Option<SerialSim>, Option<PathBuf>), ExitCode> {
     if cfg.instrument.transport != TransportKind::Simulated {
         return Ok((None, None));
     }
     let link = state_dir.join("simulated.pty");
-    match simulator(cfg, &link) {
+    match simulator(cfg, &link, open_grid) {
         Ok(s) => {
-            tracing::info!(pty = %link.display(), surface = cfg.simulated.surface.as_str(), "simulated CMM started");
+            tracing::info!(pty = %link.display(), surface = %cfg.simulated.surface.as_str(), "simulated CMM started");
             Ok((Some(s), Some(link)))
         }
         Err(e) => {
@@ -413,21 +484,13 @@ fn start_simulator(
     }
 }
 
-fn simulator(cfg: &Config, link: &Path) -> std::io::Result<SerialSim> {
-    use crate::sim::{generate, ScanSpec};
+fn simulator(cfg: &Config, link: &Path, open_grid: Option<u32>) -> std::io::Result<SerialSim> {
     let s = &cfg.simulated;
-    let spec = ScanSpec::for_surface(s.surface.surface(10.0));
-    let count = if s.scans == 0 { 1000 } else { s.scans };
-    let scans = (0..count as u64)
-        .map(|k| {
-            let mut sp = spec.clone();
-            sp.seed = s.seed + k;
-            if let Some(r) = sp.texture.random.as_mut() {
-                r.0 = s.sq_mm;
-            }
-            generate(&sp).scan
-        })
-        .collect();
+    let count = if s.scans == 0 { usize::MAX } else { s.scans };
+    let parts = s.clone();
+    let scans = (0..count).map(move |k| simulated_part(&parts, k));
+    let first_grid_id = next_grid_id(&cfg.output.dir.join(&cfg.instrument.name))
+        .max(open_grid.map_or(1, |g| g.saturating_add(1)));
     let opts = crate::sim::serial::SerialOptions {
         rate: s.rate,
         idle: Duration::from_millis(s.idle_ms),
@@ -435,7 +498,46 @@ fn simulator(cfg: &Config, link: &Path) -> std::io::Result<SerialSim> {
         linger: true,
         link: Some(link.to_path_buf()),
         seed: s.seed,
+        first_grid_id,
         ..Default::default()
     };
     SerialSim::start(scans, opts)
+}
+
+/// The `k`-th part (0-based) the built-in instrument measures.
+fn simulated_part(s: &crate::config::SimulatedConfig, k: usize) -> crate::scan::Scan {
+    use crate::sim::{generate, ScanSpec};
+    let mut spec = ScanSpec::for_surface(s.surface.surface(10.0));
+    if let Some([nu, nv]) = s.lattice {
+        (spec.nu, spec.nv) = (nu, nv);
+    }
+    if let Some(h) = s.spacing_mm {
+        // The jitter is the instrument's positioning noise, a fixed
+        // fraction of the spacing it was set for.
+        spec.jitter *= h / spec.spacing;
+        spec.spacing = h;
+    }
+    spec.seed = s.seed + k as u64;
+    spec.texture.random = Some((s.sq_of_part(k), s.correlation_mm));
+    spec.texture.sine = s.waviness.map(|w| (w.amplitude_mm, w.wavelength_mm));
+    generate(&spec).scan
+}
+
+/// One past the largest grid id with a result directory under `dir`, so
+/// that the built-in instrument, which starts afresh at every run, does not
+/// measure "grid 1" again and land in `1.1/`.
+fn next_grid_id(dir: &Path) -> u32 {
+    let names = crate::util::fs::visible_entries(dir).unwrap_or_default();
+    let largest = names
+        .iter()
+        .filter_map(|p| {
+            p.file_name()?
+                .to_str()?
+                .split('.')
+                .next()?
+                .parse::<u32>()
+                .ok()
+        })
+        .max();
+    largest.map_or(1, |g| g.saturating_add(1))
 }

@@ -20,6 +20,7 @@ use crate::runtime::{LastResult, Shared};
 use crate::scan::Scan;
 use crate::util::backoff::Backoff;
 use crate::util::fs::{sync_dir, visible_entries, write_atomic, write_json_atomic};
+use crate::util::num::sig;
 use crate::util::time::{iso8601, now_ms};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
@@ -148,8 +149,11 @@ impl Worker {
         self.remember(meta, out, status, None);
         tracing::info!(
             grid = meta.grid_id,
+            verdict = %status,
+            coverage_pct = %sig(meta.coverage * 100.0, 3),
+            parameters_um = %parameters_line(p),
+            fit_rms_um = %sig(p.fit.rms * 1e3, 3),
             dir = %out.display(),
-            rms_um = p.fit.rms * 1e3,
             ms = t0.elapsed().as_millis() as u64,
             "result written"
         );
@@ -280,6 +284,32 @@ impl Worker {
             }
         }
         Err(std::io::Error::other("no free result directory"))
+    }
+}
+
+/// Sa and Sq per cut-off in µm, 3 significant digits, as one log field:
+/// `0.8 mm: rough Sa 0.64 Sq 0.8, wavy Sa 1.91 Sq 2.12; 2.5 mm: ...`.
+fn parameters_line(p: &Processed) -> String {
+    let pair = |a: Option<crate::areal::ArealParameters>| match a {
+        Some(a) => format!("Sa {} Sq {}", sig(a.Sa * 1e3, 3), sig(a.Sq * 1e3, 3)),
+        None => "not evaluated".into(),
+    };
+    let parts: Vec<String> = p
+        .filters
+        .iter()
+        .map(|f| {
+            format!(
+                "{} mm: rough {}, wavy {}",
+                sig(f.cutoff_mm, 3),
+                pair(f.roughness),
+                pair(f.waviness)
+            )
+        })
+        .collect();
+    if parts.is_empty() {
+        "no cut-offs".into()
+    } else {
+        parts.join("; ")
     }
 }
 

@@ -90,6 +90,7 @@ pub fn write_result_dir(dir: &Path, job: Job<'_>) -> Result<Written, WriteError>
             instrument: job.title.0,
             grid: job.title.1,
             verdict: record.verdict.status.as_str().to_string(),
+            svg: cfg.plots.svg_for(p.nodes.len()),
         };
         plots::write_plots(dir, p, &labels, &cfg.plots.font).err()
     } else {

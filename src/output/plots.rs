@@ -1,10 +1,25 @@
 //! Figures a person looks at, like the paper's figures 4–12: heat maps of the
-//! residual and of the smooth and rough parts per cut-off over the parameter
-//! lattice, with a colour bar in µm, the boundary band greyed, and a title
-//! naming instrument, grid, cut-off and verdict. PNG and SVG, drawn with
-//! plotters.
+//! residual and of the smooth and rough parts per cut-off, and an oblique
+//! view of the measured surface coloured by its residual.
+//!
+//! What a metrologist expects of them, and why it is done so:
+//! - The surface is developed onto millimetre axes (each node projected onto
+//!   the patch's best-fit plane, x along the lattice's first direction) and
+//!   drawn at equal aspect, so a 20 × 12 mm patch looks 20 × 12.
+//! - One symmetric colour scale is shared by the residual and every smooth
+//!   part of a grid, so smooth and residual compare by colour; the rough
+//!   parts share a second, finer one (they would be a uniform white on the
+//!   first), and each figure says which scale it uses.
+//! - Titles name λc and the diffusion time t; a second line gives Sq, the
+//!   evaluated nodes and the spacing. Grey is the boundary band left out of
+//!   the parameters, with a legend saying so.
+//! - Cells are padded by a fraction of a pixel, so that no white seams
+//!   show between them on large lattices.
+//!
+//! PNG always, SVG when asked for (`[plots] svg`). Drawn with plotters.
 
-use crate::pipeline::Processed;
+use crate::pipeline::{FilterOutcome, Processed};
+use crate::util::num::{sig, tick};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -13,6 +28,16 @@ use std::sync::OnceLock;
 /// Figure size in pixels.
 pub const WIDTH: u32 = 900;
 pub const HEIGHT: u32 = 640;
+/// Height of the title block above the chart.
+const HEAD: u32 = 76;
+/// Width of the colour-bar column at the right.
+const BAR: u32 = 150;
+/// At most this many cells per heat map (a 900-pixel figure cannot show
+/// more, and a million SVG rectangles help nobody).
+const MAX_CELLS: f64 = 60_000.0;
+/// At most this many quadrilaterals in the 3D view.
+const MAX_QUADS: f64 = 15_000.0;
+const GREY: RGBColor = RGBColor(190, 190, 190);
 
 static FONT: OnceLock<Result<(), String>> = OnceLock::new();
 
@@ -29,20 +54,206 @@ fn ensure_font(path: &Path) -> Result<(), String> {
     .clone()
 }
 
-/// Text for the figure titles.
+/// Text for the figure titles, and which formats to write.
 #[derive(Clone, Debug)]
 pub struct Labels {
     pub instrument: String,
     pub grid: String,
     pub verdict: String,
+    /// Write an SVG beside every PNG.
+    pub svg: bool,
 }
 
-/// One figure's data: a value per measured node (`None` = greyed).
-struct Field<'a> {
+/// The patch's best-fit plane: centroid and orthonormal axes (e1 along the
+/// lattice's first direction, e2 along its second, n the normal).
+#[derive(Clone, Copy, Debug)]
+struct Frame {
+    c: [f64; 3],
+    e1: [f64; 3],
+    e2: [f64; 3],
+    n: [f64; 3],
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+fn unit(a: [f64; 3]) -> Option<[f64; 3]> {
+    let l = dot(a, a).sqrt();
+    (l > 0.0 && l.is_finite()).then(|| [a[0] / l, a[1] / l, a[2] / l])
+}
+
+impl Frame {
+    /// The least-squares plane through the reference surface's foot points
+    /// (normal: the covariance's smallest eigenvector), with e1 the
+    /// direction from the first to the last lattice column in that plane.
+    fn of(p: &Processed) -> Frame {
+        let pts: Vec<[f64; 3]> = p.fit.feet.iter().map(|f| f.point).collect();
+        let m = pts.len().max(1) as f64;
+        let c = pts.iter().fold([0.0; 3], |s, q| {
+            [s[0] + q[0] / m, s[1] + q[1] / m, s[2] + q[2] / m]
+        });
+        let mut cov = nalgebra::Matrix3::<f64>::zeros();
+        for q in &pts {
+            let d = nalgebra::Vector3::from(sub(*q, c));
+            cov += d * d.transpose();
+        }
+        let eig = nalgebra::SymmetricEigen::new(cov);
+        let k = eig.eigenvalues.imin();
+        let mut n = [
+            eig.eigenvectors[(0, k)],
+            eig.eigenvectors[(1, k)],
+            eig.eigenvectors[(2, k)],
+        ];
+        let along = |axis: usize| -> [f64; 3] {
+            let key = |&(i, j): &(usize, usize)| if axis == 0 { i } else { j };
+            let (lo, hi) = p
+                .nodes
+                .iter()
+                .map(key)
+                .fold((usize::MAX, 0), |(a, b), x| (a.min(x), b.max(x)));
+            let mean_at = |want: usize| {
+                let sel: Vec<[f64; 3]> = p
+                    .nodes
+                    .iter()
+                    .zip(&pts)
+                    .filter(|(ij, _)| key(ij) == want)
+                    .map(|(_, q)| *q)
+                    .collect();
+                let w = sel.len().max(1) as f64;
+                sel.iter().fold([0.0; 3], |s, q| {
+                    [s[0] + q[0] / w, s[1] + q[1] / w, s[2] + q[2] / w]
+                })
+            };
+            sub(mean_at(hi), mean_at(lo))
+        };
+        let d1 = along(0);
+        let in_plane = |d: [f64; 3], n: [f64; 3]| {
+            sub(d, {
+                let t = dot(d, n);
+                [n[0] * t, n[1] * t, n[2] * t]
+            })
+        };
+        let e1 = unit(in_plane(d1, n)).unwrap_or([1.0, 0.0, 0.0]);
+        let mut e2 = unit(cross(n, e1)).unwrap_or([0.0, 1.0, 0.0]);
+        if dot(e2, along(1)) < 0.0 {
+            e2 = [-e2[0], -e2[1], -e2[2]];
+            n = [-n[0], -n[1], -n[2]];
+        }
+        Frame { c, e1, e2, n }
+    }
+
+    /// (x, y, height) of `q` in the frame, mm.
+    fn local(&self, q: [f64; 3]) -> [f64; 3] {
+        let d = sub(q, self.c);
+        [dot(d, self.e1), dot(d, self.e2), dot(d, self.n)]
+    }
+}
+
+/// Node positions on the developed lattice: `(x, y)` mm per measured node.
+fn developed(p: &Processed, frame: &Frame) -> Vec<(f64, f64)> {
+    let xy: Vec<(f64, f64)> = p
+        .fit
+        .feet
+        .iter()
+        .map(|f| {
+            let l = frame.local(f.point);
+            (l[0], l[1])
+        })
+        .collect();
+    // Shift to start at (0, 0): the axes read as distances on the part.
+    let x0 = xy.iter().map(|a| a.0).fold(f64::INFINITY, f64::min);
+    let y0 = xy.iter().map(|a| a.1).fold(f64::INFINITY, f64::min);
+    xy.into_iter().map(|(x, y)| (x - x0, y - y0)).collect()
+}
+
+/// Which colour scale a figure uses.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum ScaleKind {
+    /// Shared by the residual, the smooth parts and the 3D view.
+    Residual,
+    /// Shared by the rough parts.
+    Rough,
+}
+
+/// One heat map: a value per measured node (`None` = greyed).
+struct Field {
     name: String,
     title: String,
+    /// Second title line: Sq, evaluated nodes, spacing.
+    note: String,
     values: Vec<Option<f64>>,
-    p: &'a Processed,
+    scale: ScaleKind,
+    /// The excluded band's width, when part of the figure is greyed.
+    band_mm: Option<f64>,
+}
+
+/// Both colour scales of a grid (half-ranges, mm).
+#[derive(Clone, Copy, Debug)]
+struct Scales {
+    residual: f64,
+    rough: f64,
+}
+
+/// The share of a family's values inside its colour scale: one spike (dust,
+/// a probe glitch) must not turn the whole figure white; what lies beyond
+/// is drawn in the end colour.
+const SCALE_QUANTILE: f64 = 0.995;
+
+impl Scales {
+    fn of(fields: &[Field]) -> Scales {
+        let quantile = |kind: ScaleKind| {
+            let mut mags: Vec<f64> = fields
+                .iter()
+                .filter(|f| f.scale == kind)
+                .flat_map(|f| f.values.iter().flatten().map(|v| v.abs()))
+                .filter(|v| v.is_finite())
+                .collect();
+            if mags.is_empty() {
+                return 1e-12;
+            }
+            let k = ((mags.len() - 1) as f64 * SCALE_QUANTILE).round() as usize;
+            let (_, q, _) = mags.select_nth_unstable_by(k, f64::total_cmp);
+            q.max(1e-12)
+        };
+        Scales {
+            residual: quantile(ScaleKind::Residual),
+            rough: quantile(ScaleKind::Rough),
+        }
+    }
+
+    fn get(&self, kind: ScaleKind) -> f64 {
+        match kind {
+            ScaleKind::Residual => self.residual,
+            ScaleKind::Rough => self.rough,
+        }
+    }
+
+    /// What a figure says of its scale.
+    fn caption(&self, kind: ScaleKind) -> String {
+        match kind {
+            ScaleKind::Residual => format!(
+                "colour scale ±{} µm, shared by the residual and smooth figures of this grid \
+                 (99.5 % of values inside)",
+                sig(self.residual * 1e3, 3)
+            ),
+            ScaleKind::Rough => format!(
+                "colour scale ±{} µm, shared by the rough figures of this grid (the residual's: \
+                 ±{} µm; 99.5 % of values inside)",
+                sig(self.rough * 1e3, 3),
+                sig(self.residual * 1e3, 3)
+            ),
+        }
+    }
 }
 
 /// Blue–white–red, for signed heights; `t` in [-1, 1].
@@ -57,122 +268,174 @@ fn diverging(t: f64) -> RGBColor {
     RGBColor((r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8)
 }
 
-fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, f: &Field<'_>) -> Result<(), String>
+type Err = String;
+
+fn err<E: std::fmt::Display>(e: E) -> Err {
+    e.to_string()
+}
+
+/// Title and note (one or two lines) at the top of a figure; returns the
+/// area below.
+fn head<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    note: &str,
+) -> Result<DrawingArea<DB, Shift>, Err>
 where
     DB::ErrorType: 'static,
 {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(err)?;
-    let (main, bar) = root.split_horizontally(WIDTH - 130);
-    let p = f.p;
-    let (u_max, v_max) = p
-        .fit
-        .feet
-        .iter()
-        .fold((0.0f64, 0.0f64), |(a, b), ft| (a.max(ft.u), b.max(ft.v)));
+    let (top, rest) = root.split_vertically(HEAD);
+    let style = |size| TextStyle::from(("sans-serif", size).into_font()).color(&BLACK);
+    top.draw_text(title, &style(19), (14, 8)).map_err(err)?;
+    for (k, line) in note.split('\n').enumerate() {
+        top.draw_text(line, &style(14), (14, 34 + 19 * k as i32))
+            .map_err(err)?;
+    }
+    Ok(rest)
+}
+
+/// Margins that give a chart of `x` by `y` mm equal scales on `area`
+/// (after the label areas): (left, right, top, bottom) in pixels.
+fn equal_aspect(area: (u32, u32), labels: (u32, u32), x: f64, y: f64) -> (u32, u32, u32, u32) {
+    let pad = 10.0;
+    let aw = (area.0 as f64 - labels.0 as f64 - 2.0 * pad).max(10.0);
+    let ah = (area.1 as f64 - labels.1 as f64 - 2.0 * pad).max(10.0);
+    let s = (aw / x.max(1e-9)).min(ah / y.max(1e-9));
+    let ex = ((aw - s * x) / 2.0).max(0.0);
+    let ey = ((ah - s * y) / 2.0).max(0.0);
+    let (ex, ey) = (ex as u32 + pad as u32, ey as u32 + pad as u32);
+    (ex, ex, ey, ey)
+}
+
+fn draw_map<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    f: &Field,
+    xy: &[(f64, f64)],
+    p: &Processed,
+    scales: &Scales,
+) -> Result<(), Err>
+where
+    DB::ErrorType: 'static,
+{
+    let note = format!("{}\n{}", f.note, scales.caption(f.scale));
+    let body = head(root, &f.title, &note)?;
+    let (main, bar) = body.split_horizontally(WIDTH - BAR);
+    let xmax = xy.iter().map(|a| a.0).fold(0.0f64, f64::max).max(1e-9);
+    let ymax = xy.iter().map(|a| a.1).fold(0.0f64, f64::max).max(1e-9);
+    let labels = (58, 44);
+    let (l, r, t, b) = equal_aspect(main.dim_in_pixel(), labels, xmax, ymax);
     let mut chart = ChartBuilder::on(&main)
-        .caption(&f.title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.0..u_max.max(1e-9), 0.0..v_max.max(1e-9))
+        .margin_left(l)
+        .margin_right(r)
+        .margin_top(t)
+        .margin_bottom(b)
+        .x_label_area_size(labels.1)
+        .y_label_area_size(labels.0)
+        .build_cartesian_2d(0.0..xmax, 0.0..ymax)
         .map_err(err)?;
     chart
         .configure_mesh()
         .disable_mesh()
         .label_style(("sans-serif", 14))
-        .x_desc("u (parameter)")
-        .y_desc("v (parameter)")
+        .x_label_formatter(&|x| tick(*x, 2))
+        .y_label_formatter(&|y| tick(*y, 2))
+        .x_desc("x on the best-fit plane (mm)")
+        .y_desc("y (mm)")
         .draw()
         .map_err(err)?;
-    let scale = scale_of(f);
-    let cells = cells(f, scale)
-        .into_iter()
-        .map(|(corners, color)| Rectangle::new(corners, color.filled()));
-    chart.draw_series(cells).map_err(err)?;
-    colour_bar(&bar, scale * 1e3)?;
+    let scale = scales.get(f.scale);
+    let px_mm = chart.plotting_area().dim_in_pixel().0 as f64 / xmax;
+    let cells = cells(f, xy, p, scale, 0.6 / px_mm);
+    chart
+        .draw_series(
+            cells
+                .into_iter()
+                .map(|(c, col)| Rectangle::new(c, col.filled())),
+        )
+        .map_err(err)?;
+    colour_bar(&bar, scale * 1e3, f.band_mm)?;
     root.present().map_err(err)?;
     Ok(())
 }
 
-/// The largest |value| of the field (the colour scale's end), mm.
-fn scale_of(f: &Field<'_>) -> f64 {
-    f.values
-        .iter()
-        .flatten()
-        .fold(0.0f64, |m, v| m.max(v.abs()))
-        .max(1e-12)
-}
-
-/// One coloured cell per drawn node: each node fills the cell between the
-/// midpoints to its neighbours, in (u, v).
-fn cells(f: &Field<'_>, scale: f64) -> Vec<([(f64, f64); 2], RGBColor)> {
-    let p = f.p;
-    // Each node fills the cell between the midpoints to its neighbours.
+/// One coloured cell per drawn node, between the midpoints to its lattice
+/// neighbours, padded by `pad` mm on every side against seams.
+fn cells(
+    f: &Field,
+    xy: &[(f64, f64)],
+    p: &Processed,
+    scale: f64,
+    pad: f64,
+) -> Vec<([(f64, f64); 2], RGBColor)> {
     let nv = p.nodes.iter().map(|n| n.1).max().map_or(1, |m| m + 1);
     let nu = p.nodes.iter().map(|n| n.0).max().map_or(1, |m| m + 1);
-    let mut uv = vec![None; nu * nv];
+    let mut at = vec![None; nu * nv];
     for (k, &(i, j)) in p.nodes.iter().enumerate() {
-        uv[i * nv + j] = Some((p.fit.feet[k].u, p.fit.feet[k].v));
+        at[i * nv + j] = Some(xy[k]);
     }
     let coord = |i: isize, j: isize| -> Option<(f64, f64)> {
         if i < 0 || j < 0 || i as usize >= nu || j as usize >= nv {
             return None;
         }
-        uv[i as usize * nv + j as usize]
+        at[i as usize * nv + j as usize]
     };
-    let grey = RGBColor(190, 190, 190);
-    // Large lattices are drawn at every `step`-th node (at most ~40 000
-    // cells): a 900-pixel figure cannot show more, and a million SVG
-    // rectangles help nobody.
-    let step = ((p.nodes.len() as f64 / 40_000.0).sqrt().ceil() as usize).max(1);
+    let step = ((p.nodes.len() as f64 / MAX_CELLS).sqrt().ceil() as usize).max(1);
     let st = step as isize;
+    let comp = |a: (f64, f64), axis: usize| if axis == 0 { a.0 } else { a.1 };
+    let half = |a: Option<(f64, f64)>, b: Option<(f64, f64)>, axis: usize, own: f64| match (a, b) {
+        (Some(a), _) => (own + comp(a, axis)) / 2.0,
+        (None, Some(b)) => own - (comp(b, axis) - own) / 2.0,
+        (None, None) => own,
+    };
     p.nodes
         .iter()
         .enumerate()
         .filter(|(_, &(i, j))| i % step == 0 && j % step == 0)
         .map(|(k, &(i, j))| {
             let (i, j) = (i as isize, j as isize);
-            let (u, v) = (p.fit.feet[k].u, p.fit.feet[k].v);
-            let half = |a: Option<(f64, f64)>, b: Option<(f64, f64)>, axis: usize, own: f64| match (
-                a, b,
-            ) {
-                (Some(a), _) => (own + if axis == 0 { a.0 } else { a.1 }) / 2.0,
-                (None, Some(b)) => own - (if axis == 0 { b.0 } else { b.1 } - own) / 2.0,
-                (None, None) => own,
-            };
-            let u0 = half(coord(i - st, j), coord(i + st, j), 0, u);
-            let u1 = half(coord(i + st, j), coord(i - st, j), 0, u);
-            let v0 = half(coord(i, j - st), coord(i, j + st), 1, v);
-            let v1 = half(coord(i, j + st), coord(i, j - st), 1, v);
-            let color = match f.values[k] {
-                Some(x) => diverging(x / scale),
-                None => grey,
-            };
-            ([(u0.min(u1), v0.min(v1)), (u0.max(u1), v0.max(v1))], color)
+            let (x, y) = xy[k];
+            let x0 = half(coord(i - st, j), coord(i + st, j), 0, x);
+            let x1 = half(coord(i + st, j), coord(i - st, j), 0, x);
+            let y0 = half(coord(i, j - st), coord(i, j + st), 1, y);
+            let y1 = half(coord(i, j + st), coord(i, j - st), 1, y);
+            let color = f.values[k].map_or(GREY, |v| diverging(v / scale));
+            (
+                [
+                    (x0.min(x1) - pad, y0.min(y1) - pad),
+                    (x0.max(x1) + pad, y0.max(y1) + pad),
+                ],
+                color,
+            )
         })
         .collect()
 }
 
-/// The colour bar, ±`um` µm.
-fn colour_bar<DB: DrawingBackend>(bar: &DrawingArea<DB, Shift>, um: f64) -> Result<(), String>
+/// The colour bar, ±`um` µm, and under it the legend of the grey band.
+fn colour_bar<DB: DrawingBackend>(
+    bar: &DrawingArea<DB, Shift>,
+    um: f64,
+    band_mm: Option<f64>,
+) -> Result<(), Err>
 where
     DB::ErrorType: 'static,
 {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    let mut cb = ChartBuilder::on(bar)
-        .margin_top(50)
-        .margin_bottom(52)
-        .margin_right(10)
+    let (_, h) = bar.dim_in_pixel();
+    let (scale_area, legend) = bar.split_vertically(h.saturating_sub(70));
+    let mut cb = ChartBuilder::on(&scale_area)
+        .margin_top(30)
+        .margin_bottom(20)
+        .margin_right(14)
         .y_label_area_size(70)
         .caption("µm", ("sans-serif", 16))
         .build_cartesian_2d(0.0..1.0, -um..um)
         .map_err(err)?;
+    let decimals = (2 - um.log10().floor() as i32).clamp(0, 6) as usize;
     cb.configure_mesh()
         .disable_mesh()
         .disable_x_axis()
         .y_label_style(("sans-serif", 14))
-        .y_label_formatter(&|y| format!("{y:.3}"))
+        .y_label_formatter(&|y| tick(*y, decimals))
         .draw()
         .map_err(err)?;
     let steps = 100;
@@ -185,11 +448,222 @@ where
         )
     }))
     .map_err(err)?;
+    if let Some(w) = band_mm {
+        legend
+            .draw(&Rectangle::new([(12, 6), (30, 24)], GREY.filled()))
+            .map_err(err)?;
+        let style = TextStyle::from(("sans-serif", 13).into_font()).color(&BLACK);
+        legend
+            .draw_text("not evaluated:", &style, (36, 6))
+            .map_err(err)?;
+        let line = format!("edge band {} mm", sig(w, 3));
+        legend.draw_text(&line, &style, (36, 24)).map_err(err)?;
+    }
     Ok(())
 }
 
-/// Writes `residual`, and `smooth_λ` / `rough_λ` per cut-off, as PNG and
-/// SVG into `dir`. Returns the files written.
+/// The oblique view: the measured surface (equal scales, no exaggeration)
+/// seen from 30° above, 35° round, as quadrilaterals coloured by the
+/// residual and painted back to front.
+fn draw_3d<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    p: &Processed,
+    frame: &Frame,
+    scales: &Scales,
+) -> Result<(), Err>
+where
+    DB::ErrorType: 'static,
+{
+    let note = format!(
+        "measured points at true scale, seen from 30° above the best-fit plane\n{}",
+        scales.caption(ScaleKind::Residual)
+    );
+    let body = head(root, title, &note)?;
+    let (main, bar) = body.split_horizontally(WIDTH - BAR);
+    let quads = quads(p, frame, scales.residual);
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for (corners, _, _) in &quads {
+        for &(x, y) in corners {
+            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+        }
+    }
+    if quads.is_empty() {
+        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+    }
+    let (l, r, t, b) = equal_aspect(main.dim_in_pixel(), (0, 0), x1 - x0, y1 - y0);
+    let mut chart = ChartBuilder::on(&main)
+        .margin_left(l)
+        .margin_right(r)
+        .margin_top(t)
+        .margin_bottom(b)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(err)?;
+    chart
+        .draw_series(
+            quads
+                .into_iter()
+                .map(|(c, col, _)| Polygon::new(c.to_vec(), col.filled())),
+        )
+        .map_err(err)?;
+    colour_bar(&bar, scales.residual * 1e3, None)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+type Quad = ([(f64, f64); 4], RGBColor, f64);
+
+/// Screen quadrilaterals of the lattice (every `step`-th node), sorted
+/// far to near.
+fn quads(p: &Processed, frame: &Frame, scale: f64) -> Vec<Quad> {
+    let nv = p.nodes.iter().map(|n| n.1).max().map_or(1, |m| m + 1);
+    let nu = p.nodes.iter().map(|n| n.0).max().map_or(1, |m| m + 1);
+    let (az, el) = (35f64.to_radians(), 30f64.to_radians());
+    let mut at: Vec<Option<([f64; 3], f64)>> = vec![None; nu * nv];
+    for (k, &(i, j)) in p.nodes.iter().enumerate() {
+        let [x, y, z] = frame.local(p.points[k]);
+        let (xr, yr) = (x * az.cos() - y * az.sin(), x * az.sin() + y * az.cos());
+        // Screen x, screen y, depth (larger = farther from the viewer).
+        let screen = [
+            xr,
+            yr * el.sin() + z * el.cos(),
+            yr * el.cos() - z * el.sin(),
+        ];
+        at[i * nv + j] = Some((screen, p.fit.feet[k].residual));
+    }
+    let step = ((p.nodes.len() as f64 / MAX_QUADS).sqrt().ceil() as usize).max(1);
+    let get = |i: usize, j: usize| {
+        if i < nu && j < nv {
+            at[i * nv + j]
+        } else {
+            None
+        }
+    };
+    let mut out: Vec<Quad> = Vec::new();
+    for i in (0..nu).step_by(step) {
+        for j in (0..nv).step_by(step) {
+            let corners = [
+                get(i, j),
+                get(i + step, j),
+                get(i + step, j + step),
+                get(i, j + step),
+            ];
+            let [Some(a), Some(b), Some(c), Some(d)] = corners else {
+                continue;
+            };
+            let r = (a.1 + b.1 + c.1 + d.1) / 4.0;
+            let depth = (a.0[2] + b.0[2] + c.0[2] + d.0[2]) / 4.0;
+            let xy = |q: ([f64; 3], f64)| (q.0[0], q.0[1]);
+            out.push((
+                [xy(a), xy(b), xy(c), xy(d)],
+                shade(diverging(r / scale), a.0, b.0, d.0),
+                depth,
+            ));
+        }
+    }
+    out.sort_by(|a, b| b.2.total_cmp(&a.2));
+    out
+}
+
+/// The residual colour darkened a little by the facet's slope towards the
+/// viewer, so that the form reads as a shape and not as a flat map.
+fn shade(c: RGBColor, a: [f64; 3], b: [f64; 3], d: [f64; 3]) -> RGBColor {
+    // In screen space (x, y, depth) the facet's normal; lit from the viewer.
+    let n = unit(cross(sub(b, a), sub(d, a))).unwrap_or([0.0, 0.0, 1.0]);
+    let light = 0.7 + 0.3 * n[2].abs();
+    let f = |v: u8| (v as f64 * light) as u8;
+    RGBColor(f(c.0), f(c.1), f(c.2))
+}
+
+/// The Sq of a figure's family as its note says it, µm.
+fn sq_note(label: &str, sq_mm: Option<f64>, evaluated: usize, spacing: f64) -> String {
+    let sq = sq_mm.map_or("not evaluated".into(), |s| {
+        format!("{} µm", sig(s * 1e3, 3))
+    });
+    format!(
+        "{label} Sq {sq} · {evaluated} nodes evaluated · spacing {} mm",
+        sig(spacing, 3)
+    )
+}
+
+/// The heat maps of one grid: residual, then smooth and rough per cut-off.
+fn fields(p: &Processed, head: &str) -> Vec<Field> {
+    let rms = (p
+        .fit
+        .feet
+        .iter()
+        .map(|f| f.residual * f.residual)
+        .sum::<f64>()
+        / p.fit.feet.len().max(1) as f64)
+        .sqrt();
+    let mut fields = vec![Field {
+        name: "residual".into(),
+        title: format!("{head}: residual from the reference surface"),
+        note: sq_note("RMS", Some(rms), p.nodes.len(), p.median_spacing_mm)
+            .replace("RMS Sq", "RMS"),
+        values: p.fit.feet.iter().map(|f| Some(f.residual)).collect(),
+        scale: ScaleKind::Residual,
+        band_mm: None,
+    }];
+    for f in &p.filters {
+        fields.extend(cutoff_fields(p, f, head));
+    }
+    fields
+}
+
+fn cutoff_fields(p: &Processed, f: &FilterOutcome, head: &str) -> [Field; 2] {
+    let l = super::report::cutoff_label(f.cutoff_mm);
+    let t = format!("t = {} mm²", sig(f.time, 3));
+    // Greyed: not interior, or inside the band the parameters leave out.
+    let shown: Vec<Option<f64>> = f
+        .smooth
+        .iter()
+        .zip(&f.evaluated)
+        .map(|(s, &e)| s.filter(|_| e))
+        .collect();
+    let rough: Vec<Option<f64>> = shown
+        .iter()
+        .zip(&p.fit.feet)
+        .map(|(s, ft)| s.map(|s| ft.residual - s))
+        .collect();
+    let spacing = p.median_spacing_mm;
+    [
+        Field {
+            name: format!("smooth_{l}"),
+            title: format!("{head}: smooth part (waviness), λc {l} mm, {t}"),
+            note: sq_note(
+                "waviness",
+                f.waviness.map(|w| w.Sq),
+                f.evaluated_points,
+                spacing,
+            ),
+            values: shown,
+            scale: ScaleKind::Residual,
+            band_mm: Some(f.margin_mm),
+        },
+        Field {
+            name: format!("rough_{l}"),
+            title: format!("{head}: rough part (roughness), λc {l} mm, {t}"),
+            note: sq_note(
+                "roughness",
+                f.roughness.map(|r| r.Sq),
+                f.evaluated_points,
+                spacing,
+            ),
+            values: rough,
+            scale: ScaleKind::Rough,
+            band_mm: Some(f.margin_mm),
+        },
+    ]
+}
+
+/// Writes `residual`, `smooth_λ` / `rough_λ` per cut-off and `surface_3d`
+/// into `dir`. Returns the files written.
 pub fn write_plots(
     dir: &Path,
     p: &Processed,
@@ -201,53 +675,65 @@ pub fn write_plots(
         "{} grid {} [{}]",
         labels.instrument, labels.grid, labels.verdict
     );
-    let mut fields = vec![Field {
-        name: "residual".into(),
-        title: format!("{head}: residual"),
-        values: p.fit.feet.iter().map(|f| Some(f.residual)).collect(),
-        p,
-    }];
-    for f in &p.filters {
-        let l = super::report::cutoff_label(f.cutoff_mm);
-        // Greyed: not interior, or inside the boundary band the areal
-        // parameters leave out.
-        let shown: Vec<Option<f64>> = f
-            .smooth
-            .iter()
-            .zip(&f.evaluated)
-            .map(|(s, &e)| s.filter(|_| e))
-            .collect();
-        fields.push(Field {
-            name: format!("smooth_{l}"),
-            title: format!("{head}: smooth part, λc {l} mm"),
-            values: shown.clone(),
-            p,
-        });
-        fields.push(Field {
-            name: format!("rough_{l}"),
-            title: format!("{head}: rough part, λc {l} mm"),
-            values: shown
-                .iter()
-                .zip(&p.fit.feet)
-                .map(|(s, ft)| s.map(|s| ft.residual - s))
-                .collect(),
-            p,
-        });
-    }
+    let frame = Frame::of(p);
+    let xy = developed(p, &frame);
+    let fields = fields(p, &head);
+    let scales = Scales::of(&fields);
     let mut written = Vec::new();
     for f in &fields {
-        let png = dir.join(format!("{}.png", f.name));
-        let svg = dir.join(format!("{}.svg", f.name));
-        {
-            let root = BitMapBackend::new(&png, (WIDTH, HEIGHT)).into_drawing_area();
-            draw(&root, f)?;
-        }
-        {
-            let root = SVGBackend::new(&svg, (WIDTH, HEIGHT)).into_drawing_area();
-            draw(&root, f)?;
-        }
-        written.push(png);
+        written.extend(write_map(dir, f, &xy, p, &scales, labels.svg)?);
+    }
+    let title = format!("{head}: measured surface coloured by residual");
+    let png = dir.join("surface_3d.png");
+    draw_3d(
+        &BitMapBackend::new(&png, (WIDTH, HEIGHT)).into_drawing_area(),
+        &title,
+        p,
+        &frame,
+        &scales,
+    )?;
+    written.push(png);
+    if labels.svg {
+        let svg = dir.join("surface_3d.svg");
+        draw_3d(
+            &SVGBackend::new(&svg, (WIDTH, HEIGHT)).into_drawing_area(),
+            &title,
+            p,
+            &frame,
+            &scales,
+        )?;
         written.push(svg);
+    }
+    Ok(written)
+}
+
+fn write_map(
+    dir: &Path,
+    f: &Field,
+    xy: &[(f64, f64)],
+    p: &Processed,
+    scales: &Scales,
+    svg: bool,
+) -> Result<Vec<PathBuf>, Err> {
+    let png = dir.join(format!("{}.png", f.name));
+    draw_map(
+        &BitMapBackend::new(&png, (WIDTH, HEIGHT)).into_drawing_area(),
+        f,
+        xy,
+        p,
+        scales,
+    )?;
+    let mut written = vec![png];
+    if svg {
+        let path = dir.join(format!("{}.svg", f.name));
+        draw_map(
+            &SVGBackend::new(&path, (WIDTH, HEIGHT)).into_drawing_area(),
+            f,
+            xy,
+            p,
+            scales,
+        )?;
+        written.push(path);
     }
     Ok(written)
 }

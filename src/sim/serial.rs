@@ -151,9 +151,19 @@ pub struct SerialSim {
     handle: Option<JoinHandle<io::Result<()>>>,
 }
 
+/// The scans a device plays, in order.
+type Scans = Box<dyn Iterator<Item = Scan> + Send>;
+
 impl SerialSim {
-    /// Opens a pty pair and starts streaming `scans` in a thread.
-    pub fn start(scans: Vec<Scan>, opts: SerialOptions) -> io::Result<SerialSim> {
+    /// Opens a pty pair and starts streaming `scans` in a thread. The scans
+    /// are taken one at a time, so an endless device is a lazy iterator,
+    /// not a thousand lattices made up front.
+    pub fn start<I>(scans: I, opts: SerialOptions) -> io::Result<SerialSim>
+    where
+        I: IntoIterator<Item = Scan>,
+        I::IntoIter: Send + 'static,
+    {
+        let scans: Scans = Box::new(scans.into_iter());
         let (master, slave) = open_pair(opts.link.as_deref())?;
         let path = Arc::new(Mutex::new(port_path(&slave, opts.link.as_deref())));
         let stop = Arc::new(AtomicBool::new(false));
@@ -592,7 +602,7 @@ impl Device {
         Ok(())
     }
 
-    fn run(mut self, scans: Vec<Scan>) -> io::Result<()> {
+    fn run(mut self, scans: Scans) -> io::Result<()> {
         self.start_reader()?;
         let result = self.session(scans);
         self.stop_reader();
@@ -602,12 +612,12 @@ impl Device {
         }
     }
 
-    fn session(&mut self, scans: Vec<Scan>) -> io::Result<()> {
+    fn session(&mut self, scans: Scans) -> io::Result<()> {
         self.hello(None)?;
         let mut point_index = 0usize;
-        for (n, scan) in scans.iter().enumerate() {
+        for (n, scan) in scans.enumerate() {
             let grid_id = self.opts.first_grid_id + n as u32;
-            if !self.scan(grid_id, scan, &mut point_index)? {
+            if !self.scan(grid_id, &scan, &mut point_index)? {
                 return Ok(());
             }
             self.idle(self.opts.idle)?;

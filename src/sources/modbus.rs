@@ -33,6 +33,15 @@ pub enum Link {
     Rtu { path: PathBuf, baud: u32 },
 }
 
+impl std::fmt::Display for Link {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Link::Tcp(address) => write!(f, "tcp {address}"),
+            Link::Rtu { path, baud } => write!(f, "rtu {} at {baud} baud", path.display()),
+        }
+    }
+}
+
 pub struct ModbusSource {
     pub link: Link,
     pub unit_id: u8,
@@ -73,13 +82,13 @@ impl ModbusSource {
             attempt += 1;
             let result = rt.block_on(async {
                 let mut ctx = self.connect().await?;
-                tracing::info!(link = ?self.link, attempt, "Modbus connected");
+                tracing::info!(link = %self.link, attempt, "Modbus connected");
                 self.check_identity(&mut ctx).await?;
                 self.poll_loop(&mut ctx, &mut state, &mut backoff).await
             });
             if let Err(e) = result {
                 let wait = backoff.next_delay();
-                tracing::warn!(link = ?self.link, attempt, error = %e, retry_in_ms = wait.as_millis() as u64, "Modbus session ended");
+                tracing::warn!(link = %self.link, attempt, error = %e, retry_in_ms = wait.as_millis() as u64, "Modbus session ended");
                 self.shared
                     .set_status(DaemonState::WaitingForDevice, format!("Modbus: {e}"));
                 self.shared.sleep(wait);

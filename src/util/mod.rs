@@ -3,5 +3,6 @@
 
 pub mod backoff;
 pub mod fs;
+pub mod num;
 pub mod time;
 pub mod unix;
