@@ -308,6 +308,24 @@ fn equal_aspect(area: (u32, u32), labels: (u32, u32), x: f64, y: f64) -> (u32, u
     (ex, ex, ey, ey)
 }
 
+/// `margins` widened so that a plotting area of `got` pixels gets the
+/// aspect `want` (width over height).
+fn trim_to_aspect(
+    margins: (u32, u32, u32, u32),
+    got: (u32, u32),
+    want: f64,
+) -> (u32, u32, u32, u32) {
+    let (l, r, t, b) = margins;
+    let (w, h) = (got.0 as f64, got.1 as f64);
+    if w > want * h {
+        let extra = ((w - want * h) / 2.0).round() as u32;
+        (l + extra, r + extra, t, b)
+    } else {
+        let extra = ((h - w / want) / 2.0).round() as u32;
+        (l, r, t + extra, b + extra)
+    }
+}
+
 fn draw_map<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     f: &Field,
@@ -321,19 +339,28 @@ where
     let note = format!("{}\n{}", f.note, scales.caption(f.scale));
     let body = head(root, &f.title, &note)?;
     let (main, bar) = body.split_horizontally(WIDTH - BAR);
-    let xmax = xy.iter().map(|a| a.0).fold(0.0f64, f64::max).max(1e-9);
-    let ymax = xy.iter().map(|a| a.1).fold(0.0f64, f64::max).max(1e-9);
+    // Half a cell beyond the outer nodes, so the edge cells are whole.
+    let half = (p.median_spacing_mm / 2.0).max(0.0);
+    let xmax = xy.iter().map(|a| a.0).fold(0.0f64, f64::max).max(1e-9) + half;
+    let ymax = xy.iter().map(|a| a.1).fold(0.0f64, f64::max).max(1e-9) + half;
     let labels = (58, 44);
-    let (l, r, t, b) = equal_aspect(main.dim_in_pixel(), labels, xmax, ymax);
-    let mut chart = ChartBuilder::on(&main)
-        .margin_left(l)
-        .margin_right(r)
-        .margin_top(t)
-        .margin_bottom(b)
-        .x_label_area_size(labels.1)
-        .y_label_area_size(labels.0)
-        .build_cartesian_2d(0.0..xmax, 0.0..ymax)
-        .map_err(err)?;
+    let (xr, yr) = (xmax + half, ymax + half);
+    let build = |(l, r, t, b): (u32, u32, u32, u32)| {
+        ChartBuilder::on(&main)
+            .margin_left(l)
+            .margin_right(r)
+            .margin_top(t)
+            .margin_bottom(b)
+            .x_label_area_size(labels.1)
+            .y_label_area_size(labels.0)
+            .build_cartesian_2d(-half..xmax, -half..ymax)
+            .map_err(err)
+    };
+    let margins = equal_aspect(main.dim_in_pixel(), labels, xr, yr);
+    // The plotting area plotters makes of those margins can differ by a
+    // few pixels (axis lines, rounding): measure it and correct once.
+    let (pw, ph) = build(margins)?.plotting_area().dim_in_pixel();
+    let mut chart = build(trim_to_aspect(margins, (pw, ph), xr / yr))?;
     chart
         .configure_mesh()
         .disable_mesh()
@@ -345,7 +372,7 @@ where
         .draw()
         .map_err(err)?;
     let scale = scales.get(f.scale);
-    let px_mm = chart.plotting_area().dim_in_pixel().0 as f64 / xmax;
+    let px_mm = chart.plotting_area().dim_in_pixel().0 as f64 / (xmax + half);
     let cells = cells(f, xy, p, scale, 0.6 / px_mm);
     chart
         .draw_series(
@@ -736,4 +763,133 @@ fn write_map(
         written.push(path);
     }
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::{process, ProcessSettings};
+    use crate::scan::Scan;
+    use crate::surface::fit::FitSettings;
+
+    /// A 10 × 5 mm plane lattice (21 × 11 nodes) tilted 30° about x and
+    /// turned 20° about z, with a gentle texture so that it fits and
+    /// filters like a part.
+    fn tilted_plane() -> Processed {
+        let (nu, nv, h) = (21, 11, 0.5);
+        let (a, b) = (30f64.to_radians(), 20f64.to_radians());
+        let mut scan = Scan::new(nu, nv);
+        for i in 0..nu {
+            for j in 0..nv {
+                let (x, y) = (i as f64 * h, j as f64 * h);
+                let z = 1e-4 * (x * 2.1).sin() * (y * 1.7).cos();
+                let (y1, z1) = (y * a.cos() - z * a.sin(), y * a.sin() + z * a.cos());
+                let (x2, y2) = (x * b.cos() - y1 * b.sin(), x * b.sin() + y1 * b.cos());
+                scan.set(i, j, [x2 + 5.0, y2 - 3.0, z1 + 40.0]);
+            }
+        }
+        let mut settings = ProcessSettings {
+            fit: FitSettings {
+                degree: (1, 1),
+                control_points: (2, 2),
+                ..FitSettings::default()
+            },
+            ..ProcessSettings::default()
+        };
+        settings.filter.cutoffs_mm = vec![4.0];
+        process(&scan, &settings).expect("a tilted plane processes")
+    }
+
+    #[test]
+    fn a_tilted_plane_develops_onto_millimetre_axes_at_its_true_size() {
+        let p = tilted_plane();
+        let xy = developed(&p, &Frame::of(&p));
+        let extent = |f: fn(&(f64, f64)) -> f64| {
+            let v: Vec<f64> = xy.iter().map(f).collect();
+            v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
+        };
+        // A plane develops isometrically: the extents are the lattice's
+        // 10 and 5 mm up to the texture's 0.1 µm tilt of the best-fit plane.
+        assert!((extent(|a| a.0) - 10.0).abs() < 1e-6, "{}", extent(|a| a.0));
+        assert!((extent(|a| a.1) - 5.0).abs() < 1e-6, "{}", extent(|a| a.1));
+        // x follows the lattice's first direction, y its second.
+        let first = xy[0];
+        let along_i = xy[p.nodes.iter().position(|&n| n == (20, 0)).unwrap()];
+        assert!((along_i.0 - first.0 - 10.0).abs() < 1e-6 && (along_i.1 - first.1).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_heat_map_has_equal_aspect_and_no_seams_between_cells() {
+        ensure_font(Path::new(crate::config::DEFAULT_FONT)).expect("DejaVu Sans installed");
+        let p = tilted_plane();
+        let xy = developed(&p, &Frame::of(&p));
+        let field = Field {
+            name: "uniform".into(),
+            title: "uniform".into(),
+            note: "a\nb".into(),
+            values: vec![Some(1.0); p.nodes.len()],
+            scale: ScaleKind::Residual,
+            band_mm: None,
+        };
+        let scales = Scales {
+            residual: 1.0,
+            rough: 1.0,
+        };
+        let mut buf = vec![0u8; (WIDTH * HEIGHT * 3) as usize];
+        {
+            let root = BitMapBackend::with_buffer(&mut buf, (WIDTH, HEIGHT)).into_drawing_area();
+            draw_map(&root, &field, &xy, &p, &scales).unwrap();
+        }
+        let red = diverging(1.0);
+        let is_red = |x: u32, y: u32| {
+            let k = ((y * WIDTH + x) * 3) as usize;
+            buf[k..k + 3] == [red.0, red.1, red.2]
+        };
+        // The map's pixels: the colour bar (right of WIDTH - BAR) has the
+        // same red only at its end, so look left of it.
+        let (mut x0, mut x1, mut y0, mut y1) = (u32::MAX, 0, u32::MAX, 0);
+        for y in 0..HEIGHT {
+            for x in 0..WIDTH - BAR {
+                if is_red(x, y) {
+                    (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+                }
+            }
+        }
+        let (w, h) = ((x1 - x0 + 1) as f64, (y1 - y0 + 1) as f64);
+        // 10 × 5 mm plus half a cell (0.25 mm) each side: 10.5 × 5.5 mm,
+        // at equal scales within the 3 pixels that rounding the margins and
+        // the axis lines take.
+        let expected = 10.5 / 5.5;
+        assert!((w - expected * h).abs() <= 3.0, "{w} x {h} px");
+        let holes = (y0 + 1..y1)
+            .flat_map(|y| (x0 + 1..x1).map(move |x| (x, y)))
+            .filter(|&(x, y)| !is_red(x, y))
+            .count();
+        assert_eq!(holes, 0, "pixels between cells not painted");
+    }
+
+    #[test]
+    fn the_colour_scale_is_shared_by_residual_and_smooth_and_ignores_a_spike() {
+        let field = |scale, values: Vec<f64>| Field {
+            name: String::new(),
+            title: String::new(),
+            note: String::new(),
+            values: values.into_iter().map(Some).collect(),
+            scale,
+            band_mm: None,
+        };
+        let mut residual: Vec<f64> = (0..1000).map(|k| (k % 10) as f64 * 0.1).collect();
+        residual[3] = 50.0; // one spike
+        let smooth: Vec<f64> = (0..1000).map(|k| -((k % 5) as f64) * 0.3).collect();
+        let rough: Vec<f64> = (0..1000).map(|k| (k % 3) as f64 * 0.01).collect();
+        let s = Scales::of(&[
+            field(ScaleKind::Residual, residual),
+            field(ScaleKind::Residual, smooth),
+            field(ScaleKind::Rough, rough),
+        ]);
+        // The residual and smooth figures share one scale (the smooth part's
+        // 1.2 is the largest after the spike), the rough ones their own.
+        assert_eq!(s.residual, 1.2);
+        assert_eq!(s.rough, 0.02);
+    }
 }
