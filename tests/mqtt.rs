@@ -232,7 +232,7 @@ fn sim(scans: usize, idle: Duration) -> SerialSim {
         linger: true,
         ..SerialOptions::default()
     };
-    let scans = (0..scans).map(|k| small(15, 15, 40 + k as u64)).collect();
+    let scans: Vec<_> = (0..scans).map(|k| small(15, 15, 40 + k as u64)).collect();
     SerialSim::start(scans, opts).unwrap()
 }
 
