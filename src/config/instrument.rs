@@ -3,6 +3,7 @@
 use super::Problem;
 use crate::protocol::cmml::ScanOrder;
 use crate::protocol::modbus_map::WordOrder;
+use crate::protocol::xyz_format::{Numbers, PointFormat, Template};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -14,6 +15,10 @@ pub enum TransportKind {
     ModbusTcp,
     ModbusRtu,
     Simulated,
+    /// A line protocol over TCP, connecting to a serial device server.
+    Tcp,
+    /// A line protocol over TCP, accepting one device server at a time.
+    TcpListen,
 }
 
 /// `ack = "none" | "cumulative"` (serial).
@@ -40,9 +45,12 @@ pub struct InstrumentConfig {
     pub baud: u32,
     #[serde(default = "default_ack")]
     pub ack: AckMode,
-    /// host:port (modbus-tcp).
+    /// host:port (modbus-tcp, tcp).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub address: Option<String>,
+    /// host:port to accept the device server's connection on (tcp-listen).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub listen: Option<String>,
     #[serde(default = "default_unit_id")]
     pub unit_id: u8,
     #[serde(default)]
@@ -58,6 +66,17 @@ pub struct InstrumentConfig {
     /// a single character.
     #[serde(default)]
     pub separator: Separator,
+    /// xyz: the shape of a point line: "x,y,z" (split by `separator`),
+    /// "x,y,z,w" (an optional fourth number) or a template such as
+    /// "X{x},Y{y},Z{z}".
+    #[serde(default)]
+    pub format: Template,
+    /// xyz: the decimal mark, "." or ",".
+    #[serde(default)]
+    pub decimal: Decimal,
+    /// xyz: mm per unit read (0.001 for integer micrometres).
+    #[serde(default = "default_scale")]
+    pub scale: f64,
     /// xyz: lines to skip at the start of every grid (a controller's header).
     #[serde(default)]
     pub skip_header: usize,
@@ -78,6 +97,25 @@ pub struct InstrumentConfig {
 pub enum LineProtocol {
     Cmml,
     Xyz,
+}
+
+/// `decimal = "." | ","` of the xyz point lists.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+pub enum Decimal {
+    #[default]
+    #[serde(rename = ".")]
+    Point,
+    #[serde(rename = ",")]
+    Comma,
+}
+
+impl Decimal {
+    pub fn char(self) -> char {
+        match self {
+            Decimal::Point => '.',
+            Decimal::Comma => ',',
+        }
+    }
 }
 
 /// `separator = "auto" | "<one character>"` of the xyz point lists.
@@ -130,6 +168,9 @@ fn default_order() -> ScanOrder {
 fn default_idle_gap() -> u64 {
     2000
 }
+fn default_scale() -> f64 {
+    1.0
+}
 
 fn default_name() -> String {
     "cmm-01".into()
@@ -162,12 +203,16 @@ impl Default for InstrumentConfig {
             baud: default_baud(),
             ack: default_ack(),
             address: None,
+            listen: None,
             unit_id: default_unit_id(),
             word_order: WordOrder::default(),
             poll_interval_ms: default_poll_interval(),
             timeout_ms: default_timeout(),
             protocol: default_protocol(),
             separator: Separator::Auto,
+            format: Template::default(),
+            decimal: Decimal::Point,
+            scale: default_scale(),
             skip_header: 0,
             lattice: None,
             order: default_order(),
@@ -206,17 +251,15 @@ impl InstrumentConfig {
                     self.transport
                 ),
             )),
-            TransportKind::ModbusTcp => match &self.address {
-                None => Some((
-                    "instrument",
-                    "address",
-                    "transport \"modbus-tcp\" needs the device address, e.g. address = \"192.168.0.20:502\"".into(),
-                )),
-                Some(a) if !a.contains(':') => {
-                    Some(("instrument", "address", format!("{a:?} is not host:port")))
-                }
-                _ => None,
-            },
+            TransportKind::ModbusTcp => {
+                host_port_problem("address", self.address.as_deref(), "modbus-tcp", "192.168.0.20:502")
+            }
+            TransportKind::Tcp => {
+                host_port_problem("address", self.address.as_deref(), "tcp", "192.168.0.30:4001")
+            }
+            TransportKind::TcpListen => {
+                host_port_problem("listen", self.listen.as_deref(), "tcp-listen", "0.0.0.0:4001")
+            }
             _ => None,
         }
     }
@@ -225,11 +268,28 @@ impl InstrumentConfig {
         if self.protocol != LineProtocol::Xyz {
             return None;
         }
-        if !matches!(self.transport, TransportKind::Serial) {
+        if !matches!(
+            self.transport,
+            TransportKind::Serial | TransportKind::Tcp | TransportKind::TcpListen
+        ) {
             return Some((
                 "instrument",
                 "protocol",
-                "protocol \"xyz\" is a serial line protocol (transport = \"serial\")".into(),
+                "protocol \"xyz\" is a serial line protocol (transport = \"serial\", \"tcp\" or \"tcp-listen\")".into(),
+            ));
+        }
+        if !(self.scale.is_finite() && self.scale > 0.0) {
+            return Some((
+                "instrument",
+                "scale",
+                format!("{} is not a positive number of mm per unit", self.scale),
+            ));
+        }
+        if self.decimal == Decimal::Comma && self.separator == Separator::Char(',') {
+            return Some((
+                "instrument",
+                "separator",
+                "\",\" cannot be both the separator and the decimal mark (decimal = \",\")".into(),
             ));
         }
         match self.lattice {
@@ -244,6 +304,18 @@ impl InstrumentConfig {
                 format!("lattice [{nu}, {nv}] needs at least 2 nodes per direction"),
             )),
             _ => None,
+        }
+    }
+
+    /// The xyz line format the keys describe, checked at load.
+    pub fn point_format(&self) -> PointFormat {
+        PointFormat {
+            template: self.format.clone(),
+            separator: self.separator.char(),
+            numbers: Numbers {
+                decimal: self.decimal.char(),
+                scale: self.scale,
+            },
         }
     }
 
@@ -268,4 +340,21 @@ impl InstrumentConfig {
         };
         Some(("instrument", "name", message))
     }
+}
+
+/// `key` of a TCP transport: present, and `host:port` with a port number.
+fn host_port_problem(
+    key: &'static str,
+    value: Option<&str>,
+    transport: &str,
+    example: &str,
+) -> Problem {
+    let message = match value {
+        None => format!("transport {transport:?} needs the device's host:port, e.g. {key} = \"{example}\""),
+        Some(a) => match a.rsplit_once(':') {
+            Some((host, port)) if !host.is_empty() && port.parse::<u16>().is_ok() => return None,
+            _ => format!("{a:?} is not host:port (e.g. {example:?})"),
+        },
+    };
+    Some(("instrument", key, message))
 }

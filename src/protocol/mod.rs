@@ -2,3 +2,4 @@
 
 pub mod cmml;
 pub mod modbus_map;
+pub mod xyz_format;

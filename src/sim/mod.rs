@@ -11,6 +11,7 @@
 
 pub mod modbus;
 pub mod serial;
+pub mod wire;
 
 use crate::scan::Scan;
 use crate::surface::{BSplineSurface, KnotVector};

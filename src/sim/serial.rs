@@ -12,6 +12,8 @@ use crate::protocol::cmml::{
 };
 use crate::scan::Scan;
 use crate::sim::Rng;
+pub use super::wire::TcpRole;
+use super::wire::Wire;
 use serialport::{SerialPort, TTYPort};
 use std::collections::VecDeque;
 use std::io::{self, Read, Write};
@@ -45,8 +47,12 @@ pub struct SerialFaults {
     pub out_of_order: bool,
     /// Stall for the given time before sending point k.
     pub stall: Option<(usize, Duration)>,
-    /// Close the port before point k, reopen after 1 s.
+    /// Close the port before point k, reopen after 1 s (TCP: close the
+    /// connection and take the next one).
     pub hangup_at: Option<usize>,
+    /// TCP only: before point k the peer vanishes without closing (a
+    /// half-open connection) until the host gives the connection up.
+    pub half_open_at: Option<usize>,
     /// Reboot before point k: HELLO (SEQ back to 1) with resume_grid.
     pub reboot_at: Option<usize>,
 }
@@ -143,6 +149,8 @@ struct HostState {
 
 /// A running simulated serial device.
 pub struct SerialSim {
+    /// The listening address of a TCP device (`TcpRole::Listen`).
+    pub addr: Option<std::net::SocketAddr>,
     host: Arc<Mutex<HostState>>,
     sent: Arc<AtomicU32>,
     path: Arc<Mutex<PathBuf>>,
@@ -154,8 +162,25 @@ pub struct SerialSim {
 impl SerialSim {
     /// Opens a pty pair and starts streaming `scans` in a thread.
     pub fn start(scans: Vec<Scan>, opts: SerialOptions) -> io::Result<SerialSim> {
-        let (master, slave) = open_pair(opts.link.as_deref())?;
-        let path = Arc::new(Mutex::new(port_path(&slave, opts.link.as_deref())));
+        let (wire, path) = Wire::pty(opts.link.as_deref())?;
+        Self::start_on(scans, opts, wire, path, None)
+    }
+
+    /// Serves the line over TCP, as a serial device server would: listening
+    /// for the host or connecting to it.
+    pub fn start_tcp(scans: Vec<Scan>, opts: SerialOptions, role: TcpRole) -> io::Result<SerialSim> {
+        let (wire, addr) = Wire::tcp(role)?;
+        Self::start_on(scans, opts, wire, PathBuf::new(), addr)
+    }
+
+    fn start_on(
+        scans: Vec<Scan>,
+        opts: SerialOptions,
+        wire: Wire,
+        path: PathBuf,
+        addr: Option<std::net::SocketAddr>,
+    ) -> io::Result<SerialSim> {
+        let path = Arc::new(Mutex::new(path));
         let stop = Arc::new(AtomicBool::new(false));
         let injected = Arc::new(Mutex::new(Vec::new()));
         let host = Arc::new(Mutex::new(HostState::default()));
@@ -163,8 +188,7 @@ impl SerialSim {
         let mut dev = Device {
             sent: sent.clone(),
             opts,
-            master,
-            slave: Some(slave),
+            wire,
             path: path.clone(),
             stop: stop.clone(),
             injected: injected.clone(),
@@ -179,6 +203,7 @@ impl SerialSim {
             .name("cmm-sim-serial".into())
             .spawn(move || dev.run(scans))?;
         Ok(SerialSim {
+            addr,
             host,
             sent,
             path,
@@ -274,12 +299,22 @@ pub(crate) fn port_path(slave: &TTYPort, link: Option<&Path>) -> PathBuf {
     }
 }
 
+/// One line from the host: `$ACK` and `$NAK` update what the device knows.
+fn host_line(c: Chunk<'_>, host: &Mutex<HostState>) {
+    if let Chunk::Line(l) = c {
+        if let (Ok(m), Ok(mut h)) = (parse_host_line(l), host.lock()) {
+            match m {
+                HostMessage::Ack(s) => h.acked = h.acked.max(s),
+                HostMessage::Nak(s) => h.nak = Some(h.nak.map_or(s, |o| o.min(s))),
+            }
+        }
+    }
+}
+
 struct Device {
     sent: Arc<AtomicU32>,
     opts: SerialOptions,
-    master: TTYPort,
-    /// Held open so the pty survives the host closing and reopening it.
-    slave: Option<TTYPort>,
+    wire: Wire,
     path: Arc<Mutex<PathBuf>>,
     stop: Arc<AtomicBool>,
     injected: Arc<Mutex<Vec<Injected>>>,
@@ -319,7 +354,7 @@ impl Device {
     }
 
     fn start_reader(&mut self) -> io::Result<()> {
-        let mut port = self.master.try_clone_native().map_err(io::Error::other)?;
+        let (mut port, closed) = self.wire.reader()?;
         let host = self.host.clone();
         let quit = Arc::new(AtomicBool::new(false));
         let q = quit.clone();
@@ -328,22 +363,19 @@ impl Device {
             let mut buf = [0u8; 512];
             while !q.load(Ordering::SeqCst) {
                 match port.read(&mut buf) {
+                    Ok(0) if closed.is_some() => break,
                     Ok(0) => std::thread::sleep(Duration::from_millis(10)),
-                    Ok(n) => splitter.feed(&buf[..n], |c| {
-                        if let Chunk::Line(l) = c {
-                            if let (Ok(m), Ok(mut h)) = (parse_host_line(l), host.lock()) {
-                                match m {
-                                    HostMessage::Ack(s) => h.acked = h.acked.max(s),
-                                    HostMessage::Nak(s) => {
-                                        h.nak = Some(h.nak.map_or(s, |o| o.min(s)))
-                                    }
-                                }
-                            }
-                        }
-                    }),
-                    Err(e) if e.kind() == io::ErrorKind::TimedOut => {}
+                    Ok(n) => splitter.feed(&buf[..n], |c| host_line(c, &host)),
+                    Err(e)
+                        if e.kind() == io::ErrorKind::TimedOut
+                            || e.kind() == io::ErrorKind::WouldBlock => {}
+                    Err(_) if closed.is_some() => break,
                     Err(_) => std::thread::sleep(Duration::from_millis(20)),
                 }
+            }
+            // The host closed the TCP connection (or it failed).
+            if let Some(c) = closed {
+                c.store(true, Ordering::SeqCst);
             }
         });
         self.reader = Some((handle, quit));
@@ -364,7 +396,7 @@ impl Device {
             if self.stopped() {
                 return Err(io::Error::new(io::ErrorKind::Interrupted, "stopped"));
             }
-            match self.master.write(&bytes[off..]) {
+            match self.wire.write(&bytes[off..]) {
                 Ok(n) => off += n,
                 Err(e)
                     if e.kind() == io::ErrorKind::TimedOut
@@ -380,7 +412,10 @@ impl Device {
 
     /// Handles acknowledgements and resend requests.
     fn service_host(&mut self) -> io::Result<()> {
-        if !self.opts.acks {
+        if self.wire.needs_connection() {
+            self.reconnect()?;
+        }
+        if !self.opts.acks || self.wire.is_silent() {
             return Ok(());
         }
         let (acked, nak) = match self.host.lock() {
@@ -402,7 +437,7 @@ impl Device {
                 let mut off = 0;
                 let bytes = line.as_bytes();
                 while off < bytes.len() {
-                    match self.master.write(&bytes[off..]) {
+                    match self.wire.write(&bytes[off..]) {
                         Ok(n) => off += n,
                         Err(e) if e.kind() == io::ErrorKind::TimedOut => {
                             if self.stopped() {
@@ -560,18 +595,27 @@ impl Device {
         tracing::debug!("hang-up: stopping the reader");
         self.stop_reader();
         tracing::debug!("hang-up: closing the port");
-        // Closing both ends makes the host see the port vanish.
-        let _ = self.slave.take();
-        let (m, s) = open_pair(self.opts.link.as_deref())?;
-        // The old master is dropped here, after the new pair exists, so the
-        // new pts number differs from the old one.
-        self.master = m;
-        std::thread::sleep(Duration::from_secs(1));
-        if let Ok(mut p) = self.path.lock() {
-            *p = port_path(&s, self.opts.link.as_deref());
+        if let Some(path) = self.wire.reopen_pty(self.opts.link.as_deref())? {
+            if let Ok(mut p) = self.path.lock() {
+                *p = path;
+            }
+            tracing::debug!(path = ?self.path.lock().map(|p| p.clone()).ok(), "hang-up: new port open");
+            return self.start_reader();
         }
-        self.slave = Some(s);
-        tracing::debug!(path = ?self.path.lock().map(|p| p.clone()).ok(), "hang-up: new port open");
+        self.wire.drop_connection();
+        self.reconnect()
+    }
+
+    /// Takes the next TCP connection (the last one was closed or lost).
+    fn reconnect(&mut self) -> io::Result<()> {
+        self.stop_reader();
+        // A NAK of the old connection is superseded by the host's first
+        // line on the new one.
+        if let Ok(mut h) = self.host.lock() {
+            h.nak = None;
+        }
+        self.wire.drop_connection();
+        self.wire.connect(&self.stop)?;
         self.start_reader()
     }
 
@@ -593,8 +637,11 @@ impl Device {
     }
 
     fn run(mut self, scans: Vec<Scan>) -> io::Result<()> {
-        self.start_reader()?;
-        let result = self.session(scans);
+        let result = self
+            .wire
+            .connect(&self.stop)
+            .and_then(|()| self.start_reader())
+            .and_then(|()| self.session(scans));
         self.stop_reader();
         match result {
             Err(e) if e.kind() == io::ErrorKind::Interrupted => Ok(()),
@@ -729,6 +776,11 @@ impl Device {
             self.inject("hangup", self.seq, None);
             self.opts.faults.hangup_at = None;
             self.hang_up()?;
+        }
+        if f.half_open_at == Some(k) {
+            self.inject("half_open", self.seq, None);
+            self.opts.faults.half_open_at = None;
+            self.wire.go_silent();
         }
         if f.reboot_at == Some(k) {
             self.inject("reboot", self.seq, None);

@@ -12,10 +12,12 @@ pub mod events;
 pub mod modbus;
 pub mod seq;
 pub mod serial;
+pub mod stream;
 pub mod xyz;
 
 use crate::config::{AckMode, InstrumentConfig, LineProtocol, TransportKind};
 pub use events::{Durable, Event};
+use stream::{Endpoint, Opener};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
@@ -77,12 +79,30 @@ pub fn spawn(
     let run: Box<dyn FnOnce() + Send> = match ins.transport {
         TransportKind::Serial => {
             let path = ins.path.clone().unwrap_or_default();
-            line_source(ins, path, ins.ack == AckMode::Cumulative, ctx)
+            let endpoint = Endpoint::Serial {
+                path,
+                baud: ins.baud,
+            };
+            line_source(ins, endpoint, ins.ack == AckMode::Cumulative, ctx)
+        }
+        TransportKind::Tcp => {
+            let address = ins.address.clone().unwrap_or_default();
+            let endpoint = Endpoint::TcpConnect { address };
+            line_source(ins, endpoint, ins.ack == AckMode::Cumulative, ctx)
+        }
+        TransportKind::TcpListen => {
+            let listen = ins.listen.clone().unwrap_or_default();
+            let endpoint = Endpoint::TcpListen { listen };
+            line_source(ins, endpoint, ins.ack == AckMode::Cumulative, ctx)
         }
         // The built-in instrument always acknowledges.
         TransportKind::Simulated => {
             let path = simulated.map(Path::to_path_buf).unwrap_or_default();
-            line_source(ins, path, true, ctx)
+            let endpoint = Endpoint::Serial {
+                path,
+                baud: ins.baud,
+            };
+            line_source(ins, endpoint, true, ctx)
         }
         TransportKind::ModbusTcp => {
             let link = modbus::Link::Tcp(ins.address.clone().unwrap_or_default());
@@ -102,33 +122,30 @@ pub fn spawn(
         .spawn(move || span.in_scope(run))
 }
 
-/// A serial line speaking CMML/1 or plain xyz lists.
+/// A serial line (or a TCP link to one) speaking CMML/1 or plain xyz lists.
 fn line_source(
     ins: &InstrumentConfig,
-    path: PathBuf,
+    endpoint: Endpoint,
     acks: bool,
     ctx: Context,
 ) -> Box<dyn FnOnce() + Send> {
+    let opener = Opener::new(endpoint, Duration::from_millis(ins.timeout_ms));
     match ins.protocol {
         LineProtocol::Cmml => {
             let s = serial::SerialSource {
-                path,
-                baud: ins.baud,
                 acks,
                 shared: ctx.shared,
                 durable: ctx.durable,
                 tx: ctx.tx,
                 resume_token: ctx.resume_token,
             };
-            Box::new(move || s.run())
+            Box::new(move || s.run(opener))
         }
         LineProtocol::Xyz => {
             // Validation guarantees the lattice; [2, 2] only keeps this total.
             let [nu, nv] = ins.lattice.unwrap_or([2, 2]);
             let s = xyz::XyzSource {
-                path,
-                baud: ins.baud,
-                separator: ins.separator.char(),
+                format: ins.point_format(),
                 skip_header: ins.skip_header,
                 nu,
                 nv,
@@ -138,7 +155,7 @@ fn line_source(
                 tx: ctx.tx,
                 grid_counter: ctx.state_dir.join("xyz-next-grid"),
             };
-            Box::new(move || s.run())
+            Box::new(move || s.run(opener))
         }
     }
 }

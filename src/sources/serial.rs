@@ -2,24 +2,21 @@
 //! skip bad lines, track SEQ ([`super::seq`]), send `$ACK` after the
 //! journal is synced and `$NAK` on gaps, convert the units HELLO declares
 //! (or refuse the session); reopen a vanished port with exponential
-//! backoff.
+//! backoff. The same over a TCP link to a serial device server
+//! ([`super::stream`] carries the bytes either way).
 
 use super::events::{Durable, Event};
 use super::seq::{SeqTracker, Step};
 use super::LogThrottle;
 use crate::protocol::cmml::{parse_line, Chunk, HostMessage, LineSplitter, Message, Units};
-use crate::runtime::{DaemonState, Shared};
-use crate::util::backoff::Backoff;
-use std::io::{Read, Write};
-use std::path::PathBuf;
-use std::sync::atomic::Ordering;
+use crate::runtime::Shared;
+use super::stream::{self, LineHandler, Opener, Stream};
+use std::io::Write;
 use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 pub struct SerialSource {
-    pub path: PathBuf,
-    pub baud: u32,
     pub acks: bool,
     pub shared: Arc<Shared>,
     pub durable: Arc<Durable>,
@@ -44,6 +41,8 @@ struct Link {
     seq: SeqTracker<Message>,
     units: SessionUnits,
     bad_lines: LogThrottle,
+    /// A GRID was delivered and neither its END nor an ABORT yet.
+    grid_open: bool,
 }
 
 /// What one read produced: events for the accumulator, NAKs for the device.
@@ -54,101 +53,37 @@ struct Output {
     steps: Vec<Step<Message>>,
 }
 
+/// The source and its link state, as the stream loop drives them.
+struct Session<'a> {
+    source: &'a SerialSource,
+    link: Link,
+    splitter: LineSplitter,
+    out: Output,
+    last_ack_check: Instant,
+}
+
 impl SerialSource {
-    pub fn run(self) {
-        let mut backoff = Backoff::new(Duration::from_millis(500), Duration::from_secs(30));
-        let mut link = Link {
-            seq: SeqTracker::new(self.acks, self.resume_token),
-            units: SessionUnits::Convert(1.0),
-            bad_lines: LogThrottle::new(Duration::from_secs(10)),
+    /// Reads the link `opener` opens (a serial port or a TCP connection)
+    /// until the daemon stops.
+    pub fn run(self, mut opener: Opener) {
+        let shared = self.shared.clone();
+        let mut session = Session {
+            link: Link {
+                seq: SeqTracker::new(self.acks, self.resume_token),
+                units: SessionUnits::Convert(1.0),
+                bad_lines: LogThrottle::new(Duration::from_secs(10)),
+                grid_open: self.resume_token.is_some(),
+            },
+            source: &self,
+            splitter: LineSplitter::new(),
+            out: Output::default(),
+            last_ack_check: Instant::now(),
         };
-        let mut attempt = 0u32;
-        while !self.shared.shutdown.load(Ordering::SeqCst) {
-            attempt += 1;
-            let Some(mut port) = self.open(&mut backoff, attempt) else {
-                continue;
-            };
-            backoff.reset();
-            attempt = 0;
-            if let Some(e) = link.seq.on_open(Instant::now()) {
-                // Ask for everything after what is journaled; on a fresh
-                // start the device's ring begins where the last ACK left it.
-                let _ = port.write_all(HostMessage::Nak(e).encode().as_bytes());
-            }
-            let reason = self.read_port(&mut port, &mut link);
-            if self.shared.shutdown.load(Ordering::SeqCst) {
-                tracing::info!(path = %self.path.display(), "serial port closed for the stop");
-            } else {
-                tracing::warn!(path = %self.path.display(), %reason, "serial port closed; the open grid is kept");
-            }
-            drop(port);
-            if !self.shared.shutdown.load(Ordering::SeqCst) {
-                self.shared.sleep(backoff.next_delay());
-            }
-        }
-    }
-
-    /// Opens the port, or waits out the backoff saying why not.
-    fn open(&self, backoff: &mut Backoff, attempt: u32) -> Option<serialport::TTYPort> {
-        let port = serialport::new(self.path.to_string_lossy(), self.baud)
-            .timeout(Duration::from_millis(50))
-            .open_native();
-        match port {
-            Ok(p) => {
-                tracing::info!(path = %self.path.display(), attempt, "serial port open");
-                Some(p)
-            }
-            Err(e) => {
-                let wait = backoff.next_delay();
-                tracing::warn!(path = %self.path.display(), attempt, error = %e, retry_in_ms = wait.as_millis() as u64, "cannot open the serial port");
-                self.shared.set_status(
-                    DaemonState::WaitingForDevice,
-                    format!("waiting for {} ({e})", self.path.display()),
-                );
-                self.shared.sleep(wait);
-                None
-            }
-        }
-    }
-
-    /// Reads until the port fails or the daemon stops; returns why.
-    fn read_port(&self, port: &mut serialport::TTYPort, link: &mut Link) -> String {
-        let mut splitter = LineSplitter::new();
-        let mut buf = [0u8; 4096];
-        let mut out = Output::default();
-        let mut last_ack_check = Instant::now();
-        loop {
-            if self.shared.shutdown.load(Ordering::SeqCst) {
-                return "shutting down".into();
-            }
-            match port.read(&mut buf) {
-                Ok(0) => return "end of file (the device side closed)".into(),
-                Ok(n) => {
-                    splitter.feed(&buf[..n], |c| self.on_chunk(c, link, &mut out));
-                    for ev in out.events.drain(..) {
-                        if self.tx.send(ev).is_err() {
-                            return "accumulator stopped".into();
-                        }
-                    }
-                    for seq in out.naks.drain(..) {
-                        let _ = port.write_all(HostMessage::Nak(seq).encode().as_bytes());
-                    }
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => return e.to_string(),
-            }
-            if self.acks && last_ack_check.elapsed() >= Duration::from_millis(10) {
-                last_ack_check = Instant::now();
-                if let Err(e) = self.acknowledge(port, link) {
-                    return e.to_string();
-                }
-            }
-        }
+        stream::run(&mut opener, &shared, &mut session);
     }
 
     /// `$ACK` what is durable; repeat a `$NAK` nothing answered.
-    fn acknowledge(&self, port: &mut serialport::TTYPort, link: &mut Link) -> std::io::Result<()> {
+    fn acknowledge(&self, port: &mut Stream, link: &mut Link) -> std::io::Result<()> {
         if let Some(a) = link.seq.ack_due(self.durable.get()) {
             port.write_all(HostMessage::Ack(a).encode().as_bytes())?;
         }
@@ -266,6 +201,54 @@ impl SerialSource {
                 ),
             }
         }
+    }
+}
+
+impl LineHandler for Session<'_> {
+    fn on_open(&mut self, port: &mut Stream) -> std::io::Result<()> {
+        // A partial line from before belongs to no message any more.
+        self.splitter = LineSplitter::new();
+        if let Some(e) = self.link.seq.on_open(Instant::now()) {
+            // Ask for everything after what is journaled; on a fresh
+            // start the device's ring begins where the last ACK left it.
+            port.write_all(HostMessage::Nak(e).encode().as_bytes())?;
+        }
+        Ok(())
+    }
+
+    fn on_bytes(&mut self, bytes: &[u8], port: &mut Stream) -> Result<(), String> {
+        let (source, link, out) = (self.source, &mut self.link, &mut self.out);
+        self.splitter
+            .feed(bytes, |c| source.on_chunk(c, link, out));
+        for ev in self.out.events.drain(..) {
+            self.link.grid_open = match ev {
+                Event::GridStarted { .. } => true,
+                Event::GridEnded { .. } | Event::Aborted { .. } => false,
+                Event::Hello { resume_grid, .. } => resume_grid.is_some(),
+                _ => self.link.grid_open,
+            };
+            if self.source.tx.send(ev).is_err() {
+                return Err("accumulator stopped".into());
+            }
+        }
+        for seq in self.out.naks.drain(..) {
+            let _ = port.write_all(HostMessage::Nak(seq).encode().as_bytes());
+        }
+        Ok(())
+    }
+
+    fn on_tick(&mut self, port: &mut Stream) -> Result<(), String> {
+        if !self.source.acks || self.last_ack_check.elapsed() < Duration::from_millis(10) {
+            return Ok(());
+        }
+        self.last_ack_check = Instant::now();
+        self.source
+            .acknowledge(port, &mut self.link)
+            .map_err(|e| e.to_string())
+    }
+
+    fn grid_open(&self) -> bool {
+        self.link.grid_open
     }
 }
 

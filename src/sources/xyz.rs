@@ -12,19 +12,18 @@
 
 use super::events::Event;
 use crate::protocol::cmml::ScanOrder;
+pub use crate::protocol::xyz_format::XyzLine;
+use crate::protocol::xyz_format::PointFormat;
+use super::stream::{self, LineHandler, Opener, Stream};
 use crate::runtime::Shared;
-use crate::util::backoff::Backoff;
-use std::io::Read;
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 pub struct XyzSource {
-    pub path: PathBuf,
-    pub baud: u32,
-    pub separator: Option<char>,
+    /// The line format (`format`, `separator`, `decimal`, `scale`).
+    pub format: PointFormat,
     pub skip_header: usize,
     pub nu: u32,
     pub nv: u32,
@@ -36,39 +35,13 @@ pub struct XyzSource {
     pub grid_counter: PathBuf,
 }
 
-/// What one line of a point list is.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum XyzLine {
-    Point([f64; 3]),
-    /// Three numbers, not all finite.
-    NonFinite([f64; 3]),
-    NotAPoint,
-}
-
 /// Reads `x y z` with the given (or any common) separator.
 pub fn parse_xyz_line(line: &str, sep: Option<char>) -> XyzLine {
-    let fields: Vec<&str> = match sep {
-        Some(c) => line.split(c).map(str::trim).collect(),
-        None => line
-            .split(|c: char| c == ',' || c == ';' || c.is_whitespace())
-            .filter(|f| !f.is_empty())
-            .collect(),
+    let format = PointFormat {
+        separator: sep,
+        ..PointFormat::default()
     };
-    if fields.len() != 3 {
-        return XyzLine::NotAPoint;
-    }
-    let mut p = [0.0; 3];
-    for (d, f) in fields.iter().enumerate() {
-        match f.parse::<f64>() {
-            Ok(x) => p[d] = x,
-            Err(_) => return XyzLine::NotAPoint,
-        }
-    }
-    if p.iter().all(|x| x.is_finite()) {
-        XyzLine::Point(p)
-    } else {
-        XyzLine::NonFinite(p)
-    }
+    format.parse(line)
 }
 
 /// Parses `x y z` with the given (or any common) separator; `None` unless
@@ -127,62 +100,15 @@ impl XyzSource {
         }
     }
 
-    pub fn run(self) {
-        let mut backoff = Backoff::new(Duration::from_millis(500), Duration::from_secs(30));
-        let mut st = Lists::default();
-        while !self.shared.shutdown.load(Ordering::SeqCst) {
-            let mut port = match serialport::new(self.path.to_string_lossy(), self.baud)
-                .timeout(Duration::from_millis(50))
-                .open_native()
-            {
-                Ok(p) => p,
-                Err(e) => {
-                    let wait = backoff.next_delay();
-                    tracing::warn!(path = %self.path.display(), error = %e, retry_in_ms = wait.as_millis() as u64, "cannot open the serial port");
-                    self.shared.sleep(wait);
-                    continue;
-                }
-            };
-            tracing::info!(path = %self.path.display(), "serial port open (xyz point list)");
-            backoff.reset();
-            st.pending.clear();
-            let reason = self.read_port(&mut port, &mut st);
-            if self.shared.shutdown.load(Ordering::SeqCst) {
-                tracing::info!(path = %self.path.display(), "serial port closed for the stop");
-            } else {
-                tracing::warn!(path = %self.path.display(), %reason, "serial port closed");
-                self.shared.sleep(backoff.next_delay());
-            }
-        }
-    }
-
-    /// Reads lines until the port fails or the daemon stops; returns why.
-    fn read_port(&self, port: &mut serialport::TTYPort, st: &mut Lists) -> String {
-        let mut buf = [0u8; 4096];
-        loop {
-            if self.shared.shutdown.load(Ordering::SeqCst) {
-                return "shutting down".into();
-            }
-            let n = match port.read(&mut buf) {
-                Ok(0) => return "end of file".into(),
-                Ok(n) => n,
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
-                Err(e) => return e.to_string(),
-            };
-            st.pending.extend_from_slice(&buf[..n]);
-            while let Some(pos) = st.pending.iter().position(|&b| b == b'\n') {
-                let line: Vec<u8> = st.pending.drain(..=pos).collect();
-                let text = String::from_utf8_lossy(&line);
-                self.on_line(text.trim(), st);
-            }
-            if st.pending.len() > 4096 {
-                st.pending.clear();
-                self.send(Event::Rejected {
-                    reason: "over-long line".into(),
-                });
-            }
-            self.check_idle(st);
-        }
+    /// Reads the link `opener` opens (a serial port or a TCP connection)
+    /// until the daemon stops.
+    pub fn run(self, mut opener: Opener) {
+        let shared = self.shared.clone();
+        let mut session = ListSession {
+            source: &self,
+            st: Lists::default(),
+        };
+        stream::run(&mut opener, &shared, &mut session);
     }
 
     /// One line: a controller header line, a point (usable or not) on the
@@ -197,7 +123,7 @@ impl XyzSource {
             g.header_left -= 1;
             return;
         }
-        let parsed = parse_xyz_line(text, self.separator);
+        let parsed = self.format.parse(text);
         if parsed == XyzLine::NotAPoint {
             self.send(Event::Rejected {
                 reason: format!(
@@ -274,6 +200,47 @@ impl XyzSource {
             "idle gap: grid ended early"
         );
         self.end_grid(st);
+    }
+}
+
+/// The source and what it keeps across reopenings, as the stream loop
+/// drives them.
+struct ListSession<'a> {
+    source: &'a XyzSource,
+    st: Lists,
+}
+
+impl LineHandler for ListSession<'_> {
+    fn on_open(&mut self, _: &mut Stream) -> std::io::Result<()> {
+        // A partial line from before the reopening is no point.
+        self.st.pending.clear();
+        Ok(())
+    }
+
+    fn on_bytes(&mut self, bytes: &[u8], _: &mut Stream) -> Result<(), String> {
+        let st = &mut self.st;
+        st.pending.extend_from_slice(bytes);
+        while let Some(pos) = st.pending.iter().position(|&b| b == b'\n') {
+            let line: Vec<u8> = st.pending.drain(..=pos).collect();
+            let text = String::from_utf8_lossy(&line);
+            self.source.on_line(text.trim(), st);
+        }
+        if st.pending.len() > 4096 {
+            st.pending.clear();
+            self.source.send(Event::Rejected {
+                reason: "over-long line".into(),
+            });
+        }
+        Ok(())
+    }
+
+    fn on_tick(&mut self, _: &mut Stream) -> Result<(), String> {
+        self.source.check_idle(&mut self.st);
+        Ok(())
+    }
+
+    fn grid_open(&self) -> bool {
+        self.st.grid.is_some()
     }
 }
 

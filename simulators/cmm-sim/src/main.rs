@@ -2,7 +2,7 @@
 
 use clap::{Parser, Subcommand, ValueEnum};
 use cmm_sim::modbus::{ModbusFaults, ModbusOptions, ModbusSim};
-use cmm_sim::serial::{SerialFaults, SerialOptions, SerialSim};
+use cmm_sim::serial::{SerialFaults, SerialOptions, SerialSim, TcpRole};
 use cmm_sim::{generate, truth_csv, ScanSpec, SurfaceName, Texture};
 use freeformd::protocol::cmml::ScanOrder;
 use freeformd::protocol::modbus_map::WordOrder;
@@ -74,6 +74,9 @@ struct PartArgs {
 #[derive(Clone, Copy, ValueEnum)]
 enum Transport {
     Serial,
+    /// CMML/1 over TCP, as a serial device server carries it: listening
+    /// on --listen, or connecting to --connect.
+    Tcp,
     ModbusTcp,
     ModbusRtu,
 }
@@ -93,9 +96,13 @@ struct ServeArgs {
     /// Stable symlink to the pty (serial, modbus-rtu).
     #[arg(long)]
     link: Option<PathBuf>,
-    /// Listen address (modbus-tcp); port 0 picks a free one.
+    /// Listen address (modbus-tcp, tcp); port 0 picks a free one.
     #[arg(long, default_value = "127.0.0.1:1502")]
     listen: String,
+    /// tcp: connect to a host listening here (freeformd's tcp-listen)
+    /// instead of listening.
+    #[arg(long)]
+    connect: Option<String>,
     #[arg(long, default_value_t = 1)]
     unit_id: u8,
     #[arg(long, default_value = "ABCD")]
@@ -147,6 +154,10 @@ struct ServeArgs {
     /// Close the port (serial) or drop connections (modbus-tcp) at point K.
     #[arg(long)]
     hangup_at: Option<usize>,
+    /// tcp: the peer vanishes without FIN before point K (half-open),
+    /// until the host drops the connection.
+    #[arg(long)]
+    half_open_at: Option<usize>,
     /// Reboot (HELLO with resume_grid) before point K (serial).
     #[arg(long)]
     reboot_at: Option<usize>,
@@ -310,7 +321,7 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
         })
         .transpose()?;
     match a.transport {
-        Transport::Serial => {
+        Transport::Serial | Transport::Tcp => {
             let opts = SerialOptions {
                 device_id: a.device_id.clone(),
                 order,
@@ -331,14 +342,13 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
                     out_of_order: a.out_of_order,
                     stall,
                     hangup_at: a.hangup_at,
+                    half_open_at: a.half_open_at,
                     reboot_at: a.reboot_at,
                 },
                 seed: a.part.seed,
                 ..SerialOptions::default()
             };
-            let sim = SerialSim::start(scans, opts)
-                .map_err(|e| format!("cannot open a pty pair: {e}"))?;
-            println!("{}", sim.path().display());
+            let sim = start_line_device(&a, scans, opts)?;
             sim.join().map_err(|e| e.to_string())
         }
         Transport::ModbusTcp | Transport::ModbusRtu => {
@@ -413,4 +423,36 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
             Ok(())
         }
     }
+}
+
+/// The CMML/1 device on a pty (printing its path) or on TCP (printing the
+/// address it listens on, or the one it connects to).
+fn start_line_device(
+    a: &ServeArgs,
+    scans: Vec<Scan>,
+    opts: SerialOptions,
+) -> Result<SerialSim, String> {
+    if !matches!(a.transport, Transport::Tcp) {
+        let sim =
+            SerialSim::start(scans, opts).map_err(|e| format!("cannot open a pty pair: {e}"))?;
+        println!("{}", sim.path().display());
+        return Ok(sim);
+    }
+    let role = match &a.connect {
+        Some(c) => TcpRole::Connect(c.clone()),
+        None => TcpRole::Listen(a.listen.parse().map_err(|_| {
+            format!(
+                "--listen {:?} is not an address like 127.0.0.1:4001",
+                a.listen
+            )
+        })?),
+    };
+    let sim = SerialSim::start_tcp(scans, opts, role)
+        .map_err(|e| format!("cannot listen on {}: {e}", a.listen))?;
+    match (&a.connect, sim.addr) {
+        (Some(c), _) => println!("{c}"),
+        (None, Some(addr)) => println!("{addr}"),
+        (None, None) => {}
+    }
+    Ok(sim)
 }
