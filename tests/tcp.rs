@@ -147,9 +147,11 @@ fn tcp_listen_takes_one_device_server_and_refuses_a_second_client() {
     };
     let role = TcpRole::Connect(format!("127.0.0.1:{port}"));
     let sim = SerialSim::start_tcp(vec![scan.clone()], opts, role).unwrap();
-    env.wait_until(Duration::from_secs(20), "the device never connected", || {
-        env.log().contains("device server connected")
-    });
+    env.wait_until(
+        Duration::from_secs(20),
+        "the device never connected",
+        || env.log().contains("device server connected"),
+    );
     let mut second = TcpStream::connect(("127.0.0.1", port)).unwrap();
     second
         .set_read_timeout(Some(Duration::from_secs(10)))
@@ -165,7 +167,12 @@ fn tcp_listen_takes_one_device_server_and_refuses_a_second_client() {
         env.log().contains("second TCP client refused")
     });
     release.store(true, std::sync::atomic::Ordering::SeqCst);
-    assert_eq!(wait(&mut d, Duration::from_secs(60)), Some(0), "{}", env.log());
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
     env.assert_matches_process(1, &cfg, &scan);
     sim.stop().unwrap();
 }
@@ -196,7 +203,12 @@ fn tcp_listen_survives_a_half_open_device_server_that_connects_again() {
     };
     let role = TcpRole::Connect(format!("127.0.0.1:{port}"));
     let sim = SerialSim::start_tcp(vec![scan.clone()], opts, role).unwrap();
-    assert_eq!(wait(&mut d, Duration::from_secs(60)), Some(0), "{}", env.log());
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(60)),
+        Some(0),
+        "{}",
+        env.log()
+    );
     env.assert_matches_process(1, &cfg, &scan);
     assert_eq!(env.log().matches("device server connected").count(), 2);
     sim.stop().unwrap();
@@ -207,7 +219,10 @@ fn tcp_transports_without_their_address_are_config_errors_naming_the_key() {
     let env = Env::new("tcp-badcfg");
     let cases = [
         ("transport = \"tcp\"\n", "instrument.address"),
-        ("transport = \"tcp\"\naddress = \"cmm-gw\"\n", "instrument.address"),
+        (
+            "transport = \"tcp\"\naddress = \"cmm-gw\"\n",
+            "instrument.address",
+        ),
         ("transport = \"tcp-listen\"\n", "instrument.listen"),
         (
             "transport = \"tcp-listen\"\nlisten = \"0.0.0.0:99999\"\n",
@@ -265,7 +280,12 @@ fn xyz_lists_over_tcp_in_integer_micrometres_with_a_template_give_the_same_scan(
         }
     }
     conn.write_all(text.as_bytes()).unwrap();
-    assert_eq!(wait(&mut d, Duration::from_secs(30)), Some(0), "{}", env.log());
+    assert_eq!(
+        wait(&mut d, Duration::from_secs(30)),
+        Some(0),
+        "{}",
+        env.log()
+    );
     env.assert_matches_process(1, &cfg, &scan);
     assert_eq!(env.result(1)["counters"]["rejected_lines"], 1);
 }

@@ -251,15 +251,24 @@ impl InstrumentConfig {
                     self.transport
                 ),
             )),
-            TransportKind::ModbusTcp => {
-                host_port_problem("address", self.address.as_deref(), "modbus-tcp", "192.168.0.20:502")
-            }
-            TransportKind::Tcp => {
-                host_port_problem("address", self.address.as_deref(), "tcp", "192.168.0.30:4001")
-            }
-            TransportKind::TcpListen => {
-                host_port_problem("listen", self.listen.as_deref(), "tcp-listen", "0.0.0.0:4001")
-            }
+            TransportKind::ModbusTcp => host_port_problem(
+                "address",
+                self.address.as_deref(),
+                "modbus-tcp",
+                "192.168.0.20:502",
+            ),
+            TransportKind::Tcp => host_port_problem(
+                "address",
+                self.address.as_deref(),
+                "tcp",
+                "192.168.0.30:4001",
+            ),
+            TransportKind::TcpListen => host_port_problem(
+                "listen",
+                self.listen.as_deref(),
+                "tcp-listen",
+                "0.0.0.0:4001",
+            ),
             _ => None,
         }
     }
@@ -350,7 +359,9 @@ fn host_port_problem(
     example: &str,
 ) -> Problem {
     let message = match value {
-        None => format!("transport {transport:?} needs the device's host:port, e.g. {key} = \"{example}\""),
+        None => format!(
+            "transport {transport:?} needs the device's host:port, e.g. {key} = \"{example}\""
+        ),
         Some(a) => match a.rsplit_once(':') {
             Some((host, port)) if !host.is_empty() && port.parse::<u16>().is_ok() => return None,
             _ => format!("{a:?} is not host:port (e.g. {example:?})"),

@@ -47,7 +47,9 @@ pub enum Piece {
 #[serde(try_from = "String", into = "String")]
 pub enum Template {
     /// `"x,y,z"` or, with `fourth`, `"x,y,z,w"`.
-    Split { fourth: bool },
+    Split {
+        fourth: bool,
+    },
     Pieces(Vec<Piece>),
 }
 
@@ -140,7 +142,11 @@ fn pieces(s: &str) -> Result<Vec<Piece>, String> {
                 }
                 out.push(Piece::Field(field));
             }
-            '}' => return Err(format!("{s:?}: a '}}' closes no field (write '}}}}' for a brace)")),
+            '}' => {
+                return Err(format!(
+                    "{s:?}: a '}}' closes no field (write '}}}}' for a brace)"
+                ))
+            }
             c => lit.push(c),
         }
     }
@@ -356,7 +362,11 @@ fn strip_literal<'a>(rest: &'a str, l: &str) -> Option<&'a str> {
 /// The text before the first place where `l` matches, and from there on.
 fn split_at_literal<'a>(rest: &'a str, l: &str) -> Option<(&'a str, &'a str)> {
     let first = l.chars().next()?;
-    let lead = if first == ' ' { &[' ', '\t'][..] } else { &[first][..] };
+    let lead = if first == ' ' {
+        &[' ', '\t'][..]
+    } else {
+        &[first][..]
+    };
     let mut from = 0;
     while let Some(off) = rest[from..].find(lead) {
         let at = from + off;
@@ -383,7 +393,10 @@ mod tests {
     #[test]
     fn templates_with_prefixes_read_the_three_coordinates() {
         let f = format("X{x},Y{y},Z{z}", '.', 1.0);
-        assert_eq!(f.parse("X1.5,Y-2,Z3e-3"), XyzLine::Point([1.5, -2.0, 0.003]));
+        assert_eq!(
+            f.parse("X1.5,Y-2,Z3e-3"),
+            XyzLine::Point([1.5, -2.0, 0.003])
+        );
         assert_eq!(f.parse("X1.5;Y-2,Z3"), XyzLine::NotAPoint);
         assert_eq!(f.parse("X1.5,Y-2,Z3,"), XyzLine::NotAPoint);
         let f = format("PT {y} {x} {z}", '.', 1.0);
@@ -406,7 +419,10 @@ mod tests {
     #[test]
     fn decimal_commas_and_an_optional_fourth_value() {
         let f = format("{x};{y};{z};{w}", ',', 1.0);
-        assert_eq!(f.parse("1,5;2;-3,25;0,01"), XyzLine::Point([1.5, 2.0, -3.25]));
+        assert_eq!(
+            f.parse("1,5;2;-3,25;0,01"),
+            XyzLine::Point([1.5, 2.0, -3.25])
+        );
         assert_eq!(f.parse("1,5;2;-3,25"), XyzLine::Point([1.5, 2.0, -3.25]));
         assert_eq!(f.parse("1.5;2;3"), XyzLine::NotAPoint);
         let f = format("x,y,z,w", ',', 1.0);

@@ -7,16 +7,16 @@
 //! logged through `tracing` and recorded in [`SerialSim::injected`] so tests
 //! can compare what the host saw with what was done.
 
+pub use super::wire::TcpRole;
+use super::wire::Wire;
 use crate::protocol::cmml::{
     parse_host_line, Chunk, DeviceState, HostMessage, LineSplitter, Message, ScanOrder, Units,
 };
 use crate::scan::Scan;
 use crate::sim::Rng;
-pub use super::wire::TcpRole;
-use super::wire::Wire;
 use serialport::{SerialPort, TTYPort};
 use std::collections::VecDeque;
-use std::io::{self, Read, Write};
+use std::io::{self, Read};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
@@ -168,7 +168,11 @@ impl SerialSim {
 
     /// Serves the line over TCP, as a serial device server would: listening
     /// for the host or connecting to it.
-    pub fn start_tcp(scans: Vec<Scan>, opts: SerialOptions, role: TcpRole) -> io::Result<SerialSim> {
+    pub fn start_tcp(
+        scans: Vec<Scan>,
+        opts: SerialOptions,
+        role: TcpRole,
+    ) -> io::Result<SerialSim> {
         let (wire, addr) = Wire::tcp(role)?;
         Self::start_on(scans, opts, wire, PathBuf::new(), addr)
     }

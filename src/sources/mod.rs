@@ -17,12 +17,12 @@ pub mod xyz;
 
 use crate::config::{AckMode, InstrumentConfig, LineProtocol, TransportKind};
 pub use events::{Durable, Event};
-use stream::{Endpoint, Opener};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+use stream::{Endpoint, Opener};
 
 /// Lets a log line through at most once per `every`, counting what it
 /// held back in between (a noisy line must not flood the journal of the

@@ -7,10 +7,10 @@
 
 use super::events::{Durable, Event};
 use super::seq::{SeqTracker, Step};
+use super::stream::{self, LineHandler, Opener, Stream};
 use super::LogThrottle;
 use crate::protocol::cmml::{parse_line, Chunk, HostMessage, LineSplitter, Message, Units};
 use crate::runtime::Shared;
-use super::stream::{self, LineHandler, Opener, Stream};
 use std::io::Write;
 use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
@@ -218,8 +218,7 @@ impl LineHandler for Session<'_> {
 
     fn on_bytes(&mut self, bytes: &[u8], port: &mut Stream) -> Result<(), String> {
         let (source, link, out) = (self.source, &mut self.link, &mut self.out);
-        self.splitter
-            .feed(bytes, |c| source.on_chunk(c, link, out));
+        self.splitter.feed(bytes, |c| source.on_chunk(c, link, out));
         for ev in self.out.events.drain(..) {
             self.link.grid_open = match ev {
                 Event::GridStarted { .. } => true,

@@ -30,12 +30,19 @@ const KEEPALIVE_PROBES: u32 = 3;
 /// Where the bytes come from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Endpoint {
-    Serial { path: PathBuf, baud: u32 },
+    Serial {
+        path: PathBuf,
+        baud: u32,
+    },
     /// Connect to `host:port` (a device server in TCP server mode).
-    TcpConnect { address: String },
+    TcpConnect {
+        address: String,
+    },
     /// Accept one connection at a time on `listen` (a device server in TCP
     /// client mode).
-    TcpListen { listen: String },
+    TcpListen {
+        listen: String,
+    },
 }
 
 impl Endpoint {
@@ -178,7 +185,10 @@ impl Opener {
             tracing::info!(address = %l.local_addr()?, "listening for the device server");
             self.listener = Some(l);
         }
-        let listener = self.listener.as_ref().ok_or_else(|| io::Error::other("no listener"))?;
+        let listener = self
+            .listener
+            .as_ref()
+            .ok_or_else(|| io::Error::other("no listener"))?;
         shared.set_status(
             DaemonState::WaitingForDevice,
             format!("waiting for a device server to connect to {listen}"),

@@ -11,10 +11,10 @@
 //! lists declare no units).
 
 use super::events::Event;
-use crate::protocol::cmml::ScanOrder;
-pub use crate::protocol::xyz_format::XyzLine;
-use crate::protocol::xyz_format::PointFormat;
 use super::stream::{self, LineHandler, Opener, Stream};
+use crate::protocol::cmml::ScanOrder;
+use crate::protocol::xyz_format::PointFormat;
+pub use crate::protocol::xyz_format::XyzLine;
 use crate::runtime::Shared;
 use std::path::PathBuf;
 use std::sync::mpsc::SyncSender;
