@@ -89,7 +89,7 @@ proptest! {
             let a = v.unsigned_abs();
             format!("{sign}{}.{:0digits$}", a / per_mm as u64, a % per_mm as u64)
         });
-        let expected = decimal.map(|s| s.parse::<f64>().unwrap());
+        let expected = decimal.clone().map(|s| s.parse::<f64>().unwrap());
         prop_assert_eq!(ints.parse(&line), XyzLine::Point(expected), "{} vs {:?}", line, decimal);
     }
 
