@@ -335,7 +335,7 @@ impl PointFormat {
 /// What is left of a template may be left out of a line: `{w}` and the
 /// text around it.
 fn optional_tail(pieces: &[Piece]) -> bool {
-    pieces.iter().any(|p| *p == Piece::Field(Field::W))
+    pieces.contains(&Piece::Field(Field::W))
         && pieces
             .iter()
             .all(|p| matches!(p, Piece::Literal(_) | Piece::Field(Field::W)))

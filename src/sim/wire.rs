@@ -48,6 +48,10 @@ pub(crate) enum Wire {
     },
 }
 
+/// What reads the host's lines, and the flag it sets when the TCP
+/// connection ends (`None` on a pty).
+pub(crate) type HostReader = (Box<dyn Read + Send>, Option<Arc<AtomicBool>>);
+
 /// How long a write may wait for room before the device serves the host.
 const WRITE_WAIT: Duration = Duration::from_millis(50);
 
@@ -166,7 +170,7 @@ impl Wire {
 
     /// A reader of the host's lines and the flag it sets when they end
     /// (TCP only: a pty stays open across the host's reopenings).
-    pub fn reader(&self) -> io::Result<(Box<dyn Read + Send>, Option<Arc<AtomicBool>>)> {
+    pub fn reader(&self) -> io::Result<HostReader> {
         match self {
             Wire::Pty { master, .. } => {
                 let r = master.try_clone_native().map_err(io::Error::other)?;
