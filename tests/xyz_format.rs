@@ -101,12 +101,11 @@ proptest! {
     ) {
         let line = String::from_utf8_lossy(&bytes);
         let decimal = if comma { ',' } else { '.' };
-        for template in [Template::parse(&t), Template::parse("x,y,z,w"), Template::parse("X{x} Y{y} Z{z} {w}")] {
-            if let Ok(template) = template {
-                let f = PointFormat { template, separator: None, numbers: Numbers { decimal, scale: 0.001 } };
-                let _ = f.parse(&line);
-                let _ = f.parse(&t);
-            }
+        let templates = [Template::parse(&t), Template::parse("x,y,z,w"), Template::parse("X{x} Y{y} Z{z} {w}")];
+        for template in templates.into_iter().flatten() {
+            let f = PointFormat { template, separator: None, numbers: Numbers { decimal, scale: 0.001 } };
+            let _ = f.parse(&line);
+            let _ = f.parse(&t);
         }
     }
 }
