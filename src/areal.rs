@@ -1,9 +1,16 @@
 //! Areal texture parameters on a freeform (ISO 25178-2 definitions with the
 //! integrals replaced by sums weighted with the vertex areas of `M`).
 //!
-//! Heights are taken relative to the reference (no re-centring): the
-//! residual's mean is part of the form error, not of the texture. Sv is
-//! reported as a positive depth.
+//! Every height parameter is taken about the area-weighted mean of the
+//! evaluated region, as ISO 25178-2 defines them on a scale-limited surface
+//! whose reference is its mean, and as established texture software
+//! (surfalize, Gwyddion) computes them: `Sa = mean |z - z̄|`,
+//! `Sq = sqrt(mean (z - z̄)²)`, `Sp = max z - z̄`, `Sv = z̄ - min z`,
+//! `Sz = Sp + Sv`, `Ssk = mean (z - z̄)³ / Sq³`, `Sku = mean (z - z̄)⁴ / Sq⁴`.
+//! Without the centring a residual offset of the region (its share of the
+//! form error, or waviness left near the boundary) would enter Sp, Sv and
+//! the odd moment Ssk and make them disagree with every other implementation.
+//! Sv is reported as a positive depth.
 
 use serde::{Deserialize, Serialize};
 
@@ -72,19 +79,39 @@ impl ArealParameters {
     }
 }
 
+/// The area-weighted mean of `heights` over the vertices where `select`
+/// holds (`None` when the selection has no area): the level every height
+/// parameter is taken about.
+pub fn weighted_mean(heights: &[f64], area: &[f64], select: impl Fn(usize) -> bool) -> Option<f64> {
+    let (mut a_sum, mut s1) = (0.0, 0.0);
+    for (v, (&z, &a)) in heights.iter().zip(area).enumerate() {
+        if select(v) {
+            a_sum += a;
+            s1 += a * z;
+        }
+    }
+    (a_sum > 0.0).then(|| s1 / a_sum)
+}
+
 /// Parameters of `heights` over the vertices where `select` holds, weighted
-/// by `area`; `None` when no vertex is selected or the selection has no area.
+/// by `area` and taken about the weighted mean of that selection; `None`
+/// when no vertex is selected or the selection has no area.
+///
+/// Two passes (the mean, then the central moments): the one-pass raw-moment
+/// formulas lose digits to cancellation when the mean is large against Sq.
 pub fn areal_parameters(
     heights: &[f64],
     area: &[f64],
     select: impl Fn(usize) -> bool,
 ) -> Option<ArealParameters> {
+    let mean = weighted_mean(heights, area, &select)?;
     let (mut a_sum, mut s1, mut s2, mut s3, mut s4) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut max, mut min) = (f64::NEG_INFINITY, f64::INFINITY);
-    for (v, (&r, &a)) in heights.iter().zip(area).enumerate() {
+    for (v, (&z, &a)) in heights.iter().zip(area).enumerate() {
         if !select(v) {
             continue;
         }
+        let r = z - mean;
         a_sum += a;
         s1 += a * r.abs();
         s2 += a * r * r;
@@ -92,9 +119,6 @@ pub fn areal_parameters(
         s4 += a * r * r * r * r;
         max = max.max(r);
         min = min.min(r);
-    }
-    if !(a_sum > 0.0) {
-        return None;
     }
     let sq = (s2 / a_sum).sqrt();
     // A perfectly flat texture has no defined skewness/kurtosis; report 0.
@@ -136,13 +160,112 @@ mod tests {
         assert!((p.Sz - 2.0 * a).abs() < 1e-9 && (p.Sp - p.Sv).abs() < 1e-9);
     }
 
+    /// Heights `c + A sin(2π i / 8)` on a 41 x 13 plane lattice (five whole
+    /// periods along i) with the lattice's own area weights (trapezoidal:
+    /// a quarter cell at a corner, half on an edge), so the weighted sums are
+    /// exact discrete sums over whole periods.
+    fn sinusoid_on_a_plane(c: f64, a: f64) -> (Vec<f64>, Vec<f64>) {
+        let (nu, nv, h) = (41, 13, 0.1);
+        let edge = |k: usize, n: usize| if k == 0 || k + 1 == n { 0.5 } else { 1.0 };
+        let mut z = Vec::new();
+        let mut w = Vec::new();
+        for i in 0..nu {
+            for j in 0..nv {
+                let phase = 2.0 * std::f64::consts::PI * i as f64 / 8.0;
+                z.push(c + a * phase.sin());
+                w.push(h * h * edge(i, nu) * edge(j, nv));
+            }
+        }
+        (z, w)
+    }
+
+    #[test]
+    fn a_sinusoid_with_an_offset_has_the_closed_form_parameters_about_its_mean() {
+        // Sampled at eighths of a period the sine reaches exactly ±A and its
+        // mean over whole periods is 0; at the eighths mean sin² = 1/2,
+        // mean sin³ = 0 and mean sin⁴ = 3/8, so Sq = A/√2, Ssk = 0 and
+        // Sku = (3/8)/(1/2)² = 1.5 exactly; Sa is the mean of |sin| at the
+        // eighths, (0 + √½ + 1 + √½)/4 = (1 + √2)/4.
+        let a = 0.002;
+        for c in [0.0, 0.0075, -3.0] {
+            let (z, w) = sinusoid_on_a_plane(c, a);
+            let p = areal_parameters(&z, &w, |_| true).unwrap();
+            let tol = 1e-12 + 1e-15 * c.abs() / a;
+            assert!((p.Sp - a).abs() < tol * a, "c = {c}: Sp {}", p.Sp);
+            assert!((p.Sv - a).abs() < tol * a, "c = {c}: Sv {}", p.Sv);
+            assert!((p.Sz - 2.0 * a).abs() < tol * a, "c = {c}: Sz {}", p.Sz);
+            assert!(p.Ssk.abs() < 1e-9, "c = {c}: Ssk {}", p.Ssk);
+            assert!((p.Sku - 1.5).abs() < 1e-9, "c = {c}: Sku {}", p.Sku);
+            assert!((p.Sq - a / 2f64.sqrt()).abs() < 1e-9 * a, "c = {c}: Sq {}", p.Sq);
+            let sa = a * (1.0 + 2f64.sqrt()) / 4.0;
+            assert!((p.Sa - sa).abs() < 1e-9 * a, "c = {c}: Sa {} against {sa}", p.Sa);
+            let mean = weighted_mean(&z, &w, |_| true).unwrap();
+            assert!((mean - c).abs() < 1e-15 + 1e-15 * c.abs(), "mean {mean}");
+        }
+    }
+
+    #[test]
+    fn an_asymmetric_field_has_the_central_moments_computed_independently() {
+        // Skewed heights (an exponential-like spread of pits below a plateau,
+        // on an offset of 0.05 mm) with uneven weights. The expectation is
+        // computed by another route: weighted raw moments m_k = Σ w z^k / Σ w
+        // turned into central ones with the binomial formulas
+        // μ2 = m2 - m1², μ3 = m3 - 3 m1 m2 + 2 m1³,
+        // μ4 = m4 - 4 m1 m3 + 6 m1² m2 - 3 m1⁴ (exact algebra; in f64 good to
+        // about 1e-9 relative here, where the offset is 50 times Sq).
+        let n = 2000;
+        let z: Vec<f64> = (0..n)
+            .map(|k| {
+                let u = (k as f64 * 0.618_033_988_749_895).fract();
+                0.05 + 0.001 * (1.0 + (1.0 - u).ln()).max(-4.0)
+            })
+            .collect();
+        let w: Vec<f64> = (0..n)
+            .map(|k| 0.5 + (k as f64 * 0.414_213_562).fract())
+            .collect();
+        let select = |v: usize| v % 7 != 3;
+        let p = areal_parameters(&z, &w, select).unwrap();
+        let (mut sw, mut m) = (0.0, [0.0f64; 5]);
+        let (mut max, mut min) = (f64::NEG_INFINITY, f64::INFINITY);
+        for k in (0..n).filter(|&k| select(k)) {
+            sw += w[k];
+            for (e, mk) in m.iter_mut().enumerate() {
+                *mk += w[k] * z[k].powi(e as i32);
+            }
+            max = max.max(z[k]);
+            min = min.min(z[k]);
+        }
+        let [_, m1, m2, m3, m4] = m.map(|x| x / sw);
+        let mu2 = m2 - m1 * m1;
+        let mu3 = m3 - 3.0 * m1 * m2 + 2.0 * m1.powi(3);
+        let mu4 = m4 - 4.0 * m1 * m3 + 6.0 * m1 * m1 * m2 - 3.0 * m1.powi(4);
+        let close = |x: f64, y: f64, tol: f64| (x - y).abs() <= tol * y.abs().max(1e-300);
+        assert!(close(p.Sq, mu2.sqrt(), 1e-9), "Sq {} against {}", p.Sq, mu2.sqrt());
+        let ssk = mu3 / mu2.powf(1.5);
+        let sku = mu4 / (mu2 * mu2);
+        assert!(ssk < -0.5, "the field is skewed towards its pits: {ssk}");
+        assert!(close(p.Ssk, ssk, 1e-6), "Ssk {} against {ssk}", p.Ssk);
+        assert!(close(p.Sku, sku, 1e-6), "Sku {} against {sku}", p.Sku);
+        assert!(close(p.Sp, max - m1, 1e-9), "Sp {} against {}", p.Sp, max - m1);
+        assert!(close(p.Sv, m1 - min, 1e-9), "Sv {} against {}", p.Sv, m1 - min);
+        assert_eq!(p.Sz, max - min);
+        // Shifting every height changes none of the parameters.
+        let shifted: Vec<f64> = z.iter().map(|x| x - 0.05).collect();
+        let q = areal_parameters(&shifted, &w, select).unwrap();
+        for par in Parameter::ALL {
+            assert!(close(q.get(par), p.get(par), 1e-9), "{par:?}");
+        }
+    }
+
     #[test]
     fn weights_and_selection_are_honoured() {
         let h = [1.0, -2.0, 100.0];
         let w = [3.0, 1.0, 5.0];
         let p = areal_parameters(&h, &w, |v| v < 2).unwrap();
-        assert!((p.Sq - ((3.0 + 4.0) / 4.0f64).sqrt()).abs() < 1e-15);
-        assert_eq!((p.Sp, p.Sv, p.Sz), (1.0, 2.0, 3.0));
+        // Mean (3·1 - 2)/4 = 0.25; deviations 0.75 (weight 3), -2.25 (1).
+        let sq = ((3.0 * 0.75f64.powi(2) + 2.25f64.powi(2)) / 4.0).sqrt();
+        assert!((p.Sq - sq).abs() < 1e-15, "{}", p.Sq);
+        assert_eq!((p.Sp, p.Sv, p.Sz), (0.75, 2.25, 3.0));
         assert!(areal_parameters(&h, &w, |_| false).is_none());
     }
 }
