@@ -42,7 +42,7 @@ fn qif_rows() -> Vec<String> {
     for (n, spacing) in [(60usize, 0.5), (300, 0.033), (1000, 0.01)] {
         let settings = ProcessSettings {
             fit: FitSettings {
-                control_points: (20, 20),
+                control_points: freeformd::surface::ControlPoints::Explicit(20, 20),
                 ..FitSettings::default()
             },
             ..ProcessSettings::default()

@@ -196,9 +196,17 @@ mod tests {
             assert!((p.Sz - 2.0 * a).abs() < tol * a, "c = {c}: Sz {}", p.Sz);
             assert!(p.Ssk.abs() < 1e-9, "c = {c}: Ssk {}", p.Ssk);
             assert!((p.Sku - 1.5).abs() < 1e-9, "c = {c}: Sku {}", p.Sku);
-            assert!((p.Sq - a / 2f64.sqrt()).abs() < 1e-9 * a, "c = {c}: Sq {}", p.Sq);
+            assert!(
+                (p.Sq - a / 2f64.sqrt()).abs() < 1e-9 * a,
+                "c = {c}: Sq {}",
+                p.Sq
+            );
             let sa = a * (1.0 + 2f64.sqrt()) / 4.0;
-            assert!((p.Sa - sa).abs() < 1e-9 * a, "c = {c}: Sa {} against {sa}", p.Sa);
+            assert!(
+                (p.Sa - sa).abs() < 1e-9 * a,
+                "c = {c}: Sa {} against {sa}",
+                p.Sa
+            );
             let mean = weighted_mean(&z, &w, |_| true).unwrap();
             assert!((mean - c).abs() < 1e-15 + 1e-15 * c.abs(), "mean {mean}");
         }
@@ -240,14 +248,29 @@ mod tests {
         let mu3 = m3 - 3.0 * m1 * m2 + 2.0 * m1.powi(3);
         let mu4 = m4 - 4.0 * m1 * m3 + 6.0 * m1 * m1 * m2 - 3.0 * m1.powi(4);
         let close = |x: f64, y: f64, tol: f64| (x - y).abs() <= tol * y.abs().max(1e-300);
-        assert!(close(p.Sq, mu2.sqrt(), 1e-9), "Sq {} against {}", p.Sq, mu2.sqrt());
+        assert!(
+            close(p.Sq, mu2.sqrt(), 1e-9),
+            "Sq {} against {}",
+            p.Sq,
+            mu2.sqrt()
+        );
         let ssk = mu3 / mu2.powf(1.5);
         let sku = mu4 / (mu2 * mu2);
         assert!(ssk < -0.5, "the field is skewed towards its pits: {ssk}");
         assert!(close(p.Ssk, ssk, 1e-6), "Ssk {} against {ssk}", p.Ssk);
         assert!(close(p.Sku, sku, 1e-6), "Sku {} against {sku}", p.Sku);
-        assert!(close(p.Sp, max - m1, 1e-9), "Sp {} against {}", p.Sp, max - m1);
-        assert!(close(p.Sv, m1 - min, 1e-9), "Sv {} against {}", p.Sv, m1 - min);
+        assert!(
+            close(p.Sp, max - m1, 1e-9),
+            "Sp {} against {}",
+            p.Sp,
+            max - m1
+        );
+        assert!(
+            close(p.Sv, m1 - min, 1e-9),
+            "Sv {} against {}",
+            p.Sv,
+            m1 - min
+        );
         assert_eq!(p.Sz, max - min);
         // Shifting every height changes none of the parameters.
         let shifted: Vec<f64> = z.iter().map(|x| x - 0.05).collect();

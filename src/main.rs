@@ -1,7 +1,7 @@
 //! `freeformd`: command-line entry point.
 
 use clap::{Parser, Subcommand};
-use freeformd::config::{Config, SchemeName};
+use freeformd::config::{Config, ControlPointsChoice, SchemeName};
 use freeformd::mesh::MassKind;
 use freeformd::output::record::InputInfo;
 use freeformd::output::report::summary;
@@ -76,9 +76,9 @@ struct ProcessArgs {
     /// Degree in u,v, e.g. 3,3.
     #[arg(long, value_parser = parse_pair)]
     degree: Option<[usize; 2]>,
-    /// Control points in u,v, e.g. 14,17.
-    #[arg(long = "control-points", value_parser = parse_pair)]
-    control_points: Option<[usize; 2]>,
+    /// Control points in u,v, e.g. 14,17, or auto (from the longest cut-off).
+    #[arg(long = "control-points", value_parser = ControlPointsChoice::parse)]
+    control_points: Option<ControlPointsChoice>,
     /// Cut-off wavelength in mm (repeat for several).
     #[arg(long = "cutoff")]
     cutoffs: Vec<f64>,

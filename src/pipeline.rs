@@ -1,11 +1,15 @@
 //! One scan through the numerical core: fit → foot points → mesh →
-//! operators → diffusion per cut-off → areal parameters. Pure: no I/O.
+//! operators → diffusion per cut-off → areal parameters, and the fit's
+//! transmission at each cut-off. Pure: no I/O.
 
 use crate::areal::{areal_parameters, ArealParameters};
 use crate::diffusion::{diffuse, time_for_cutoff, Diffused, Scheme, TimeReport};
 use crate::mesh::{LatticeMesh, MassKind, Operators};
 use crate::scan::Scan;
-use crate::surface::{fit_scan, Fit, FitError, FitSettings};
+use crate::surface::{
+    auto_control_points, fit_scan, removed_fractions, ControlPoints, Fit, FitError, FitSettings,
+    Probe, Removed,
+};
 use std::fmt;
 use std::time::Instant;
 
@@ -72,6 +76,25 @@ pub struct StageTimings {
     pub solves: f64,
     /// The polynomial scheme's stencil products.
     pub polynomial: f64,
+    /// The fit's transmission of the probe sinusoids.
+    pub transmission: f64,
+}
+
+/// Multiples of each cut-off at which the fit's transmission is measured.
+pub const TRANSMISSION_MULTIPLES: [f64; 3] = [1.0, 2.0, 4.0];
+
+/// Above this fraction of a sinusoid of the longest cut-off removed by the
+/// fit (in either direction), the result carries a warning: the F-operator
+/// is eating the band the L-filter separates.
+pub const TRANSMISSION_WARNING: f64 = 0.10;
+
+/// The fit's transmission at one cut-off: the fraction of a sinusoid of
+/// wavelength λc, 2 λc and 4 λc ([`TRANSMISSION_MULTIPLES`]) it removes,
+/// over the nodes that cut-off evaluates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CutoffTransmission {
+    pub cutoff_mm: f64,
+    pub removed: Vec<Removed>,
 }
 
 /// The processed scan.
@@ -81,6 +104,10 @@ pub struct Processed {
     pub nodes: Vec<(usize, usize)>,
     pub points: Vec<[f64; 3]>,
     pub fit: Fit,
+    /// How the control points were chosen (`fit.surface` has the counts).
+    pub control_points: ControlPoints,
+    /// One per cut-off, in the order of `filters`.
+    pub transmission: Vec<CutoffTransmission>,
     pub interior: Vec<bool>,
     pub vertex_area: Vec<f64>,
     pub filters: Vec<FilterOutcome>,
@@ -118,7 +145,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let filter = &settings.filter;
     check_filter_settings(filter)?;
     check_scan(scan, &filter.cutoffs_mm)?;
-    let fit = fit_scan(scan, &settings.fit).map_err(ProcessError::Fit)?;
+    let fit = fit_scan(scan, &resolved_fit(scan, settings)).map_err(ProcessError::Fit)?;
     let mut timings = StageTimings {
         fit: fit.lsq_ms,
         foot_points: fit.projection_ms,
@@ -168,10 +195,15 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
             .map(|(&cutoff, (smooth, report))| evaluation.outcome(cutoff, smooth, report))
             .collect();
     }
+    let t0 = Instant::now();
+    let transmission = fit_transmission(scan, &fit, &mut filters);
+    timings.transmission = ms(t0);
     Ok(Processed {
         nodes,
         points,
         fit,
+        control_points: settings.fit.control_points,
+        transmission,
         interior,
         vertex_area: ops.mass.clone(),
         filters,
@@ -180,6 +212,94 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
         median_spacing_mm,
         degenerate_triangles: ops.degenerate_triangles,
         timings,
+    })
+}
+
+/// The fit settings with `ControlPoints::Auto` replaced by the counts the
+/// longest cut-off calls for.
+fn resolved_fit(scan: &Scan, settings: &ProcessSettings) -> FitSettings {
+    let fit = &settings.fit;
+    let longest = settings.filter.cutoffs_mm.iter().copied().reduce(f64::max);
+    let (ncu, ncv) = match fit.control_points {
+        ControlPoints::Explicit(a, b) => (a, b),
+        ControlPoints::Auto => auto_control_points(scan, fit.degree, longest),
+    };
+    FitSettings {
+        control_points: ControlPoints::Explicit(ncu, ncv),
+        ..fit.clone()
+    }
+}
+
+/// The fit's transmission at every cut-off, over the nodes each evaluates
+/// (all measured nodes where it evaluates none); the warning of
+/// [`TRANSMISSION_WARNING`] goes to the longest cut-off's filter. A failure
+/// to compute it (the fit's own normal equations were solvable, so this
+/// does not happen in practice) is a warning, not a lost result.
+fn fit_transmission(
+    scan: &Scan,
+    fit: &Fit,
+    filters: &mut [FilterOutcome],
+) -> Vec<CutoffTransmission> {
+    let everywhere = vec![true; fit.feet.len()];
+    let probes: Vec<Probe> = filters
+        .iter()
+        .flat_map(|f| {
+            let nodes = if f.evaluated_points > 0 {
+                &f.evaluated[..]
+            } else {
+                &everywhere[..]
+            };
+            TRANSMISSION_MULTIPLES.map(|m| Probe {
+                wavelength_mm: m * f.cutoff_mm,
+                nodes,
+            })
+        })
+        .collect();
+    let removed = match removed_fractions(scan, fit, &probes) {
+        Ok(r) => r,
+        Err(e) => {
+            if let Some(f) = filters.last_mut() {
+                f.warnings
+                    .push(format!("the fit's transmission could not be computed: {e}"));
+            }
+            return Vec::new();
+        }
+    };
+    let per_cutoff = TRANSMISSION_MULTIPLES.len();
+    let transmission: Vec<CutoffTransmission> = filters
+        .iter()
+        .zip(removed.chunks(per_cutoff))
+        .map(|(f, r)| CutoffTransmission {
+            cutoff_mm: f.cutoff_mm,
+            removed: r.to_vec(),
+        })
+        .collect();
+    let longest =
+        (0..filters.len()).max_by(|&a, &b| filters[a].cutoff_mm.total_cmp(&filters[b].cutoff_mm));
+    if let Some(k) = longest {
+        if let Some(w) = transmission_warning(&transmission[k].removed[0]) {
+            filters[k].warnings.push(w);
+        }
+    }
+    transmission
+}
+
+/// The warning when the fit removes more than [`TRANSMISSION_WARNING`] of a
+/// sinusoid of the longest cut-off along u or v.
+fn transmission_warning(at_cutoff: &Removed) -> Option<String> {
+    let worst = [('u', at_cutoff.u), ('v', at_cutoff.v)]
+        .into_iter()
+        .filter_map(|(d, r)| r.map(|r| (d, r)))
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    (worst.1 > TRANSMISSION_WARNING).then(|| {
+        format!(
+            "the reference surface removes {:.0} % of a sinusoid of wavelength {} mm (the longest \
+             cut-off) along {}: roughness and waviness near that cut-off are lost before \
+             filtering; fit with fewer control points (control_points = \"auto\")",
+            worst.1 * 100.0,
+            at_cutoff.wavelength_mm,
+            worst.0
+        )
     })
 }
 
@@ -441,7 +561,7 @@ mod tests {
     fn settings(cutoffs: &[f64]) -> ProcessSettings {
         ProcessSettings {
             fit: FitSettings {
-                control_points: (5, 5),
+                control_points: ControlPoints::Explicit(5, 5),
                 ..FitSettings::default()
             },
             filter: FilterSettings {

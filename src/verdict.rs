@@ -361,7 +361,7 @@ mod tests {
         }
         let mut settings = ProcessSettings {
             fit: FitSettings {
-                control_points: (5, 5),
+                control_points: crate::surface::ControlPoints::Explicit(5, 5),
                 ..FitSettings::default()
             },
             ..ProcessSettings::default()

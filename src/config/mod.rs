@@ -13,7 +13,7 @@ mod sinks;
 
 pub use error::ConfigError;
 pub use instrument::{AckMode, InstrumentConfig, LineProtocol, Separator, TransportKind};
-pub use processing::{FilterConfig, FitConfig, SchemeName};
+pub use processing::{ControlPointsChoice, FilterConfig, FitConfig, SchemeName};
 pub use service::{
     LogConfig, LogFormat, OutputConfig, PlotsConfig, ScanConfig, SimulatedConfig, StateConfig,
     DEFAULT_FONT,
@@ -294,7 +294,7 @@ mod tests {
     fn empty_file_gives_documented_defaults() {
         let c = parse("").unwrap();
         assert_eq!(c.fit.degree, [3, 3]);
-        assert_eq!(c.fit.control_points, [14, 17]);
+        assert_eq!(c.fit.control_points, ControlPointsChoice::Auto);
         assert_eq!(c.filter.cutoffs_mm, vec![0.25, 0.8, 2.5]);
         assert_eq!(c.filter.laplacian, crate::mesh::MassKind::Meyer);
     }

@@ -4,8 +4,9 @@ use super::Problem;
 use crate::diffusion::Scheme;
 use crate::mesh::MassKind;
 use crate::pipeline::FilterSettings;
-use crate::surface::FitSettings;
-use serde::{Deserialize, Serialize};
+use crate::surface::{ControlPoints, FitSettings};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use std::fmt;
 
 /// `[fit]`: the reference surface.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -14,8 +15,9 @@ pub struct FitConfig {
     /// Degree in u (lattice index i) and v (index j).
     #[serde(default = "default_degree")]
     pub degree: [usize; 2],
-    #[serde(default = "default_control_points")]
-    pub control_points: [usize; 2],
+    /// `"auto"` (from the longest cut-off and the patch) or `[nu, nv]`.
+    #[serde(default)]
+    pub control_points: ControlPointsChoice,
     /// Parameter-correction passes (0 disables correction).
     #[serde(default = "default_max_corrections")]
     pub max_corrections: usize,
@@ -28,9 +30,6 @@ pub struct FitConfig {
 fn default_degree() -> [usize; 2] {
     [3, 3]
 }
-fn default_control_points() -> [usize; 2] {
-    [14, 17]
-}
 fn default_max_corrections() -> usize {
     FitSettings::default().max_corrections
 }
@@ -42,9 +41,92 @@ impl Default for FitConfig {
     fn default() -> Self {
         FitConfig {
             degree: default_degree(),
-            control_points: default_control_points(),
+            control_points: ControlPointsChoice::Auto,
             max_corrections: default_max_corrections(),
             correction_tolerance: default_correction_tolerance(),
+        }
+    }
+}
+
+/// `[fit] control_points`: `"auto"` or two counts `[nu, nv]`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ControlPointsChoice {
+    #[default]
+    Auto,
+    Counts([usize; 2]),
+}
+
+impl Serialize for ControlPointsChoice {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            ControlPointsChoice::Auto => s.serialize_str("auto"),
+            ControlPointsChoice::Counts(c) => c.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for ControlPointsChoice {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_any(ChoiceVisitor)
+    }
+}
+
+struct ChoiceVisitor;
+
+impl<'de> serde::de::Visitor<'de> for ChoiceVisitor {
+    type Value = ControlPointsChoice;
+
+    fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        f.write_str("\"auto\" or two whole numbers like [14, 17]")
+    }
+
+    fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Self::Value, E> {
+        match v {
+            "auto" => Ok(ControlPointsChoice::Auto),
+            _ => Err(E::custom(format!(
+                "{v:?} is not \"auto\" or two whole numbers like [14, 17]"
+            ))),
+        }
+    }
+
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+        let wrong = || {
+            <A::Error as serde::de::Error>::custom(
+                "control points are \"auto\" or two whole numbers like [14, 17]",
+            )
+        };
+        let a: usize = seq.next_element()?.ok_or_else(wrong)?;
+        let b: usize = seq.next_element()?.ok_or_else(wrong)?;
+        if seq.next_element::<usize>()?.is_some() {
+            return Err(wrong());
+        }
+        Ok(ControlPointsChoice::Counts([a, b]))
+    }
+}
+
+impl ControlPointsChoice {
+    /// `auto` or `nu,nv` (one number: the same in both directions), the
+    /// command line's spelling.
+    pub fn parse(s: &str) -> Result<ControlPointsChoice, String> {
+        let s = s.trim();
+        if s == "auto" {
+            return Ok(ControlPointsChoice::Auto);
+        }
+        let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+        let counts: Option<Vec<usize>> = parts.iter().map(|p| p.parse().ok()).collect();
+        match counts.as_deref() {
+            Some([a, b]) => Ok(ControlPointsChoice::Counts([*a, *b])),
+            Some([a]) => Ok(ControlPointsChoice::Counts([*a, *a])),
+            _ => Err(format!(
+                "{s:?} is not \"auto\" or two whole numbers like 14,17"
+            )),
+        }
+    }
+
+    fn settings(self) -> ControlPoints {
+        match self {
+            ControlPointsChoice::Auto => ControlPoints::Auto,
+            ControlPointsChoice::Counts([a, b]) => ControlPoints::Explicit(a, b),
         }
     }
 }
@@ -118,7 +200,7 @@ impl FitConfig {
     pub fn settings(&self) -> FitSettings {
         FitSettings {
             degree: (self.degree[0], self.degree[1]),
-            control_points: (self.control_points[0], self.control_points[1]),
+            control_points: self.control_points.settings(),
             max_corrections: self.max_corrections,
             tolerance: self.correction_tolerance,
         }
@@ -135,15 +217,17 @@ impl FitConfig {
                 ));
             }
         }
-        if self.control_points[0] <= self.degree[0] || self.control_points[1] <= self.degree[1] {
-            return Some((
-                "fit",
-                "control_points",
-                format!(
-                    "a degree {:?} surface needs more than {:?} control points in each direction",
-                    self.degree, self.degree
-                ),
-            ));
+        if let ControlPointsChoice::Counts(counts) = self.control_points {
+            if counts[0] <= self.degree[0] || counts[1] <= self.degree[1] {
+                return Some((
+                    "fit",
+                    "control_points",
+                    format!(
+                        "a degree {:?} surface needs more than {:?} control points in each direction",
+                        self.degree, self.degree
+                    ),
+                ));
+            }
         }
         if !(self.correction_tolerance >= 0.0) {
             return Some(("fit", "correction_tolerance", "must be >= 0".into()));
@@ -224,5 +308,83 @@ impl FilterConfig {
             ));
         }
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use std::path::Path;
+
+    fn fit_table(line: &str) -> Result<Config, crate::config::ConfigError> {
+        Config::parse(
+            &format!("[instrument]\ntransport = \"simulated\"\n[fit]\n{line}\n"),
+            Path::new("part.toml"),
+        )
+    }
+
+    #[test]
+    fn control_points_are_auto_by_default_or_two_counts() {
+        let c = fit_table("").unwrap();
+        assert_eq!(c.fit.control_points, ControlPointsChoice::Auto);
+        assert_eq!(c.fit.settings().control_points, ControlPoints::Auto);
+        let c = fit_table("control_points = \"auto\"").unwrap();
+        assert_eq!(c.fit.control_points, ControlPointsChoice::Auto);
+        let c = fit_table("control_points = [8, 7]").unwrap();
+        assert_eq!(c.fit.control_points, ControlPointsChoice::Counts([8, 7]));
+        assert_eq!(
+            c.fit.settings().control_points,
+            ControlPoints::Explicit(8, 7)
+        );
+        // The effective configuration prints back as it reads.
+        let text = toml::to_string(&c.fit).unwrap();
+        assert!(text.contains("control_points = [8, 7]"), "{text}");
+        let text = toml::to_string(&FitConfig::default()).unwrap();
+        assert!(text.contains("control_points = \"auto\""), "{text}");
+    }
+
+    #[test]
+    fn a_wrong_control_point_value_is_named_with_its_line_and_key() {
+        for (line, says) in [
+            ("control_points = \"eight\"", "\"eight\" is not \"auto\""),
+            ("control_points = [8]", "two whole numbers like [14, 17]"),
+            (
+                "control_points = [8, 8, 8]",
+                "two whole numbers like [14, 17]",
+            ),
+            ("control_points = 8", "two whole numbers like [14, 17]"),
+            (
+                "control_points = [3, 8]",
+                "needs more than [3, 3] control points",
+            ),
+        ] {
+            let e = fit_table(line).unwrap_err();
+            let s = e.to_string();
+            assert_eq!(
+                (e.line, e.key.as_deref()),
+                (Some(4), Some("fit.control_points")),
+                "{line}: {s}"
+            );
+            assert!(s.contains(says), "{line}: {s}");
+        }
+    }
+
+    #[test]
+    fn the_command_line_spells_auto_or_counts() {
+        assert_eq!(
+            ControlPointsChoice::parse("auto"),
+            Ok(ControlPointsChoice::Auto)
+        );
+        assert_eq!(
+            ControlPointsChoice::parse("14,17"),
+            Ok(ControlPointsChoice::Counts([14, 17]))
+        );
+        assert_eq!(
+            ControlPointsChoice::parse("9"),
+            Ok(ControlPointsChoice::Counts([9, 9]))
+        );
+        let e = ControlPointsChoice::parse("lots").unwrap_err();
+        assert!(e.contains("\"lots\" is not \"auto\""), "{e}");
     }
 }

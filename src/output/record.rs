@@ -11,6 +11,7 @@ use crate::areal::ArealParameters;
 use crate::config::Config;
 use crate::mesh::MassKind;
 use crate::pipeline::Processed;
+use crate::surface::ControlPoints;
 use crate::verdict::Verdict;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -47,11 +48,42 @@ impl InputInfo {
     }
 }
 
+/// How the fit's control points were chosen.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControlPointsRule {
+    /// From the longest cut-off and the patch size.
+    Auto,
+    /// Given in the configuration or on the command line (every result
+    /// written before `auto` existed).
+    #[default]
+    Explicit,
+}
+
+/// One entry of `fit.transmission`: the fraction of a sinusoid of each
+/// probe wavelength (λc, 2 λc, 4 λc) the reference surface removes along u
+/// and v, over the nodes the cut-off evaluates (`null`: no node).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TransmissionRecord {
+    pub cutoff_mm: f64,
+    pub removed: Vec<RemovedRecord>,
+}
+
+/// The removed fraction at one wavelength.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RemovedRecord {
+    pub wavelength_mm: f64,
+    pub u: Option<f64>,
+    pub v: Option<f64>,
+}
+
 /// `fit`: the reference surface.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitRecord {
     pub degree: [usize; 2],
     pub control_points: [usize; 2],
+    #[serde(default)]
+    pub control_points_rule: ControlPointsRule,
     pub rms: f64,
     pub max_abs: f64,
     pub iterations: usize,
@@ -59,6 +91,9 @@ pub struct FitRecord {
     pub rms_history: Vec<f64>,
     pub knots_u: Vec<f64>,
     pub knots_v: Vec<f64>,
+    /// Per cut-off (absent from results written before it existed).
+    #[serde(default)]
+    pub transmission: Vec<TransmissionRecord>,
 }
 
 /// One entry of `filters`: a cut-off, how it was integrated, and the areal
@@ -91,6 +126,9 @@ pub struct Timings {
     pub factorization: f64,
     pub solves: f64,
     pub polynomial: f64,
+    /// The fit's transmission probes (absent from older results).
+    #[serde(default)]
+    pub transmission: f64,
     pub total: f64,
     /// Writing points.csv (`freeformd process` only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -213,6 +251,10 @@ fn fit_record(p: &Processed) -> FitRecord {
     FitRecord {
         degree: [fit.surface.knots_u.degree(), fit.surface.knots_v.degree()],
         control_points: [fit.surface.ncu(), fit.surface.ncv()],
+        control_points_rule: match p.control_points {
+            ControlPoints::Auto => ControlPointsRule::Auto,
+            ControlPoints::Explicit(..) => ControlPointsRule::Explicit,
+        },
         rms: fit.rms,
         max_abs: fit.max_abs,
         iterations: fit.iterations,
@@ -220,6 +262,22 @@ fn fit_record(p: &Processed) -> FitRecord {
         rms_history: fit.rms_history.clone(),
         knots_u: fit.surface.knots_u.knots().to_vec(),
         knots_v: fit.surface.knots_v.knots().to_vec(),
+        transmission: p
+            .transmission
+            .iter()
+            .map(|t| TransmissionRecord {
+                cutoff_mm: t.cutoff_mm,
+                removed: t
+                    .removed
+                    .iter()
+                    .map(|r| RemovedRecord {
+                        wavelength_mm: r.wavelength_mm,
+                        u: r.u.and_then(finite),
+                        v: r.v.and_then(finite),
+                    })
+                    .collect(),
+            })
+            .collect(),
     }
 }
 
@@ -260,6 +318,7 @@ fn timings(p: &Processed, read_ms: f64, total_ms: f64) -> Timings {
         factorization: t.factorisation,
         solves: t.solves,
         polynomial: t.polynomial,
+        transmission: t.transmission,
         total: total_ms,
         write: None,
     }
@@ -530,6 +589,7 @@ pub(crate) mod tests {
             fit: FitRecord {
                 degree: [1, 1],
                 control_points: [2, 2],
+                control_points_rule: ControlPointsRule::Explicit,
                 rms: 0.001,
                 max_abs: 0.003,
                 iterations: 0,
@@ -537,6 +597,7 @@ pub(crate) mod tests {
                 rms_history: vec![],
                 knots_u: vec![],
                 knots_v: vec![],
+                transmission: vec![],
             },
             filters: vec![FilterRecord {
                 cutoff_mm: 0.8,

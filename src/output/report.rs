@@ -3,7 +3,7 @@
 //! Numbers are written with Rust's shortest round-trip formatting, so every
 //! f64 in a file parses back to the same bits.
 
-use super::record::ResultRecord;
+use super::record::{ControlPointsRule, ResultRecord};
 use crate::pipeline::Processed;
 use std::fmt::Write as _;
 
@@ -87,11 +87,15 @@ pub fn summary(r: &ResultRecord) -> String {
     let verdict = &r.verdict;
     let _ = writeln!(
         s,
-        "{} points ({} interior), fit {}x{} degree ({}, {}): RMS {:.3} µm, max |r| {:.3} µm, {} correction passes{}",
+        "{} points ({} interior), fit {}x{}{} degree ({}, {}): RMS {:.3} µm, max |r| {:.3} µm, {} correction passes{}",
         r.points,
         r.interior_points,
         fit.control_points[0],
         fit.control_points[1],
+        match fit.control_points_rule {
+            ControlPointsRule::Auto => " (auto)",
+            ControlPointsRule::Explicit => "",
+        },
         fit.degree[0],
         fit.degree[1],
         fit.rms * 1e3,

@@ -21,13 +21,25 @@ use nalgebra::DMatrix;
 use rayon::prelude::*;
 use std::fmt;
 
+/// How many control points the reference surface has.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ControlPoints {
+    /// Chosen from the longest cut-off and the patch size
+    /// ([`auto_control_points`]): the F-operator must remove form, not the
+    /// texture the L-filter is about to separate.
+    Auto,
+    /// Given counts in u and v.
+    Explicit(usize, usize),
+}
+
 /// What to fit.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitSettings {
     /// Degree in u (along lattice index i) and v (along j).
     pub degree: (usize, usize),
-    /// Control-point counts in u and v.
-    pub control_points: (usize, usize),
+    /// Control-point counts in u and v, or `Auto` (resolved by the
+    /// pipeline, which knows the cut-offs, before [`fit_scan`]).
+    pub control_points: ControlPoints,
     /// Maximum number of parameter-correction passes (0 = none).
     pub max_corrections: usize,
     /// Stop when a pass lowers the orthogonal RMS by less than this fraction.
@@ -38,7 +50,7 @@ impl Default for FitSettings {
     fn default() -> Self {
         FitSettings {
             degree: (3, 3),
-            control_points: (14, 17),
+            control_points: ControlPoints::Auto,
             max_corrections: 10,
             tolerance: 1e-3,
         }
@@ -118,7 +130,7 @@ impl std::error::Error for FitError {}
 /// Fits the reference surface to a lattice scan.
 pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
     let (p, q) = settings.degree;
-    let (ncu, ncv) = settings.control_points;
+    let (ncu, ncv) = settings.counts()?;
     if p == 0 || q == 0 || p > MAX_DEGREE || q > MAX_DEGREE {
         return Err(FitError::BadSettings(format!(
             "degree must be between 1 and {MAX_DEGREE} in each direction, got ({p}, {q})"
@@ -173,6 +185,96 @@ pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
 /// fails (and the other points span a surface).
 pub const OUTLIER_FACTOR: f64 = 100.0;
 
+impl FitSettings {
+    /// The explicit control-point counts; `Auto` must have been resolved
+    /// with [`auto_control_points`] by whoever knows the cut-offs.
+    fn counts(&self) -> Result<(usize, usize), FitError> {
+        match self.control_points {
+            ControlPoints::Explicit(a, b) => Ok((a, b)),
+            ControlPoints::Auto => Err(FitError::BadSettings(
+                "control points \"auto\" are chosen from the cut-offs; resolve them with \
+                 auto_control_points before fitting"
+                    .into(),
+            )),
+        }
+    }
+}
+
+/// Knot spacing of the automatic fit in units of the longest cut-off.
+///
+/// A least-squares cubic spline with knot spacing Δ acts on a sinusoid of
+/// wavelength λ almost like the ideal low-pass of the cardinal spline
+/// projection, `R(ω) = sinc⁸(ω/2) / Σ_k sinc⁸(ω/2 + πk)` with
+/// `ω = 2πΔ/λ`: it removes half of λ = 2Δ, nearly all of λ ≥ 3Δ and
+/// nearly none of λ ≤ 1.5Δ. With Δ = 2 λc the reference keeps every
+/// wavelength up to about 3 λc in the residual (4 λc half), so the L-filter
+/// sees the whole band it separates, and the fit still follows form on
+/// scales longer than about 6 λc (3Δ).
+pub const AUTO_KNOT_SPACING_CUTOFFS: f64 = 2.0;
+
+/// The control-point counts of `ControlPoints::Auto`: as many knot spans of
+/// at least [`AUTO_KNOT_SPACING_CUTOFFS`] × the longest cut-off as the mean
+/// lattice line holds along each direction (at least one span: a single
+/// polynomial patch of the fit's degree), at most one control point per
+/// lattice node. Without a cut-off the surface is that single patch.
+pub fn auto_control_points(
+    scan: &Scan,
+    degree: (usize, usize),
+    longest_cutoff_mm: Option<f64>,
+) -> (usize, usize) {
+    let spacing = longest_cutoff_mm
+        .filter(|c| c.is_finite() && *c > 0.0)
+        .map(|c| AUTO_KNOT_SPACING_CUTOFFS * c);
+    let (length_u, length_v) = mean_line_lengths(scan);
+    let count = |length: f64, degree: usize, nodes: usize| {
+        let spans = match spacing {
+            Some(d) if length.is_finite() => ((length / d).floor() as usize).max(1),
+            _ => 1,
+        };
+        (spans + degree).min(nodes.max(degree + 1))
+    };
+    (
+        count(length_u, degree.0, scan.nu),
+        count(length_v, degree.1, scan.nv),
+    )
+}
+
+/// Mean length along the measured points of the lattice lines in i and in
+/// j (gaps bridged by their chord; lines with fewer than two points left
+/// out).
+pub fn mean_line_lengths(scan: &Scan) -> (f64, f64) {
+    let mean_of = |n_lines: usize, n: usize, get: &dyn Fn(usize, usize) -> Option<[f64; 3]>| {
+        let (mut sum, mut lines) = (0.0, 0usize);
+        for line in 0..n_lines {
+            let mut length = 0.0;
+            let mut last: Option<[f64; 3]> = None;
+            let mut points = 0;
+            for k in 0..n {
+                if let Some(p) = get(line, k) {
+                    if let Some(q) = last {
+                        length += norm(sub(p, q));
+                    }
+                    last = Some(p);
+                    points += 1;
+                }
+            }
+            if points >= 2 {
+                sum += length;
+                lines += 1;
+            }
+        }
+        if lines == 0 {
+            0.0
+        } else {
+            sum / lines as f64
+        }
+    };
+    (
+        mean_of(scan.nv, scan.nu, &|j, i| scan.get(i, j)),
+        mean_of(scan.nu, scan.nv, &|i, j| scan.get(i, j)),
+    )
+}
+
 /// The fit proper, on validated settings.
 fn fit_measured(
     scan: &Scan,
@@ -180,7 +282,7 @@ fn fit_measured(
     measured: &[(usize, usize, [f64; 3])],
 ) -> Result<Fit, FitError> {
     let (p, q) = settings.degree;
-    let (ncu, ncv) = settings.control_points;
+    let (ncu, ncv) = settings.counts()?;
     check_spans_a_surface(measured)?;
     let (ubar, vbar) = lattice_parameters(scan)?;
     let knots_u = averaging_knots(&ubar, p, ncu);
@@ -537,16 +639,70 @@ fn fit_separable(
     Ok(BSplineSurface::new(ku.clone(), kv.clone(), control))
 }
 
-/// Least squares at per-point parameters via the sparse normal equations.
-///
-/// Kept whole on purpose: assembling NᵀN in compressed columns and solving
-/// it is one algorithm (Piegl & Tiller 9.4.3), read against the book.
+/// Least squares at per-point parameters via the sparse normal equations
+/// (Piegl & Tiller 9.4.3): `NᵀN P = Nᵀ Q`.
 fn fit_scattered(
     points: &[[f64; 3]],
     params: &[(f64, f64)],
     ku: &KnotVector,
     kv: &KnotVector,
 ) -> Result<BSplineSurface, FitError> {
+    let gram = normal_matrix(params, ku, kv)?;
+    let rhs = normal_rhs(points, params, ku, kv);
+    let control = crate::linalg::solve_spd(gram.n, gram.col_ptr, gram.row_idx, gram.values, &rhs)
+        .map_err(|_| not_positive_definite())?;
+    if control.iter().any(|c| !c.iter().all(|x| x.is_finite())) {
+        return Err(FitError::NonFinite("control points".into()));
+    }
+    Ok(BSplineSurface::new(ku.clone(), kv.clone(), control))
+}
+
+pub(super) fn not_positive_definite() -> FitError {
+    FitError::RankDeficient(
+        "the normal equations are not positive definite (the data do not determine every \
+         control point); use fewer control points"
+            .into(),
+    )
+}
+
+/// Points per chunk of the parallel sums: fixed chunks summed in chunk
+/// order, so the result does not depend on thread scheduling and a rerun
+/// reproduces every digit.
+const CHUNK: usize = 4096;
+
+/// The basis functions that do not vanish at `(u, v)`: the first control
+/// point's `(a, b)` and the values in u and v.
+pub(super) struct LocalBasis {
+    pub a0: usize,
+    pub b0: usize,
+    pub nu: [f64; MAX_DEGREE + 1],
+    pub nv: [f64; MAX_DEGREE + 1],
+}
+
+pub(super) fn local_basis(ku: &KnotVector, kv: &KnotVector, u: f64, v: f64) -> LocalBasis {
+    let su = ku.find_span(u);
+    let sv = kv.find_span(v);
+    let mut b = LocalBasis {
+        a0: su - ku.degree(),
+        b0: sv - kv.degree(),
+        nu: [0.0; MAX_DEGREE + 1],
+        nv: [0.0; MAX_DEGREE + 1],
+    };
+    ku.basis(su, u, &mut b.nu);
+    kv.basis(sv, v, &mut b.nv);
+    b
+}
+
+/// `NᵀN` at the parameters, as a lower-triangular CSC matrix; refused when
+/// a control point has no data under its basis function.
+///
+/// Kept whole on purpose: assembling NᵀN in a band and compressing it is
+/// one algorithm (Piegl & Tiller 9.4.3), read against the book.
+pub(super) fn normal_matrix(
+    params: &[(f64, f64)],
+    ku: &KnotVector,
+    kv: &KnotVector,
+) -> Result<crate::linalg::LowerCsc, FitError> {
     let (p, q) = (ku.degree(), kv.degree());
     let (ncu, ncv) = (ku.n_ctrl(), kv.n_ctrl());
     let n = ncu * ncv;
@@ -554,57 +710,32 @@ fn fit_scattered(
     // da in 0..=p, db in -q..=q, restricted to rows >= c.
     let width = (p + 1) * (2 * q + 1);
     let slot = |da: usize, db: isize| da * (2 * q + 1) + (db + q as isize) as usize;
-    let accumulate = |(mut gram, mut rhs): (Vec<f64>, Vec<[f64; 3]>),
-                      (pt, &(u, v)): (&[f64; 3], &(f64, f64))| {
-        let su = ku.find_span(u);
-        let sv = kv.find_span(v);
-        let mut nu = [0.0; MAX_DEGREE + 1];
-        let mut nv = [0.0; MAX_DEGREE + 1];
-        ku.basis(su, u, &mut nu);
-        kv.basis(sv, v, &mut nv);
+    let accumulate = |mut gram: Vec<f64>, &(u, v): &(f64, f64)| {
+        let b = local_basis(ku, kv, u, v);
         for r1 in 0..=p {
             for c1 in 0..=q {
-                let w1 = nu[r1] * nv[c1];
-                let a1 = su - p + r1;
-                let b1 = sv - q + c1;
-                let col = a1 * ncv + b1;
-                for d in 0..3 {
-                    rhs[col][d] += w1 * pt[d];
-                }
+                let w1 = b.nu[r1] * b.nv[c1];
+                let col = (b.a0 + r1) * ncv + b.b0 + c1;
                 for r2 in r1..=p {
                     for c2 in 0..=q {
                         if r2 == r1 && c2 < c1 {
                             continue;
                         }
-                        let w = w1 * nu[r2] * nv[c2];
+                        let w = w1 * b.nu[r2] * b.nv[c2];
                         gram[col * width + slot(r2 - r1, c2 as isize - c1 as isize)] += w;
                     }
                 }
             }
         }
-        (gram, rhs)
+        gram
     };
-    // Fixed chunks summed in chunk order: the result does not depend on
-    // thread scheduling, so a rerun reproduces every digit.
-    const CHUNK: usize = 4096;
-    let partials: Vec<(Vec<f64>, Vec<[f64; 3]>)> = points
+    let partials: Vec<Vec<f64>> = params
         .par_chunks(CHUNK)
-        .zip(params.par_chunks(CHUNK))
-        .map(|(pts, prm)| {
-            pts.iter()
-                .zip(prm)
-                .fold((vec![0.0; n * width], vec![[0.0; 3]; n]), accumulate)
-        })
+        .map(|prm| prm.iter().fold(vec![0.0; n * width], accumulate))
         .collect();
     let mut gram = vec![0.0; n * width];
-    let mut rhs = vec![[0.0; 3]; n];
-    for (g, r) in &partials {
+    for g in &partials {
         gram.iter_mut().zip(g).for_each(|(a, b)| *a += b);
-        rhs.iter_mut().zip(r).for_each(|(a, b)| {
-            for d in 0..3 {
-                a[d] += b[d];
-            }
-        });
     }
     // A control point whose support holds no data makes the system singular.
     let max_diag = (0..n)
@@ -637,17 +768,51 @@ fn fit_scattered(
         }
         col_ptr.push(row_idx.len());
     }
-    let control = crate::linalg::solve_spd(n, col_ptr, row_idx, values, &rhs).map_err(|_| {
-        FitError::RankDeficient(
-            "the normal equations are not positive definite (the data do not determine every \
-             control point); use fewer control points"
-                .into(),
-        )
-    })?;
-    if control.iter().any(|c| !c.iter().all(|x| x.is_finite())) {
-        return Err(FitError::NonFinite("control points".into()));
+    Ok(crate::linalg::LowerCsc {
+        n,
+        col_ptr,
+        row_idx,
+        values,
+    })
+}
+
+/// `Nᵀ Q` for the three coordinates of the points.
+fn normal_rhs(
+    points: &[[f64; 3]],
+    params: &[(f64, f64)],
+    ku: &KnotVector,
+    kv: &KnotVector,
+) -> Vec<[f64; 3]> {
+    let (p, q) = (ku.degree(), kv.degree());
+    let ncv = kv.n_ctrl();
+    let n = ku.n_ctrl() * ncv;
+    let accumulate = |mut rhs: Vec<[f64; 3]>, (pt, &(u, v)): (&[f64; 3], &(f64, f64))| {
+        let b = local_basis(ku, kv, u, v);
+        for r1 in 0..=p {
+            for c1 in 0..=q {
+                let w1 = b.nu[r1] * b.nv[c1];
+                let col = (b.a0 + r1) * ncv + b.b0 + c1;
+                for d in 0..3 {
+                    rhs[col][d] += w1 * pt[d];
+                }
+            }
+        }
+        rhs
+    };
+    let partials: Vec<Vec<[f64; 3]>> = points
+        .par_chunks(CHUNK)
+        .zip(params.par_chunks(CHUNK))
+        .map(|(pts, prm)| pts.iter().zip(prm).fold(vec![[0.0; 3]; n], accumulate))
+        .collect();
+    let mut rhs = vec![[0.0; 3]; n];
+    for r in &partials {
+        rhs.iter_mut().zip(r).for_each(|(a, b)| {
+            for d in 0..3 {
+                a[d] += b[d];
+            }
+        });
     }
-    Ok(BSplineSurface::new(ku.clone(), kv.clone(), control))
+    rhs
 }
 
 /// Projects every point, starting from the given parameters.

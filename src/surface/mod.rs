@@ -3,6 +3,10 @@
 
 pub mod bspline;
 pub mod fit;
+pub mod transmission;
 
 pub use bspline::{BSplineSurface, KnotVector};
-pub use fit::{fit_scan, Fit, FitError, FitSettings, FootPoint};
+pub use fit::{
+    auto_control_points, fit_scan, ControlPoints, Fit, FitError, FitSettings, FootPoint,
+};
+pub use transmission::{removed_fractions, Probe, Removed};

@@ -3,7 +3,7 @@
 
 use cmm_sim::{generate, ScanSpec, Surface};
 use freeformd::pipeline::{process, ProcessSettings};
-use freeformd::surface::FitSettings;
+use freeformd::surface::{ControlPoints, FitSettings};
 
 fn fit_rms(surface: Surface, degree: usize, ctrl: (usize, usize)) -> (f64, f64) {
     let spec = ScanSpec::for_surface(surface);
@@ -12,7 +12,7 @@ fn fit_rms(surface: Surface, degree: usize, ctrl: (usize, usize)) -> (f64, f64) 
     let settings = ProcessSettings {
         fit: FitSettings {
             degree: (degree, degree),
-            control_points: ctrl,
+            control_points: ControlPoints::Explicit(ctrl.0, ctrl.1),
             ..FitSettings::default()
         },
         ..ProcessSettings::default()

@@ -1,0 +1,220 @@
+//! How much of a sinusoid the reference surface takes away: the F-operator's
+//! transmission, measured on the scan's own parameterisation.
+//!
+//! A normal displacement `s` of the measured points that is small against
+//! the form moves the least-squares surface by the least-squares fit of `s`
+//! itself at the points' parameters, with the same knots (the fit is linear
+//! in the data for fixed parameters; parameter correction changes this only
+//! to second order in the slope of `s`). So the share of `s` the fit removes
+//! is that of the scalar least-squares fit at the final foot parameters, and
+//! nothing is assumed about uniform knots or an infinite patch: boundaries,
+//! holes and uneven spacing are all in it.
+//!
+//! For each wavelength λ and lattice direction the probe is a sinusoid of
+//! the arc length along that direction's lattice lines on the reference
+//! surface, in two phases (sine and cosine, so the answer does not depend
+//! on where the crests fall). The removed fraction is the in-phase amplitude
+//! of the fitted part, `Σ_φ <P s_φ, s_φ> / Σ_φ <s_φ, s_φ>` over the nodes
+//! of interest (for an orthogonal projection P and all nodes, a number in
+//! [0, 1]: 0 the fit leaves the sinusoid whole in the residual, 1 it removes
+//! it).
+
+use super::fit::{local_basis, normal_matrix, not_positive_definite, Fit, FitError};
+use crate::linalg::SpdFactor;
+use crate::scan::Scan;
+use rayon::prelude::*;
+
+/// One probe: a wavelength, and over which measured nodes (in
+/// `Scan::iter_measured` order) its removed fraction is taken.
+#[derive(Clone, Copy, Debug)]
+pub struct Probe<'a> {
+    pub wavelength_mm: f64,
+    pub nodes: &'a [bool],
+}
+
+/// The fraction of a sinusoid the fit removes along u (lattice index i) and
+/// v (index j); `None` where the probe has no node.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Removed {
+    pub wavelength_mm: f64,
+    pub u: Option<f64>,
+    pub v: Option<f64>,
+}
+
+/// The removed fraction of every probe, from one factorisation of the
+/// fit's normal equations at its foot parameters.
+pub fn removed_fractions(
+    scan: &Scan,
+    fit: &Fit,
+    probes: &[Probe],
+) -> Result<Vec<Removed>, FitError> {
+    if probes.is_empty() {
+        return Ok(Vec::new());
+    }
+    let (ku, kv) = (&fit.surface.knots_u, &fit.surface.knots_v);
+    let params: Vec<(f64, f64)> = fit.feet.iter().map(|f| (f.u, f.v)).collect();
+    let gram = normal_matrix(&params, ku, kv)?;
+    let factor = SpdFactor::new(&gram, None).map_err(|_| not_positive_definite())?;
+    let arc = arc_lengths(scan, fit);
+    let sums = probe_sums(&params, &arc, probes, fit);
+    let n = gram.n;
+    let functions = 4 * probes.len();
+    // Column-major right-hand sides, one column per function.
+    let mut coef = vec![0.0; n * functions];
+    for col in 0..n {
+        for f in 0..functions {
+            coef[f * n + col] = sums.rhs_all[col * functions + f];
+        }
+    }
+    factor.solve_in_place(&mut coef, functions);
+    let in_phase = |f: usize| -> f64 {
+        (0..n)
+            .map(|col| coef[f * n + col] * sums.rhs_nodes[col * functions + f])
+            .sum()
+    };
+    Ok(probes
+        .iter()
+        .enumerate()
+        .map(|(k, probe)| {
+            let fraction = |first: usize| {
+                let norm = sums.norm[first] + sums.norm[first + 1];
+                (norm > 0.0).then(|| (in_phase(first) + in_phase(first + 1)) / norm)
+            };
+            Removed {
+                wavelength_mm: probe.wavelength_mm,
+                u: fraction(4 * k),
+                v: fraction(4 * k + 2),
+            }
+        })
+        .collect())
+}
+
+/// Arc length of every measured node along its lattice line in i and in j,
+/// on the foot points (gaps bridged by their chord), from the line's first
+/// measured node.
+fn arc_lengths(scan: &Scan, fit: &Fit) -> Vec<[f64; 2]> {
+    let (nu, nv) = (scan.nu, scan.nv);
+    let mut index = vec![usize::MAX; nu * nv];
+    for (k, (i, j, _)) in scan.iter_measured().enumerate() {
+        index[i * nv + j] = k;
+    }
+    let mut arc = vec![[0.0; 2]; fit.feet.len()];
+    let mut walk = |line: &mut dyn Iterator<Item = usize>, axis: usize| {
+        let mut last: Option<[f64; 3]> = None;
+        let mut length = 0.0;
+        for node in line {
+            let k = index[node];
+            if k == usize::MAX {
+                continue;
+            }
+            let p = fit.feet[k].point;
+            if let Some(q) = last {
+                let d = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+                length += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            }
+            arc[k][axis] = length;
+            last = Some(p);
+        }
+    };
+    for j in 0..nv {
+        walk(&mut (0..nu).map(|i| i * nv + j), 0);
+    }
+    for i in 0..nu {
+        walk(&mut (0..nv).map(|j| i * nv + j), 1);
+    }
+    arc
+}
+
+/// The sums every probe needs: `Nᵀ s` over all nodes (the fit), `Nᵀ s` and
+/// `<s, s>` over the probe's nodes. Function `4k + 2d + φ` is probe k along
+/// direction d (0 = u) in phase φ (0 = sine).
+struct ProbeSums {
+    rhs_all: Vec<f64>,
+    rhs_nodes: Vec<f64>,
+    norm: Vec<f64>,
+}
+
+impl ProbeSums {
+    fn zeros(n: usize, functions: usize) -> ProbeSums {
+        ProbeSums {
+            rhs_all: vec![0.0; n * functions],
+            rhs_nodes: vec![0.0; n * functions],
+            norm: vec![0.0; functions],
+        }
+    }
+
+    fn add(&mut self, other: &ProbeSums) {
+        let add = |a: &mut Vec<f64>, b: &Vec<f64>| a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+        add(&mut self.rhs_all, &other.rhs_all);
+        add(&mut self.rhs_nodes, &other.rhs_nodes);
+        add(&mut self.norm, &other.norm);
+    }
+}
+
+fn probe_sums(params: &[(f64, f64)], arc: &[[f64; 2]], probes: &[Probe], fit: &Fit) -> ProbeSums {
+    let (ku, kv) = (&fit.surface.knots_u, &fit.surface.knots_v);
+    let (p, q) = (ku.degree(), kv.degree());
+    let ncv = kv.n_ctrl();
+    let n = ku.n_ctrl() * ncv;
+    let functions = 4 * probes.len();
+    let wavenumbers: Vec<f64> = probes
+        .iter()
+        .map(|pr| 2.0 * std::f64::consts::PI / pr.wavelength_mm)
+        .collect();
+    let add_node =
+        |sums: &mut ProbeSums, values: &mut [f64], inside_values: &mut [f64], k: usize| {
+            let b = local_basis(ku, kv, params[k].0, params[k].1);
+            for (pk, omega) in wavenumbers.iter().enumerate() {
+                for d in 0..2 {
+                    let (s, c) = (omega * arc[k][d]).sin_cos();
+                    values[4 * pk + 2 * d] = s;
+                    values[4 * pk + 2 * d + 1] = c;
+                }
+            }
+            // The values again, zero outside each probe's nodes.
+            for (pk, probe) in probes.iter().enumerate() {
+                let inside = probe.nodes.get(k).copied().unwrap_or(false);
+                for f in 4 * pk..4 * pk + 4 {
+                    inside_values[f] = if inside { values[f] } else { 0.0 };
+                    sums.norm[f] += inside_values[f] * inside_values[f];
+                }
+            }
+            // Contiguous in the function index, so the loops vectorise.
+            for r in 0..=p {
+                for c in 0..=q {
+                    let w = b.nu[r] * b.nv[c];
+                    let base = ((b.a0 + r) * ncv + b.b0 + c) * functions;
+                    let all = &mut sums.rhs_all[base..base + functions];
+                    all.iter_mut()
+                        .zip(values.iter())
+                        .for_each(|(a, x)| *a += w * x);
+                    let nodes = &mut sums.rhs_nodes[base..base + functions];
+                    nodes
+                        .iter_mut()
+                        .zip(inside_values.iter())
+                        .for_each(|(a, x)| *a += w * x);
+                }
+            }
+        };
+    // Fixed chunks (at most 32, so the partial sums stay small) summed in
+    // order: the same digits on every run.
+    let len = params.len();
+    let chunk = len.div_ceil(32).max(4096);
+    let partials: Vec<ProbeSums> = (0..len.div_ceil(chunk))
+        .into_par_iter()
+        .map(|c| {
+            let mut sums = ProbeSums::zeros(n, functions);
+            let mut values = vec![0.0; functions];
+            let mut inside_values = vec![0.0; functions];
+            for k in c * chunk..((c + 1) * chunk).min(len) {
+                add_node(&mut sums, &mut values, &mut inside_values, k);
+            }
+            sums
+        })
+        .collect();
+    let mut total = ProbeSums::zeros(n, functions);
+    for s in &partials {
+        total.add(s);
+    }
+    total
+}

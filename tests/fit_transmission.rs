@@ -1,0 +1,252 @@
+//! The F-operator against exact answers: a plane carrying a known sinusoid,
+//! where the right residual is the sinusoid itself.
+//!
+//! - `control_points = "auto"` leaves at least 90 % of a sinusoid of the
+//!   cut-off's wavelength in the residual, along both lattice directions;
+//! - the reported `fit.transmission` is what the real (nonlinear, parameter
+//!   corrected) fit does to a sinusoid, measured on its residual;
+//! - explicit counts give the transmission of the cardinal cubic spline
+//!   projection documented in `surface::fit::AUTO_KNOT_SPACING_CUTOFFS`,
+//!   `R(ω) = sinc⁸(ω/2) / Σ_k sinc⁸(ω/2 + πk)`, `ω = 2πΔ/λ`, within the
+//!   stated tolerances (the patch has boundaries and averaging knots, the
+//!   formula an infinite uniform lattice);
+//! - a plane-only fit and the auto fit are invariant under a rigid tilt.
+
+use freeformd::pipeline::{process, ProcessSettings, Processed};
+use freeformd::scan::Scan;
+use freeformd::surface::{ControlPoints, FitSettings};
+use std::f64::consts::PI;
+
+/// A plane patch `side` mm square at spacing `h`, tilted (z = 5 + 0.01 x −
+/// 0.02 y), carrying `z_extra(x, y)` along its normal's direction z (the
+/// tilt is small, so the normal residual is the extra height times
+/// cos(tilt), taken into account by the callers through `cos_tilt`).
+fn plane_with(side: f64, h: f64, z_extra: impl Fn(f64, f64) -> f64) -> Scan {
+    let n = (side / h).round() as usize + 1;
+    let mut s = Scan::new(n, n);
+    for i in 0..n {
+        for j in 0..n {
+            let (x, y) = (i as f64 * h, j as f64 * h);
+            s.set(i, j, [x, y, 5.0 + 0.01 * x - 0.02 * y + z_extra(x, y)]);
+        }
+    }
+    s
+}
+
+/// cos of the plane's tilt: the normal residual of a height `e` is `e·cos`.
+fn cos_tilt() -> f64 {
+    1.0 / (1.0 + 0.01f64.powi(2) + 0.02f64.powi(2)).sqrt()
+}
+
+fn settings(control_points: ControlPoints, cutoff: f64) -> ProcessSettings {
+    let mut s = ProcessSettings {
+        fit: FitSettings {
+            control_points,
+            ..FitSettings::default()
+        },
+        ..ProcessSettings::default()
+    };
+    s.filter.cutoffs_mm = vec![cutoff];
+    s
+}
+
+/// The share of `wave` (per measured node) left in the fit's residual
+/// over the nodes the first cut-off evaluates: `<r, s> / <s, s>`.
+fn kept(p: &Processed, wave: &[f64]) -> f64 {
+    let evaluated = &p.filters[0].evaluated;
+    let (mut num, mut den) = (0.0, 0.0);
+    for (k, foot) in p.fit.feet.iter().enumerate() {
+        if evaluated[k] {
+            num += foot.residual * wave[k];
+            den += wave[k] * wave[k];
+        }
+    }
+    num / den
+}
+
+/// The sinusoid `a sin(2π t / λ + φ)` at every node, `t` = x (along u) or
+/// y (along v), as a normal residual.
+fn wave_of(scan: &Scan, a: f64, lambda: f64, phase: f64, along_u: bool) -> Vec<f64> {
+    scan.iter_measured()
+        .map(|(_, _, p)| {
+            let t = if along_u { p[0] } else { p[1] };
+            a * cos_tilt() * (2.0 * PI * t / lambda + phase).sin()
+        })
+        .collect()
+}
+
+fn sinusoid_plane(side: f64, h: f64, a: f64, lambda: f64, phase: f64, along_u: bool) -> Scan {
+    plane_with(side, h, |x, y| {
+        let t = if along_u { x } else { y };
+        a * (2.0 * PI * t / lambda + phase).sin()
+    })
+}
+
+/// The cardinal cubic spline projection's transmission at ω = 2πΔ/λ.
+fn cardinal_removed(knot_spacing: f64, lambda: f64) -> f64 {
+    let sinc = |x: f64| if x == 0.0 { 1.0 } else { x.sin() / x };
+    let half = PI * knot_spacing / lambda;
+    let den: f64 = (-20..=20).map(|k| sinc(half + PI * k as f64).powi(8)).sum();
+    sinc(half).powi(8) / den
+}
+
+#[test]
+fn the_auto_fit_leaves_at_least_90_percent_of_a_sinusoid_of_the_cutoff() {
+    // 4 mm square at λc/20 spacing, λc = 0.8 mm, amplitude 1 µm: the auto
+    // rule gives knot spacing ≥ 1.6 mm (two spans, 5 x 5 cubic).
+    let (side, h, lc, a) = (4.0, 0.04, 0.8, 0.001);
+    for along_u in [true, false] {
+        for phase in [0.0, PI / 2.0] {
+            let scan = sinusoid_plane(side, h, a, lc, phase, along_u);
+            let p = process(&scan, &settings(ControlPoints::Auto, lc)).unwrap();
+            assert_eq!(
+                (p.fit.surface.ncu(), p.fit.surface.ncv()),
+                (5, 5),
+                "auto counts"
+            );
+            let wave = wave_of(&scan, a, lc, phase, along_u);
+            let kept = kept(&p, &wave);
+            assert!(kept >= 0.9, "along u {along_u}, phase {phase}: kept {kept}");
+            let removed = &p.transmission[0].removed[0];
+            let reported = if along_u { removed.u } else { removed.v }.unwrap();
+            assert!(reported <= 0.1, "reported removal {reported}");
+            assert!(p.filters[0].warnings.iter().all(|w| !w.contains("removes")));
+        }
+    }
+}
+
+#[test]
+fn the_reported_transmission_is_what_the_fit_does_to_a_sinusoid() {
+    // The report is the two-phase average of the linearised fit; the real
+    // fit of each phase, measured on its residual, must agree within 0.01
+    // (the parameter correction's second-order effect at a 1 µm amplitude
+    // is far smaller; the phases differ by the patch's boundaries).
+    let (side, h, lc, a) = (4.0, 0.04, 0.8, 0.001);
+    for (counts, along_u) in [((13, 13), true), ((9, 17), false), ((23, 23), true)] {
+        let cp = ControlPoints::Explicit(counts.0, counts.1);
+        for (m, lambda) in [1.0, 2.0, 4.0].map(|m| (m, m * lc)).into_iter().enumerate() {
+            let mut kept_sum = 0.0;
+            let mut reported = None;
+            for phase in [0.0, PI / 2.0] {
+                let scan = sinusoid_plane(side, h, a, lambda, phase, along_u);
+                let p = process(&scan, &settings(cp, lc)).unwrap();
+                let wave = wave_of(&scan, a, lambda, phase, along_u);
+                kept_sum += kept(&p, &wave);
+                let r = &p.transmission[0].removed[m];
+                assert_eq!(r.wavelength_mm, lambda);
+                reported = if along_u { r.u } else { r.v };
+            }
+            let measured = 1.0 - kept_sum / 2.0;
+            let reported = reported.unwrap();
+            assert!(
+                (measured - reported).abs() < 0.01,
+                "{counts:?} λ {lambda}: measured removal {measured}, reported {reported}"
+            );
+        }
+    }
+}
+
+#[test]
+fn explicit_counts_give_the_documented_cardinal_transmission() {
+    // Knot spacing Δ = side / spans. Coarse: Δ = 2 mm, 1 mm; fine: 0.4 mm
+    // (λc = 2Δ, the half point) and 0.2 mm. Tolerance 0.03 absolute where
+    // the formula is flat (near 0 or 1) and 0.08 at the half point, where
+    // the slope is steep and the averaging knots of a 101-node lattice are
+    // not exactly uniform.
+    let (side, h, lc) = (4.0, 0.04, 0.8);
+    let scan = plane_with(side, h, |x, y| 1e-4 * ((7.3 * x).sin() + (5.1 * y).cos()));
+    for spans in [2usize, 4, 10, 20] {
+        let spacing = side / spans as f64;
+        let cp = ControlPoints::Explicit(spans + 3, spans + 3);
+        let p = process(&scan, &settings(cp, lc)).unwrap();
+        for r in &p.transmission[0].removed {
+            let expected = cardinal_removed(spacing, r.wavelength_mm);
+            let tol = if (0.1..0.9).contains(&expected) {
+                0.08
+            } else {
+                0.03
+            };
+            for (d, got) in [('u', r.u.unwrap()), ('v', r.v.unwrap())] {
+                assert!(
+                    (got - expected).abs() < tol,
+                    "Δ {spacing} λ {} along {d}: removed {got}, cardinal {expected}",
+                    r.wavelength_mm
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_fit_that_removes_the_cutoff_band_is_warned_about() {
+    let (side, h, lc) = (4.0, 0.04, 0.8);
+    let scan = plane_with(side, h, |x, y| 1e-4 * (7.3 * x).sin() * (5.1 * y).cos());
+    let p = process(&scan, &settings(ControlPoints::Explicit(23, 23), lc)).unwrap();
+    let w = p.filters[0]
+        .warnings
+        .iter()
+        .find(|w| w.contains("the reference surface removes"))
+        .expect("a warning");
+    assert!(w.contains("wavelength 0.8 mm (the longest cut-off)"), "{w}");
+    assert!(w.contains("control_points = \"auto\""), "{w}");
+    let p = process(&scan, &settings(ControlPoints::Auto, lc)).unwrap();
+    assert!(p.filters[0].warnings.iter().all(|w| !w.contains("removes")));
+}
+
+/// A rigid rotation by `angle` about the y axis, then a shift.
+fn tilted(scan: &Scan, angle: f64) -> Scan {
+    let (c, s) = (angle.cos(), angle.sin());
+    let mut t = Scan::new(scan.nu, scan.nv);
+    for (i, j, p) in scan.iter_measured() {
+        t.set(
+            i,
+            j,
+            [
+                c * p[0] + s * p[2] + 3.0,
+                p[1] - 1.0,
+                -s * p[0] + c * p[2] + 0.5,
+            ],
+        );
+    }
+    t
+}
+
+#[test]
+fn a_plane_only_fit_and_the_auto_fit_are_invariant_under_a_tilt() {
+    // Random-looking texture of about 1 µm on a 4 mm plane; a tilted copy
+    // must give the same areal parameters to 1e-9 relative (the issue
+    // measured 6e-11 for the plane-only fit).
+    let texture = |x: f64, y: f64| {
+        1e-3 * ((17.0 * x + 3.0 * y).sin() * (11.0 * y - 5.0 * x).cos() + 0.4 * (29.0 * x).sin())
+    };
+    let scan = plane_with(4.0, 0.04, texture);
+    let copy = tilted(&scan, 0.2);
+    let plane_only = ProcessSettings {
+        fit: FitSettings {
+            degree: (1, 1),
+            control_points: ControlPoints::Explicit(2, 2),
+            ..FitSettings::default()
+        },
+        ..ProcessSettings::default()
+    };
+    let mut auto = ProcessSettings::default();
+    auto.filter.cutoffs_mm = vec![0.25, 0.8];
+    for st in [plane_only, auto] {
+        let a = process(&scan, &st).unwrap();
+        let b = process(&copy, &st).unwrap();
+        for (fa, fb) in a.filters.iter().zip(&b.filters) {
+            for (pa, pb) in [(fa.roughness, fb.roughness), (fa.waviness, fb.waviness)] {
+                let (pa, pb) = (pa.unwrap(), pb.unwrap());
+                for par in freeformd::areal::Parameter::ALL {
+                    let (x, y) = (pa.get(par), pb.get(par));
+                    assert!(
+                        (x - y).abs() <= 1e-9 * x.abs().max(1e-12),
+                        "{:?} λc {} {par:?}: {x} against {y}",
+                        st.fit.control_points,
+                        fa.cutoff_mm
+                    );
+                }
+            }
+        }
+    }
+}
