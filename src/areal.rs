@@ -190,10 +190,11 @@ mod tests {
         for c in [0.0, 0.0075, -3.0] {
             let (z, w) = sinusoid_on_a_plane(c, a);
             let p = areal_parameters(&z, &w, |_| true).unwrap();
-            let tol = 1e-12 + 1e-15 * c.abs() / a;
-            assert!((p.Sp - a).abs() < tol * a, "c = {c}: Sp {}", p.Sp);
-            assert!((p.Sv - a).abs() < tol * a, "c = {c}: Sv {}", p.Sv);
-            assert!((p.Sz - 2.0 * a).abs() < tol * a, "c = {c}: Sz {}", p.Sz);
+            // Round-off of the weighted mean of 533 heights of size |c|.
+            let tol = 1e-12 * a + 1e-13 * c.abs();
+            assert!((p.Sp - a).abs() < tol, "c = {c}: Sp {}", p.Sp);
+            assert!((p.Sv - a).abs() < tol, "c = {c}: Sv {}", p.Sv);
+            assert!((p.Sz - 2.0 * a).abs() < tol, "c = {c}: Sz {}", p.Sz);
             assert!(p.Ssk.abs() < 1e-9, "c = {c}: Ssk {}", p.Ssk);
             assert!((p.Sku - 1.5).abs() < 1e-9, "c = {c}: Sku {}", p.Sku);
             assert!(
@@ -208,7 +209,7 @@ mod tests {
                 p.Sa
             );
             let mean = weighted_mean(&z, &w, |_| true).unwrap();
-            assert!((mean - c).abs() < 1e-15 + 1e-15 * c.abs(), "mean {mean}");
+            assert!((mean - c).abs() < 1e-15 + 1e-13 * c.abs(), "mean {mean}");
         }
     }
 

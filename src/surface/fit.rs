@@ -924,9 +924,35 @@ mod tests {
     fn settings(deg: usize, c: (usize, usize)) -> FitSettings {
         FitSettings {
             degree: (deg, deg),
-            control_points: c,
+            control_points: ControlPoints::Explicit(c.0, c.1),
             ..FitSettings::default()
         }
+    }
+
+    #[test]
+    fn auto_control_points_space_the_knots_two_cutoffs_apart_at_least() {
+        // 4 mm along i, 2 mm along j at 0.05 mm: with λc = 0.8 mm the knot
+        // spacing must be at least 1.6 mm, so 2 spans in u and 1 in v.
+        let s = lattice(81, 41, |i, j| [i as f64 * 0.05, j as f64 * 0.05, 0.0]);
+        assert_eq!(mean_line_lengths(&s), (4.0, 2.0));
+        assert_eq!(auto_control_points(&s, (3, 3), Some(0.8)), (5, 4));
+        assert_eq!(auto_control_points(&s, (3, 2), Some(0.25)), (11, 6));
+        // Without a cut-off, or one longer than the patch: one span.
+        assert_eq!(auto_control_points(&s, (3, 3), None), (4, 4));
+        assert_eq!(auto_control_points(&s, (1, 1), Some(5.0)), (2, 2));
+        let e = fit_scan(
+            &s,
+            &FitSettings {
+                control_points: ControlPoints::Auto,
+                ..FitSettings::default()
+            },
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("resolve them with auto_control_points"),
+            "{e}"
+        );
     }
 
     #[test]
