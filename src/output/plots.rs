@@ -770,7 +770,7 @@ mod tests {
     use super::*;
     use crate::pipeline::{process, ProcessSettings};
     use crate::scan::Scan;
-    use crate::surface::fit::FitSettings;
+    use crate::surface::fit::{ControlPoints, FitSettings};
 
     /// A 10 × 5 mm plane lattice (21 × 11 nodes) tilted 30° about x and
     /// turned 20° about z, with a gentle texture so that it fits and
@@ -791,7 +791,7 @@ mod tests {
         let mut settings = ProcessSettings {
             fit: FitSettings {
                 degree: (1, 1),
-                control_points: (2, 2),
+                control_points: ControlPoints::Explicit(2, 2),
                 ..FitSettings::default()
             },
             ..ProcessSettings::default()
