@@ -14,6 +14,8 @@ pub enum TransportKind {
     ModbusTcp,
     ModbusRtu,
     Simulated,
+    /// An I++ DME server (`address`, port 1294 by default); `[ipp]` says what to measure.
+    Ipp,
 }
 
 /// `ack = "none" | "cumulative"` (serial).
@@ -206,6 +208,14 @@ impl InstrumentConfig {
                     self.transport
                 ),
             )),
+            TransportKind::Ipp => match &self.address {
+                None => Some((
+                    "instrument",
+                    "address",
+                    "transport \"ipp\" needs the I++ server, e.g. address = \"192.168.0.30:1294\"".into(),
+                )),
+                _ => None,
+            },
             TransportKind::ModbusTcp => match &self.address {
                 None => Some((
                     "instrument",

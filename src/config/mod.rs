@@ -7,11 +7,13 @@
 
 mod error;
 mod instrument;
+mod ipp;
 mod processing;
 mod service;
 mod sinks;
 
 pub use error::ConfigError;
+pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
 pub use instrument::{AckMode, InstrumentConfig, LineProtocol, Separator, TransportKind};
 pub use processing::{FilterConfig, FitConfig, SchemeName};
 pub use service::{
@@ -97,6 +99,9 @@ pub struct Config {
     /// delivery into an import folder; present = enabled.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub aqdef: Option<AqdefConfig>,
+    /// What to measure on an I++ DME server (`transport = "ipp"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ipp: Option<IppConfig>,
 }
 
 /// What is wrong with a table: (table, key, sentence).
@@ -144,6 +149,9 @@ impl Config {
         if let Some((table, key, message)) = cfg.daemon_problem() {
             return Err(at.error(table, key, message));
         }
+        if let Some(ipp) = cfg.ipp.as_ref().filter(|_| cfg.instrument.transport == TransportKind::Ipp) {
+            Plan::read(&ipp.plan)?;
+        }
         Ok(cfg)
     }
 
@@ -159,6 +167,9 @@ impl Config {
         abs(&mut self.output.dir);
         abs(&mut self.state.dir);
         abs(&mut self.plots.font);
+        if let Some(i) = &mut self.ipp {
+            abs(&mut i.plan);
+        }
         if let Some(d) = self.aqdef.as_mut().and_then(|a| a.dir.as_mut()) {
             abs(d);
         }
@@ -219,6 +230,20 @@ impl Config {
             .or_else(|| self.scan.memory_problem(service::cgroup_memory_limit()))
             .or_else(|| self.plc.as_ref().and_then(PlcConfig::problem))
             .or_else(|| self.state.problem())
+            .or_else(|| self.ipp_problem())
+    }
+
+    /// `transport = "ipp"` needs `[ipp]`, whose keys are checked.
+    fn ipp_problem(&self) -> Problem {
+        match (&self.ipp, self.instrument.transport) {
+            (None, TransportKind::Ipp) => Some((
+                "instrument",
+                "transport",
+                "transport \"ipp\" needs an [ipp] table with the plan, e.g. plan = \"nominal.csv\"".into(),
+            )),
+            (Some(i), _) => i.problem(),
+            (None, _) => None,
+        }
     }
 
     fn mqtt_problem(&self, m: &MqttConfig) -> Problem {

@@ -9,6 +9,7 @@
 //! texture value per node) is returned with the scan so tests can check
 //! results against it.
 
+pub mod ipp;
 pub mod modbus;
 pub mod serial;
 

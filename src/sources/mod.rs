@@ -9,6 +9,7 @@
 
 pub mod async_tty;
 pub mod events;
+pub mod ipp;
 pub mod modbus;
 pub mod seq;
 pub mod serial;
@@ -88,6 +89,7 @@ pub fn spawn(
             let link = modbus::Link::Tcp(ins.address.clone().unwrap_or_default());
             modbus_source(ins, link, ctx)
         }
+        TransportKind::Ipp => ipp_source(ins, ctx),
         TransportKind::ModbusRtu => {
             let link = modbus::Link::Rtu {
                 path: ins.path.clone().unwrap_or_default(),
@@ -141,6 +143,25 @@ fn line_source(
             Box::new(move || s.run())
         }
     }
+}
+
+/// An I++ DME client measuring the `[ipp]` plan (validation guarantees
+/// the table).
+fn ipp_source(ins: &InstrumentConfig, ctx: Context) -> Box<dyn FnOnce() + Send> {
+    let Some(cfg) = ctx.shared.config().ipp else {
+        return Box::new(|| tracing::error!("transport \"ipp\" without an [ipp] table"));
+    };
+    let s = ipp::IppSource {
+        address: ins.address.clone().unwrap_or_default(),
+        timeout: Duration::from_millis(ins.timeout_ms),
+        cfg,
+        shared: ctx.shared,
+        durable: ctx.durable,
+        tx: ctx.tx,
+        resume_token: ctx.resume_token,
+        grid_counter: ctx.state_dir.join("ipp-next-grid"),
+    };
+    Box::new(move || s.run())
 }
 
 fn modbus_source(

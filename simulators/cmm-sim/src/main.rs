@@ -1,5 +1,7 @@
 //! `cmm-sim`: the simulated CMM.
 
+mod serve_ipp;
+
 use clap::{Parser, Subcommand, ValueEnum};
 use cmm_sim::modbus::{ModbusFaults, ModbusOptions, ModbusSim};
 use cmm_sim::serial::{SerialFaults, SerialOptions, SerialSim};
@@ -34,9 +36,14 @@ enum Command {
         /// Ground-truth CSV to write.
         #[arg(long)]
         truth: Option<PathBuf>,
+        /// The I++ plan of the same lattice on the form (i,j,x,y,z,nx,ny,nz).
+        #[arg(long)]
+        plan: Option<PathBuf>,
     },
     /// Play the instrument: stream scans over serial (CMML/1) or Modbus.
     Serve(Box<ServeArgs>),
+    /// Play a CMM controller: an I++ DME server over TCP.
+    ServeIpp(Box<serve_ipp::ServeIppArgs>),
 }
 
 #[derive(clap::Args, Clone)]
@@ -172,7 +179,22 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::Generate { part, out, truth } => run_generate(&part, &out, truth.as_ref()),
+        Command::Generate {
+            part,
+            out,
+            truth,
+            plan,
+        } => match plan.map(|p| run_plan(&part, &p)) {
+            Some(Err(code)) => code,
+            _ => run_generate(&part, &out, truth.as_ref()),
+        },
+        Command::ServeIpp(args) => match serve_ipp::run(*args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("cmm-sim: {e}");
+                ExitCode::from(2)
+            }
+        },
         Command::Serve(args) => match run_serve(*args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
@@ -241,6 +263,20 @@ fn scans_of(part: &PartArgs, count: usize) -> Result<Vec<Scan>, String> {
             .scan
         })
         .collect())
+}
+
+/// `generate --plan`: the nominal lattice of the part's form for `[ipp]`.
+fn run_plan(part: &PartArgs, plan: &PathBuf) -> Result<(), ExitCode> {
+    let text = spec_of(part).map(|s| {
+        freeformd::sim::ipp::plan_csv(&s.surface, s.nu, s.nv, s.spacing)
+    });
+    match text.map(|t| std::fs::write(plan, t).map_err(|e| format!("{}: {e}", plan.display()))) {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) | Err(e) => {
+            eprintln!("cmm-sim: {e}");
+            Err(ExitCode::from(2))
+        }
+    }
 }
 
 fn run_generate(part: &PartArgs, out: &PathBuf, truth: Option<&PathBuf>) -> ExitCode {
