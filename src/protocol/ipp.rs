@@ -428,6 +428,8 @@ impl<'a> Parser<'a> {
     fn item(&mut self) -> Result<Item, LineError> {
         match self.peek() {
             Some(b'"') => self.string(),
+            // A bare tuple, `(1.0, 0.0, 0.0)`, as some data lines carry.
+            Some(b'(') => self.call(String::new()),
             Some(c) if c.is_ascii_alphabetic() => self.named(),
             Some(c) if c.is_ascii_digit() || matches!(c, b'+' | b'-' | b'.') => self.number(),
             _ => Err(self.err("expected a value")),
@@ -459,6 +461,10 @@ impl<'a> Parser<'a> {
         if self.peek() != Some(b'(') {
             return Ok(Item::Name(name));
         }
+        self.call(name)
+    }
+
+    fn call(&mut self, name: String) -> Result<Item, LineError> {
         if self.depth >= MAX_DEPTH {
             return Err(self.err("nesting too deep"));
         }

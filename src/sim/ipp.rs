@@ -103,6 +103,8 @@ struct Machine {
     part_csy: Csy,
     use_part: bool,
     report: Vec<String>,
+    /// Other `Tool.` properties as set (speeds, accelerations).
+    props: std::collections::BTreeMap<String, f64>,
 }
 
 impl Machine {
@@ -116,6 +118,7 @@ impl Machine {
             part_csy: Csy::default(),
             use_part: false,
             report: vec!["X".into(), "Y".into(), "Z".into()],
+            props: std::collections::BTreeMap::new(),
         }
     }
 
@@ -130,6 +133,8 @@ impl Machine {
 }
 
 const HOME: [f64; 3] = [0.0, 0.0, 800.0];
+/// The machine's travel: every axis within ±LIMIT mm.
+const LIMIT: f64 = 2000.0;
 const DEFAULT_APPROACH: f64 = 2.0;
 const DEFAULT_SEARCH: f64 = 4.0;
 const DEFAULT_RETRACT: f64 = 2.0;
@@ -502,6 +507,7 @@ fn command(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
             s.machine.approach = DEFAULT_APPROACH;
             s.machine.search = DEFAULT_SEARCH;
             s.machine.retract = DEFAULT_RETRACT;
+            s.machine.props.clear();
             vec![]
         }
         "SetProp" => set_prop(s, name, args),
@@ -545,7 +551,7 @@ fn set_prop(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
             "Tool.PtMeasPar.Search" => &mut s.machine.search,
             "Tool.PtMeasPar.Retract" => &mut s.machine.retract,
             // Speeds and accelerations only change the time a move takes.
-            _ if n.starts_with("Tool.") => continue,
+            _ if n.starts_with("Tool.") => s.machine.props.entry(n.to_string()).or_default(),
             _ => return vec![Reply::Error(ErrorReply::new(3, 510, name, "Bad property"))],
         };
         match v.as_slice() {
@@ -564,6 +570,7 @@ fn get_prop(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
             "Tool.PtMeasPar.Search" => s.machine.search,
             "Tool.PtMeasPar.Retract" => s.machine.retract,
             "Tool.Radius" => s.opts.tip_radius,
+            _ if s.machine.props.contains_key(n) => s.machine.props[n],
             _ => return vec![Reply::Error(ErrorReply::new(3, 510, name, "Bad property"))],
         };
         parts.push(format!("{n}({})", ipp::fmt_number(v)));
@@ -575,7 +582,8 @@ fn on_pt_meas_report(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
     let mut fields = Vec::new();
     for (n, _) in calls(args) {
         let ok = match n {
-            "X" | "Y" | "Z" => true,
+            // R: the rotary table this machine does not have stays at 0.
+            "X" | "Y" | "Z" | "R" => true,
             "IJK" | "ER" => !s.opts.no_ijk,
             _ => false,
         };
@@ -673,24 +681,36 @@ fn pt_meas(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
     s.machine.pos = add(c_m, scale(n_m, s.machine.retract.max(0.0)));
     s.stats.touched.push(p);
     let (c, n) = (csy.to_part(c_m), csy.dir_to_part(pose.dir_to_machine(n_surf)));
-    let mut rep = PtReport::default();
-    for f in &s.machine.report {
-        match f.as_str() {
-            "X" => rep.x = Some(c[0]),
-            "Y" => rep.y = Some(c[1]),
-            "Z" => rep.z = Some(c[2]),
-            "IJK" => rep.ijk = Some(n),
-            "ER" => rep.er = Some(r),
-            _ => {}
-        }
-    }
-    vec![Reply::Data(rep.format())]
+    let f = ipp::fmt_number;
+    // The fields in the order OnPtMeasReport asked for them.
+    let parts: Vec<String> = s
+        .machine
+        .report
+        .iter()
+        .map(|name| match name.as_str() {
+            "X" => format!("X({})", f(c[0])),
+            "Y" => format!("Y({})", f(c[1])),
+            "Z" => format!("Z({})", f(c[2])),
+            "IJK" => format!("IJK({}, {}, {})", f(n[0]), f(n[1]), f(n[2])),
+            "ER" => format!("ER({})", f(r)),
+            other => format!("{other}(0)"),
+        })
+        .collect();
+    vec![Reply::Data(parts.join(", "))]
 }
 
 impl State {
     /// A straight move of the tip centre; through the part it is a
     /// collision (2504), recorded as a violation, and the probe stays.
     fn move_to(&mut self, to: [f64; 3], name: &str) -> Result<(), ErrorReply> {
+        if to.iter().any(|c| !(c.abs() <= LIMIT)) {
+            return Err(ErrorReply::new(
+                3,
+                2500,
+                name,
+                "Machine limit encountered [Move Out Of Limits]",
+            ));
+        }
         let from = self.machine.pos;
         let pose = self.opts.pose;
         let r = self.opts.tip_radius;
