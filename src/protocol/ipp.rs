@@ -732,7 +732,8 @@ mod tests {
 
     #[test]
     fn malformed_server_lines_are_errors_naming_the_fault() {
-        assert_eq!(parse_response("0001 &"), Err(LineError::NoSpaceAfterTag));
+        assert!(matches!(parse_response("0001 &"), Err(LineError::BadTag(_))));
+        assert_eq!(parse_response("00001&"), Err(LineError::NoSpaceAfterTag));
         assert!(matches!(parse_response("00001 $"), Err(LineError::UnknownKind('$'))));
         assert!(parse_response("00001 ! Error(3, 2500)").is_err());
         assert!(parse_response("00001 ! Error(3, 2500, GoTo, \"x)").is_err());

@@ -81,9 +81,11 @@ pub struct IppFaults {
 /// What the server saw, for tests.
 #[derive(Clone, Debug, Default)]
 pub struct SimStats {
-    /// Nominal points (part frame of the client) of every `PtMeas` that
-    /// touched, in order.
-    pub touched: Vec<[f64; 3]>,
+    /// Nominal points (the client's coordinates) of every `PtMeas` that
+    /// touched, in order, one list per pass: a pass ends when a client ends
+    /// its session with `EndSession()` (a dropped connection or a killed
+    /// client does not end it).
+    pub touched: Vec<Vec<[f64; 3]>>,
     /// Commands received, by name.
     pub commands: Vec<String>,
     pub sessions: u32,
@@ -373,7 +375,7 @@ impl Conn {
                 ));
             }
         }
-        if cmd.name == "PtMeas" && self.pt_meas_fault(state) == Some(Fault::Drop) {
+        if cmd.name == "PtMeas" && matches!(self.pt_meas_fault(state), Some(Fault::Drop)) {
             return Ok(Flow::Drop);
         }
         self.send(sock, cmd.tag, &Reply::Ack)?;
@@ -424,7 +426,9 @@ impl Conn {
                 return vec![];
             }
             "EndSession" => {
-                self.session = false;
+                if std::mem::take(&mut self.session) {
+                    s.stats.touched.push(Vec::new());
+                }
                 return vec![];
             }
             _ if !self.session => {
@@ -679,7 +683,10 @@ fn pt_meas(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
     };
     let c_m = pose.to_machine(c_part);
     s.machine.pos = add(c_m, scale(n_m, s.machine.retract.max(0.0)));
-    s.stats.touched.push(p);
+    match s.stats.touched.last_mut() {
+        Some(pass) => pass.push(p),
+        None => s.stats.touched.push(vec![p]),
+    }
     let (c, n) = (csy.to_part(c_m), csy.dir_to_part(pose.dir_to_machine(n_surf)));
     let f = ipp::fmt_number;
     // The fields in the order OnPtMeasReport asked for them.

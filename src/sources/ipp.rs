@@ -344,8 +344,7 @@ impl IppSource {
         g: &mut Grid,
     ) -> Result<Option<ErrorReply>, End> {
         let mut ops = (g.next..plan.points.len())
-            .flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)])
-            .peekable();
+            .flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)]);
         let mut failed: Option<ErrorReply> = None;
         loop {
             let may_send = failed.is_none()
