@@ -308,7 +308,11 @@ fn a_server_that_never_acknowledges_is_a_timeout_naming_the_command() {
         }
         env.log().contains("no & for")
     });
-    assert!(env.log().contains("EndSession() within 300 ms"), "{}", env.log());
+    assert!(
+        env.log().contains("EndSession() within 300 ms"),
+        "{}",
+        env.log()
+    );
     assert!(String::from_utf8_lossy(&got).starts_with("00001 EndSession()\r\n"));
     env.stop(&mut d);
 }

@@ -51,7 +51,12 @@ fn every_nist_command_line_parses_and_formats_back_byte_for_byte() {
 #[test]
 fn every_nist_response_line_parses_and_formats_back_byte_for_byte() {
     let mut kinds = [0usize; 4];
-    for file in ["allResOK.res", "errorResponses.res", "simple.res", "DCXpart.res"] {
+    for file in [
+        "allResOK.res",
+        "errorResponses.res",
+        "simple.res",
+        "DCXpart.res",
+    ] {
         for line in nist_lines(file) {
             let r = parse_response(&line).unwrap_or_else(|e| panic!("{file}: {line:?}: {e}"));
             assert_eq!(
@@ -196,7 +201,10 @@ fn the_specification_dialogues_get_the_specified_replies() {
         c.say("00009 SetCsyTransformation(PartCsy,10, 20,30, 0, 0, 0)"),
         ["00009 &", "00009 %"]
     );
-    assert_eq!(c.say("00010 SetCoordSystem(PartCsy)"), ["00010 &", "00010 %"]);
+    assert_eq!(
+        c.say("00010 SetCoordSystem(PartCsy)"),
+        ["00010 &", "00010 %"]
+    );
     assert_eq!(c.say("00011 GoTo(X(100))"), ["00011 &", "00011 %"]);
     assert_eq!(c.say("00012 Get(X())")[1], "00012 # X(100)");
     // 7.3 and 7.5: the reply carries exactly the fields asked for, in order.
@@ -204,7 +212,10 @@ fn the_specification_dialogues_get_the_specified_replies() {
         c.say("00014 OnPtMeasReport(X(), Y(), Z(), IJK(), ER())"),
         ["00014 &", "00014 %"]
     );
-    assert_eq!(c.say("00013 GoTo(X(2), Y(4), Z(30))"), ["00013 &", "00013 %"]);
+    assert_eq!(
+        c.say("00013 GoTo(X(2), Y(4), Z(30))"),
+        ["00013 &", "00013 %"]
+    );
     // The surface under (2, 4) of the part frame, 30 mm below its origin.
     let z = freeformd::sim::ipp::height(&IppOptions::default(), 12.0, 24.0).unwrap() - 30.0;
     let m = c.say(&format!("00015 PtMeas(X(2), Y(4), Z({z}), IJK(0,0,1))"));
@@ -216,7 +227,10 @@ fn the_specification_dialogues_get_the_specified_replies() {
         "00016 ! Error(3, 0501, \"ReQualify\", \"Unsupported command\")"
     );
     c.say("00017 ClearAllErrors()");
-    assert_eq!(c.say("00018 StartSession()")[1], "00018 ! Error(3, 0008, \"StartSession\", \"Protocol error\")");
+    assert_eq!(
+        c.say("00018 StartSession()")[1],
+        "00018 ! Error(3, 0008, \"StartSession\", \"Protocol error\")"
+    );
     assert_eq!(c.say("00019 EndSession()"), ["00019 &", "00019 %"]);
     assert_eq!(c.say("00020 StartSession()"), ["00020 &", "00020 %"]);
     assert!(sim.stats().violations.is_empty());
@@ -235,20 +249,28 @@ fn the_nist_simple_part_program_gets_the_recorded_kinds_of_reply() {
         if cmd.contains("PtMeas") {
             // The NIST part is a box, this server's a height field: the
             // reply is data or a miss, framed by & and %.
-            assert_eq!(ours.first().map(String::as_str), Some(&format!("{tag} &")[..]));
+            assert_eq!(
+                ours.first().map(String::as_str),
+                Some(&format!("{tag} &")[..])
+            );
             c.say("99001 ClearAllErrors()");
             continue;
         }
-        let kind = |l: &str| parse_response(l).map(|r| std::mem::discriminant(&r.reply)).unwrap();
+        let kind = |l: &str| {
+            parse_response(l)
+                .map(|r| std::mem::discriminant(&r.reply))
+                .unwrap()
+        };
         let ours_k: Vec<_> = ours.iter().map(|l| kind(l)).collect();
         let theirs_k: Vec<_> = theirs.iter().map(|l| kind(l)).collect();
         assert_eq!(ours_k, theirs_k, "{cmd}: {ours:?} vs {theirs:?}");
         if cmd.contains("IsHomed") || cmd.contains("PtMeasPar") {
             // Same property, same value (NIST writes 10.00000, this server 10).
             for (a, b) in ours.iter().zip(&theirs) {
-                let (Reply::Data(x), Reply::Data(y)) =
-                    (parse_response(a).unwrap().reply, parse_response(b).unwrap().reply)
-                else {
+                let (Reply::Data(x), Reply::Data(y)) = (
+                    parse_response(a).unwrap().reply,
+                    parse_response(b).unwrap().reply,
+                ) else {
                     continue;
                 };
                 assert_eq!(parse_items(&x).unwrap(), parse_items(&y).unwrap(), "{cmd}");

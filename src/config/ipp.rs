@@ -64,7 +64,11 @@ impl IppConfig {
     pub(super) fn problem(&self) -> super::Problem {
         let positive = |v: f64| v > 0.0 && v.is_finite();
         if !positive(self.clearance_mm) {
-            return Some(("ipp", "clearance_mm", "must be a positive length in mm".into()));
+            return Some((
+                "ipp",
+                "clearance_mm",
+                "must be a positive length in mm".into(),
+            ));
         }
         for (key, v) in [
             ("approach_mm", self.approach_mm),
@@ -167,7 +171,10 @@ impl Plan {
             if let Some(first) = seen.insert((p.i, p.j), line) {
                 return Err((
                     Some(line),
-                    format!("node ({}, {}) is in the plan twice (first on line {first})", p.i, p.j),
+                    format!(
+                        "node ({}, {}) is in the plan twice (first on line {first})",
+                        p.i, p.j
+                    ),
                 ));
             }
             points.push(p);

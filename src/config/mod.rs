@@ -13,8 +13,8 @@ mod service;
 mod sinks;
 
 pub use error::ConfigError;
-pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
 pub use instrument::{AckMode, InstrumentConfig, LineProtocol, Separator, TransportKind};
+pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
 pub use processing::{FilterConfig, FitConfig, SchemeName};
 pub use service::{
     LogConfig, LogFormat, OutputConfig, PlotsConfig, ScanConfig, SimulatedConfig, StateConfig,
@@ -149,7 +149,11 @@ impl Config {
         if let Some((table, key, message)) = cfg.daemon_problem() {
             return Err(at.error(table, key, message));
         }
-        if let Some(ipp) = cfg.ipp.as_ref().filter(|_| cfg.instrument.transport == TransportKind::Ipp) {
+        if let Some(ipp) = cfg
+            .ipp
+            .as_ref()
+            .filter(|_| cfg.instrument.transport == TransportKind::Ipp)
+        {
             Plan::read(&ipp.plan)?;
         }
         Ok(cfg)
@@ -239,7 +243,8 @@ impl Config {
             (None, TransportKind::Ipp) => Some((
                 "instrument",
                 "transport",
-                "transport \"ipp\" needs an [ipp] table with the plan, e.g. plan = \"nominal.csv\"".into(),
+                "transport \"ipp\" needs an [ipp] table with the plan, e.g. plan = \"nominal.csv\""
+                    .into(),
             )),
             (Some(i), _) => i.problem(),
             (None, _) => None,

@@ -109,9 +109,15 @@ pub enum LineError {
 impl fmt::Display for LineError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            LineError::TooLong(n) => write!(f, "line of {n} characters is over the {MAX_LINE} limit"),
+            LineError::TooLong(n) => {
+                write!(f, "line of {n} characters is over the {MAX_LINE} limit")
+            }
             LineError::IllegalCharacter(c, at) => {
-                write!(f, "byte {c:#04x} at column {} is not printable ASCII", at + 1)
+                write!(
+                    f,
+                    "byte {c:#04x} at column {} is not printable ASCII",
+                    at + 1
+                )
             }
             LineError::BadTag(t) => write!(f, "{t:?} is not a tag (00001-99999, E0000-E9999)"),
             LineError::NoSpaceAfterTag => f.write_str("no space at column 6"),
@@ -478,9 +484,11 @@ impl<'a> Parser<'a> {
 
     fn number(&mut self) -> Result<Item, LineError> {
         let start = self.at;
-        while self.s.get(self.at).is_some_and(|b| {
-            b.is_ascii_digit() || matches!(b, b'+' | b'-' | b'.' | b'e' | b'E')
-        }) {
+        while self
+            .s
+            .get(self.at)
+            .is_some_and(|b| b.is_ascii_digit() || matches!(b, b'+' | b'-' | b'.' | b'e' | b'E'))
+        {
             self.at += 1;
         }
         let text = std::str::from_utf8(&self.s[start..self.at]).unwrap_or("");
@@ -609,10 +617,9 @@ fn xyz_args(p: [f64; 3]) -> String {
 pub fn calls(args: &[Item]) -> Vec<(&str, Vec<f64>)> {
     args.iter()
         .filter_map(|a| match a {
-            Item::Call(n, inner) => Some((
-                n.as_str(),
-                inner.iter().filter_map(Item::number).collect(),
-            )),
+            Item::Call(n, inner) => {
+                Some((n.as_str(), inner.iter().filter_map(Item::number).collect()))
+            }
             _ => None,
         })
         .collect()
@@ -718,7 +725,12 @@ mod tests {
         let e = ok("00003 ! Error(3, 2500, GoTo, \"Machine limit encountered\")");
         assert_eq!(
             e.reply,
-            Reply::Error(ErrorReply::new(3, 2500, "GoTo", "Machine limit encountered"))
+            Reply::Error(ErrorReply::new(
+                3,
+                2500,
+                "GoTo",
+                "Machine limit encountered"
+            ))
         );
         let e = ok("E0000 ! Error ( 3 , 0500 , \"HealthCheck\" , \"Emergency stop\" )");
         assert_eq!(e.tag, Tag::Unsolicited);
@@ -732,9 +744,15 @@ mod tests {
 
     #[test]
     fn malformed_server_lines_are_errors_naming_the_fault() {
-        assert!(matches!(parse_response("0001 &"), Err(LineError::BadTag(_))));
+        assert!(matches!(
+            parse_response("0001 &"),
+            Err(LineError::BadTag(_))
+        ));
         assert_eq!(parse_response("00001&"), Err(LineError::NoSpaceAfterTag));
-        assert!(matches!(parse_response("00001 $"), Err(LineError::UnknownKind('$'))));
+        assert!(matches!(
+            parse_response("00001 $"),
+            Err(LineError::UnknownKind('$'))
+        ));
         assert!(parse_response("00001 ! Error(3, 2500)").is_err());
         assert!(parse_response("00001 ! Error(3, 2500, GoTo, \"x)").is_err());
         assert!(matches!(
@@ -778,14 +796,20 @@ mod tests {
     #[test]
     fn commands_format_as_the_specification_writes_them() {
         assert_eq!(
-            format_command(Tag::Command(15), &pt_meas([200.0, 250.0, 300.0], [0.0, 0.0, 1.0])),
+            format_command(
+                Tag::Command(15),
+                &pt_meas([200.0, 250.0, 300.0], [0.0, 0.0, 1.0])
+            ),
             "00015 PtMeas(X(200), Y(250), Z(300), IJK(0, 0, 1))\r\n"
         );
         let c = parse_command("00009 SetCsyTransformation(PartCsy,10, 20,30, 0, 0, 0)").unwrap();
         assert_eq!(c.name, "SetCsyTransformation");
         assert_eq!(c.args[0], Item::Name("PartCsy".into()));
         assert_eq!(c.args.len(), 7);
-        assert_eq!(parse_command("00001 StartSession").unwrap().name, "StartSession");
+        assert_eq!(
+            parse_command("00001 StartSession").unwrap().name,
+            "StartSession"
+        );
     }
 
     #[test]

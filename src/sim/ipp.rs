@@ -321,7 +321,12 @@ impl Conn {
                 }
                 Ok(())
             }
-            Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut) => {
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                ) =>
+            {
                 Ok(())
             }
             Err(e) => Err(e),
@@ -413,7 +418,8 @@ impl Conn {
     fn execute(&mut self, state: &Mutex<State>, cmd: &CommandLine) -> Vec<Reply> {
         let mut s = lock(state);
         let name = cmd.name.as_str();
-        let err = |sev, code, text: &str| vec![Reply::Error(ErrorReply::new(sev, code, name, text))];
+        let err =
+            |sev, code, text: &str| vec![Reply::Error(ErrorReply::new(sev, code, name, text))];
         match name {
             "StartSession" if self.session => {
                 return err(3, 8, "Protocol error");
@@ -432,9 +438,7 @@ impl Conn {
                 return vec![];
             }
             _ if !self.session => {
-                s.stats
-                    .violations
-                    .push(format!("{name} outside a session"));
+                s.stats.violations.push(format!("{name} outside a session"));
                 return err(3, 8, "Protocol error");
             }
             "ClearAllErrors" => {
@@ -457,7 +461,10 @@ impl Conn {
             _ => {}
         }
         let replies = command(&mut s, name, &cmd.args);
-        if replies.iter().any(|r| matches!(r, Reply::Error(e) if e.severity >= 2)) {
+        if replies
+            .iter()
+            .any(|r| matches!(r, Reply::Error(e) if e.severity >= 2))
+        {
             self.error = true;
         }
         replies
@@ -592,7 +599,12 @@ fn on_pt_meas_report(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
             _ => false,
         };
         if !ok {
-            return vec![Reply::Error(ErrorReply::new(3, 506, name, "Argument not supported"))];
+            return vec![Reply::Error(ErrorReply::new(
+                3,
+                506,
+                name,
+                "Argument not supported",
+            ))];
         }
         fields.push(n.to_string());
     }
@@ -605,7 +617,12 @@ fn set_csy(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
     match (args.first(), nums.as_slice()) {
         (Some(Item::Name(n)), &[x, y, z, t, p, f]) if n == "PartCsy" => {
             if !(0.0..=180.0).contains(&t) {
-                return vec![Reply::Error(ErrorReply::new(3, 1007, name, "Theta out of range"))];
+                return vec![Reply::Error(ErrorReply::new(
+                    3,
+                    1007,
+                    name,
+                    "Theta out of range",
+                ))];
             }
             s.machine.part_csy = Csy::new([x, y, z, t, p, f]);
             vec![]
@@ -653,7 +670,12 @@ fn pt_meas(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
     };
     let norm = (ijk[0] * ijk[0] + ijk[1] * ijk[1] + ijk[2] * ijk[2]).sqrt();
     if !(norm > 1e-12) {
-        return vec![Reply::Error(ErrorReply::new(2, 1010, name, "Vector has no norm"))];
+        return vec![Reply::Error(ErrorReply::new(
+            2,
+            1010,
+            name,
+            "Vector has no norm",
+        ))];
     }
     let csy = s.machine.csy();
     let n_cmd = ijk.map(|c| c / norm);
@@ -662,7 +684,6 @@ fn pt_meas(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
     let r = s.opts.tip_radius;
     let m = &s.machine;
     let approach_at = add(p_m, scale(n_m, m.approach + r));
-    let search_end = add(p_m, scale(n_m, r - m.search));
     if let Err(e) = s.move_to(approach_at, name) {
         return vec![Reply::Error(e)];
     }
@@ -677,9 +698,16 @@ fn pt_meas(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
         .then(|| contact(&s.opts, a_part, d_part, reach))
         .flatten();
     let Some((c_part, n_surf)) = contact else {
-        s.machine.pos = search_end;
+        // Like many controllers, back to the approach point after a
+        // search that found nothing.
+        s.machine.pos = approach_at;
         s.stats.misses += 1;
-        return vec![Reply::Error(ErrorReply::new(2, 1006, name, "Surface not found"))];
+        return vec![Reply::Error(ErrorReply::new(
+            2,
+            1006,
+            name,
+            "Surface not found",
+        ))];
     };
     let c_m = pose.to_machine(c_part);
     s.machine.pos = add(c_m, scale(n_m, s.machine.retract.max(0.0)));
@@ -687,7 +715,10 @@ fn pt_meas(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
         Some(pass) => pass.push(p),
         None => s.stats.touched.push(vec![p]),
     }
-    let (c, n) = (csy.to_part(c_m), csy.dir_to_part(pose.dir_to_machine(n_surf)));
+    let (c, n) = (
+        csy.to_part(c_m),
+        csy.dir_to_part(pose.dir_to_machine(n_surf)),
+    );
     let f = ipp::fmt_number;
     // The fields in the order OnPtMeasReport asked for them.
     let parts: Vec<String> = s
@@ -724,18 +755,20 @@ impl State {
         for k in 0..=64 {
             let t = k as f64 / 64.0;
             let q = pose.to_part(add(from, scale(sub(to, from), t)));
-            let in_hole = self.opts.faults.hole.is_some_and(|[hx, hy, hr]| {
-                (q[0] - hx).hypot(q[1] - hy) < hr + r
-            });
+            let in_hole = self
+                .opts
+                .faults
+                .hole
+                .is_some_and(|[hx, hy, hr]| (q[0] - hx).hypot(q[1] - hy) < hr + r);
             if in_hole {
                 continue;
             }
             if let Some(h) = height(&self.opts, q[0], q[1]) {
                 // The ball's lowest point below the surface at its axis.
                 if q[2] - r * 0.5 < h {
-                    self.stats
-                        .violations
-                        .push(format!("{name} from {from:?} to {to:?} goes through the part"));
+                    self.stats.violations.push(format!(
+                        "{name} from {from:?} to {to:?} goes through the part"
+                    ));
                     return Err(ErrorReply::new(3, 2504, name, "Collision"));
                 }
             }

@@ -25,8 +25,8 @@
 use super::events::{Durable, Event};
 use crate::config::{IppConfig, Plan, PlanPoint};
 use crate::protocol::ipp::{
-    self as codec, format_command, parse_response, Csy, ErrorReply, LineSplitter, PtReport,
-    Reply, Tag, Tags,
+    self as codec, format_command, parse_response, Csy, ErrorReply, LineSplitter, PtReport, Reply,
+    Tag, Tags,
 };
 use crate::runtime::{DaemonState, Shared};
 use crate::util::backoff::Backoff;
@@ -75,6 +75,9 @@ struct Grid {
     /// Tries of the row `next` that ended in an error other than a miss.
     tries: u32,
     misses: u32,
+    /// The row of the last command sent in this process: the probe is on
+    /// its normal line, so the retreat follows that line.
+    at: Option<usize>,
 }
 
 impl IppSource {
@@ -146,12 +149,17 @@ impl IppSource {
         let id = (t >> 32) as u32;
         let next = (t & 0xffff_ffff) as usize;
         (id > 0 && next <= plan.points.len()).then(|| {
-            tracing::info!(grid = id, from_row = next, "resuming the plan after the last journaled node");
+            tracing::info!(
+                grid = id,
+                from_row = next,
+                "resuming the plan after the last journaled node"
+            );
             Grid {
                 id,
                 next,
                 tries: 0,
                 misses: 0,
+                at: None,
             }
         })
     }
@@ -174,6 +182,7 @@ impl IppSource {
             next: 0,
             tries: 0,
             misses: 0,
+            at: None,
         }
     }
 
@@ -187,16 +196,14 @@ impl IppSource {
     ) -> Result<(), End> {
         let mut link = Link::connect(&self.address, self.timeout, *last_tag)?;
         tracing::info!(address = %self.address, grid = g.id, from_row = g.next, "I++ server connected");
-        let result = self
-            .set_up(&mut link)
-            .and_then(|()| {
-                backoff.reset();
-                self.shared.set_status(
-                    DaemonState::Acquiring,
-                    format!("measuring grid {} on {}", g.id, self.address),
-                );
-                self.measure(&mut link, plan, g)
-            });
+        let result = self.set_up(&mut link).and_then(|()| {
+            backoff.reset();
+            self.shared.set_status(
+                DaemonState::Acquiring,
+                format!("measuring grid {} on {}", g.id, self.address),
+            );
+            self.measure(&mut link, plan, g)
+        });
         *last_tag = link.tags_used();
         if !matches!(result, Err(End::Link(_))) {
             // A fresh session next time; the server keeps tool and csy.
@@ -260,7 +267,8 @@ impl IppSource {
             Outcome::Err(e) => {
                 tracing::warn!(error = %e, "the server cannot report IJK and ER: points are the reported positions, without probe compensation along the nominal normal");
                 self.clear(link)?;
-                self.expect_ok(link, "OnPtMeasReport(X(), Y(), Z())").map(|_| ())
+                self.expect_ok(link, "OnPtMeasReport(X(), Y(), Z())")
+                    .map(|_| ())
             }
         }
     }
@@ -322,7 +330,7 @@ impl IppSource {
 
     /// Measures rows `g.next..`: `GoTo` clearance, `PtMeas`, one pipelined.
     fn measure(&self, link: &mut Link, plan: &Plan, g: &mut Grid) -> Result<(), End> {
-        self.retreat(link, plan)?;
+        self.retreat(link, plan, g.at)?;
         while g.next < plan.points.len() {
             if self.stopping() {
                 return Err(End::Shutdown);
@@ -343,8 +351,7 @@ impl IppSource {
         plan: &Plan,
         g: &mut Grid,
     ) -> Result<Option<ErrorReply>, End> {
-        let mut ops = (g.next..plan.points.len())
-            .flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)]);
+        let mut ops = (g.next..plan.points.len()).flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)]);
         let mut failed: Option<ErrorReply> = None;
         loop {
             let may_send = failed.is_none()
@@ -356,6 +363,7 @@ impl IppSource {
                     if let Op::PtMeas(k) = op {
                         self.wait_durable(g.id, k)?;
                     }
+                    g.at = Some(op.row());
                     link.send(&op.command(&plan.points, self.cfg.clearance_mm), Some(op))?;
                     continue;
                 }
@@ -384,17 +392,22 @@ impl IppSource {
     /// A contact: the surface point is the tip centre less ER along IJK.
     fn contact(&self, g: &mut Grid, pt: &PlanPoint, k: usize, data: &[String]) -> Result<(), End> {
         let line = data.first().map(String::as_str).unwrap_or("");
-        let r = PtReport::parse(line)
-            .map_err(|e| End::Link(format!("PtMeas reply {line:?}: {e}")))?;
+        let r =
+            PtReport::parse(line).map_err(|e| End::Link(format!("PtMeas reply {line:?}: {e}")))?;
         let c = r
             .xyz()
             .ok_or_else(|| End::Link(format!("PtMeas reply {line:?} lacks X, Y or Z")))?;
         let n = r.ijk.and_then(unit).unwrap_or(pt.n);
         let er = r.er.unwrap_or(0.0);
         let xyz = [0, 1, 2].map(|a| c[a] - er * n[a]);
-        self.send(Event::point(g.id, pt.i, pt.j, xyz, token(g.id, k + 1), || {
-            format!(" in the PtMeas reply {line:?}")
-        }));
+        self.send(Event::point(
+            g.id,
+            pt.i,
+            pt.j,
+            xyz,
+            token(g.id, k + 1),
+            || format!(" in the PtMeas reply {line:?}"),
+        ));
         // The journal has the point before the next PtMeas goes out.
         self.send(Event::Sync);
         g.next = k + 1;
@@ -416,7 +429,13 @@ impl IppSource {
 
     /// After an error: clear it (waiting for the operator if need be),
     /// retreat, and go on from the first row not done.
-    fn recover(&self, link: &mut Link, plan: &Plan, g: &mut Grid, e: ErrorReply) -> Result<(), End> {
+    fn recover(
+        &self,
+        link: &mut Link,
+        plan: &Plan,
+        g: &mut Grid,
+        e: ErrorReply,
+    ) -> Result<(), End> {
         if e.severity == 9 {
             return Err(End::Fatal(e));
         }
@@ -429,25 +448,35 @@ impl IppSource {
         self.clear(link)?;
         if g.tries > self.cfg.retries && g.next < plan.points.len() {
             let k = g.next;
-            tracing::error!(grid = g.id, row = k, tries = g.tries, "the node failed every try: left missing");
+            tracing::error!(
+                grid = g.id,
+                row = k,
+                tries = g.tries,
+                "the node failed every try: left missing"
+            );
             self.missed(g, plan, k, &e);
         }
-        self.retreat(link, plan)
+        self.retreat(link, plan, g.at)
     }
 
-    /// Reads the position and moves along the nearest node's normal out to
-    /// the clearance distance (a move that cannot go through the part).
-    fn retreat(&self, link: &mut Link, plan: &Plan) -> Result<(), End> {
+    /// Reads the position and moves along the normal of the row last sent
+    /// (else the nearest node's) out to the clearance distance: a move along
+    /// the line the probe came in on, which cannot go through the part.
+    fn retreat(&self, link: &mut Link, plan: &Plan, at: Option<usize>) -> Result<(), End> {
         let d = self.expect_ok(link, "Get(X(), Y(), Z())")?;
-        let Some(q) = d.first().and_then(|l| PtReport::parse(l).ok()).and_then(|r| r.xyz())
+        let Some(q) = d
+            .first()
+            .and_then(|l| PtReport::parse(l).ok())
+            .and_then(|r| r.xyz())
         else {
             return Err(End::Link(format!("Get(X(), Y(), Z()) answered {d:?}")));
         };
-        let near = plan
-            .points
-            .iter()
-            .min_by(|a, b| dist2(a.p, q).total_cmp(&dist2(b.p, q)))
-            .copied();
+        let near = at.and_then(|k| plan.points.get(k)).copied().or_else(|| {
+            plan.points
+                .iter()
+                .min_by(|a, b| dist2(a.p, q).total_cmp(&dist2(b.p, q)))
+                .copied()
+        });
         if let Some(pt) = near {
             let h: f64 = (0..3).map(|a| (q[a] - pt.p[a]) * pt.n[a]).sum();
             if h < self.cfg.clearance_mm {
@@ -496,6 +525,12 @@ enum Op {
 }
 
 impl Op {
+    fn row(self) -> usize {
+        match self {
+            Op::GoTo(k) | Op::PtMeas(k) => k,
+        }
+    }
+
     fn command(self, pts: &[PlanPoint], clearance: f64) -> String {
         match self {
             Op::GoTo(k) => {
@@ -582,7 +617,8 @@ impl Link {
             self.last_tag = n;
         }
         tracing::debug!(%tag, method, "I++ send");
-        self.sock.write_all(format_command(tag, method).as_bytes())?;
+        self.sock
+            .write_all(format_command(tag, method).as_bytes())?;
         self.open.push_back(Open {
             tag,
             command: method.to_string(),
@@ -684,7 +720,9 @@ impl Link {
                     tracing::warn!(severity = e.severity, code = e.code, text = %e.text, "I++ server event");
                 }
             }
-            Reply::Data(d) => tracing::info!(data = %d, "I++ server event (manual hit or key): ignored"),
+            Reply::Data(d) => {
+                tracing::info!(data = %d, "I++ server event (manual hit or key): ignored")
+            }
             _ => {}
         }
     }
@@ -723,7 +761,11 @@ impl Link {
 fn log_error(command: &str, e: &ErrorReply) {
     let cmd = command.split('(').next().unwrap_or(command);
     match e.severity {
-        0 | 1 => tracing::info!(command = cmd, severity = e.severity, code = e.code, text = %e.text, "I++ server note"),
-        _ => tracing::warn!(command = cmd, severity = e.severity, code = e.code, text = %e.text, "I++ server error"),
+        0 | 1 => {
+            tracing::info!(command = cmd, severity = e.severity, code = e.code, text = %e.text, "I++ server note")
+        }
+        _ => {
+            tracing::warn!(command = cmd, severity = e.severity, code = e.code, text = %e.text, "I++ server error")
+        }
     }
 }

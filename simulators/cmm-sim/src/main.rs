@@ -267,9 +267,8 @@ fn scans_of(part: &PartArgs, count: usize) -> Result<Vec<Scan>, String> {
 
 /// `generate --plan`: the nominal lattice of the part's form for `[ipp]`.
 fn run_plan(part: &PartArgs, plan: &PathBuf) -> Result<(), ExitCode> {
-    let text = spec_of(part).map(|s| {
-        freeformd::sim::ipp::plan_csv(&s.surface, s.nu, s.nv, s.spacing)
-    });
+    let text =
+        spec_of(part).map(|s| freeformd::sim::ipp::plan_csv(&s.surface, s.nu, s.nv, s.spacing));
     match text.map(|t| std::fs::write(plan, t).map_err(|e| format!("{}: {e}", plan.display()))) {
         Ok(Ok(())) => Ok(()),
         Ok(Err(e)) | Err(e) => {

@@ -74,7 +74,11 @@ pub fn run(a: ServeIppArgs) -> Result<(), String> {
             .unwrap_or_default(),
         no_ijk: a.no_ijk,
         faults: IppFaults {
-            hole: a.hole.as_deref().map(|h| numbers::<3>(h, "hole")).transpose()?,
+            hole: a
+                .hole
+                .as_deref()
+                .map(|h| numbers::<3>(h, "hole"))
+                .transpose()?,
             estop_at: a.estop_at,
             estop_release: Duration::from_millis(a.estop_ms),
             drop_at: a.drop_at,
@@ -82,11 +86,14 @@ pub fn run(a: ServeIppArgs) -> Result<(), String> {
             terse: a.terse,
         },
     };
-    let addr = a
-        .listen
-        .parse()
-        .map_err(|_| format!("--listen {:?} is not an address like 127.0.0.1:1294", a.listen))?;
-    let sim = IppSim::start(opts, addr).map_err(|e| format!("cannot serve on {}: {e}", a.listen))?;
+    let addr = a.listen.parse().map_err(|_| {
+        format!(
+            "--listen {:?} is not an address like 127.0.0.1:1294",
+            a.listen
+        )
+    })?;
+    let sim =
+        IppSim::start(opts, addr).map_err(|e| format!("cannot serve on {}: {e}", a.listen))?;
     println!("{}", sim.addr);
     loop {
         std::thread::sleep(Duration::from_secs(3600));
