@@ -703,8 +703,10 @@ mod tests {
 
     #[test]
     fn the_event_tag_counter_wraps_after_e9999() {
-        let mut t = Tags::default();
-        t.event = 9_999;
+        let mut t = Tags {
+            event: 9_999,
+            ..Tags::default()
+        };
         assert_eq!(t.for_method("AbortE()"), Tag::Event(1));
     }
 
