@@ -19,6 +19,8 @@ pub enum TransportKind {
     Tcp,
     /// A line protocol over TCP, accepting one device server at a time.
     TcpListen,
+    /// An I++ DME server (`address`, port 1294 by default); `[ipp]` says what to measure.
+    Ipp,
 }
 
 impl TransportKind {
@@ -31,6 +33,7 @@ impl TransportKind {
             TransportKind::Simulated => "simulated",
             TransportKind::Tcp => "tcp",
             TransportKind::TcpListen => "tcp-listen",
+            TransportKind::Ipp => "ipp",
         }
     }
 }
@@ -261,6 +264,7 @@ impl InstrumentConfig {
             TransportKind::Simulated => Some("built-in pseudo-terminal".into()),
             TransportKind::Tcp => self.address.as_ref().map(|a| format!("connect to {a}")),
             TransportKind::TcpListen => self.listen.as_ref().map(|a| format!("listen on {a}")),
+            TransportKind::Ipp => self.address.as_ref().map(|a| format!("I++ DME server {a}")),
         };
         label.unwrap_or_else(|| "not set".into())
     }
@@ -309,6 +313,15 @@ impl InstrumentConfig {
                 "tcp-listen",
                 "0.0.0.0:4001",
             ),
+            TransportKind::Ipp => match &self.address {
+                None => Some((
+                    "instrument",
+                    "address",
+                    "transport \"ipp\" needs the I++ server, e.g. address = \"192.168.0.30:1294\""
+                        .into(),
+                )),
+                _ => None,
+            },
             _ => None,
         }
     }

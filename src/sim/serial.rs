@@ -183,7 +183,13 @@ impl SerialSim {
         I::IntoIter: Send + 'static,
     {
         let (wire, addr) = Wire::tcp(role)?;
-        Self::start_on(Box::new(scans.into_iter()), opts, wire, PathBuf::new(), addr)
+        Self::start_on(
+            Box::new(scans.into_iter()),
+            opts,
+            wire,
+            PathBuf::new(),
+            addr,
+        )
     }
 
     fn start_on(
