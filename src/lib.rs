@@ -12,6 +12,7 @@
 //! | 2 | `config` | every TOML table: schema, defaults, validation, located errors |
 //! | 3 | `output` `runtime` | result files and typed records; the daemon's shared state |
 //! | 4 | `sources` `sinks` | one file per transport; one file per sink; never each other |
+//! | 4 | `history` `http` | the SQLite result index; the operator's web page, JSON API and /metrics |
 //! | 5 | `daemon` | recover → spawn → supervise → stop, journal, queue, worker, replay |
 //!
 //! The numerical core (layer 1 without `protocol` and `sim`) is pure: no
@@ -46,6 +47,8 @@ pub mod output;
 pub mod runtime;
 
 // Layer 4.
+pub mod history;
+pub mod http;
 pub mod sinks;
 pub mod sources;
 

@@ -56,11 +56,44 @@ enum Command {
         #[arg(long, default_value_t = 30)]
         timeout_s: u64,
     },
+    /// The last results from the history index, and for one parameter its
+    /// mean, σ, Cp and Cpk.
+    History(HistoryArgs),
+    /// Rebuild the history index from the result directories.
+    Reindex {
+        /// The instrument's TOML configuration.
+        #[arg(long)]
+        config: PathBuf,
+    },
     /// Validate a configuration file and print the effective configuration.
     CheckConfig {
         /// The TOML file.
         file: PathBuf,
     },
+}
+
+#[derive(clap::Args)]
+struct HistoryArgs {
+    /// The instrument's TOML configuration.
+    #[arg(long)]
+    config: PathBuf,
+    /// How many of the newest results.
+    #[arg(long, default_value_t = 20)]
+    last: usize,
+    /// An areal parameter (Sa, Sq, Sp, Sv, Sz, Ssk, Sku): its column and statistics.
+    #[arg(long, value_parser = parse_parameter, requires = "cutoff")]
+    param: Option<freeformd::areal::Parameter>,
+    /// The cut-off (mm) of --param.
+    #[arg(long, requires = "param")]
+    cutoff: Option<f64>,
+    /// roughness or waviness, for --param.
+    #[arg(long, value_parser = parse_enum::<freeformd::verdict::Component>, default_value = "roughness")]
+    component: freeformd::verdict::Component,
+}
+
+fn parse_parameter(s: &str) -> Result<freeformd::areal::Parameter, String> {
+    freeformd::history::parameter_named(s)
+        .ok_or_else(|| format!("{s:?} is not one of Sa, Sq, Sp, Sv, Sz, Ssk, Sku"))
 }
 
 #[derive(clap::Args)]
@@ -134,6 +167,22 @@ fn main() -> ExitCode {
         Command::Run { config, scans } => {
             freeformd::daemon::run(&config, freeformd::daemon::RunOptions { scans })
         }
+        Command::History(a) => {
+            let series = a
+                .param
+                .zip(a.cutoff)
+                .map(|(parameter, cutoff_mm)| freeformd::history::SeriesKey {
+                    component: a.component,
+                    parameter,
+                    cutoff_mm,
+                });
+            let q = freeformd::history::cli::HistoryQuery {
+                last: a.last,
+                series,
+            };
+            freeformd::history::cli::history(&a.config, &q)
+        }
+        Command::Reindex { config } => freeformd::history::cli::reindex(&config),
         Command::CheckConfig { file } => match Config::load_daemon(&file) {
             Ok(cfg) => match toml::to_string_pretty(&cfg) {
                 Ok(text) => {

@@ -10,7 +10,7 @@ use crate::config::Config;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
@@ -81,6 +81,93 @@ pub struct LastResult {
     pub failure: Option<String>,
 }
 
+/// A Prometheus histogram: cumulative counts per upper bound, sum, count.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Histogram {
+    /// Upper bounds (seconds), ascending; `+Inf` is implied.
+    pub bounds: &'static [f64],
+    /// Observations at or below each bound (not yet cumulative).
+    pub counts: Vec<u64>,
+    pub sum: f64,
+    pub count: u64,
+}
+
+impl Histogram {
+    pub fn new(bounds: &'static [f64]) -> Histogram {
+        Histogram {
+            bounds,
+            counts: vec![0; bounds.len()],
+            sum: 0.0,
+            count: 0,
+        }
+    }
+
+    pub fn observe(&mut self, v: f64) {
+        if let Some(i) = self.bounds.iter().position(|b| v <= *b) {
+            self.counts[i] += 1;
+        }
+        self.sum += v;
+        self.count += 1;
+    }
+}
+
+/// Seconds a grid takes from the queue to its result files.
+pub const PROCESSING_BUCKETS: &[f64] = &[0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0];
+/// Seconds of one journal fsync.
+pub const SYNC_BUCKETS: &[f64] = &[
+    0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0,
+];
+
+/// What `/metrics` exports beyond the status: counters since the start.
+pub struct Metrics {
+    /// Points stored in closed grids.
+    pub points_accepted: AtomicU64,
+    /// Rejections of closed grids, by reason (the grid counters' names).
+    pub rejected_lines: AtomicU64,
+    pub duplicates: AtomicU64,
+    pub conflicts: AtomicU64,
+    pub out_of_range: AtomicU64,
+    pub gaps: AtomicU64,
+    /// Results by verdict, and grids with a failure record.
+    pub passed: AtomicU64,
+    pub failed_verdict: AtomicU64,
+    pub not_evaluated: AtomicU64,
+    pub failures: AtomicU64,
+    pub processing: Mutex<Histogram>,
+    pub journal_sync: Mutex<Histogram>,
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        Metrics {
+            points_accepted: AtomicU64::new(0),
+            rejected_lines: AtomicU64::new(0),
+            duplicates: AtomicU64::new(0),
+            conflicts: AtomicU64::new(0),
+            out_of_range: AtomicU64::new(0),
+            gaps: AtomicU64::new(0),
+            passed: AtomicU64::new(0),
+            failed_verdict: AtomicU64::new(0),
+            not_evaluated: AtomicU64::new(0),
+            failures: AtomicU64::new(0),
+            processing: Mutex::new(Histogram::new(PROCESSING_BUCKETS)),
+            journal_sync: Mutex::new(Histogram::new(SYNC_BUCKETS)),
+        }
+    }
+}
+
+impl Metrics {
+    pub fn observe(h: &Mutex<Histogram>, seconds: f64) {
+        if let Ok(mut h) = h.lock() {
+            h.observe(seconds);
+        }
+    }
+
+    pub fn snapshot(h: &Mutex<Histogram>) -> Option<Histogram> {
+        h.lock().ok().map(|h| h.clone())
+    }
+}
+
 /// State shared by the daemon's threads.
 pub struct Shared {
     pub instrument: String,
@@ -95,6 +182,8 @@ pub struct Shared {
     pub grids_closed: AtomicUsize,
     /// Grids with a result or a recorded failure on disk.
     pub results: AtomicUsize,
+    /// Counters and histograms for `/metrics`.
+    pub metrics: Metrics,
     status: Mutex<(DaemonState, String)>,
     /// The newest result or failure written.
     last_result: Mutex<Option<LastResult>>,
@@ -113,6 +202,7 @@ impl Shared {
             sinks_stop: AtomicBool::new(false),
             grids_closed: AtomicUsize::new(0),
             results: AtomicUsize::new(0),
+            metrics: Metrics::default(),
             status: Mutex::new((DaemonState::Starting, "starting".into())),
             last_result: Mutex::new(None),
             progress: Mutex::new(Progress::Starting),
@@ -258,6 +348,15 @@ mod tests {
             .unwrap(),
             r#"{"state":"idle","last_grid_id":7,"coverage":1.0}"#
         );
+    }
+
+    #[test]
+    fn a_histogram_counts_each_value_in_its_first_bucket() {
+        let mut h = Histogram::new(&[1.0, 2.0]);
+        for v in [0.5, 1.0, 1.5, 7.0] {
+            h.observe(v);
+        }
+        assert_eq!((h.counts.clone(), h.count, h.sum), (vec![2, 1], 4, 10.0));
     }
 
     #[test]

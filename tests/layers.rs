@@ -18,7 +18,7 @@ fn layer(top: &str) -> Option<u8> {
         | "surface" | "verdict" => 1,
         "config" => 2,
         "output" | "runtime" => 3,
-        "sources" | "sinks" => 4,
+        "sources" | "sinks" | "history" | "http" => 4,
         "daemon" => 5,
         // The binary and the module list sit above everything.
         "main" | "lib" => 6,
@@ -28,10 +28,14 @@ fn layer(top: &str) -> Option<u8> {
 
 /// Pairs of top-level modules that must not import each other (in this
 /// direction) although their layers would allow it.
-const FORBIDDEN: [(&str, &str); 3] = [
+const FORBIDDEN: [(&str, &str); 7] = [
     ("sources", "sinks"),
     ("sources", "output"),
     ("sinks", "sources"),
+    ("history", "sources"),
+    ("history", "sinks"),
+    ("http", "sources"),
+    ("http", "sinks"),
 ];
 
 /// The module path of a file: `src/a/b.rs` and `src/a/b/mod.rs` are

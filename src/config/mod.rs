@@ -6,12 +6,14 @@
 //! key. `config/reference.toml` documents every key with its default.
 
 mod error;
+mod http;
 mod instrument;
 mod processing;
 mod service;
 mod sinks;
 
 pub use error::ConfigError;
+pub use http::HttpConfig;
 pub use instrument::{AckMode, InstrumentConfig, LineProtocol, Separator, TransportKind};
 pub use processing::{FilterConfig, FitConfig, SchemeName};
 pub use service::{
@@ -97,6 +99,9 @@ pub struct Config {
     /// delivery into an import folder; present = enabled.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub aqdef: Option<AqdefConfig>,
+    /// The operator's web page, JSON API and /metrics; present = served.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub http: Option<HttpConfig>,
 }
 
 /// What is wrong with a table: (table, key, sentence).
@@ -162,6 +167,9 @@ impl Config {
         if let Some(d) = self.aqdef.as_mut().and_then(|a| a.dir.as_mut()) {
             abs(d);
         }
+        if let Some(t) = self.http.as_mut().and_then(|h| h.token_file.as_mut()) {
+            abs(t);
+        }
         if let Some(m) = &mut self.mqtt {
             for p in [
                 &mut m.password_file,
@@ -218,6 +226,7 @@ impl Config {
             .or_else(|| self.scan.problem())
             .or_else(|| self.scan.memory_problem(service::cgroup_memory_limit()))
             .or_else(|| self.plc.as_ref().and_then(PlcConfig::problem))
+            .or_else(|| self.http.as_ref().and_then(HttpConfig::problem))
             .or_else(|| self.state.problem())
     }
 

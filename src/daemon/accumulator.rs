@@ -486,10 +486,13 @@ impl Accumulator {
         if let Some(g) = self.grid.as_mut() {
             g.journal.mark(token, &g.counters, g.rejected);
         }
+        let t0 = std::time::Instant::now();
         self.durably("sync the journal", |acc| match acc.grid.as_mut() {
             Some(g) => g.journal.sync(),
             None => Ok(()),
         })?;
+        let m = &self.shared.metrics;
+        crate::runtime::Metrics::observe(&m.journal_sync, t0.elapsed().as_secs_f64());
         self.unsynced = 0;
         self.first_unsynced = None;
         self.durable.advance(token);
@@ -830,6 +833,7 @@ impl Accumulator {
             sync_dir(&acc.state_dir)
         })?;
         self.shared.grids_closed.fetch_add(1, Ordering::SeqCst);
+        count_closed(&self.shared.metrics, &meta);
         self.shared.set_status(
             DaemonState::Idle,
             format!("idle: grid {} closed, waiting for the next", meta.grid_id),
@@ -1145,6 +1149,22 @@ fn next_pending_seq(dir: &Path) -> u64 {
                 .unwrap_or(0)
         })
         .unwrap_or(0)
+}
+
+/// Adds a closed grid's points and rejections to the `/metrics` counters.
+fn count_closed(m: &crate::runtime::Metrics, meta: &GridMeta) {
+    let c = &meta.counters;
+    m.points_accepted
+        .fetch_add(meta.points as u64, Ordering::Relaxed);
+    for (counter, n) in [
+        (&m.rejected_lines, c.rejected_lines),
+        (&m.duplicates, c.duplicates),
+        (&m.conflicts, c.conflicts),
+        (&m.out_of_range, c.out_of_range),
+        (&m.gaps, c.gaps),
+    ] {
+        counter.fetch_add(n, Ordering::Relaxed);
+    }
 }
 
 #[cfg(test)]

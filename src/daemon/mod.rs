@@ -159,9 +159,11 @@ fn start(cfg: Config, state_dir: PathBuf) -> Result<Running, ExitCode> {
             .spawn(move || sp.in_scope(f))
     };
     let accumulator = in_span("accumulator", Box::new(move || acc.run(rx)));
-    let w = worker::Worker::new(shared.clone(), &state_dir, &cfg.output.dir);
+    let w = worker::Worker::new(shared.clone(), &state_dir, &cfg.output.dir)
+        .with_history(open_history(&state_dir));
     let worker = in_span("worker", Box::new(move || w.run()));
     let sinks = span.in_scope(|| start_sinks(&cfg, &shared, &state_dir));
+    span.in_scope(|| start_http(&cfg, &shared, &state_dir));
     let (simulator, link) = span.in_scope(|| start_simulator(&cfg, &state_dir))?;
     let ctx = crate::sources::Context {
         shared: shared.clone(),
@@ -185,6 +187,28 @@ fn start(cfg: Config, state_dir: PathBuf) -> Result<Running, ExitCode> {
         simulator,
         span,
     })
+}
+
+/// The result history, or a warning: results are written without it.
+fn open_history(state_dir: &Path) -> Option<crate::history::History> {
+    let path = crate::history::path(state_dir);
+    crate::history::History::open(&path)
+        .inspect_err(|e| tracing::warn!(error = %e, "results are written without the history"))
+        .ok()
+}
+
+/// The web page, JSON API and /metrics when `[http]` is set; a failure to
+/// serve them is logged and acquisition goes on.
+fn start_http(cfg: &Config, shared: &Arc<Shared>, state_dir: &Path) {
+    let Some(h) = &cfg.http else { return };
+    let results = cfg.output.dir.join(&cfg.instrument.name);
+    let db = crate::history::path(state_dir);
+    match crate::http::start(h, shared.clone(), &db, results) {
+        Ok(addr) => tracing::info!(url = %format!("http://{addr}/"), "web page served"),
+        Err(e) => {
+            tracing::error!(listen = %h.listen, error = %e, "cannot serve the web page; acquisition continues")
+        }
+    }
 }
 
 /// The PLC server and one delivery thread per enabled sink, each from its

@@ -13,6 +13,7 @@
 
 use super::accumulator::GridMeta;
 use crate::config::Config;
+use crate::history::History;
 use crate::output::record::{FailureRecord, GridInfo, InputInfo, Record};
 use crate::output::{write_result_dir, Job};
 use crate::pipeline::{process, Processed};
@@ -23,7 +24,7 @@ use crate::util::fs::{sync_dir, visible_entries, write_atomic, write_json_atomic
 use crate::util::time::{iso8601, now_ms};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 pub struct Worker {
@@ -31,6 +32,8 @@ pub struct Worker {
     state_dir: PathBuf,
     pending: PathBuf,
     output: PathBuf,
+    /// The result index; a failing index is a warning, never a lost result.
+    history: Option<Mutex<History>>,
 }
 
 impl Worker {
@@ -40,6 +43,27 @@ impl Worker {
             state_dir: state_dir.to_path_buf(),
             pending: state_dir.join("pending"),
             output: output_dir.to_path_buf(),
+            history: None,
+        }
+    }
+
+    /// Indexes every result and failure written into `history`.
+    pub fn with_history(mut self, history: Option<History>) -> Worker {
+        self.history = history.map(Mutex::new);
+        self
+    }
+
+    /// Adds the record just written in `dir` to the history (after its
+    /// files are on disk: a crash before this is caught up at the next
+    /// start).
+    fn index(&self, dir: &Path) {
+        let Some(h) = &self.history else { return };
+        let indexed = match h.lock() {
+            Ok(mut h) => h.index_dir(dir),
+            Err(_) => Err("the result history is unavailable".into()),
+        };
+        if let Err(e) = indexed {
+            tracing::warn!(dir = %dir.display(), error = %e, "result not in the history (reindex rebuilds it)");
         }
     }
 
@@ -48,7 +72,32 @@ impl Worker {
         visible_entries(&self.pending).ok()?.into_iter().next()
     }
 
+    /// Brings the history up to date with the result directories (what a
+    /// crash left unindexed), before the first job.
+    fn catch_up(&self) {
+        let Some(Ok(mut h)) = self.history.as_ref().map(|h| h.lock()) else {
+            return;
+        };
+        let dir = self.output.join(&self.shared.instrument);
+        match h.catch_up(&dir) {
+            Ok(done) => {
+                if done.added + done.removed > 0 {
+                    tracing::info!(
+                        added = done.added,
+                        removed = done.removed,
+                        "result history caught up with the result directories"
+                    );
+                }
+                for e in done.unreadable {
+                    tracing::warn!(error = %e, "result not in the history");
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "result history not caught up"),
+        }
+    }
+
     pub fn run(self) {
+        self.catch_up();
         let mut backoff = Backoff::new(Duration::from_secs(1), Duration::from_secs(30));
         let mut failing: Option<Instant> = None;
         while !self.shared.shutdown.load(Ordering::SeqCst) {
@@ -111,6 +160,8 @@ impl Worker {
         if !meta.recovered || produced_result {
             self.shared.results.fetch_add(1, Ordering::SeqCst);
         }
+        let m = &self.shared.metrics;
+        crate::runtime::Metrics::observe(&m.processing, t0.elapsed().as_secs_f64());
         Ok(())
     }
 
@@ -250,6 +301,15 @@ impl Worker {
     }
 
     fn remember(&self, meta: &GridMeta, dir: &Path, verdict: &str, failure: Option<String>) {
+        self.index(dir);
+        let m = &self.shared.metrics;
+        let counter = match (verdict, &failure) {
+            (_, Some(_)) => &m.failures,
+            ("PASS", None) => &m.passed,
+            ("FAIL", None) => &m.failed_verdict,
+            _ => &m.not_evaluated,
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
         self.shared.set_last_result(LastResult {
             grid_id: meta.grid_id,
             dir: dir.display().to_string(),

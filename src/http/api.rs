@@ -1,0 +1,190 @@
+//! The JSON documents of `/api/`: typed views of the shared state, the
+//! history and a result directory (schemas in `schemas/http-*.schema.json`).
+
+use crate::config::Config;
+use crate::history::cli::limit_of;
+use crate::history::stats::{capability, Capability};
+use crate::history::{Entry, History, SeriesKey};
+use crate::output::record::{Files, Record, Summary};
+use crate::runtime::{DaemonState, LastResult, Progress, Shared, SinkState};
+use crate::verdict::{CheckKey, Component};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+
+pub const STATUS_SCHEMA: &str = "freeformd.http-status/1";
+pub const RESULTS_SCHEMA: &str = "freeformd.http-results/1";
+pub const TRENDS_SCHEMA: &str = "freeformd.http-trends/1";
+
+/// `/api/status`: what the daemon is doing now.
+#[derive(Clone, Debug, Serialize)]
+pub struct StatusView {
+    pub schema: &'static str,
+    pub instrument: String,
+    pub state: DaemonState,
+    pub status: String,
+    pub progress: Progress,
+    pub grids_closed: usize,
+    pub results: usize,
+    pub last_result: Option<LastResult>,
+    pub sinks: BTreeMap<String, SinkState>,
+    pub trend_parts: usize,
+}
+
+impl StatusView {
+    pub fn of(shared: &Shared, trend_parts: usize) -> StatusView {
+        StatusView {
+            schema: STATUS_SCHEMA,
+            instrument: shared.instrument.clone(),
+            state: shared.state(),
+            status: shared.status(),
+            progress: shared.progress(),
+            grids_closed: shared.grids_closed.load(Ordering::SeqCst),
+            results: shared.results.load(Ordering::SeqCst),
+            last_result: shared.last_result(),
+            sinks: shared.sink_states(),
+            trend_parts,
+        }
+    }
+}
+
+/// `/api/results?last=N`: the newest N indexed results, oldest first.
+#[derive(Clone, Debug, Serialize)]
+pub struct ResultsView {
+    pub schema: &'static str,
+    /// Results in the history.
+    pub total: usize,
+    pub results: Vec<Entry>,
+}
+
+impl ResultsView {
+    pub fn of(h: &History, last: usize) -> Result<ResultsView, String> {
+        Ok(ResultsView {
+            schema: RESULTS_SCHEMA,
+            total: h.count()?,
+            results: h.last(last)?,
+        })
+    }
+}
+
+/// One point of a trend: the part's key and the value (mm).
+#[derive(Clone, Debug, Serialize)]
+pub struct TrendPoint {
+    pub key: String,
+    pub value: f64,
+}
+
+/// One parameter's series with its limit and statistics.
+#[derive(Clone, Debug, Serialize)]
+pub struct Trend {
+    pub component: Component,
+    pub parameter: crate::areal::Parameter,
+    pub cutoff_mm: f64,
+    /// Upper limit from `[tolerance]`; the lower one is 0.
+    pub limit: Option<f64>,
+    pub points: Vec<TrendPoint>,
+    pub capability: Option<Capability>,
+}
+
+/// `/api/trends?last=N`: every limited parameter (or, without limits,
+/// roughness Sq at each cut-off) over the newest N parts.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrendsView {
+    pub schema: &'static str,
+    pub trends: Vec<Trend>,
+}
+
+impl TrendsView {
+    pub fn of(h: &History, cfg: &Config, last: usize) -> Result<TrendsView, String> {
+        let mut trends = Vec::new();
+        for s in trend_series(h, cfg)? {
+            let points: Vec<TrendPoint> = h
+                .series(s, last)?
+                .into_iter()
+                .map(|(key, value)| TrendPoint { key, value })
+                .collect();
+            let values: Vec<f64> = points.iter().map(|p| p.value).collect();
+            let limit = limit_of(cfg, s);
+            trends.push(Trend {
+                component: s.component,
+                parameter: s.parameter,
+                cutoff_mm: s.cutoff_mm,
+                limit,
+                capability: capability(&values, limit),
+                points,
+            });
+        }
+        Ok(TrendsView {
+            schema: TRENDS_SCHEMA,
+            trends,
+        })
+    }
+}
+
+/// The limited areal parameters of `[tolerance]`, or roughness Sq at
+/// every cut-off in the history when none is limited.
+fn trend_series(h: &History, cfg: &Config) -> Result<Vec<SeriesKey>, String> {
+    let limited: Vec<SeriesKey> = CheckKey::all(&cfg.filter.cutoffs_mm)
+        .into_iter()
+        .filter(|k| cfg.tolerance.limit(*k).is_some())
+        .filter_map(|k| match k {
+            CheckKey::Areal {
+                component,
+                parameter,
+                cutoff_mm,
+            } => Some(SeriesKey {
+                component,
+                parameter,
+                cutoff_mm,
+            }),
+            _ => None,
+        })
+        .collect();
+    if !limited.is_empty() {
+        return Ok(limited);
+    }
+    Ok(h.cutoffs()?
+        .into_iter()
+        .map(|cutoff_mm| SeriesKey {
+            component: Component::Roughness,
+            parameter: crate::areal::Parameter::Sq,
+            cutoff_mm,
+        })
+        .collect())
+}
+
+/// The result directory of `key` below `results_dir`, only when `key` is
+/// the name of one of its entries (so no path can lead elsewhere).
+pub fn result_dir(results_dir: &Path, key: &str) -> Option<PathBuf> {
+    crate::util::fs::visible_entries(results_dir)
+        .ok()?
+        .into_iter()
+        .find(|d| d.file_name().is_some_and(|n| n == key) && d.is_dir())
+}
+
+/// `/api/results/<key>`: the result's summary (`freeformd.result/2`) with
+/// its checks and files.
+pub fn summary_of(dir: &Path, key: &str, cfg: &Config) -> Result<Summary, String> {
+    let record = Record::load(dir)?;
+    Ok(Summary::new(&record, key, files_of(dir, cfg)))
+}
+
+pub fn files_of(dir: &Path, cfg: &Config) -> Files {
+    let qif = cfg.qif.as_ref().map(|q| q.file.as_str());
+    let aqdef = cfg.aqdef.as_ref().map(|a| a.file.as_str());
+    Files::of(dir, qif, aqdef)
+}
+
+/// Whether `name` is one of the files a result's page links to.
+pub fn is_listed(files: &Files, name: &str) -> bool {
+    let singles = [
+        &files.result,
+        &files.failure,
+        &files.points,
+        &files.scan,
+        &files.qif,
+        &files.aqdef,
+    ];
+    singles.iter().any(|f| f.as_deref() == Some(name)) || files.plots.iter().any(|p| p == name)
+}

@@ -1,0 +1,142 @@
+// The operator's page: polls /api/status, lists /api/results, draws
+// /api/trends as inline SVG, and shows one result at #/result/<key>.
+"use strict";
+
+const um = v => (v === null || v === undefined) ? "–" : (v * 1000).toPrecision(4);
+const esc = s => String(s).replace(/[&<>"']/g, c => ({"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;"}[c]));
+const $ = id => document.getElementById(id);
+
+async function json(url) {
+  const r = await fetch(url, {credentials: "same-origin"});
+  if (!r.ok) throw new Error(url + ": " + r.status + " " + (await r.text()));
+  return r.json();
+}
+
+let trendParts = 100;
+let lastSeen = null;
+
+async function refreshStatus() {
+  try {
+    const s = await json("/api/status");
+    trendParts = s.trend_parts;
+    $("instrument").textContent = s.instrument;
+    $("state").textContent = s.state;
+    $("state").className = "badge " + s.state;
+    $("status-line").textContent = s.status;
+    const p = s.progress;
+    if (p.state === "acquiring") {
+      $("progress-text").textContent = `grid ${p.grid_id}: ${p.points}/${p.lattice_points} points`;
+      $("progress-bar").style.width = (100 * p.coverage).toFixed(1) + "%";
+    } else {
+      $("progress-text").textContent = p.state === "idle" ? `idle after grid ${p.last_grid_id}` : p.state;
+      $("progress-bar").style.width = p.state === "idle" ? "100%" : "0";
+    }
+    $("counts").textContent = `${s.grids_closed} / ${s.results}`;
+    const sinks = Object.entries(s.sinks).map(([n, v]) => `${n}: ${v.state}, ${v.queued} queued`);
+    $("sinks").textContent = sinks.length ? sinks.join("; ") : "none";
+    const seen = s.last_result ? s.last_result.dir : null;
+    if (seen !== lastSeen) { lastSeen = seen; await refreshLists(); }
+  } catch (e) {
+    $("status-line").textContent = "cannot reach the daemon: " + e.message;
+  }
+}
+
+async function refreshLists() {
+  const [res, tr] = await Promise.all([json("/api/results?last=20"), json("/api/trends?last=" + trendParts)]);
+  const rows = res.results.slice().reverse();
+  $("results").tBodies[0].innerHTML = rows.map(r =>
+    `<tr class="link" data-key="${esc(r.key)}"><td>${esc(r.key)}</td><td>${r.grid_id}</td><td>${esc(r.ended)}</td>` +
+    `<td class="${r.verdict}">${r.verdict}</td><td>${(100 * r.coverage).toFixed(1)} %</td><td>${um(r.fit_rms)}</td></tr>`).join("");
+  for (const tr of $("results").tBodies[0].rows) tr.onclick = () => { location.hash = "#/result/" + tr.dataset.key; };
+  const newest = res.results[res.results.length - 1];
+  if (newest) {
+    $("last-grid").textContent = newest.grid_id;
+    $("last-verdict").textContent = newest.verdict;
+    $("last-verdict").className = "big " + newest.verdict;
+  }
+  $("trend-note").textContent = `last ${trendParts} parts of ${res.total}; red: limit, band: mean ± 3σ`;
+  $("trends").innerHTML = tr.trends.map(chart).join("");
+}
+
+// One trend as an SVG: points over part index, the upper limit (and the
+// natural lower limit 0), the mean and the mean ± 3σ band.
+function chart(t) {
+  const W = 420, H = 200, L = 48, R = 10, T = 10, B = 24;
+  const v = t.points.map(p => p.value);
+  const c = t.capability;
+  const lo3 = c && c.sigma !== null ? c.mean - 3 * c.sigma : null;
+  const hi3 = c && c.sigma !== null ? c.mean + 3 * c.sigma : null;
+  const all = v.concat([t.limit, lo3, hi3, 0].filter(x => x !== null));
+  let ymin = Math.min(...all), ymax = Math.max(...all);
+  if (!(ymax > ymin)) { ymax = ymin + 1e-6; }
+  const pad = (ymax - ymin) * 0.05; ymin -= pad; ymax += pad;
+  const n = v.length;
+  const x = i => L + (n <= 1 ? (W - L - R) / 2 : i * (W - L - R) / (n - 1));
+  const y = val => T + (ymax - val) * (H - T - B) / (ymax - ymin);
+  let s = `<svg class="trend" width="${W}" height="${H}" viewBox="0 0 ${W} ${H}" data-points="${n}">`;
+  s += `<rect x="${L}" y="${T}" width="${W - L - R}" height="${H - T - B}" fill="none" stroke="#ccd"/>`;
+  if (lo3 !== null) s += `<rect class="band" x="${L}" y="${y(hi3)}" width="${W - L - R}" height="${Math.max(0, y(lo3) - y(hi3))}"/>`;
+  if (c) s += `<line class="mean" x1="${L}" x2="${W - R}" y1="${y(c.mean)}" y2="${y(c.mean)}"/>`;
+  if (t.limit !== null) {
+    s += `<line class="limit" x1="${L}" x2="${W - R}" y1="${y(t.limit)}" y2="${y(t.limit)}"/>`;
+    s += `<line class="limit lsl" x1="${L}" x2="${W - R}" y1="${y(0)}" y2="${y(0)}"/>`;
+    s += `<text x="${W - R - 2}" y="${y(t.limit) - 3}" text-anchor="end">USL ${um(t.limit)} µm</text>`;
+  }
+  for (const [val, anchor] of [[ymax, T + 8], [ymin, H - B]]) s += `<text x="${L - 4}" y="${anchor}" text-anchor="end">${um(val)}</text>`;
+  s += `<text x="${L}" y="${H - 6}">part 1</text><text x="${W - R}" y="${H - 6}" text-anchor="end">part ${n}</text>`;
+  if (n > 1) s += `<polyline class="series" points="${v.map((val, i) => x(i).toFixed(1) + "," + y(val).toFixed(1)).join(" ")}"/>`;
+  t.points.forEach((p, i) => {
+    const out = t.limit !== null && p.value > t.limit ? " out" : "";
+    s += `<circle class="pt${out}" cx="${x(i).toFixed(1)}" cy="${y(p.value).toFixed(1)}" r="3"><title>${esc(p.key)}: ${um(p.value)} µm</title></circle>`;
+  });
+  s += "</svg>";
+  const stats = c ? `n = ${c.n}, mean ${um(c.mean)} µm, σ ${um(c.sigma)} µm` +
+    (c.cp !== null ? `, Cp ${c.cp.toFixed(2)}, Cpk ${c.cpk.toFixed(2)}` : "") : "no values";
+  const name = `${t.component} ${t.parameter} at ${t.cutoff_mm} mm`;
+  return `<figure class="chart" data-series="${esc(name)}"><figcaption><b>${esc(name)}</b> (µm): ${stats}</figcaption>${s}</figure>`;
+}
+
+async function showResult(key) {
+  const d = $("detail");
+  try {
+    const r = await json("/api/results/" + encodeURIComponent(key));
+    const f = r.files, base = "/api/results/" + encodeURIComponent(key) + "/files/";
+    const link = n => n ? `<a href="${base}${encodeURIComponent(n)}">${esc(n)}</a>` : "";
+    let h = `<p><a href="#/">← all results</a></p><h2>Result ${esc(r.key)}: <span class="${r.verdict.status}">${r.verdict.status}</span></h2>`;
+    h += `<p>grid ${r.grid_id}, ${esc(r.started)} – ${esc(r.ended)}, coverage ${(100 * r.coverage).toFixed(1)} %` +
+      (r.fit ? `, fit RMS ${um(r.fit.rms)} µm, form ${um(r.fit.max_abs)} µm` : "") + "</p>";
+    if (r.failure) h += `<p class="NOT_EVALUATED">${esc(r.failure)}</p>`;
+    if (r.verdict.reason) h += `<p>${esc(r.verdict.reason)}</p>`;
+    if (r.verdict.checks.length) {
+      h += `<h2>Checks</h2><table id="checks"><thead><tr><th>check</th><th>measured (µm)</th><th>limit (µm)</th><th></th></tr></thead><tbody>`;
+      h += r.verdict.checks.map(c => `<tr><td>${esc(c.name)}</td><td>${um(c.measured)}</td><td>${um(c.limit)}</td><td class="${c.pass ? "PASS" : "FAIL"}">${c.pass ? "pass" : "FAIL"}</td></tr>`).join("");
+      h += "</tbody></table>";
+    }
+    if (r.filters) {
+      const names = ["Sa", "Sq", "Sp", "Sv", "Sz", "Ssk", "Sku"];
+      h += `<h2>Parameters</h2><table id="params"><thead><tr><th>cut-off</th><th>component</th>${names.map(n => `<th>${n}${n === "Ssk" || n === "Sku" ? "" : " (µm)"}</th>`).join("")}</tr></thead><tbody>`;
+      for (const fl of r.filters) for (const comp of ["roughness", "waviness"]) {
+        const p = fl[comp];
+        h += `<tr><td>${fl.cutoff_mm} mm</td><td>${comp}</td>` + names.map(n => `<td>${!p ? "–" : (n === "Ssk" || n === "Sku") ? p[n].toPrecision(4) : um(p[n])}</td>`).join("") + "</tr>";
+      }
+      h += "</tbody></table>";
+    }
+    h += `<h2>Files</h2><p>${[f.result, f.failure, f.points, f.scan, f.qif, f.aqdef].filter(x => x).map(link).join(" · ")}</p>`;
+    if (f.plots && f.plots.length) h += `<div class="figures">${f.plots.map(p => `<figure><img src="${base}${encodeURIComponent(p)}" alt="${esc(p)}"><figcaption>${esc(p)}</figcaption></figure>`).join("")}</div>`;
+    d.innerHTML = h;
+  } catch (e) {
+    d.innerHTML = `<p><a href="#/">← all results</a></p><p>${esc(e.message)}</p>`;
+  }
+}
+
+function route() {
+  const m = location.hash.match(/^#\/result\/(.+)$/);
+  $("overview").hidden = !!m;
+  $("detail").hidden = !m;
+  if (m) showResult(decodeURIComponent(m[1]));
+}
+
+window.addEventListener("hashchange", route);
+route();
+refreshStatus();
+setInterval(refreshStatus, 1000);

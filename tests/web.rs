@@ -1,0 +1,534 @@
+//! The result history, the web page, its JSON API and /metrics, against a
+//! running daemon on the simulated instrument: every number the API and
+//! `freeformd history` give is compared with the result files it came
+//! from, /metrics is read by a parser written from the Prometheus text
+//! format, a token is required on a non-loopback bind, the index agrees
+//! with the files after a `kill -9`, and headless Chromium renders the page.
+
+mod common;
+
+use common::{assert_schema, bin, free_port, Env};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::Duration;
+
+/// A daemon on the simulated CMM with the web page on `listen`.
+fn config(env: &Env, listen: &str, scans: usize, http_extra: &str) -> PathBuf {
+    env.config(
+        "transport = \"simulated\"",
+        &format!(
+            "[simulated]\nscans = {scans}\nidle_ms = 200\n[fit]\ncontrol_points = [8, 8]\n\
+             [filter]\ncutoffs_mm = [0.8, 2.5]\n\
+             [tolerance]\nmin_coverage = 0.5\n[[tolerance.filter]]\ncutoff_mm = 0.8\nroughness = {{ Sq_max_mm = 0.0012 }}\n\
+             [http]\nlisten = \"{listen}\"\n{http_extra}\n"
+        ),
+    )
+}
+
+/// An HTTP/1.1 response: status, headers (lower-case names), body.
+struct Reply {
+    status: u16,
+    headers: Vec<(String, String)>,
+    body: Vec<u8>,
+}
+
+impl Reply {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.as_str())
+    }
+
+    fn json(&self) -> Value {
+        assert_eq!(self.status, 200, "{}", String::from_utf8_lossy(&self.body));
+        serde_json::from_slice(&self.body).unwrap()
+    }
+
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+}
+
+/// GET `path` from 127.0.0.1:`port` over a real socket, with extra header
+/// lines; reads to the end (`Connection: close`).
+fn get(port: u16, path: &str, extra: &str) -> Reply {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n{extra}\r\n"
+    )
+    .unwrap();
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).unwrap();
+    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    let head = String::from_utf8_lossy(&raw[..split]).into_owned();
+    let mut lines = head.split("\r\n");
+    let status = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
+    let headers: Vec<(String, String)> = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    let mut body = raw[split + 4..].to_vec();
+    if headers.iter().any(|(k, v)| k == "transfer-encoding" && v == "chunked") {
+        body = unchunk(&body);
+    }
+    Reply {
+        status,
+        headers,
+        body,
+    }
+}
+
+/// The body of a chunked transfer (RFC 9112 §7.1).
+fn unchunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
+        let size = usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
+        if size == 0 {
+            return out;
+        }
+        out.extend_from_slice(&b[eol + 2..eol + 2 + size]);
+        b = &b[eol + 4 + size..];
+    }
+}
+
+/// Waits until the web page answers, and returns the port.
+fn wait_for_http(env: &Env, port: u16) {
+    env.wait_until(Duration::from_secs(60), "the web page is not served", || {
+        TcpStream::connect(("127.0.0.1", port)).is_ok()
+    });
+}
+
+/// The result directories of the daemon, by key.
+fn result_dirs(env: &Env) -> BTreeMap<String, PathBuf> {
+    let dir = env.dir.join("results").join("cmm-t");
+    std::fs::read_dir(&dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .filter(|p| p.join("result.json").exists() || p.join("failure.json").exists())
+                .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), p))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn record(dir: &Path) -> Value {
+    let f = if dir.join("result.json").exists() {
+        "result.json"
+    } else {
+        "failure.json"
+    };
+    serde_json::from_str(&std::fs::read_to_string(dir.join(f)).unwrap()).unwrap()
+}
+
+/// Roughness Sq at 0.8 mm of a result file, if it has one.
+fn sq_08(r: &Value) -> Option<f64> {
+    r["filters"]
+        .as_array()?
+        .iter()
+        .find(|f| f["cutoff_mm"] == 0.8)?["roughness"]["Sq"]
+        .as_f64()
+}
+
+fn start(env: &Env, cfg: &Path, results: usize) -> Child {
+    let d = env.spawn(cfg, 1000);
+    env.wait_until(
+        Duration::from_secs(120),
+        "the daemon wrote too few results",
+        || result_dirs(env).len() >= results,
+    );
+    d
+}
+
+#[test]
+fn the_api_the_history_and_the_metrics_agree_with_the_result_files() {
+    let env = Env::new("web-api");
+    let port = free_port();
+    let cfg = config(&env, &format!("127.0.0.1:{port}"), 3, "");
+    let mut daemon = start(&env, &cfg, 3);
+    wait_for_http(&env, port);
+    // The third result is indexed once the daemon reports it.
+    env.wait_until(Duration::from_secs(30), "three results reported", || {
+        get(port, "/api/status", "").json()["results"] == 3
+    });
+    let dirs = result_dirs(&env);
+
+    let status = get(port, "/api/status", "").json();
+    assert_eq!(status["schema"], "freeformd.http-status/1");
+    assert_eq!(status["instrument"], "cmm-t");
+    assert_schema("http-status", &status);
+
+    let results = get(port, "/api/results?last=10", "").json();
+    assert_schema("http-results", &results);
+    assert_eq!(results["total"], 3);
+    let listed = results["results"].as_array().unwrap();
+    assert_eq!(listed.len(), 3);
+    for e in listed {
+        let key = e["key"].as_str().unwrap();
+        let r = record(&dirs[key]);
+        assert_eq!(e["verdict"], r["verdict"]["status"], "{key}");
+        assert_eq!(e["grid_id"], r["grid_id"], "{key}");
+        assert_eq!(e["ended"], r["ended"], "{key}");
+        assert_eq!(e["fit_rms"], r["fit"]["rms"], "{key}");
+        let sq = e["values"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|v| v["component"] == "roughness" && v["parameter"] == "Sq" && v["cutoff_mm"] == 0.8)
+            .map(|v| v["value"].as_f64().unwrap());
+        assert_eq!(sq, sq_08(&r), "{key}");
+
+        let one = get(port, &format!("/api/results/{key}"), "").json();
+        assert_schema("summary", &one);
+        assert_eq!(one["verdict"], r["verdict"], "{key}");
+        let file = get(port, &format!("/api/results/{key}/files/result.json"), "");
+        assert_eq!(file.status, 200);
+        assert_eq!(file.body, std::fs::read(dirs[key].join("result.json")).unwrap());
+        for plot in one["files"]["plots"].as_array().unwrap() {
+            let png = get(port, &format!("/api/results/{key}/files/{}", plot.as_str().unwrap()), "");
+            assert_eq!((png.status, png.header("content-type")), (200, Some("image/png")));
+            assert_eq!(&png.body[1..4], b"PNG");
+        }
+    }
+    // Newest last, by end time.
+    let ended: Vec<&str> = listed.iter().map(|e| e["ended"].as_str().unwrap()).collect();
+    assert!(ended.windows(2).all(|w| w[0] <= w[1]), "{ended:?}");
+
+    no_path_leads_outside_a_result(port, listed[0]["key"].as_str().unwrap());
+
+    let trends = get(port, "/api/trends?last=10", "").json();
+    assert_schema("http-trends", &trends);
+    let t = &trends["trends"][0];
+    assert_eq!((t["component"].as_str(), t["parameter"].as_str(), t["cutoff_mm"].as_f64()), (Some("roughness"), Some("Sq"), Some(0.8)));
+    assert_eq!(t["limit"], 0.0012);
+    let values: Vec<f64> = listed.iter().filter_map(|e| sq_08(&record(&dirs[e["key"].as_str().unwrap()]))).collect();
+    let points: Vec<f64> = t["points"].as_array().unwrap().iter().map(|p| p["value"].as_f64().unwrap()).collect();
+    assert_eq!(points, values);
+
+    metrics_count_what_the_files_show(port, &dirs);
+    history_prints_the_statistics_of_the_files(&cfg, &values);
+    env.stop(&mut daemon);
+}
+
+/// Keys and file names that try to leave the result directory are 404.
+fn no_path_leads_outside_a_result(port: u16, key: &str) {
+    for path in [
+        format!("/api/results/{key}/files/..%2F..%2F..%2Fcmm.toml"),
+        format!("/api/results/{key}/files/%2E%2E%2Fcmm-t"),
+        format!("/api/results/{key}/files/grid.json"),
+        "/api/results/..%2F..%2Fstate/files/status.json".to_string(),
+        "/api/results/..".to_string(),
+        "/api/results/%2E%2E/files/cmm.toml".to_string(),
+        format!("/api/results/{key}/files/../../../cmm.toml"),
+    ] {
+        let r = get(port, &path, "");
+        assert_eq!(r.status, 404, "{path}: {}", r.text());
+    }
+}
+
+/// One sample of the Prometheus text format: name, labels, value.
+#[derive(Debug)]
+struct Sample {
+    name: String,
+    labels: BTreeMap<String, String>,
+    value: f64,
+}
+
+/// Parses the text exposition format 0.0.4: `# HELP`/`# TYPE` lines, then
+/// samples `name{label="value",...} number`, label values with `\\`, `\"`
+/// and `\n` escapes. Every sample must belong to a family whose TYPE came
+/// before it. Returns the samples and the family types.
+fn parse_prometheus(text: &str) -> (Vec<Sample>, BTreeMap<String, String>) {
+    let mut types = BTreeMap::new();
+    let mut samples = Vec::new();
+    for line in text.lines().filter(|l| !l.is_empty()) {
+        if let Some(rest) = line.strip_prefix("# ") {
+            let mut parts = rest.splitn(3, ' ');
+            match (parts.next(), parts.next(), parts.next()) {
+                (Some("TYPE"), Some(name), Some(kind)) => {
+                    assert!(["counter", "gauge", "histogram", "summary", "untyped"].contains(&kind), "{line}");
+                    assert!(types.insert(name.to_string(), kind.to_string()).is_none(), "TYPE twice: {line}");
+                }
+                (Some("HELP"), Some(_), Some(_)) => {}
+                _ => panic!("not a comment of the format: {line}"),
+            }
+            continue;
+        }
+        let (name, rest) = match line.find(['{', ' ']) {
+            Some(i) => line.split_at(i),
+            None => panic!("no value: {line}"),
+        };
+        assert!(name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == ':'), "{line}");
+        let mut labels = BTreeMap::new();
+        let mut rest = rest;
+        if let Some(body) = rest.strip_prefix('{') {
+            let mut chars = body.char_indices();
+            let mut key = String::new();
+            let end = loop {
+                let (i, c) = chars.next().unwrap_or_else(|| panic!("unclosed labels: {line}"));
+                match c {
+                    '}' => break i,
+                    ',' => {}
+                    '=' => {
+                        assert_eq!(chars.next().map(|x| x.1), Some('"'), "{line}");
+                        let mut v = String::new();
+                        loop {
+                            match chars.next().unwrap().1 {
+                                '"' => break,
+                                '\\' => match chars.next().unwrap().1 {
+                                    'n' => v.push('\n'),
+                                    c => v.push(c),
+                                },
+                                c => v.push(c),
+                            }
+                        }
+                        labels.insert(std::mem::take(&mut key), v);
+                    }
+                    c => key.push(c),
+                }
+            };
+            rest = &body[end + 1..];
+        }
+        let value = match rest.trim() {
+            "+Inf" => f64::INFINITY,
+            "-Inf" => f64::NEG_INFINITY,
+            "NaN" => f64::NAN,
+            v => v.parse().unwrap_or_else(|_| panic!("not a number: {line}")),
+        };
+        let family = ["_bucket", "_sum", "_count"]
+            .iter()
+            .find_map(|s| name.strip_suffix(s).filter(|f| types.get(*f).is_some_and(|t| t == "histogram")))
+            .unwrap_or(name);
+        assert!(types.contains_key(family), "sample before its TYPE: {line}");
+        samples.push(Sample {
+            name: name.to_string(),
+            labels,
+            value,
+        });
+    }
+    (samples, types)
+}
+
+fn metrics_count_what_the_files_show(port: u16, dirs: &BTreeMap<String, PathBuf>) {
+    let r = get(port, "/metrics", "");
+    assert_eq!(r.status, 200);
+    assert!(r.header("content-type").unwrap().starts_with("text/plain; version=0.0.4"));
+    let (samples, types) = parse_prometheus(&r.text());
+    let sum = |name: &str, f: &dyn Fn(&Sample) -> bool| -> f64 {
+        samples.iter().filter(|s| s.name == name && f(s)).map(|s| s.value).sum()
+    };
+    let records: Vec<Value> = dirs.values().map(|d| record(d)).collect();
+    let by = |status: &str| records.iter().filter(|r| r["verdict"]["status"] == status && r.get("failure").is_none()).count() as f64;
+    let outcome = |o: &'static str| move |s: &Sample| s.labels.get("outcome").map(String::as_str) == Some(o);
+    assert_eq!(sum("freeformd_grids_total", &outcome("pass")), by("PASS"));
+    assert_eq!(sum("freeformd_grids_total", &outcome("fail")), by("FAIL"));
+    assert_eq!(sum("freeformd_grids_total", &|_| true), 3.0);
+    let points: f64 = records.iter().map(|r| r["points"].as_f64().unwrap_or(0.0)).sum();
+    assert_eq!(sum("freeformd_points_accepted_total", &|_| true), points);
+    assert_eq!(sum("freeformd_lines_rejected_total", &|_| true), 0.0);
+    for h in ["freeformd_processing_seconds", "freeformd_journal_sync_seconds"] {
+        assert_eq!(types[h], "histogram");
+        let buckets: Vec<&Sample> = samples.iter().filter(|s| s.name == format!("{h}_bucket")).collect();
+        assert!(buckets.windows(2).all(|w| w[0].value <= w[1].value), "{h} buckets not cumulative");
+        let inf = buckets.last().unwrap();
+        assert_eq!(inf.labels["le"], "+Inf");
+        assert_eq!(inf.value, sum(&format!("{h}_count"), &|_| true));
+        assert!(inf.value >= 1.0, "{h} observed nothing");
+    }
+    assert_eq!(sum("freeformd_grids_total", &|_| true), sum("freeformd_processing_seconds_count", &|_| true));
+    let newest = records.iter().max_by(|a, b| a["ended"].as_str().cmp(&b["ended"].as_str())).unwrap();
+    let last: Vec<&Sample> = samples.iter().filter(|s| s.name == "freeformd_last_verdict").collect();
+    assert_eq!(last.len(), 1);
+    assert_eq!(Some(&last[0].labels["verdict"].as_str()), newest["verdict"]["status"].as_str().as_ref());
+}
+
+/// `freeformd history --param Sq --cutoff 0.8` against the statistics
+/// computed here from the result files: μ, the sample σ, Cp = (USL − 0)/6σ,
+/// Cpk = min(USL − μ, μ − 0)/3σ with USL = 0.0012 mm.
+fn history_prints_the_statistics_of_the_files(cfg: &Path, values: &[f64]) {
+    let o = Command::new(bin())
+        .args(["history", "--config", cfg.to_str().unwrap(), "--last", "10", "--param", "Sq", "--cutoff", "0.8"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let sigma = (values.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    let usl = 0.0012;
+    let cp = usl / (6.0 * sigma);
+    let cpk = (usl - mean).min(mean) / (3.0 * sigma);
+    let expect = format!(
+        "n = {}, mean = {:.4} µm, σ = {:.4} µm",
+        values.len(),
+        mean * 1e3,
+        sigma * 1e3
+    );
+    assert!(out.contains(&expect), "{expect}\n{out}");
+    let expect = format!("Cp = {cp:.3}, Cpk = {cpk:.3}");
+    assert!(out.contains(&expect), "{expect}\n{out}");
+    assert!(out.contains("3 of 3 results"), "{out}");
+}
+
+#[test]
+fn a_non_loopback_bind_refuses_requests_without_the_token() {
+    let env = Env::new("web-token");
+    // Without a token, a non-loopback address is a configuration error.
+    let bad = config(&env, "0.0.0.0:8080", 1, "");
+    let o = Command::new(bin()).args(["check-config", bad.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("key http.listen") && err.contains("token"), "{err}");
+
+    let port = free_port();
+    let cfg = config(&env, &format!("0.0.0.0:{port}"), 1, "token = \"s3cret-t0ken\"");
+    let mut daemon = env.spawn(&cfg, 1000);
+    wait_for_http(&env, port);
+    for path in ["/", "/api/status", "/api/results?last=5", "/metrics", "/app.js"] {
+        let r = get(port, path, "");
+        assert_eq!(r.status, 401, "{path}");
+        assert_eq!(r.header("www-authenticate"), Some("Bearer"));
+        assert_eq!(get(port, path, "Authorization: Bearer wrong\r\n").status, 401, "{path}");
+        assert_eq!(get(port, path, "Cookie: freeformd_token=wrong\r\n").status, 401, "{path}");
+        assert_eq!(get(port, path, "Authorization: Bearer s3cret-t0ken\r\n").status, 200, "{path}");
+    }
+    assert_eq!(get(port, "/login?token=wrong", "").status, 401);
+    let login = get(port, "/login?token=s3cret-t0ken", "");
+    assert_eq!((login.status, login.header("location")), (303, Some("/")));
+    let cookie = login.header("set-cookie").unwrap().split(';').next().unwrap().to_string();
+    assert_eq!(cookie, "freeformd_token=s3cret-t0ken");
+    let page = get(port, "/", &format!("Cookie: other=1; {cookie}\r\n"));
+    assert_eq!(page.status, 200);
+    assert!(page.text().contains("<script src=\"/app.js\">"));
+    env.stop(&mut daemon);
+}
+
+#[test]
+fn the_history_agrees_with_the_files_after_a_kill_9() {
+    let env = Env::new("web-kill");
+    let port = free_port();
+    let cfg = config(&env, &format!("127.0.0.1:{port}"), 0, "");
+    let db = env.dir.join("state").join("cmm-t").join("history.sqlite");
+    for round in 0..2 {
+        let mut daemon = start(&env, &cfg, 2 + round * 2);
+        // SIGKILL while the simulator keeps scanning: maybe mid-grid, maybe
+        // between a result's files and its index entry.
+        daemon.kill().unwrap();
+        let _ = daemon.wait();
+        // What the killed daemon left: an intact database whose every
+        // entry has its result directory (one written last may be missing).
+        let conn = rusqlite::Connection::open(&db).unwrap();
+        let check: String = conn.query_row("PRAGMA integrity_check", [], |r| r.get(0)).unwrap();
+        assert_eq!(check, "ok");
+        let keys: Vec<String> = conn
+            .prepare("SELECT key FROM results")
+            .unwrap()
+            .query_map([], |r| r.get(0))
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        let dirs = result_dirs(&env);
+        assert!(keys.len() >= 2 + round * 2 - 1, "{keys:?}");
+        assert!(keys.iter().all(|k| dirs.contains_key(k)), "{keys:?} {dirs:?}");
+    }
+    let history = |args: &[&str]| {
+        let o = Command::new(bin()).args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let c = cfg.to_str().unwrap();
+    let table = history(&["history", "--config", c, "--last", "1000"]);
+    let dirs = result_dirs(&env);
+    assert!(table.contains(&format!("{} of {} results", dirs.len(), dirs.len())), "{table}");
+    for (key, dir) in &dirs {
+        let r = record(dir);
+        let line = table.lines().find(|l| l.split_whitespace().next() == Some(key)).unwrap_or_else(|| panic!("{key} missing:\n{table}"));
+        assert!(line.contains(r["verdict"]["status"].as_str().unwrap()), "{line}");
+    }
+    // A rebuilt index gives the same table.
+    assert!(history(&["reindex", "--config", c]).starts_with(&format!("{} results indexed", dirs.len())));
+    assert_eq!(history(&["history", "--config", c, "--last", "1000"]), table);
+    // A damaged database file is set aside and rebuilt, not fatal.
+    for side in ["-wal", "-shm"] {
+        let _ = std::fs::remove_file(format!("{}{side}", db.display()));
+    }
+    std::fs::write(&db, b"not a database at all, but more than sixteen bytes long").unwrap();
+    assert_eq!(history(&["history", "--config", c, "--last", "1000"]), table);
+    assert!(db.with_extension("sqlite.corrupt").exists());
+}
+
+/// `chromium` on the PATH, or `None` outside CI (CI must have it).
+fn chromium() -> Option<&'static str> {
+    for name in ["chromium", "chromium-browser"] {
+        if Command::new(name).arg("--version").output().is_ok_and(|o| o.status.success()) {
+            return Some(name);
+        }
+    }
+    assert!(std::env::var_os("CI").is_none(), "CI is set but chromium is not installed (.ci/run installs it)");
+    eprintln!("skipped: no chromium on this machine (apt-get install chromium)");
+    None
+}
+
+fn headless(browser: &str, args: &[&str], url: &str) -> std::process::Output {
+    let profile = std::env::temp_dir().join(format!("freeformd-chromium-{}", std::process::id()));
+    Command::new(browser)
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--hide-scrollbars"])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .args(["--virtual-time-budget=8000", "--window-size=1280,1000"])
+        .args(args)
+        .arg(url)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn chromium_renders_the_last_grid_its_verdict_and_a_trend_point_per_result() {
+    let Some(browser) = chromium() else { return };
+    let env = Env::new("web-browser");
+    let port = free_port();
+    let cfg = config(&env, &format!("127.0.0.1:{port}"), 4, "");
+    let mut daemon = start(&env, &cfg, 4);
+    wait_for_http(&env, port);
+    env.wait_until(Duration::from_secs(30), "four results reported", || {
+        get(port, "/api/status", "").json()["results"] == 4
+    });
+    let url = format!("http://127.0.0.1:{port}/");
+    let o = headless(browser, &["--dump-dom"], &url);
+    let dom = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dirs = result_dirs(&env);
+    let newest = dirs
+        .values()
+        .map(|d| record(d))
+        .max_by(|a, b| a["ended"].as_str().cmp(&b["ended"].as_str()))
+        .unwrap();
+    let grid = format!("id=\"last-grid\" class=\"big\">{}<", newest["grid_id"]);
+    assert!(dom.contains(&grid), "{grid} not in\n{dom}");
+    let status = newest["verdict"]["status"].as_str().unwrap();
+    let verdict = format!("id=\"last-verdict\" class=\"big {status}\">{status}<");
+    assert!(dom.contains(&verdict), "{verdict} not in\n{dom}");
+    // The first chart is roughness Sq at 0.8 mm (the limited parameter),
+    // one circle per result.
+    let chart_start = dom.find("<svg class=\"trend\"").expect("no trend chart");
+    let chart = &dom[chart_start..chart_start + dom[chart_start..].find("</svg>").unwrap()];
+    assert!(chart.contains(&format!("data-points=\"{}\"", dirs.len())), "{chart}");
+    assert_eq!(chart.matches("<circle class=\"pt").count(), dirs.len(), "{chart}");
+    assert!(chart.contains("class=\"limit\"") && chart.contains("class=\"band\""), "{chart}");
+    assert!(dom.contains("roughness Sq at 0.8 mm"));
+
+    let shot = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/img/dashboard.png");
+    let arg = format!("--screenshot={}", shot.display());
+    let o = headless(browser, &[&arg], &url);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let png = image::open(&shot).unwrap();
+    assert_eq!((png.width(), png.height()), (1280, 1000));
+    env.stop(&mut daemon);
+}
