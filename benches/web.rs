@@ -156,8 +156,12 @@ fn main() {
             .map(|p| get(port, p))
             .sum::<usize>()
             + std::thread::scope(|s| {
-                let calls = ["/api/status", "/api/results?last=20", "/api/trends?last=100"]
-                    .map(|p| s.spawn(move || get(port, p)));
+                let calls = [
+                    "/api/status",
+                    "/api/results?last=20",
+                    "/api/trends?last=100",
+                ]
+                .map(|p| s.spawn(move || get(port, p)));
                 calls.into_iter().map(|c| c.join().unwrap()).sum::<usize>()
             })
     });
@@ -167,12 +171,17 @@ fn main() {
     println!("{RESULTS} results written in {write_s:.1} s; indexed in {index_s:.1} s ({db_mb:.1} MB); catch-up with nothing new {recheck_ms:.0} ms\n");
     println!("| request | median ms | worst ms | bytes |\n|---|---|---|---|");
     for (what, (med, worst, bytes)) in [
-        ("page load (HTML, JS, CSS, status, last 20, trends over 100)", page),
+        (
+            "page load (HTML, JS, CSS, status, last 20, trends over 100)",
+            page,
+        ),
         ("`/api/results?last=1000`", last1000),
         ("`/api/trends?last=1000`", trends),
     ] {
         println!("| {what} | {med:.1} | {worst:.1} | {bytes} |");
     }
-    shared.sinks_stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    shared
+        .sinks_stop
+        .store(true, std::sync::atomic::Ordering::SeqCst);
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -168,14 +168,14 @@ fn main() -> ExitCode {
             freeformd::daemon::run(&config, freeformd::daemon::RunOptions { scans })
         }
         Command::History(a) => {
-            let series = a
-                .param
-                .zip(a.cutoff)
-                .map(|(parameter, cutoff_mm)| freeformd::history::SeriesKey {
-                    component: a.component,
-                    parameter,
-                    cutoff_mm,
-                });
+            let series =
+                a.param
+                    .zip(a.cutoff)
+                    .map(|(parameter, cutoff_mm)| freeformd::history::SeriesKey {
+                        component: a.component,
+                        parameter,
+                        cutoff_mm,
+                    });
             let q = freeformd::history::cli::HistoryQuery {
                 last: a.last,
                 series,

@@ -69,13 +69,23 @@ fn get(port: u16, path: &str, extra: &str) -> Reply {
     let split = raw.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
     let head = String::from_utf8_lossy(&raw[..split]).into_owned();
     let mut lines = head.split("\r\n");
-    let status = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
+    let status = lines
+        .next()
+        .unwrap()
+        .split(' ')
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
     let headers: Vec<(String, String)> = lines
         .filter_map(|l| l.split_once(':'))
         .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
         .collect();
     let mut body = raw[split + 4..].to_vec();
-    if headers.iter().any(|(k, v)| k == "transfer-encoding" && v == "chunked") {
+    if headers
+        .iter()
+        .any(|(k, v)| k == "transfer-encoding" && v == "chunked")
+    {
         body = unchunk(&body);
     }
     Reply {
@@ -90,7 +100,8 @@ fn unchunk(mut b: &[u8]) -> Vec<u8> {
     let mut out = Vec::new();
     loop {
         let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
-        let size = usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
+        let size =
+            usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
         if size == 0 {
             return out;
         }
@@ -101,9 +112,11 @@ fn unchunk(mut b: &[u8]) -> Vec<u8> {
 
 /// Waits until the web page answers, and returns the port.
 fn wait_for_http(env: &Env, port: u16) {
-    env.wait_until(Duration::from_secs(60), "the web page is not served", || {
-        TcpStream::connect(("127.0.0.1", port)).is_ok()
-    });
+    env.wait_until(
+        Duration::from_secs(60),
+        "the web page is not served",
+        || TcpStream::connect(("127.0.0.1", port)).is_ok(),
+    );
 }
 
 /// The result directories of the daemon, by key.
@@ -182,7 +195,9 @@ fn the_api_the_history_and_the_metrics_agree_with_the_result_files() {
             .as_array()
             .unwrap()
             .iter()
-            .find(|v| v["component"] == "roughness" && v["parameter"] == "Sq" && v["cutoff_mm"] == 0.8)
+            .find(|v| {
+                v["component"] == "roughness" && v["parameter"] == "Sq" && v["cutoff_mm"] == 0.8
+            })
             .map(|v| v["value"].as_f64().unwrap());
         assert_eq!(sq, sq_08(&r), "{key}");
 
@@ -191,15 +206,28 @@ fn the_api_the_history_and_the_metrics_agree_with_the_result_files() {
         assert_eq!(one["verdict"], r["verdict"], "{key}");
         let file = get(port, &format!("/api/results/{key}/files/result.json"), "");
         assert_eq!(file.status, 200);
-        assert_eq!(file.body, std::fs::read(dirs[key].join("result.json")).unwrap());
+        assert_eq!(
+            file.body,
+            std::fs::read(dirs[key].join("result.json")).unwrap()
+        );
         for plot in one["files"]["plots"].as_array().unwrap() {
-            let png = get(port, &format!("/api/results/{key}/files/{}", plot.as_str().unwrap()), "");
-            assert_eq!((png.status, png.header("content-type")), (200, Some("image/png")));
+            let png = get(
+                port,
+                &format!("/api/results/{key}/files/{}", plot.as_str().unwrap()),
+                "",
+            );
+            assert_eq!(
+                (png.status, png.header("content-type")),
+                (200, Some("image/png"))
+            );
             assert_eq!(&png.body[1..4], b"PNG");
         }
     }
     // Newest last, by end time.
-    let ended: Vec<&str> = listed.iter().map(|e| e["ended"].as_str().unwrap()).collect();
+    let ended: Vec<&str> = listed
+        .iter()
+        .map(|e| e["ended"].as_str().unwrap())
+        .collect();
     assert!(ended.windows(2).all(|w| w[0] <= w[1]), "{ended:?}");
 
     no_path_leads_outside_a_result(port, listed[0]["key"].as_str().unwrap());
@@ -207,10 +235,25 @@ fn the_api_the_history_and_the_metrics_agree_with_the_result_files() {
     let trends = get(port, "/api/trends?last=10", "").json();
     assert_schema("http-trends", &trends);
     let t = &trends["trends"][0];
-    assert_eq!((t["component"].as_str(), t["parameter"].as_str(), t["cutoff_mm"].as_f64()), (Some("roughness"), Some("Sq"), Some(0.8)));
+    assert_eq!(
+        (
+            t["component"].as_str(),
+            t["parameter"].as_str(),
+            t["cutoff_mm"].as_f64()
+        ),
+        (Some("roughness"), Some("Sq"), Some(0.8))
+    );
     assert_eq!(t["limit"], 0.0012);
-    let values: Vec<f64> = listed.iter().filter_map(|e| sq_08(&record(&dirs[e["key"].as_str().unwrap()]))).collect();
-    let points: Vec<f64> = t["points"].as_array().unwrap().iter().map(|p| p["value"].as_f64().unwrap()).collect();
+    let values: Vec<f64> = listed
+        .iter()
+        .filter_map(|e| sq_08(&record(&dirs[e["key"].as_str().unwrap()])))
+        .collect();
+    let points: Vec<f64> = t["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["value"].as_f64().unwrap())
+        .collect();
     assert_eq!(points, values);
 
     metrics_count_what_the_files_show(port, &dirs);
@@ -254,8 +297,14 @@ fn parse_prometheus(text: &str) -> (Vec<Sample>, BTreeMap<String, String>) {
             let mut parts = rest.splitn(3, ' ');
             match (parts.next(), parts.next(), parts.next()) {
                 (Some("TYPE"), Some(name), Some(kind)) => {
-                    assert!(["counter", "gauge", "histogram", "summary", "untyped"].contains(&kind), "{line}");
-                    assert!(types.insert(name.to_string(), kind.to_string()).is_none(), "TYPE twice: {line}");
+                    assert!(
+                        ["counter", "gauge", "histogram", "summary", "untyped"].contains(&kind),
+                        "{line}"
+                    );
+                    assert!(
+                        types.insert(name.to_string(), kind.to_string()).is_none(),
+                        "TYPE twice: {line}"
+                    );
                 }
                 (Some("HELP"), Some(_), Some(_)) => {}
                 _ => panic!("not a comment of the format: {line}"),
@@ -266,14 +315,20 @@ fn parse_prometheus(text: &str) -> (Vec<Sample>, BTreeMap<String, String>) {
             Some(i) => line.split_at(i),
             None => panic!("no value: {line}"),
         };
-        assert!(name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == ':'), "{line}");
+        assert!(
+            name.chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == ':'),
+            "{line}"
+        );
         let mut labels = BTreeMap::new();
         let mut rest = rest;
         if let Some(body) = rest.strip_prefix('{') {
             let mut chars = body.char_indices();
             let mut key = String::new();
             let end = loop {
-                let (i, c) = chars.next().unwrap_or_else(|| panic!("unclosed labels: {line}"));
+                let (i, c) = chars
+                    .next()
+                    .unwrap_or_else(|| panic!("unclosed labels: {line}"));
                 match c {
                     '}' => break i,
                     ',' => {}
@@ -305,7 +360,10 @@ fn parse_prometheus(text: &str) -> (Vec<Sample>, BTreeMap<String, String>) {
         };
         let family = ["_bucket", "_sum", "_count"]
             .iter()
-            .find_map(|s| name.strip_suffix(s).filter(|f| types.get(*f).is_some_and(|t| t == "histogram")))
+            .find_map(|s| {
+                name.strip_suffix(s)
+                    .filter(|f| types.get(*f).is_some_and(|t| t == "histogram"))
+            })
             .unwrap_or(name);
         assert!(types.contains_key(family), "sample before its TYPE: {line}");
         samples.push(Sample {
@@ -320,34 +378,71 @@ fn parse_prometheus(text: &str) -> (Vec<Sample>, BTreeMap<String, String>) {
 fn metrics_count_what_the_files_show(port: u16, dirs: &BTreeMap<String, PathBuf>) {
     let r = get(port, "/metrics", "");
     assert_eq!(r.status, 200);
-    assert!(r.header("content-type").unwrap().starts_with("text/plain; version=0.0.4"));
+    assert!(r
+        .header("content-type")
+        .unwrap()
+        .starts_with("text/plain; version=0.0.4"));
     let (samples, types) = parse_prometheus(&r.text());
     let sum = |name: &str, f: &dyn Fn(&Sample) -> bool| -> f64 {
-        samples.iter().filter(|s| s.name == name && f(s)).map(|s| s.value).sum()
+        samples
+            .iter()
+            .filter(|s| s.name == name && f(s))
+            .map(|s| s.value)
+            .sum()
     };
     let records: Vec<Value> = dirs.values().map(|d| record(d)).collect();
-    let by = |status: &str| records.iter().filter(|r| r["verdict"]["status"] == status && r.get("failure").is_none()).count() as f64;
-    let outcome = |o: &'static str| move |s: &Sample| s.labels.get("outcome").map(String::as_str) == Some(o);
+    let by = |status: &str| {
+        records
+            .iter()
+            .filter(|r| r["verdict"]["status"] == status && r.get("failure").is_none())
+            .count() as f64
+    };
+    let outcome =
+        |o: &'static str| move |s: &Sample| s.labels.get("outcome").map(String::as_str) == Some(o);
     assert_eq!(sum("freeformd_grids_total", &outcome("pass")), by("PASS"));
     assert_eq!(sum("freeformd_grids_total", &outcome("fail")), by("FAIL"));
     assert_eq!(sum("freeformd_grids_total", &|_| true), 3.0);
-    let points: f64 = records.iter().map(|r| r["points"].as_f64().unwrap_or(0.0)).sum();
+    let points: f64 = records
+        .iter()
+        .map(|r| r["points"].as_f64().unwrap_or(0.0))
+        .sum();
     assert_eq!(sum("freeformd_points_accepted_total", &|_| true), points);
     assert_eq!(sum("freeformd_lines_rejected_total", &|_| true), 0.0);
-    for h in ["freeformd_processing_seconds", "freeformd_journal_sync_seconds"] {
+    for h in [
+        "freeformd_processing_seconds",
+        "freeformd_journal_sync_seconds",
+    ] {
         assert_eq!(types[h], "histogram");
-        let buckets: Vec<&Sample> = samples.iter().filter(|s| s.name == format!("{h}_bucket")).collect();
-        assert!(buckets.windows(2).all(|w| w[0].value <= w[1].value), "{h} buckets not cumulative");
+        let buckets: Vec<&Sample> = samples
+            .iter()
+            .filter(|s| s.name == format!("{h}_bucket"))
+            .collect();
+        assert!(
+            buckets.windows(2).all(|w| w[0].value <= w[1].value),
+            "{h} buckets not cumulative"
+        );
         let inf = buckets.last().unwrap();
         assert_eq!(inf.labels["le"], "+Inf");
         assert_eq!(inf.value, sum(&format!("{h}_count"), &|_| true));
         assert!(inf.value >= 1.0, "{h} observed nothing");
     }
-    assert_eq!(sum("freeformd_grids_total", &|_| true), sum("freeformd_processing_seconds_count", &|_| true));
-    let newest = records.iter().max_by(|a, b| a["ended"].as_str().cmp(&b["ended"].as_str())).unwrap();
-    let last: Vec<&Sample> = samples.iter().filter(|s| s.name == "freeformd_last_verdict").collect();
+    assert_eq!(
+        sum("freeformd_grids_total", &|_| true),
+        sum("freeformd_processing_seconds_count", &|_| true)
+    );
+    let newest = records
+        .iter()
+        .max_by(|a, b| a["ended"].as_str().cmp(&b["ended"].as_str()))
+        .unwrap();
+    let last: Vec<&Sample> = samples
+        .iter()
+        .filter(|s| s.name == "freeformd_last_verdict")
+        .collect();
     assert_eq!(last.len(), 1);
-    assert_eq!(Some(&last[0].labels["verdict"].as_str()), newest["verdict"]["status"].as_str().as_ref());
+    assert_eq!(
+        Some(&last[0].labels["verdict"].as_str()),
+        newest["verdict"]["status"].as_str().as_ref()
+    );
 }
 
 /// `freeformd history --param Sq --cutoff 0.8` against the statistics
@@ -355,11 +450,25 @@ fn metrics_count_what_the_files_show(port: u16, dirs: &BTreeMap<String, PathBuf>
 /// Cpk = min(USL − μ, μ − 0)/3σ with USL = 0.0012 mm.
 fn history_prints_the_statistics_of_the_files(cfg: &Path, values: &[f64]) {
     let o = Command::new(bin())
-        .args(["history", "--config", cfg.to_str().unwrap(), "--last", "10", "--param", "Sq", "--cutoff", "0.8"])
+        .args([
+            "history",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--last",
+            "10",
+            "--param",
+            "Sq",
+            "--cutoff",
+            "0.8",
+        ])
         .output()
         .unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let n = values.len() as f64;
     let mean = values.iter().sum::<f64>() / n;
     let sigma = (values.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
@@ -383,27 +492,62 @@ fn a_non_loopback_bind_refuses_requests_without_the_token() {
     let env = Env::new("web-token");
     // Without a token, a non-loopback address is a configuration error.
     let bad = config(&env, "0.0.0.0:8080", 1, "");
-    let o = Command::new(bin()).args(["check-config", bad.to_str().unwrap()]).output().unwrap();
+    let o = Command::new(bin())
+        .args(["check-config", bad.to_str().unwrap()])
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("key http.listen") && err.contains("token"), "{err}");
+    assert!(
+        err.contains("key http.listen") && err.contains("token"),
+        "{err}"
+    );
 
     let port = free_port();
-    let cfg = config(&env, &format!("0.0.0.0:{port}"), 1, "token = \"s3cret-t0ken\"");
+    let cfg = config(
+        &env,
+        &format!("0.0.0.0:{port}"),
+        1,
+        "token = \"s3cret-t0ken\"",
+    );
     let mut daemon = env.spawn(&cfg, 1000);
     wait_for_http(&env, port);
-    for path in ["/", "/api/status", "/api/results?last=5", "/metrics", "/app.js"] {
+    for path in [
+        "/",
+        "/api/status",
+        "/api/results?last=5",
+        "/metrics",
+        "/app.js",
+    ] {
         let r = get(port, path, "");
         assert_eq!(r.status, 401, "{path}");
         assert_eq!(r.header("www-authenticate"), Some("Bearer"));
-        assert_eq!(get(port, path, "Authorization: Bearer wrong\r\n").status, 401, "{path}");
-        assert_eq!(get(port, path, "Cookie: freeformd_token=wrong\r\n").status, 401, "{path}");
-        assert_eq!(get(port, path, "Authorization: Bearer s3cret-t0ken\r\n").status, 200, "{path}");
+        assert_eq!(
+            get(port, path, "Authorization: Bearer wrong\r\n").status,
+            401,
+            "{path}"
+        );
+        assert_eq!(
+            get(port, path, "Cookie: freeformd_token=wrong\r\n").status,
+            401,
+            "{path}"
+        );
+        assert_eq!(
+            get(port, path, "Authorization: Bearer s3cret-t0ken\r\n").status,
+            200,
+            "{path}"
+        );
     }
     assert_eq!(get(port, "/login?token=wrong", "").status, 401);
     let login = get(port, "/login?token=s3cret-t0ken", "");
     assert_eq!((login.status, login.header("location")), (303, Some("/")));
-    let cookie = login.header("set-cookie").unwrap().split(';').next().unwrap().to_string();
+    let cookie = login
+        .header("set-cookie")
+        .unwrap()
+        .split(';')
+        .next()
+        .unwrap()
+        .to_string();
     assert_eq!(cookie, "freeformd_token=s3cret-t0ken");
     let page = get(port, "/", &format!("Cookie: other=1; {cookie}\r\n"));
     assert_eq!(page.status, 200);
@@ -415,7 +559,7 @@ fn a_non_loopback_bind_refuses_requests_without_the_token() {
 fn the_history_agrees_with_the_files_after_a_kill_9() {
     let env = Env::new("web-kill");
     let port = free_port();
-    let cfg = config(&env, &format!("127.0.0.1:{port}"), 0, "");
+    let cfg = config(&env, &format!("127.0.0.1:{port}"), 20, "");
     let db = env.dir.join("state").join("cmm-t").join("history.sqlite");
     for round in 0..2 {
         let mut daemon = start(&env, &cfg, 2 + round * 2);
@@ -426,7 +570,9 @@ fn the_history_agrees_with_the_files_after_a_kill_9() {
         // What the killed daemon left: an intact database whose every
         // entry has its result directory (one written last may be missing).
         let conn = rusqlite::Connection::open(&db).unwrap();
-        let check: String = conn.query_row("PRAGMA integrity_check", [], |r| r.get(0)).unwrap();
+        let check: String = conn
+            .query_row("PRAGMA integrity_check", [], |r| r.get(0))
+            .unwrap();
         assert_eq!(check, "ok");
         let keys: Vec<String> = conn
             .prepare("SELECT key FROM results")
@@ -437,7 +583,10 @@ fn the_history_agrees_with_the_files_after_a_kill_9() {
             .unwrap();
         let dirs = result_dirs(&env);
         assert!(keys.len() >= 2 + round * 2 - 1, "{keys:?}");
-        assert!(keys.iter().all(|k| dirs.contains_key(k)), "{keys:?} {dirs:?}");
+        assert!(
+            keys.iter().all(|k| dirs.contains_key(k)),
+            "{keys:?} {dirs:?}"
+        );
     }
     let history = |args: &[&str]| {
         let o = Command::new(bin()).args(args).output().unwrap();
@@ -447,32 +596,59 @@ fn the_history_agrees_with_the_files_after_a_kill_9() {
     let c = cfg.to_str().unwrap();
     let table = history(&["history", "--config", c, "--last", "1000"]);
     let dirs = result_dirs(&env);
-    assert!(table.contains(&format!("{} of {} results", dirs.len(), dirs.len())), "{table}");
+    assert!(
+        table.contains(&format!("{} of {} results", dirs.len(), dirs.len())),
+        "{table}"
+    );
     for (key, dir) in &dirs {
         let r = record(dir);
-        let line = table.lines().find(|l| l.split_whitespace().next() == Some(key)).unwrap_or_else(|| panic!("{key} missing:\n{table}"));
-        assert!(line.contains(r["verdict"]["status"].as_str().unwrap()), "{line}");
+        let line = table
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(key))
+            .unwrap_or_else(|| panic!("{key} missing:\n{table}"));
+        assert!(
+            line.contains(r["verdict"]["status"].as_str().unwrap()),
+            "{line}"
+        );
     }
     // A rebuilt index gives the same table.
-    assert!(history(&["reindex", "--config", c]).starts_with(&format!("{} results indexed", dirs.len())));
-    assert_eq!(history(&["history", "--config", c, "--last", "1000"]), table);
+    assert!(history(&["reindex", "--config", c])
+        .starts_with(&format!("{} results indexed", dirs.len())));
+    assert_eq!(
+        history(&["history", "--config", c, "--last", "1000"]),
+        table
+    );
     // A damaged database file is set aside and rebuilt, not fatal.
     for side in ["-wal", "-shm"] {
         let _ = std::fs::remove_file(format!("{}{side}", db.display()));
     }
-    std::fs::write(&db, b"not a database at all, but more than sixteen bytes long").unwrap();
-    assert_eq!(history(&["history", "--config", c, "--last", "1000"]), table);
+    std::fs::write(
+        &db,
+        b"not a database at all, but more than sixteen bytes long",
+    )
+    .unwrap();
+    assert_eq!(
+        history(&["history", "--config", c, "--last", "1000"]),
+        table
+    );
     assert!(db.with_extension("sqlite.corrupt").exists());
 }
 
 /// `chromium` on the PATH, or `None` outside CI (CI must have it).
 fn chromium() -> Option<&'static str> {
     for name in ["chromium", "chromium-browser"] {
-        if Command::new(name).arg("--version").output().is_ok_and(|o| o.status.success()) {
+        if Command::new(name)
+            .arg("--version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+        {
             return Some(name);
         }
     }
-    assert!(std::env::var_os("CI").is_none(), "CI is set but chromium is not installed (.ci/run installs it)");
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "CI is set but chromium is not installed (.ci/run installs it)"
+    );
     eprintln!("skipped: no chromium on this machine (apt-get install chromium)");
     None
 }
@@ -480,7 +656,13 @@ fn chromium() -> Option<&'static str> {
 fn headless(browser: &str, args: &[&str], url: &str) -> std::process::Output {
     let profile = std::env::temp_dir().join(format!("freeformd-chromium-{}", std::process::id()));
     Command::new(browser)
-        .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--hide-scrollbars"])
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-dev-shm-usage",
+            "--hide-scrollbars",
+        ])
         .arg(format!("--user-data-dir={}", profile.display()))
         .args(["--virtual-time-budget=8000", "--window-size=1280,1000"])
         .args(args)
@@ -519,9 +701,19 @@ fn chromium_renders_the_last_grid_its_verdict_and_a_trend_point_per_result() {
     // one circle per result.
     let chart_start = dom.find("<svg class=\"trend\"").expect("no trend chart");
     let chart = &dom[chart_start..chart_start + dom[chart_start..].find("</svg>").unwrap()];
-    assert!(chart.contains(&format!("data-points=\"{}\"", dirs.len())), "{chart}");
-    assert_eq!(chart.matches("<circle class=\"pt").count(), dirs.len(), "{chart}");
-    assert!(chart.contains("class=\"limit\"") && chart.contains("class=\"band\""), "{chart}");
+    assert!(
+        chart.contains(&format!("data-points=\"{}\"", dirs.len())),
+        "{chart}"
+    );
+    assert_eq!(
+        chart.matches("<circle class=\"pt").count(),
+        dirs.len(),
+        "{chart}"
+    );
+    assert!(
+        chart.contains("class=\"limit\"") && chart.contains("class=\"band\""),
+        "{chart}"
+    );
     assert!(dom.contains("roughness Sq at 0.8 mm"));
 
     let shot = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/img/dashboard.png");

@@ -74,11 +74,7 @@ impl HttpConfig {
             ));
         }
         if self.trend_parts == 0 || self.trend_parts > 10_000 {
-            return Some((
-                "http",
-                "trend_parts",
-                "must be between 1 and 10000".into(),
-            ));
+            return Some(("http", "trend_parts", "must be between 1 and 10000".into()));
         }
         None
     }

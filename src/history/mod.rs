@@ -120,15 +120,17 @@ impl History {
     /// `history.sqlite.corrupt` and a new one started: the index is
     /// derived data, the result directories hold everything.
     pub fn open(path: &Path) -> Result<History, String> {
-        let cannot = |e: rusqlite::Error| {
-            format!("cannot open the result history {}: {e}", path.display())
-        };
+        let cannot =
+            |e: rusqlite::Error| format!("cannot open the result history {}: {e}", path.display());
         match open_once(path) {
             Err(e) if is_damage(&e) => {
                 let aside = path.with_extension("sqlite.corrupt");
                 tracing::warn!(path = %path.display(), moved_to = %aside.display(), error = %e, "the result history is damaged; rebuilding it from the result directories");
                 std::fs::rename(path, &aside).map_err(|e| {
-                    format!("the result history {} is damaged and cannot be moved aside: {e}", path.display())
+                    format!(
+                        "the result history {} is damaged and cannot be moved aside: {e}",
+                        path.display()
+                    )
                 })?;
                 for side in ["-wal", "-shm"] {
                     let _ = std::fs::remove_file(format!("{}{side}", path.display()));
@@ -356,7 +358,12 @@ fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::
         .unwrap_or_default();
     let grid = record.grid();
     let (points, fit_rms, form, failure) = match record {
-        Record::Result(r) => (Some(r.points as i64), Some(r.fit.rms), Some(r.fit.max_abs), None),
+        Record::Result(r) => (
+            Some(r.points as i64),
+            Some(r.fit.rms),
+            Some(r.fit.max_abs),
+            None,
+        ),
         Record::Failure(f) => (None, None, None, Some(f.failure.clone())),
     };
     tx.execute("DELETE FROM results WHERE key = ?1", [&key])?;

@@ -75,7 +75,11 @@ pub fn render(shared: &Shared) -> String {
         "counter",
         "Points stored in the grids closed since the start.",
     );
-    o.sample("freeformd_points_accepted_total", &[], get(&m.points_accepted));
+    o.sample(
+        "freeformd_points_accepted_total",
+        &[],
+        get(&m.points_accepted),
+    );
     o.family(
         "freeformd_lines_rejected_total",
         "counter",
@@ -88,7 +92,11 @@ pub fn render(shared: &Shared) -> String {
         ("out_of_range", &m.out_of_range),
         ("gap", &m.gaps),
     ] {
-        o.sample("freeformd_lines_rejected_total", &[("reason", reason)], get(c));
+        o.sample(
+            "freeformd_lines_rejected_total",
+            &[("reason", reason)],
+            get(c),
+        );
     }
     o.family(
         "freeformd_grids_closed_total",
