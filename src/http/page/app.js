@@ -66,9 +66,16 @@ function chart(t) {
   const c = t.capability;
   const lo3 = c && c.sigma !== null ? c.mean - 3 * c.sigma : null;
   const hi3 = c && c.sigma !== null ? c.mean + 3 * c.sigma : null;
-  const all = v.concat([t.limit, lo3, hi3, 0].filter(x => x !== null));
-  let ymin = Math.min(...all), ymax = Math.max(...all);
-  if (!(ymax > ymin)) { ymax = ymin + 1e-6; }
+  // The data and its band set the scale; the limits join it when they are
+  // near enough to be read against the data, else they are named at the edge.
+  const core = v.concat([lo3, hi3].filter(x => x !== null));
+  let ymin = Math.min(...core), ymax = Math.max(...core);
+  const span = Math.max(ymax - ymin, Math.abs(ymax) * 1e-3, 1e-9);
+  const near = l => l !== null && l >= ymin - 3 * span && l <= ymax + 3 * span;
+  const limitOn = near(t.limit), zeroOn = t.limit !== null && near(0);
+  if (limitOn) { ymin = Math.min(ymin, t.limit); ymax = Math.max(ymax, t.limit); }
+  if (zeroOn) { ymin = Math.min(ymin, 0); }
+  if (!(ymax > ymin)) { ymax = ymin + span; }
   const pad = (ymax - ymin) * 0.05; ymin -= pad; ymax += pad;
   const n = v.length;
   const x = i => L + (n <= 1 ? (W - L - R) / 2 : i * (W - L - R) / (n - 1));
@@ -77,11 +84,14 @@ function chart(t) {
   s += `<rect x="${L}" y="${T}" width="${W - L - R}" height="${H - T - B}" fill="none" stroke="#ccd"/>`;
   if (lo3 !== null) s += `<rect class="band" x="${L}" y="${y(hi3)}" width="${W - L - R}" height="${Math.max(0, y(lo3) - y(hi3))}"/>`;
   if (c) s += `<line class="mean" x1="${L}" x2="${W - R}" y1="${y(c.mean)}" y2="${y(c.mean)}"/>`;
-  if (t.limit !== null) {
+  if (limitOn) {
     s += `<line class="limit" x1="${L}" x2="${W - R}" y1="${y(t.limit)}" y2="${y(t.limit)}"/>`;
-    s += `<line class="limit lsl" x1="${L}" x2="${W - R}" y1="${y(0)}" y2="${y(0)}"/>`;
     s += `<text x="${W - R - 2}" y="${y(t.limit) - 3}" text-anchor="end">USL ${um(t.limit)} µm</text>`;
+  } else if (t.limit !== null) {
+    const above = t.limit > ymax;
+    s += `<text class="limit" x="${W - R - 2}" y="${above ? T + 10 : H - B - 3}" text-anchor="end">USL ${um(t.limit)} µm ${above ? "above ↑" : "below ↓"}</text>`;
   }
+  if (zeroOn) s += `<line class="limit lsl" x1="${L}" x2="${W - R}" y1="${y(0)}" y2="${y(0)}"/>`;
   for (const [val, anchor] of [[ymax, T + 8], [ymin, H - B]]) s += `<text x="${L - 4}" y="${anchor}" text-anchor="end">${um(val)}</text>`;
   s += `<text x="${L}" y="${H - 6}">part 1</text><text x="${W - R}" y="${H - 6}" text-anchor="end">part ${n}</text>`;
   if (n > 1) s += `<polyline class="series" points="${v.map((val, i) => x(i).toFixed(1) + "," + y(val).toFixed(1)).join(" ")}"/>`;
