@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// Bumped when the tables change: an older database is rebuilt.
-const SCHEMA_VERSION: i64 = 1;
+const SCHEMA_VERSION: i64 = 2;
 
 const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS results (
@@ -52,6 +52,7 @@ CREATE TABLE IF NOT EXISTS params (
     value REAL NOT NULL,
     PRIMARY KEY (key, component, cutoff_mm, parameter)
 );
+CREATE INDEX IF NOT EXISTS params_by_series ON params (component, parameter, cutoff_mm);
 ";
 
 /// One indexed result or failure (the part id is its key: the result
