@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Checks the service unit with systemd's own tools, against a built binary
 # (the unit's ExecStart path only exists on an installed system):
-#   1. `systemd-analyze verify`: no complaint at all;
+#   1. `systemd-analyze verify`: no complaint at all; the sysusers.d and
+#      tmpfiles.d files applied to an empty root;
 #   2. `systemd-analyze security`: the exposure must be 3.0 ("OK") or
 #      below; the figure is printed (docs/install.md quotes it);
 #   3. the daemon on the simulated demo under the unit's system call filter
@@ -26,6 +27,25 @@ if [ -n "$out" ]; then
     exit 1
 fi
 echo "systemd unit verified"
+
+# The sysusers.d and tmpfiles.d files, applied to an empty root: a freeformd
+# user and group, the user in dialout, /var/lib/freeformd 0750 its own.
+root="$dir/root"
+mkdir -p "$root/etc" "$root/usr/lib/sysusers.d" "$root/usr/lib/tmpfiles.d"
+printf 'root:x:0:\ndialout:x:20:\n' > "$root/etc/group"
+printf 'root:x:0:0:root:/root:/bin/sh\n' > "$root/etc/passwd"
+cp systemd/freeformd.sysusers "$root/usr/lib/sysusers.d/freeformd.conf"
+cp systemd/freeformd.tmpfiles "$root/usr/lib/tmpfiles.d/freeformd.conf"
+systemd-sysusers --root="$root" freeformd.conf 2>/dev/null
+systemd-tmpfiles --root="$root" --create freeformd.conf
+uid=$(awk -F: '$1 == "freeformd" { print $3 }' "$root/etc/passwd")
+grep -q '^dialout:x:20:freeformd$' "$root/etc/group" && [ -n "$uid" ] \
+    && [ "$(stat -c '%a %u' "$root/var/lib/freeformd")" = "750 $uid" ] || {
+    cat "$root/etc/passwd" "$root/etc/group"
+    echo "sysusers/tmpfiles: no freeformd user in dialout owning /var/lib/freeformd 0750" >&2
+    exit 1
+}
+echo "sysusers.d and tmpfiles.d files make the freeformd user (in dialout) and /var/lib/freeformd 0750"
 
 # --offline: the unit file as written, no running manager needed.
 report=$(systemd-analyze security --offline=true "$unit" 2>&1 || true)
