@@ -1,13 +1,14 @@
 //! `freeformd`: command-line entry point.
 
-use clap::{Parser, Subcommand};
-use freeformd::config::{Config, SchemeName};
+use clap::{CommandFactory, Parser, Subcommand};
+use freeformd::config::{environment_problems, Config, SchemeName};
 use freeformd::mesh::MassKind;
 use freeformd::output::record::InputInfo;
 use freeformd::output::report::summary;
 use freeformd::output::{replace_result_dir, Job};
 use freeformd::pipeline::process;
 use freeformd::scan::Scan;
+use freeformd::util::cli_docs::{write_completions, write_man_pages};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -16,7 +17,14 @@ use std::time::Instant;
 #[command(
     name = "freeformd",
     version,
-    about = "Freeform surface texture from CMM lattice scans"
+    about = "Freeform surface texture from CMM lattice scans",
+    after_long_help = "Exit status: 0 success; 1 the data could not be processed, the \
+        environment lacks something (check-config) or the state directory cannot be written; \
+        2 bad usage or configuration, or another daemon holds the state directory (final \
+        under systemd: RestartPreventExitStatus=2); 3 not running (status).\n\n\
+        Configuration: /etc/freeformd/INSTANCE.toml, every key documented in \
+        /etc/freeformd/example.toml. Service: freeformd@INSTANCE.service. \
+        See /usr/share/doc/freeformd/install.md."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -56,10 +64,35 @@ enum Command {
         #[arg(long, default_value_t = 30)]
         timeout_s: u64,
     },
-    /// Validate a configuration file and print the effective configuration.
+    /// Validate a configuration file, check what it needs from this machine
+    /// and print the effective configuration.
+    ///
+    /// Exit status: 0 valid and the environment fits (last line `ok:
+    /// <instrument>, <transport>, <sinks>`); 1 valid, but the machine lacks
+    /// something it names (serial device, writable directories, plot font,
+    /// secret files, a free listen address); 2 invalid.
     CheckConfig {
         /// The TOML file.
         file: PathBuf,
+        /// Check the file only, not this machine (for a configuration meant
+        /// for another one). Without it the checks run as the calling user:
+        /// run it as the service user (sudo -u freeformd).
+        #[arg(long)]
+        no_environment: bool,
+    },
+    /// Write the man pages (freeformd.1, freeformd-SUBCOMMAND.1) into DIR;
+    /// for packaging.
+    #[command(hide = true)]
+    GenerateMan {
+        /// Created if missing.
+        dir: PathBuf,
+    },
+    /// Write bash, zsh and fish completions under DIR (bash/freeformd,
+    /// zsh/_freeformd, fish/freeformd.fish); for packaging.
+    #[command(hide = true)]
+    GenerateCompletions {
+        /// Created if missing.
+        dir: PathBuf,
     },
 }
 
@@ -134,23 +167,85 @@ fn main() -> ExitCode {
         Command::Run { config, scans } => {
             freeformd::daemon::run(&config, freeformd::daemon::RunOptions { scans })
         }
-        Command::CheckConfig { file } => match Config::load_daemon(&file) {
-            Ok(cfg) => match toml::to_string_pretty(&cfg) {
-                Ok(text) => {
-                    println!("{text}");
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("freeformd: cannot print the configuration: {e}");
-                    ExitCode::from(2)
-                }
-            },
-            Err(e) => {
-                eprintln!("freeformd: {e}");
-                ExitCode::from(2)
-            }
-        },
+        Command::CheckConfig {
+            file,
+            no_environment,
+        } => check_config(&file, !no_environment),
+        Command::GenerateMan { dir } => wrote(write_man_pages(Cli::command(), &dir)),
+        Command::GenerateCompletions { dir } => wrote(write_completions(Cli::command(), &dir)),
     }
+}
+
+/// Names the files a generate-* subcommand wrote, or why it could not.
+fn wrote(result: std::io::Result<Vec<PathBuf>>) -> ExitCode {
+    match result {
+        Ok(files) => {
+            for f in files {
+                println!("{}", f.display());
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("freeformd: cannot write the files: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// `check-config`: the effective configuration on stdout, then each
+/// environment problem as a located sentence on stderr.
+fn check_config(file: &Path, environment: bool) -> ExitCode {
+    let cfg = match Config::load_daemon(file) {
+        Ok(cfg) => cfg,
+        Err(e) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match toml::to_string_pretty(&cfg) {
+        Ok(text) => println!("{text}"),
+        Err(e) => {
+            eprintln!("freeformd: cannot print the configuration: {e}");
+            return ExitCode::from(2);
+        }
+    }
+    let problems = match environment {
+        true => environment_problems(&cfg, file),
+        false => Vec::new(),
+    };
+    for p in &problems {
+        eprintln!("freeformd: {p}");
+    }
+    if !problems.is_empty() {
+        eprintln!(
+            "freeformd: the configuration is valid, but {} environment problem(s) above would stop or hamper the daemon here",
+            problems.len()
+        );
+        return ExitCode::FAILURE;
+    }
+    println!("ok: {}", ok_line(&cfg));
+    ExitCode::SUCCESS
+}
+
+/// `<instrument>, <transport>, <sinks>` of check-config's last line.
+fn ok_line(cfg: &Config) -> String {
+    // The configuration's own spelling of the transport.
+    let transport = serde_json::to_string(&cfg.instrument.transport).unwrap_or_default();
+    let transport = transport.trim_matches('"');
+    let sinks: Vec<&str> = [
+        ("mqtt", cfg.mqtt.is_some()),
+        ("plc", cfg.plc.is_some()),
+        ("qif", cfg.qif.is_some()),
+        ("aqdef", cfg.aqdef.is_some()),
+    ]
+    .into_iter()
+    .filter_map(|(name, on)| on.then_some(name))
+    .collect();
+    let sinks = match sinks.is_empty() {
+        true => "no sinks".to_string(),
+        false => format!("sinks {}", sinks.join(" ")),
+    };
+    format!("{}, {transport}, {sinks}", cfg.instrument.name)
 }
 
 fn run_process(args: ProcessArgs) -> ExitCode {

@@ -316,16 +316,23 @@ fn bad_config_names_file_line_and_key_and_exits_2() {
         "[instrument]\ntransport = \"simulated\"\n[filter]\ncutoffs_mm = [0.8]\n",
     )
     .unwrap();
-    let o = run(&["check-config", cfg.to_str().unwrap()]);
+    // The default directories under /var/lib are not this machine's
+    // business here: the file only.
+    let o = run(&["check-config", cfg.to_str().unwrap(), "--no-environment"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stdout).contains("cutoffs_mm = [0.8]"));
 }
 
 #[test]
 fn shipped_config_files_are_valid() {
-    for f in ["config/reference.toml", "config/demo.toml"] {
+    // The reference names a serial device and /var/lib directories of an
+    // installed system; the demo runs here, environment and all.
+    for (f, scope) in [
+        ("config/reference.toml", "--no-environment"),
+        ("config/demo.toml", "--"),
+    ] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(f);
-        let o = run(&["check-config", path.to_str().unwrap()]);
+        let o = run(&["check-config", scope, path.to_str().unwrap()]);
         assert!(
             o.status.success(),
             "{f}: {}",

@@ -5,12 +5,16 @@
 //! Every table denies unknown keys; errors name the file, line, column and
 //! key. `config/reference.toml` documents every key with its default.
 
+mod credentials;
+mod environment;
 mod error;
 mod instrument;
 mod processing;
 mod service;
 mod sinks;
 
+pub use credentials::CREDENTIALS_VAR;
+pub use environment::environment_problems;
 pub use error::ConfigError;
 pub use instrument::{AckMode, InstrumentConfig, LineProtocol, Separator, TransportKind};
 pub use processing::{FilterConfig, FitConfig, SchemeName};
@@ -151,6 +155,13 @@ impl Config {
     /// file's directory), so the daemon, `status` and `replay` find the
     /// same directories wherever they are started from.
     pub fn resolve_paths(&mut self, base: &Path) {
+        self.resolve_paths_with(base, credentials::directory().as_deref());
+    }
+
+    /// `resolve_paths` with the credentials directory given: secret files
+    /// (the MQTT password, CA, client certificate and key) are read from
+    /// it where it is set (`credentials.rs` says which names).
+    fn resolve_paths_with(&mut self, base: &Path, creds: Option<&Path>) {
         let abs = |p: &mut PathBuf| {
             if p.is_relative() {
                 *p = lexically_normal(&base.join(&*p));
@@ -172,7 +183,7 @@ impl Config {
             .into_iter()
             .flatten()
             {
-                abs(p);
+                *p = credentials::resolve(p, base, creds);
             }
         }
     }
@@ -536,5 +547,17 @@ mod tests {
         assert_eq!(cfg.output.dir, dir.join("out"));
         assert_eq!(cfg.state.dir, Path::new("/abs/state"));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+    #[test]
+    fn mqtt_secrets_are_read_from_the_credentials_directory_under_systemd() {
+        let text = "[instrument]\ntransport = \"simulated\"\n[mqtt]\nusername = \"u\"\npassword_file = \"mqtt.pass\"\ntls = true\nca_file = \"/etc/ssl/plant-ca.pem\"\nclient_cert = \"/run/credentials/freeformd@cmm-01.service/cert.pem\"\nclient_key = \"key.pem\"\n";
+        let mut cfg = Config::parse(text, Path::new("cmm-02.toml")).unwrap();
+        let creds = Path::new("/run/credentials/freeformd@cmm-02.service");
+        cfg.resolve_paths_with(Path::new("/etc/freeformd"), Some(creds));
+        let m = cfg.mqtt.unwrap();
+        assert_eq!(m.password_file.unwrap(), creds.join("mqtt.pass"));
+        assert_eq!(m.ca_file.unwrap(), Path::new("/etc/ssl/plant-ca.pem"));
+        assert_eq!(m.client_cert.unwrap(), creds.join("cert.pem"));
+        assert_eq!(m.client_key.unwrap(), creds.join("key.pem"));
     }
 }

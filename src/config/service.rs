@@ -73,7 +73,20 @@ pub struct OutputConfig {
 }
 
 fn default_output_dir() -> PathBuf {
-    PathBuf::from("/var/lib/freeformd/results")
+    service_dir("results")
+}
+
+/// Where the default `[state]` and `[output]` directories go: under the
+/// unit's own `StateDirectory=freeformd/%i` (systemd names it in
+/// `$STATE_DIRECTORY`, the only place `ProtectSystem=strict` leaves
+/// writable), else under `/var/lib/freeformd`.
+fn service_dir(leaf: &str) -> PathBuf {
+    let unit_dir = std::env::var_os("STATE_DIRECTORY")
+        .and_then(|v| v.to_str().and_then(|s| s.split(':').next()).map(PathBuf::from))
+        .filter(|p| p.is_absolute());
+    unit_dir
+        .unwrap_or_else(|| PathBuf::from("/var/lib/freeformd"))
+        .join(leaf)
 }
 
 impl Default for OutputConfig {
@@ -107,7 +120,7 @@ fn default_max_pending() -> usize {
 }
 
 fn default_state_dir() -> PathBuf {
-    PathBuf::from("/var/lib/freeformd/state")
+    service_dir("state")
 }
 fn default_sync_points() -> usize {
     256

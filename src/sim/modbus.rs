@@ -251,7 +251,7 @@ impl RegisterDevice {
                     break;
                 }
                 self.status |= status::OVERRUN;
-                tracing::info!(kind = "overrun", seq = self.produced + 1, "injected fault");
+                tracing::debug!(kind = "overrun", seq = self.produced + 1, "injected fault");
                 cur.next += 1;
                 self.produced += 1;
                 // The dropped point keeps its seq slot, so the stream
@@ -269,7 +269,7 @@ impl RegisterDevice {
                 .iter()
                 .find(|(s, _)| *s == seq)
             {
-                tracing::info!(kind = "non_finite", seq, x, "injected fault");
+                tracing::debug!(kind = "non_finite", seq, x, "injected fault");
                 xyz[0] = x;
             }
             self.queue.push_back(Record {
@@ -300,7 +300,7 @@ impl RegisterDevice {
             return false;
         }
         self.opts.device_faults.lost_ack_at = None;
-        tracing::info!(
+        tracing::debug!(
             kind = "lost_ack",
             ack = map::decode_u32([v[0], v[1]]),
             "injected fault"
@@ -421,15 +421,15 @@ fn fate(f: &ModbusFaults, rng: &Mutex<Rng>) -> Fate {
         return Fate::Answer;
     };
     if f.missing > 0.0 && r.uniform() < f.missing {
-        tracing::info!(kind = "missing_reply", "injected fault");
+        tracing::debug!(kind = "missing_reply", "injected fault");
         return Fate::Missing;
     }
     if f.exception > 0.0 && r.uniform() < f.exception {
-        tracing::info!(kind = "exception", "injected fault");
+        tracing::debug!(kind = "exception", "injected fault");
         return Fate::Busy;
     }
     if f.slow > 0.0 && r.uniform() < f.slow {
-        tracing::info!(kind = "slow_reply", ms = f.slow_ms, "injected fault");
+        tracing::debug!(kind = "slow_reply", ms = f.slow_ms, "injected fault");
         return Fate::Slow(Duration::from_millis(f.slow_ms));
     }
     Fate::Answer
@@ -609,7 +609,7 @@ impl ModbusSim {
                                     d.tick(Instant::now());
                                     if d.hung_up && d.opts.faults.hangup_after.is_some() {
                                         d.opts.faults.hangup_after = None;
-                                        tracing::info!(kind = "hangup", "injected fault");
+                                        tracing::debug!(kind = "hangup", "injected fault");
                                         return;
                                     }
                                 }

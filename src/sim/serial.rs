@@ -4,7 +4,8 @@
 //!
 //! The device writes to the pty master; the host opens the slave path
 //! (printed, or a stable symlink given by `link`). Every injected fault is
-//! logged through `tracing` and recorded in [`SerialSim::injected`] so tests
+//! logged through `tracing` at DEBUG (one INFO line per grid counts them)
+//! and recorded in [`SerialSim::injected`] so tests
 //! can compare what the host saw with what was done.
 
 use crate::protocol::cmml::{
@@ -307,7 +308,7 @@ impl Device {
         node: Option<(u32, u32)>,
         on_heartbeat: bool,
     ) {
-        tracing::info!(kind, seq, ?node, on_heartbeat, "injected fault");
+        tracing::debug!(kind, seq, ?node, on_heartbeat, "injected fault");
         if let Ok(mut v) = self.injected.lock() {
             v.push(Injected {
                 kind,
@@ -631,6 +632,7 @@ impl Device {
             nv,
             order,
         })?;
+        let faults_before = self.injected.lock().map_or(0, |v| v.len());
         let nodes = self.visiting_order(scan);
         let interval =
             (self.opts.rate > 0.0).then(|| Duration::from_secs_f64(1.0 / self.opts.rate));
@@ -673,7 +675,29 @@ impl Device {
             grid_id,
             n_points,
         })?;
+        let faults = self.faults_since(faults_before);
+        tracing::info!(grid_id, points = sent, faults = %faults, "grid sent");
         Ok(true)
+    }
+
+    /// The faults injected since the `from`-th, counted by kind, e.g.
+    /// "drop 2, bad_crc 1" ("none" when there were none): the one INFO line
+    /// per grid (each fault itself is logged at DEBUG).
+    fn faults_since(&self, from: usize) -> String {
+        let mut counts: Vec<(&'static str, usize)> = Vec::new();
+        if let Ok(v) = self.injected.lock() {
+            for i in v.iter().skip(from) {
+                match counts.iter_mut().find(|(k, _)| *k == i.kind) {
+                    Some((_, n)) => *n += 1,
+                    None => counts.push((i.kind, 1)),
+                }
+            }
+        }
+        if counts.is_empty() {
+            return "none".into();
+        }
+        let parts: Vec<String> = counts.iter().map(|(k, n)| format!("{k} {n}")).collect();
+        parts.join(", ")
     }
 
     /// The lattice nodes in the order they are probed (shuffled with the

@@ -2,6 +2,7 @@
 //! Nothing here imports `crate::` outside `util`.
 
 pub mod backoff;
+pub mod cli_docs;
 pub mod fs;
 pub mod time;
 pub mod unix;

@@ -1,12 +1,13 @@
 //! `cmm-sim`: the simulated CMM.
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use cmm_sim::modbus::{ModbusFaults, ModbusOptions, ModbusSim};
 use cmm_sim::serial::{SerialFaults, SerialOptions, SerialSim};
 use cmm_sim::{generate, truth_csv, ScanSpec, SurfaceName, Texture};
 use freeformd::protocol::cmml::ScanOrder;
 use freeformd::protocol::modbus_map::WordOrder;
 use freeformd::scan::Scan;
+use freeformd::util::cli_docs::{write_completions, write_man_pages};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -37,6 +38,19 @@ enum Command {
     },
     /// Play the instrument: stream scans over serial (CMML/1) or Modbus.
     Serve(Box<ServeArgs>),
+    /// Write the man pages (cmm-sim.1, cmm-sim-SUBCOMMAND.1) into DIR; for
+    /// packaging.
+    #[command(hide = true)]
+    GenerateMan {
+        /// Created if missing.
+        dir: PathBuf,
+    },
+    /// Write bash, zsh and fish completions under DIR; for packaging.
+    #[command(hide = true)]
+    GenerateCompletions {
+        /// Created if missing.
+        dir: PathBuf,
+    },
 }
 
 #[derive(clap::Args, Clone)]
@@ -65,8 +79,10 @@ struct PartArgs {
     /// Sinusoid amplitude (mm), with --wavelength (geodesic, mm).
     #[arg(long)]
     amplitude: Option<f64>,
+    /// Sinusoid wavelength (mm, geodesic), with --amplitude.
     #[arg(long, default_value_t = 0.8)]
     wavelength: f64,
+    /// Random seed of texture and jitter (scan k of a run uses seed + k).
     #[arg(long, default_value_t = 1)]
     seed: u64,
 }
@@ -88,6 +104,7 @@ enum Order {
 struct ServeArgs {
     #[command(flatten)]
     part: PartArgs,
+    /// The link: CMML/1 on a pty, Modbus TCP on --listen, or Modbus RTU on a pty.
     #[arg(long, value_enum, default_value = "serial")]
     transport: Transport,
     /// Stable symlink to the pty (serial, modbus-rtu).
@@ -96,10 +113,14 @@ struct ServeArgs {
     /// Listen address (modbus-tcp); port 0 picks a free one.
     #[arg(long, default_value = "127.0.0.1:1502")]
     listen: String,
+    /// Modbus unit (slave) id the device answers to.
     #[arg(long, default_value_t = 1)]
     unit_id: u8,
+    /// Modbus float word order: ABCD, CDAB, BADC or DCBA.
     #[arg(long, default_value = "ABCD")]
     word_order: String,
+    /// Device identity: in HELLO (serial); its digits are the Modbus
+    /// DEVICE_ID register.
     #[arg(long, default_value = "CMM01")]
     device_id: String,
     /// Honour $ACK/$NAK and keep a resend ring (serial).
@@ -114,6 +135,7 @@ struct ServeArgs {
     /// Idle time between scans (ms).
     #[arg(long, default_value_t = 1000)]
     idle_ms: u64,
+    /// Probing order of the lattice nodes.
     #[arg(long, value_enum, default_value = "raster")]
     order: Order,
     /// Modbus device queue (points).
@@ -122,44 +144,60 @@ struct ServeArgs {
     /// Modbus: drop points when the queue is full (sets the overrun bit).
     #[arg(long)]
     overrun: bool,
-    // Serial faults (probabilities per message).
-    #[arg(long, default_value_t = 0.0)]
+    // Serial faults: probabilities per message, 0 to 1. Each injected
+    // fault is logged at DEBUG (RUST_LOG=debug), one INFO line per grid.
+    /// Serial: probability per line of random bytes before it (0 to 1).
+    #[arg(long, default_value_t = 0.0, help_heading = "Serial faults")]
     garbage: f64,
-    #[arg(long, default_value_t = 0.0)]
+    /// Serial: probability per line of a wrong checksum (0 to 1); resent only on NAK.
+    #[arg(long, default_value_t = 0.0, help_heading = "Serial faults")]
     bad_crc: f64,
-    #[arg(long, default_value_t = 0.0)]
+    /// Serial: probability per line of a line cut short, no checksum or end (0 to 1).
+    #[arg(long, default_value_t = 0.0, help_heading = "Serial faults")]
     truncated: f64,
-    #[arg(long, default_value_t = 0.0)]
+    /// Serial: probability per line of a line over the 200-byte limit (0 to 1).
+    #[arg(long, default_value_t = 0.0, help_heading = "Serial faults")]
     overlong: f64,
-    #[arg(long, default_value_t = 0.0)]
+    /// Serial: probability per point that it is never sent, a SEQ gap (0 to 1).
+    #[arg(long, default_value_t = 0.0, help_heading = "Serial faults")]
     drop: f64,
-    #[arg(long, default_value_t = 0.0)]
+    /// Serial: probability per point that it is sent twice with the same SEQ (0 to 1).
+    #[arg(long, default_value_t = 0.0, help_heading = "Serial faults")]
     dup_same: f64,
-    #[arg(long, default_value_t = 0.0)]
+    /// Serial: probability per point of an extra point for a sent node with other coordinates (0 to 1).
+    #[arg(long, default_value_t = 0.0, help_heading = "Serial faults")]
     dup_different: f64,
-    #[arg(long, default_value_t = 0.0)]
+    /// Serial: probability per message that a SEQ number is skipped (0 to 1).
+    #[arg(long, default_value_t = 0.0, help_heading = "Serial faults")]
     seq_gap: f64,
-    #[arg(long)]
+    /// Serial: the points of each scan in random order (SEQ stays sequential).
+    #[arg(long, help_heading = "Serial faults")]
     out_of_order: bool,
-    /// Stall before point K for S seconds: K:S.
-    #[arg(long)]
+    /// Stall before point K (a count from 0 across the session) for S seconds: K:S.
+    #[arg(long, help_heading = "Serial faults")]
     stall: Option<String>,
-    /// Close the port (serial) or drop connections (modbus-tcp) at point K.
-    #[arg(long)]
+    /// Close the port (serial; reopened after 1 s) or drop the connections
+    /// (modbus-tcp) at point K (a count from 0 across the session).
+    #[arg(long, help_heading = "Serial faults")]
     hangup_at: Option<usize>,
-    /// Reboot (HELLO with resume_grid) before point K (serial).
-    #[arg(long)]
+    /// Serial: reboot (HELLO with resume_grid, SEQ back to 1) before point K
+    /// (a count from 0 across the session).
+    #[arg(long, help_heading = "Serial faults")]
     reboot_at: Option<usize>,
     // Modbus faults.
-    /// Probability of a slow reply, and its delay: P:MS.
-    #[arg(long)]
+    /// Modbus: probability per request of a slow reply (0 to 1) and its delay
+    /// in milliseconds: P:MS, e.g. 0.1:500.
+    #[arg(long, help_heading = "Modbus faults")]
     slow: Option<String>,
-    #[arg(long, default_value_t = 0.0)]
+    /// Modbus: probability per request of no reply at all (0 to 1).
+    #[arg(long, default_value_t = 0.0, help_heading = "Modbus faults")]
     missing: f64,
-    #[arg(long, default_value_t = 0.0)]
+    /// Modbus: probability per request of an exception reply (0 to 1).
+    #[arg(long, default_value_t = 0.0, help_heading = "Modbus faults")]
     exception: f64,
-    /// Encode floats in this order regardless of --word-order.
-    #[arg(long)]
+    /// Modbus: encode floats in this word order (ABCD, CDAB, BADC or DCBA)
+    /// regardless of --word-order.
+    #[arg(long, help_heading = "Modbus faults")]
     wrong_word_order: Option<String>,
 }
 
@@ -173,6 +211,8 @@ fn main() -> ExitCode {
         .init();
     match Cli::parse().command {
         Command::Generate { part, out, truth } => run_generate(&part, &out, truth.as_ref()),
+        Command::GenerateMan { dir } => wrote(write_man_pages(Cli::command(), &dir)),
+        Command::GenerateCompletions { dir } => wrote(write_completions(Cli::command(), &dir)),
         Command::Serve(args) => match run_serve(*args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
@@ -180,6 +220,22 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+    }
+}
+
+/// Names the files a generate-* subcommand wrote, or why it could not.
+fn wrote(result: std::io::Result<Vec<PathBuf>>) -> ExitCode {
+    match result {
+        Ok(files) => {
+            for f in files {
+                println!("{}", f.display());
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("cmm-sim: cannot write the files: {e}");
+            ExitCode::FAILURE
+        }
     }
 }
 

@@ -1,0 +1,55 @@
+//! Man pages and shell completions from a clap definition, so the
+//! installed documentation is the command line itself: `freeformd
+//! generate-man DIR` and `cmm-sim generate-man DIR` (hidden subcommands)
+//! write them at package build time.
+
+use clap_complete::Shell;
+use std::path::{Path, PathBuf};
+
+/// `NAME.1` and one `NAME-SUB.1` per visible subcommand into `dir`
+/// (created if missing); returns the man pages now in `dir`.
+pub fn write_man_pages(cmd: clap::Command, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir)?;
+    clap_mangen::generate_to(cmd, dir)?;
+    pages_in(dir)
+}
+
+fn pages_in(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut pages = Vec::new();
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        if path.extension().is_some_and(|e| e == "1") {
+            pages.push(path);
+        }
+    }
+    pages.sort();
+    Ok(pages)
+}
+
+/// Where each shell looks for a completion file of `name`, relative to
+/// the completions root: Debian's bash-completion, zsh and fish paths.
+fn completion_path(shell: Shell, name: &str) -> PathBuf {
+    match shell {
+        Shell::Bash => PathBuf::from(format!("bash/{name}")),
+        Shell::Zsh => PathBuf::from(format!("zsh/_{name}")),
+        Shell::Fish => PathBuf::from(format!("fish/{name}.fish")),
+        other => PathBuf::from(format!("{other}/{name}")),
+    }
+}
+
+/// bash, zsh and fish completions of `cmd` under `dir/bash/NAME`,
+/// `dir/zsh/_NAME` and `dir/fish/NAME.fish`; returns the files written.
+pub fn write_completions(mut cmd: clap::Command, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let name = cmd.get_name().to_string();
+    let mut written = Vec::new();
+    for shell in [Shell::Bash, Shell::Zsh, Shell::Fish] {
+        let path = dir.join(completion_path(shell, &name));
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
+        let mut file = std::fs::File::create(&path)?;
+        clap_complete::generate(shell, &mut cmd, &name, &mut file);
+        written.push(path);
+    }
+    Ok(written)
+}
