@@ -42,7 +42,7 @@ if ! diff -u "$work/expected" "$work/actual" > "$work/diff"; then
     cat "$work/diff"
     fail "the package's file list differs from packaging/expected-files.txt (- missing, + unexpected)"
 fi
-dpkg-deb --field "$deb" Conffiles | grep -q '/etc/freeformd/example.toml' \
+dpkg-deb --info "$deb" conffiles | grep -qx '/etc/freeformd/example.toml' \
     || fail "/etc/freeformd/example.toml is not a conffile"
 echo "package file list: $(wc -l < "$work/actual") files as expected"
 [ -n "$install" ] || exit 0

@@ -24,7 +24,7 @@ use std::time::Instant;
         under systemd: RestartPreventExitStatus=2); 3 not running (status).\n\n\
         Configuration: /etc/freeformd/INSTANCE.toml, every key documented in \
         /etc/freeformd/example.toml. Service: freeformd@INSTANCE.service. \
-        See /usr/share/doc/freeformd/install.md."
+        See /usr/share/doc/freeformd/docs/install.md."
 )]
 struct Cli {
     #[command(subcommand)]

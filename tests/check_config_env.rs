@@ -11,7 +11,8 @@ struct Dir(PathBuf);
 
 impl Dir {
     fn new(name: &str) -> Dir {
-        let d = std::env::temp_dir().join(format!("freeformd-envcheck-{}-{name}", std::process::id()));
+        let d =
+            std::env::temp_dir().join(format!("freeformd-envcheck-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         Dir(d)
@@ -66,7 +67,10 @@ fn a_fitting_environment_ends_with_the_ok_line_and_exit_0() {
         "{}",
         o.out
     );
-    assert!(!d.0.join("results").exists(), "check-config created a directory");
+    assert!(
+        !d.0.join("results").exists(),
+        "check-config created a directory"
+    );
 }
 
 #[test]
@@ -75,13 +79,23 @@ fn a_missing_serial_device_is_named_at_its_key_with_exit_1() {
     let file = d.0.join("cmm.toml");
     let text = good(&d.0).replace(
         "transport = \"simulated\"\n",
-        &format!("transport = \"serial\"\npath = \"{}/ttyUSB7\"\n", d.0.display()),
+        &format!(
+            "transport = \"serial\"\npath = \"{}/ttyUSB7\"\n",
+            d.0.display()
+        ),
     );
     std::fs::write(&file, text).unwrap();
     let o = check(&file, &[], None);
     assert_eq!(o.code, Some(1), "{}", o.err);
-    let want = format!("{}:4:1: key instrument.path: the serial device", file.display());
-    assert!(o.err.contains(&want) && o.err.contains("does not exist"), "{}", o.err);
+    let want = format!(
+        "{}:4:1: key instrument.path: the serial device",
+        file.display()
+    );
+    assert!(
+        o.err.contains(&want) && o.err.contains("does not exist"),
+        "{}",
+        o.err
+    );
     assert!(!o.out.contains("ok:"), "{}", o.out);
     // The same file, for another machine: valid.
     let o = check(&file, &["--no-environment"], None);
@@ -105,7 +119,11 @@ fn an_output_directory_that_cannot_be_created_is_named_at_its_key() {
     let o = check(&file, &[], None);
     assert_eq!(o.code, Some(1), "{}", o.err);
     let want = format!("{}:6:1: key output.dir: ", file.display());
-    assert!(o.err.contains(&want) && o.err.contains("is not a directory"), "{}", o.err);
+    assert!(
+        o.err.contains(&want) && o.err.contains("is not a directory"),
+        "{}",
+        o.err
+    );
 }
 
 #[test]
@@ -119,8 +137,16 @@ fn a_missing_font_is_named_with_the_package_that_has_it() {
     std::fs::write(&file, text).unwrap();
     let o = check(&file, &[], None);
     assert_eq!(o.code, Some(1), "{}", o.err);
-    let want = format!("{}:13:1: key plots.font: the plot font {}", file.display(), d.0.join("fonts/Missing.ttf").display());
-    assert!(o.err.contains(&want) && o.err.contains("fonts-dejavu-core"), "{}", o.err);
+    let want = format!(
+        "{}:13:1: key plots.font: the plot font {}",
+        file.display(),
+        d.0.join("fonts/Missing.ttf").display()
+    );
+    assert!(
+        o.err.contains(&want) && o.err.contains("fonts-dejavu-core"),
+        "{}",
+        o.err
+    );
 }
 
 fn with_mqtt(d: &Path, password_file: &str) -> String {
@@ -147,7 +173,11 @@ fn a_missing_password_file_is_named_at_its_key() {
     std::fs::write(d.0.join("secrets/mqtt.pass"), "hunter2\n").unwrap();
     let o = check(&file, &[], None);
     assert_eq!(o.code, Some(0), "{}", o.err);
-    assert!(o.out.contains("ok: cmm-07, simulated, sinks mqtt"), "{}", o.out);
+    assert!(
+        o.out.contains("ok: cmm-07, simulated, sinks mqtt"),
+        "{}",
+        o.out
+    );
 }
 
 #[test]
@@ -162,8 +192,10 @@ fn a_relative_password_file_is_a_systemd_credential_when_the_unit_has_credential
     let o = check(&file, &[], Some(&creds));
     assert_eq!(o.code, Some(1), "{}", o.err);
     assert!(
-        o.err.contains(&format!("{} does not exist", creds.join("mqtt.pass").display()))
-            && o.err.contains("LoadCredential="),
+        o.err.contains(&format!(
+            "{} does not exist",
+            creds.join("mqtt.pass").display()
+        )) && o.err.contains("LoadCredential="),
         "{}",
         o.err
     );
@@ -186,10 +218,17 @@ fn a_plc_listen_address_in_use_is_named_at_its_key() {
     let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = held.local_addr().unwrap();
     let file = d.0.join("cmm.toml");
-    std::fs::write(&file, format!("{}\n[plc]\nlisten = \"{addr}\"\n", good(&d.0))).unwrap();
+    std::fs::write(
+        &file,
+        format!("{}\n[plc]\nlisten = \"{addr}\"\n", good(&d.0)),
+    )
+    .unwrap();
     let o = check(&file, &[], None);
     assert_eq!(o.code, Some(1), "{}", o.err);
-    let want = format!("{}:15:1: key plc.listen: {addr} is already in use", file.display());
+    let want = format!(
+        "{}:15:1: key plc.listen: {addr} is already in use",
+        file.display()
+    );
     assert!(o.err.contains(&want), "{}", o.err);
     drop(held);
     let o = check(&file, &[], None);
@@ -200,7 +239,11 @@ fn a_plc_listen_address_in_use_is_named_at_its_key() {
 fn default_directories_are_under_the_units_state_directory() {
     let d = Dir::new("statedir");
     let file = d.0.join("cmm.toml");
-    std::fs::write(&file, "[instrument]\ntransport = \"simulated\"\n[plots]\nenabled = false\n").unwrap();
+    std::fs::write(
+        &file,
+        "[instrument]\ntransport = \"simulated\"\n[plots]\nenabled = false\n",
+    )
+    .unwrap();
     let unit_dir = d.0.join("var-lib-freeformd-cmm-01");
     let o = Command::new(env!("CARGO_BIN_EXE_freeformd"))
         .arg("check-config")
@@ -209,7 +252,12 @@ fn default_directories_are_under_the_units_state_directory() {
         .output()
         .unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
-    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     for leaf in ["state", "results"] {
         let want = format!("dir = \"{}\"", unit_dir.join(leaf).display());
         assert!(out.contains(&want), "{want} not in {out}");

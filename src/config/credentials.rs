@@ -47,9 +47,7 @@ fn under_credentials_root(p: &Path) -> Option<PathBuf> {
         _ => return None,
     }
     let name: PathBuf = parts.collect();
-    let plain = name
-        .components()
-        .all(|c| matches!(c, Component::Normal(_)));
+    let plain = name.components().all(|c| matches!(c, Component::Normal(_)));
     (plain && !name.as_os_str().is_empty()).then_some(name)
 }
 
@@ -66,7 +64,10 @@ mod tests {
 
     #[test]
     fn a_relative_secret_is_a_credential_name_under_systemd() {
-        assert_eq!(at("mqtt.pass", Some(CREDS)), Path::new(CREDS).join("mqtt.pass"));
+        assert_eq!(
+            at("mqtt.pass", Some(CREDS)),
+            Path::new(CREDS).join("mqtt.pass")
+        );
         assert_eq!(
             at("./tls/key.pem", Some(CREDS)),
             Path::new(CREDS).join("tls/key.pem")
@@ -81,17 +82,26 @@ mod tests {
 
     #[test]
     fn other_absolute_paths_stay_as_written() {
-        assert_eq!(at("/etc/ssl/ca.pem", Some(CREDS)), Path::new("/etc/ssl/ca.pem"));
+        assert_eq!(
+            at("/etc/ssl/ca.pem", Some(CREDS)),
+            Path::new("/etc/ssl/ca.pem")
+        );
         assert_eq!(
             at("/run/credentials/x/../../etc/shadow", Some(CREDS)),
             Path::new("/run/credentials/x/../../etc/shadow")
         );
-        assert_eq!(at("/run/credentials/only-a-unit", Some(CREDS)), Path::new("/run/credentials/only-a-unit"));
+        assert_eq!(
+            at("/run/credentials/only-a-unit", Some(CREDS)),
+            Path::new("/run/credentials/only-a-unit")
+        );
     }
 
     #[test]
     fn without_credentials_a_relative_secret_is_beside_the_config_file() {
-        assert_eq!(at("secrets/mqtt.pass", None), Path::new("/etc/freeformd/secrets/mqtt.pass"));
+        assert_eq!(
+            at("secrets/mqtt.pass", None),
+            Path::new("/etc/freeformd/secrets/mqtt.pass")
+        );
         let run = "/run/credentials/freeformd@cmm-01.service/mqtt.pass";
         assert_eq!(at(run, None), Path::new(run));
     }

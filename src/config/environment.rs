@@ -117,18 +117,16 @@ fn writable_problem(dir: &Path) -> Option<String> {
         ));
     }
     let probe = probe_name(existing);
-    let made = OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&probe);
+    let made = OpenOptions::new().write(true).create_new(true).open(&probe);
     match made {
         Ok(_) => {
             let _ = std::fs::remove_file(&probe);
             None
         }
-        Err(e) if existing == dir => {
-            Some(format!("{} cannot be written by this user: {e}", dir.display()))
-        }
+        Err(e) if existing == dir => Some(format!(
+            "{} cannot be written by this user: {e}",
+            dir.display()
+        )),
         Err(e) => Some(format!(
             "{} cannot be created: {} cannot be written by this user: {e}",
             dir.display(),
@@ -215,7 +213,11 @@ mod tests {
         std::fs::write(d.join("file"), "x").unwrap();
         let m = writable_problem(&d.join("file/results")).unwrap();
         assert!(m.contains("is not a directory"), "{m}");
-        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1, "probe left behind");
+        assert_eq!(
+            std::fs::read_dir(&d).unwrap().count(),
+            1,
+            "probe left behind"
+        );
         std::fs::remove_dir_all(&d).unwrap();
     }
 
@@ -227,7 +229,9 @@ mod tests {
         assert!(font_problem(&f).unwrap().contains("not a TrueType"));
         std::fs::write(&f, [0u8, 1, 0, 0, 0, 9]).unwrap();
         assert_eq!(font_problem(&f), None);
-        assert!(font_problem(&d.join("none.ttf")).unwrap().contains("does not exist"));
+        assert!(font_problem(&d.join("none.ttf"))
+            .unwrap()
+            .contains("does not exist"));
         std::fs::remove_dir_all(&d).unwrap();
     }
 

@@ -82,7 +82,11 @@ fn default_output_dir() -> PathBuf {
 /// writable), else under `/var/lib/freeformd`.
 fn service_dir(leaf: &str) -> PathBuf {
     let unit_dir = std::env::var_os("STATE_DIRECTORY")
-        .and_then(|v| v.to_str().and_then(|s| s.split(':').next()).map(PathBuf::from))
+        .and_then(|v| {
+            v.to_str()
+                .and_then(|s| s.split(':').next())
+                .map(PathBuf::from)
+        })
         .filter(|p| p.is_absolute());
     unit_dir
         .unwrap_or_else(|| PathBuf::from("/var/lib/freeformd"))
