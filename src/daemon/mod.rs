@@ -79,7 +79,8 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
             // `--scans N` on the built-in instrument: it measures N parts and
             // no more, so the run does not stop in the middle of part N + 1
             // (and the next run does not find that part half measured).
-            if let (Some(n), 0) = (opts.scans, c.simulated.scans) {
+            let simulated = c.instrument.transport == TransportKind::Simulated;
+            if let (Some(n), 0, true) = (opts.scans, c.simulated.scans, simulated) {
                 c.simulated.scans = n;
             }
             c
