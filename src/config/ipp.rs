@@ -26,6 +26,10 @@ pub struct IppConfig {
     /// CSV `i,j,x,y,z,nx,ny,nz`: the nominal lattice in part coordinates
     /// (mm) with outward unit normals, measured in row order.
     pub plan: PathBuf,
+    /// Passes over the plan this run makes before it waits (`run --scans
+    /// N`); not a configuration key.
+    #[serde(skip)]
+    pub max_passes: Option<usize>,
     /// `ChangeTool` name; none keeps the server's active tool.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tool: Option<String>,

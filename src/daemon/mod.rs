@@ -83,6 +83,10 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
             if let (Some(n), 0, true) = (opts.scans, c.simulated.scans, simulated) {
                 c.simulated.scans = n;
             }
+            // Likewise an I++ instrument measures the plan N times, not N + 1.
+            if let (Some(n), Some(ipp)) = (opts.scans, c.ipp.as_mut()) {
+                ipp.max_passes = Some(n);
+            }
             c
         }
         Err(e) => {

@@ -98,7 +98,13 @@ impl IppSource {
         });
         let mut backoff = Backoff::new(Duration::from_millis(500), Duration::from_secs(30));
         let mut last_tag = 0;
+        let mut passes = 0usize;
         while !self.stopping() {
+            if self.cfg.max_passes.is_some_and(|n| passes >= n) {
+                // `run --scans N` is done measuring: wait for the stop.
+                self.shared.sleep(Duration::from_millis(200));
+                continue;
+            }
             let g = grid.get_or_insert_with(|| self.start_grid(&plan));
             let result = self.session(&plan, g, &mut last_tag, &mut backoff);
             match result {
@@ -110,6 +116,7 @@ impl IppSource {
                     });
                     tracing::info!(grid = g.id, misses = g.misses, "plan measured");
                     grid = None;
+                    passes += 1;
                 }
                 Err(End::Shutdown) => break,
                 Err(End::Fatal(e)) => {
