@@ -234,7 +234,7 @@ pub const RESERVED_FILE_NAMES: [&str; 6] = [
 /// (`residual`, `smooth_<λc>`, `rough_<λc>` as PNG and SVG).
 pub fn is_figure_name(name: &str) -> bool {
     [".png", ".svg"].iter().any(|x| name.ends_with(x))
-        && ["residual", "smooth_", "rough_"]
+        && ["residual", "smooth_", "rough_", "surface_3d"]
             .iter()
             .any(|p| name.starts_with(p))
 }

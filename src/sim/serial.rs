@@ -15,10 +15,9 @@ use crate::protocol::cmml::{
 };
 use crate::scan::Scan;
 use crate::sim::Rng;
-use serialport::{SerialPort, TTYPort};
 use std::collections::VecDeque;
 use std::io::{self, Read};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -290,34 +289,7 @@ impl Drop for SerialSim {
     }
 }
 
-/// A pty pair, close-on-exec, with `link` (if given) pointing at the slave.
-pub(crate) fn open_pair(link: Option<&Path>) -> io::Result<(TTYPort, TTYPort)> {
-    let (master, slave) = TTYPort::pair().map_err(io::Error::other)?;
-    set_cloexec(&master)?;
-    set_cloexec(&slave)?;
-    if let (Some(link), Some(name)) = (link, slave.name()) {
-        let tmp = link.with_extension("tmp-link");
-        let _ = std::fs::remove_file(&tmp);
-        std::os::unix::fs::symlink(&name, &tmp)?;
-        std::fs::rename(&tmp, link)?;
-    }
-    Ok((master, slave))
-}
-
-/// `TTYPort::pair` opens both ends without `O_CLOEXEC`: a child process
-/// (a daemon under test, spawned by the process hosting the simulator) would
-/// inherit the master and keep the pty alive after a simulated hang-up.
-pub(crate) fn set_cloexec(port: &TTYPort) -> io::Result<()> {
-    use std::os::fd::AsRawFd;
-    crate::util::unix::add_fd_flag(port.as_raw_fd(), crate::util::unix::FdFlag::CloseOnExec)
-}
-
-pub(crate) fn port_path(slave: &TTYPort, link: Option<&Path>) -> PathBuf {
-    match link {
-        Some(l) => l.to_path_buf(),
-        None => PathBuf::from(slave.name().unwrap_or_default()),
-    }
-}
+pub(crate) use super::wire::{open_pair, port_path};
 
 /// One line from the host: `$ACK` and `$NAK` update what the device knows.
 fn host_line(c: Chunk<'_>, host: &Mutex<HostState>) {
