@@ -19,6 +19,7 @@
 //! PNG always, SVG when asked for (`[plots] svg`). Drawn with plotters.
 
 use crate::pipeline::{FilterOutcome, Processed};
+use crate::surface::bspline::{cross, dot, sub};
 use crate::util::num::{sig, tick};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -74,19 +75,6 @@ struct Frame {
     n: [f64; 3],
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
 fn unit(a: [f64; 3]) -> Option<[f64; 3]> {
     let l = dot(a, a).sqrt();
     (l > 0.0 && l.is_finite()).then(|| [a[0] / l, a[1] / l, a[2] / l])

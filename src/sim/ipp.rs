@@ -24,6 +24,7 @@ use crate::protocol::ipp::{
     self, calls, format_response, parse_command, CommandLine, Csy, ErrorReply, Item, LineSplitter,
     PtReport, Reply, Tag,
 };
+use crate::surface::bspline::{cross, dot, sub};
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -904,21 +905,8 @@ pub fn plan_csv(surface: &Surface, nu: usize, nv: usize, spacing: f64) -> String
 fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
 fn scale(a: [f64; 3], k: f64) -> [f64; 3] {
     [a[0] * k, a[1] * k, a[2] * k]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 fn normalise(v: [f64; 3]) -> [f64; 3] {
     scale(v, 1.0 / dot(v, v).sqrt())
