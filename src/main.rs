@@ -151,7 +151,8 @@ struct ProcessArgs {
     /// Degree in u,v, e.g. 3,3.
     #[arg(long, value_parser = parse_pair)]
     degree: Option<[usize; 2]>,
-    /// Control points in u,v, e.g. 14,17, or auto (from the longest cut-off).
+    /// Control points in u,v, e.g. 14,17; auto (from the longest cut-off and
+    /// the patch); or plane (the least-squares plane).
     #[arg(long = "control-points", value_parser = ControlPointsChoice::parse)]
     control_points: Option<ControlPointsChoice>,
     /// Cut-off wavelength in mm (repeat for several).

@@ -10,8 +10,8 @@ use crate::diffusion::{
 use crate::mesh::{LatticeMesh, MassKind, Operators};
 use crate::scan::Scan;
 use crate::surface::{
-    auto_control_points, fit_scan, removed_fractions, ControlPoints, Fit, FitError, FitSettings,
-    Probe, Removed,
+    auto_shape, fit_scan, removed_fractions, ControlPoints, Fit, FitError, FitSettings, Probe,
+    Removed,
 };
 use std::fmt;
 use std::time::Instant;
@@ -298,17 +298,28 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     })
 }
 
-/// The fit settings with `ControlPoints::Auto` replaced by the counts the
-/// longest cut-off calls for.
+/// The fit settings with `ControlPoints::Auto` replaced by the degree and
+/// counts the longest cut-off calls for (`surface::auto`).
 fn resolved_fit(scan: &Scan, settings: &ProcessSettings) -> FitSettings {
     let fit = &settings.fit;
     let longest = settings.filter.cutoffs_mm.iter().copied().reduce(f64::max);
-    let (ncu, ncv) = match fit.control_points {
-        ControlPoints::Explicit(a, b) => (a, b),
-        ControlPoints::Auto => auto_control_points(scan, fit.degree, longest),
+    let (degree, (ncu, ncv)) = match fit.control_points {
+        ControlPoints::Explicit(a, b) => (fit.degree, (a, b)),
+        ControlPoints::Plane => return fit.clone(),
+        ControlPoints::Auto => {
+            let shape = auto_shape(scan, fit.degree, longest);
+            (shape.degree, shape.control_points)
+        }
+    };
+    // A line in both directions is the plane, not a bilinear patch (whose
+    // twist would take part of any diagonal waviness).
+    let control_points = match (degree, ncu, ncv) {
+        ((1, 1), 2, 2) if fit.control_points == ControlPoints::Auto => ControlPoints::Plane,
+        _ => ControlPoints::Explicit(ncu, ncv),
     };
     FitSettings {
-        control_points: ControlPoints::Explicit(ncu, ncv),
+        degree,
+        control_points,
         ..fit.clone()
     }
 }

@@ -6,7 +6,7 @@
 //! - the reported `fit.transmission` is what the real (nonlinear, parameter
 //!   corrected) fit does to a sinusoid, measured on its residual;
 //! - explicit counts give the documented transmission: that of the
-//!   cardinal cubic spline projection of `surface::fit::AUTO_KNOT_SPACING_CUTOFFS`,
+//!   cardinal cubic spline projection of `surface::auto::AUTO_KNOT_SPACING_CUTOFFS`,
 //!   `R(ω) = sinc⁸(ω/2) / Σ_k sinc⁸(ω/2 + πk)`, `ω = 2πΔ/λ`, where the
 //!   patch holds many spans, and the finite-patch table of
 //!   docs/metrology.md where it holds few;

@@ -5,18 +5,23 @@
 //! component times `exp(−π(αλc/λ)²)`: the FFT reference in closed form,
 //! evaluated on the same nodes and the same evaluated region as freeformd.
 //!
-//! Measured (`cargo test --test spectral_reference -- --nocapture`):
-//! roughness Sq −0.17 % / −0.10 % / −4.9 % and Sa −0.17 % / −0.12 % / −4.7 %
-//! at λc = 0.25 / 0.8 / 2.5 mm; waviness Sq −51 % / −55 % / −55 %. The
-//! 2.5 mm roughness and all waviness miss the 1 % and 3 %: the
-//! default F-operator (`control_points = "auto"`, knot spacing 2 × 2.5 mm,
-//! here one bicubic span over the 4 mm patch) removes most of the 2 and
-//! 2.8 mm waviness before any filter sees it (docs/metrology.md's
-//! finite-patch table), not the diffusion filter: with a plane as the
-//! F-operator (its plane taken from the reference too) every cut-off is
-//! within 0.17 % (roughness) and 0.02 % (waviness). So the default test
-//! asserts the two short cut-offs' roughness within 1 % and prints the
-//! rest; the plane-fit test asserts the 1 % and 3 % everywhere.
+//! The reference is levelled as established texture software levels a
+//! flat part before its FFT filter: the least-squares plane of the field
+//! over the measured nodes (computed here by ordinary least squares, not
+//! taken from freeformd) is the form; the Gaussian keeps a plane, so it
+//! leaves the roughness alone and comes off the waviness. The field's own
+//! plane is not zero: a sinusoid with whole periods over the closed patch
+//! still correlates with x (a 2 mm wave along x loses 12 % of its power to
+//! it).
+//!
+//! Measured (`cargo test --test spectral_reference -- --nocapture`), at
+//! λc = 0.25 / 0.8 / 2.5 mm, with the default settings (`control_points =
+//! "auto"`, which on a patch shorter than two longest cut-offs is the
+//! least-squares plane, `surface::auto`): roughness Sq −0.17 / −0.01 /
+//! −0.00 %, Sa −0.17 / −0.01 / −0.00 %, waviness Sq +0.01 / −0.00 /
+//! +0.01 %. Before the automatic fit knew short patches it was one bicubic
+//! span here and lost 51–55 % of the waviness; a bilinear patch (degree 1,
+//! 2 × 2 control points) still loses 10 % of it to its twist term.
 
 use freeformd::areal::{areal_parameters, Facets, ParameterSettings};
 use freeformd::diffusion::gaussian_transmission;
@@ -62,9 +67,41 @@ fn field(c: &[(f64, f64, f64, f64)], x: f64, y: f64, cutoff: Option<f64>) -> f64
         .sum()
 }
 
+/// The ordinary least-squares plane `a + b x + c y` of `values` at the
+/// nodes, solved by Cramer's rule on the 3 × 3 normal equations.
+fn ls_plane(xy: &[(f64, f64)], values: &[f64]) -> impl Fn(f64, f64) -> f64 {
+    let mut m = [[0.0; 3]; 3];
+    let mut r = [0.0; 3];
+    for (&(x, y), &z) in xy.iter().zip(values) {
+        let basis = [1.0, x, y];
+        for a in 0..3 {
+            r[a] += basis[a] * z;
+            for b in 0..3 {
+                m[a][b] += basis[a] * basis[b];
+            }
+        }
+    }
+    let det = |m: &[[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(&m);
+    let coef: Vec<f64> = (0..3)
+        .map(|k| {
+            let mut mk = m;
+            for (row, value) in mk.iter_mut().zip(r) {
+                row[k] = value;
+            }
+            det(&mk) / d
+        })
+        .collect();
+    move |x, y| coef[0] + coef[1] * x + coef[2] * y
+}
+
 /// Signed relative deviations (roughness Sq, Sa, waviness Sq) from the
-/// reference per cut-off, for these settings.
-fn deviations(settings: &ProcessSettings, plane: bool) -> Vec<(f64, [f64; 3])> {
+/// levelled reference per cut-off, for these settings.
+fn deviations(settings: &ProcessSettings) -> Vec<(f64, [f64; 3])> {
     let c = components();
     let mut scan = Scan::new(N, N);
     for i in 0..N {
@@ -74,38 +111,20 @@ fn deviations(settings: &ProcessSettings, plane: bool) -> Vec<(f64, [f64; 3])> {
         }
     }
     let p = process(&scan, settings).unwrap();
+    let xy: Vec<(f64, f64)> = p
+        .nodes
+        .iter()
+        .map(|&(i, j)| (i as f64 * H, j as f64 * H))
+        .collect();
+    let at = |cutoff| -> Vec<f64> { xy.iter().map(|&(x, y)| field(&c, x, y, cutoff)).collect() };
+    let full = at(None);
+    let plane = ls_plane(&xy, &full);
+    let form: Vec<f64> = xy.iter().map(|&(x, y)| plane(x, y)).collect();
     let mut out = Vec::new();
     for f in &p.filters {
-        let at = |cutoff| -> Vec<f64> {
-            p.nodes
-                .iter()
-                .map(|&(i, j)| field(&c, i as f64 * H, j as f64 * H, cutoff))
-                .collect()
-        };
-        // With a plane F-operator the plane it fits (linear, so the
-        // Gaussian keeps it) is taken from the reference's smooth part too:
-        // `linear` = field − residual (the tilt's cos differs from 1 by
-        // 5e-5). The spline fit is not linear; its reference is the field.
-        let full = at(None);
-        let linear: Vec<f64> = match plane {
-            true => full
-                .iter()
-                .zip(&p.fit.feet)
-                .map(|(a, ft)| a - ft.residual)
-                .collect(),
-            false => vec![0.0; full.len()],
-        };
-        let smooth: Vec<f64> = at(Some(f.cutoff_mm))
-            .iter()
-            .zip(&linear)
-            .map(|(g, l)| g - l)
-            .collect();
-        let rough: Vec<f64> = full
-            .iter()
-            .zip(&smooth)
-            .zip(&linear)
-            .map(|((a, b), l)| a - l - b)
-            .collect();
+        let gaussian = at(Some(f.cutoff_mm));
+        let smooth: Vec<f64> = gaussian.iter().zip(&form).map(|(g, l)| g - l).collect();
+        let rough: Vec<f64> = full.iter().zip(&gaussian).map(|(a, g)| a - g).collect();
         let evaluated = |v: usize| f.evaluated[v];
         // Heights only (Sq, Sa): no facets for the slopes.
         let (facets, settings) = (Facets::NONE, ParameterSettings::default());
@@ -129,32 +148,49 @@ fn print(name: &str, d: &[(f64, [f64; 3])]) {
     }
 }
 
-#[test]
-fn default_roughness_at_0_25_and_0_8_mm_is_within_1_percent_of_the_spectral_reference() {
-    let d = deviations(&ProcessSettings::default(), false);
-    print("default", &d);
-    for (lc, [sq, sa, _]) in d.into_iter().filter(|(lc, _)| *lc < 1.0) {
-        assert!(sq.abs() < 0.01 && sa.abs() < 0.01, "λc {lc}: {sq} {sa}");
-    }
-}
-
-#[test]
-fn with_a_plane_as_the_f_operator_every_cut_off_meets_1_and_3_percent() {
-    // The same field with the plane-only fit (the ISO F-operator of a
-    // plane): what is left is the diffusion filter's own deviation.
-    use freeformd::surface::{ControlPoints, FitSettings};
-    let settings = ProcessSettings {
-        fit: FitSettings {
-            degree: (1, 1),
-            control_points: ControlPoints::Explicit(2, 2),
-            ..FitSettings::default()
-        },
-        ..ProcessSettings::default()
-    };
-    let d = deviations(&settings, true);
-    print("plane fit", &d);
+fn assert_within_1_and_3_percent(d: &[(f64, [f64; 3])]) {
     for (lc, [sq, sa, wq]) in d {
         assert!(sq.abs() < 0.01 && sa.abs() < 0.01, "λc {lc}: {sq} {sa}");
         assert!(wq.abs() < 0.03, "λc {lc}: waviness {wq}");
     }
+}
+
+#[test]
+fn default_settings_meet_1_percent_roughness_and_3_percent_waviness_at_every_cutoff() {
+    let d = deviations(&ProcessSettings::default());
+    print("default", &d);
+    assert_within_1_and_3_percent(&d);
+}
+
+#[test]
+fn on_this_patch_the_default_f_operator_is_the_least_squares_plane() {
+    // 4 mm against a longest cut-off of 2.5 mm: no curved fit can tell
+    // form from waviness here, so auto takes the plane (surface::auto).
+    use freeformd::surface::SurfaceKind;
+    let mut scan = Scan::new(N, N);
+    for i in 0..N {
+        for j in 0..N {
+            scan.set(i, j, [i as f64 * H, j as f64 * H, 0.0]);
+        }
+    }
+    let p = process(&scan, &ProcessSettings::default()).unwrap();
+    assert_eq!(p.fit.kind, SurfaceKind::Plane);
+    let at_longest = &p.transmission.last().unwrap().removed[0];
+    let (u, v) = (at_longest.u.unwrap(), at_longest.v.unwrap());
+    assert!(u < 0.1 && v < 0.1, "the plane removes {u} / {v} of 2.5 mm");
+}
+
+#[test]
+fn an_explicit_plane_meets_1_and_3_percent_at_every_cutoff_too() {
+    use freeformd::surface::{ControlPoints, FitSettings};
+    let settings = ProcessSettings {
+        fit: FitSettings {
+            control_points: ControlPoints::Plane,
+            ..FitSettings::default()
+        },
+        ..ProcessSettings::default()
+    };
+    let d = deviations(&settings);
+    print("plane", &d);
+    assert_within_1_and_3_percent(&d);
 }

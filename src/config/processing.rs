@@ -16,7 +16,8 @@ pub struct FitConfig {
     /// Degree in u (lattice index i) and v (index j).
     #[serde(default = "default_degree")]
     pub degree: [usize; 2],
-    /// `"auto"` (from the longest cut-off and the patch) or `[nu, nv]`.
+    /// `"auto"` (from the longest cut-off and the patch), `"plane"` (the
+    /// least-squares plane) or `[nu, nv]`.
     #[serde(default)]
     pub control_points: ControlPointsChoice,
     /// Parameter-correction passes (0 disables correction).
@@ -49,11 +50,12 @@ impl Default for FitConfig {
     }
 }
 
-/// `[fit] control_points`: `"auto"` or two counts `[nu, nv]`.
+/// `[fit] control_points`: `"auto"`, `"plane"` or two counts `[nu, nv]`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum ControlPointsChoice {
     #[default]
     Auto,
+    Plane,
     Counts([usize; 2]),
 }
 
@@ -61,6 +63,7 @@ impl Serialize for ControlPointsChoice {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         match self {
             ControlPointsChoice::Auto => s.serialize_str("auto"),
+            ControlPointsChoice::Plane => s.serialize_str("plane"),
             ControlPointsChoice::Counts(c) => c.serialize(s),
         }
     }
@@ -78,14 +81,15 @@ impl<'de> serde::de::Visitor<'de> for ChoiceVisitor {
     type Value = ControlPointsChoice;
 
     fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-        f.write_str("\"auto\" or two whole numbers like [14, 17]")
+        f.write_str("\"auto\", \"plane\" or two whole numbers like [14, 17]")
     }
 
     fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Self::Value, E> {
         match v {
             "auto" => Ok(ControlPointsChoice::Auto),
+            "plane" => Ok(ControlPointsChoice::Plane),
             _ => Err(E::custom(format!(
-                "{v:?} is not \"auto\" or two whole numbers like [14, 17]"
+                "{v:?} is not \"auto\", \"plane\" or two whole numbers like [14, 17]"
             ))),
         }
     }
@@ -93,7 +97,7 @@ impl<'de> serde::de::Visitor<'de> for ChoiceVisitor {
     fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
         let wrong = || {
             <A::Error as serde::de::Error>::custom(
-                "control points are \"auto\" or two whole numbers like [14, 17]",
+                "control points are \"auto\", \"plane\" or two whole numbers like [14, 17]",
             )
         };
         let a: usize = seq.next_element()?.ok_or_else(wrong)?;
@@ -106,12 +110,14 @@ impl<'de> serde::de::Visitor<'de> for ChoiceVisitor {
 }
 
 impl ControlPointsChoice {
-    /// `auto` or `nu,nv` (one number: the same in both directions), the
-    /// command line's spelling.
+    /// `auto`, `plane` or `nu,nv` (one number: the same in both
+    /// directions), the command line's spelling.
     pub fn parse(s: &str) -> Result<ControlPointsChoice, String> {
         let s = s.trim();
-        if s == "auto" {
-            return Ok(ControlPointsChoice::Auto);
+        match s {
+            "auto" => return Ok(ControlPointsChoice::Auto),
+            "plane" => return Ok(ControlPointsChoice::Plane),
+            _ => {}
         }
         let parts: Vec<&str> = s.split(',').map(str::trim).collect();
         let counts: Option<Vec<usize>> = parts.iter().map(|p| p.parse().ok()).collect();
@@ -119,7 +125,7 @@ impl ControlPointsChoice {
             Some([a, b]) => Ok(ControlPointsChoice::Counts([*a, *b])),
             Some([a]) => Ok(ControlPointsChoice::Counts([*a, *a])),
             _ => Err(format!(
-                "{s:?} is not \"auto\" or two whole numbers like 14,17"
+                "{s:?} is not \"auto\", \"plane\" or two whole numbers like 14,17"
             )),
         }
     }
@@ -127,6 +133,7 @@ impl ControlPointsChoice {
     fn settings(self) -> ControlPoints {
         match self {
             ControlPointsChoice::Auto => ControlPoints::Auto,
+            ControlPointsChoice::Plane => ControlPoints::Plane,
             ControlPointsChoice::Counts([a, b]) => ControlPoints::Explicit(a, b),
         }
     }
@@ -465,6 +472,11 @@ mod tests {
         assert_eq!(c.fit.settings().control_points, ControlPoints::Auto);
         let c = fit_table("control_points = \"auto\"").unwrap();
         assert_eq!(c.fit.control_points, ControlPointsChoice::Auto);
+        let c = fit_table("control_points = \"plane\"").unwrap();
+        assert_eq!(c.fit.settings().control_points, ControlPoints::Plane);
+        assert!(toml::to_string(&c.fit)
+            .unwrap()
+            .contains("control_points = \"plane\""));
         let c = fit_table("control_points = [8, 7]").unwrap();
         assert_eq!(c.fit.control_points, ControlPointsChoice::Counts([8, 7]));
         assert_eq!(
@@ -546,6 +558,10 @@ mod tests {
         assert_eq!(
             ControlPointsChoice::parse("9"),
             Ok(ControlPointsChoice::Counts([9, 9]))
+        );
+        assert_eq!(
+            ControlPointsChoice::parse("plane"),
+            Ok(ControlPointsChoice::Plane)
         );
         let e = ControlPointsChoice::parse("lots").unwrap_err();
         assert!(e.contains("\"lots\" is not \"auto\""), "{e}");

@@ -12,7 +12,7 @@ use crate::config::Config;
 use crate::diffusion::robust::RobustReport;
 use crate::mesh::MassKind;
 use crate::pipeline::Processed;
-use crate::surface::ControlPoints;
+use crate::surface::{ControlPoints, SurfaceKind};
 use crate::verdict::Verdict;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -59,6 +59,20 @@ pub enum ControlPointsRule {
     /// written before `auto` existed).
     #[default]
     Explicit,
+    /// `control_points = "plane"`: the least-squares plane.
+    Plane,
+}
+
+/// `fit.surface`: what the reference surface is.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SurfaceRecord {
+    /// A least-squares B-spline (every result written before the plane).
+    #[default]
+    BSpline,
+    /// The total least-squares plane, written as a degree-(1, 1) surface
+    /// whose control points form a parallelogram.
+    Plane,
 }
 
 /// One entry of `fit.transmission`: the fraction of a sinusoid of each
@@ -85,6 +99,8 @@ pub struct FitRecord {
     pub control_points: [usize; 2],
     #[serde(default)]
     pub control_points_rule: ControlPointsRule,
+    #[serde(default)]
+    pub surface: SurfaceRecord,
     pub rms: f64,
     pub max_abs: f64,
     pub iterations: usize,
@@ -354,6 +370,11 @@ fn fit_record(p: &Processed) -> FitRecord {
         control_points_rule: match p.control_points {
             ControlPoints::Auto => ControlPointsRule::Auto,
             ControlPoints::Explicit(..) => ControlPointsRule::Explicit,
+            ControlPoints::Plane => ControlPointsRule::Plane,
+        },
+        surface: match fit.kind {
+            SurfaceKind::BSpline => SurfaceRecord::BSpline,
+            SurfaceKind::Plane => SurfaceRecord::Plane,
         },
         rms: fit.rms,
         max_abs: fit.max_abs,
@@ -694,6 +715,7 @@ pub(crate) mod tests {
                 degree: [1, 1],
                 control_points: [2, 2],
                 control_points_rule: ControlPointsRule::Explicit,
+                surface: SurfaceRecord::BSpline,
                 rms: 0.001,
                 max_abs: 0.003,
                 iterations: 0,

@@ -3,7 +3,7 @@
 //! Numbers are written with Rust's shortest round-trip formatting, so every
 //! f64 in a file parses back to the same bits.
 
-use super::record::{ControlPointsRule, ResultRecord};
+use super::record::{ControlPointsRule, FitRecord, ResultRecord, SurfaceRecord};
 use crate::pipeline::Processed;
 use std::fmt::Write as _;
 
@@ -80,24 +80,33 @@ pub fn points_csv(p: &Processed) -> Vec<String> {
     parts
 }
 
+/// "14x17 (auto) degree (3, 3)", or "least-squares plane (auto)".
+fn fit_shape(fit: &FitRecord) -> String {
+    let rule = match fit.control_points_rule {
+        ControlPointsRule::Auto => " (auto)",
+        ControlPointsRule::Explicit | ControlPointsRule::Plane => "",
+    };
+    match fit.surface {
+        SurfaceRecord::Plane => format!("least-squares plane{rule}"),
+        SurfaceRecord::BSpline => format!(
+            "{}x{}{rule} degree ({}, {})",
+            fit.control_points[0], fit.control_points[1], fit.degree[0], fit.degree[1]
+        ),
+    }
+}
+
 /// A few lines for a person at a terminal.
 pub fn summary(r: &ResultRecord) -> String {
     let mut s = String::new();
     let fit = &r.fit;
     let verdict = &r.verdict;
-    let _ = writeln!(
+    let _ =
+        writeln!(
         s,
-        "{} points ({} interior), fit {}x{}{} degree ({}, {}): RMS {:.3} µm, max |r| {:.3} µm, {} correction passes{}",
+        "{} points ({} interior), fit {}: RMS {:.3} µm, max |r| {:.3} µm, {} correction passes{}",
         r.points,
         r.interior_points,
-        fit.control_points[0],
-        fit.control_points[1],
-        match fit.control_points_rule {
-            ControlPointsRule::Auto => " (auto)",
-            ControlPointsRule::Explicit => "",
-        },
-        fit.degree[0],
-        fit.degree[1],
+        fit_shape(fit),
         fit.rms * 1e3,
         fit.max_abs * 1e3,
         fit.iterations,

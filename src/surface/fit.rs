@@ -25,11 +25,14 @@ use std::fmt;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ControlPoints {
     /// Chosen from the longest cut-off and the patch size
-    /// ([`auto_control_points`]): the F-operator must remove form, not the
+    /// ([`super::auto::auto_shape`]): the F-operator must remove form, not the
     /// texture the L-filter is about to separate.
     Auto,
     /// Given counts in u and v.
     Explicit(usize, usize),
+    /// The least-squares plane ([`super::plane::fit_plane`]): no curved
+    /// form at all, whatever the degree.
+    Plane,
 }
 
 /// What to fit.
@@ -71,6 +74,8 @@ pub struct FootPoint {
 /// A fitted reference surface and the measured nodes projected onto it.
 #[derive(Clone, Debug)]
 pub struct Fit {
+    /// What was fitted: a spline, or the least-squares plane written as one.
+    pub kind: SurfaceKind,
     pub surface: BSplineSurface,
     /// One per measured node, in `Scan::iter_measured` order.
     pub feet: Vec<FootPoint>,
@@ -85,6 +90,15 @@ pub struct Fit {
     /// Wall time spent in least-squares solves and in point inversion (ms).
     pub lsq_ms: f64,
     pub projection_ms: f64,
+}
+
+/// The kind of reference surface a [`Fit`] holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SurfaceKind {
+    /// A least-squares B-spline with parameter correction.
+    BSpline,
+    /// The total least-squares plane (a degree-(1, 1) parallelogram).
+    Plane,
 }
 
 /// Why no reference surface could be fitted.
@@ -129,6 +143,10 @@ impl std::error::Error for FitError {}
 
 /// Fits the reference surface to a lattice scan.
 pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
+    if settings.control_points == ControlPoints::Plane {
+        check_spans_a_surface(&scan.iter_measured().collect::<Vec<_>>())?;
+        return super::plane::fit_plane(scan);
+    }
     let (p, q) = settings.degree;
     let (ncu, ncv) = settings.counts()?;
     if p == 0 || q == 0 || p > MAX_DEGREE || q > MAX_DEGREE {
@@ -187,56 +205,18 @@ pub const OUTLIER_FACTOR: f64 = 100.0;
 
 impl FitSettings {
     /// The explicit control-point counts; `Auto` must have been resolved
-    /// with [`auto_control_points`] by whoever knows the cut-offs.
+    /// with [`super::auto::auto_shape`] by whoever knows the cut-offs.
     fn counts(&self) -> Result<(usize, usize), FitError> {
         match self.control_points {
             ControlPoints::Explicit(a, b) => Ok((a, b)),
+            ControlPoints::Plane => Ok((2, 2)),
             ControlPoints::Auto => Err(FitError::BadSettings(
                 "control points \"auto\" are chosen from the cut-offs; resolve them with \
-                 auto_control_points before fitting"
+                 auto_shape before fitting"
                     .into(),
             )),
         }
     }
-}
-
-/// Knot spacing of the automatic fit in units of the longest cut-off.
-///
-/// A least-squares cubic spline with knot spacing Δ acts on a sinusoid of
-/// wavelength λ almost like the ideal low-pass of the cardinal spline
-/// projection, `R(ω) = sinc⁸(ω/2) / Σ_k sinc⁸(ω/2 + πk)` with
-/// `ω = 2πΔ/λ`: it removes half of λ = 2Δ, nearly all of λ ≥ 3Δ and
-/// nearly none of λ ≤ 1.5Δ. With Δ = 2 λc the reference keeps every
-/// wavelength up to about 3 λc in the residual (4 λc half), so the L-filter
-/// sees the whole band it separates, and the fit still follows form on
-/// scales longer than about 6 λc (3Δ).
-pub const AUTO_KNOT_SPACING_CUTOFFS: f64 = 2.0;
-
-/// The control-point counts of `ControlPoints::Auto`: as many knot spans of
-/// at least [`AUTO_KNOT_SPACING_CUTOFFS`] × the longest cut-off as the mean
-/// lattice line holds along each direction (at least one span: a single
-/// polynomial patch of the fit's degree), at most one control point per
-/// lattice node. Without a cut-off the surface is that single patch.
-pub fn auto_control_points(
-    scan: &Scan,
-    degree: (usize, usize),
-    longest_cutoff_mm: Option<f64>,
-) -> (usize, usize) {
-    let spacing = longest_cutoff_mm
-        .filter(|c| c.is_finite() && *c > 0.0)
-        .map(|c| AUTO_KNOT_SPACING_CUTOFFS * c);
-    let (length_u, length_v) = mean_line_lengths(scan);
-    let count = |length: f64, degree: usize, nodes: usize| {
-        let spans = match spacing {
-            Some(d) if length.is_finite() => ((length / d).floor() as usize).max(1),
-            _ => 1,
-        };
-        (spans + degree).min(nodes.max(degree + 1))
-    };
-    (
-        count(length_u, degree.0, scan.nu),
-        count(length_v, degree.1, scan.nv),
-    )
 }
 
 /// Mean length along the measured points of the lattice lines in i and in
@@ -338,6 +318,7 @@ fn fit_measured(
     }
     let max_abs = feet.iter().map(|f| f.residual.abs()).fold(0.0, f64::max);
     Ok(Fit {
+        kind: SurfaceKind::BSpline,
         surface,
         feet,
         rms_history: history,
@@ -585,7 +566,7 @@ pub fn averaging_knots(params: &[f64], degree: usize, n_ctrl: usize) -> KnotVect
 }
 
 /// Dense basis matrix `N[r][c] = N_c(t_r)`.
-fn basis_matrix(params: &[f64], knots: &KnotVector) -> DMatrix<f64> {
+pub(crate) fn basis_matrix(params: &[f64], knots: &KnotVector) -> DMatrix<f64> {
     let p = knots.degree();
     let mut m = DMatrix::zeros(params.len(), knots.n_ctrl());
     let mut n = [0.0; MAX_DEGREE + 1];
@@ -930,27 +911,16 @@ mod tests {
     }
 
     #[test]
-    fn auto_control_points_space_the_knots_two_cutoffs_apart_at_least() {
-        // 4 mm along i, 2 mm along j at 0.05 mm: with λc = 0.8 mm the knot
-        // spacing must be at least 1.6 mm, so 2 spans in u and 1 in v.
+    fn an_unresolved_auto_is_refused_by_the_fit() {
         let s = lattice(81, 41, |i, j| [i as f64 * 0.05, j as f64 * 0.05, 0.0]);
         assert_eq!(mean_line_lengths(&s), (4.0, 2.0));
-        assert_eq!(auto_control_points(&s, (3, 3), Some(0.8)), (5, 4));
-        assert_eq!(auto_control_points(&s, (3, 2), Some(0.25)), (11, 6));
-        // Without a cut-off, or one longer than the patch: one span.
-        assert_eq!(auto_control_points(&s, (3, 3), None), (4, 4));
-        assert_eq!(auto_control_points(&s, (1, 1), Some(5.0)), (2, 2));
-        let e = fit_scan(
-            &s,
-            &FitSettings {
-                control_points: ControlPoints::Auto,
-                ..FitSettings::default()
-            },
-        )
-        .unwrap_err();
+        let settings = FitSettings {
+            control_points: ControlPoints::Auto,
+            ..FitSettings::default()
+        };
+        let e = fit_scan(&s, &settings).unwrap_err();
         assert!(
-            e.to_string()
-                .contains("resolve them with auto_control_points"),
+            e.to_string().contains("resolve them with auto_shape"),
             "{e}"
         );
     }
