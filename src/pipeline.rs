@@ -10,7 +10,7 @@ use crate::diffusion::{
 use crate::mesh::{LatticeMesh, MassKind, Operators};
 use crate::scan::Scan;
 use crate::surface::{
-    auto_shape, fit_scan, removed_fractions, ControlPoints, Fit, FitError, FitSettings, Probe,
+    auto_shape, fit_reference, removed_fractions, ControlPoints, Fit, FitError, FitSettings, Probe,
     Removed,
 };
 use std::fmt;
@@ -193,7 +193,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let filter = &settings.filter;
     check_filter_settings(filter)?;
     check_scan(scan, &filter.cutoffs_mm)?;
-    let fit = fit_scan(scan, &resolved_fit(scan, settings)).map_err(ProcessError::Fit)?;
+    let fit = fit_reference(scan, &resolved_fit(scan, settings)).map_err(ProcessError::Fit)?;
     let mut timings = StageTimings {
         fit: fit.lsq_ms,
         foot_points: fit.projection_ms,

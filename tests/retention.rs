@@ -320,11 +320,14 @@ fn an_output_file_system_over_90_percent_full_is_warned_about_in_the_log_status_
     assert!(df > 90.0, "df says {df} %");
     let api = get_json(port, "/api/status");
     assert_schema("http-status", &api);
-    let w = &api["disk_warnings"];
-    assert_eq!(w.as_array().map(Vec::len), Some(1), "{api}");
-    assert_eq!(w[0]["role"], "output");
+    // The output's warning; the state directory is on the machine's own
+    // disk, which may be over 90 % too (a build machine often is): it is
+    // not this test's to count.
+    let warnings = api["disk_warnings"].as_array().cloned().unwrap_or_default();
+    let output: Vec<&Value> = warnings.iter().filter(|w| w["role"] == "output").collect();
+    assert_eq!(output.len(), 1, "{api}");
     // The share df reports (df rounds up to a whole percent).
-    let pct = w[0]["used_pct"].as_f64().unwrap();
+    let pct = output[0]["used_pct"].as_f64().unwrap();
     assert!(
         pct > 90.0 && df - pct >= 0.0 && df - pct < 1.05,
         "{pct} vs df {df}"

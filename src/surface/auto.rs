@@ -244,6 +244,31 @@ mod tests {
     }
 
     #[test]
+    fn the_table_of_docs_metrology_is_what_auto_picks() {
+        // Patch length / λc, then the degree and control points picked and
+        // the estimated removal at λc (docs/metrology.md, to 0.01).
+        let rows = [
+            (1.6, 1, 2, 0.07),
+            (3.0, 2, 3, 0.04),
+            (5.0, 3, 5, 0.05),
+            (8.0, 3, 7, 0.03),
+            (40.0, 3, 23, 0.01),
+        ];
+        for (length, degree, count, removed) in rows {
+            let n = (length * 20.0) as usize + 1;
+            let a = auto_shape(&plane(n, 11, 0.05), (3, 3), Some(1.0));
+            let r = a.removed.0.unwrap();
+            eprintln!("{length}: {a:?}");
+            assert_eq!(
+                (a.degree.0, a.control_points.0),
+                (degree, count),
+                "{length}: {a:?}"
+            );
+            assert!((r - removed).abs() < 0.01, "{length}: removed {r}");
+        }
+    }
+
+    #[test]
     fn without_a_cutoff_the_surface_is_one_patch_of_the_configured_degree() {
         let a = auto_shape(&plane(81, 41, 0.05), (3, 2), None);
         assert_eq!(

@@ -25,13 +25,13 @@ use std::fmt;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ControlPoints {
     /// Chosen from the longest cut-off and the patch size
-    /// ([`super::auto::auto_shape`]): the F-operator must remove form, not the
+    /// (`surface::auto`): the F-operator must remove form, not the
     /// texture the L-filter is about to separate.
     Auto,
     /// Given counts in u and v.
     Explicit(usize, usize),
-    /// The least-squares plane ([`super::plane::fit_plane`]): no curved
-    /// form at all, whatever the degree.
+    /// The least-squares plane (`surface::plane`): no curved form at all,
+    /// whatever the degree.
     Plane,
 }
 
@@ -143,10 +143,6 @@ impl std::error::Error for FitError {}
 
 /// Fits the reference surface to a lattice scan.
 pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
-    if settings.control_points == ControlPoints::Plane {
-        check_spans_a_surface(&scan.iter_measured().collect::<Vec<_>>())?;
-        return super::plane::fit_plane(scan);
-    }
     let (p, q) = settings.degree;
     let (ncu, ncv) = settings.counts()?;
     if p == 0 || q == 0 || p > MAX_DEGREE || q > MAX_DEGREE {
@@ -205,11 +201,14 @@ pub const OUTLIER_FACTOR: f64 = 100.0;
 
 impl FitSettings {
     /// The explicit control-point counts; `Auto` must have been resolved
-    /// with [`super::auto::auto_shape`] by whoever knows the cut-offs.
+    /// with `surface::auto::auto_shape` by whoever knows the cut-offs.
     fn counts(&self) -> Result<(usize, usize), FitError> {
         match self.control_points {
             ControlPoints::Explicit(a, b) => Ok((a, b)),
-            ControlPoints::Plane => Ok((2, 2)),
+            ControlPoints::Plane => Err(FitError::BadSettings(
+                "the least-squares plane is fitted by surface::fit_reference, not as a spline"
+                    .into(),
+            )),
             ControlPoints::Auto => Err(FitError::BadSettings(
                 "control points \"auto\" are chosen from the cut-offs; resolve them with \
                  auto_shape before fitting"
@@ -420,7 +419,7 @@ fn ms_since(t0: std::time::Instant) -> f64 {
 
 /// Rejects point sets that lie on a line (or a point): no surface passes
 /// through them in a determined way, and the fit would be singular.
-fn check_spans_a_surface(measured: &[(usize, usize, [f64; 3])]) -> Result<(), FitError> {
+pub(crate) fn check_spans_a_surface(measured: &[(usize, usize, [f64; 3])]) -> Result<(), FitError> {
     let n = measured.len() as f64;
     let mut mean = [0.0; 3];
     for m in measured {

@@ -15,13 +15,14 @@
 //! correction is needed: the residual of a point is its signed distance.
 
 use super::bspline::{cross, dot, norm, sub, unit, BSplineSurface, KnotVector};
-use super::fit::{Fit, FitError, FootPoint, SurfaceKind};
+use super::fit::{check_spans_a_surface, Fit, FitError, FootPoint, SurfaceKind};
 use crate::scan::Scan;
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 /// Fits the least-squares plane to the measured nodes of `scan`.
 pub fn fit_plane(scan: &Scan) -> Result<Fit, FitError> {
     let t0 = std::time::Instant::now();
+    check_spans_a_surface(&scan.iter_measured().collect::<Vec<_>>())?;
     let points: Vec<[f64; 3]> = scan.iter_measured().map(|(_, _, p)| p).collect();
     let centre = centroid(&points).ok_or_else(|| no_plane("no point is measured"))?;
     let normal = smallest_axis(&points, centre)?;
@@ -96,13 +97,13 @@ fn smallest_axis(points: &[[f64; 3]], centre: [f64; 3]) -> Result<[f64; 3], FitE
     unit([axis[0], axis[1], axis[2]]).ok_or_else(|| no_plane("the scatter matrix has no axis"))
 }
 
+/// (e1, e2, n): two in-plane axes and the normal.
+type Frame = ([f64; 3], [f64; 3], [f64; 3]);
+
 /// In-plane axes e1 along the lattice's i direction and e2 completing a
 /// right-handed frame, with the normal oriented as the B-spline fit's
 /// (`S_u × S_v`, u along i and v along j), so residual signs agree.
-fn in_plane_axes(
-    scan: &Scan,
-    normal: [f64; 3],
-) -> Result<([f64; 3], [f64; 3], [f64; 3]), FitError> {
+fn in_plane_axes(scan: &Scan, normal: [f64; 3]) -> Result<Frame, FitError> {
     let (di, dj) = lattice_steps(scan);
     let n = match dot(cross(di, dj), normal) < 0.0 {
         true => scale(normal, -1.0),
@@ -176,7 +177,7 @@ mod tests {
         // is the lattice's own and each residual is its height, to
         // round-off (1e-12 mm on coordinates of a few mm).
         let e = 1e-3;
-        let sign = |i: usize, j: usize| if (i + j) % 2 == 0 { 1.0 } else { -1.0 };
+        let sign = |i: usize, j: usize| if (i + j).is_multiple_of(2) { 1.0 } else { -1.0 };
         let (scan, n) = tilted(|i, j| e * sign(i, j));
         let fit = fit_plane(&scan).unwrap();
         for (f, (i, j, _)) in fit.feet.iter().zip(scan.iter_measured()) {
@@ -198,6 +199,6 @@ mod tests {
             s.set(i, 0, [i as f64, 0.0, 0.0]);
         }
         let e = fit_plane(&s).unwrap_err().to_string();
-        assert!(e.contains("no least-squares plane"), "{e}");
+        assert!(e.contains("collinear"), "{e}");
     }
 }
