@@ -132,6 +132,7 @@ fn the_demo_gives_one_pass_and_one_fail_without_warnings_and_says_so() {
             assert!(digits.len() <= 3, "{word} in {params}");
         }
     }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -148,4 +149,6 @@ fn a_second_demo_run_continues_the_grid_numbers_instead_of_writing_beside_them()
     assert_eq!(names, ["1", "2", "3", "4"], "{stdout}");
     assert_eq!(result(&dir, 3)["verdict"]["status"], "PASS");
     assert_eq!(result(&dir, 4)["verdict"]["status"], "FAIL");
+    // Kept on a failure, for a look; 120 MB of figures otherwise.
+    let _ = std::fs::remove_dir_all(&dir);
 }
