@@ -902,3 +902,52 @@ fn s_filter_and_robust_flags_reach_result_json_and_the_rough_column() {
     assert!(plain["filters"][0].get("s_filter_mm").is_none());
     assert!(plain["filters"][0].get("robust").is_none());
 }
+
+#[test]
+fn a_plane_is_asked_for_by_name_and_auto_takes_it_on_a_patch_too_short_for_a_curve() {
+    // A 4 × 3 mm tilted plane with 1 µm texture: "plane" gives the
+    // least-squares plane; "auto" with a 2.5 mm cut-off takes it too (no
+    // curved fit over 4 mm can tell form from 2.5 mm waviness), and both
+    // report it in result.json and the summary.
+    let dir = tmpdir("plane-by-name");
+    let rows: Vec<(usize, usize, [f64; 3])> = (0..81)
+        .flat_map(|i| (0..61).map(move |j| (i, j)))
+        .map(|(i, j)| {
+            let (x, y) = (i as f64 * 0.05, j as f64 * 0.05);
+            (
+                i,
+                j,
+                [
+                    x,
+                    y,
+                    2.0 + 0.01 * x - 0.02 * y + 1e-3 * (7.0 * x).sin() * (5.0 * y).cos(),
+                ],
+            )
+        })
+        .collect();
+    let scan = dir.join("scan.csv");
+    write_csv(&scan, &rows);
+    for (choice, rule) in [("plane", "plane"), ("auto", "auto")] {
+        let out = dir.join(choice);
+        let o = run(&[
+            "process",
+            scan.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--control-points",
+            choice,
+            "--cutoff",
+            "2.5",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = std::fs::read_to_string(out.join("result.json")).unwrap();
+        let r: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_schema("result-file", &r);
+        assert_eq!(r["fit"]["surface"], "plane", "{choice}");
+        assert_eq!(r["fit"]["control_points_rule"], rule);
+        assert_eq!(r["fit"]["degree"], serde_json::json!([1, 1]));
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(stdout.contains("fit least-squares plane"), "{stdout}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
