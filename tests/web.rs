@@ -729,3 +729,165 @@ fn chromium_renders_the_last_grid_its_verdict_and_a_trend_point_per_result() {
     assert_eq!((png.width(), png.height()), (1280, 1000));
     env.stop(&mut daemon);
 }
+
+/// Sets the modification time of `path` to `ago` before now.
+fn set_age(path: &Path, ago: Duration) {
+    std::fs::File::options()
+        .write(true)
+        .open(path)
+        .unwrap()
+        .set_modified(std::time::SystemTime::now() - ago)
+        .unwrap();
+}
+
+fn record_file(dir: &Path) -> PathBuf {
+    ["result.json", "failure.json"]
+        .iter()
+        .map(|f| dir.join(f))
+        .find(|p| p.exists())
+        .unwrap()
+}
+
+#[test]
+fn results_retention_deleted_are_listed_as_retired_with_no_link_and_still_count_in_the_trends() {
+    let env = Env::new("web-retired");
+    let port = free_port();
+    let listen = format!("127.0.0.1:{port}");
+    env.run(&config(&env, &listen, 3, ""), 3, Duration::from_secs(120));
+    let before = result_dirs(&env);
+    let mut by_end: Vec<(String, Value)> =
+        before.iter().map(|(k, d)| (k.clone(), record(d))).collect();
+    by_end.sort_by(|a, b| a.1["ended"].as_str().cmp(&b.1["ended"].as_str()));
+    // The two oldest are ten days old: a sweep with keep_days = 7 at the
+    // next start deletes them (the third is kept as the newest).
+    let old: Vec<String> = by_end[..2].iter().map(|(k, _)| k.clone()).collect();
+    for k in &old {
+        set_age(&record_file(&before[k]), Duration::from_secs(10 * 86_400));
+    }
+    let cfg = config(&env, &listen, 1, "[retention]\nkeep_days = 7\n");
+    let mut daemon = env.spawn(&cfg, 2);
+    wait_for_http(&env, port);
+    env.wait_until(Duration::from_secs(120), "one new result reported", || {
+        get(port, "/api/status", "").json()["results"] == 1
+    });
+    let now = result_dirs(&env);
+    assert!(old.iter().all(|k| !now.contains_key(k)), "{now:?}");
+    assert_eq!(now.len(), 2, "{now:?}");
+
+    let results = get(port, "/api/results?last=10", "").json();
+    assert_schema("http-results", &results);
+    assert_eq!(
+        (results["total"].as_u64(), results["retired"].as_u64()),
+        (Some(4), Some(2))
+    );
+    for e in results["results"].as_array().unwrap() {
+        let key = e["key"].as_str().unwrap();
+        assert_eq!(e["retired"], old.iter().any(|k| k == key), "{e}");
+    }
+    for k in &old {
+        for path in [
+            format!("/api/results/{k}"),
+            format!("/api/results/{k}/files/result.json"),
+        ] {
+            let r = get(port, &path, "");
+            assert_eq!(r.status, 410, "{path}: {}", r.text());
+            assert!(
+                r.text().contains(&format!(
+                    "the result {k} was retired: [retention] deleted its files"
+                )),
+                "{}",
+                r.text()
+            );
+        }
+    }
+    for k in now.keys() {
+        assert_eq!(
+            get(port, &format!("/api/results/{k}"), "").status,
+            200,
+            "{k}"
+        );
+    }
+    assert_eq!(get(port, "/api/results/999999", "").status, 404);
+
+    // The trend counts all four parts, the retired ones with the values
+    // their files held before they were deleted.
+    let mut expected: Vec<(String, Value)> = by_end;
+    expected.extend(
+        now.iter()
+            .filter(|(k, _)| !before.contains_key(*k))
+            .map(|(k, d)| (k.clone(), record(d))),
+    );
+    let expected: Vec<(String, f64)> = expected
+        .iter()
+        .filter_map(|(k, r)| Some((k.clone(), sq_08(r)?)))
+        .collect();
+    let trends = get(port, "/api/trends?last=10", "").json();
+    let points: Vec<(String, f64)> = trends["trends"][0]["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["key"].as_str().unwrap().to_string(),
+                p["value"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(points, expected);
+
+    let history = Command::new(bin())
+        .args(["history", "--config", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&history.stdout);
+    assert!(table.contains("4 of 4 results\n2 retired:"), "{table}");
+    for k in &old {
+        let line = table
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(k))
+            .unwrap();
+        assert!(line.ends_with("retired: files deleted"), "{line}");
+    }
+    retired_rows_are_no_links_in_chromium(port, &old, now.len());
+    env.stop(&mut daemon);
+}
+
+/// The page lists the retired results greyed with "files deleted" and no
+/// link, the others as links; a retired result's address says why.
+fn retired_rows_are_no_links_in_chromium(port: u16, retired: &[String], kept: usize) {
+    let Some(browser) = chromium() else { return };
+    let o = headless(
+        browser,
+        &["--dump-dom"],
+        &format!("http://127.0.0.1:{port}/"),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dom = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        dom.matches("<tr class=\"link\" data-key=").count(),
+        kept,
+        "{dom}"
+    );
+    for k in retired {
+        let row = format!("<tr class=\"retired\" title=\"[retention] deleted its files; its values still count in the trends\"><td>{k}</td>");
+        assert!(dom.contains(&row), "{row} not in\n{dom}");
+        assert!(!dom.contains(&format!("data-key=\"{k}\"")), "{dom}");
+    }
+    assert_eq!(
+        dom.matches("<td>retired: files deleted</td>").count(),
+        retired.len()
+    );
+    assert!(
+        dom.contains("(2 retired: files deleted, values kept)"),
+        "{dom}"
+    );
+    let url = format!("http://127.0.0.1:{port}/#/result/{}", retired[0]);
+    let o = headless(browser, &["--dump-dom"], &url);
+    let dom = String::from_utf8_lossy(&o.stdout);
+    let head = format!(
+        "Result {}: <span class=\"retired\">retired</span>",
+        retired[0]
+    );
+    assert!(dom.contains(&head), "{head} not in\n{dom}");
+    assert!(dom.contains("[retention] deleted its files"), "{dom}");
+}

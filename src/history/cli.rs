@@ -133,6 +133,13 @@ pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, Str
         out.push_str(&row(e, q.series));
     }
     let _ = writeln!(out, "{} of {} results", entries.len(), h.count()?);
+    let retired = h.retired_count()?;
+    if retired > 0 {
+        let _ = writeln!(
+            out,
+            "{retired} retired: [retention] deleted their files; their values still count"
+        );
+    }
     if let Some(s) = q.series {
         let values: Vec<f64> = h.series(s, q.last)?.into_iter().map(|(_, v)| v).collect();
         out.push_str(&stats_text(s, capability(&values, limit_of(cfg, s))));
@@ -148,8 +155,13 @@ fn row(e: &Entry, series: Option<SeriesKey>) -> String {
         });
         format!("  {:>12}", um(v.map(|v| v.value)))
     });
+    let retired = if e.retired {
+        "  retired: files deleted"
+    } else {
+        ""
+    };
     format!(
-        "{:<10} {:>6}  {:<24} {:<13} {:>7.1}% {:>12}{}\n",
+        "{:<10} {:>6}  {:<24} {:<13} {:>7.1}% {:>12}{}{retired}\n",
         e.key,
         e.grid_id,
         e.ended,

@@ -81,6 +81,9 @@ pub struct Entry {
     pub fit_rms: Option<f64>,
     pub form_max_abs: Option<f64>,
     pub failure: Option<String>,
+    /// Retention deleted its directory: its values still count in trends
+    /// and Cp/Cpk, but it has no files to show or link to.
+    pub retired: bool,
     pub values: Vec<Value>,
 }
 
@@ -224,7 +227,23 @@ impl History {
 
     /// Whether retention deleted the directory of `key`.
     pub fn is_retired(&self, key: &str) -> Result<bool, String> {
-        Ok(self.retired()?.contains(key))
+        self.conn
+            .query_row("SELECT 1 FROM retired WHERE key = ?1", [key], |_| Ok(()))
+            .optional()
+            .map(|o| o.is_some())
+            .map_err(|e| sql("look a retired result up", e))
+    }
+
+    /// How many indexed results retention deleted the directory of.
+    pub fn retired_count(&self) -> Result<usize, String> {
+        self.conn
+            .query_row(
+                "SELECT count(*) FROM retired JOIN results USING (key)",
+                [],
+                |r| r.get::<_, i64>(0),
+            )
+            .map(|n| n as usize)
+            .map_err(|e| sql("count its retired results", e))
     }
 
     fn retired(&self) -> Result<BTreeSet<String>, String> {
@@ -277,8 +296,10 @@ impl History {
     ) -> Result<Vec<Entry>, String> {
         let q = format!(
             "SELECT key, instrument, grid_id, device_id, started, ended, verdict, coverage,
-                    points, fit_rms, form_max_abs, failure
+                    points, fit_rms, form_max_abs, failure,
+                    EXISTS (SELECT 1 FROM retired WHERE retired.key = newest.key)
              FROM (SELECT * FROM results WHERE {filter} ORDER BY ended DESC, key DESC LIMIT ?2)
+                  AS newest
              ORDER BY ended, key"
         );
         let mut st = self
@@ -477,6 +498,7 @@ fn entry_of_row(r: &rusqlite::Row) -> rusqlite::Result<Entry> {
         fit_rms: r.get(9)?,
         form_max_abs: r.get(10)?,
         failure: r.get(11)?,
+        retired: r.get(12)?,
         values: Vec::new(),
     })
 }

@@ -58,6 +58,9 @@ pub struct ResultsView {
     pub schema: &'static str,
     /// Results in the history.
     pub total: usize,
+    /// Of those, the ones whose directories `[retention]` deleted: they
+    /// count in trends and Cp/Cpk, and have no files (`retired` entries).
+    pub retired: usize,
     pub results: Vec<Entry>,
 }
 
@@ -66,8 +69,40 @@ impl ResultsView {
         Ok(ResultsView {
             schema: RESULTS_SCHEMA,
             total: h.count()?,
+            retired: h.retired_count()?,
             results: h.last(last)?,
         })
+    }
+}
+
+/// Why a key has no result directory to serve.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Missing {
+    /// `[retention]` deleted it; the history keeps its entry.
+    Retired,
+    /// Never indexed, or gone without retention (a request for it is 404).
+    Unknown,
+}
+
+impl Missing {
+    /// Looks `key` up in the history's retired list.
+    pub fn of(h: &History, key: &str) -> Result<Missing, String> {
+        Ok(if h.is_retired(key)? {
+            Missing::Retired
+        } else {
+            Missing::Unknown
+        })
+    }
+
+    /// The sentence a request for the result (or one of its files) is
+    /// answered with.
+    pub fn why(self, key: &str) -> String {
+        match self {
+            Missing::Retired => format!(
+                "the result {key} was retired: [retention] deleted its files; its values stay in the history and still count in the trends and Cp/Cpk (freeformd history)"
+            ),
+            Missing::Unknown => format!("no result {key:?}"),
+        }
     }
 }
 

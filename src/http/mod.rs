@@ -260,7 +260,7 @@ async fn trends(State(app): State<App>, Query(q): Query<LastQuery>) -> Response 
 
 async fn result(State(app): State<App>, UrlPath(key): UrlPath<String>) -> Response {
     let Some(dir) = api::result_dir(&app.results_dir, &key) else {
-        return refuse(StatusCode::NOT_FOUND, format!("no result {key:?}"));
+        return missing(&app, key).await;
     };
     match api::summary_of(&dir, &key, &app.shared.config()) {
         Ok(s) => Json(s).into_response(),
@@ -270,7 +270,7 @@ async fn result(State(app): State<App>, UrlPath(key): UrlPath<String>) -> Respon
 
 async fn file(State(app): State<App>, UrlPath((key, name)): UrlPath<(String, String)>) -> Response {
     let Some(dir) = api::result_dir(&app.results_dir, &key) else {
-        return refuse(StatusCode::NOT_FOUND, format!("no result {key:?}"));
+        return missing(&app, key).await;
     };
     let files = api::files_of(&dir, &app.shared.config());
     if !api::is_listed(&files, &name) {
@@ -284,6 +284,21 @@ async fn file(State(app): State<App>, UrlPath((key, name)): UrlPath<(String, Str
         Ok(Ok(bytes)) => ([(header::CONTENT_TYPE, content_type(&name))], bytes).into_response(),
         Ok(Err(e)) => refuse(StatusCode::NOT_FOUND, format!("{name}: {e}")),
         Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    }
+}
+
+/// The answer for a key with no result directory: 410 Gone with the
+/// reason for one retention deleted (the page shows it instead of a dead
+/// link), 404 for any other.
+async fn missing(app: &App, key: String) -> Response {
+    let lookup = {
+        let key = key.clone();
+        with_history(app, move |h, _| api::Missing::of(h, &key)).await
+    };
+    match lookup {
+        Ok(m @ api::Missing::Retired) => refuse(StatusCode::GONE, m.why(&key)),
+        Ok(m @ api::Missing::Unknown) => refuse(StatusCode::NOT_FOUND, m.why(&key)),
+        Err(r) => r,
     }
 }
 

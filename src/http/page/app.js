@@ -8,7 +8,11 @@ const $ = id => document.getElementById(id);
 
 async function json(url) {
   const r = await fetch(url, {credentials: "same-origin"});
-  if (!r.ok) throw new Error(url + ": " + r.status + " " + (await r.text()));
+  if (!r.ok) {
+    // 410: a result [retention] deleted; the sentence says so on its own.
+    const text = (await r.text()).trim();
+    throw Object.assign(new Error(r.status === 410 ? text : url + ": " + r.status + " " + text), {status: r.status});
+  }
   return r.json();
 }
 
@@ -44,18 +48,29 @@ async function refreshStatus() {
 async function refreshLists() {
   const [res, tr] = await Promise.all([json("/api/results?last=20"), json("/api/trends?last=" + trendParts)]);
   const rows = res.results.slice().reverse();
-  $("results").tBodies[0].innerHTML = rows.map(r =>
-    `<tr class="link" data-key="${esc(r.key)}"><td>${esc(r.key)}</td><td>${r.grid_id}</td><td>${esc(r.ended)}</td>` +
-    `<td class="${r.verdict}">${r.verdict}</td><td>${(100 * r.coverage).toFixed(1)} %</td><td>${um(r.fit_rms)}</td></tr>`).join("");
-  for (const tr of $("results").tBodies[0].rows) tr.onclick = () => { location.hash = "#/result/" + tr.dataset.key; };
+  $("results").tBodies[0].innerHTML = rows.map(resultRow).join("");
+  for (const tr of $("results").tBodies[0].rows) {
+    if (tr.dataset.key !== undefined) tr.onclick = () => { location.hash = "#/result/" + tr.dataset.key; };
+  }
   const newest = res.results[res.results.length - 1];
   if (newest) {
     $("last-grid").textContent = newest.grid_id;
     $("last-verdict").textContent = newest.verdict;
     $("last-verdict").className = "big " + newest.verdict;
   }
-  $("trend-note").textContent = `last ${trendParts} parts of ${res.total}; red: limit, band: mean ± 3σ`;
+  const retired = res.retired ? ` (${res.retired} retired: files deleted, values kept)` : "";
+  $("trend-note").textContent = `last ${trendParts} parts of ${res.total}${retired}; red: limit, band: mean ± 3σ`;
   $("trends").innerHTML = tr.trends.map(chart).join("");
+}
+
+// One row of the results table. A retired result (its directory deleted
+// by [retention]) is no link: it says its files are gone, so nobody is
+// sent to a 404; its values still count in the trends.
+function resultRow(r) {
+  const cells = `<td>${esc(r.key)}</td><td>${r.grid_id}</td><td>${esc(r.ended)}</td>` +
+    `<td class="${r.verdict}">${r.verdict}</td><td>${(100 * r.coverage).toFixed(1)} %</td><td>${um(r.fit_rms)}</td>`;
+  if (r.retired) return `<tr class="retired" title="[retention] deleted its files; its values still count in the trends">${cells}<td>retired: files deleted</td></tr>`;
+  return `<tr class="link" data-key="${esc(r.key)}">${cells}<td></td></tr>`;
 }
 
 // One trend as an SVG: points over part index, the upper limit (and the
@@ -135,7 +150,8 @@ async function showResult(key) {
     if (f.plots && f.plots.length) h += `<div class="figures">${f.plots.map(p => `<figure><img src="${base}${encodeURIComponent(p)}" alt="${esc(p)}"><figcaption>${esc(p)}</figcaption></figure>`).join("")}</div>`;
     d.innerHTML = h;
   } catch (e) {
-    d.innerHTML = `<p><a href="#/">← all results</a></p><p>${esc(e.message)}</p>`;
+    const head = e.status === 410 ? `<h2>Result ${esc(key)}: <span class="retired">retired</span></h2>` : "";
+    d.innerHTML = `<p><a href="#/">← all results</a></p>${head}<p>${esc(e.message)}</p>`;
   }
 }
 
