@@ -891,3 +891,103 @@ fn retired_rows_are_no_links_in_chromium(port: u16, retired: &[String], kept: us
     assert!(dom.contains(&head), "{head} not in\n{dom}");
     assert!(dom.contains("[retention] deleted its files"), "{dom}");
 }
+
+/// Sends `bytes` to 127.0.0.1:`port` as they are and returns the status
+/// of the reply, `None` when the server closed without one.
+fn raw_status(port: u16, bytes: &[u8]) -> Option<u16> {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    // The server may answer and close before it has read everything.
+    let _ = s.write_all(bytes);
+    let mut raw = Vec::new();
+    let _ = s.read_to_end(&mut raw);
+    let head = String::from_utf8_lossy(&raw);
+    head.strip_prefix("HTTP/1.1 ")?.get(..3)?.parse().ok()
+}
+
+#[test]
+fn hostile_requests_and_a_damaged_history_get_clear_answers_and_the_page_keeps_serving() {
+    let env = Env::new("web-hostile");
+    let port = free_port();
+    let listen = format!("127.0.0.1:{port}");
+    env.run(&config(&env, &listen, 2, ""), 2, Duration::from_secs(120));
+    // Every page after the first (the tables and indexes; the header and
+    // schema stay) overwritten while the daemon is down.
+    let db = env.dir.join("state/cmm-t/history.sqlite");
+    rusqlite::Connection::open(&db)
+        .unwrap()
+        .execute_batch("PRAGMA wal_checkpoint(TRUNCATE);")
+        .unwrap();
+    for side in ["-wal", "-shm"] {
+        let _ = std::fs::remove_file(format!("{}{side}", db.display()));
+    }
+    let mut bytes = std::fs::read(&db).unwrap();
+    assert!(bytes.len() > 8192, "{} bytes", bytes.len());
+    bytes[4096..].fill(0xa5);
+    std::fs::write(&db, &bytes).unwrap();
+
+    let mut daemon = env.spawn(&config(&env, &listen, 1, ""), 2);
+    wait_for_http(&env, port);
+    // Found damaged at start, set aside and rebuilt from the directories.
+    env.wait_until(Duration::from_secs(120), "the history is rebuilt", || {
+        get(port, "/api/results?last=10", "").json()["total"] == 3
+    });
+    assert!(
+        env.log()
+            .contains("the result history is damaged; rebuilding it"),
+        "{}",
+        env.log()
+    );
+    assert!(db.with_extension("sqlite.corrupt").exists());
+
+    let long_path = format!("GET /{} HTTP/1.1\r\nHost: x\r\n\r\n", "a".repeat(100_000));
+    let huge_header = format!(
+        "GET / HTTP/1.1\r\nHost: x\r\nX-Big: {}\r\n\r\n",
+        "b".repeat(1 << 20)
+    );
+    let hostile: [(&str, &[u8]); 6] = [
+        ("a request line that is no request", b"GARBAGE\r\n\r\n"),
+        (
+            "an unknown HTTP version",
+            b"GET /api/status HTTP/9.9\r\n\r\n",
+        ),
+        (
+            "TLS bytes on the plain port",
+            b"\x16\x03\x01\x00\xa5\x01\x00\x00\xa1\x03\x03\r\n\r\n",
+        ),
+        (
+            "a header line without a colon",
+            b"GET / HTTP/1.1\r\nHost: x\r\nBroken\r\n\r\n",
+        ),
+        ("a path of 100 kB", long_path.as_bytes()),
+        ("a header of 1 MiB", huge_header.as_bytes()),
+    ];
+    for (what, bytes) in hostile {
+        let status = raw_status(port, bytes);
+        assert!(
+            status.is_some_and(|s| (400..500).contains(&s)),
+            "{what}: {status:?}"
+        );
+    }
+    for path in [
+        "/api/results?last=abc",
+        "/api/results?last=-1",
+        "/api/trends?last=99999999999999999999999",
+        "/api/results/%FF%FE",
+        "/api/results/%FF/files/result.json",
+        "/api/results/1/files/%C0%AF",
+        "/login",
+    ] {
+        let r = get(port, path, "");
+        assert!(
+            (400..500).contains(&r.status),
+            "{path}: {} {}",
+            r.status,
+            r.text()
+        );
+        assert!(!r.text().trim().is_empty(), "{path}: no reason given");
+    }
+    assert_eq!(get(port, "/api/status", "").json()["instrument"], "cmm-t");
+    env.stop(&mut daemon);
+    assert!(!env.log().contains("panicked"), "{}", env.log());
+}

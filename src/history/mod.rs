@@ -9,7 +9,8 @@
 //! `freeformd history` reads) adds what is on disk and missing, and drops
 //! what is gone. Each result is one transaction in WAL mode, so a `kill -9`
 //! leaves the database either with or without that result, never half of
-//! it; a database of another schema version is rebuilt.
+//! it; a database of another schema version is rebuilt, and so is a
+//! damaged one (SQLite's `quick_check` at open).
 //!
 //! Retention (`daemon/retention.rs`) deletes a result's directory only
 //! after it is indexed, and marks its key retired first: catch-up keeps a
@@ -130,7 +131,8 @@ fn sql(what: &str, e: rusqlite::Error) -> String {
 impl History {
     /// Opens (creating) the database at `path`; one of another schema
     /// version is emptied, to be rebuilt by [`History::catch_up`]. A file
-    /// that is not an SQLite database (or a damaged one) is moved aside to
+    /// that is not an SQLite database (or a damaged one: a bad header, or
+    /// any page `quick_check` refuses) is moved aside to
     /// `history.sqlite.corrupt` and a new one started: the index is
     /// derived data, the result directories hold everything.
     pub fn open(path: &Path) -> Result<History, String> {
@@ -388,6 +390,7 @@ fn open_once(path: &Path) -> rusqlite::Result<History> {
     let conn = Connection::open(path)?;
     conn.busy_timeout(Duration::from_secs(5))?;
     conn.execute_batch("PRAGMA journal_mode = WAL; PRAGMA foreign_keys = ON;")?;
+    check_pages(&conn)?;
     let version: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
     if version != SCHEMA_VERSION {
         conn.execute_batch(&format!(
@@ -398,6 +401,24 @@ fn open_once(path: &Path) -> rusqlite::Result<History> {
     }
     conn.execute_batch(RETIRED)?;
     Ok(History { conn })
+}
+
+/// SQLite's `quick_check`: every page of every table and index read once
+/// (0.3 s for 10 000 results of three cut-offs, 135 MB, from the page
+/// cache; 2.3 s from a cold disk; paid at daemon start and by each
+/// `freeformd history`). Damage past the
+/// header would otherwise surface only when a query reaches it, as an
+/// error on every page view until someone runs `reindex`; found here it is
+/// [`is_damage`], and [`History::open`] rebuilds the index.
+fn check_pages(conn: &Connection) -> rusqlite::Result<()> {
+    let verdict: String = conn.query_row("PRAGMA quick_check(1)", [], |r| r.get(0))?;
+    if verdict == "ok" {
+        return Ok(());
+    }
+    Err(rusqlite::Error::SqliteFailure(
+        rusqlite::ffi::Error::new(rusqlite::ffi::SQLITE_CORRUPT),
+        Some(format!("quick_check found damage: {verdict}")),
+    ))
 }
 
 /// Whether `e` says the file is no database or a damaged one.
@@ -494,7 +515,9 @@ fn entry_of_row(r: &rusqlite::Row) -> rusqlite::Result<Entry> {
         ended: r.get(5)?,
         verdict: status_named(&verdict),
         coverage: r.get(7)?,
-        points: r.get::<_, Option<i64>>(8)?.map(|p| p as usize),
+        points: r
+            .get::<_, Option<i64>>(8)?
+            .and_then(|p| usize::try_from(p).ok()),
         fit_rms: r.get(9)?,
         form_max_abs: r.get(10)?,
         failure: r.get(11)?,

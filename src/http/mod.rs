@@ -223,16 +223,21 @@ struct LastQuery {
     last: Option<usize>,
 }
 
-/// Runs `f` on the history off the runtime's thread.
+/// Runs `f` on the history off the runtime's thread. The handlers only
+/// read, so a lock poisoned by a panic in one of them leaves a connection
+/// with nothing half-written: the next request uses it again rather than
+/// every page answering 500 until the daemon restarts.
 async fn with_history<T: Send + 'static>(
     app: &App,
     f: impl FnOnce(&History, &Config) -> Result<T, String> + Send + 'static,
 ) -> Result<T, Response> {
     let history = app.history.clone();
     let cfg = app.shared.config();
-    let joined = tokio::task::spawn_blocking(move || match history.lock() {
-        Ok(h) => f(&h, &cfg),
-        Err(_) => Err("the result history is unavailable".into()),
+    let joined = tokio::task::spawn_blocking(move || {
+        let h = history
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        f(&h, &cfg)
     })
     .await;
     match joined {
