@@ -12,6 +12,9 @@
 //!   docs/metrology.md where it holds few;
 //! - a plane-only fit and the auto fit are invariant under a rigid tilt.
 
+mod common;
+
+use common::plane_fit;
 use freeformd::areal::Parameter;
 use freeformd::pipeline::{process, ProcessSettings, Processed};
 use freeformd::scan::Scan;
@@ -229,20 +232,11 @@ fn a_plane_only_fit_and_the_auto_fit_are_invariant_under_a_tilt() {
     };
     let scan = plane_with(4.0, 0.04, texture);
     let copy = tilted(&scan, 0.2);
-    let plane_only = ProcessSettings {
-        fit: FitSettings {
-            degree: (1, 1),
-            control_points: ControlPoints::Explicit(2, 2),
-            ..FitSettings::default()
-        },
-        ..ProcessSettings::default()
-    };
     let mut auto = ProcessSettings::default();
     // 2.5 mm on a 4 mm patch leaves 60 evaluated nodes, where Sku differs
     // by 2e-8 relative between the copies: not a useful check.
     auto.filter.cutoffs_mm = vec![0.25, 0.8];
-    let mut plane_only = plane_only;
-    plane_only.filter.cutoffs_mm = vec![0.25, 0.8];
+    let plane_only = plane_fit(auto.filter.clone());
     for st in [plane_only, auto] {
         let a = process(&scan, &st).unwrap();
         let b = process(&copy, &st).unwrap();

@@ -3,12 +3,14 @@
 //! the spike-free run, where the plain filter smears each over λc; the
 //! reweighting converges to a fixed point.
 
+mod common;
+
+use common::plane_fit;
 use freeformd::diffusion::robust::{robust_smooth, CONVERGENCE, MAX_ITERATIONS};
 use freeformd::diffusion::{diffuse, time_for_cutoff, Scheme};
 use freeformd::mesh::{LatticeMesh, MassKind, Operators};
-use freeformd::pipeline::{process, FilterSettings, ProcessSettings};
+use freeformd::pipeline::{process, FilterSettings};
 use freeformd::scan::Scan;
-use freeformd::surface::{ControlPoints, FitSettings};
 use std::f64::consts::PI;
 
 const LC: f64 = 0.8;
@@ -160,18 +162,12 @@ fn process_with_robust_reports_the_iterations_and_the_rejected_spikes() {
         let p = scan.get(i, j).unwrap();
         scan.set(i, j, [p[0], p[1], p[2] + 0.050]);
     }
-    let settings = |robust| ProcessSettings {
-        fit: FitSettings {
-            degree: (1, 1),
-            control_points: ControlPoints::Explicit(2, 2),
-            ..FitSettings::default()
-        },
-        filter: FilterSettings {
+    let settings = |robust| {
+        plane_fit(FilterSettings {
             cutoffs_mm: vec![LC],
             robust,
             ..FilterSettings::default()
-        },
-        parameters: Default::default(),
+        })
     };
     let p = process(&scan, &settings(true)).unwrap();
     let r = p.filters[0].robust.expect("a robust report");

@@ -2,10 +2,12 @@
 //! S-L band, S-filtered minus L-filtered, whose ISO transmission is
 //! `exp(−π(αλs/λ)²) − exp(−π(αλc/λ)²)`, `α = √(ln 2/π)`.
 
+mod common;
+
+use common::plane_fit;
 use freeformd::diffusion::gaussian_transmission;
 use freeformd::pipeline::{process, FilterSettings, ProcessSettings, Processed};
 use freeformd::scan::Scan;
-use freeformd::surface::{ControlPoints, FitSettings};
 use std::f64::consts::PI;
 
 const LC: f64 = 0.8;
@@ -28,19 +30,11 @@ fn processed(m: usize, s_filter_mm: Option<f64>) -> (Processed, Vec<f64>) {
             scan.set(i, j, [i as f64 * H, j as f64 * H, 2.0 + wave(i)]);
         }
     }
-    let settings = ProcessSettings {
-        fit: FitSettings {
-            degree: (1, 1),
-            control_points: ControlPoints::Explicit(2, 2),
-            ..FitSettings::default()
-        },
-        filter: FilterSettings {
-            cutoffs_mm: vec![LC],
-            s_filter_mm,
-            ..FilterSettings::default()
-        },
-        parameters: Default::default(),
-    };
+    let settings = plane_fit(FilterSettings {
+        cutoffs_mm: vec![LC],
+        s_filter_mm,
+        ..FilterSettings::default()
+    });
     let p = process(&scan, &settings).expect("a plane is processed");
     let input = p.nodes.iter().map(|&(i, _)| wave(i)).collect();
     (p, input)

@@ -2,9 +2,11 @@
 // Each test crate uses its own subset.
 #![allow(dead_code)]
 
+use freeformd::pipeline::{FilterSettings, ProcessSettings};
 use freeformd::scan::Scan;
 use freeformd::sim::serial::SerialSim;
 use freeformd::sim::{generate, ScanSpec, Surface};
+use freeformd::surface::{ControlPoints, FitSettings};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -409,5 +411,21 @@ impl Tmpfs {
 impl Drop for Tmpfs {
     fn drop(&mut self) {
         let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+/// Settings whose reference surface is a plane (degree 1, 2 × 2 control
+/// points), so the residual on a planar scan is its texture itself and the
+/// filter's answer can be compared with the ISO Gaussian's exact one;
+/// `filter` as given, the rest the pipeline's defaults.
+pub fn plane_fit(filter: FilterSettings) -> ProcessSettings {
+    ProcessSettings {
+        fit: FitSettings {
+            degree: (1, 1),
+            control_points: ControlPoints::Explicit(2, 2),
+            ..FitSettings::default()
+        },
+        filter,
+        ..ProcessSettings::default()
     }
 }
