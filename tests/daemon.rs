@@ -85,9 +85,7 @@ fn serial_fault(
     let env = Env::new(name);
     let scan = small(24, 20, 5);
     let sim = serial(vec![scan.clone()], true, SerialFaults { ..faults });
-    let cfg = env.config(&serial_instrument(&sim, true), FAST);
-    env.run(&cfg, 1, Duration::from_secs(60));
-    env.assert_matches_process(1, &cfg, &scan);
+    let (_, r) = env.one_scan(&serial_instrument(&sim, true), &scan);
     // Faults drawn on the heartbeats after END reach no grid's counters
     // (and may still be happening while this reads the list).
     let injected: Vec<_> = sim
@@ -95,7 +93,6 @@ fn serial_fault(
         .into_iter()
         .filter(|i| !i.on_heartbeat)
         .collect();
-    let r = env.result(1);
     assert!(!injected.is_empty(), "{name}: nothing injected");
     assert_eq!(r["complete"], true, "{name}");
     sim.stop().unwrap();
@@ -326,9 +323,7 @@ fn a_device_reboot_resuming_the_grid_completes_it() {
             ..SerialFaults::default()
         },
     );
-    let cfg = env.config(&serial_instrument(&sim, true), FAST);
-    env.run(&cfg, 1, Duration::from_secs(60));
-    env.assert_matches_process(1, &cfg, &scan);
+    env.one_scan(&serial_instrument(&sim, true), &scan);
     sim.stop().unwrap();
 }
 
@@ -445,12 +440,7 @@ fn a_wrong_word_order_is_refused_with_a_clear_error() {
         env.log().contains("word order mismatch")
     });
     let _ = terminate(d.id());
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(10)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(10));
     let log = env.log();
     assert!(
         log.contains("word order mismatch: the device sends floats as DCBA"),
@@ -480,12 +470,7 @@ fn sigterm_stops_the_daemon_cleanly_within_seconds() {
     });
     terminate(d.id()).unwrap();
     let t0 = Instant::now();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(10)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(10));
     assert!(t0.elapsed() < Duration::from_secs(5));
     assert!(env.log().contains("journal synced"), "{}", env.log());
     sim.stop().unwrap();
@@ -563,12 +548,7 @@ fn plain_xyz_point_lists_fill_the_lattice_in_serpentine_order() {
     std::thread::sleep(Duration::from_millis(300));
     // Grid 2: cut short by an idle gap.
     master.write_all(b"H1\nH2\n1 2 3\n4 5 6\n").unwrap();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(30)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(30));
     env.assert_matches_process(1, &cfg, &scan);
     assert_eq!(env.result(1)["counters"]["rejected_lines"], 1);
     assert!(env.failure(2)["failure"]
@@ -647,12 +627,7 @@ fn sighup_reloads_a_valid_config_and_keeps_the_old_one_otherwise() {
         "{text}"
     );
     // Still acquiring, and the grid is processed with the reloaded filter.
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(60));
     let r = env.result(1);
     assert_eq!(r["filters"].as_array().unwrap().len(), 1);
     assert_eq!(r["filters"][0]["cutoff_mm"], 2.5);
@@ -745,12 +720,7 @@ fn plc_registers_show_the_latest_result() {
         "state {}: idle or acquiring the second grid",
         r[4]
     );
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(60));
     sim.stop().unwrap();
 }
 

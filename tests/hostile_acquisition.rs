@@ -206,12 +206,7 @@ fn a_non_finite_xyz_point_leaves_its_node_empty_and_is_counted() {
         }
     }
     master.write_all(text.as_bytes()).unwrap();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(30)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(30));
     let mut expected = scan.clone();
     expected.nodes[12] = None;
     env.assert_matches_process(1, &cfg, &expected);
@@ -582,12 +577,7 @@ fn storage_outage_mid_grid(
         );
     }
     mend();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(60));
     env.assert_matches_process(1, &cfg, &scan);
     let log = env.log();
     assert_eq!(lines_with(&log, "state directory not writable"), 1, "{log}");
@@ -664,10 +654,7 @@ fn modbus_reconnect_re_reads_are_not_counted_as_duplicates() {
         ..ModbusOptions::default()
     };
     let (sim, instrument) = modbus_tcp(vec![scan.clone()], opts);
-    let cfg = env.config(&instrument, FAST);
-    env.run(&cfg, 1, Duration::from_secs(60));
-    env.assert_matches_process(1, &cfg, &scan);
-    let r = env.result(1);
+    let (_, r) = env.one_scan(&instrument, &scan);
     assert_eq!(r["complete"], true);
     assert_eq!(r["counters"]["duplicates"], 0, "{}", r["counters"]);
     assert_eq!(r["counters"]["conflicts"], 0, "{}", r["counters"]);

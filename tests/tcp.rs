@@ -64,10 +64,7 @@ fn line_faults_over_tcp_are_rejected_and_resent_without_losing_a_point() {
         ..SerialFaults::default()
     };
     let sim = device_server(vec![scan.clone()], faults, 0.0);
-    let cfg = env.config(&tcp_instrument(&sim, ""), FAST);
-    env.run(&cfg, 1, Duration::from_secs(60));
-    env.assert_matches_process(1, &cfg, &scan);
-    let r = env.result(1);
+    let (_, r) = env.one_scan(&tcp_instrument(&sim, ""), &scan);
     assert_eq!(r["complete"], true);
     assert!(r["counters"]["rejected_lines"].as_u64().unwrap() > 0, "{r}");
     sim.stop().unwrap();
@@ -82,9 +79,7 @@ fn a_connection_the_device_server_drops_is_reopened_and_no_point_is_lost() {
         ..SerialFaults::default()
     };
     let sim = device_server(vec![scan.clone()], faults, 400.0);
-    let cfg = env.config(&tcp_instrument(&sim, ""), FAST);
-    env.run(&cfg, 1, Duration::from_secs(60));
-    env.assert_matches_process(1, &cfg, &scan);
+    env.one_scan(&tcp_instrument(&sim, ""), &scan);
     assert!(
         env.log()
             .contains("TCP connection closed; the open grid is kept"),
@@ -104,9 +99,7 @@ fn a_half_open_connection_is_dropped_after_the_idle_timeout_and_no_point_is_lost
         ..SerialFaults::default()
     };
     let sim = device_server(vec![scan.clone()], faults, 400.0);
-    let cfg = env.config(&tcp_instrument(&sim, "timeout_ms = 400"), FAST);
-    env.run(&cfg, 1, Duration::from_secs(60));
-    env.assert_matches_process(1, &cfg, &scan);
+    let (_, r) = env.one_scan(&tcp_instrument(&sim, "timeout_ms = 400"), &scan);
     assert!(
         sim.injected().iter().any(|i| i.kind == "half_open"),
         "the fault was not injected"
@@ -117,7 +110,7 @@ fn a_half_open_connection_is_dropped_after_the_idle_timeout_and_no_point_is_lost
         "{}",
         env.log()
     );
-    assert_eq!(env.result(1)["complete"], true);
+    assert_eq!(r["complete"], true);
     sim.stop().unwrap();
 }
 
@@ -167,12 +160,7 @@ fn tcp_listen_takes_one_device_server_and_refuses_a_second_client() {
         env.log().contains("second TCP client refused")
     });
     release.store(true, std::sync::atomic::Ordering::SeqCst);
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(60));
     env.assert_matches_process(1, &cfg, &scan);
     sim.stop().unwrap();
 }
@@ -203,12 +191,7 @@ fn tcp_listen_survives_a_half_open_device_server_that_connects_again() {
     };
     let role = TcpRole::Connect(format!("127.0.0.1:{port}"));
     let sim = SerialSim::start_tcp(vec![scan.clone()], opts, role).unwrap();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(60));
     env.assert_matches_process(1, &cfg, &scan);
     assert_eq!(env.log().matches("device server connected").count(), 2);
     sim.stop().unwrap();
@@ -280,12 +263,7 @@ fn xyz_lists_over_tcp_in_integer_micrometres_with_a_template_give_the_same_scan(
         }
     }
     conn.write_all(text.as_bytes()).unwrap();
-    assert_eq!(
-        wait(&mut d, Duration::from_secs(30)),
-        Some(0),
-        "{}",
-        env.log()
-    );
+    env.exits_cleanly(&mut d, Duration::from_secs(30));
     env.assert_matches_process(1, &cfg, &scan);
     assert_eq!(env.result(1)["counters"]["rejected_lines"], 1);
 }

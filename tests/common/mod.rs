@@ -75,18 +75,31 @@ impl Env {
     /// (the log on failure).
     pub fn run(&self, cfg: &Path, scans: usize, limit: Duration) {
         let mut d = self.spawn(cfg, scans);
-        assert_eq!(wait(&mut d, limit), Some(0), "{}", self.log());
+        self.exits_cleanly(&mut d, limit);
+    }
+
+    /// The daemon must exit 0 within `limit` (the log on failure; killed
+    /// if it is still running).
+    pub fn exits_cleanly(&self, daemon: &mut Child, limit: Duration) {
+        assert_eq!(wait(daemon, limit), Some(0), "{}", self.log());
     }
 
     /// SIGTERM, then the daemon must exit 0 within 20 s (the log on failure).
     pub fn stop(&self, daemon: &mut Child) {
         terminate(daemon.id()).unwrap();
-        assert_eq!(
-            wait(daemon, Duration::from_secs(20)),
-            Some(0),
-            "{}",
-            self.log()
-        );
+        self.exits_cleanly(daemon, Duration::from_secs(20));
+    }
+
+    /// One scan from the device `instrument` (the body of [instrument])
+    /// with the fast fit: the daemon must exit 0 within 60 s, and grid 1
+    /// be what the device measured and equal `freeformd process` of it.
+    /// Returns the configuration and result.json.
+    pub fn one_scan(&self, instrument: &str, scan: &Scan) -> (PathBuf, serde_json::Value) {
+        let cfg = self.config(instrument, FAST);
+        self.run(&cfg, 1, Duration::from_secs(60));
+        self.assert_matches_process(1, &cfg, scan);
+        let result = self.result(1);
+        (cfg, result)
     }
 
     /// `freeformd replay` of grid `grid` next to the running daemon: it must
