@@ -10,7 +10,7 @@ use freeformd::output::{replace_result_dir, Job};
 use freeformd::pipeline::process;
 use freeformd::protocol::cmml::ScanOrder;
 use freeformd::scan::{CsvOptions, Scan};
-use freeformd::util::cli_docs::{write_completions, write_man_pages};
+use freeformd::util::cli_docs::DocsCommand;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -91,20 +91,8 @@ enum Command {
         #[arg(long)]
         no_environment: bool,
     },
-    /// Write the man pages (freeformd.1, freeformd-SUBCOMMAND.1) into DIR;
-    /// for packaging.
-    #[command(hide = true)]
-    GenerateMan {
-        /// Created if missing.
-        dir: PathBuf,
-    },
-    /// Write bash, zsh and fish completions under DIR (bash/freeformd,
-    /// zsh/_freeformd, fish/freeformd.fish); for packaging.
-    #[command(hide = true)]
-    GenerateCompletions {
-        /// Created if missing.
-        dir: PathBuf,
-    },
+    #[command(flatten)]
+    Docs(DocsCommand),
 }
 
 #[derive(clap::Args)]
@@ -256,24 +244,7 @@ fn main() -> ExitCode {
             file,
             no_environment,
         } => check_config(&file, !no_environment),
-        Command::GenerateMan { dir } => wrote(write_man_pages(Cli::command(), &dir)),
-        Command::GenerateCompletions { dir } => wrote(write_completions(Cli::command(), &dir)),
-    }
-}
-
-/// Names the files a generate-* subcommand wrote, or why it could not.
-fn wrote(result: std::io::Result<Vec<PathBuf>>) -> ExitCode {
-    match result {
-        Ok(files) => {
-            for f in files {
-                println!("{}", f.display());
-            }
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("freeformd: cannot write the files: {e}");
-            ExitCode::FAILURE
-        }
+        Command::Docs(d) => d.run(Cli::command()),
     }
 }
 

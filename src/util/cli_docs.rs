@@ -5,6 +5,53 @@
 
 use clap_complete::Shell;
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// The hidden subcommands both binaries take (flattened into their
+/// command enums with `#[command(flatten)]`), so the package build calls
+/// them the same way and they answer the same way.
+#[derive(Clone, Debug, clap::Subcommand)]
+pub enum DocsCommand {
+    /// Write the man pages (NAME.1, NAME-SUBCOMMAND.1) into DIR; for
+    /// packaging.
+    #[command(hide = true)]
+    GenerateMan {
+        /// Created if missing.
+        dir: PathBuf,
+    },
+    /// Write bash, zsh and fish completions under DIR (bash/NAME,
+    /// zsh/_NAME, fish/NAME.fish); for packaging.
+    #[command(hide = true)]
+    GenerateCompletions {
+        /// Created if missing.
+        dir: PathBuf,
+    },
+}
+
+impl DocsCommand {
+    /// Writes the files for `cmd` (the binary's whole command line) and
+    /// names each on stdout: exit 0; or says on stderr why it could not,
+    /// after the binary's name: exit 1.
+    pub fn run(self, cmd: clap::Command) -> ExitCode {
+        let name = cmd.get_name().to_string();
+        let written = match self {
+            DocsCommand::GenerateMan { dir } => write_man_pages(cmd, &dir),
+            DocsCommand::GenerateCompletions { dir } => write_completions(cmd, &dir),
+        };
+        match written {
+            Ok(files) => {
+                for f in files {
+                    println!("{}", f.display());
+                }
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("{name}: cannot write the files: {e}");
+                ExitCode::FAILURE
+            }
+        }
+    }
+}
 
 /// `NAME.1` and one `NAME-SUB.1` per visible subcommand into `dir`
 /// (created if missing); returns the man pages now in `dir`.

@@ -9,7 +9,7 @@ use cmm_sim::{generate, truth_csv, ScanSpec, SurfaceName, Texture};
 use freeformd::protocol::cmml::ScanOrder;
 use freeformd::protocol::modbus_map::WordOrder;
 use freeformd::scan::Scan;
-use freeformd::util::cli_docs::{write_completions, write_man_pages};
+use freeformd::util::cli_docs::DocsCommand;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -45,19 +45,8 @@ enum Command {
     Serve(Box<ServeArgs>),
     /// Play a CMM controller: an I++ DME server over TCP.
     ServeIpp(Box<serve_ipp::ServeIppArgs>),
-    /// Write the man pages (cmm-sim.1, cmm-sim-SUBCOMMAND.1) into DIR; for
-    /// packaging.
-    #[command(hide = true)]
-    GenerateMan {
-        /// Created if missing.
-        dir: PathBuf,
-    },
-    /// Write bash, zsh and fish completions under DIR; for packaging.
-    #[command(hide = true)]
-    GenerateCompletions {
-        /// Created if missing.
-        dir: PathBuf,
-    },
+    #[command(flatten)]
+    Docs(DocsCommand),
 }
 
 #[derive(clap::Args, Clone)]
@@ -237,8 +226,7 @@ fn main() -> ExitCode {
             Some(Err(code)) => code,
             _ => run_generate(&part, &out, truth.as_ref()),
         },
-        Command::GenerateMan { dir } => wrote(write_man_pages(Cli::command(), &dir)),
-        Command::GenerateCompletions { dir } => wrote(write_completions(Cli::command(), &dir)),
+        Command::Docs(d) => d.run(Cli::command()),
         Command::ServeIpp(args) => match serve_ipp::run(*args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
@@ -253,22 +241,6 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-    }
-}
-
-/// Names the files a generate-* subcommand wrote, or why it could not.
-fn wrote(result: std::io::Result<Vec<PathBuf>>) -> ExitCode {
-    match result {
-        Ok(files) => {
-            for f in files {
-                println!("{}", f.display());
-            }
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("cmm-sim: cannot write the files: {e}");
-            ExitCode::FAILURE
-        }
     }
 }
 
