@@ -11,53 +11,31 @@
 //! fsynced removal: results go one at a time by design (the order of the
 //! outbox is the order on the topic).
 
+mod common;
+
+use common::processed_record;
 use freeformd::config::{Config, MqttConfig};
-use freeformd::output::record::{InputInfo, ResultRecord, Summary};
-use freeformd::pipeline::{process, ProcessSettings};
+use freeformd::output::record::Summary;
 use freeformd::runtime::Shared;
-use freeformd::scan::Scan;
 use freeformd::sinks::mqtt::MqttSink;
 use freeformd::sinks::{Outbox, Publication};
-use freeformd::surface::FitSettings;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-fn lattice(n: usize, spacing: f64) -> Scan {
-    let mut s = Scan::new(n, n);
-    for i in 0..n {
-        for j in 0..n {
-            let (x, y) = (i as f64 * spacing, j as f64 * spacing);
-            let z = 0.05 * (x - 1.0).powi(2) + 0.002 * (12.0 * x).sin() * (9.0 * y).cos();
-            s.set(i, j, [x, y, z]);
-        }
-    }
-    s
-}
-
 fn qif_rows() -> Vec<String> {
     let mut rows = Vec::new();
     for (n, spacing) in [(60usize, 0.5), (300, 0.033), (1000, 0.01)] {
-        let settings = ProcessSettings {
-            fit: FitSettings {
-                control_points: freeformd::surface::ControlPoints::Explicit(20, 20),
-                ..FitSettings::default()
-            },
-            ..ProcessSettings::default()
-        };
-        let p = match process(&lattice(n, spacing), &settings) {
-            Ok(p) => p,
+        let cfg = Config::default();
+        let (p, verdict, r) = match processed_record(n, spacing, 20, &cfg) {
+            Ok(done) => done,
             Err(e) => {
                 rows.push(format!("| {n}x{n} | failed: {e} | | |"));
                 continue;
             }
         };
-        let cfg = Config::default();
-        let verdict = freeformd::verdict::judge(&p, 1.0, &cfg.tolerance);
-        let input = InputInfo::of(Path::new("bench.csv"), b"bench");
-        let r = ResultRecord::new(&p, &cfg, &input, &verdict, 0.0, 0.0);
         let t0 = Instant::now();
         let doc = freeformd::output::qif::document(&r, &verdict, &p, &cfg.tolerance);
         let ms = t0.elapsed().as_secs_f64() * 1e3;

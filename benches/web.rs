@@ -10,13 +10,13 @@
 //! makes at once: status, the last 20 results, the trends over 100 parts)
 //! and `/api/results?last=1000`. Median and worst of 20 runs each.
 
+mod common;
+
+use common::processed_record;
 use freeformd::config::{Config, HttpConfig};
 use freeformd::history::History;
-use freeformd::output::record::{Counters, GridInfo, InputInfo, ResultRecord};
-use freeformd::pipeline::{process, ProcessSettings};
+use freeformd::output::record::{Counters, GridInfo};
 use freeformd::runtime::Shared;
-use freeformd::scan::Scan;
-use freeformd::surface::FitSettings;
 use freeformd::util::time::iso8601;
 use freeformd::verdict::{ArealLimits, FilterLimits, Tolerance};
 use std::io::{Read, Write};
@@ -26,18 +26,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 const RESULTS: usize = 10_000;
-
-fn lattice(n: usize, spacing: f64) -> Scan {
-    let mut s = Scan::new(n, n);
-    for i in 0..n {
-        for j in 0..n {
-            let (x, y) = (i as f64 * spacing, j as f64 * spacing);
-            let z = 0.05 * (x - 1.0).powi(2) + 0.002 * (12.0 * x).sin() * (9.0 * y).cos();
-            s.set(i, j, [x, y, z]);
-        }
-    }
-    s
-}
 
 fn config() -> Config {
     let mut cfg = Config::default();
@@ -58,17 +46,8 @@ fn config() -> Config {
 
 /// 10 000 result directories below `dir`, from one processed result.
 fn write_results(dir: &Path, cfg: &Config) {
-    let settings = ProcessSettings {
-        fit: FitSettings {
-            control_points: freeformd::surface::ControlPoints::Explicit(10, 10),
-            ..FitSettings::default()
-        },
-        ..ProcessSettings::default()
-    };
-    let p = process(&lattice(60, 0.5), &settings).expect("the synthetic lattice processes");
-    let verdict = freeformd::verdict::judge(&p, 1.0, &cfg.tolerance);
-    let input = InputInfo::of(Path::new("scan.csv"), b"bench");
-    let mut r = ResultRecord::new(&p, cfg, &input, &verdict, 0.0, 0.0);
+    let (_, _, mut r) =
+        processed_record(60, 0.5, 10, cfg).expect("the synthetic lattice processes");
     let t0 = 1_797_000_000_000u64;
     for k in 0..RESULTS {
         let g = k as u32 + 1;
