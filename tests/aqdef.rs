@@ -12,21 +12,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-/// A 24 x 20 lattice, 0.1 mm apart, with some texture.
-fn scan_rows() -> String {
-    let mut rows = String::from("i,j,x,y,z\n");
-    for i in 0..24 {
-        for j in 0..20 {
-            let (x, y) = (i as f64 * 0.1, j as f64 * 0.1);
-            let z = 2.0 - (x - 1.0).powi(2) / 8.0
-                + 0.001 * (9.0 * x).sin() * (7.0 * y).cos()
-                + 0.0005 * ((i * 7919 + j * 6841) % 89) as f64 / 89.0;
-            rows.push_str(&format!("{i},{j},{x},{y},{z}\n"));
-        }
-    }
-    rows
-}
-
 const BASE: &str = "[fit]\ncontrol_points = [7, 7]\n[filter]\ncutoffs_mm = [0.5, 1.0]\n[plots]\nenabled = false\n[tolerance]\nfit_rms_max_mm = 0.1\nform_max_abs_mm = 1e-6\n[[tolerance.filter]]\ncutoff_mm = 0.5\nroughness = { Sq_max_mm = 0.01, Sa_max_mm = 1e-7 }\n[[tolerance.filter]]\ncutoff_mm = 1.0\nwaviness.Sz_max_mm = 0.05\n";
 
 /// `freeformd process` with `BASE` and the `[aqdef]` table `aqdef`:
@@ -34,7 +19,7 @@ const BASE: &str = "[fit]\ncontrol_points = [7, 7]\n[filter]\ncutoffs_mm = [0.5,
 fn run_process(name: &str, aqdef: &str) -> (PathBuf, serde_json::Value) {
     let (dir, r) = common::process_in(
         &format!("aqdef-{name}"),
-        &scan_rows(),
+        &common::textured_rows(&[]),
         &format!("{BASE}{aqdef}"),
     );
     (dir.join("out"), r)

@@ -12,30 +12,11 @@
 
 mod common;
 
-use common::{validate_qif, xmllint_qif};
+use common::{textured_rows, validate_qif, xmllint_qif};
 use std::collections::HashMap;
 use std::path::PathBuf;
 
 const NS: &str = "http://qifstandards.org/xsd/qif3";
-
-/// The test lattice (24 x 20 nodes, 0.1 mm apart) without the nodes in
-/// `holes`.
-fn scan_rows(holes: &[(usize, usize)]) -> String {
-    let mut rows = String::from("i,j,x,y,z\n");
-    for i in 0..24 {
-        for j in 0..20 {
-            if holes.contains(&(i, j)) {
-                continue;
-            }
-            let (x, y) = (i as f64 * 0.1, j as f64 * 0.1);
-            let z = 2.0 - (x - 1.0).powi(2) / 8.0
-                + 0.001 * (9.0 * x).sin() * (7.0 * y).cos()
-                + 0.0005 * ((i * 7919 + j * 6841) % 89) as f64 / 89.0;
-            rows.push_str(&format!("{i},{j},{x},{y},{z}\n"));
-        }
-    }
-    rows
-}
 
 /// `freeformd process` of `rows` with `config`; the QIF document must
 /// validate. Returns the directory, result.json and the document.
@@ -99,7 +80,7 @@ fn measured(doc: &roxmltree::Document) -> HashMap<String, (String, f64, String)>
 
 #[test]
 fn qif_document_follows_the_structure_rules_and_the_result() {
-    let (dir, r, qif) = run_process("rules", CONFIG, &scan_rows(&[]));
+    let (dir, r, qif) = run_process("rules", CONFIG, &textured_rows(&[]));
     let doc = roxmltree::Document::parse(&qif).expect("well-formed XML");
     let root = doc.root_element();
     assert!(root.has_tag_name((NS, "QIFDocument")));
@@ -307,7 +288,7 @@ fn every_kind_of_result_gives_a_document_that_validates() {
     let (d1, r, qif) = run_process(
         "no-tolerance",
         &format!("{base}[filter]\ncutoffs_mm = [0.5]\n"),
-        &scan_rows(&[]),
+        &textured_rows(&[]),
     );
     assert_eq!(r["verdict"]["status"], "NOT_EVALUATED");
     assert!(qif.contains("<InspectionStatusEnum>NOT_CALCULATED</InspectionStatusEnum>"));
@@ -321,7 +302,7 @@ fn every_kind_of_result_gives_a_document_that_validates() {
     let (d2, r, qif) = run_process(
         "holes",
         &format!("{base}[filter]\ncutoffs_mm = [0.5]\n{limits}[[tolerance.filter]]\ncutoff_mm = 0.5\nroughness.Sa_max_mm = 0.01\n"),
-        &scan_rows(&holes),
+        &textured_rows(&holes),
     );
     assert_eq!(r["verdict"]["status"], "NOT_EVALUATED");
     assert_eq!(r["points"], 24 * 20 - holes.len());
@@ -347,7 +328,7 @@ fn every_kind_of_result_gives_a_document_that_validates() {
             "[[tolerance.filter]]\ncutoff_mm = {c}\nroughness = {{ {all} }}\nwaviness = {{ {all} }}\n"
         ));
     }
-    let (d3, r, qif) = run_process("cutoffs", &cfg, &scan_rows(&[]));
+    let (d3, r, qif) = run_process("cutoffs", &cfg, &textured_rows(&[]));
     assert_eq!(r["verdict"]["status"], "PASS");
     let doc = roxmltree::Document::parse(&qif).unwrap();
     let m = measured(&doc);
@@ -370,7 +351,7 @@ fn every_kind_of_result_gives_a_document_that_validates() {
 fn the_validator_rejects_a_document_that_breaks_the_schema() {
     // The validation above is real: a document without FormalStandardId
     // (or with an element out of order) fails it.
-    let (dir, _, qif) = run_process("broken", CONFIG, &scan_rows(&[]));
+    let (dir, _, qif) = run_process("broken", CONFIG, &textured_rows(&[]));
     let start = qif.find("    <FormalStandardId>").unwrap();
     let end = qif[start..].find('\n').unwrap() + start + 1;
     let broken = format!("{}{}", &qif[..start], &qif[end..]);
@@ -384,7 +365,7 @@ fn the_validator_rejects_a_document_that_breaks_the_schema() {
 
 #[test]
 fn the_same_input_gives_the_same_document() {
-    let rows = scan_rows(&[]);
+    let rows = textured_rows(&[]);
     let (d1, _, a) = run_process("same-a", CONFIG, &rows);
     let (d2, _, b) = run_process("same-b", CONFIG, &rows);
     assert_eq!(a, b);

@@ -26,41 +26,16 @@
 
 mod common;
 
-use common::{bin, process_in, validate_qif};
+use common::{bin, csv_rows, process_in, textured_points, validate_qif};
 use freeformd::protocol::cmml::ScanOrder;
 use freeformd::scan::{scan_from_qif, PointSource, QifReadError, Scan};
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// The lattice of `common::textured_points`.
 const NU: usize = 24;
 const NV: usize = 20;
-
-/// The test lattice (24 x 20 nodes, 0.1 mm apart), in mm, without `holes`.
-fn points(holes: &[(usize, usize)]) -> Vec<(usize, usize, [f64; 3])> {
-    let mut out = Vec::new();
-    for i in 0..NU {
-        for j in 0..NV {
-            if holes.contains(&(i, j)) {
-                continue;
-            }
-            let (x, y) = (i as f64 * 0.1, j as f64 * 0.1);
-            let z = 2.0 - (x - 1.0).powi(2) / 8.0
-                + 0.001 * (9.0 * x).sin() * (7.0 * y).cos()
-                + 0.0005 * ((i * 7919 + j * 6841) % 89) as f64 / 89.0;
-            out.push((i, j, [x, y, z]));
-        }
-    }
-    out
-}
-
-fn csv(points: &[(usize, usize, [f64; 3])]) -> String {
-    let mut rows = String::from("i,j,x,y,z\n");
-    for (i, j, p) in points {
-        rows.push_str(&format!("{i},{j},{},{},{}\n", p[0], p[1], p[2]));
-    }
-    rows
-}
 
 const CONFIG: &str = "[fit]\ncontrol_points = [7, 7]\n[filter]\ncutoffs_mm = [0.5, 1.0]\n[plots]\nenabled = false\n[qif]\n[tolerance]\nfit_rms_max_mm = 0.1\n";
 
@@ -136,7 +111,7 @@ fn dir(name: &str) -> PathBuf {
 #[test]
 fn freeformds_own_document_reads_back_into_the_same_scan_and_result() {
     let holes = [(0, 0), (5, 7), (5, 8), (23, 19)];
-    let rows = csv(&points(&holes));
+    let rows = csv_rows(&textured_points(&holes));
     let (d, from_csv) = process_in("qifr-own", &rows, CONFIG);
     let qif_path = d.join("out").join("result.qif");
     validate_qif(&qif_path);
@@ -277,8 +252,8 @@ fn serpentine(all: &[(usize, usize, [f64; 3])]) -> Vec<[f64; 3]> {
 
 #[test]
 fn inch_documents_of_point_sets_and_point_features_give_the_csv_result() {
-    let all = points(&[]);
-    let (d, from_csv) = process_in("qifr-inch", &csv(&all), CONFIG);
+    let all = textured_points(&[]);
+    let (d, from_csv) = process_in("qifr-inch", &csv_rows(&all), CONFIG);
     let raster: Vec<[f64; 3]> = all.iter().map(|p| p.2).collect();
     for (name, doc, order) in [
         ("set.qif", inch_document(&raster, false), "raster"),
@@ -329,7 +304,7 @@ fn inch_documents_of_point_sets_and_point_features_give_the_csv_result() {
 
 #[test]
 fn bad_documents_are_refused_with_a_sentence_and_no_output() {
-    let raster: Vec<[f64; 3]> = points(&[]).iter().map(|p| p.2).take(4).collect();
+    let raster: Vec<[f64; 3]> = textured_points(&[]).iter().map(|p| p.2).take(4).collect();
     let good = inch_document(&raster, false);
     let d = dir("bad");
     std::fs::write(d.join("c.toml"), CONFIG).unwrap();
@@ -374,7 +349,7 @@ proptest! {
         flips in prop::collection::vec((0usize..4000, any::<u8>()), 0..6),
         lattice in prop::option::of((1usize..5, 1usize..5)),
     ) {
-        let raster: Vec<[f64; 3]> = points(&[]).iter().map(|p| p.2).take(4).collect();
+        let raster: Vec<[f64; 3]> = textured_points(&[]).iter().map(|p| p.2).take(4).collect();
         let mut bytes = inch_document(&raster, cut % 2 == 0).into_bytes();
         for (at, b) in flips {
             let k = at % bytes.len();

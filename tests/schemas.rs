@@ -17,15 +17,11 @@ use freeformd::output::record::{
 use freeformd::runtime::{DiskRole, DiskWarning, LastResult, Progress, SinkState};
 use serde_json::{json, Value};
 use std::path::Path;
-use std::process::Command;
 
 const SHA: &str = "2569f7d659280d8f94be7ee33b8a632c98e4560043f42e8d41d3945accc19527";
 
 /// `freeformd process` of a small lattice with a tolerance: result.json.
 fn processed_result(name: &str) -> Value {
-    let dir = std::env::temp_dir().join(format!("freeformd-schemas-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
     let mut rows = String::from("i,j,x,y,z\n");
     for i in 0..20 {
         for j in 0..18 {
@@ -34,24 +30,11 @@ fn processed_result(name: &str) -> Value {
             rows.push_str(&format!("{i},{j},{x},{y},{z}\n"));
         }
     }
-    std::fs::write(dir.join("scan.csv"), rows).unwrap();
-    std::fs::write(
-        dir.join("c.toml"),
+    let (dir, r) = common::process_in(
+        &format!("schemas-{name}"),
+        &rows,
         "[fit]\ncontrol_points = [6, 6]\n[filter]\ncutoffs_mm = [0.5]\n[plots]\nenabled = false\n[tolerance]\nfit_rms_max_mm = 0.01\n",
-    )
-    .unwrap();
-    let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_freeformd"))
-        .arg("process")
-        .arg(dir.join("scan.csv"))
-        .arg("--out")
-        .arg(&out)
-        .arg("--config")
-        .arg(dir.join("c.toml"))
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let r = serde_json::from_slice(&std::fs::read(out.join("result.json")).unwrap()).unwrap();
+    );
     let _ = std::fs::remove_dir_all(&dir);
     r
 }

@@ -442,3 +442,38 @@ pub fn plane_fit(filter: FilterSettings) -> ProcessSettings {
         ..ProcessSettings::default()
     }
 }
+
+/// The 24 × 20 lattice the QIF and AQDEF tests process, 0.1 mm apart: a
+/// gently curved form with texture and a deterministic rough part, in mm,
+/// without the nodes in `holes`.
+pub fn textured_points(holes: &[(usize, usize)]) -> Vec<(usize, usize, [f64; 3])> {
+    let mut out = Vec::new();
+    for i in 0..24 {
+        for j in 0..20 {
+            if holes.contains(&(i, j)) {
+                continue;
+            }
+            let (x, y) = (i as f64 * 0.1, j as f64 * 0.1);
+            let z = 2.0 - (x - 1.0).powi(2) / 8.0
+                + 0.001 * (9.0 * x).sin() * (7.0 * y).cos()
+                + 0.0005 * ((i * 7919 + j * 6841) % 89) as f64 / 89.0;
+            out.push((i, j, [x, y, z]));
+        }
+    }
+    out
+}
+
+/// `points` as a scan CSV: the header `i,j,x,y,z`, then one row each
+/// (shortest round-trip decimals).
+pub fn csv_rows(points: &[(usize, usize, [f64; 3])]) -> String {
+    let mut rows = String::from("i,j,x,y,z\n");
+    for (i, j, p) in points {
+        rows.push_str(&format!("{i},{j},{},{},{}\n", p[0], p[1], p[2]));
+    }
+    rows
+}
+
+/// [`textured_points`] as a scan CSV.
+pub fn textured_rows(holes: &[(usize, usize)]) -> String {
+    csv_rows(&textured_points(holes))
+}
