@@ -406,10 +406,10 @@ fn open_once(path: &Path) -> rusqlite::Result<History> {
 /// SQLite's `quick_check`: every page of every table and index read once
 /// (0.3 s for 10 000 results of three cut-offs, 135 MB, from the page
 /// cache; 2.3 s from a cold disk; paid at daemon start and by each
-/// `freeformd history`). Damage past the
-/// header would otherwise surface only when a query reaches it, as an
-/// error on every page view until someone runs `reindex`; found here it is
-/// [`is_damage`], and [`History::open`] rebuilds the index.
+/// `freeformd history`). Damage past the header would otherwise surface
+/// only when a query reaches it, as an error on every page view until
+/// someone runs `reindex`; found here it is [`is_damage`], and
+/// [`History::open`] rebuilds the index.
 fn check_pages(conn: &Connection) -> rusqlite::Result<()> {
     let verdict: String = conn.query_row("PRAGMA quick_check(1)", [], |r| r.get(0))?;
     if verdict == "ok" {
