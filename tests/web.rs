@@ -730,6 +730,20 @@ fn chromium_renders_the_last_grid_its_verdict_and_a_trend_point_per_result() {
     env.stop(&mut daemon);
 }
 
+/// A daemon on a free loopback port that wrote `scans` results and exited:
+/// its environment, the port and the address, for a second run to serve.
+fn after_a_run(name: &str, scans: usize) -> (Env, u16, String) {
+    let env = Env::new(name);
+    let port = free_port();
+    let listen = format!("127.0.0.1:{port}");
+    env.run(
+        &config(&env, &listen, scans, ""),
+        scans,
+        Duration::from_secs(120),
+    );
+    (env, port, listen)
+}
+
 /// Sets the modification time of `path` to `ago` before now.
 fn set_age(path: &Path, ago: Duration) {
     std::fs::File::options()
@@ -750,10 +764,7 @@ fn record_file(dir: &Path) -> PathBuf {
 
 #[test]
 fn results_retention_deleted_are_listed_as_retired_with_no_link_and_still_count_in_the_trends() {
-    let env = Env::new("web-retired");
-    let port = free_port();
-    let listen = format!("127.0.0.1:{port}");
-    env.run(&config(&env, &listen, 3, ""), 3, Duration::from_secs(120));
+    let (env, port, listen) = after_a_run("web-retired", 3);
     let before = result_dirs(&env);
     let mut by_end: Vec<(String, Value)> =
         before.iter().map(|(k, d)| (k.clone(), record(d))).collect();
@@ -907,10 +918,7 @@ fn raw_status(port: u16, bytes: &[u8]) -> Option<u16> {
 
 #[test]
 fn hostile_requests_and_a_damaged_history_get_clear_answers_and_the_page_keeps_serving() {
-    let env = Env::new("web-hostile");
-    let port = free_port();
-    let listen = format!("127.0.0.1:{port}");
-    env.run(&config(&env, &listen, 2, ""), 2, Duration::from_secs(120));
+    let (env, port, listen) = after_a_run("web-hostile", 2);
     // Every page after the first (the tables and indexes; the header and
     // schema stay) overwritten while the daemon is down.
     let db = env.dir.join("state/cmm-t/history.sqlite");
