@@ -729,3 +729,273 @@ fn chromium_renders_the_last_grid_its_verdict_and_a_trend_point_per_result() {
     assert_eq!((png.width(), png.height()), (1280, 1000));
     env.stop(&mut daemon);
 }
+
+/// A daemon on a free loopback port that wrote `scans` results and exited:
+/// its environment, the port and the address, for a second run to serve.
+fn after_a_run(name: &str, scans: usize) -> (Env, u16, String) {
+    let env = Env::new(name);
+    let port = free_port();
+    let listen = format!("127.0.0.1:{port}");
+    env.run(
+        &config(&env, &listen, scans, ""),
+        scans,
+        Duration::from_secs(120),
+    );
+    (env, port, listen)
+}
+
+/// Sets the modification time of `path` to `ago` before now.
+fn set_age(path: &Path, ago: Duration) {
+    std::fs::File::options()
+        .write(true)
+        .open(path)
+        .unwrap()
+        .set_modified(std::time::SystemTime::now() - ago)
+        .unwrap();
+}
+
+fn record_file(dir: &Path) -> PathBuf {
+    ["result.json", "failure.json"]
+        .iter()
+        .map(|f| dir.join(f))
+        .find(|p| p.exists())
+        .unwrap()
+}
+
+#[test]
+fn results_retention_deleted_are_listed_as_retired_with_no_link_and_still_count_in_the_trends() {
+    let (env, port, listen) = after_a_run("web-retired", 3);
+    let before = result_dirs(&env);
+    let mut by_end: Vec<(String, Value)> =
+        before.iter().map(|(k, d)| (k.clone(), record(d))).collect();
+    by_end.sort_by(|a, b| a.1["ended"].as_str().cmp(&b.1["ended"].as_str()));
+    // The two oldest are ten days old: a sweep with keep_days = 7 at the
+    // next start deletes them (the third is kept as the newest).
+    let old: Vec<String> = by_end[..2].iter().map(|(k, _)| k.clone()).collect();
+    for k in &old {
+        set_age(&record_file(&before[k]), Duration::from_secs(10 * 86_400));
+    }
+    let cfg = config(&env, &listen, 1, "[retention]\nkeep_days = 7\n");
+    let mut daemon = env.spawn(&cfg, 2);
+    wait_for_http(&env, port);
+    env.wait_until(Duration::from_secs(120), "one new result reported", || {
+        get(port, "/api/status", "").json()["results"] == 1
+    });
+    let now = result_dirs(&env);
+    assert!(old.iter().all(|k| !now.contains_key(k)), "{now:?}");
+    assert_eq!(now.len(), 2, "{now:?}");
+
+    let results = get(port, "/api/results?last=10", "").json();
+    assert_schema("http-results", &results);
+    assert_eq!(
+        (results["total"].as_u64(), results["retired"].as_u64()),
+        (Some(4), Some(2))
+    );
+    for e in results["results"].as_array().unwrap() {
+        let key = e["key"].as_str().unwrap();
+        assert_eq!(e["retired"], old.iter().any(|k| k == key), "{e}");
+    }
+    for k in &old {
+        for path in [
+            format!("/api/results/{k}"),
+            format!("/api/results/{k}/files/result.json"),
+        ] {
+            let r = get(port, &path, "");
+            assert_eq!(r.status, 410, "{path}: {}", r.text());
+            assert!(
+                r.text().contains(&format!(
+                    "the result {k} was retired: [retention] deleted its files"
+                )),
+                "{}",
+                r.text()
+            );
+        }
+    }
+    for k in now.keys() {
+        assert_eq!(
+            get(port, &format!("/api/results/{k}"), "").status,
+            200,
+            "{k}"
+        );
+    }
+    assert_eq!(get(port, "/api/results/999999", "").status, 404);
+
+    // The trend counts all four parts, the retired ones with the values
+    // their files held before they were deleted.
+    let mut expected: Vec<(String, Value)> = by_end;
+    expected.extend(
+        now.iter()
+            .filter(|(k, _)| !before.contains_key(*k))
+            .map(|(k, d)| (k.clone(), record(d))),
+    );
+    let expected: Vec<(String, f64)> = expected
+        .iter()
+        .filter_map(|(k, r)| Some((k.clone(), sq_08(r)?)))
+        .collect();
+    let trends = get(port, "/api/trends?last=10", "").json();
+    let points: Vec<(String, f64)> = trends["trends"][0]["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["key"].as_str().unwrap().to_string(),
+                p["value"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(points, expected);
+
+    let history = Command::new(bin())
+        .args(["history", "--config", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&history.stdout);
+    assert!(table.contains("4 of 4 results\n2 retired:"), "{table}");
+    for k in &old {
+        let line = table
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(k))
+            .unwrap();
+        assert!(line.ends_with("retired: files deleted"), "{line}");
+    }
+    retired_rows_are_no_links_in_chromium(port, &old, now.len());
+    env.stop(&mut daemon);
+}
+
+/// The page lists the retired results greyed with "files deleted" and no
+/// link, the others as links; a retired result's address says why.
+fn retired_rows_are_no_links_in_chromium(port: u16, retired: &[String], kept: usize) {
+    let Some(browser) = chromium() else { return };
+    let o = headless(
+        browser,
+        &["--dump-dom"],
+        &format!("http://127.0.0.1:{port}/"),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dom = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        dom.matches("<tr class=\"link\" data-key=").count(),
+        kept,
+        "{dom}"
+    );
+    for k in retired {
+        let row = format!("<tr class=\"retired\" title=\"[retention] deleted its files; its values still count in the trends\"><td>{k}</td>");
+        assert!(dom.contains(&row), "{row} not in\n{dom}");
+        assert!(!dom.contains(&format!("data-key=\"{k}\"")), "{dom}");
+    }
+    assert_eq!(
+        dom.matches("<td>retired: files deleted</td>").count(),
+        retired.len()
+    );
+    assert!(
+        dom.contains("(2 retired: files deleted, values kept)"),
+        "{dom}"
+    );
+    let url = format!("http://127.0.0.1:{port}/#/result/{}", retired[0]);
+    let o = headless(browser, &["--dump-dom"], &url);
+    let dom = String::from_utf8_lossy(&o.stdout);
+    let head = format!(
+        "Result {}: <span class=\"retired\">retired</span>",
+        retired[0]
+    );
+    assert!(dom.contains(&head), "{head} not in\n{dom}");
+    assert!(dom.contains("[retention] deleted its files"), "{dom}");
+}
+
+/// Sends `bytes` to 127.0.0.1:`port` as they are and returns the status
+/// of the reply, `None` when the server closed without one.
+fn raw_status(port: u16, bytes: &[u8]) -> Option<u16> {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    // The server may answer and close before it has read everything.
+    let _ = s.write_all(bytes);
+    let mut raw = Vec::new();
+    let _ = s.read_to_end(&mut raw);
+    let head = String::from_utf8_lossy(&raw);
+    head.strip_prefix("HTTP/1.1 ")?.get(..3)?.parse().ok()
+}
+
+#[test]
+fn hostile_requests_and_a_damaged_history_get_clear_answers_and_the_page_keeps_serving() {
+    let (env, port, listen) = after_a_run("web-hostile", 2);
+    // Every page after the first (the tables and indexes; the header and
+    // schema stay) overwritten while the daemon is down.
+    let db = env.dir.join("state/cmm-t/history.sqlite");
+    rusqlite::Connection::open(&db)
+        .unwrap()
+        .execute_batch("PRAGMA wal_checkpoint(TRUNCATE);")
+        .unwrap();
+    for side in ["-wal", "-shm"] {
+        let _ = std::fs::remove_file(format!("{}{side}", db.display()));
+    }
+    let mut bytes = std::fs::read(&db).unwrap();
+    assert!(bytes.len() > 8192, "{} bytes", bytes.len());
+    bytes[4096..].fill(0xa5);
+    std::fs::write(&db, &bytes).unwrap();
+
+    let mut daemon = env.spawn(&config(&env, &listen, 1, ""), 2);
+    wait_for_http(&env, port);
+    // Found damaged at start, set aside and rebuilt from the directories.
+    env.wait_until(Duration::from_secs(120), "the history is rebuilt", || {
+        get(port, "/api/results?last=10", "").json()["total"] == 3
+    });
+    assert!(
+        env.log()
+            .contains("the result history is damaged; rebuilding it"),
+        "{}",
+        env.log()
+    );
+    assert!(db.with_extension("sqlite.corrupt").exists());
+
+    let long_path = format!("GET /{} HTTP/1.1\r\nHost: x\r\n\r\n", "a".repeat(100_000));
+    let huge_header = format!(
+        "GET / HTTP/1.1\r\nHost: x\r\nX-Big: {}\r\n\r\n",
+        "b".repeat(1 << 20)
+    );
+    let hostile: [(&str, &[u8]); 6] = [
+        ("a request line that is no request", b"GARBAGE\r\n\r\n"),
+        (
+            "an unknown HTTP version",
+            b"GET /api/status HTTP/9.9\r\n\r\n",
+        ),
+        (
+            "TLS bytes on the plain port",
+            b"\x16\x03\x01\x00\xa5\x01\x00\x00\xa1\x03\x03\r\n\r\n",
+        ),
+        (
+            "a header line without a colon",
+            b"GET / HTTP/1.1\r\nHost: x\r\nBroken\r\n\r\n",
+        ),
+        ("a path of 100 kB", long_path.as_bytes()),
+        ("a header of 1 MiB", huge_header.as_bytes()),
+    ];
+    for (what, bytes) in hostile {
+        let status = raw_status(port, bytes);
+        assert!(
+            status.is_some_and(|s| (400..500).contains(&s)),
+            "{what}: {status:?}"
+        );
+    }
+    for path in [
+        "/api/results?last=abc",
+        "/api/results?last=-1",
+        "/api/trends?last=99999999999999999999999",
+        "/api/results/%FF%FE",
+        "/api/results/%FF/files/result.json",
+        "/api/results/1/files/%C0%AF",
+        "/login",
+    ] {
+        let r = get(port, path, "");
+        assert!(
+            (400..500).contains(&r.status),
+            "{path}: {} {}",
+            r.status,
+            r.text()
+        );
+        assert!(!r.text().trim().is_empty(), "{path}: no reason given");
+    }
+    assert_eq!(get(port, "/api/status", "").json()["instrument"], "cmm-t");
+    env.stop(&mut daemon);
+    assert!(!env.log().contains("panicked"), "{}", env.log());
+}

@@ -223,16 +223,21 @@ struct LastQuery {
     last: Option<usize>,
 }
 
-/// Runs `f` on the history off the runtime's thread.
+/// Runs `f` on the history off the runtime's thread. The handlers only
+/// read, so a lock poisoned by a panic in one of them leaves a connection
+/// with nothing half-written: the next request uses it again rather than
+/// every page answering 500 until the daemon restarts.
 async fn with_history<T: Send + 'static>(
     app: &App,
     f: impl FnOnce(&History, &Config) -> Result<T, String> + Send + 'static,
 ) -> Result<T, Response> {
     let history = app.history.clone();
     let cfg = app.shared.config();
-    let joined = tokio::task::spawn_blocking(move || match history.lock() {
-        Ok(h) => f(&h, &cfg),
-        Err(_) => Err("the result history is unavailable".into()),
+    let joined = tokio::task::spawn_blocking(move || {
+        let h = history
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        f(&h, &cfg)
     })
     .await;
     match joined {
@@ -260,7 +265,7 @@ async fn trends(State(app): State<App>, Query(q): Query<LastQuery>) -> Response 
 
 async fn result(State(app): State<App>, UrlPath(key): UrlPath<String>) -> Response {
     let Some(dir) = api::result_dir(&app.results_dir, &key) else {
-        return refuse(StatusCode::NOT_FOUND, format!("no result {key:?}"));
+        return missing(&app, key).await;
     };
     match api::summary_of(&dir, &key, &app.shared.config()) {
         Ok(s) => Json(s).into_response(),
@@ -270,7 +275,7 @@ async fn result(State(app): State<App>, UrlPath(key): UrlPath<String>) -> Respon
 
 async fn file(State(app): State<App>, UrlPath((key, name)): UrlPath<(String, String)>) -> Response {
     let Some(dir) = api::result_dir(&app.results_dir, &key) else {
-        return refuse(StatusCode::NOT_FOUND, format!("no result {key:?}"));
+        return missing(&app, key).await;
     };
     let files = api::files_of(&dir, &app.shared.config());
     if !api::is_listed(&files, &name) {
@@ -284,6 +289,21 @@ async fn file(State(app): State<App>, UrlPath((key, name)): UrlPath<(String, Str
         Ok(Ok(bytes)) => ([(header::CONTENT_TYPE, content_type(&name))], bytes).into_response(),
         Ok(Err(e)) => refuse(StatusCode::NOT_FOUND, format!("{name}: {e}")),
         Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    }
+}
+
+/// The answer for a key with no result directory: 410 Gone with the
+/// reason for one retention deleted (the page shows it instead of a dead
+/// link), 404 for any other.
+async fn missing(app: &App, key: String) -> Response {
+    let lookup = {
+        let key = key.clone();
+        with_history(app, move |h, _| api::Missing::of(h, &key)).await
+    };
+    match lookup {
+        Ok(m @ api::Missing::Retired) => refuse(StatusCode::GONE, m.why(&key)),
+        Ok(m @ api::Missing::Unknown) => refuse(StatusCode::NOT_FOUND, m.why(&key)),
+        Err(r) => r,
     }
 }
 

@@ -2,9 +2,11 @@
 // Each test crate uses its own subset.
 #![allow(dead_code)]
 
+use freeformd::pipeline::{FilterSettings, ProcessSettings};
 use freeformd::scan::Scan;
 use freeformd::sim::serial::SerialSim;
 use freeformd::sim::{generate, ScanSpec, Surface};
+use freeformd::surface::{ControlPoints, FitSettings};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -73,18 +75,31 @@ impl Env {
     /// (the log on failure).
     pub fn run(&self, cfg: &Path, scans: usize, limit: Duration) {
         let mut d = self.spawn(cfg, scans);
-        assert_eq!(wait(&mut d, limit), Some(0), "{}", self.log());
+        self.exits_cleanly(&mut d, limit);
+    }
+
+    /// The daemon must exit 0 within `limit` (the log on failure; killed
+    /// if it is still running).
+    pub fn exits_cleanly(&self, daemon: &mut Child, limit: Duration) {
+        assert_eq!(wait(daemon, limit), Some(0), "{}", self.log());
     }
 
     /// SIGTERM, then the daemon must exit 0 within 20 s (the log on failure).
     pub fn stop(&self, daemon: &mut Child) {
         terminate(daemon.id()).unwrap();
-        assert_eq!(
-            wait(daemon, Duration::from_secs(20)),
-            Some(0),
-            "{}",
-            self.log()
-        );
+        self.exits_cleanly(daemon, Duration::from_secs(20));
+    }
+
+    /// One scan from the device `instrument` (the body of [instrument])
+    /// with the fast fit: the daemon must exit 0 within 60 s, and grid 1
+    /// be what the device measured and equal `freeformd process` of it.
+    /// Returns the configuration and result.json.
+    pub fn one_scan(&self, instrument: &str, scan: &Scan) -> (PathBuf, serde_json::Value) {
+        let cfg = self.config(instrument, FAST);
+        self.run(&cfg, 1, Duration::from_secs(60));
+        self.assert_matches_process(1, &cfg, scan);
+        let result = self.result(1);
+        (cfg, result)
     }
 
     /// `freeformd replay` of grid `grid` next to the running daemon: it must
@@ -410,4 +425,55 @@ impl Drop for Tmpfs {
     fn drop(&mut self) {
         let _ = Command::new("umount").arg(&self.0).status();
     }
+}
+
+/// Settings whose reference surface is a plane (degree 1, 2 × 2 control
+/// points), so the residual on a planar scan is its texture itself and the
+/// filter's answer can be compared with the ISO Gaussian's exact one;
+/// `filter` as given, the rest the pipeline's defaults.
+pub fn plane_fit(filter: FilterSettings) -> ProcessSettings {
+    ProcessSettings {
+        fit: FitSettings {
+            degree: (1, 1),
+            control_points: ControlPoints::Explicit(2, 2),
+            ..FitSettings::default()
+        },
+        filter,
+        ..ProcessSettings::default()
+    }
+}
+
+/// The 24 × 20 lattice the QIF and AQDEF tests process, 0.1 mm apart: a
+/// gently curved form with texture and a deterministic rough part, in mm,
+/// without the nodes in `holes`.
+pub fn textured_points(holes: &[(usize, usize)]) -> Vec<(usize, usize, [f64; 3])> {
+    let mut out = Vec::new();
+    for i in 0..24 {
+        for j in 0..20 {
+            if holes.contains(&(i, j)) {
+                continue;
+            }
+            let (x, y) = (i as f64 * 0.1, j as f64 * 0.1);
+            let z = 2.0 - (x - 1.0).powi(2) / 8.0
+                + 0.001 * (9.0 * x).sin() * (7.0 * y).cos()
+                + 0.0005 * ((i * 7919 + j * 6841) % 89) as f64 / 89.0;
+            out.push((i, j, [x, y, z]));
+        }
+    }
+    out
+}
+
+/// `points` as a scan CSV: the header `i,j,x,y,z`, then one row each
+/// (shortest round-trip decimals).
+pub fn csv_rows(points: &[(usize, usize, [f64; 3])]) -> String {
+    let mut rows = String::from("i,j,x,y,z\n");
+    for (i, j, p) in points {
+        rows.push_str(&format!("{i},{j},{},{},{}\n", p[0], p[1], p[2]));
+    }
+    rows
+}
+
+/// [`textured_points`] as a scan CSV.
+pub fn textured_rows(holes: &[(usize, usize)]) -> String {
+    csv_rows(&textured_points(holes))
 }
