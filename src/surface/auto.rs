@@ -269,6 +269,37 @@ mod tests {
     }
 
     #[test]
+    fn on_a_flat_complete_patch_the_estimate_is_what_the_fit_reports() {
+        // The tensor-product fit of a sinusoid along u (constant along v)
+        // is the 1-D fit along u, so the fit's own transmission over all
+        // nodes (surface::transmission, at its foot parameters and arc
+        // lengths) equals the estimate to round-off (1e-9: the foot
+        // parameters after parameter correction differ from the chord
+        // parameters by the Newton tolerance).
+        use crate::surface::fit::{fit_scan, ControlPoints, FitSettings};
+        use crate::surface::transmission::{removed_fractions, Probe};
+        let s = plane(121, 81, 0.05);
+        let a = auto_shape(&s, (3, 3), Some(1.0));
+        assert_eq!(a.degree, (3, 2), "{a:?}");
+        let settings = FitSettings {
+            degree: a.degree,
+            control_points: ControlPoints::Explicit(a.control_points.0, a.control_points.1),
+            ..FitSettings::default()
+        };
+        let fit = fit_scan(&s, &settings).unwrap();
+        let all = vec![true; fit.feet.len()];
+        let probe = Probe {
+            wavelength_mm: 1.0,
+            nodes: &all,
+        };
+        let r = removed_fractions(&s, &fit, &[probe]).unwrap()[0];
+        for (got, estimate) in [(r.u, a.removed.0), (r.v, a.removed.1)] {
+            let (got, estimate) = (got.unwrap(), estimate.unwrap());
+            assert!((got - estimate).abs() < 1e-9, "{got} vs {estimate}");
+        }
+    }
+
+    #[test]
     fn without_a_cutoff_the_surface_is_one_patch_of_the_configured_degree() {
         let a = auto_shape(&plane(81, 41, 0.05), (3, 2), None);
         assert_eq!(
