@@ -2,7 +2,9 @@
 
 use clap::{CommandFactory, Parser, Subcommand};
 use freeformd::config::Decimal;
-use freeformd::config::{environment_problems, Config, ControlPointsChoice, SchemeName};
+use freeformd::config::{
+    environment_problems, Config, ControlPointsChoice, SchemeName, SurfaceChoice,
+};
 use freeformd::mesh::MassKind;
 use freeformd::output::record::InputInfo;
 use freeformd::output::report::summary;
@@ -10,6 +12,7 @@ use freeformd::output::{replace_result_dir, Job};
 use freeformd::pipeline::process;
 use freeformd::protocol::cmml::ScanOrder;
 use freeformd::scan::{CsvOptions, Scan};
+use freeformd::surface::Align;
 use freeformd::util::cli_docs::{write_completions, write_man_pages};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -181,6 +184,13 @@ struct ProcessArgs {
     /// Robust L-filter (Tukey-reweighted diffusion): spikes do not smear.
     #[arg(long)]
     robust: bool,
+    /// Nominal lattice as the reference surface instead of the fit: CSV
+    /// i,j,x,y,z[,nx,ny,nz] of the scan's lattice (normals derived when absent).
+    #[arg(long)]
+    nominal: Option<PathBuf>,
+    /// What to fit on top of the nominal: none or rigid (a best-fit rigid motion).
+    #[arg(long, value_parser = parse_enum::<Align>, requires = "nominal")]
+    align: Option<Align>,
 }
 
 impl ProcessArgs {
@@ -369,6 +379,13 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     if args.robust {
         cfg.filter.robust = true;
     }
+    if let Some(n) = &args.nominal {
+        cfg.reference.surface = SurfaceChoice::Nominal;
+        cfg.reference.nominal = Some(n.clone());
+    }
+    if let Some(a) = args.align {
+        cfg.reference.align = a;
+    }
     if let Err(e) = cfg.check() {
         eprintln!("freeformd: {e} (with the command-line options)");
         return ExitCode::from(2);
@@ -381,7 +398,14 @@ fn run_process(args: ProcessArgs) -> ExitCode {
             Err(e) => return fail(&args.scan, &e.to_string()),
         };
     let read_ms = ms(t0);
-    let processed = match process(&scan, &cfg.process_settings()) {
+    let settings = match cfg.process_settings() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let processed = match process(&scan, &settings) {
         Ok(p) => p,
         Err(e) => return fail(&args.scan, &e.to_string()),
     };

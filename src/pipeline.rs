@@ -9,11 +9,13 @@ use crate::diffusion::{
 };
 use crate::mesh::{LatticeMesh, MassKind, Operators};
 use crate::scan::Scan;
+use crate::surface::nominal::{align_rigid, none_removed, rigid_removed};
 use crate::surface::{
-    auto_control_points, fit_scan, removed_fractions, ControlPoints, Fit, FitError, FitSettings,
-    Probe, Removed,
+    auto_control_points, fit_scan, removed_fractions, Align, ControlPoints, Fit, FitError,
+    FitSettings, Nominal, NominalError, NormalSource, Probe, Removed, RigidAlignment,
 };
 use std::fmt;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Filter settings (`[filter]`).
@@ -54,10 +56,32 @@ impl Default for FilterSettings {
     }
 }
 
+/// The reference surface the residual is measured from (the F-operator).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub enum Reference {
+    /// The least-squares B-spline of `fit` ([`crate::surface::fit`]).
+    #[default]
+    Fit,
+    /// A nominal lattice of the scan's nodes ([`crate::surface::nominal`]).
+    Nominal(NominalReference),
+}
+
+/// A nominal reference: the lattice, where it came from, and what is
+/// fitted on top of it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NominalReference {
+    pub lattice: Arc<Nominal>,
+    /// The file it was read from, as result.json names it.
+    pub file: String,
+    pub align: Align,
+}
+
 /// Everything the pipeline needs besides the scan.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ProcessSettings {
     pub fit: FitSettings,
+    /// The B-spline fit (default) or a nominal surface.
+    pub reference: Reference,
     pub filter: FilterSettings,
     /// Where the material ratio parameters are read (`[parameters]`).
     pub parameters: ParameterSettings,
@@ -127,13 +151,26 @@ pub struct CutoffTransmission {
     pub removed: Vec<Removed>,
 }
 
+/// What a nominal reference did: which file, whose normals, and the rigid
+/// alignment if one was asked for.
+#[derive(Clone, Debug)]
+pub struct NominalOutcome {
+    pub file: String,
+    pub normals: NormalSource,
+    pub alignment: Option<RigidAlignment>,
+}
+
 /// The processed scan.
 #[derive(Clone, Debug)]
 pub struct Processed {
     /// `(i, j)` of each measured node, in `(i, j)` order.
     pub nodes: Vec<(usize, usize)>,
     pub points: Vec<[f64; 3]>,
+    /// The reference and the feet on it (`fit.surface` is `None` for a
+    /// nominal reference).
     pub fit: Fit,
+    /// The nominal reference's report; `None`: the B-spline fit.
+    pub nominal: Option<NominalOutcome>,
     /// How the control points were chosen (`fit.surface` has the counts).
     pub control_points: ControlPoints,
     /// One per cut-off, in the order of `filters`.
@@ -171,6 +208,7 @@ impl Processed {
 pub enum ProcessError {
     Settings(String),
     Fit(FitError),
+    Nominal(NominalError),
     Mesh(String),
     Diffusion(String),
 }
@@ -180,6 +218,7 @@ impl fmt::Display for ProcessError {
         match self {
             ProcessError::Settings(s) => write!(f, "invalid filter settings: {s}"),
             ProcessError::Fit(e) => e.fmt(f),
+            ProcessError::Nominal(e) => e.fmt(f),
             ProcessError::Mesh(s) => write!(f, "the mesh cannot be built: {s}"),
             ProcessError::Diffusion(s) => write!(f, "{s}"),
         }
@@ -193,7 +232,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let filter = &settings.filter;
     check_filter_settings(filter)?;
     check_scan(scan, &filter.cutoffs_mm)?;
-    let fit = fit_scan(scan, &resolved_fit(scan, settings)).map_err(ProcessError::Fit)?;
+    let (fit, nominal) = reference_surface(scan, settings)?;
     let mut timings = StageTimings {
         fit: fit.lsq_ms,
         foot_points: fit.projection_ms,
@@ -277,12 +316,13 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
         }
     }
     let t0 = Instant::now();
-    let transmission = fit_transmission(scan, &fit, &mut filters);
+    let transmission = fit_transmission(scan, &fit, nominal.as_ref(), &points, &mut filters);
     timings.transmission = ms(t0);
     Ok(Processed {
         nodes,
         points,
         fit,
+        nominal,
         control_points: settings.fit.control_points,
         transmission,
         interior,
@@ -296,6 +336,60 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
         degenerate_triangles: ops.degenerate_triangles,
         timings,
     })
+}
+
+/// The reference surface and the feet on it: the B-spline fit, or the
+/// nominal (aligned if asked).
+fn reference_surface(
+    scan: &Scan,
+    settings: &ProcessSettings,
+) -> Result<(Fit, Option<NominalOutcome>), ProcessError> {
+    match &settings.reference {
+        Reference::Fit => fit_scan(scan, &resolved_fit(scan, settings))
+            .map(|fit| (fit, None))
+            .map_err(ProcessError::Fit),
+        Reference::Nominal(n) => nominal_reference(scan, n).map(|(f, o)| (f, Some(o))),
+    }
+}
+
+/// The nominal's feet of the measured nodes, with the rigid alignment if
+/// asked, as a [`Fit`] without a spline (its iterations and RMS history are
+/// the alignment's).
+fn nominal_reference(
+    scan: &Scan,
+    n: &NominalReference,
+) -> Result<(Fit, NominalOutcome), ProcessError> {
+    let t0 = Instant::now();
+    let mut feet = n.lattice.feet(scan).map_err(ProcessError::Nominal)?;
+    let alignment = match n.align {
+        Align::None => None,
+        Align::Rigid => {
+            let points: Vec<[f64; 3]> = scan.iter_measured().map(|(_, _, p)| p).collect();
+            Some(align_rigid(&points, &mut feet))
+        }
+    };
+    let rms = (feet.iter().map(|f| f.residual * f.residual).sum::<f64>()
+        / feet.len().max(1) as f64)
+        .sqrt();
+    let fit = Fit {
+        surface: None,
+        rms_history: alignment
+            .as_ref()
+            .map_or(vec![rms], |a| a.rms_history.clone()),
+        rms,
+        max_abs: feet.iter().map(|f| f.residual.abs()).fold(0.0, f64::max),
+        iterations: alignment.as_ref().map_or(0, |a| a.iterations),
+        converged: alignment.as_ref().is_none_or(|a| a.converged),
+        feet,
+        lsq_ms: ms(t0),
+        projection_ms: 0.0,
+    };
+    let outcome = NominalOutcome {
+        file: n.file.clone(),
+        normals: n.lattice.normals,
+        alignment,
+    };
+    Ok((fit, outcome))
 }
 
 /// The fit settings with `ControlPoints::Auto` replaced by the counts the
@@ -321,6 +415,8 @@ fn resolved_fit(scan: &Scan, settings: &ProcessSettings) -> FitSettings {
 fn fit_transmission(
     scan: &Scan,
     fit: &Fit,
+    nominal: Option<&NominalOutcome>,
+    points: &[[f64; 3]],
     filters: &mut [FilterOutcome],
 ) -> Vec<CutoffTransmission> {
     let everywhere = vec![true; fit.feet.len()];
@@ -338,7 +434,14 @@ fn fit_transmission(
             })
         })
         .collect();
-    let removed = match removed_fractions(scan, fit, &probes) {
+    let removed = match nominal {
+        None => removed_fractions(scan, fit, &probes),
+        Some(n) => Ok(match &n.alignment {
+            None => none_removed(&probes),
+            Some(a) => rigid_removed(scan, points, &fit.feet, a, &probes),
+        }),
+    };
+    let removed = match removed {
         Ok(r) => r,
         Err(e) => {
             if let Some(f) = filters.last_mut() {
@@ -360,7 +463,11 @@ fn fit_transmission(
     let longest =
         (0..filters.len()).max_by(|&a, &b| filters[a].cutoff_mm.total_cmp(&filters[b].cutoff_mm));
     if let Some(k) = longest {
-        if let Some(w) = transmission_warning(&transmission[k].removed[0]) {
+        let hint = match nominal {
+            None => "fit with fewer control points (control_points = \"auto\")",
+            Some(_) => "the patch is too small for the alignment to leave that wavelength alone",
+        };
+        if let Some(w) = transmission_warning(&transmission[k].removed[0], hint) {
             filters[k].warnings.push(w);
         }
     }
@@ -369,7 +476,7 @@ fn fit_transmission(
 
 /// The warning when the fit removes more than [`TRANSMISSION_WARNING`] of a
 /// sinusoid of the longest cut-off along u or v.
-fn transmission_warning(at_cutoff: &Removed) -> Option<String> {
+fn transmission_warning(at_cutoff: &Removed, hint: &str) -> Option<String> {
     let worst = [('u', at_cutoff.u), ('v', at_cutoff.v)]
         .into_iter()
         .filter_map(|(d, r)| r.map(|r| (d, r)))
@@ -378,7 +485,7 @@ fn transmission_warning(at_cutoff: &Removed) -> Option<String> {
         format!(
             "the reference surface removes {:.0} % of a sinusoid of wavelength {} mm (the longest \
              cut-off) along {}: roughness and waviness near that cut-off are lost before \
-             filtering; fit with fewer control points (control_points = \"auto\")",
+             filtering; {hint}",
             worst.1 * 100.0,
             at_cutoff.wavelength_mm,
             worst.0

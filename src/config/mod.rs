@@ -13,6 +13,7 @@ mod http;
 mod instrument;
 mod ipp;
 mod processing;
+mod reference;
 mod service;
 mod sinks;
 
@@ -27,6 +28,7 @@ pub use instrument::{
 };
 pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
 pub use processing::{ControlPointsChoice, FilterConfig, FitConfig, ParametersConfig, SchemeName};
+pub use reference::{nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice};
 pub use service::{
     LogConfig, LogFormat, OutputConfig, PlotsConfig, RetentionConfig, ScanConfig, SimulatedConfig,
     SimulatedWaviness, StateConfig, DEFAULT_FONT,
@@ -83,6 +85,9 @@ pub struct Config {
     pub filter: FilterConfig,
     #[serde(default)]
     pub parameters: ParametersConfig,
+    /// The reference surface: the fit (default, not echoed) or a nominal.
+    #[serde(default, skip_serializing_if = "ReferenceConfig::is_default")]
+    pub reference: ReferenceConfig,
     #[serde(default)]
     pub instrument: InstrumentConfig,
     #[serde(default)]
@@ -130,12 +135,30 @@ pub struct Config {
 pub(crate) type Problem = Option<(&'static str, &'static str, String)>;
 
 impl Config {
-    /// Settings for the numerical pipeline.
-    pub fn process_settings(&self) -> ProcessSettings {
-        ProcessSettings {
+    /// Settings for the numerical pipeline. A nominal reference is read
+    /// here, from its file (errors name it, and its line where it has one).
+    pub fn process_settings(&self) -> Result<ProcessSettings, ConfigError> {
+        let reference = match self.nominal_path() {
+            Some(path) => nominal_reference(&path, self.reference.align)?,
+            None => crate::pipeline::Reference::Fit,
+        };
+        Ok(ProcessSettings {
             fit: self.fit.settings(),
+            reference,
             filter: self.filter.settings(),
             parameters: self.parameters.settings(),
+        })
+    }
+
+    /// The nominal file of `surface = "nominal"`: `[reference] nominal`,
+    /// or with `transport = "ipp"` the `[ipp] plan`; `None` for the fit.
+    pub fn nominal_path(&self) -> Option<PathBuf> {
+        let ipp = (self.instrument.transport == TransportKind::Ipp)
+            .then(|| self.ipp.as_ref().map(|i| i.plan.clone()))
+            .flatten();
+        match self.reference.surface {
+            SurfaceChoice::Fit => None,
+            SurfaceChoice::Nominal => self.reference.nominal.clone().or(ipp),
         }
     }
 
@@ -185,6 +208,13 @@ impl Config {
             }
             Plan::read(&ipp.plan)?;
         }
+        if let Some(path) = &cfg.reference.nominal {
+            if let Err(e) = std::fs::File::open(path) {
+                let message = format!("the nominal {} cannot be read: {e}", path.display());
+                return Err(at.error("reference", "nominal", message));
+            }
+        }
+        cfg.process_settings()?;
         Ok(cfg)
     }
 
@@ -209,6 +239,9 @@ impl Config {
         abs(&mut self.plots.font);
         if let Some(i) = &mut self.ipp {
             abs(&mut i.plan);
+        }
+        if let Some(n) = &mut self.reference.nominal {
+            abs(n);
         }
         if let Some(f) = &mut self.folder {
             f.resolve_paths(abs);
@@ -249,6 +282,7 @@ impl Config {
             .problem()
             .or_else(|| self.filter.problem())
             .or_else(|| self.parameters.problem())
+            .or_else(|| self.reference.problem(self.instrument.transport))
             .or_else(|| self.tolerance_problem())
             .or_else(|| self.mqtt.as_ref().and_then(|m| self.mqtt_problem(m)))
             .or_else(|| self.qif.as_ref().and_then(QifConfig::problem))

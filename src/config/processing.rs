@@ -563,12 +563,12 @@ mod tests {
         let c = parameters_table("").unwrap();
         assert_eq!(c.parameters, ParametersConfig::default());
         assert_eq!(
-            c.process_settings().parameters,
+            c.process_settings().unwrap().parameters,
             ParameterSettings::default()
         );
         let c =
             parameters_table("smr_heights_mm = [0.001, -0.002]\nvolume_percent = [5, 90]").unwrap();
-        let s = c.process_settings().parameters;
+        let s = c.process_settings().unwrap().parameters;
         assert_eq!(s.smr_heights_mm, vec![0.001, -0.002]);
         assert_eq!(s.volume_percent, [5.0, 90.0]);
         assert_eq!(s.sxp_percent, [2.5, 50.0]);

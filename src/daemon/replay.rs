@@ -53,7 +53,8 @@ fn regenerate_qif(dir: &Path, r: &Record, cfg: &Config) -> Result<bool, String> 
         std::fs::read_to_string(&scan_path).map_err(|e| format!("{}: {e}", scan_path.display()))?;
     let scan =
         crate::scan::Scan::from_csv(&text).map_err(|e| format!("{}: {e}", scan_path.display()))?;
-    let p = crate::pipeline::process(&scan, &cfg.process_settings())
+    let settings = cfg.process_settings().map_err(|e| e.to_string())?;
+    let p = crate::pipeline::process(&scan, &settings)
         .map_err(|e| format!("{}: {e}", scan_path.display()))?;
     let coverage = r.grid.as_ref().map_or(1.0, |g| g.coverage);
     let verdict = crate::verdict::judge(&p, coverage, &cfg.tolerance);

@@ -473,7 +473,8 @@ fn evaluate(meta: &GridMeta, scan_bytes: &[u8], cfg: &Config) -> Result<Processe
     let text = String::from_utf8_lossy(scan_bytes);
     let scan = Scan::from_csv(&text)
         .map_err(|e| format!("the collected scan cannot be read back: {e}"))?;
-    process(&scan, &cfg.process_settings()).map_err(|e| e.to_string())
+    let settings = cfg.process_settings().map_err(|e| e.to_string())?;
+    process(&scan, &settings).map_err(|e| e.to_string())
 }
 
 /// What result.json says of the grid beyond its points.

@@ -78,23 +78,132 @@ pub struct RemovedRecord {
     pub v: Option<f64>,
 }
 
-/// `fit`: the reference surface.
+/// `fit`: the reference surface. The spline's fields (degree, control
+/// points, rule, knots) are absent with a nominal reference (`reference`
+/// says which): nothing was fitted; then `rms`, `max_abs` are of the
+/// residual from the nominal, `iterations`, `converged` and `rms_history`
+/// the rigid alignment's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitRecord {
-    pub degree: [usize; 2],
-    pub control_points: [usize; 2],
-    #[serde(default)]
-    pub control_points_rule: ControlPointsRule,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub degree: Option<[usize; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control_points: Option<[usize; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control_points_rule: Option<ControlPointsRule>,
     pub rms: f64,
     pub max_abs: f64,
     pub iterations: usize,
     pub converged: bool,
     pub rms_history: Vec<f64>,
-    pub knots_u: Vec<f64>,
-    pub knots_v: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub knots_u: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub knots_v: Option<Vec<f64>>,
     /// Per cut-off (absent from results written before it existed).
     #[serde(default)]
     pub transmission: Vec<TransmissionRecord>,
+}
+
+/// `reference`: the nominal surface the residual is measured from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceRecord {
+    pub kind: ReferenceKind,
+    /// The nominal file (the `[ipp] plan`, `[reference] nominal` or
+    /// `--nominal`).
+    pub nominal_file: String,
+    pub normals: NormalsFrom,
+    pub alignment: AlignmentRecord,
+}
+
+/// Which reference surface.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReferenceKind {
+    Nominal,
+}
+
+/// Where the nominal normals came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NormalsFrom {
+    /// `nx,ny,nz` of the file.
+    File,
+    /// Central differences on the nominal lattice.
+    Lattice,
+}
+
+/// What was fitted on top of the nominal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum AlignmentRecord {
+    None,
+    Rigid(RigidRecord),
+}
+
+/// The rigid motion `p' = R p + t` that took the measured points onto the
+/// nominal (part coordinates).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RigidRecord {
+    pub translation_mm: [f64; 3],
+    /// `R` as a rotation vector: axis times angle, radians.
+    pub rotation_vector_rad: [f64; 3],
+    /// The rotation angle, degrees.
+    pub rotation_deg: f64,
+    /// `R`, row by row.
+    pub rotation_matrix: [[f64; 3]; 3],
+    pub iterations: usize,
+    pub converged: bool,
+    /// The rigid modes the nominal does not determine, held at zero.
+    pub held_fixed: HeldFixedRecord,
+}
+
+/// Undetermined rigid modes: translation directions, rotation axes through
+/// `centre_mm` (the nominal's centroid), and modes mixing the two.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeldFixedRecord {
+    pub translations: Vec<[f64; 3]>,
+    pub rotation_axes: Vec<[f64; 3]>,
+    pub centre_mm: [f64; 3],
+    pub screws: usize,
+}
+
+impl ReferenceRecord {
+    fn of(n: &crate::pipeline::NominalOutcome) -> ReferenceRecord {
+        use crate::surface::NormalSource;
+        ReferenceRecord {
+            kind: ReferenceKind::Nominal,
+            nominal_file: n.file.clone(),
+            normals: match n.normals {
+                NormalSource::File => NormalsFrom::File,
+                NormalSource::Lattice => NormalsFrom::Lattice,
+            },
+            alignment: n
+                .alignment
+                .as_ref()
+                .map_or(AlignmentRecord::None, |a| AlignmentRecord::Rigid(rigid(a))),
+        }
+    }
+}
+
+fn rigid(a: &crate::surface::RigidAlignment) -> RigidRecord {
+    let r = a.rotation_rad;
+    RigidRecord {
+        translation_mm: a.translation_mm,
+        rotation_vector_rad: r,
+        rotation_deg: (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+            .sqrt()
+            .to_degrees(),
+        rotation_matrix: a.rotation,
+        iterations: a.iterations,
+        converged: a.converged,
+        held_fixed: HeldFixedRecord {
+            translations: a.held_fixed.translations.clone(),
+            rotation_axes: a.held_fixed.rotations.clone(),
+            centre_mm: a.centre_mm,
+            screws: a.held_fixed.screws,
+        },
+    }
 }
 
 /// One entry of `filters`: a cut-off, how it was integrated, and the areal
@@ -272,6 +381,9 @@ pub struct ResultRecord {
     pub lattice: [usize; 2],
     pub interior_points: usize,
     pub median_spacing_mm: f64,
+    /// A nominal reference surface; absent: the B-spline fit of `fit`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<ReferenceRecord>,
     pub fit: FitRecord,
     pub filters: Vec<FilterRecord>,
     /// How the areal parameters are defined (absent from results written
@@ -332,6 +444,7 @@ impl ResultRecord {
             lattice: [nu, nv],
             interior_points: p.interior.iter().filter(|&&b| b).count(),
             median_spacing_mm: p.median_spacing_mm,
+            reference: p.nominal.as_ref().map(ReferenceRecord::of),
             fit: fit_record(p),
             filters: filter_records(p, cfg.filter.laplacian),
             parameters: Some(ParametersRecord::of(&cfg.parameters)),
@@ -348,20 +461,21 @@ impl ResultRecord {
 
 fn fit_record(p: &Processed) -> FitRecord {
     let fit = &p.fit;
+    let spline = fit.surface.as_ref();
     FitRecord {
-        degree: [fit.surface.knots_u.degree(), fit.surface.knots_v.degree()],
-        control_points: [fit.surface.ncu(), fit.surface.ncv()],
-        control_points_rule: match p.control_points {
+        degree: spline.map(|s| [s.knots_u.degree(), s.knots_v.degree()]),
+        control_points: spline.map(|s| [s.ncu(), s.ncv()]),
+        control_points_rule: spline.map(|_| match p.control_points {
             ControlPoints::Auto => ControlPointsRule::Auto,
             ControlPoints::Explicit(..) => ControlPointsRule::Explicit,
-        },
+        }),
         rms: fit.rms,
         max_abs: fit.max_abs,
         iterations: fit.iterations,
         converged: fit.converged,
         rms_history: fit.rms_history.clone(),
-        knots_u: fit.surface.knots_u.knots().to_vec(),
-        knots_v: fit.surface.knots_v.knots().to_vec(),
+        knots_u: spline.map(|s| s.knots_u.knots().to_vec()),
+        knots_v: spline.map(|s| s.knots_v.knots().to_vec()),
         transmission: p
             .transmission
             .iter()
@@ -432,8 +546,12 @@ fn warnings(p: &Processed) -> Vec<String> {
     let fit = &p.fit;
     let mut warnings: Vec<String> = p.filters.iter().flat_map(|f| f.warnings.clone()).collect();
     if !fit.converged {
+        let what = match p.nominal {
+            None => "parameter correction",
+            Some(_) => "the rigid alignment to the nominal",
+        };
         warnings.push(format!(
-            "parameter correction stopped after {} passes without reaching the tolerance",
+            "{what} stopped after {} passes without reaching the tolerance",
             fit.iterations
         ));
     }
@@ -521,8 +639,11 @@ impl Record {
 pub struct FitSummary {
     pub rms: f64,
     pub max_abs: f64,
-    pub degree: [usize; 2],
-    pub control_points: [usize; 2],
+    /// The spline's; absent with a nominal reference.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub degree: Option<[usize; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control_points: Option<[usize; 2]>,
     pub converged: bool,
 }
 

@@ -3,7 +3,7 @@
 //! Numbers are written with Rust's shortest round-trip formatting, so every
 //! f64 in a file parses back to the same bits.
 
-use super::record::{ControlPointsRule, ResultRecord};
+use super::record::{AlignmentRecord, ControlPointsRule, ResultRecord};
 use crate::pipeline::Processed;
 use std::fmt::Write as _;
 
@@ -80,6 +80,34 @@ pub fn points_csv(p: &Processed) -> Vec<String> {
     parts
 }
 
+/// The reference surface in a few words: the spline's size and degree, or
+/// the nominal file and its alignment.
+fn reference_line(r: &ResultRecord) -> String {
+    let fit = &r.fit;
+    if let Some(n) = &r.reference {
+        let align = match &n.alignment {
+            AlignmentRecord::None => "not aligned".to_string(),
+            AlignmentRecord::Rigid(a) => format!(
+                "rigidly aligned by {:.4} mm, {:.4}°",
+                norm3(a.translation_mm),
+                a.rotation_deg
+            ),
+        };
+        return format!("nominal {} ({align})", n.nominal_file);
+    }
+    let [cu, cv] = fit.control_points.unwrap_or_default();
+    let [du, dv] = fit.degree.unwrap_or_default();
+    let auto = match fit.control_points_rule {
+        Some(ControlPointsRule::Auto) => " (auto)",
+        _ => "",
+    };
+    format!("fit {cu}x{cv}{auto} degree ({du}, {dv})")
+}
+
+fn norm3(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
 /// A few lines for a person at a terminal.
 pub fn summary(r: &ResultRecord) -> String {
     let mut s = String::new();
@@ -87,21 +115,22 @@ pub fn summary(r: &ResultRecord) -> String {
     let verdict = &r.verdict;
     let _ = writeln!(
         s,
-        "{} points ({} interior), fit {}x{}{} degree ({}, {}): RMS {:.3} µm, max |r| {:.3} µm, {} correction passes{}",
+        "{} points ({} interior), {}: RMS {:.3} µm, max |r| {:.3} µm, {} {}{}",
         r.points,
         r.interior_points,
-        fit.control_points[0],
-        fit.control_points[1],
-        match fit.control_points_rule {
-            ControlPointsRule::Auto => " (auto)",
-            ControlPointsRule::Explicit => "",
-        },
-        fit.degree[0],
-        fit.degree[1],
+        reference_line(r),
         fit.rms * 1e3,
         fit.max_abs * 1e3,
         fit.iterations,
-        if fit.converged { "" } else { " (not converged)" }
+        match r.reference {
+            None => "correction passes",
+            Some(_) => "alignment steps",
+        },
+        if fit.converged {
+            ""
+        } else {
+            " (not converged)"
+        }
     );
     for f in &r.filters {
         match (&f.roughness, &f.waviness) {

@@ -71,7 +71,10 @@ pub struct FootPoint {
 /// A fitted reference surface and the measured nodes projected onto it.
 #[derive(Clone, Debug)]
 pub struct Fit {
-    pub surface: BSplineSurface,
+    /// The fitted spline; `None` when the reference is a nominal lattice
+    /// ([`super::nominal`]): then nothing was fitted and the feet are the
+    /// nominal nodes.
+    pub surface: Option<BSplineSurface>,
     /// One per measured node, in `Scan::iter_measured` order.
     pub feet: Vec<FootPoint>,
     /// Orthogonal RMS after each fit: `[uncorrected, pass 1, pass 2, ...]`.
@@ -338,7 +341,7 @@ fn fit_measured(
     }
     let max_abs = feet.iter().map(|f| f.residual.abs()).fold(0.0, f64::max);
     Ok(Fit {
-        surface,
+        surface: Some(surface),
         feet,
         rms_history: history,
         rms,

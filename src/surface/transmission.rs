@@ -19,7 +19,8 @@
 //! [0, 1]: 0 the fit leaves the sinusoid whole in the residual, 1 it removes
 //! it).
 
-use super::fit::{local_basis, normal_matrix, not_positive_definite, Fit, FitError};
+use super::fit::{local_basis, normal_matrix, not_positive_definite, Fit, FitError, FootPoint};
+use super::BSplineSurface;
 use crate::linalg::SpdFactor;
 use crate::scan::Scan;
 use rayon::prelude::*;
@@ -51,12 +52,17 @@ pub fn removed_fractions(
     if probes.is_empty() {
         return Ok(Vec::new());
     }
-    let (ku, kv) = (&fit.surface.knots_u, &fit.surface.knots_v);
+    let Some(surface) = &fit.surface else {
+        return Err(FitError::BadSettings(
+            "a nominal reference has no spline to measure the transmission of".into(),
+        ));
+    };
+    let (ku, kv) = (&surface.knots_u, &surface.knots_v);
     let params: Vec<(f64, f64)> = fit.feet.iter().map(|f| (f.u, f.v)).collect();
     let gram = normal_matrix(&params, ku, kv)?;
     let factor = SpdFactor::new(&gram, None).map_err(|_| not_positive_definite())?;
-    let arc = arc_lengths(scan, fit);
-    let sums = probe_sums(&params, &arc, probes, fit);
+    let arc = arc_lengths(scan, &fit.feet);
+    let sums = probe_sums(&params, &arc, probes, surface);
     let n = gram.n;
     let functions = 4 * probes.len();
     // Column-major right-hand sides, one column per function.
@@ -92,13 +98,13 @@ pub fn removed_fractions(
 /// Arc length of every measured node along its lattice line in i and in j,
 /// on the foot points (gaps bridged by their chord), from the line's first
 /// measured node.
-fn arc_lengths(scan: &Scan, fit: &Fit) -> Vec<[f64; 2]> {
+pub(crate) fn arc_lengths(scan: &Scan, feet: &[FootPoint]) -> Vec<[f64; 2]> {
     let (nu, nv) = (scan.nu, scan.nv);
     let mut index = vec![usize::MAX; nu * nv];
     for (k, (i, j, _)) in scan.iter_measured().enumerate() {
         index[i * nv + j] = k;
     }
-    let mut arc = vec![[0.0; 2]; fit.feet.len()];
+    let mut arc = vec![[0.0; 2]; feet.len()];
     let mut walk = |line: &mut dyn Iterator<Item = usize>, axis: usize| {
         let mut last: Option<[f64; 3]> = None;
         let mut length = 0.0;
@@ -107,7 +113,7 @@ fn arc_lengths(scan: &Scan, fit: &Fit) -> Vec<[f64; 2]> {
             if k == usize::MAX {
                 continue;
             }
-            let p = fit.feet[k].point;
+            let p = feet[k].point;
             if let Some(q) = last {
                 let d = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
                 length += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
@@ -151,8 +157,13 @@ impl ProbeSums {
     }
 }
 
-fn probe_sums(params: &[(f64, f64)], arc: &[[f64; 2]], probes: &[Probe], fit: &Fit) -> ProbeSums {
-    let (ku, kv) = (&fit.surface.knots_u, &fit.surface.knots_v);
+fn probe_sums(
+    params: &[(f64, f64)],
+    arc: &[[f64; 2]],
+    probes: &[Probe],
+    surface: &BSplineSurface,
+) -> ProbeSums {
+    let (ku, kv) = (&surface.knots_u, &surface.knots_v);
     let (p, q) = (ku.degree(), kv.degree());
     let ncv = kv.n_ctrl();
     let n = ku.n_ctrl() * ncv;
