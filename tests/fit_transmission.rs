@@ -100,11 +100,8 @@ fn the_auto_fit_leaves_at_least_90_percent_of_a_sinusoid_of_the_cutoff() {
         for phase in [0.0, PI / 2.0] {
             let scan = sinusoid_plane(side, h, a, lc, phase, along_u);
             let p = process(&scan, &settings(ControlPoints::Auto, lc)).unwrap();
-            assert_eq!(
-                (p.fit.surface.ncu(), p.fit.surface.ncv()),
-                (5, 5),
-                "auto counts"
-            );
+            let spline = p.fit.surface.as_ref().expect("the fit's spline");
+            assert_eq!((spline.ncu(), spline.ncv()), (5, 5), "auto counts");
             let wave = wave_of(&scan, a, lc, phase, along_u);
             let kept = kept(&p, &wave);
             assert!(kept >= 0.9, "along u {along_u}, phase {phase}: kept {kept}");

@@ -171,6 +171,7 @@ fn process_with_robust_reports_the_iterations_and_the_rejected_spikes() {
             robust,
             ..FilterSettings::default()
         },
+        reference: Default::default(),
         parameters: Default::default(),
     };
     let p = process(&scan, &settings(true)).unwrap();
