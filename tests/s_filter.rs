@@ -39,7 +39,7 @@ fn processed(m: usize, s_filter_mm: Option<f64>) -> (Processed, Vec<f64>) {
             s_filter_mm,
             ..FilterSettings::default()
         },
-        parameters: Default::default(),
+        ..ProcessSettings::default()
     };
     let p = process(&scan, &settings).expect("a plane is processed");
     let input = p.nodes.iter().map(|&(i, _)| wave(i)).collect();

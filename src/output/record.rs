@@ -138,7 +138,7 @@ pub enum NormalsFrom {
 #[serde(tag = "kind", rename_all = "lowercase")]
 pub enum AlignmentRecord {
     None,
-    Rigid(RigidRecord),
+    Rigid(Box<RigidRecord>),
 }
 
 /// The rigid motion `p' = R p + t` that took the measured points onto the
@@ -178,10 +178,9 @@ impl ReferenceRecord {
                 NormalSource::File => NormalsFrom::File,
                 NormalSource::Lattice => NormalsFrom::Lattice,
             },
-            alignment: n
-                .alignment
-                .as_ref()
-                .map_or(AlignmentRecord::None, |a| AlignmentRecord::Rigid(rigid(a))),
+            alignment: n.alignment.as_ref().map_or(AlignmentRecord::None, |a| {
+                AlignmentRecord::Rigid(Box::new(rigid(a)))
+            }),
         }
     }
 }
