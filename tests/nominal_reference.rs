@@ -221,6 +221,45 @@ fn orthogonal_to_rigid_modes(l: &Lattice, f: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// A rigid motion about the nominal's centroid `c` (rotation of `degrees`
+/// about `axis`, translation `t`) with its part along the modes the
+/// nominal does not determine taken out, in the scaled metric `[t, ω L]`.
+fn free_motion(
+    l: &Lattice,
+    t: V,
+    axis: V,
+    degrees: f64,
+) -> (Rotation3<f64>, Vector3<f64>, Vector3<f64>) {
+    let c =
+        l.q.iter()
+            .fold(Vector3::zeros(), |s, q| s + Vector3::from(*q))
+            / l.q.len() as f64;
+    let lever =
+        (l.q.iter()
+            .map(|q| (Vector3::from(*q) - c).norm_squared())
+            .sum::<f64>()
+            / l.q.len() as f64)
+            .sqrt();
+    let mut gram = Matrix6::zeros();
+    for (q, n) in l.q.iter().zip(&l.n) {
+        let n = Vector3::from(*n);
+        let m = (Vector3::from(*q) - c).cross(&n) / lever;
+        let a = Vector6::new(n[0], n[1], n[2], m[0], m[1], m[2]);
+        gram += a * a.transpose();
+    }
+    let eigen = gram.symmetric_eigen();
+    let w = Vector3::from(unit(axis)) * degrees.to_radians() * lever;
+    let mut x = Vector6::new(t[0], t[1], t[2], w[0], w[1], w[2]);
+    for k in 0..6 {
+        if eigen.eigenvalues[k] < 1e-6 * eigen.eigenvalues.max() {
+            let v = eigen.eigenvectors.column(k);
+            x -= v * v.dot(&x);
+        }
+    }
+    let rotation = Rotation3::new(Vector3::new(x[3], x[4], x[5]) / lever);
+    (rotation, Vector3::new(x[0], x[1], x[2]), c)
+}
+
 /// The bowl `z = 0.08 x² + 0.15 y² + 0.02 xy + 0.01 x³` over 8 × 6 mm:
 /// curved differently along x and y and not a quadric, so it fixes all six
 /// rigid modes (the smallest eigenvalue of the scaled normal equations is
@@ -286,7 +325,6 @@ fn a_rigid_alignment_recovers_a_known_misalignment_and_leaves_the_texture() {
     let rv = Vector3::from(a.rotation_rad);
     assert!((rv - r_want.scaled_axis()).norm() < 1e-10);
     assert!(a.held_fixed.translations.is_empty() && a.held_fixed.rotations.is_empty());
-    assert_eq!(a.held_fixed.screws, 0);
     assert!(
         a.rms_history[0] > 1e-3,
         "the misalignment was there: {:?}",
@@ -330,8 +368,11 @@ fn on_a_plane_the_alignment_holds_the_in_plane_modes_fixed_and_removes_the_rest(
     assert_eq!(a.held_fixed.translations.len(), 2);
     assert!(a.held_fixed.translations.iter().all(|t| along_n(t) < 1e-9));
     assert_eq!(a.held_fixed.rotations.len(), 1);
-    assert!((along_n(&a.held_fixed.rotations[0]) - 1.0).abs() < 1e-9);
-    assert_eq!(a.held_fixed.screws, 0);
+    let spin = a.held_fixed.rotations[0];
+    assert!(
+        (along_n(&spin.axis) - 1.0).abs() < 1e-9 && spin.pitch_mm.abs() < 1e-9,
+        "{spin:?}"
+    );
 }
 
 #[test]
@@ -574,4 +615,130 @@ fn check_config_names_the_reference_key_of_a_missing_nominal_or_a_missing_path()
         e.contains("n.csv:3") && e.contains("not a finite number"),
         "{e}"
     );
+}
+
+#[test]
+fn on_a_cylinder_the_alignment_holds_the_axial_translation_and_rotation_fixed() {
+    let d = dir("cylinder-rigid");
+    let l = cylinder();
+    l.write(&d.join("nominal.csv"), true, None);
+    let field = orthogonal_to_rigid_modes(&l, &texture(&l));
+    // A misalignment of 0.1° and 0.06 mm with nothing along the held modes
+    // (in the alignment's metric: translation and rotation times the RMS
+    // lever L about the centroid): what is held stays in the result, and
+    // with fixed node correspondences an axial rotation φ left in shows as
+    // a residual of order R φ² (1e-6 mm for a general 0.1° misalignment).
+    let (r0, t0, c) = free_motion(&l, [0.05, 0.02, 0.03], [1.0, 2.0, 3.0], 0.1);
+    let scan = l.scan(&d.join("scan.csv"), &field, |p| {
+        (r0 * (Vector3::from(p) - c) + c + t0).into()
+    });
+    let p = process(&scan, &settings_with(&d.join("nominal.csv"), Align::Rigid)).unwrap();
+    let a = nominal_of(&p).alignment.as_ref().unwrap();
+    let h = &a.held_fixed;
+    let d_err = p
+        .fit
+        .feet
+        .iter()
+        .zip(&field)
+        .map(|(f, d)| (f.residual - d).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "cylinder: {} iterations, max |residual − d| {d_err:.1e} mm, held fixed {h:?}",
+        a.iterations
+    );
+    // The axis is y: translation along it, and rotation about it (through
+    // x = z = 0, not the patch's centroid), no pitch.
+    let is_y = |v: V| v[0] == 0.0 && v[2] == 0.0 && (v[1] - 1.0).abs() < 1e-12;
+    assert!(
+        h.translations.len() == 1 && is_y(h.translations[0]),
+        "{h:?}"
+    );
+    assert_eq!(h.rotations.len(), 1);
+    let r = h.rotations[0];
+    assert!(is_y(r.axis), "{r:?}");
+    assert!(
+        r.point_mm[0].abs() < 1e-9 && r.point_mm[2].abs() < 1e-9,
+        "{r:?}"
+    );
+    assert!(r.pitch_mm.abs() < 1e-9, "{r:?}");
+    assert!(a.converged && d_err < 1e-9, "{d_err}");
+}
+
+/// The I++ daemon path: `[reference] surface = "nominal"` without a file
+/// takes the `[ipp] plan`. The simulated part is the knee of the plan plus
+/// a 3 µm, 2 mm cosine along x, so each node's residual is the stored
+/// point's distance from its plan point along the plan normal, computed
+/// here from scan.csv and plan.csv by plain parsing.
+#[test]
+fn with_transport_ipp_the_plan_is_the_nominal_reference() {
+    use common::Env;
+    use freeformd::output::record::NormalsFrom;
+    use freeformd::protocol::ipp::Csy;
+    use freeformd::sim::ipp::{plan_csv, IppOptions, IppSim};
+    use freeformd::sim::Surface;
+    const POSE: [f64; 6] = [120.0, 80.0, -40.0, 12.0, 30.0, -20.0];
+    let env = Env::new("nominal-ipp");
+    let opts = IppOptions {
+        surface: Surface::Knee,
+        sine: Some((0.003, 2.0)),
+        tip_radius: 1.0,
+        pose: Csy::new(POSE),
+        ..IppOptions::default()
+    };
+    let sim = IppSim::start(opts, "127.0.0.1:0".parse().unwrap()).unwrap();
+    let plan = env.dir.join("plan.csv");
+    std::fs::write(&plan, plan_csv(&Surface::Knee, 30, 20, 0.5)).unwrap();
+    let instrument = format!(
+        "transport = \"ipp\"\naddress = \"{}\"\ntimeout_ms = 3000",
+        sim.addr
+    );
+    let extra = format!(
+        "[ipp]\nplan = \"plan.csv\"\ntool = \"Probe1\"\npart_csy = {POSE:?}\n\n[reference]\nsurface = \"nominal\"\n"
+    );
+    let cfg = env.config(&instrument, &extra);
+    env.run(&cfg, 1, std::time::Duration::from_secs(240));
+    common::assert_schema("result-file", &env.result(1));
+    let Record::Result(r) = Record::load(&env.grid_dir(1)).unwrap() else {
+        panic!("no result: {}", env.log())
+    };
+    let reference = r.reference.expect("the plan is the reference");
+    assert_eq!(reference.nominal_file, plan.display().to_string());
+    assert_eq!(reference.normals, NormalsFrom::File);
+    assert!(matches!(reference.alignment, AlignmentRecord::None));
+    // Plain CSV parsing, independent of freeformd's readers.
+    let rows = |name: &Path| -> Vec<Vec<f64>> {
+        let text = std::fs::read_to_string(name).unwrap();
+        text.lines()
+            .skip(1)
+            .map(|l| {
+                l.split(',')
+                    .map(|f| f.parse().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect()
+    };
+    let key = |r: &[f64]| (r[0] as usize, r[1] as usize);
+    let nominal: std::collections::HashMap<_, _> =
+        rows(&plan).into_iter().map(|r| (key(&r), r)).collect();
+    let measured: std::collections::HashMap<_, _> = rows(&env.grid_dir(1).join("scan.csv"))
+        .into_iter()
+        .map(|r| (key(&r), r))
+        .collect();
+    let points = rows(&env.grid_dir(1).join("points.csv"));
+    assert_eq!(points.len(), 600, "{}", env.log());
+    let mut largest: f64 = 0.0;
+    for row in &points {
+        let (q, m) = (&nominal[&key(row)], &measured[&key(row)]);
+        let want: f64 = (0..3).map(|a| (m[2 + a] - q[2 + a]) * q[5 + a]).sum();
+        assert!(
+            (row[10] - want).abs() < 1e-12,
+            "node {:?}: {} against {want}",
+            key(row),
+            row[10]
+        );
+        assert_eq!(&row[7..10], &q[2..5], "the foot is the plan point");
+        largest = largest.max(want.abs());
+    }
+    // The cosine is all the part deviates by (its normal component).
+    assert!(largest > 0.0025 && largest < 0.003 + 1e-6, "{largest}");
 }

@@ -158,14 +158,21 @@ pub struct RigidRecord {
     pub held_fixed: HeldFixedRecord,
 }
 
-/// Undetermined rigid modes: translation directions, rotation axes through
-/// `centre_mm` (the nominal's centroid), and modes mixing the two.
+/// Undetermined rigid modes: translation directions, and beyond them
+/// rotations (axis, the axis point nearest the nominal's centroid, pitch in
+/// mm per rad: 0 for a plain rotation).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct HeldFixedRecord {
     pub translations: Vec<[f64; 3]>,
-    pub rotation_axes: Vec<[f64; 3]>,
-    pub centre_mm: [f64; 3],
-    pub screws: usize,
+    pub rotations: Vec<HeldRotationRecord>,
+}
+
+/// One undetermined rotation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeldRotationRecord {
+    pub axis: [f64; 3],
+    pub point_mm: [f64; 3],
+    pub pitch_mm: f64,
 }
 
 impl ReferenceRecord {
@@ -198,9 +205,16 @@ fn rigid(a: &crate::surface::RigidAlignment) -> RigidRecord {
         converged: a.converged,
         held_fixed: HeldFixedRecord {
             translations: a.held_fixed.translations.clone(),
-            rotation_axes: a.held_fixed.rotations.clone(),
-            centre_mm: a.centre_mm,
-            screws: a.held_fixed.screws,
+            rotations: a
+                .held_fixed
+                .rotations
+                .iter()
+                .map(|r| HeldRotationRecord {
+                    axis: r.axis,
+                    point_mm: r.point_mm,
+                    pitch_mm: r.pitch_mm,
+                })
+                .collect(),
         },
     }
 }

@@ -24,7 +24,7 @@ use super::bspline::{cross, dot, norm, sub, unit};
 use super::fit::FootPoint;
 use super::transmission::{arc_lengths, Probe, Removed};
 use crate::scan::Scan;
-use nalgebra::{Matrix3, Matrix6, Rotation3, SymmetricEigen, Vector3, Vector6};
+use nalgebra::{Matrix6, Rotation3, SymmetricEigen, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -317,11 +317,19 @@ pub enum Align {
 pub struct HeldFixed {
     /// Directions of translations held fixed (an orthonormal basis).
     pub translations: Vec<[f64; 3]>,
-    /// Axes (through [`RigidAlignment::centre_mm`]) of rotations held fixed.
-    pub rotations: Vec<[f64; 3]>,
-    /// Undetermined modes that combine a translation and a rotation (a
-    /// helical nominal's screw motion).
-    pub screws: usize,
+    /// Rotations (or screw motions) held fixed, beyond those translations.
+    pub rotations: Vec<HeldRotation>,
+}
+
+/// An undetermined rotation: its axis, the point of the axis nearest the
+/// nominal's centroid, and its pitch (mm of translation along the axis
+/// per radian; 0 for a plain rotation, non-zero for a helical nominal's
+/// screw motion).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeldRotation {
+    pub axis: [f64; 3],
+    pub point_mm: [f64; 3],
+    pub pitch_mm: f64,
 }
 
 /// The rigid motion that takes the measured points onto the nominal:
@@ -363,7 +371,15 @@ impl Modes {
         Vector6::new(n[0], n[1], n[2], m[0] * s, m[1] * s, m[2] * s)
     }
 
-    fn at(points: &[[f64; 3]], feet: &[FootPoint], centre: [f64; 3], scale: f64) -> Modes {
+    /// The modes at the pose `points`, with the modes `fixed` projected
+    /// out (they stay undetermined whatever the pose).
+    fn at(
+        points: &[[f64; 3]],
+        feet: &[FootPoint],
+        centre: [f64; 3],
+        scale: f64,
+        fixed: &[Vector6<f64>],
+    ) -> Modes {
         let mut modes = Modes {
             centre,
             scale,
@@ -375,7 +391,11 @@ impl Modes {
             let a = modes.column(*p, f.normal);
             gram += a * a.transpose();
         }
-        let eigen = SymmetricEigen::new(gram);
+        let mut keep = Matrix6::identity();
+        for v in fixed {
+            keep -= v * v.transpose();
+        }
+        let eigen = SymmetricEigen::new(keep * gram * keep);
         let largest = eigen.eigenvalues.max().max(f64::MIN_POSITIVE);
         for (k, &lambda) in eigen.eigenvalues.iter().enumerate() {
             let v = eigen.eigenvectors.column(k).into_owned();
@@ -405,7 +425,12 @@ pub fn align_rigid(points: &[[f64; 3]], feet: &mut [FootPoint]) -> RigidAlignmen
     let mut moved = points.to_vec();
     let mut rms_history = vec![rms(feet)];
     let (mut iterations, mut converged) = (0, false);
-    let mut modes = Modes::at(&moved, feet, centre, scale);
+    // The modes the nominal's own shape leaves undetermined are held fixed
+    // at every pose (fixed correspondences make them determined to second
+    // order once the points have moved, which is no information).
+    let nominal: Vec<[f64; 3]> = feet.iter().map(|f| f.point).collect();
+    let nominal_modes = Modes::at(&nominal, feet, centre, scale, &[]);
+    let mut modes = Modes::at(&moved, feet, centre, scale, &nominal_modes.null);
     while iterations < MAX_ALIGN_ITERATIONS && !converged {
         let mut rhs = Vector6::zeros();
         for (p, f) in moved.iter().zip(feet.iter()) {
@@ -426,7 +451,7 @@ pub fn align_rigid(points: &[[f64; 3]], feet: &mut [FootPoint]) -> RigidAlignmen
         iterations += 1;
         rms_history.push(rms(feet));
         converged = t.norm() + w.norm() * scale <= ALIGN_STEP_MM;
-        modes = Modes::at(&moved, feet, centre, scale);
+        modes = Modes::at(&moved, feet, centre, scale, &nominal_modes.null);
     }
     RigidAlignment {
         rotation: rotation.matrix().transpose().into(),
@@ -436,7 +461,7 @@ pub fn align_rigid(points: &[[f64; 3]], feet: &mut [FootPoint]) -> RigidAlignmen
         iterations,
         converged,
         rms_history,
-        held_fixed: held_fixed(&modes.null),
+        held_fixed: held_fixed(&nominal_modes),
         modes,
     }
 }
@@ -455,27 +480,50 @@ fn rms(feet: &[FootPoint]) -> f64 {
     (feet.iter().map(|f| f.residual * f.residual).sum::<f64>() / feet.len().max(1) as f64).sqrt()
 }
 
-/// The undetermined modes split into pure translations, pure rotations and
-/// the rest (screws), from the projector onto their span.
-fn held_fixed(null: &[Vector6<f64>]) -> HeldFixed {
+/// The undetermined modes as the translations among them and, what is
+/// left once those are taken out, rotations about their axes.
+fn held_fixed(modes: &Modes) -> HeldFixed {
     let mut projector = Matrix6::zeros();
-    for v in null {
+    for v in &modes.null {
         projector += v * v.transpose();
     }
-    let pure = |block: Matrix3<f64>| -> Vec<[f64; 3]> {
-        let eigen = SymmetricEigen::new(block);
-        (0..3)
-            .filter(|&k| eigen.eigenvalues[k] > 1.0 - 1e-6)
-            .map(|k| tidy(eigen.eigenvectors.column(k).into_owned().into()))
-            .collect()
-    };
-    let translations = pure(projector.fixed_view::<3, 3>(0, 0).into_owned());
-    let rotations = pure(projector.fixed_view::<3, 3>(3, 3).into_owned());
-    let screws = null.len() - translations.len() - rotations.len();
+    let eigen = SymmetricEigen::new(projector.fixed_view::<3, 3>(0, 0).into_owned());
+    let translations: Vec<Vector3<f64>> = (0..3)
+        .filter(|&k| eigen.eigenvalues[k] > 1.0 - 1e-6)
+        .map(|k| eigen.eigenvectors.column(k).into_owned())
+        .collect();
+    let mut basis: Vec<Vector6<f64>> = Vec::new();
+    for v in &modes.null {
+        let mut w = *v;
+        for t in &translations {
+            let along = t.dot(&w.fixed_rows::<3>(0));
+            w.fixed_rows_mut::<3>(0).axpy(-along, t, 1.0);
+        }
+        for b in &basis {
+            w -= b * b.dot(&w);
+        }
+        if w.norm() > 1e-6 {
+            basis.push(w.normalize());
+        }
+    }
     HeldFixed {
-        translations,
-        rotations,
-        screws,
+        translations: translations.iter().map(|t| tidy((*t).into())).collect(),
+        rotations: basis.iter().map(|v| rotation_of(v, modes)).collect(),
+    }
+}
+
+/// The motion `t + ω × (x − c)` of a scaled mode `[t, ω L]` as a rotation
+/// about an axis (with its pitch).
+fn rotation_of(v: &Vector6<f64>, modes: &Modes) -> HeldRotation {
+    let t = v.fixed_rows::<3>(0).into_owned();
+    let w = v.fixed_rows::<3>(3) / modes.scale;
+    let w2 = w.norm_squared();
+    let point = Vector3::from(modes.centre) + w.cross(&t) / w2;
+    // The pitch ω·t/|ω|² does not change when the mode's sign does.
+    HeldRotation {
+        axis: tidy(w.normalize().into()),
+        point_mm: point.into(),
+        pitch_mm: w.dot(&t) / w2,
     }
 }
 
