@@ -279,7 +279,8 @@ fn derived_normals(
 
 /// The derivative along one lattice direction at `q` (offset 0) from its
 /// neighbours at offsets ±1, ±2: central where both sides exist, else the
-/// second-order one-sided difference, else the first-order one.
+/// second-order one-sided difference, else the first-order one (across a
+/// one-node hole if need be).
 fn derivative(q: [f64; 3], at: &dyn Fn(isize) -> Option<[f64; 3]>) -> Option<[f64; 3]> {
     let combine = |terms: &[(f64, [f64; 3])]| {
         let mut d = [0.0; 3];
@@ -296,6 +297,9 @@ fn derivative(q: [f64; 3], at: &dyn Fn(isize) -> Option<[f64; 3]>) -> Option<[f6
         (Some(mm), Some(m), None, _) => Some(combine(&[(1.5, q), (-2.0, m), (0.5, mm)])),
         (_, None, Some(p), None) => Some(sub(p, q)),
         (None, Some(m), None, _) => Some(sub(q, m)),
+        // Across a one-node hole.
+        (_, None, None, Some(pp)) => Some(combine(&[(0.5, pp), (-0.5, q)])),
+        (Some(mm), None, None, _) => Some(combine(&[(0.5, q), (-0.5, mm)])),
         _ => None,
     }
 }
@@ -603,4 +607,61 @@ pub fn none_removed(probes: &[Probe]) -> Vec<Removed> {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn node(i: usize, j: usize, point: [f64; 3], normal: Option<[f64; 3]>) -> NominalNode {
+        NominalNode {
+            i,
+            j,
+            point,
+            normal,
+        }
+    }
+
+    #[test]
+    fn derived_normals_of_a_tilted_plane_are_exact_and_point_like_i_cross_j() {
+        let mut nodes = Vec::new();
+        for i in 0..4 {
+            for j in 0..3 {
+                let (x, y) = (i as f64 * 0.5, j as f64 * 0.5);
+                // Node (2, 1) is a hole: one-sided differences around it.
+                if (i, j) != (2, 1) {
+                    nodes.push(node(i, j, [x, y, 0.1 * x - 0.2 * y], None));
+                }
+            }
+        }
+        let n = Nominal::new(&nodes).unwrap();
+        assert_eq!((n.nu, n.nv, n.normals), (4, 3, NormalSource::Lattice));
+        let want = unit([-0.1, 0.2, 1.0]).unwrap();
+        for p in &nodes {
+            let (_, normal) = n.node(p.i, p.j).unwrap();
+            let e = (0..3)
+                .map(|a| (normal[a] - want[a]).abs())
+                .fold(0.0, f64::max);
+            assert!(e < 1e-15, "node ({}, {}): {normal:?}", p.i, p.j);
+        }
+        assert_eq!(n.node(2, 1), None);
+    }
+
+    #[test]
+    fn mixed_duplicate_and_non_unit_normals_are_refused_naming_the_node() {
+        let up = Some([0.0, 0.0, 1.0]);
+        let e = Nominal::new(&[node(0, 0, [0.0; 3], up), node(0, 1, [0.0; 3], None)]);
+        assert_eq!(e, Err(NominalError::MixedNormals { i: 0, j: 1 }));
+        let e = Nominal::new(&[node(1, 0, [0.0; 3], up), node(1, 0, [0.0; 3], up)]);
+        assert_eq!(
+            e.unwrap_err().to_string(),
+            "node (1, 0) is in the nominal twice"
+        );
+        let e = Nominal::new(&[node(0, 0, [0.0; 3], Some([0.0; 3]))]).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "the nominal normal of node (0, 0) is zero; it must be a unit vector"
+        );
+        assert_eq!(Nominal::new(&[]), Err(NominalError::Empty));
+    }
 }
