@@ -188,8 +188,9 @@ struct ProcessArgs {
     /// i,j,x,y,z[,nx,ny,nz] of the scan's lattice (normals derived when absent).
     #[arg(long)]
     nominal: Option<PathBuf>,
-    /// What to fit on top of the nominal: none or rigid (a best-fit rigid motion).
-    #[arg(long, value_parser = parse_enum::<Align>, requires = "nominal")]
+    /// What to fit on top of the nominal (--nominal or the config's
+    /// [reference]): none or rigid (a best-fit rigid motion).
+    #[arg(long, value_parser = parse_enum::<Align>)]
     align: Option<Align>,
 }
 

@@ -558,7 +558,12 @@ fn process_with_nominal_and_align_rigid_reports_the_motion_in_result_json() {
     );
     // Without a nominal there is nothing to align.
     let o = freeformd(&["process", &scan, "--out", &out, "--align", "rigid"]);
-    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(
+        e.contains("reference.align: aligns the scan to a nominal surface"),
+        "{e}"
+    );
 }
 
 #[test]
