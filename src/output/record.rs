@@ -73,6 +73,8 @@ pub enum SurfaceRecord {
     /// The total least-squares plane, written as a degree-(1, 1) surface
     /// whose control points form a parallelogram.
     Plane,
+    /// A nominal lattice (`reference` says which): nothing fitted.
+    Nominal,
 }
 
 /// One entry of `fit.transmission`: the fraction of a sinusoid of each
@@ -92,13 +94,19 @@ pub struct RemovedRecord {
     pub v: Option<f64>,
 }
 
-/// `fit`: the reference surface.
+/// `fit`: the reference surface. The spline's fields (degree, control
+/// points, rule, knots) are absent with a nominal reference (`reference`
+/// says which): nothing was fitted; then `rms`, `max_abs` are of the
+/// residual from the nominal, `iterations`, `converged` and `rms_history`
+/// the rigid alignment's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitRecord {
-    pub degree: [usize; 2],
-    pub control_points: [usize; 2],
-    #[serde(default)]
-    pub control_points_rule: ControlPointsRule,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub degree: Option<[usize; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control_points: Option<[usize; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control_points_rule: Option<ControlPointsRule>,
     #[serde(default)]
     pub surface: SurfaceRecord,
     pub rms: f64,
@@ -106,11 +114,127 @@ pub struct FitRecord {
     pub iterations: usize,
     pub converged: bool,
     pub rms_history: Vec<f64>,
-    pub knots_u: Vec<f64>,
-    pub knots_v: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub knots_u: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub knots_v: Option<Vec<f64>>,
     /// Per cut-off (absent from results written before it existed).
     #[serde(default)]
     pub transmission: Vec<TransmissionRecord>,
+}
+
+/// `reference`: the nominal surface the residual is measured from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceRecord {
+    pub kind: ReferenceKind,
+    /// The nominal file (the `[ipp] plan`, `[reference] nominal` or
+    /// `--nominal`).
+    pub nominal_file: String,
+    pub normals: NormalsFrom,
+    pub alignment: AlignmentRecord,
+}
+
+/// Which reference surface.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReferenceKind {
+    Nominal,
+}
+
+/// Where the nominal normals came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NormalsFrom {
+    /// `nx,ny,nz` of the file.
+    File,
+    /// Central differences on the nominal lattice.
+    Lattice,
+}
+
+/// What was fitted on top of the nominal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum AlignmentRecord {
+    None,
+    Rigid(Box<RigidRecord>),
+}
+
+/// The rigid motion `p' = R p + t` that took the measured points onto the
+/// nominal (part coordinates).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RigidRecord {
+    pub translation_mm: [f64; 3],
+    /// `R` as a rotation vector: axis times angle, radians.
+    pub rotation_vector_rad: [f64; 3],
+    /// The rotation angle, degrees.
+    pub rotation_deg: f64,
+    /// `R`, row by row.
+    pub rotation_matrix: [[f64; 3]; 3],
+    pub iterations: usize,
+    pub converged: bool,
+    /// The rigid modes the nominal does not determine, held at zero.
+    pub held_fixed: HeldFixedRecord,
+}
+
+/// Undetermined rigid modes: translation directions, and beyond them
+/// rotations (axis, the axis point nearest the nominal's centroid, pitch in
+/// mm per rad: 0 for a plain rotation).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeldFixedRecord {
+    pub translations: Vec<[f64; 3]>,
+    pub rotations: Vec<HeldRotationRecord>,
+}
+
+/// One undetermined rotation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeldRotationRecord {
+    pub axis: [f64; 3],
+    pub point_mm: [f64; 3],
+    pub pitch_mm: f64,
+}
+
+impl ReferenceRecord {
+    fn of(n: &crate::pipeline::NominalOutcome) -> ReferenceRecord {
+        use crate::surface::NormalSource;
+        ReferenceRecord {
+            kind: ReferenceKind::Nominal,
+            nominal_file: n.file.clone(),
+            normals: match n.normals {
+                NormalSource::File => NormalsFrom::File,
+                NormalSource::Lattice => NormalsFrom::Lattice,
+            },
+            alignment: n.alignment.as_ref().map_or(AlignmentRecord::None, |a| {
+                AlignmentRecord::Rigid(Box::new(rigid(a)))
+            }),
+        }
+    }
+}
+
+fn rigid(a: &crate::surface::RigidAlignment) -> RigidRecord {
+    let r = a.rotation_rad;
+    RigidRecord {
+        translation_mm: a.translation_mm,
+        rotation_vector_rad: r,
+        rotation_deg: (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+            .sqrt()
+            .to_degrees(),
+        rotation_matrix: a.rotation,
+        iterations: a.iterations,
+        converged: a.converged,
+        held_fixed: HeldFixedRecord {
+            translations: a.held_fixed.translations.clone(),
+            rotations: a
+                .held_fixed
+                .rotations
+                .iter()
+                .map(|r| HeldRotationRecord {
+                    axis: r.axis,
+                    point_mm: r.point_mm,
+                    pitch_mm: r.pitch_mm,
+                })
+                .collect(),
+        },
+    }
 }
 
 /// One entry of `filters`: a cut-off, how it was integrated, and the areal
@@ -288,6 +412,9 @@ pub struct ResultRecord {
     pub lattice: [usize; 2],
     pub interior_points: usize,
     pub median_spacing_mm: f64,
+    /// A nominal reference surface; absent: the B-spline fit of `fit`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<ReferenceRecord>,
     pub fit: FitRecord,
     pub filters: Vec<FilterRecord>,
     /// How the areal parameters are defined (absent from results written
@@ -348,6 +475,7 @@ impl ResultRecord {
             lattice: [nu, nv],
             interior_points: p.interior.iter().filter(|&&b| b).count(),
             median_spacing_mm: p.median_spacing_mm,
+            reference: p.nominal.as_ref().map(ReferenceRecord::of),
             fit: fit_record(p),
             filters: filter_records(p, cfg.filter.laplacian),
             parameters: Some(ParametersRecord::of(&cfg.parameters)),
@@ -364,25 +492,27 @@ impl ResultRecord {
 
 fn fit_record(p: &Processed) -> FitRecord {
     let fit = &p.fit;
+    let spline = fit.surface.as_ref();
     FitRecord {
-        degree: [fit.surface.knots_u.degree(), fit.surface.knots_v.degree()],
-        control_points: [fit.surface.ncu(), fit.surface.ncv()],
-        control_points_rule: match p.control_points {
+        degree: spline.map(|s| [s.knots_u.degree(), s.knots_v.degree()]),
+        control_points: spline.map(|s| [s.ncu(), s.ncv()]),
+        control_points_rule: spline.map(|_| match p.control_points {
             ControlPoints::Auto => ControlPointsRule::Auto,
             ControlPoints::Explicit(..) => ControlPointsRule::Explicit,
             ControlPoints::Plane => ControlPointsRule::Plane,
-        },
+        }),
         surface: match fit.kind {
             SurfaceKind::BSpline => SurfaceRecord::BSpline,
             SurfaceKind::Plane => SurfaceRecord::Plane,
+            SurfaceKind::Nominal => SurfaceRecord::Nominal,
         },
         rms: fit.rms,
         max_abs: fit.max_abs,
         iterations: fit.iterations,
         converged: fit.converged,
         rms_history: fit.rms_history.clone(),
-        knots_u: fit.surface.knots_u.knots().to_vec(),
-        knots_v: fit.surface.knots_v.knots().to_vec(),
+        knots_u: spline.map(|s| s.knots_u.knots().to_vec()),
+        knots_v: spline.map(|s| s.knots_v.knots().to_vec()),
         transmission: p
             .transmission
             .iter()
@@ -453,8 +583,12 @@ fn warnings(p: &Processed) -> Vec<String> {
     let fit = &p.fit;
     let mut warnings: Vec<String> = p.filters.iter().flat_map(|f| f.warnings.clone()).collect();
     if !fit.converged {
+        let what = match p.nominal {
+            None => "parameter correction",
+            Some(_) => "the rigid alignment to the nominal",
+        };
         warnings.push(format!(
-            "parameter correction stopped after {} passes without reaching the tolerance",
+            "{what} stopped after {} passes without reaching the tolerance",
             fit.iterations
         ));
     }
@@ -542,8 +676,11 @@ impl Record {
 pub struct FitSummary {
     pub rms: f64,
     pub max_abs: f64,
-    pub degree: [usize; 2],
-    pub control_points: [usize; 2],
+    /// The spline's; absent with a nominal reference.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub degree: Option<[usize; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control_points: Option<[usize; 2]>,
     pub converged: bool,
 }
 
@@ -711,18 +848,19 @@ pub(crate) mod tests {
             lattice: [2, 2],
             interior_points: 0,
             median_spacing_mm: 1.0,
+            reference: None,
             fit: FitRecord {
-                degree: [1, 1],
-                control_points: [2, 2],
-                control_points_rule: ControlPointsRule::Explicit,
+                degree: Some([1, 1]),
+                control_points: Some([2, 2]),
+                control_points_rule: Some(ControlPointsRule::Explicit),
                 surface: SurfaceRecord::BSpline,
                 rms: 0.001,
                 max_abs: 0.003,
                 iterations: 0,
                 converged: true,
                 rms_history: vec![],
-                knots_u: vec![],
-                knots_v: vec![],
+                knots_u: Some(vec![]),
+                knots_v: Some(vec![]),
                 transmission: vec![],
             },
             filters: vec![FilterRecord {

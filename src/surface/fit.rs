@@ -74,9 +74,13 @@ pub struct FootPoint {
 /// A fitted reference surface and the measured nodes projected onto it.
 #[derive(Clone, Debug)]
 pub struct Fit {
-    /// What was fitted: a spline, or the least-squares plane written as one.
+    /// What the reference is: a spline, the least-squares plane written as
+    /// one, or a nominal lattice.
     pub kind: SurfaceKind,
-    pub surface: BSplineSurface,
+    /// The fitted surface; `None` when the reference is a nominal lattice
+    /// ([`super::nominal`]): then nothing was fitted and the feet are the
+    /// nominal nodes.
+    pub surface: Option<BSplineSurface>,
     /// One per measured node, in `Scan::iter_measured` order.
     pub feet: Vec<FootPoint>,
     /// Orthogonal RMS after each fit: `[uncorrected, pass 1, pass 2, ...]`.
@@ -99,6 +103,8 @@ pub enum SurfaceKind {
     BSpline,
     /// The total least-squares plane (a degree-(1, 1) parallelogram).
     Plane,
+    /// A nominal lattice (`surface::nominal`): nothing fitted.
+    Nominal,
 }
 
 /// Why no reference surface could be fitted.
@@ -318,7 +324,7 @@ fn fit_measured(
     let max_abs = feet.iter().map(|f| f.residual.abs()).fold(0.0, f64::max);
     Ok(Fit {
         kind: SurfaceKind::BSpline,
-        surface,
+        surface: Some(surface),
         feet,
         rms_history: history,
         rms,

@@ -4,12 +4,14 @@
 pub mod auto;
 pub mod bspline;
 pub mod fit;
+pub mod nominal;
 pub mod plane;
 pub mod transmission;
 
 pub use auto::{auto_shape, AutoShape};
 pub use bspline::{BSplineSurface, KnotVector};
 pub use fit::{fit_scan, ControlPoints, Fit, FitError, FitSettings, FootPoint, SurfaceKind};
+pub use nominal::{Align, Nominal, NominalError, NominalNode, NormalSource, RigidAlignment};
 pub use transmission::{removed_fractions, Probe, Removed};
 
 /// The reference surface `settings` ask for: the least-squares plane for

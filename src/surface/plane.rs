@@ -59,7 +59,7 @@ pub fn fit_plane(scan: &Scan) -> Result<Fit, FitError> {
     }
     Ok(Fit {
         kind: SurfaceKind::Plane,
-        surface,
+        surface: Some(surface),
         feet,
         rms_history: vec![rms],
         rms,
@@ -187,7 +187,7 @@ mod tests {
                 f.residual
             );
             assert!((dot(f.normal, n) - 1.0).abs() < 1e-12);
-            let on = fit.surface.eval(f.u, f.v);
+            let on = fit.surface.as_ref().unwrap().eval(f.u, f.v);
             assert!(norm(sub(on, f.point)) < 1e-12);
         }
     }
