@@ -475,9 +475,15 @@ fn fit_transmission(
     let longest =
         (0..filters.len()).max_by(|&a, &b| filters[a].cutoff_mm.total_cmp(&filters[b].cutoff_mm));
     if let Some(k) = longest {
-        let hint = match nominal {
-            None => "fit with fewer control points (control_points = \"auto\")",
-            Some(_) => "the patch is too small for the alignment to leave that wavelength alone",
+        let hint = match (nominal, fit.kind) {
+            (None, SurfaceKind::Plane) => {
+                "even the least-squares plane does: the patch is shorter than about twice that \
+                 cut-off; use a shorter cut-off, a larger patch or a nominal surface"
+            }
+            (None, _) => "fit with fewer control points (control_points = \"auto\")",
+            (Some(_), _) => {
+                "the patch is too small for the alignment to leave that wavelength alone"
+            }
         };
         if let Some(w) = transmission_warning(&transmission[k].removed[0], hint) {
             filters[k].warnings.push(w);
@@ -686,6 +692,11 @@ impl Evaluation<'_> {
             .zip(smooth_all)
             .map(|(r, s)| r - s)
             .collect();
+        // The two components' parameters are independent: one per core.
+        let parameters = |heights: &[f64]| {
+            areal_parameters(heights, self.mass, evaluated, &self.facets, self.parameters)
+        };
+        let (roughness, waviness) = rayon::join(|| parameters(&rough), || parameters(smooth_all));
         FilterOutcome {
             cutoff_mm: cutoff,
             s_filter_mm: self.s_filter_mm,
@@ -705,20 +716,8 @@ impl Evaluation<'_> {
                 .enumerate()
                 .map(|(v, &s)| interior[v].then_some(s))
                 .collect(),
-            roughness: areal_parameters(
-                &rough,
-                self.mass,
-                evaluated,
-                &self.facets,
-                self.parameters,
-            ),
-            waviness: areal_parameters(
-                smooth_all,
-                self.mass,
-                evaluated,
-                &self.facets,
-                self.parameters,
-            ),
+            roughness,
+            waviness,
             warnings: self.warnings(cutoff, margin_mm, evaluated_points),
         }
     }

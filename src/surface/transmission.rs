@@ -95,6 +95,11 @@ pub fn removed_fractions(
         .collect())
 }
 
+/// `acc += w · x`, element by element.
+fn add_scaled(acc: &mut [f64], w: f64, x: &[f64]) {
+    acc.iter_mut().zip(x).for_each(|(a, x)| *a += w * x);
+}
+
 /// Arc length of every measured node along its lattice line in i and in j,
 /// on the foot points (gaps bridged by their chord), from the line's first
 /// measured node.
@@ -173,7 +178,7 @@ fn probe_sums(
         .map(|pr| 2.0 * std::f64::consts::PI / pr.wavelength_mm)
         .collect();
     let add_node =
-        |sums: &mut ProbeSums, values: &mut [f64], inside_values: &mut [f64], k: usize| {
+        |sums: &mut ProbeSums, values: &mut [f64], inside_flags: &mut [bool], k: usize| {
             let b = local_basis(ku, kv, params[k].0, params[k].1);
             for (pk, omega) in wavenumbers.iter().enumerate() {
                 for d in 0..2 {
@@ -182,28 +187,34 @@ fn probe_sums(
                     values[4 * pk + 2 * d + 1] = c;
                 }
             }
-            // The values again, zero outside each probe's nodes.
+            // Which probes count this node; the norms take only those.
+            let mut all_inside = true;
             for (pk, probe) in probes.iter().enumerate() {
                 let inside = probe.nodes.get(k).copied().unwrap_or(false);
-                for f in 4 * pk..4 * pk + 4 {
-                    inside_values[f] = if inside { values[f] } else { 0.0 };
-                    sums.norm[f] += inside_values[f] * inside_values[f];
+                inside_flags[pk] = inside;
+                all_inside &= inside;
+                if inside {
+                    for f in 4 * pk..4 * pk + 4 {
+                        sums.norm[f] += values[f] * values[f];
+                    }
                 }
             }
-            // Contiguous in the function index, so the loops vectorise.
+            // Contiguous in the function index, so the loops vectorise; a
+            // node outside some probe's region adds to those it is in only.
             for r in 0..=p {
                 for c in 0..=q {
                     let w = b.nu[r] * b.nv[c];
                     let base = ((b.a0 + r) * ncv + b.b0 + c) * functions;
-                    let all = &mut sums.rhs_all[base..base + functions];
-                    all.iter_mut()
-                        .zip(values.iter())
-                        .for_each(|(a, x)| *a += w * x);
+                    add_scaled(&mut sums.rhs_all[base..base + functions], w, values);
                     let nodes = &mut sums.rhs_nodes[base..base + functions];
-                    nodes
-                        .iter_mut()
-                        .zip(inside_values.iter())
-                        .for_each(|(a, x)| *a += w * x);
+                    if all_inside {
+                        add_scaled(nodes, w, values);
+                        continue;
+                    }
+                    for (pk, _) in inside_flags.iter().enumerate().filter(|f| *f.1) {
+                        let f = 4 * pk..4 * pk + 4;
+                        add_scaled(&mut nodes[f.clone()], w, &values[f]);
+                    }
                 }
             }
         };
@@ -216,9 +227,9 @@ fn probe_sums(
         .map(|c| {
             let mut sums = ProbeSums::zeros(n, functions);
             let mut values = vec![0.0; functions];
-            let mut inside_values = vec![0.0; functions];
+            let mut inside_flags = vec![false; probes.len()];
             for k in c * chunk..((c + 1) * chunk).min(len) {
-                add_node(&mut sums, &mut values, &mut inside_values, k);
+                add_node(&mut sums, &mut values, &mut inside_flags, k);
             }
             sums
         })
