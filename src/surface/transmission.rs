@@ -95,6 +95,24 @@ pub fn removed_fractions(
         .collect())
 }
 
+/// Every probe in an order where each comes after the probe of twice its
+/// wavelength, if there is one, paired with that probe's index (whose sin
+/// and cos give its own by the double-angle formulas).
+fn half_wavenumber_sources(probes: &[Probe]) -> Vec<(usize, Option<usize>)> {
+    let mut order: Vec<usize> = (0..probes.len()).collect();
+    order.sort_by(|&a, &b| probes[b].wavelength_mm.total_cmp(&probes[a].wavelength_mm));
+    order
+        .into_iter()
+        .map(|k| {
+            let twice = 2.0 * probes[k].wavelength_mm;
+            (
+                k,
+                (0..probes.len()).find(|&j| probes[j].wavelength_mm == twice),
+            )
+        })
+        .collect()
+}
+
 /// `acc += w · x`, element by element.
 fn add_scaled(acc: &mut [f64], w: f64, x: &[f64]) {
     acc.iter_mut().zip(x).for_each(|(a, x)| *a += w * x);
@@ -177,12 +195,21 @@ fn probe_sums(
         .iter()
         .map(|pr| 2.0 * std::f64::consts::PI / pr.wavelength_mm)
         .collect();
+    let halves = half_wavenumber_sources(probes);
     let add_node =
         |sums: &mut ProbeSums, values: &mut [f64], inside_flags: &mut [bool], k: usize| {
             let b = local_basis(ku, kv, params[k].0, params[k].1);
-            for (pk, omega) in wavenumbers.iter().enumerate() {
+            for &(pk, half) in &halves {
                 for d in 0..2 {
-                    let (s, c) = (omega * arc[k][d]).sin_cos();
+                    // sin and cos of 2x from those of x (λc from 2 λc from
+                    // 4 λc): a third of the sin_cos calls, a few ulp apart.
+                    let (s, c) = match half {
+                        Some(h) => {
+                            let (s, c) = (values[4 * h + 2 * d], values[4 * h + 2 * d + 1]);
+                            (2.0 * s * c, (c - s) * (c + s))
+                        }
+                        None => (wavenumbers[pk] * arc[k][d]).sin_cos(),
+                    };
                     values[4 * pk + 2 * d] = s;
                     values[4 * pk + 2 * d + 1] = c;
                 }
