@@ -24,48 +24,12 @@
 //! 2 × 2 control points) still loses 10 % of it to its twist term.
 
 use freeformd::areal::{areal_parameters, Facets, ParameterSettings};
-use freeformd::diffusion::gaussian_transmission;
 use freeformd::pipeline::{process, ProcessSettings};
 use freeformd::scan::Scan;
-use std::f64::consts::PI;
+#[path = "common/periodic.rs"]
+mod periodic;
 
-const N: usize = 161;
-const H: f64 = 0.025;
-
-/// (periods along x, periods along y, amplitude mm, phase).
-fn components() -> Vec<(f64, f64, f64, f64)> {
-    let mut seed: u64 = 12345;
-    let mut rnd = || {
-        seed ^= seed << 13;
-        seed ^= seed >> 7;
-        seed ^= seed << 17;
-        (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
-    let mut c = Vec::new();
-    for _ in 0..60 {
-        let (kx, ky) = ((rnd() * 60.0) as i64 - 30, (rnd() * 60.0) as i64 - 30);
-        // Texture: wavelengths below 0.25 mm (16 periods over 4 mm).
-        if ((kx * kx + ky * ky) as f64).sqrt() >= 16.0 {
-            c.push((kx as f64, ky as f64, 0.3e-3, rnd() * 2.0 * PI));
-        }
-    }
-    // Waviness: 2.83 mm diagonal, 2 mm along x.
-    c.push((1.0, 1.0, 2.0e-3, 0.4));
-    c.push((2.0, 0.0, 1.0e-3, 1.1));
-    c
-}
-
-/// The field at (x, y), or its ISO Gaussian smooth part for `cutoff`.
-fn field(c: &[(f64, f64, f64, f64)], x: f64, y: f64, cutoff: Option<f64>) -> f64 {
-    let side = (N - 1) as f64 * H;
-    c.iter()
-        .map(|&(a, b, amplitude, phase)| {
-            let lambda = side / (a * a + b * b).sqrt();
-            let t = cutoff.map_or(1.0, |lc| gaussian_transmission(lc, lambda));
-            amplitude * t * (2.0 * PI * (a * x + b * y) / side + phase).cos()
-        })
-        .sum()
-}
+use periodic::{components, field, H, N};
 
 /// The ordinary least-squares plane `a + b x + c y` of `values` at the
 /// nodes, solved by Cramer's rule on the 3 × 3 normal equations.

@@ -1,6 +1,6 @@
-//! The periodic field of `tests/spectral_reference.rs` (issue 12's
-//! Done-when), for tests that need the same field with another reference
-//! surface: a 4 × 4 mm plane at 0.025 mm carrying sinusoids with whole
+//! The periodic field of issue 12's Done-when, shared by
+//! `tests/spectral_reference.rs` (the fit as the reference) and
+//! `tests/nominal_reference.rs` (a nominal plane): a 4 × 4 mm plane at 0.025 mm carrying sinusoids with whole
 //! numbers of periods over the patch, so the ISO Gaussian's smooth part is
 //! each component times `exp(−π(αλc/λ)²)`, the FFT reference in closed
 //! form. Include it with `#[path = "common/periodic.rs"] mod periodic;`.
