@@ -15,6 +15,18 @@ pub struct ConfigError {
 }
 
 impl ConfigError {
+    /// A problem in a data file the configuration names (a plan, a
+    /// nominal), at a line of it where there is one.
+    pub(super) fn in_file(path: &Path, line: Option<usize>, message: String) -> ConfigError {
+        ConfigError {
+            file: path.to_path_buf(),
+            line,
+            column: None,
+            key: None,
+            message,
+        }
+    }
+
     pub(super) fn from_toml(e: &toml::de::Error, text: &str, origin: &Path) -> ConfigError {
         let (line, column, key) = match e.span() {
             Some(span) => {
@@ -91,13 +103,8 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
 }
 
 pub(super) fn read_config_text(path: &Path) -> Result<String, ConfigError> {
-    std::fs::read_to_string(path).map_err(|e| ConfigError {
-        file: path.to_path_buf(),
-        line: None,
-        column: None,
-        key: None,
-        message: format!("cannot read the file: {e}"),
-    })
+    std::fs::read_to_string(path)
+        .map_err(|e| ConfigError::in_file(path, None, format!("cannot read the file: {e}")))
 }
 
 pub(super) fn find_table_line(text: &str, table: &str) -> Option<usize> {

@@ -134,13 +134,7 @@ const MAX_PLAN_ROWS: usize = 4_000_000;
 impl Plan {
     /// Reads and checks a plan file; errors name the file and line.
     pub fn read(path: &Path) -> Result<Plan, ConfigError> {
-        let at = |line: Option<usize>, message: String| ConfigError {
-            file: path.to_path_buf(),
-            line,
-            column: None,
-            key: None,
-            message,
-        };
+        let at = |line: Option<usize>, message: String| ConfigError::in_file(path, line, message);
         let text = std::fs::read_to_string(path)
             .map_err(|e| at(None, format!("cannot read the plan: {e}")))?;
         Plan::parse(&text).map_err(|(line, m)| at(line, m))

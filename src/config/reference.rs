@@ -83,13 +83,7 @@ pub fn nominal_reference(path: &Path, align: Align) -> Result<Reference, ConfigE
 /// Reads a nominal file: the plan format with normals, or `i,j,x,y,z`
 /// without; errors name the file (and the line where there is one).
 pub fn read_nominal(path: &Path) -> Result<Nominal, ConfigError> {
-    let at = |line: Option<usize>, message: String| ConfigError {
-        file: path.to_path_buf(),
-        line,
-        column: None,
-        key: None,
-        message,
-    };
+    let at = |line: Option<usize>, message: String| ConfigError::in_file(path, line, message);
     let text = std::fs::read_to_string(path)
         .map_err(|e| at(None, format!("cannot read the nominal: {e}")))?;
     let nodes = match has_normals(&text) {
