@@ -783,14 +783,8 @@ fn median_spacing(mesh: &LatticeMesh) -> f64 {
 mod tests {
     use super::*;
 
-    fn plane(nu: usize, nv: usize, spacing: f64) -> Scan {
-        let mut s = Scan::new(nu, nv);
-        for i in 0..nu {
-            for j in 0..nv {
-                s.set(i, j, [i as f64 * spacing, j as f64 * spacing, 0.0]);
-            }
-        }
-        s
+    fn plane(nu: usize, nv: usize, h: f64) -> Scan {
+        Scan::flat(nu, nv, h)
     }
 
     #[test]

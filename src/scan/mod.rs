@@ -66,6 +66,19 @@ impl Scan {
         }
     }
 
+    /// A complete flat lattice in the plane z = 0, node (i, j) at
+    /// (i h, j h): the unit tests' plane.
+    #[cfg(test)]
+    pub(crate) fn flat(nu: usize, nv: usize, h: f64) -> Self {
+        let mut s = Scan::new(nu, nv);
+        for i in 0..nu {
+            for j in 0..nv {
+                s.set(i, j, [i as f64 * h, j as f64 * h, 0.0]);
+            }
+        }
+        s
+    }
+
     pub fn get(&self, i: usize, j: usize) -> Option<[f64; 3]> {
         self.nodes[i * self.nv + j]
     }

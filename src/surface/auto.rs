@@ -179,13 +179,7 @@ mod tests {
     use super::*;
 
     fn plane(nu: usize, nv: usize, h: f64) -> Scan {
-        let mut s = Scan::new(nu, nv);
-        for i in 0..nu {
-            for j in 0..nv {
-                s.set(i, j, [i as f64 * h, j as f64 * h, 0.0]);
-            }
-        }
-        s
+        Scan::flat(nu, nv, h)
     }
 
     #[test]
