@@ -128,6 +128,17 @@ fn settings_with(path: &Path, align: Align) -> ProcessSettings {
     }
 }
 
+/// max |residual − d| over the measured nodes: how far the residuals are
+/// from the known normal field `d`.
+fn largest_residual_error(p: &Processed, d: &[f64]) -> f64 {
+    p.fit
+        .feet
+        .iter()
+        .zip(d)
+        .map(|(f, d)| (f.residual - d).abs())
+        .fold(0.0, f64::max)
+}
+
 fn nominal_of(p: &Processed) -> &freeformd::pipeline::NominalOutcome {
     p.nominal.as_ref().expect("a nominal reference")
 }
@@ -301,13 +312,7 @@ fn a_rigid_alignment_recovers_a_known_misalignment_and_leaves_the_texture() {
     let r_got = nalgebra::Matrix3::from(a.rotation).transpose(); // rows
     let r_err = (r_got - r_want.matrix()).abs().max();
     let t_err = (Vector3::from(a.translation_mm) - t_want).norm();
-    let d_err = p
-        .fit
-        .feet
-        .iter()
-        .zip(&field)
-        .map(|(f, d)| (f.residual - d).abs())
-        .fold(0.0, f64::max);
+    let d_err = largest_residual_error(&p, &field);
     eprintln!(
         "rigid: {} iterations, rotation error {r_err:.1e} rad, translation error {t_err:.1e} mm, \
          max |residual − d| {d_err:.1e} mm; RMS {:?}",
@@ -352,13 +357,7 @@ fn on_a_plane_the_alignment_holds_the_in_plane_modes_fixed_and_removes_the_rest(
     let scan = l.scan(&d.join("scan.csv"), &field, moved);
     let p = process(&scan, &settings_with(&d.join("nominal.csv"), Align::Rigid)).unwrap();
     let a = nominal_of(&p).alignment.as_ref().unwrap();
-    let d_err = p
-        .fit
-        .feet
-        .iter()
-        .zip(&field)
-        .map(|(f, d)| (f.residual - d).abs())
-        .fold(0.0, f64::max);
+    let d_err = largest_residual_error(&p, &field);
     eprintln!(
         "plane: {} iterations, max |residual − d| {d_err:.1e} mm, held fixed {:?}",
         a.iterations, a.held_fixed
@@ -640,13 +639,7 @@ fn on_a_cylinder_the_alignment_holds_the_axial_translation_and_rotation_fixed() 
     let p = process(&scan, &settings_with(&d.join("nominal.csv"), Align::Rigid)).unwrap();
     let a = nominal_of(&p).alignment.as_ref().unwrap();
     let h = &a.held_fixed;
-    let d_err = p
-        .fit
-        .feet
-        .iter()
-        .zip(&field)
-        .map(|(f, d)| (f.residual - d).abs())
-        .fold(0.0, f64::max);
+    let d_err = largest_residual_error(&p, &field);
     eprintln!(
         "cylinder: {} iterations, max |residual − d| {d_err:.1e} mm, held fixed {h:?}",
         a.iterations
