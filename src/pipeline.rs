@@ -246,78 +246,35 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let interior = mesh.interior();
     let dist = mesh.boundary_distance();
     let median_spacing_mm = median_spacing(&mesh);
+    let regions = evaluated_regions(&interior, &dist, filter);
     timings.mesh = ms(t0);
 
-    let t0 = Instant::now();
-    let ops = mesh.operators(filter.laplacian);
-    timings.operators = ms(t0);
-    if ops.mass.iter().all(|&m| m == 0.0) {
-        return Err(ProcessError::Mesh(
-            "no lattice quad has three measured corners, so there is no triangle to diffuse on"
-                .into(),
-        ));
-    }
-
-    let residual: Vec<f64> = fit.feet.iter().map(|f| f.residual).collect();
-    let correction = match filter.bias_correction {
-        true => bias_correction(&mesh),
-        false => 0.0,
-    };
-    let triangles = triangles(&mesh);
-    let mut filters = Vec::new();
-    let (mut factorizations, mut factor_nnz) = (0, 0);
-    let (mut s_filtered, mut s_filter_report) = (None, None);
-    if let Some(mut d) = diffuse_residual(&ops, &residual, filter, correction)? {
-        timings.factorisation = d.factor_ms;
-        timings.solves = d.solve_ms;
-        timings.polynomial = d.matvec_ms;
-        factorizations = d.factorizations;
-        factor_nnz = d.factor_nnz;
-        // The S-filter's time is the last one diffused.
-        if filter.s_filter_mm.is_some() {
-            s_filtered = d.values.pop();
-            s_filter_report = d.reports.pop();
-        }
-        let evaluation = Evaluation {
-            residual: s_filtered.as_deref().unwrap_or(&residual),
-            s_filter_mm: filter.s_filter_mm,
-            interior: &interior,
-            dist: &dist,
-            mass: &ops.mass,
-            median_spacing_mm,
-            margin_cutoffs: filter.margin_cutoffs,
-            facets: Facets {
-                positions: &mesh.positions,
-                triangles: &triangles,
-            },
-            parameters: &settings.parameters,
-        };
-        for ((&cutoff, plain), report) in filter.cutoffs_mm.iter().zip(d.values).zip(&d.reports) {
+    // The fit's transmission needs only the fit and the regions, so it runs
+    // beside the filtering, on whatever share of the cores that leaves idle
+    // (its time then overlaps the filtering's).
+    let (transmission, filtered) = rayon::join(
+        || {
             let t0 = Instant::now();
-            let (smooth, robust) = match filter.robust {
-                true => robust_smooth(
-                    &ops,
-                    &residual,
-                    report.time,
-                    filter.scheme,
-                    correction,
-                    &plain,
-                )
-                .map(|(s, r)| (s, Some(r)))
-                .map_err(|e| ProcessError::Diffusion(e.to_string()))?,
-                false => (plain, None),
+            let t = fit_transmission(scan, &fit, nominal.as_ref(), &points, filter, &regions);
+            (t, ms(t0))
+        },
+        || {
+            let stage = FilterStage {
+                mesh: &mesh,
+                interior: &interior,
+                regions: &regions,
+                median_spacing_mm,
+                settings,
             };
-            timings.robust += ms(t0);
-            let t0 = Instant::now();
-            let mut outcome = evaluation.outcome(cutoff, &smooth, report);
-            timings.parameters += ms(t0);
-            outcome.robust = robust;
-            filters.push(outcome);
-        }
+            stage.run(&fit, &mut timings)
+        },
+    );
+    let mut filtered = filtered?;
+    let ((transmission, warning), transmission_ms) = transmission;
+    timings.transmission = transmission_ms;
+    if let Some((k, w)) = warning {
+        filtered.filters[k].warnings.push(w);
     }
-    let t0 = Instant::now();
-    let transmission = fit_transmission(scan, &fit, nominal.as_ref(), &points, &mut filters);
-    timings.transmission = ms(t0);
     Ok(Processed {
         nodes,
         points,
@@ -326,16 +283,137 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
         control_points: settings.fit.control_points,
         transmission,
         interior,
-        vertex_area: ops.mass.clone(),
-        s_filtered,
-        s_filter_report,
-        filters,
-        factorizations,
-        factor_nnz,
+        vertex_area: filtered.vertex_area,
+        s_filtered: filtered.s_filtered,
+        s_filter_report: filtered.s_filter_report,
+        filters: filtered.filters,
+        factorizations: filtered.factorizations,
+        factor_nnz: filtered.factor_nnz,
         median_spacing_mm,
-        degenerate_triangles: ops.degenerate_triangles,
+        degenerate_triangles: filtered.degenerate_triangles,
         timings,
     })
+}
+
+/// Which measured nodes each cut-off evaluates: interior ones at least
+/// `margin_cutoffs × λc` along the mesh from the boundary.
+fn evaluated_regions(interior: &[bool], dist: &[f64], filter: &FilterSettings) -> Vec<Vec<bool>> {
+    filter
+        .cutoffs_mm
+        .iter()
+        .map(|&cutoff| {
+            let margin_mm = filter.margin_cutoffs * cutoff;
+            interior
+                .iter()
+                .zip(dist)
+                .map(|(&inside, &d)| inside && d >= margin_mm)
+                .collect()
+        })
+        .collect()
+}
+
+/// The filtering of the residual on the mesh: operators, diffusion to every
+/// cut-off (and λs), the robust reweighting if asked, and the parameters.
+struct FilterStage<'a> {
+    mesh: &'a LatticeMesh,
+    interior: &'a [bool],
+    regions: &'a [Vec<bool>],
+    median_spacing_mm: f64,
+    settings: &'a ProcessSettings,
+}
+
+/// What [`FilterStage::run`] hands back to [`Processed`].
+struct Filtered {
+    vertex_area: Vec<f64>,
+    s_filtered: Option<Vec<f64>>,
+    s_filter_report: Option<TimeReport>,
+    filters: Vec<FilterOutcome>,
+    factorizations: usize,
+    factor_nnz: usize,
+    degenerate_triangles: usize,
+}
+
+impl FilterStage<'_> {
+    fn run(&self, fit: &Fit, timings: &mut StageTimings) -> Result<Filtered, ProcessError> {
+        let (mesh, filter) = (self.mesh, &self.settings.filter);
+        let t0 = Instant::now();
+        let ops = mesh.operators(filter.laplacian);
+        timings.operators = ms(t0);
+        if ops.mass.iter().all(|&m| m == 0.0) {
+            return Err(ProcessError::Mesh(
+                "no lattice quad has three measured corners, so there is no triangle to diffuse \
+                 on"
+                .into(),
+            ));
+        }
+        let residual: Vec<f64> = fit.feet.iter().map(|f| f.residual).collect();
+        let correction = match filter.bias_correction {
+            true => bias_correction(mesh),
+            false => 0.0,
+        };
+        let triangles = triangles(mesh);
+        let mut out = Filtered {
+            vertex_area: Vec::new(),
+            s_filtered: None,
+            s_filter_report: None,
+            filters: Vec::new(),
+            factorizations: 0,
+            factor_nnz: 0,
+            degenerate_triangles: ops.degenerate_triangles,
+        };
+        if let Some(mut d) = diffuse_residual(&ops, &residual, filter, correction)? {
+            timings.factorisation = d.factor_ms;
+            timings.solves = d.solve_ms;
+            timings.polynomial = d.matvec_ms;
+            out.factorizations = d.factorizations;
+            out.factor_nnz = d.factor_nnz;
+            // The S-filter's time is the last one diffused.
+            if filter.s_filter_mm.is_some() {
+                out.s_filtered = d.values.pop();
+                out.s_filter_report = d.reports.pop();
+            }
+            let evaluation = Evaluation {
+                residual: out.s_filtered.as_deref().unwrap_or(&residual),
+                s_filter_mm: filter.s_filter_mm,
+                interior: self.interior,
+                mass: &ops.mass,
+                median_spacing_mm: self.median_spacing_mm,
+                margin_cutoffs: filter.margin_cutoffs,
+                facets: Facets {
+                    positions: &mesh.positions,
+                    triangles: &triangles,
+                },
+                parameters: &self.settings.parameters,
+            };
+            let cutoffs = filter.cutoffs_mm.iter().zip(self.regions);
+            for ((&cutoff, region), (plain, report)) in
+                cutoffs.zip(d.values.into_iter().zip(&d.reports))
+            {
+                let t0 = Instant::now();
+                let (smooth, robust) = match filter.robust {
+                    true => robust_smooth(
+                        &ops,
+                        &residual,
+                        report.time,
+                        filter.scheme,
+                        correction,
+                        &plain,
+                    )
+                    .map(|(s, r)| (s, Some(r)))
+                    .map_err(|e| ProcessError::Diffusion(e.to_string()))?,
+                    false => (plain, None),
+                };
+                timings.robust += ms(t0);
+                let t0 = Instant::now();
+                let mut outcome = evaluation.outcome(cutoff, region, &smooth, report);
+                timings.parameters += ms(t0);
+                outcome.robust = robust;
+                out.filters.push(outcome);
+            }
+        }
+        out.vertex_area = ops.mass;
+        Ok(out)
+    }
 }
 
 /// The reference surface and the feet on it: the B-spline fit, or the
@@ -420,28 +498,35 @@ fn resolved_fit(scan: &Scan, settings: &ProcessSettings) -> FitSettings {
 }
 
 /// The fit's transmission at every cut-off, over the nodes each evaluates
-/// (all measured nodes where it evaluates none); the warning of
-/// [`TRANSMISSION_WARNING`] goes to the longest cut-off's filter. A failure
-/// to compute it (the fit's own normal equations were solvable, so this
-/// does not happen in practice) is a warning, not a lost result.
+/// (all measured nodes where it evaluates none), and the warning of
+/// [`TRANSMISSION_WARNING`] with the index of the longest cut-off it
+/// belongs to. A failure to compute it (the fit's own normal equations
+/// were solvable, so this does not happen in practice) is a warning, not a
+/// lost result.
 fn fit_transmission(
     scan: &Scan,
     fit: &Fit,
     nominal: Option<&NominalOutcome>,
     points: &[[f64; 3]],
-    filters: &mut [FilterOutcome],
-) -> Vec<CutoffTransmission> {
+    filter: &FilterSettings,
+    regions: &[Vec<bool>],
+) -> (Vec<CutoffTransmission>, Option<(usize, String)>) {
+    let cutoffs = &filter.cutoffs_mm;
+    let longest = (0..cutoffs.len()).max_by(|&a, &b| cutoffs[a].total_cmp(&cutoffs[b]));
+    let Some(longest) = longest else {
+        return (Vec::new(), None);
+    };
     let everywhere = vec![true; fit.feet.len()];
-    let probes: Vec<Probe> = filters
+    let probes: Vec<Probe> = cutoffs
         .iter()
-        .flat_map(|f| {
-            let nodes = if f.evaluated_points > 0 {
-                &f.evaluated[..]
-            } else {
-                &everywhere[..]
+        .zip(regions)
+        .flat_map(|(&cutoff, region)| {
+            let nodes = match region.contains(&true) {
+                true => &region[..],
+                false => &everywhere[..],
             };
             TRANSMISSION_MULTIPLES.map(|m| Probe {
-                wavelength_mm: m * f.cutoff_mm,
+                wavelength_mm: m * cutoff,
                 nodes,
             })
         })
@@ -456,40 +541,29 @@ fn fit_transmission(
     let removed = match removed {
         Ok(r) => r,
         Err(e) => {
-            if let Some(f) = filters.last_mut() {
-                f.warnings
-                    .push(format!("the fit's transmission could not be computed: {e}"));
-            }
-            return Vec::new();
+            let warning = format!("the fit's transmission could not be computed: {e}");
+            return (Vec::new(), Some((cutoffs.len() - 1, warning)));
         }
     };
     let per_cutoff = TRANSMISSION_MULTIPLES.len();
-    let transmission: Vec<CutoffTransmission> = filters
+    let transmission: Vec<CutoffTransmission> = cutoffs
         .iter()
         .zip(removed.chunks(per_cutoff))
-        .map(|(f, r)| CutoffTransmission {
-            cutoff_mm: f.cutoff_mm,
+        .map(|(&cutoff_mm, r)| CutoffTransmission {
+            cutoff_mm,
             removed: r.to_vec(),
         })
         .collect();
-    let longest =
-        (0..filters.len()).max_by(|&a, &b| filters[a].cutoff_mm.total_cmp(&filters[b].cutoff_mm));
-    if let Some(k) = longest {
-        let hint = match (nominal, fit.kind) {
-            (None, SurfaceKind::Plane) => {
-                "even the least-squares plane does: the patch is shorter than about twice that \
-                 cut-off; use a shorter cut-off, a larger patch or a nominal surface"
-            }
-            (None, _) => "fit with fewer control points (control_points = \"auto\")",
-            (Some(_), _) => {
-                "the patch is too small for the alignment to leave that wavelength alone"
-            }
-        };
-        if let Some(w) = transmission_warning(&transmission[k].removed[0], hint) {
-            filters[k].warnings.push(w);
+    let hint = match (nominal, fit.kind) {
+        (None, SurfaceKind::Plane) => {
+            "even the least-squares plane does: the patch is shorter than about twice that \
+             cut-off; use a shorter cut-off, a larger patch or a nominal surface"
         }
-    }
-    transmission
+        (None, _) => "fit with fewer control points (control_points = \"auto\")",
+        (Some(_), _) => "the patch is too small for the alignment to leave that wavelength alone",
+    };
+    let warning = transmission_warning(&transmission[longest].removed[0], hint);
+    (transmission, warning.map(|w| (longest, w)))
 }
 
 /// The warning when the fit removes more than [`TRANSMISSION_WARNING`] of a
@@ -671,7 +745,6 @@ struct Evaluation<'a> {
     residual: &'a [f64],
     s_filter_mm: Option<f64>,
     interior: &'a [bool],
-    dist: &'a [f64],
     mass: &'a [f64],
     median_spacing_mm: f64,
     margin_cutoffs: f64,
@@ -681,11 +754,17 @@ struct Evaluation<'a> {
 
 impl Evaluation<'_> {
     /// Roughness and waviness of one cut-off from its smooth part.
-    fn outcome(&self, cutoff: f64, smooth_all: &[f64], report: &TimeReport) -> FilterOutcome {
+    fn outcome(
+        &self,
+        cutoff: f64,
+        region: &[bool],
+        smooth_all: &[f64],
+        report: &TimeReport,
+    ) -> FilterOutcome {
         let interior = self.interior;
         let margin_mm = self.margin_cutoffs * cutoff;
-        let evaluated = |v: usize| interior[v] && self.dist[v] >= margin_mm;
-        let evaluated_points = (0..interior.len()).filter(|&v| evaluated(v)).count();
+        let evaluated = |v: usize| region[v];
+        let evaluated_points = region.iter().filter(|&&e| e).count();
         let rough: Vec<f64> = self
             .residual
             .iter()
@@ -710,7 +789,7 @@ impl Evaluation<'_> {
             spectral_bound: report.spectral_bound,
             margin_mm,
             evaluated_points,
-            evaluated: (0..interior.len()).map(evaluated).collect(),
+            evaluated: region.to_vec(),
             smooth: smooth_all
                 .iter()
                 .enumerate()

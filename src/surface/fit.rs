@@ -679,6 +679,67 @@ pub(super) fn local_basis(ku: &KnotVector, kv: &KnotVector, u: f64, v: f64) -> L
     b
 }
 
+/// The length of the fixed chunks a parallel sum over `len` points is cut
+/// into: at most 32, so the partial sums stay few, and at least
+/// [`CHUNK`] points each.
+pub(super) fn sum_chunk(len: usize) -> usize {
+    len.div_ceil(32).max(CHUNK)
+}
+
+/// The sum of `w wᵀ` (w the products of the u and v basis values) over
+/// consecutive points in one knot cell. Lattice order keeps a cell's points
+/// together, and the dense outer product vectorises where scattering each
+/// point into the band does not.
+struct CellSums {
+    cell: Option<(usize, usize)>,
+    w: Vec<f64>,
+    /// Row-major; only the upper triangle (j ≥ i) is summed.
+    m: Vec<f64>,
+    q1: usize,
+}
+
+impl CellSums {
+    fn new(p: usize, q: usize) -> CellSums {
+        let k = (p + 1) * (q + 1);
+        CellSums {
+            cell: None,
+            w: vec![0.0; k],
+            m: vec![0.0; k * k],
+            q1: q + 1,
+        }
+    }
+
+    /// Adds a point; when it lies in another cell than the last, the last
+    /// cell's sums go to `flush` first.
+    fn add(&mut self, b: &LocalBasis, flush: &mut impl FnMut((usize, usize), &[f64])) {
+        let cell = (b.a0, b.b0);
+        if let Some(done) = self.cell.filter(|&c| c != cell) {
+            flush(done, &self.m);
+            self.m.fill(0.0);
+        }
+        self.cell = Some(cell);
+        let q1 = self.q1;
+        for (i, w) in self.w.iter_mut().enumerate() {
+            *w = b.nu[i / q1] * b.nv[i % q1];
+        }
+        let k = self.w.len();
+        for (i, row) in self.m.chunks_exact_mut(k).enumerate() {
+            let wi = self.w[i];
+            row[i..]
+                .iter_mut()
+                .zip(&self.w[i..])
+                .for_each(|(m, wj)| *m += wi * wj);
+        }
+    }
+
+    /// Hands the last cell's sums to `flush`.
+    fn finish(self, flush: &mut impl FnMut((usize, usize), &[f64])) {
+        if let Some(cell) = self.cell {
+            flush(cell, &self.m);
+        }
+    }
+}
+
 /// `NᵀN` at the parameters, as a lower-triangular CSC matrix; refused when
 /// a control point has no data under its basis function.
 ///
@@ -696,28 +757,30 @@ pub(super) fn normal_matrix(
     // da in 0..=p, db in -q..=q, restricted to rows >= c.
     let width = (p + 1) * (2 * q + 1);
     let slot = |da: usize, db: isize| da * (2 * q + 1) + (db + q as isize) as usize;
-    let accumulate = |mut gram: Vec<f64>, &(u, v): &(f64, f64)| {
-        let b = local_basis(ku, kv, u, v);
-        for r1 in 0..=p {
-            for c1 in 0..=q {
-                let w1 = b.nu[r1] * b.nv[c1];
-                let col = (b.a0 + r1) * ncv + b.b0 + c1;
-                for r2 in r1..=p {
-                    for c2 in 0..=q {
-                        if r2 == r1 && c2 < c1 {
-                            continue;
-                        }
-                        let w = w1 * b.nu[r2] * b.nv[c2];
-                        gram[col * width + slot(r2 - r1, c2 as isize - c1 as isize)] += w;
-                    }
-                }
+    // One knot cell's sums of basis products, into the band.
+    let into_band = |gram: &mut [f64], (a0, b0): (usize, usize), m: &[f64]| {
+        let k = (p + 1) * (q + 1);
+        for i in 0..k {
+            let (r1, c1) = (i / (q + 1), i % (q + 1));
+            let col = (a0 + r1) * ncv + b0 + c1;
+            for j in i..k {
+                let (r2, c2) = (j / (q + 1), j % (q + 1));
+                gram[col * width + slot(r2 - r1, c2 as isize - c1 as isize)] += m[i * k + j];
             }
         }
-        gram
     };
     let partials: Vec<Vec<f64>> = params
-        .par_chunks(CHUNK)
-        .map(|prm| prm.iter().fold(vec![0.0; n * width], accumulate))
+        .par_chunks(sum_chunk(params.len()))
+        .map(|prm| {
+            let mut gram = vec![0.0; n * width];
+            let mut flush = |cell, m: &[f64]| into_band(&mut gram, cell, m);
+            let mut cells = CellSums::new(p, q);
+            for &(u, v) in prm {
+                cells.add(&local_basis(ku, kv, u, v), &mut flush);
+            }
+            cells.finish(&mut flush);
+            gram
+        })
         .collect();
     let mut gram = vec![0.0; n * width];
     for g in &partials {
@@ -972,6 +1035,55 @@ mod tests {
                 if i > 0 && j > 0 && i + 1 < scan.nu && j + 1 < scan.nv {
                     assert!(norm(sub(foot.point, r)) < 1e-9, "({i},{j})");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_banded_normal_matrix_equals_the_dense_product_of_the_basis_matrix() {
+        // Degree (3, 2), 9 × 7 control points, parameters in an order that
+        // changes knot cell at almost every point and returns to cells
+        // (as projected feet do), more than one chunk's worth of them.
+        let ku = averaging_knots(&(0..40).map(|i| i as f64 / 39.0).collect::<Vec<_>>(), 3, 9);
+        let kv = averaging_knots(&(0..30).map(|j| j as f64 / 29.0).collect::<Vec<_>>(), 2, 7);
+        let params: Vec<(f64, f64)> = (0..3 * CHUNK)
+            .map(|k| {
+                let t = k as f64;
+                (
+                    (t * 0.618_033_988_75).fract(),
+                    (t * 0.414_213_562_37).fract(),
+                )
+            })
+            .collect();
+        let gram = normal_matrix(&params, &ku, &kv).unwrap();
+        // Independent: the dense N (one row per point, one column per
+        // control point) from the full basis, and NᵀN.
+        let (ncu, ncv) = (ku.n_ctrl(), kv.n_ctrl());
+        let n = DMatrix::from_fn(params.len(), ncu * ncv, |k, c| {
+            let (u, v) = params[k];
+            basis_matrix(&[u], &ku)[(0, c / ncv)] * basis_matrix(&[v], &kv)[(0, c % ncv)]
+        });
+        let dense = n.transpose() * &n;
+        let mut seen = vec![false; ncu * ncv * ncu * ncv];
+        for c in 0..gram.n {
+            for k in gram.col_ptr[c]..gram.col_ptr[c + 1] {
+                let r = gram.row_idx[k];
+                let want = dense[(r, c)];
+                assert!(
+                    (gram.values[k] - want).abs() <= 1e-12 * dense[(c, c)],
+                    "({r}, {c}): {} against {want}",
+                    gram.values[k]
+                );
+                seen[r * gram.n + c] = true;
+            }
+        }
+        // Every non-zero of the lower triangle is stored.
+        for c in 0..gram.n {
+            for r in c..gram.n {
+                assert!(
+                    seen[r * gram.n + c] || dense[(r, c)] == 0.0,
+                    "({r}, {c}) missing"
+                );
             }
         }
     }

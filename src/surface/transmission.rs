@@ -19,7 +19,9 @@
 //! [0, 1]: 0 the fit leaves the sinusoid whole in the residual, 1 it removes
 //! it).
 
-use super::fit::{local_basis, normal_matrix, not_positive_definite, Fit, FitError, FootPoint};
+use super::fit::{
+    local_basis, normal_matrix, not_positive_definite, sum_chunk, Fit, FitError, FootPoint,
+};
 use super::BSplineSurface;
 use crate::linalg::SpdFactor;
 use crate::scan::Scan;
@@ -73,9 +75,11 @@ pub fn removed_fractions(
         }
     }
     factor.solve_in_place(&mut coef, functions);
+    // Nᵀ s over a probe's nodes: over all, less over those outside.
+    let rhs_nodes = |i: usize| sums.rhs_all[i] - sums.rhs_outside[i];
     let in_phase = |f: usize| -> f64 {
         (0..n)
-            .map(|col| coef[f * n + col] * sums.rhs_nodes[col * functions + f])
+            .map(|col| coef[f * n + col] * rhs_nodes(col * functions + f))
             .sum()
     };
     Ok(probes
@@ -154,12 +158,14 @@ pub(crate) fn arc_lengths(scan: &Scan, feet: &[FootPoint]) -> Vec<[f64; 2]> {
     arc
 }
 
-/// The sums every probe needs: `Nᵀ s` over all nodes (the fit), `Nᵀ s` and
+/// The sums every probe needs: `Nᵀ s` over all nodes (the fit), `Nᵀ s`
+/// over the nodes outside the probe's region (most nodes are inside every
+/// region, so this is the cheaper half of `Nᵀ s` over the region) and
 /// `<s, s>` over the probe's nodes. Function `4k + 2d + φ` is probe k along
 /// direction d (0 = u) in phase φ (0 = sine).
 struct ProbeSums {
     rhs_all: Vec<f64>,
-    rhs_nodes: Vec<f64>,
+    rhs_outside: Vec<f64>,
     norm: Vec<f64>,
 }
 
@@ -167,7 +173,7 @@ impl ProbeSums {
     fn zeros(n: usize, functions: usize) -> ProbeSums {
         ProbeSums {
             rhs_all: vec![0.0; n * functions],
-            rhs_nodes: vec![0.0; n * functions],
+            rhs_outside: vec![0.0; n * functions],
             norm: vec![0.0; functions],
         }
     }
@@ -175,7 +181,7 @@ impl ProbeSums {
     fn add(&mut self, other: &ProbeSums) {
         let add = |a: &mut Vec<f64>, b: &Vec<f64>| a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
         add(&mut self.rhs_all, &other.rhs_all);
-        add(&mut self.rhs_nodes, &other.rhs_nodes);
+        add(&mut self.rhs_outside, &other.rhs_outside);
         add(&mut self.norm, &other.norm);
     }
 }
@@ -227,20 +233,20 @@ fn probe_sums(
                 }
             }
             // Contiguous in the function index, so the loops vectorise; a
-            // node outside some probe's region adds to those it is in only.
+            // node outside some probe's region adds to that probe's outside
+            // sums too.
             for r in 0..=p {
                 for c in 0..=q {
                     let w = b.nu[r] * b.nv[c];
                     let base = ((b.a0 + r) * ncv + b.b0 + c) * functions;
                     add_scaled(&mut sums.rhs_all[base..base + functions], w, values);
-                    let nodes = &mut sums.rhs_nodes[base..base + functions];
                     if all_inside {
-                        add_scaled(nodes, w, values);
                         continue;
                     }
-                    for (pk, _) in inside_flags.iter().enumerate().filter(|f| *f.1) {
+                    let outside = &mut sums.rhs_outside[base..base + functions];
+                    for (pk, _) in inside_flags.iter().enumerate().filter(|f| !*f.1) {
                         let f = 4 * pk..4 * pk + 4;
-                        add_scaled(&mut nodes[f.clone()], w, &values[f]);
+                        add_scaled(&mut outside[f.clone()], w, &values[f]);
                     }
                 }
             }
@@ -248,7 +254,7 @@ fn probe_sums(
     // Fixed chunks (at most 32, so the partial sums stay small) summed in
     // order: the same digits on every run.
     let len = params.len();
-    let chunk = len.div_ceil(32).max(4096);
+    let chunk = sum_chunk(len);
     let partials: Vec<ProbeSums> = (0..len.div_ceil(chunk))
         .into_par_iter()
         .map(|c| {
