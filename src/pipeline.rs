@@ -126,7 +126,8 @@ pub struct StageTimings {
     pub solves: f64,
     /// The polynomial scheme's stencil products.
     pub polynomial: f64,
-    /// The fit's transmission of the probe sinusoids.
+    /// The fit's transmission of the probe sinusoids, which runs beside
+    /// operators, diffusion and parameters (its time overlaps theirs).
     pub transmission: f64,
     /// The robust filter's reweighting iterations (all cut-offs).
     pub robust: f64,

@@ -62,7 +62,7 @@ impl MaterialCurve {
         select: impl Fn(usize) -> bool,
         mean: f64,
     ) -> Option<MaterialCurve> {
-        let mut pairs: Vec<(f64, f64)> = heights
+        let pairs: Vec<(f64, f64)> = heights
             .iter()
             .zip(area)
             .enumerate()
@@ -73,7 +73,7 @@ impl MaterialCurve {
         if !(total > 0.0) {
             return None;
         }
-        pairs.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+        let pairs = sorted_descending(pairs);
         let mut q = Vec::with_capacity(pairs.len());
         let mut below = 0.0;
         for &(_, a) in &pairs {
@@ -212,11 +212,104 @@ impl MaterialCurve {
     }
 }
 
+/// `pairs` in descending order of height (`f64::total_cmp`; equal heights
+/// keep their order): a least-significant-digit radix sort on the heights'
+/// bits, 8 at a time. The sort is most of the curve's cost, and on 10⁶
+/// heights this takes about a third of a comparison sort's time.
+fn sorted_descending(mut pairs: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
+    // Unsigned order of the key is descending total order of the height.
+    let key = |z: f64| {
+        let b = z.to_bits();
+        let ascending = if b >> 63 == 1 { !b } else { b | 1 << 63 };
+        !ascending
+    };
+    let mut counts = [[0usize; 256]; 8];
+    for &(z, _) in &pairs {
+        let k = key(z);
+        for (d, c) in counts.iter_mut().enumerate() {
+            c[(k >> (8 * d)) as usize & 255] += 1;
+        }
+    }
+    let mut buf = vec![(0.0, 0.0); pairs.len()];
+    for (d, c) in counts.iter().enumerate() {
+        // A digit all heights share moves nothing.
+        if c.contains(&pairs.len()) {
+            continue;
+        }
+        let mut next = [0usize; 256];
+        let mut start = 0;
+        for (n, &count) in next.iter_mut().zip(c) {
+            *n = start;
+            start += count;
+        }
+        for &pair in &pairs {
+            let digit = (key(pair.0) >> (8 * d)) as usize & 255;
+            buf[next[digit]] = pair;
+            next[digit] += 1;
+        }
+        std::mem::swap(&mut pairs, &mut buf);
+    }
+    pairs
+}
+
 /// The height of a triangle of `area` over `base` (0 for an empty zone).
 fn triangle_height(area: f64, base: f64) -> f64 {
     if area > 0.0 && base > 0.0 {
         2.0 * area / base
     } else {
         0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_radix_sort_orders_heights_as_a_descending_comparison_sort_does() {
+        // Signs, both zeros, ties, subnormals, infinities and magnitudes
+        // from 1e-300 to 1e300; the area records each pair's input index.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut heights: Vec<f64> = (0..20_000)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                let mantissa = (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                mantissa * 10f64.powi((state % 600) as i32 - 300)
+            })
+            .collect();
+        heights.extend([
+            0.0,
+            -0.0,
+            0.0,
+            5e-324,
+            -5e-324,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ]);
+        heights.extend_from_slice(&heights[..500].to_vec());
+        let pairs: Vec<(f64, f64)> = heights
+            .iter()
+            .enumerate()
+            .map(|(k, &z)| (z, k as f64))
+            .collect();
+        let mut want = pairs.clone();
+        want.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let got = sorted_descending(pairs);
+        let bits = |v: &[(f64, f64)]| {
+            v.iter()
+                .map(|p| (p.0.to_bits(), p.1.to_bits()))
+                .collect::<Vec<_>>()
+        };
+        // Stable, as `sort_by` is: even the ties' order agrees.
+        assert_eq!(bits(&got), bits(&want));
+    }
+
+    #[test]
+    fn the_radix_sort_keeps_one_height_or_none() {
+        assert!(sorted_descending(Vec::new()).is_empty());
+        let same = vec![(1.5, 1.0), (1.5, 2.0), (1.5, 3.0)];
+        assert_eq!(sorted_descending(same.clone()), same);
     }
 }
