@@ -288,7 +288,7 @@ mod tests {
             f64::INFINITY,
             f64::NEG_INFINITY,
         ]);
-        heights.extend_from_slice(&heights[..500].to_vec());
+        heights.extend_from_within(..500);
         let pairs: Vec<(f64, f64)> = heights
             .iter()
             .enumerate()
