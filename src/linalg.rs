@@ -137,15 +137,21 @@ pub fn solve_spd(
         row_idx,
         values,
     };
-    let f = SpdFactor::new(&a, None)?;
+    Ok(solve_factored(&SpdFactor::new(&a, None)?, rhs))
+}
+
+/// Solves `A X = B` with `A`'s factor, for three right-hand sides given as
+/// points.
+pub fn solve_factored(factor: &SpdFactor, rhs: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    let n = factor.n();
     let mut b = vec![0.0; 3 * n];
     for (k, r) in rhs.iter().enumerate() {
         for d in 0..3 {
             b[d * n + k] = r[d];
         }
     }
-    f.solve_in_place(&mut b, 3);
-    Ok((0..n).map(|k| [b[k], b[n + k], b[2 * n + k]]).collect())
+    factor.solve_in_place(&mut b, 3);
+    (0..n).map(|k| [b[k], b[n + k], b[2 * n + k]]).collect()
 }
 
 #[cfg(test)]

@@ -233,7 +233,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let filter = &settings.filter;
     check_filter_settings(filter)?;
     check_scan(scan, &filter.cutoffs_mm)?;
-    let (fit, nominal) = reference_surface(scan, settings)?;
+    let (mut fit, nominal) = reference_surface(scan, settings)?;
     let mut timings = StageTimings {
         fit: fit.lsq_ms,
         foot_points: fit.projection_ms,
@@ -271,6 +271,9 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
         },
     );
     let mut filtered = filtered?;
+    // Only the transmission needs the fit's normal equations (the
+    // parameters alone are 16 bytes a node).
+    fit.normal_equations = None;
     let ((transmission, warning), transmission_ms) = transmission;
     timings.transmission = transmission_ms;
     if let Some((k, w)) = warning {
@@ -463,6 +466,7 @@ fn nominal_reference(
         feet,
         lsq_ms: ms(t0),
         projection_ms: 0.0,
+        normal_equations: None,
     };
     let outcome = NominalOutcome {
         file: n.file.clone(),

@@ -72,47 +72,13 @@ impl KnotVector {
     /// Non-zero basis functions `N[span-p..=span](u)` (P&T A2.2), written to
     /// `out[0..=p]`.
     pub fn basis(&self, span: usize, u: f64, out: &mut [f64]) {
-        let p = self.degree;
-        let k = &self.knots;
-        let mut left = [0.0f64; MAX_DEGREE + 1];
-        let mut right = [0.0f64; MAX_DEGREE + 1];
-        out[0] = 1.0;
-        for j in 1..=p {
-            left[j] = u - k[span + 1 - j];
-            right[j] = k[span + j] - u;
-            let mut saved = 0.0;
-            for r in 0..j {
-                let temp = out[r] / (right[r + 1] + left[j - r]);
-                out[r] = saved + right[r + 1] * temp;
-                saved = left[j - r] * temp;
-            }
-            out[j] = saved;
+        // As in `basis_derivs2`: the common degrees unrolled, same digits.
+        match self.degree {
+            1 => basis(1, &self.knots, span, u, out),
+            2 => basis(2, &self.knots, span, u, out),
+            3 => basis(3, &self.knots, span, u, out),
+            p => basis(p, &self.knots, span, u, out),
         }
-    }
-
-    /// The triangular table of P&T A2.3: `ndu[r][j]` (r ≤ j) is
-    /// `N[span−j+r]` of degree j, `ndu[j][r]` (r < j) the knot difference
-    /// that divides it.
-    fn basis_triangle(&self, span: usize, u: f64) -> [[f64; MAX_DEGREE + 1]; MAX_DEGREE + 1] {
-        let p = self.degree;
-        let k = &self.knots;
-        let mut ndu = [[0.0f64; MAX_DEGREE + 1]; MAX_DEGREE + 1];
-        let mut left = [0.0f64; MAX_DEGREE + 1];
-        let mut right = [0.0f64; MAX_DEGREE + 1];
-        ndu[0][0] = 1.0;
-        for j in 1..=p {
-            left[j] = u - k[span + 1 - j];
-            right[j] = k[span + j] - u;
-            let mut saved = 0.0;
-            for r in 0..j {
-                ndu[j][r] = right[r + 1] + left[j - r];
-                let temp = ndu[r][j - 1] / ndu[j][r];
-                ndu[r][j] = saved + right[r + 1] * temp;
-                saved = left[j - r] * temp;
-            }
-            ndu[j][j] = saved;
-        }
-        ndu
     }
 
     /// Basis functions and their derivatives up to order 2:
@@ -125,50 +91,115 @@ impl KnotVector {
     /// without its general-order bookkeeping (it is the inner loop of every
     /// foot-point projection). Checked against A2.3 in the tests.
     pub fn basis_derivs2(&self, span: usize, u: f64, ders: &mut [[f64; MAX_DEGREE + 1]; 3]) {
-        let p = self.degree;
-        let ndu = self.basis_triangle(span, u);
-        for row in ders.iter_mut() {
-            row.fill(0.0);
+        // One copy per common degree with `p` a constant, so the loops
+        // unroll (the same operations in the same order: the same digits).
+        let k = &self.knots;
+        match self.degree {
+            1 => basis_derivs2(1, k, span, u, ders),
+            2 => basis_derivs2(2, k, span, u, ders),
+            3 => basis_derivs2(3, k, span, u, ders),
+            p => basis_derivs2(p, k, span, u, ders),
         }
-        for r in 0..=p {
-            ders[0][r] = ndu[r][p];
-        }
-        if p == 0 {
-            return;
-        }
-        // First derivatives: q_r = N_{r, p−1} / D_r, D_r = ndu[p][r].
-        let mut q = [0.0f64; MAX_DEGREE + 1];
-        for r in 0..p {
-            q[r] = ndu[r][p - 1] / ndu[p][r];
-        }
-        let pf = p as f64;
-        ders[1][0] = -pf * q[0];
-        for r in 1..p {
-            ders[1][r] = pf * (q[r - 1] - q[r]);
-        }
-        ders[1][p] = pf * q[p - 1];
-        if p == 1 {
-            return;
-        }
-        // Second: g_s = N_{s, p−2} / E_s (E_s = ndu[p−1][s]), the degree
-        // p−1 derivatives (p−1)(g_{r−1} − g_r), each divided by D_r.
-        let mut g = [0.0f64; MAX_DEGREE + 1];
-        for s in 0..p - 1 {
-            g[s] = ndu[s][p - 2] / ndu[p - 1][s];
-        }
-        let mut h = [0.0f64; MAX_DEGREE + 1];
-        let p1 = (p - 1) as f64;
-        for r in 0..p {
-            let below = if r >= 1 { g[r - 1] } else { 0.0 };
-            let above = if r < p - 1 { g[r] } else { 0.0 };
-            h[r] = p1 * (below - above) / ndu[p][r];
-        }
-        ders[2][0] = -pf * h[0];
-        for r in 1..p {
-            ders[2][r] = pf * (h[r - 1] - h[r]);
-        }
-        ders[2][p] = pf * h[p - 1];
     }
+}
+
+#[inline(always)]
+fn basis(p: usize, k: &[f64], span: usize, u: f64, out: &mut [f64]) {
+    let mut left = [0.0f64; MAX_DEGREE + 1];
+    let mut right = [0.0f64; MAX_DEGREE + 1];
+    out[0] = 1.0;
+    for j in 1..=p {
+        left[j] = u - k[span + 1 - j];
+        right[j] = k[span + j] - u;
+        let mut saved = 0.0;
+        for r in 0..j {
+            let temp = out[r] / (right[r + 1] + left[j - r]);
+            out[r] = saved + right[r + 1] * temp;
+            saved = left[j - r] * temp;
+        }
+        out[j] = saved;
+    }
+}
+
+/// The triangular table of P&T A2.3: `ndu[r][j]` (r ≤ j) is
+/// `N[span−j+r]` of degree j, `ndu[j][r]` (r < j) the knot difference
+/// that divides it.
+#[inline(always)]
+fn basis_triangle(
+    p: usize,
+    k: &[f64],
+    span: usize,
+    u: f64,
+) -> [[f64; MAX_DEGREE + 1]; MAX_DEGREE + 1] {
+    let mut ndu = [[0.0f64; MAX_DEGREE + 1]; MAX_DEGREE + 1];
+    let mut left = [0.0f64; MAX_DEGREE + 1];
+    let mut right = [0.0f64; MAX_DEGREE + 1];
+    ndu[0][0] = 1.0;
+    for j in 1..=p {
+        left[j] = u - k[span + 1 - j];
+        right[j] = k[span + j] - u;
+        let mut saved = 0.0;
+        for r in 0..j {
+            ndu[j][r] = right[r + 1] + left[j - r];
+            let temp = ndu[r][j - 1] / ndu[j][r];
+            ndu[r][j] = saved + right[r + 1] * temp;
+            saved = left[j - r] * temp;
+        }
+        ndu[j][j] = saved;
+    }
+    ndu
+}
+
+#[inline(always)]
+fn basis_derivs2(
+    p: usize,
+    knots: &[f64],
+    span: usize,
+    u: f64,
+    ders: &mut [[f64; MAX_DEGREE + 1]; 3],
+) {
+    let ndu = basis_triangle(p, knots, span, u);
+    for row in ders.iter_mut() {
+        row.fill(0.0);
+    }
+    for r in 0..=p {
+        ders[0][r] = ndu[r][p];
+    }
+    if p == 0 {
+        return;
+    }
+    // First derivatives: q_r = N_{r, p−1} / D_r, D_r = ndu[p][r].
+    let mut q = [0.0f64; MAX_DEGREE + 1];
+    for r in 0..p {
+        q[r] = ndu[r][p - 1] / ndu[p][r];
+    }
+    let pf = p as f64;
+    ders[1][0] = -pf * q[0];
+    for r in 1..p {
+        ders[1][r] = pf * (q[r - 1] - q[r]);
+    }
+    ders[1][p] = pf * q[p - 1];
+    if p == 1 {
+        return;
+    }
+    // Second: g_s = N_{s, p−2} / E_s (E_s = ndu[p−1][s]), the degree
+    // p−1 derivatives (p−1)(g_{r−1} − g_r), each divided by D_r.
+    let mut g = [0.0f64; MAX_DEGREE + 1];
+    for s in 0..p - 1 {
+        g[s] = ndu[s][p - 2] / ndu[p - 1][s];
+    }
+    let mut h = [0.0f64; MAX_DEGREE + 1];
+    let p1 = (p - 1) as f64;
+    for r in 0..p {
+        let below = if r >= 1 { g[r - 1] } else { 0.0 };
+        let above = if r < p - 1 { g[r] } else { 0.0 };
+        h[r] = p1 * (below - above) / ndu[p][r];
+    }
+    ders[2][0] = -pf * h[0];
+    for r in 1..p {
+        ders[2][r] = pf * (h[r - 1] - h[r]);
+    }
+    ders[2][p] = pf * h[p - 1];
 }
 
 /// Highest supported degree in either direction; fixed-size scratch keeps
@@ -240,39 +271,14 @@ impl BSplineSurface {
 
     /// Point and derivatives up to second order at `(u, v)` (P&T A3.6).
     pub fn eval_derivs(&self, u: f64, v: f64) -> SurfaceDerivs {
-        let (p, q) = (self.knots_u.degree(), self.knots_v.degree());
-        let su = self.knots_u.find_span(u);
-        let sv = self.knots_v.find_span(v);
-        let mut du = [[0.0; MAX_DEGREE + 1]; 3];
-        let mut dv = [[0.0; MAX_DEGREE + 1]; 3];
-        self.knots_u.basis_derivs2(su, u, &mut du);
-        self.knots_v.basis_derivs2(sv, v, &mut dv);
-        let ncv = self.ncv();
-        let mut out = SurfaceDerivs::default();
-        for r in 0..=p {
-            let a = su - p + r;
-            // Partial sums over v of the row's control points.
-            let mut t0 = [0.0; 3];
-            let mut t1 = [0.0; 3];
-            let mut t2 = [0.0; 3];
-            for c in 0..=q {
-                let cp = &self.control[a * ncv + sv - q + c];
-                for d in 0..3 {
-                    t0[d] += dv[0][c] * cp[d];
-                    t1[d] += dv[1][c] * cp[d];
-                    t2[d] += dv[2][c] * cp[d];
-                }
-            }
-            for d in 0..3 {
-                out.s[d] += du[0][r] * t0[d];
-                out.su[d] += du[1][r] * t0[d];
-                out.suu[d] += du[2][r] * t0[d];
-                out.sv[d] += du[0][r] * t1[d];
-                out.suv[d] += du[1][r] * t1[d];
-                out.svv[d] += du[0][r] * t2[d];
-            }
+        // The inner loop of every foot-point projection: one copy for the
+        // common degrees with them constant, so the loops unroll (the same
+        // operations in the same order: the same digits).
+        match (self.knots_u.degree(), self.knots_v.degree()) {
+            (3, 3) => eval_derivs(self, 3, 3, u, v),
+            (2, 2) => eval_derivs(self, 2, 2, u, v),
+            (p, q) => eval_derivs(self, p, q, u, v),
         }
-        out
     }
 
     /// Unit normal `n = S_u × S_v / |S_u × S_v|`; `None` where the surface is
@@ -281,6 +287,42 @@ impl BSplineSurface {
         let d = self.eval_derivs(u, v);
         unit(cross(d.su, d.sv))
     }
+}
+
+#[inline(always)]
+fn eval_derivs(s: &BSplineSurface, p: usize, q: usize, u: f64, v: f64) -> SurfaceDerivs {
+    let su = s.knots_u.find_span(u);
+    let sv = s.knots_v.find_span(v);
+    let mut du = [[0.0; MAX_DEGREE + 1]; 3];
+    let mut dv = [[0.0; MAX_DEGREE + 1]; 3];
+    basis_derivs2(p, &s.knots_u.knots, su, u, &mut du);
+    basis_derivs2(q, &s.knots_v.knots, sv, v, &mut dv);
+    let ncv = s.ncv();
+    let mut out = SurfaceDerivs::default();
+    for r in 0..=p {
+        let a = su - p + r;
+        // Partial sums over v of the row's control points.
+        let mut t0 = [0.0; 3];
+        let mut t1 = [0.0; 3];
+        let mut t2 = [0.0; 3];
+        for c in 0..=q {
+            let cp = &s.control[a * ncv + sv - q + c];
+            for d in 0..3 {
+                t0[d] += dv[0][c] * cp[d];
+                t1[d] += dv[1][c] * cp[d];
+                t2[d] += dv[2][c] * cp[d];
+            }
+        }
+        for d in 0..3 {
+            out.s[d] += du[0][r] * t0[d];
+            out.su[d] += du[1][r] * t0[d];
+            out.suu[d] += du[2][r] * t0[d];
+            out.sv[d] += du[0][r] * t1[d];
+            out.suv[d] += du[1][r] * t1[d];
+            out.svv[d] += du[0][r] * t2[d];
+        }
+    }
+    out
 }
 
 pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -326,7 +368,7 @@ mod tests {
         // The table is shared (it is A2.2's); the derivative part below is
         // A2.3's as printed.
         let p = kv.degree;
-        let ndu = kv.basis_triangle(span, u);
+        let ndu = basis_triangle(p, &kv.knots, span, u);
         for row in ders.iter_mut() {
             row.fill(0.0);
         }

@@ -16,10 +16,12 @@
 //!    relative change or the pass limit.
 
 use super::bspline::{cross, dot, norm, sub, unit, BSplineSurface, KnotVector, MAX_DEGREE};
+use crate::linalg::SpdFactor;
 use crate::scan::Scan;
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 use std::fmt;
+use std::sync::Arc;
 
 /// How many control points the reference surface has.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -94,6 +96,31 @@ pub struct Fit {
     /// Wall time spent in least-squares solves and in point inversion (ms).
     pub lsq_ms: f64,
     pub projection_ms: f64,
+    /// The normal equations the surface was last solved from; `None` where
+    /// it was not (a complete lattice fitted once, separably; the plane; a
+    /// nominal).
+    pub normal_equations: Option<NormalEquations>,
+}
+
+/// The parameters and the factor of `NᵀN` of the least-squares solve that
+/// gave the surface. The fit's transmission (`super::transmission`) is that
+/// of this very linear operator, so it reuses them rather than forming and
+/// factoring the same matrix again.
+#[derive(Clone)]
+pub struct NormalEquations {
+    pub params: Arc<Vec<(f64, f64)>>,
+    pub factor: Arc<SpdFactor>,
+}
+
+impl fmt::Debug for NormalEquations {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "NormalEquations {{ points: {}, unknowns: {} }}",
+            self.params.len(),
+            self.factor.n()
+        )
+    }
 }
 
 /// The kind of reference surface a [`Fit`] holds.
@@ -281,10 +308,15 @@ fn fit_measured(
 
     let clock = std::time::Instant::now;
     let t0 = clock();
-    let mut surface = if scan.is_complete() {
-        fit_separable(scan, &ubar, &vbar, &knots_u, &knots_v)?
+    let (mut surface, mut normal_equations) = if scan.is_complete() {
+        (fit_separable(scan, &ubar, &vbar, &knots_u, &knots_v)?, None)
     } else {
-        fit_scattered(&points, &params, &knots_u, &knots_v)?
+        let (surface, factor) = fit_scattered(&points, &params, &knots_u, &knots_v)?;
+        let normal = NormalEquations {
+            params: Arc::new(params.clone()),
+            factor: Arc::new(factor),
+        };
+        (surface, Some(normal))
     };
     let mut lsq_ms = ms_since(t0);
     let t0 = clock();
@@ -298,7 +330,7 @@ fn fit_measured(
     for _ in 0..settings.max_corrections {
         params = feet.iter().map(|f| (f.u, f.v)).collect();
         let t0 = clock();
-        let candidate = fit_scattered(&points, &params, &knots_u, &knots_v)?;
+        let (candidate, factor) = fit_scattered(&points, &params, &knots_u, &knots_v)?;
         lsq_ms += ms_since(t0);
         let t0 = clock();
         let cand_feet = project_all(&candidate, &points, &params);
@@ -313,6 +345,10 @@ fn fit_measured(
         }
         let drop = rms - cand_rms;
         surface = candidate;
+        normal_equations = Some(NormalEquations {
+            params: Arc::new(std::mem::take(&mut params)),
+            factor: Arc::new(factor),
+        });
         feet = cand_feet;
         rms = cand_rms;
         history.push(rms);
@@ -333,6 +369,7 @@ fn fit_measured(
         converged,
         lsq_ms,
         projection_ms,
+        normal_equations,
     })
 }
 
@@ -626,21 +663,22 @@ fn fit_separable(
 }
 
 /// Least squares at per-point parameters via the sparse normal equations
-/// (Piegl & Tiller 9.4.3): `NᵀN P = Nᵀ Q`.
+/// (Piegl & Tiller 9.4.3): `NᵀN P = Nᵀ Q`; the factor of `NᵀN` comes back
+/// with the surface.
 fn fit_scattered(
     points: &[[f64; 3]],
     params: &[(f64, f64)],
     ku: &KnotVector,
     kv: &KnotVector,
-) -> Result<BSplineSurface, FitError> {
+) -> Result<(BSplineSurface, SpdFactor), FitError> {
     let gram = normal_matrix(params, ku, kv)?;
     let rhs = normal_rhs(points, params, ku, kv);
-    let control = crate::linalg::solve_spd(gram.n, gram.col_ptr, gram.row_idx, gram.values, &rhs)
-        .map_err(|_| not_positive_definite())?;
+    let factor = SpdFactor::new(&gram, None).map_err(|_| not_positive_definite())?;
+    let control = crate::linalg::solve_factored(&factor, &rhs);
     if control.iter().any(|c| !c.iter().all(|x| x.is_finite())) {
         return Err(FitError::NonFinite("control points".into()));
     }
-    Ok(BSplineSurface::new(ku.clone(), kv.clone(), control))
+    Ok((BSplineSurface::new(ku.clone(), kv.clone(), control), factor))
 }
 
 pub(super) fn not_positive_definite() -> FitError {

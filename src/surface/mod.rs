@@ -10,7 +10,9 @@ pub mod transmission;
 
 pub use auto::{auto_shape, AutoShape};
 pub use bspline::{BSplineSurface, KnotVector};
-pub use fit::{fit_scan, ControlPoints, Fit, FitError, FitSettings, FootPoint, SurfaceKind};
+pub use fit::{
+    fit_scan, ControlPoints, Fit, FitError, FitSettings, FootPoint, NormalEquations, SurfaceKind,
+};
 pub use nominal::{Align, Nominal, NominalError, NominalNode, NormalSource, RigidAlignment};
 pub use transmission::{removed_fractions, Probe, Removed};
 

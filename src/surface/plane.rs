@@ -68,6 +68,7 @@ pub fn fit_plane(scan: &Scan) -> Result<Fit, FitError> {
         converged: true,
         lsq_ms: t0.elapsed().as_secs_f64() * 1e3,
         projection_ms: 0.0,
+        normal_equations: None,
     })
 }
 

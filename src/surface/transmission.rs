@@ -6,9 +6,11 @@
 //! itself at the points' parameters, with the same knots (the fit is linear
 //! in the data for fixed parameters; parameter correction changes this only
 //! to second order in the slope of `s`). So the share of `s` the fit removes
-//! is that of the scalar least-squares fit at the final foot parameters, and
-//! nothing is assumed about uniform knots or an infinite patch: boundaries,
-//! holes and uneven spacing are all in it.
+//! is that of the scalar least-squares fit at the parameters the surface was
+//! solved at (the fit's last solve, whose factor is reused; where the fit
+//! made none, the final foot parameters, equal to first order), and nothing
+//! is assumed about uniform knots or an infinite patch: boundaries, holes
+//! and uneven spacing are all in it.
 //!
 //! For each wavelength λ and lattice direction the probe is a sinusoid of
 //! the arc length along that direction's lattice lines on the reference
@@ -60,12 +62,22 @@ pub fn removed_fractions(
         ));
     };
     let (ku, kv) = (&surface.knots_u, &surface.knots_v);
-    let params: Vec<(f64, f64)> = fit.feet.iter().map(|f| (f.u, f.v)).collect();
-    let gram = normal_matrix(&params, ku, kv)?;
-    let factor = SpdFactor::new(&gram, None).map_err(|_| not_positive_definite())?;
+    // The fit's own last solve where it made one; otherwise the normal
+    // equations at the feet (the complete lattice fitted once, the plane).
+    let formed;
+    let (params, factor) = match &fit.normal_equations {
+        Some(ne) => (&ne.params[..], &*ne.factor),
+        None => {
+            let params: Vec<(f64, f64)> = fit.feet.iter().map(|f| (f.u, f.v)).collect();
+            let gram = normal_matrix(&params, ku, kv)?;
+            let factor = SpdFactor::new(&gram, None).map_err(|_| not_positive_definite())?;
+            formed = (params, factor);
+            (&formed.0[..], &formed.1)
+        }
+    };
     let arc = arc_lengths(scan, &fit.feet);
-    let sums = probe_sums(&params, &arc, probes, surface);
-    let n = gram.n;
+    let sums = probe_sums(params, &arc, probes, surface);
+    let n = factor.n();
     let functions = 4 * probes.len();
     // Column-major right-hand sides, one column per function.
     let mut coef = vec![0.0; n * functions];
