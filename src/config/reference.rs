@@ -7,15 +7,18 @@
 //! [`Plan::parse`] with its line errors) or a scan-like `i,j,x,y,z` CSV
 //! (read by the scan reader: any of its dialects), whose normals are then
 //! derived from the lattice. It is read when the settings are made, so
-//! `check-config` and every processed scan see the same file.
+//! `check-config` and every processed scan see the same file; an unchanged
+//! file (same inode, size and modification time) is not parsed again.
 
 use super::{ConfigError, Plan, TransportKind};
 use crate::pipeline::{NominalReference, Reference};
 use crate::scan::Scan;
 use crate::surface::{Align, Nominal, NominalNode};
 use serde::{Deserialize, Serialize};
+use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
+use std::time::SystemTime;
 
 /// `surface`: which reference.
 #[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
@@ -74,10 +77,59 @@ impl ReferenceConfig {
 /// The nominal settings of a nominal file.
 pub fn nominal_reference(path: &Path, align: Align) -> Result<Reference, ConfigError> {
     Ok(Reference::Nominal(NominalReference {
-        lattice: Arc::new(read_nominal(path)?),
+        lattice: cached_nominal(path)?,
         file: path.display().to_string(),
         align,
     }))
+}
+
+/// The nominals read so far, each with its file's stamp when it was. The
+/// daemon makes its settings for every grid, and a nominal of 10⁶ nodes
+/// takes about a second to parse, so an unchanged file is not read again.
+/// A few entries: a daemon uses one nominal, `check-config` and the tests
+/// a handful.
+static READ: Mutex<Vec<(Stamp, Arc<Nominal>)>> = Mutex::new(Vec::new());
+const READ_ENTRIES: usize = 4;
+
+/// One version of a file: its path, inode, size and modification time.
+#[derive(Clone, Debug, PartialEq, Eq)]
+struct Stamp {
+    path: PathBuf,
+    inode: u64,
+    len: u64,
+    modified: Option<SystemTime>,
+}
+
+fn stamp(path: &Path) -> Option<Stamp> {
+    let m = std::fs::metadata(path).ok()?;
+    Some(Stamp {
+        path: path.to_path_buf(),
+        inode: m.ino(),
+        len: m.len(),
+        modified: m.modified().ok(),
+    })
+}
+
+/// [`read_nominal`], unless the file is unchanged since it was last read.
+/// The stamp is taken before the read, so a file rewritten during the read
+/// has a new stamp by the next call and is read again.
+fn cached_nominal(path: &Path) -> Result<Arc<Nominal>, ConfigError> {
+    let stamp = stamp(path);
+    let mut read = READ.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    if let Some(s) = &stamp {
+        if let Some((_, nominal)) = read.iter().find(|(seen, _)| seen == s) {
+            return Ok(nominal.clone());
+        }
+    }
+    let nominal = Arc::new(read_nominal(path)?);
+    if let Some(s) = stamp {
+        read.retain(|(seen, _)| seen.path != s.path);
+        if read.len() >= READ_ENTRIES {
+            read.remove(0);
+        }
+        read.push((s, nominal.clone()));
+    }
+    Ok(nominal)
 }
 
 /// Reads a nominal file: the plan format with normals, or `i,j,x,y,z`
@@ -156,5 +208,44 @@ mod tests {
     fn the_header_says_whether_the_file_has_normals() {
         assert!(has_normals("# c\n\u{feff}i,j,x,y,z,NX,ny,nz\n"));
         assert!(!has_normals("i;j;x;y;z\n0;0;1;2;3\n"));
+    }
+
+    #[test]
+    fn an_unchanged_nominal_is_read_once_and_a_rewritten_one_again() {
+        let dir =
+            std::env::temp_dir().join(format!("freeformd-nominal-cache-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("nominal.csv");
+        let lattice = |z: f64| {
+            let mut text = String::from("i,j,x,y,z\n");
+            for i in 0..3 {
+                for j in 0..3 {
+                    text += &format!("{i},{j},{i},{j},{z}\n");
+                }
+            }
+            text
+        };
+        std::fs::write(&path, lattice(0.0)).unwrap();
+        let first = cached_nominal(&path).unwrap();
+        let again = cached_nominal(&path).unwrap();
+        assert!(
+            Arc::ptr_eq(&first, &again),
+            "an unchanged file was parsed again"
+        );
+        // A new file in its place (as an editor or `cp` over it leaves it):
+        // another inode, another size.
+        let other = dir.join("other.csv");
+        std::fs::write(&other, lattice(0.125)).unwrap();
+        std::fs::rename(&other, &path).unwrap();
+        let rewritten = cached_nominal(&path).unwrap();
+        assert!(
+            !Arc::ptr_eq(&first, &rewritten),
+            "a rewritten file was not read again"
+        );
+        assert!(Arc::ptr_eq(&rewritten, &cached_nominal(&path).unwrap()));
+        // A file that went away is an error, not the last version.
+        std::fs::remove_file(&path).unwrap();
+        assert!(cached_nominal(&path).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
