@@ -123,23 +123,6 @@ impl SpdFactor {
     }
 }
 
-/// Solves `A X = B` for three right-hand sides given as points.
-pub fn solve_spd(
-    n: usize,
-    col_ptr: Vec<usize>,
-    row_idx: Vec<usize>,
-    values: Vec<f64>,
-    rhs: &[[f64; 3]],
-) -> Result<Vec<[f64; 3]>, NotPositiveDefinite> {
-    let a = LowerCsc {
-        n,
-        col_ptr,
-        row_idx,
-        values,
-    };
-    Ok(solve_factored(&SpdFactor::new(&a, None)?, rhs))
-}
-
 /// Solves `A X = B` with `A`'s factor, for three right-hand sides given as
 /// points.
 pub fn solve_factored(factor: &SpdFactor, rhs: &[[f64; 3]]) -> Vec<[f64; 3]> {
