@@ -276,8 +276,11 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     fit.normal_equations = None;
     let ((transmission, warning), transmission_ms) = transmission;
     timings.transmission = transmission_ms;
+    // One filter per cut-off, so `k` is always there.
     if let Some((k, w)) = warning {
-        filtered.filters[k].warnings.push(w);
+        if let Some(f) = filtered.filters.get_mut(k) {
+            f.warnings.push(w);
+        }
     }
     Ok(Processed {
         nodes,
@@ -867,18 +870,14 @@ fn median_spacing(mesh: &LatticeMesh) -> f64 {
 mod tests {
     use super::*;
 
-    fn plane(nu: usize, nv: usize, h: f64) -> Scan {
-        Scan::flat(nu, nv, h)
-    }
-
     #[test]
     fn the_extent_is_the_longest_lattice_line_along_its_points() {
-        let mut s = plane(11, 6, 0.5);
+        let mut s = Scan::flat(11, 6, 0.5);
         assert_eq!(scan_extent(&s), (5.0, 'i'));
         // A hole is bridged by the chord; a lone node adds nothing.
         s.nodes[5 * 6 + 2] = None;
         assert_eq!(scan_extent(&s), (5.0, 'i'));
-        let t = plane(3, 9, 1.0);
+        let t = Scan::flat(3, 9, 1.0);
         assert_eq!(scan_extent(&t), (8.0, 'j'));
         assert_eq!(four_digits(1.904_87), "1.905");
         assert_eq!(four_digits(5.0), "5");
@@ -902,7 +901,7 @@ mod tests {
 
     #[test]
     fn cutoffs_longer_than_the_scan_or_listed_twice_are_refused() {
-        let s = plane(11, 6, 0.5);
+        let s = Scan::flat(11, 6, 0.5);
         let e = process(&s, &settings(&[0.8, 6.0])).unwrap_err().to_string();
         assert!(
             e.contains("cut-off 6 mm is longer than the scan") && e.contains("(i) measures 5 mm"),

@@ -178,15 +178,11 @@ pub fn removed_1d(
 mod tests {
     use super::*;
 
-    fn plane(nu: usize, nv: usize, h: f64) -> Scan {
-        Scan::flat(nu, nv, h)
-    }
-
     #[test]
     fn a_long_patch_keeps_knots_two_cutoffs_apart() {
         // 40 mm by 20 mm at 0.1 mm, λc 0.8: spans of 1.6 mm at least, 25
         // and 12 of them; a 1.6 mm spline removes about 1 % of 0.8 mm.
-        let a = auto_shape(&plane(401, 201, 0.1), (3, 3), Some(0.8));
+        let a = auto_shape(&Scan::flat(401, 201, 0.1), (3, 3), Some(0.8));
         assert_eq!((a.degree, a.control_points), ((3, 3), (28, 15)));
         let (ru, rv) = (a.removed.0.unwrap(), a.removed.1.unwrap());
         assert!(ru < 0.02 && rv < 0.02, "{ru} {rv}");
@@ -196,7 +192,7 @@ mod tests {
     fn a_patch_shorter_than_two_cutoffs_is_fitted_by_a_plane() {
         // 4 mm at λc 2.5 mm: one bicubic span removes about half of the
         // cut-off's sinusoid, a quadratic 15 %, a straight line 7 %.
-        let s = plane(161, 161, 0.025);
+        let s = Scan::flat(161, 161, 0.025);
         let a = auto_shape(&s, (3, 3), Some(2.5));
         assert_eq!((a.degree, a.control_points), ((1, 1), (2, 2)));
         let t = lattice_parameters(&s).unwrap().0;
@@ -250,7 +246,7 @@ mod tests {
         ];
         for (length, degree, count, removed) in rows {
             let n = (length * 20.0) as usize + 1;
-            let a = auto_shape(&plane(n, 11, 0.05), (3, 3), Some(1.0));
+            let a = auto_shape(&Scan::flat(n, 11, 0.05), (3, 3), Some(1.0));
             let r = a.removed.0.unwrap();
             eprintln!("{length}: {a:?}");
             assert_eq!(
@@ -272,7 +268,7 @@ mod tests {
         // parameters by the Newton tolerance).
         use crate::surface::fit::{fit_scan, ControlPoints, FitSettings};
         use crate::surface::transmission::{removed_fractions, Probe};
-        let s = plane(121, 81, 0.05);
+        let s = Scan::flat(121, 81, 0.05);
         let a = auto_shape(&s, (3, 3), Some(1.0));
         assert_eq!(a.degree, (3, 2), "{a:?}");
         let settings = FitSettings {
@@ -295,7 +291,7 @@ mod tests {
 
     #[test]
     fn without_a_cutoff_the_surface_is_one_patch_of_the_configured_degree() {
-        let a = auto_shape(&plane(81, 41, 0.05), (3, 2), None);
+        let a = auto_shape(&Scan::flat(81, 41, 0.05), (3, 2), None);
         assert_eq!(
             (a.degree, a.control_points, a.removed),
             ((3, 2), (4, 3), (None, None))
@@ -304,7 +300,7 @@ mod tests {
 
     #[test]
     fn a_lattice_of_few_nodes_gets_at_most_one_control_point_per_node() {
-        let a = auto_shape(&plane(3, 2, 10.0), (3, 3), Some(0.1));
+        let a = auto_shape(&Scan::flat(3, 2, 10.0), (3, 3), Some(0.1));
         assert!(a.control_points.0 <= 3 && a.control_points.1 <= 2, "{a:?}");
         assert!(a.degree.0 < a.control_points.0 && a.degree.1 < a.control_points.1);
     }
