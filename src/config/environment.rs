@@ -98,11 +98,11 @@ fn device_problem(path: &Path) -> Option<String> {
     let opened = OpenOptions::new()
         .read(true)
         .write(true)
-        .custom_flags(libc::O_NOCTTY | libc::O_NONBLOCK)
+        .custom_flags((rustix::fs::OFlags::NOCTTY | rustix::fs::OFlags::NONBLOCK).bits() as i32)
         .open(path);
     match opened {
         Ok(_) => None,
-        Err(e) if e.raw_os_error() == Some(libc::EBUSY) => None,
+        Err(e) if e.raw_os_error() == Some(rustix::io::Errno::BUSY.raw_os_error()) => None,
         Err(e) if e.kind() == ErrorKind::PermissionDenied => Some(format!(
             "the serial device {shown} cannot be opened by this user ({e}): the service user needs the group owning it (dialout)"
         )),

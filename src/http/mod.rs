@@ -88,12 +88,12 @@ pub fn start(
 }
 
 fn serve(listener: std::net::TcpListener, app: App) {
-    let Ok(rt) = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-    else {
-        tracing::error!("the web server has no runtime");
-        return;
+    let rt = match crate::util::rt::current_thread("the web server") {
+        Ok(rt) => rt,
+        Err(e) => {
+            tracing::error!("{e}");
+            return;
+        }
     };
     let shared = app.shared.clone();
     rt.block_on(async move {

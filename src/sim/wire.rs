@@ -228,8 +228,7 @@ pub(crate) fn open_pair(link: Option<&Path>) -> io::Result<(TTYPort, TTYPort)> {
 /// (a daemon under test, spawned by the process hosting the simulator) would
 /// inherit the master and keep the pty alive after a simulated hang-up.
 pub(crate) fn set_cloexec(port: &TTYPort) -> io::Result<()> {
-    use std::os::fd::AsRawFd;
-    crate::util::unix::add_fd_flag(port.as_raw_fd(), crate::util::unix::FdFlag::CloseOnExec)
+    crate::util::unix::add_fd_flag(port, crate::util::unix::FdFlag::CloseOnExec)
 }
 
 pub(crate) fn port_path(slave: &TTYPort, link: Option<&Path>) -> PathBuf {

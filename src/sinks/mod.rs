@@ -29,17 +29,18 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// The sinks fed from an outbox.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SinkKind {
-    Mqtt,
-    Plc,
-    Aqdef,
+crate::closed_set! {
+    /// The sinks fed from an outbox. `SinkKind::ALL` is generated with the
+    /// enum, so a new sink cannot be left out of `enabled` or `queued_keys`.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+    pub enum SinkKind {
+        Mqtt,
+        Plc,
+        Aqdef,
+    }
 }
 
 impl SinkKind {
-    pub const ALL: [SinkKind; 3] = [SinkKind::Mqtt, SinkKind::Plc, SinkKind::Aqdef];
-
     /// The outbox directory's name, and the sink's name in `status`.
     pub fn name(self) -> &'static str {
         match self {
@@ -61,7 +62,8 @@ impl SinkKind {
 /// The sinks `cfg` enables.
 pub fn enabled(cfg: &Config) -> Vec<SinkKind> {
     SinkKind::ALL
-        .into_iter()
+        .iter()
+        .copied()
         .filter(|s| s.enabled_in(cfg))
         .collect()
 }
@@ -76,8 +78,8 @@ pub fn outbox_dir(state_dir: &Path, sink: SinkKind) -> PathBuf {
 /// queue for when it is back, and an aqdef entry still needs its files.
 pub fn queued_keys(state_dir: &Path) -> BTreeSet<String> {
     SinkKind::ALL
-        .into_iter()
-        .map(|s| outbox_dir(state_dir, s))
+        .iter()
+        .map(|&s| outbox_dir(state_dir, s))
         .filter(|d| d.is_dir())
         .filter_map(|d| Outbox::open(&d).ok())
         .flat_map(|ob| ob.keys())

@@ -88,19 +88,21 @@ impl MqttConfigExt for MqttConfig {
     }
 
     fn tls_config(&self) -> Result<rustls::ClientConfig, String> {
-        use std::io::BufReader;
+        use rustls::pki_types::pem::{self, PemObject};
+        use rustls::pki_types::{CertificateDer, PrivateKeyDer};
         let ca = self
             .ca_file
             .clone()
             .unwrap_or_else(|| PathBuf::from("/etc/ssl/certs/ca-certificates.crt"));
-        let open = |p: &PathBuf| {
-            std::fs::File::open(p)
-                .map(BufReader::new)
-                .map_err(|e| format!("cannot read {}: {e}", p.display()))
+        // A file that cannot be opened says so; one that opens but is not
+        // PEM says that instead.
+        let unreadable = |p: &PathBuf, e: pem::Error| match e {
+            pem::Error::Io(e) => format!("cannot read {}: {e}", p.display()),
+            e => format!("{} is not a PEM file: {e}", p.display()),
         };
         let mut roots = rustls::RootCertStore::empty();
-        for cert in rustls_pemfile::certs(&mut open(&ca)?) {
-            let cert = cert.map_err(|e| format!("{} is not a PEM file: {e}", ca.display()))?;
+        for cert in CertificateDer::pem_file_iter(&ca).map_err(|e| unreadable(&ca, e))? {
+            let cert = cert.map_err(|e| unreadable(&ca, e))?;
             roots
                 .add(cert)
                 .map_err(|e| format!("a certificate in {} is unusable: {e}", ca.display()))?;
@@ -119,12 +121,15 @@ impl MqttConfigExt for MqttConfig {
             .with_root_certificates(roots);
         match (&self.client_cert, &self.client_key) {
             (Some(c), Some(k)) => {
-                let certs = rustls_pemfile::certs(&mut open(c)?)
+                let certs = CertificateDer::pem_file_iter(c)
+                    .map_err(|e| unreadable(c, e))?
                     .collect::<Result<Vec<_>, _>>()
                     .map_err(|e| format!("{} is not a PEM certificate: {e}", c.display()))?;
-                let key = rustls_pemfile::private_key(&mut open(k)?)
-                    .map_err(|e| format!("{} is not a PEM key: {e}", k.display()))?
-                    .ok_or_else(|| format!("{} holds no private key", k.display()))?;
+                let key = PrivateKeyDer::from_pem_file(k).map_err(|e| match e {
+                    pem::Error::NoItemsFound => format!("{} holds no private key", k.display()),
+                    pem::Error::Io(e) => format!("cannot read {}: {e}", k.display()),
+                    e => format!("{} is not a PEM key: {e}", k.display()),
+                })?;
                 builder
                     .with_client_auth_cert(certs, key)
                     .map_err(|e| format!("the client certificate is unusable: {e}"))
@@ -178,13 +183,10 @@ impl MqttSink {
 
     /// Delivers until `shared.sinks_stop`; never returns early.
     pub fn run(self, shared: Arc<Shared>) {
-        let rt = match tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-        {
+        let rt = match crate::util::rt::current_thread("the MQTT sink") {
             Ok(rt) => rt,
             Err(e) => {
-                tracing::error!(error = %e, "MQTT sink: no runtime; results stay in the outbox");
+                tracing::error!("{e}; results stay in the outbox");
                 return;
             }
         };

@@ -318,12 +318,12 @@ pub fn start(
         .name("plc".into())
         .spawn(move || {
             let _in = span.enter();
-            let Ok(rt) = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-            else {
-                tracing::error!("the PLC server has no runtime");
-                return;
+            let rt = match crate::util::rt::current_thread("the PLC server") {
+                Ok(rt) => rt,
+                Err(e) => {
+                    tracing::error!("{e}");
+                    return;
+                }
             };
             rt.block_on(async move {
                 match tokio::net::TcpListener::from_std(std_listener) {

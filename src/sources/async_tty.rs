@@ -74,8 +74,7 @@ fn serial_stop_bits(s: StopBits) -> serialport::StopBits {
 }
 
 fn set_nonblocking(f: &File) -> io::Result<()> {
-    use std::os::fd::AsRawFd;
-    crate::util::unix::add_fd_flag(f.as_raw_fd(), crate::util::unix::FdFlag::NonBlocking)
+    crate::util::unix::add_fd_flag(f, crate::util::unix::FdFlag::NonBlocking)
 }
 
 impl AsyncRead for AsyncTty {

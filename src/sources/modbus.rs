@@ -81,13 +81,10 @@ type SessionError = String;
 
 impl ModbusSource {
     pub fn run(self) {
-        let rt = match tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-        {
+        let rt = match crate::util::rt::current_thread("the Modbus source") {
             Ok(rt) => rt,
             Err(e) => {
-                tracing::error!(error = %e, "cannot start the Modbus runtime");
+                tracing::error!("{e}");
                 self.shared.fatal.store(true, Ordering::SeqCst);
                 return;
             }

@@ -3,7 +3,9 @@
 
 pub mod backoff;
 pub mod cli_docs;
+pub mod closed_set;
 pub mod fs;
 pub mod num;
+pub mod rt;
 pub mod time;
 pub mod unix;
