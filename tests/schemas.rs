@@ -9,6 +9,7 @@
 mod common;
 
 use common::{assert_schema, schema, schema_errors};
+use freeformd::config::Config;
 use freeformd::daemon::status::{StatusFile, STATUS_FILE_SCHEMA};
 use freeformd::output::record::{
     Counters, FailureRecord, Files, GridInfo, InputInfo, Record, Summary, FAILURE_FILE_SCHEMA,
@@ -142,7 +143,8 @@ fn failure_json_is_valid_and_wrong_ones_are_not() {
 #[test]
 fn summaries_of_results_and_failures_are_valid_and_mixtures_are_not() {
     let failure = Record::Failure(Box::new(failure_record()));
-    let files = Files::of(Path::new("/nonexistent"), Some("result.qif"), None);
+    let cfg = Config::parse("[qif]\n", Path::new("t.toml")).unwrap();
+    let files = Files::of(Path::new("/nonexistent"), &cfg);
     let f = serde_json::to_value(Summary::new(&failure, "12.1", files)).unwrap();
     assert_eq!(f["schema"], SUMMARY_SCHEMA);
     assert_schema("summary", &f);

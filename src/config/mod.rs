@@ -12,6 +12,7 @@ mod folder;
 mod http;
 mod instrument;
 mod ipp;
+mod output;
 mod processing;
 mod reference;
 mod service;
@@ -27,16 +28,17 @@ pub use instrument::{
     WordOrderSetting,
 };
 pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
+pub use output::{
+    aqdef_text_problem, is_figure_name, AqdefCharacteristic, AqdefConfig, FileName, OutputFormat,
+    QifConfig, Writer, FAILURE_JSON, GRID_JSON, POINTS_CSV, RESULT_JSON, SCAN_CSV,
+};
 pub use processing::{ControlPointsChoice, FilterConfig, FitConfig, ParametersConfig, SchemeName};
 pub use reference::{nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice};
 pub use service::{
     LogConfig, LogFormat, OutputConfig, PlotsConfig, RetentionConfig, ScanConfig, SimulatedConfig,
     SimulatedWaviness, StateConfig, DEFAULT_FONT,
 };
-pub use sinks::{
-    aqdef_text_problem, is_figure_name, AqdefCharacteristic, AqdefConfig, MqttConfig, PlcConfig,
-    QifConfig,
-};
+pub use sinks::{AqdefSinkConfig, MqttConfig, PlcConfig};
 
 use crate::pipeline::ProcessSettings;
 use crate::verdict::Tolerance;
@@ -117,7 +119,7 @@ pub struct Config {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub qif: Option<QifConfig>,
     /// A Q-DAS AQDEF (DFQ) file with every result, and with `dir` its
-    /// delivery into an import folder; present = enabled.
+    /// delivery into an import folder (the aqdef sink); present = enabled.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub aqdef: Option<AqdefConfig>,
     /// What to measure on an I++ DME server (`transport = "ipp"`).
@@ -246,8 +248,8 @@ impl Config {
         if let Some(f) = &mut self.folder {
             f.resolve_paths(abs);
         }
-        if let Some(d) = self.aqdef.as_mut().and_then(|a| a.dir.as_mut()) {
-            abs(d);
+        if let Some(s) = self.aqdef.as_mut().and_then(|a| a.sink.as_mut()) {
+            abs(&mut s.dir);
         }
         if let Some(t) = self.http.as_mut().and_then(|h| h.token_file.as_mut()) {
             abs(t);
@@ -536,7 +538,7 @@ mod tests {
     fn the_aqdef_table_is_checked_and_located() {
         let c = parse("[aqdef]\n").unwrap().aqdef.unwrap();
         assert_eq!(
-            (c.file.as_str(), c.part_number.as_str(), c.dir.is_none()),
+            (c.file.as_str(), c.part_number.as_str(), c.sink.is_none()),
             ("result.dfq", "FREEFORM", true)
         );
         let tol = "[tolerance]\nfit_rms_max_mm = 0.1\n";

@@ -1,11 +1,10 @@
-//! The sink tables: `[mqtt]`, `[plc]`, `[qif]` and `[aqdef]`. A table's
+//! The sink tables: `[mqtt]` and `[plc]`, and the aqdef sink's key of
+//! `[aqdef]` (`dir`; the DFQ format's keys are in `output.rs`). A table's
 //! presence enables its sink.
 
 use super::Problem;
 use crate::protocol::modbus_map::WordOrder;
-use crate::verdict::{CheckKey, Tolerance};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 /// `[mqtt]`: present = enabled.
@@ -206,249 +205,18 @@ impl PlcConfig {
     }
 }
 
-/// `[qif]`: present = a QIF document is written with every result.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct QifConfig {
-    /// File name inside the result directory.
-    #[serde(default = "default_file")]
-    pub file: String,
+/// The aqdef sink's part of `[aqdef]`, its `dir`: the folder (a Q-DAS
+/// import folder) each result's DFQ is copied into from the sink's outbox,
+/// atomically and at least once. The rest of the table describes the DFQ
+/// file itself (`output.rs`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AqdefSinkConfig {
+    pub dir: PathBuf,
 }
 
-fn default_file() -> String {
-    "result.qif".into()
-}
-
-/// File names freeformd writes itself into a result directory: a
-/// configured file may not take one of them.
-pub const RESERVED_FILE_NAMES: [&str; 6] = [
-    "result.json",
-    "failure.json",
-    "points.csv",
-    "scan.csv",
-    "grid.json",
-    "lock",
-];
-
-/// Whether `name` is one of the figures written with every result
-/// (`residual`, `smooth_<λc>`, `rough_<λc>` as PNG and SVG).
-pub fn is_figure_name(name: &str) -> bool {
-    [".png", ".svg"].iter().any(|x| name.ends_with(x))
-        && ["residual", "smooth_", "rough_", "surface_3d"]
-            .iter()
-            .any(|p| name.starts_with(p))
-}
-
-/// Why `name` cannot be a file inside a result directory, if it cannot: it
-/// must be a plain name (no separator, not `.` or `..`, no NUL), at most
-/// 255 bytes, and not one of the files freeformd writes (the figures
-/// included).
-pub fn plain_file_name_problem(name: &str) -> Option<String> {
-    if name.is_empty() || name == "." || name == ".." {
-        return Some(format!("{name:?} is not a file name"));
-    }
-    if name.contains(['/', '\\', '\0']) {
-        return Some(format!(
-            "{name:?} must be a plain file name inside the result directory (no path separators)"
-        ));
-    }
-    if name.len() > 255 {
-        return Some("a file name is at most 255 bytes".into());
-    }
-    if RESERVED_FILE_NAMES.contains(&name) || is_figure_name(name) || name.starts_with('.') {
-        return Some(format!(
-            "{name:?} is a file freeformd writes itself (or a hidden temporary); choose another name"
-        ));
-    }
-    None
-}
-
-impl QifConfig {
+impl AqdefSinkConfig {
     pub(super) fn problem(&self) -> Problem {
-        plain_file_name_problem(&self.file).map(|m| ("qif", "file", m))
-    }
-}
-
-/// `[aqdef]`: present = a Q-DAS AQDEF file (DFQ) is written with every
-/// result; with `dir` it is also delivered into that folder (a Q-DAS import
-/// folder) from its outbox.
-#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct AqdefConfig {
-    /// File name inside the result directory.
-    #[serde(default = "default_dfq_file")]
-    pub file: String,
-    /// K1001, the part number.
-    #[serde(default = "default_part_number")]
-    pub part_number: String,
-    /// K1002, the part description.
-    #[serde(default = "default_part_description")]
-    pub part_description: String,
-    /// Put before every default characteristic number (K2001).
-    #[serde(default)]
-    pub number_prefix: String,
-    /// Every reported parameter is a characteristic, not only the limited
-    /// ones.
-    #[serde(default)]
-    pub all_parameters: bool,
-    /// Number (K2001) and description (K2002) per characteristic, keyed by
-    /// its name as result.json's checks spell it ("fit RMS",
-    /// "roughness Sa at 0.8 mm").
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub characteristics: BTreeMap<String, AqdefCharacteristic>,
-    /// A folder each result's DFQ is copied into (atomically, at least
-    /// once): the queued `aqdef` sink.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dir: Option<PathBuf>,
-}
-
-/// `[aqdef.characteristics."<name>"]`.
-#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct AqdefCharacteristic {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub number: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub description: Option<String>,
-}
-
-fn default_dfq_file() -> String {
-    "result.dfq".into()
-}
-fn default_part_number() -> String {
-    "FREEFORM".into()
-}
-fn default_part_description() -> String {
-    "freeform surface".into()
-}
-
-/// Longest K1001 (part number).
-pub const AQDEF_PART_NUMBER_MAX: usize = 30;
-/// Longest K1002 (part description) and K2002 (characteristic description).
-pub const AQDEF_DESCRIPTION_MAX: usize = 80;
-/// Longest K2001 (characteristic number).
-pub const AQDEF_NUMBER_MAX: usize = 20;
-
-/// Why `text` cannot be an AQDEF text field of at most `max` characters:
-/// the file is ISO 8859-1 and one field per line, so only printable Latin-1
-/// characters (no control characters, which include the value separators
-/// 0x0F and 0x14).
-pub fn aqdef_text_problem(text: &str, max: usize) -> Option<String> {
-    if let Some(c) = text.chars().find(|&c| c as u32 > 0xFF) {
-        return Some(format!(
-            "{text:?}: {c:?} is not in ISO 8859-1, the character set of AQDEF files"
-        ));
-    }
-    if text.chars().any(|c| c.is_control()) {
-        return Some(format!("{text:?} holds a control character"));
-    }
-    if text.chars().count() > max {
-        return Some(format!("{text:?} is longer than {max} characters"));
-    }
-    None
-}
-
-impl AqdefConfig {
-    /// The characteristics of every DFQ, in file order: each check
-    /// `tolerance` can make (a limit), or with `all_parameters` every
-    /// reported number, over the cut-offs `cutoffs`. The set depends on the
-    /// configuration only, so a characteristic keeps its number (K2001)
-    /// from part to part.
-    pub fn keys(&self, tolerance: &Tolerance, cutoffs: &[f64]) -> Vec<CheckKey> {
-        CheckKey::all(cutoffs)
-            .into_iter()
-            .filter(|k| self.all_parameters || tolerance.limit(*k).is_some())
-            .collect()
-    }
-
-    /// K2001 of `key`: the configured number, or the prefix and the key's
-    /// code (`FIT-RMS`, `R-Sa-0.8`).
-    pub fn number(&self, key: CheckKey) -> String {
-        self.characteristics
-            .get(&key.display())
-            .and_then(|c| c.number.clone())
-            .unwrap_or_else(|| format!("{}{}", self.number_prefix, key.code()))
-    }
-
-    /// K2002 of `key`: the configured description, or the check's name.
-    pub fn description(&self, key: CheckKey) -> String {
-        self.characteristics
-            .get(&key.display())
-            .and_then(|c| c.description.clone())
-            .unwrap_or_else(|| key.display())
-    }
-
-    /// Problems that need the cut-offs and limits: names that are no
-    /// characteristic, numbers too long or given twice.
-    pub(super) fn characteristics_problem(
-        &self,
-        tolerance: &Tolerance,
-        cutoffs: &[f64],
-    ) -> Problem {
-        let possible: Vec<String> = CheckKey::all(cutoffs).iter().map(|k| k.display()).collect();
-        if let Some(name) = self.characteristics.keys().find(|n| !possible.contains(n)) {
-            return Some((
-                "aqdef",
-                "characteristics",
-                format!(
-                    "{name:?} is not a characteristic: the names are those of result.json's checks, \"form max |residual|\", \"fit RMS\", \"roughness Sa at {} mm\", ... over [filter] cutoffs_mm",
-                    cutoffs.first().copied().unwrap_or(0.8)
-                ),
-            ));
-        }
-        let mut seen = BTreeMap::new();
-        for k in self.keys(tolerance, cutoffs) {
-            let n = self.number(k);
-            if let Some(m) = aqdef_text_problem(&n, AQDEF_NUMBER_MAX) {
-                return Some(("aqdef", "number_prefix", m));
-            }
-            if let Some(other) = seen.insert(n.clone(), k.display()) {
-                return Some((
-                    "aqdef",
-                    "characteristics",
-                    format!("{:?} and {other:?} have the same number {n:?}", k.display()),
-                ));
-            }
-        }
-        None
-    }
-
-    /// Problems of the table on its own (the characteristic names are
-    /// checked with the cut-offs, in `Config`).
-    pub(super) fn problem(&self) -> Problem {
-        if let Some(m) = plain_file_name_problem(&self.file) {
-            return Some(("aqdef", "file", m));
-        }
-        if self.part_number.is_empty() {
-            return Some(("aqdef", "part_number", "must not be empty".into()));
-        }
-        if let Some(m) = aqdef_text_problem(&self.part_number, AQDEF_PART_NUMBER_MAX) {
-            return Some(("aqdef", "part_number", m));
-        }
-        if let Some(m) = aqdef_text_problem(&self.part_description, AQDEF_DESCRIPTION_MAX) {
-            return Some(("aqdef", "part_description", m));
-        }
-        if let Some(m) = aqdef_text_problem(&self.number_prefix, AQDEF_NUMBER_MAX) {
-            return Some(("aqdef", "number_prefix", m));
-        }
-        for c in self.characteristics.values() {
-            if let Some(n) = &c.number {
-                let m = if n.is_empty() {
-                    Some("a characteristic number must not be empty".into())
-                } else {
-                    aqdef_text_problem(n, AQDEF_NUMBER_MAX)
-                };
-                if let Some(m) = m {
-                    return Some(("aqdef", "characteristics", m));
-                }
-            }
-            if let Some(d) = &c.description {
-                if let Some(m) = aqdef_text_problem(d, AQDEF_DESCRIPTION_MAX) {
-                    return Some(("aqdef", "characteristics", m));
-                }
-            }
-        }
-        if self.dir.as_ref().is_some_and(|d| d.as_os_str().is_empty()) {
+        if self.dir.as_os_str().is_empty() {
             return Some(("aqdef", "dir", "must name a folder".into()));
         }
         None

@@ -14,8 +14,8 @@
 //! files into `[aqdef] dir` itself.
 
 use super::status::running_pid;
-use crate::config::{Config, MqttConfig};
-use crate::output::record::Record;
+use crate::config::{Config, MqttConfig, OutputFormat, GRID_JSON, SCAN_CSV};
+use crate::output::record::{Record, ResultRecord};
 use crate::runtime::Shared;
 use crate::sinks::{self, mqtt::MqttSink, Outbox, SinkKind};
 use crate::util::time::now_ms;
@@ -31,7 +31,7 @@ fn order_of(dir: &Path) -> u64 {
     struct Ended {
         ended_ms: u64,
     }
-    std::fs::read(dir.join("grid.json"))
+    std::fs::read(dir.join(GRID_JSON))
         .ok()
         .and_then(|b| serde_json::from_slice::<Ended>(&b).ok())
         .map_or_else(now_ms, |g| g.ended_ms)
@@ -40,15 +40,9 @@ fn order_of(dir: &Path) -> u64 {
 /// Writes the QIF document of a result that lacks one, by processing its
 /// `scan.csv` again (the same input and configuration give the same
 /// numbers) and judging it against the current tolerances.
-fn regenerate_qif(dir: &Path, r: &Record, cfg: &Config) -> Result<bool, String> {
-    let Some(q) = &cfg.qif else { return Ok(false) };
-    let Record::Result(r) = r else {
-        return Ok(false);
-    };
-    if dir.join(&q.file).exists() {
-        return Ok(false);
-    }
-    let scan_path = dir.join("scan.csv");
+fn regenerate_qif(dir: &Path, r: &ResultRecord, cfg: &Config) -> Result<(), String> {
+    let Some(q) = &cfg.qif else { return Ok(()) };
+    let scan_path = dir.join(SCAN_CSV);
     let text =
         std::fs::read_to_string(&scan_path).map_err(|e| format!("{}: {e}", scan_path.display()))?;
     let scan =
@@ -59,21 +53,49 @@ fn regenerate_qif(dir: &Path, r: &Record, cfg: &Config) -> Result<bool, String> 
     let coverage = r.grid.as_ref().map_or(1.0, |g| g.coverage);
     let verdict = crate::verdict::judge(&p, coverage, &cfg.tolerance);
     crate::output::write_qif(dir, &q.file, r, &verdict, &p, &cfg.tolerance)
-        .map_err(|e| e.to_string())?;
-    Ok(true)
+        .map_err(|e| e.to_string())
 }
 
 /// Writes the AQDEF file of a result that lacks one (from result.json and
 /// the current configuration).
-fn regenerate_dfq(dir: &Path, r: &Record, cfg: &Config) -> Result<bool, String> {
-    let (Some(a), Record::Result(r)) = (&cfg.aqdef, r) else {
-        return Ok(false);
-    };
-    if dir.join(&a.file).exists() {
-        return Ok(false);
+fn regenerate_dfq(dir: &Path, r: &ResultRecord, cfg: &Config) -> Result<(), String> {
+    crate::output::write_dfq(dir, r, cfg).map_err(|e| e.to_string())
+}
+
+/// How replay writes a file of `format` that a result lacks, if it does.
+type Regenerate = fn(&Path, &ResultRecord, &Config) -> Result<(), String>;
+
+fn regenerator(format: OutputFormat) -> Option<Regenerate> {
+    match format {
+        OutputFormat::Qif => Some(regenerate_qif),
+        OutputFormat::Dfq => Some(regenerate_dfq),
+        // The record and what it was made from are what is replayed; the
+        // figures are for people, not for a sink.
+        OutputFormat::GridJson
+        | OutputFormat::ScanCsv
+        | OutputFormat::PointsCsv
+        | OutputFormat::Figures
+        | OutputFormat::ResultJson
+        | OutputFormat::FailureJson => None,
     }
-    crate::output::write_dfq(dir, r, cfg).map_err(|e| e.to_string())?;
-    Ok(true)
+}
+
+/// Writes every configured file the result in `dir` lacks and replay can
+/// make, saying so; a format it cannot make is a warning, not a stop.
+fn regenerate_missing(dir: &Path, r: &Record, cfg: &Config) {
+    let Record::Result(r) = r else { return };
+    for format in OutputFormat::ALL {
+        let (Some(regenerate), Some(name)) = (regenerator(format), format.one_name(cfg)) else {
+            continue;
+        };
+        if dir.join(name).exists() {
+            continue;
+        }
+        match regenerate(dir, r, cfg) {
+            Ok(()) => println!("{}: {} regenerated", dir.display(), format.title()),
+            Err(e) => eprintln!("freeformd: warning: no {}: {e}", format.title()),
+        }
+    }
 }
 
 pub fn replay(config_path: &Path, dirs: &[PathBuf], timeout: Duration) -> ExitCode {
@@ -85,7 +107,10 @@ pub fn replay(config_path: &Path, dirs: &[PathBuf], timeout: Duration) -> ExitCo
         }
     };
     let configured = sinks::enabled(&cfg);
-    if configured.is_empty() && cfg.qif.is_none() && cfg.aqdef.is_none() {
+    let regenerates = OutputFormat::ALL
+        .into_iter()
+        .any(|f| regenerator(f).is_some() && f.file_name(&cfg).is_some());
+    if configured.is_empty() && !regenerates {
         eprintln!(
             "freeformd: {}: no sink to replay to (configure [mqtt], [plc], [qif] or [aqdef])",
             config_path.display()
@@ -129,8 +154,7 @@ pub fn replay(config_path: &Path, dirs: &[PathBuf], timeout: Duration) -> ExitCo
 }
 
 /// Queues the record of every directory (regenerating a missing QIF or
-/// DFQ);
-/// the number queued, or the first problem as a sentence.
+/// DFQ); the number queued, or the first problem as a sentence.
 fn queue_all(
     dirs: &[PathBuf],
     cfg: &Config,
@@ -139,16 +163,7 @@ fn queue_all(
 ) -> Result<usize, String> {
     for dir in dirs {
         let r = Record::load(dir)?;
-        match regenerate_qif(dir, &r, cfg) {
-            Ok(true) => println!("{}: QIF regenerated", dir.display()),
-            Ok(false) => {}
-            Err(e) => eprintln!("freeformd: warning: no QIF: {e}"),
-        }
-        match regenerate_dfq(dir, &r, cfg) {
-            Ok(true) => println!("{}: AQDEF file regenerated", dir.display()),
-            Ok(false) => {}
-            Err(e) => eprintln!("freeformd: warning: no AQDEF file: {e}"),
-        }
+        regenerate_missing(dir, &r, cfg);
         let mut p = sinks::publication(dir, &r, cfg);
         p.summary.replayed = Some(true);
         sinks::enqueue(state_dir, targets, order_of(dir), &p).map_err(|e| {
@@ -215,7 +230,7 @@ fn deliver_aqdef(cfg: &Config, state_dir: &Path) -> Option<ExitCode> {
     };
     match sinks::aqdef::deliver_queued(a, &outbox) {
         Ok(n) => {
-            let dir = a.dir.as_deref().unwrap_or(Path::new(""));
+            let dir = a.sink.as_ref().map_or(Path::new(""), |s| s.dir.as_path());
             println!("copied {n} AQDEF file(s) into {}", dir.display());
             None
         }

@@ -27,7 +27,7 @@
 //! journal as soon as its grid is in the persisted pending queue, and the
 //! worker removes the queue entry as soon as its result is on disk.
 
-use crate::config::RetentionConfig;
+use crate::config::{RetentionConfig, FAILURE_JSON, RESULT_JSON};
 use crate::history::History;
 use crate::runtime::{DiskRole, DiskWarning, Shared};
 use crate::sinks::Outbox;
@@ -286,7 +286,7 @@ impl Retention {
 
     fn result_dir(&mut self, path: PathBuf) -> Option<ResultDir> {
         let key = path.file_name()?.to_str()?.to_string();
-        let modified = ["result.json", "failure.json"]
+        let modified = [RESULT_JSON, FAILURE_JSON]
             .iter()
             .find_map(|f| path.join(f).metadata().and_then(|m| m.modified()).ok())?;
         let bytes = match self.sizes.get(&path) {

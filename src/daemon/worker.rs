@@ -17,7 +17,7 @@
 
 use super::accumulator::GridMeta;
 use super::retention::Retention;
-use crate::config::Config;
+use crate::config::{Config, OutputFormat, FAILURE_JSON, GRID_JSON, RESULT_JSON, SCAN_CSV};
 use crate::history::History;
 use crate::output::record::{FailureRecord, GridInfo, InputInfo, Record};
 use crate::output::{write_result_dir, Job};
@@ -173,11 +173,8 @@ impl Worker {
             }
         };
         let out = self.result_dir(&meta)?;
-        std::fs::create_dir_all(&out)?;
-        write_json_atomic(&out.join("grid.json"), &meta)?;
-        write_atomic(&out.join("scan.csv"), &scan_bytes)?;
+        let input = write_grid_files(&out, &meta, Some(&scan_bytes))?;
         let cfg = self.shared.config();
-        let input = InputInfo::of(&out.join("scan.csv"), &scan_bytes);
         let produced_result = match evaluate(&meta, &scan_bytes, &cfg) {
             Ok(p) => {
                 self.write_result(&out, &meta, &p, &cfg, input, t0)?;
@@ -256,7 +253,7 @@ impl Worker {
         input: &InputInfo,
     ) -> std::io::Result<()> {
         let record = FailureRecord::new(grid_info(meta), reason.clone(), input);
-        write_json_atomic(&out.join("failure.json"), &record)?;
+        write_json_atomic(&out.join(FAILURE_JSON), &record)?;
         self.publish(cfg, out, &Record::Failure(Box::new(record)), meta.ended_ms)?;
         self.remember(meta, out, "NOT_EVALUATED", Some(reason.clone()));
         tracing::error!(grid = meta.grid_id, dir = %out.display(), %reason, "grid failed");
@@ -305,13 +302,8 @@ impl Worker {
         if let Some(meta) = meta {
             let cfg = self.shared.config();
             let out = self.result_dir(&meta)?;
-            std::fs::create_dir_all(&out)?;
-            write_json_atomic(&out.join("grid.json"), &meta)?;
-            let scan = scan.unwrap_or_default();
-            if !scan.is_empty() {
-                write_atomic(&out.join("scan.csv"), &scan)?;
-            }
-            let input = InputInfo::of(&out.join("scan.csv"), &scan);
+            let scan = scan.filter(|s| !s.is_empty());
+            let input = write_grid_files(&out, &meta, scan.as_deref())?;
             self.write_failure(&out, &meta, why.clone(), &cfg, &input)?;
             sync_dir(&out)?;
         }
@@ -374,7 +366,7 @@ impl Worker {
                 format!("{}.{n}", meta.grid_id)
             };
             let dir = base.join(name);
-            let done = dir.join("result.json").exists() || dir.join("failure.json").exists();
+            let done = dir.join(RESULT_JSON).exists() || dir.join(FAILURE_JSON).exists();
             if !dir.exists() || !done || same_grid(&dir, meta) {
                 return Ok(dir);
             }
@@ -454,9 +446,36 @@ fn load(dir: &Path) -> Result<(GridMeta, Vec<u8>), Unreadable> {
     }
 }
 
+/// Creates the result directory `out` with the worker's own formats of a
+/// grid, grid.json and scan.csv (`None`: a pending entry set aside without
+/// a scan); the input as result.json and failure.json name it.
+fn write_grid_files(
+    out: &Path,
+    meta: &GridMeta,
+    scan: Option<&[u8]>,
+) -> std::io::Result<InputInfo> {
+    std::fs::create_dir_all(out)?;
+    for format in OutputFormat::ALL {
+        match (format, scan) {
+            (OutputFormat::GridJson, _) => write_json_atomic(&out.join(GRID_JSON), meta)?,
+            (OutputFormat::ScanCsv, Some(scan)) => write_atomic(&out.join(SCAN_CSV), scan)?,
+            // failure.json is written once the grid has failed
+            // (`write_failure`), the rest by write_result_dir.
+            (OutputFormat::ScanCsv, None)
+            | (OutputFormat::FailureJson, _)
+            | (OutputFormat::PointsCsv, _)
+            | (OutputFormat::Figures, _)
+            | (OutputFormat::ResultJson, _)
+            | (OutputFormat::Qif, _)
+            | (OutputFormat::Dfq, _) => {}
+        }
+    }
+    Ok(InputInfo::of(&out.join(SCAN_CSV), scan.unwrap_or_default()))
+}
+
 /// Whether `dir` holds the result of the grid `meta` (a retried job).
 fn same_grid(dir: &Path, meta: &GridMeta) -> bool {
-    std::fs::read(dir.join("grid.json"))
+    std::fs::read(dir.join(GRID_JSON))
         .ok()
         .and_then(|b| serde_json::from_slice::<GridMeta>(&b).ok())
         .is_some_and(|m| m.started_ms == meta.started_ms && m.grid_id == meta.grid_id)

@@ -208,21 +208,13 @@ pub fn summary_of(dir: &Path, key: &str, cfg: &Config) -> Result<Summary, String
     Ok(Summary::new(&record, key, files_of(dir, cfg)))
 }
 
+/// The files of the result in `dir` that `cfg`'s formats name: what the
+/// page links to and the only files served.
 pub fn files_of(dir: &Path, cfg: &Config) -> Files {
-    let qif = cfg.qif.as_ref().map(|q| q.file.as_str());
-    let aqdef = cfg.aqdef.as_ref().map(|a| a.file.as_str());
-    Files::of(dir, qif, aqdef)
+    Files::of(dir, cfg)
 }
 
 /// Whether `name` is one of the files a result's page links to.
 pub fn is_listed(files: &Files, name: &str) -> bool {
-    let singles = [
-        &files.result,
-        &files.failure,
-        &files.points,
-        &files.scan,
-        &files.qif,
-        &files.aqdef,
-    ];
-    singles.iter().any(|f| f.as_deref() == Some(name)) || files.plots.iter().any(|p| p == name)
+    files.names().any(|n| n == name)
 }

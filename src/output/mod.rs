@@ -1,7 +1,8 @@
 //! Layer 3: what a processed scan leaves behind. [`write_result_dir`] is
-//! the one sequence that fills a result directory (points.csv → verdict →
-//! result.json → figures → QIF → DFQ), shared by `freeformd process`, the
-//! daemon's worker and `freeformd replay`; [`record`] holds the typed
+//! the one sequence that fills a result directory, format by format in the
+//! order of `config::OutputFormat::ALL` (points.csv → figures → result.json
+//! → QIF → DFQ, the record judged first), shared by `freeformd process`,
+//! the daemon's worker and `freeformd replay`; [`record`] holds the typed
 //! records every consumer reads.
 
 pub mod aqdef;
@@ -10,7 +11,7 @@ pub mod qif;
 pub mod record;
 pub mod report;
 
-use crate::config::Config;
+use crate::config::{Config, OutputFormat, Writer, POINTS_CSV, RESULT_JSON};
 use crate::pipeline::Processed;
 use crate::util::fs::{write_atomic, write_atomic_parts, write_json_atomic};
 use record::{GridInfo, InputInfo, ResultRecord};
@@ -69,53 +70,110 @@ fn io(file: &str) -> impl FnOnce(std::io::Error) -> WriteError + '_ {
     }
 }
 
-/// Writes points.csv, result.json, the figures (if enabled), the QIF
-/// document and the AQDEF file (if configured) into `dir`, which must exist.
+/// Writes the result's files into `dir`, which must exist: every format
+/// [`Writer::ResultDir`] writes that `cfg` asks for, in the order of
+/// [`OutputFormat::ALL`] (points.csv, the figures if enabled, result.json,
+/// the QIF document and the AQDEF file if configured).
 pub fn write_result_dir(dir: &Path, job: Job<'_>) -> Result<Written, WriteError> {
     let p = job.processed;
     let cfg = job.cfg;
-    let t0 = Instant::now();
-    write_atomic_parts(&dir.join("points.csv"), &report::points_csv(p))
-        .map_err(io("points.csv"))?;
-    let write_ms = t0.elapsed().as_secs_f64() * 1e3;
     let verdict = crate::verdict::judge(p, job.coverage, &cfg.tolerance);
-    let total_ms = job.started.elapsed().as_secs_f64() * 1e3;
-    let mut record = ResultRecord::new(p, cfg, &job.input, &verdict, job.read_ms, total_ms);
-    if job.time_the_write {
-        record.timings_ms.write = Some(write_ms);
-    }
+    let mut record = ResultRecord::new(p, cfg, &job.input, &verdict, job.read_ms, 0.0);
     record.grid = job.grid;
-    let plots_error = if cfg.plots.enabled {
-        let labels = plots::Labels {
-            instrument: job.title.0,
-            grid: job.title.1,
-            verdict: record.verdict.status.as_str().to_string(),
-            svg: cfg.plots.svg_for(p.nodes.len()),
-        };
-        plots::write_plots(dir, p, &labels, &cfg.plots.font).err()
-    } else {
-        None
+    let mut writing = Writing {
+        dir,
+        p,
+        cfg,
+        record,
+        started: job.started,
+        time_the_write: job.time_the_write,
+        title: job.title,
+        plots_error: None,
     };
-    write_json_atomic(&dir.join("result.json"), &record).map_err(io("result.json"))?;
-    if let Some(q) = &cfg.qif {
-        write_qif(dir, &q.file, &record, &record.verdict, p, &cfg.tolerance)?;
-    }
-    if cfg.aqdef.is_some() {
-        write_dfq(dir, &record, cfg)?;
+    for format in OutputFormat::ALL {
+        writing.write(format)?;
     }
     Ok(Written {
-        record,
-        plots_error,
+        record: writing.record,
+        plots_error: writing.plots_error,
     })
 }
 
+/// [`write_result_dir`] under way: the record, judged, and what its
+/// formats are made from.
+struct Writing<'a> {
+    dir: &'a Path,
+    p: &'a Processed,
+    cfg: &'a Config,
+    record: ResultRecord,
+    started: Instant,
+    time_the_write: bool,
+    title: (String, String),
+    plots_error: Option<String>,
+}
+
+impl Writing<'_> {
+    /// Writes `format`'s files if `cfg` asks for them (the worker's own
+    /// formats are not written here).
+    fn write(&mut self, format: OutputFormat) -> Result<(), WriteError> {
+        let (dir, cfg) = (self.dir, self.cfg);
+        match format {
+            OutputFormat::PointsCsv => self.points_csv(),
+            OutputFormat::Figures => {
+                if cfg.plots.enabled {
+                    self.plots_error = self.figures().err();
+                }
+                Ok(())
+            }
+            OutputFormat::ResultJson => {
+                write_json_atomic(&dir.join(RESULT_JSON), &self.record).map_err(io(RESULT_JSON))
+            }
+            OutputFormat::Qif => match &cfg.qif {
+                Some(q) => {
+                    let r = &self.record;
+                    write_qif(dir, &q.file, r, &r.verdict, self.p, &cfg.tolerance)
+                }
+                None => Ok(()),
+            },
+            OutputFormat::Dfq => write_dfq(dir, &self.record, cfg),
+            OutputFormat::GridJson | OutputFormat::ScanCsv | OutputFormat::FailureJson => Ok(()),
+        }
+    }
+
+    /// points.csv; `timings_ms.total` runs to its end, and with
+    /// `time_the_write` its write time is `timings_ms.write`.
+    fn points_csv(&mut self) -> Result<(), WriteError> {
+        let t0 = Instant::now();
+        write_atomic_parts(&self.dir.join(POINTS_CSV), &report::points_csv(self.p))
+            .map_err(io(POINTS_CSV))?;
+        let timings = &mut self.record.timings_ms;
+        if self.time_the_write {
+            timings.write = Some(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        timings.total = self.started.elapsed().as_secs_f64() * 1e3;
+        Ok(())
+    }
+
+    /// The figures; an error is returned for the caller to report (figures
+    /// are for people: a missing font never costs a result).
+    fn figures(&self) -> Result<(), String> {
+        let labels = plots::Labels {
+            instrument: self.title.0.clone(),
+            grid: self.title.1.clone(),
+            verdict: self.record.verdict.status.as_str().to_string(),
+            svg: self.cfg.plots.svg_for(self.p.nodes.len()),
+        };
+        plots::write_plots(self.dir, self.p, &labels, &self.cfg.plots.font).map(|_| ())
+    }
+}
+
 /// Whether `name` is a file [`write_result_dir`] writes with `cfg` (the
-/// configured QIF and AQDEF names included).
+/// configured QIF and AQDEF names included, the figures whether enabled or
+/// not): what an earlier run of `freeformd process --out` left.
 pub fn is_own_file(name: &str, cfg: &Config) -> bool {
-    crate::config::is_figure_name(name)
-        || matches!(name, "result.json" | "points.csv")
-        || cfg.qif.as_ref().is_some_and(|q| q.file == name)
-        || cfg.aqdef.as_ref().is_some_and(|a| a.file == name)
+    OutputFormat::ALL
+        .into_iter()
+        .any(|f| f.writer() == Writer::ResultDir && f.names(name, cfg))
 }
 
 /// [`write_result_dir`] for `freeformd process --out DIR`: everything is

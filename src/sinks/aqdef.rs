@@ -68,7 +68,7 @@ pub fn deliver(cfg: &AqdefConfig, dir: &Path, e: &Entry) -> Result<Outcome, Prob
 /// or the folder refuses a copy (`freeformd replay` without a daemon).
 /// Returns the number copied, or why the rest stays queued.
 pub fn deliver_queued(cfg: &AqdefConfig, outbox: &Outbox) -> Result<usize, String> {
-    let Some(dir) = &cfg.dir else {
+    let Some(dir) = cfg.sink.as_ref().map(|s| &s.dir) else {
         return Ok(0);
     };
     let mut copied = 0;
@@ -90,7 +90,7 @@ pub fn deliver_queued(cfg: &AqdefConfig, outbox: &Outbox) -> Result<usize, Strin
 
 /// Delivers from `outbox` until `shared.sinks_stop`.
 pub fn feed(cfg: AqdefConfig, outbox: Outbox, shared: Arc<Shared>) {
-    let Some(dir) = cfg.dir.clone() else {
+    let Some(dir) = cfg.sink.as_ref().map(|s| s.dir.clone()) else {
         return;
     };
     let state = |state: &str, detail: Option<String>| {

@@ -53,7 +53,7 @@ impl SinkKind {
         match self {
             SinkKind::Mqtt => cfg.mqtt.is_some(),
             SinkKind::Plc => cfg.plc.is_some(),
-            SinkKind::Aqdef => cfg.aqdef.as_ref().is_some_and(|a| a.dir.is_some()),
+            SinkKind::Aqdef => cfg.aqdef.as_ref().is_some_and(|a| a.sink.is_some()),
         }
     }
 }
@@ -91,11 +91,7 @@ pub fn publication(dir: &Path, record: &Record, cfg: &Config) -> Publication {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| grid_id.to_string());
-    let files = Files::of(
-        dir,
-        cfg.qif.as_ref().map(|q| q.file.as_str()),
-        cfg.aqdef.as_ref().map(|a| a.file.as_str()),
-    );
+    let files = Files::of(dir, cfg);
     Publication {
         key: key.clone(),
         grid_id,
@@ -142,7 +138,7 @@ pub fn spawn(
             builder.spawn(move || span.in_scope(|| plc::feed(outbox, shared, state)))
         }
         SinkKind::Aqdef => {
-            let Some(ac) = cfg.aqdef.clone().filter(|a| a.dir.is_some()) else {
+            let Some(ac) = cfg.aqdef.clone().filter(|a| a.sink.is_some()) else {
                 return Err(std::io::Error::other("[aqdef] dir is not configured"));
             };
             builder.spawn(move || span.in_scope(|| aqdef::feed(ac, outbox, shared)))
