@@ -77,7 +77,7 @@ pub enum FileName<'a> {
 
 impl OutputFormat {
     /// Every format, in the order they are written (checked against the
-    /// variants by `every_format_is_in_all` below).
+    /// variants when the crate is compiled: `every_format_is_in_all`).
     pub const ALL: [OutputFormat; 8] = [
         OutputFormat::GridJson,
         OutputFormat::ScanCsv,
@@ -174,11 +174,11 @@ const fn in_all(f: OutputFormat) -> bool {
     false
 }
 
-/// Never called: the match is exhaustive, so a new format needs an arm
-/// here, and each arm fails the build (`cargo build`, not `cargo check`)
-/// unless [`OutputFormat::ALL`] holds its variant.
-#[allow(dead_code)]
-fn every_format_is_in_all(f: OutputFormat) {
+/// The match is exhaustive, so a new format needs an arm here, and each
+/// arm's `const` block fails the build unless [`OutputFormat::ALL`] holds
+/// its variant. The blocks are evaluated whichever arm runs: the constant
+/// below makes `cargo check` (and clippy) evaluate them too.
+const fn every_format_is_in_all(f: OutputFormat) {
     use OutputFormat as F;
     match f {
         F::GridJson => const { assert!(in_all(F::GridJson), "ALL lacks GridJson") },
@@ -191,6 +191,8 @@ fn every_format_is_in_all(f: OutputFormat) {
         F::FailureJson => const { assert!(in_all(F::FailureJson), "ALL lacks FailureJson") },
     }
 }
+
+const _: () = every_format_is_in_all(OutputFormat::GridJson);
 
 /// Whether `name` is one of the figures written with every result
 /// (`residual`, `smooth_<λc>`, `rough_<λc>`, `surface_3d` as PNG and SVG).
