@@ -70,7 +70,12 @@ fn findings(cfg: &Config) -> Vec<Finding> {
         out.extend(writable_problem(&f.archive_dir()).map(|m| ("folder", "archive", m)));
         out.extend(writable_problem(&f.rejected_dir()).map(|m| ("folder", "rejected", m)));
     }
-    if let Some(dir) = cfg.aqdef.as_ref().and_then(|a| a.sink.as_ref()).map(|s| &s.dir) {
+    if let Some(dir) = cfg
+        .aqdef
+        .as_ref()
+        .and_then(|a| a.sink.as_ref())
+        .map(|s| &s.dir)
+    {
         // The import folder may appear later (a share mounted after boot).
         if dir.exists() {
             out.extend(writable_problem(dir).map(|m| ("aqdef", "dir", m)));

@@ -520,12 +520,27 @@ mod tests {
     fn the_aqdef_table_reads_and_echoes_as_users_write_it() {
         let text = "file = \"p.dfq\"\npart_number = \"P-1\"\ndir = \"/srv/qdas\"\n";
         let a: AqdefConfig = toml::from_str(text).unwrap();
-        assert_eq!(a.sink.as_ref().map(|s| s.dir.as_path()), Some("/srv/qdas".as_ref()));
+        assert_eq!(
+            a.sink.as_ref().map(|s| s.dir.as_path()),
+            Some("/srv/qdas".as_ref())
+        );
         let echo = serde_json::to_value(&a).unwrap();
-        let keys: Vec<&str> = echo.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        let keys: Vec<&str> = echo
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(|k| k.as_str())
+            .collect();
         assert_eq!(
             keys,
-            ["file", "part_number", "part_description", "number_prefix", "all_parameters", "dir"]
+            [
+                "file",
+                "part_number",
+                "part_description",
+                "number_prefix",
+                "all_parameters",
+                "dir"
+            ]
         );
         assert!(toml::from_str::<AqdefConfig>("sink = 1\n").is_err());
     }

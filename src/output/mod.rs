@@ -277,3 +277,37 @@ pub fn write_dfq(dir: &Path, record: &ResultRecord, cfg: &Config) -> Result<(), 
     let bytes = aqdef::dfq(a, &chars, &part);
     write_atomic(&dir.join(&a.file), &bytes).map_err(io(&a.file))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn own_files_are_those_write_result_dir_writes_with_the_configuration() {
+        let mut cfg = Config::parse("[aqdef]\n", Path::new("t.toml")).unwrap();
+        for own in [
+            "result.json",
+            "points.csv",
+            "residual.png",
+            "rough_2.5.svg",
+            "result.dfq",
+        ] {
+            assert!(is_own_file(own, &cfg), "{own}");
+        }
+        // The worker's files and the configured names of absent tables are
+        // not a `process --out` run's.
+        for foreign in [
+            "scan.csv",
+            "grid.json",
+            "failure.json",
+            "result.qif",
+            "notes.txt",
+        ] {
+            assert!(!is_own_file(foreign, &cfg), "{foreign}");
+        }
+        cfg.qif = Some(crate::config::QifConfig {
+            file: "result.qif".into(),
+        });
+        assert!(is_own_file("result.qif", &cfg));
+    }
+}

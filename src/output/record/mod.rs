@@ -16,12 +16,12 @@ mod summary;
 
 pub use failure::{FailureRecord, InputDigest, FAILURE_FILE_SCHEMA};
 pub use result::{
-    AlignmentRecord, ControlPointsRule, FilterRecord, FitRecord, HeightReference,
-    HeldFixedRecord, HeldRotationRecord, NormalsFrom, ParameterUnits, ParametersRecord,
-    ReferenceKind, ReferenceRecord, RemovedRecord, ResultRecord, RigidRecord, Software,
-    SurfaceRecord, Timings, TransmissionRecord, RESULT_FILE_SCHEMA,
+    AlignmentRecord, ControlPointsRule, FilterRecord, FitRecord, HeightReference, HeldFixedRecord,
+    HeldRotationRecord, NormalsFrom, ParameterUnits, ParametersRecord, ReferenceKind,
+    ReferenceRecord, RemovedRecord, ResultRecord, RigidRecord, Software, SurfaceRecord, Timings,
+    TransmissionRecord, RESULT_FILE_SCHEMA,
 };
-pub use summary::{FilterSummary, FitSummary, Files, Summary, SUMMARY_SCHEMA};
+pub use summary::{Files, FilterSummary, FitSummary, Summary, SUMMARY_SCHEMA};
 
 use crate::config::{FAILURE_JSON, RESULT_JSON};
 use crate::verdict::Verdict;

@@ -378,10 +378,45 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn files_name_each_configured_format_present_and_the_png_figures() {
+        let dir = std::env::temp_dir().join(format!("freeformd-files-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in [
+            "result.json",
+            "grid.json",
+            "scan.csv",
+            "part.qif",
+            "result.dfq",
+            "rough_0.8.png",
+            "rough_0.8.svg",
+            "residual.png",
+            "holiday.png",
+        ] {
+            std::fs::write(dir.join(name), b"x").unwrap();
+        }
+        let mut cfg = Config::parse("[qif]\nfile = \"part.qif\"\n", Path::new("t.toml")).unwrap();
+        let files = Files::of(&dir, &cfg);
+        let names: Vec<&str> = files.names().collect();
+        // No [aqdef]: its default name is nobody's file; no points.csv here.
+        assert_eq!(
+            names,
+            [
+                "result.json",
+                "scan.csv",
+                "part.qif",
+                "residual.png",
+                "rough_0.8.png"
+            ]
+        );
+        cfg.qif = None;
+        assert_eq!(Files::of(&dir, &cfg).qif, None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn a_record_reads_back_as_written() {
         let s = summary("7", 7);
         let text = serde_json::to_string(&s).unwrap();
         assert_eq!(serde_json::from_str::<Summary>(&text).unwrap(), s);
     }
 }
-
