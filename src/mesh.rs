@@ -15,7 +15,7 @@
 //! boundary condition.
 
 use crate::linalg::LowerCsc;
-use crate::surface::bspline::{cross, dot, norm, sub};
+use crate::util::vec3::{cross, dot, norm, sub};
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 

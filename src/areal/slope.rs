@@ -13,7 +13,7 @@
 //! surface in the place of the plane. A triangle counts when its three
 //! vertices are evaluated.
 
-use crate::surface::bspline::{dot, sub};
+use crate::util::vec3::{dot, sub};
 
 /// The triangles the slopes are taken on: vertex positions (mm) and the
 /// vertex indices of each triangle.

@@ -19,8 +19,8 @@
 //! PNG always, SVG when asked for (`[plots] svg`). Drawn with plotters.
 
 use crate::pipeline::{FilterOutcome, Processed};
-use crate::surface::bspline::{cross, dot, sub};
 use crate::util::num::{sig, tick};
+use crate::util::vec3::{cross, dot, normalise, sub};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -75,11 +75,6 @@ struct Frame {
     n: [f64; 3],
 }
 
-fn unit(a: [f64; 3]) -> Option<[f64; 3]> {
-    let l = dot(a, a).sqrt();
-    (l > 0.0 && l.is_finite()).then(|| [a[0] / l, a[1] / l, a[2] / l])
-}
-
 impl Frame {
     /// The least-squares plane through the reference surface's foot points
     /// (normal: the covariance's smallest eigenvector), with e1 the
@@ -131,8 +126,8 @@ impl Frame {
                 [n[0] * t, n[1] * t, n[2] * t]
             })
         };
-        let e1 = unit(in_plane(d1, n)).unwrap_or([1.0, 0.0, 0.0]);
-        let mut e2 = unit(cross(n, e1)).unwrap_or([0.0, 1.0, 0.0]);
+        let e1 = normalise(in_plane(d1, n)).unwrap_or([1.0, 0.0, 0.0]);
+        let mut e2 = normalise(cross(n, e1)).unwrap_or([0.0, 1.0, 0.0]);
         if dot(e2, along(1)) < 0.0 {
             e2 = [-e2[0], -e2[1], -e2[2]];
             n = [-n[0], -n[1], -n[2]];
@@ -589,7 +584,7 @@ fn quads(p: &Processed, frame: &Frame, scale: f64) -> Vec<Quad> {
 /// viewer, so that the form reads as a shape and not as a flat map.
 fn shade(c: RGBColor, a: [f64; 3], b: [f64; 3], d: [f64; 3]) -> RGBColor {
     // In screen space (x, y, depth) the facet's normal; lit from the viewer.
-    let n = unit(cross(sub(b, a), sub(d, a))).unwrap_or([0.0, 0.0, 1.0]);
+    let n = normalise(cross(sub(b, a), sub(d, a))).unwrap_or([0.0, 0.0, 1.0]);
     let light = 0.7 + 0.3 * n[2].abs();
     let f = |v: u8| (v as f64 * light) as u8;
     RGBColor(f(c.0), f(c.1), f(c.2))

@@ -24,7 +24,7 @@ use crate::protocol::ipp::{
     self, calls, format_response, parse_command, CommandLine, Csy, ErrorReply, Item, LineSplitter,
     PtReport, Reply, Tag,
 };
-use crate::surface::bspline::{cross, dot, sub};
+use crate::util::vec3::{add, cross, dot, scale, sub};
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -902,12 +902,8 @@ pub fn plan_csv(surface: &Surface, nu: usize, nv: usize, spacing: f64) -> String
     s
 }
 
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-fn scale(a: [f64; 3], k: f64) -> [f64; 3] {
-    [a[0] * k, a[1] * k, a[2] * k]
-}
+/// Not `vec3::normalise`: a product with the reciprocal length (a few ulp
+/// from the quotient), which the simulated contacts were made with.
 fn normalise(v: [f64; 3]) -> [f64; 3] {
     scale(v, 1.0 / dot(v, v).sqrt())
 }

@@ -16,6 +16,7 @@ pub mod wire;
 
 use crate::scan::Scan;
 use crate::surface::{BSplineSurface, KnotVector};
+use crate::util::vec3::normalise;
 use std::f64::consts::PI;
 
 /// The parts the built-in instrument can play, by name
@@ -231,7 +232,7 @@ fn nominal(surface: &Surface, paper: &BSplineSurface, a: f64, b: f64) -> ([f64; 
                 20.0 - (a - 15.0).powi(2) / 40.0 - (b - 8.5).powi(2) / 18.0 + 0.4 * (a / 9.0).sin();
             let zx = -(a - 15.0) / 20.0 + 0.4 / 9.0 * (a / 9.0).cos();
             let zy = -(b - 8.5) / 9.0;
-            let n = normalise([-zx, -zy, 1.0]);
+            let n = normalise([-zx, -zy, 1.0]).unwrap_or([0.0, 0.0, 1.0]);
             (
                 [a, b, z],
                 n,
@@ -258,11 +259,6 @@ fn nominal(surface: &Surface, paper: &BSplineSurface, a: f64, b: f64) -> ([f64; 
             )
         }
     }
-}
-
-fn normalise(v: [f64; 3]) -> [f64; 3] {
-    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    [v[0] / n, v[1] / n, v[2] / n]
 }
 
 /// A Gaussian random field on the lattice with the given Sq and correlation

@@ -5,6 +5,8 @@
 //! control point `(a, b)`; `a` runs along `u`, `b` along `v`. Algorithms follow
 //! Piegl & Tiller, *The NURBS Book* (2nd ed.), cited as P&T with their numbers.
 
+use crate::util::vec3::{cross, normalise};
+
 /// A clamped knot vector of a given degree.
 #[derive(Clone, Debug, PartialEq)]
 pub struct KnotVector {
@@ -285,7 +287,7 @@ impl BSplineSurface {
     /// singular (parallel tangents).
     pub fn normal(&self, u: f64, v: f64) -> Option<[f64; 3]> {
         let d = self.eval_derivs(u, v);
-        unit(cross(d.su, d.sv))
+        normalise(cross(d.su, d.sv))
     }
 }
 
@@ -323,35 +325,6 @@ fn eval_derivs(s: &BSplineSurface, p: usize, q: usize, u: f64, v: f64) -> Surfac
         }
     }
     out
-}
-
-pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-pub(crate) fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
-
-pub(crate) fn unit(a: [f64; 3]) -> Option<[f64; 3]> {
-    let n = norm(a);
-    if n > 0.0 && n.is_finite() {
-        Some([a[0] / n, a[1] / n, a[2] / n])
-    } else {
-        None
-    }
 }
 
 #[cfg(test)]

@@ -15,9 +15,10 @@
 //!    then only shortens each distance), so the loop stops on a small
 //!    relative change or the pass limit.
 
-use super::bspline::{cross, dot, norm, sub, unit, BSplineSurface, KnotVector, MAX_DEGREE};
+use super::bspline::{BSplineSurface, KnotVector, MAX_DEGREE};
 use crate::linalg::SpdFactor;
 use crate::scan::Scan;
+use crate::util::vec3::{cross, dot, norm, normalise, sub};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 use std::fmt;
@@ -983,7 +984,7 @@ pub fn project_point(surface: &BSplineSurface, r: [f64; 3], u0: f64, v0: f64) ->
             break;
         }
     }
-    let normal = unit(cross(d.su, d.sv)).unwrap_or([f64::NAN; 3]);
+    let normal = normalise(cross(d.su, d.sv)).unwrap_or([f64::NAN; 3]);
     let residual = dot(sub(r, d.s), normal);
     FootPoint {
         u,

@@ -20,10 +20,10 @@
 //! rotation) is solved in the well-determined subspace, and the modes held
 //! fixed are reported.
 
-use super::bspline::{cross, dot, norm, sub, unit};
 use super::fit::FootPoint;
 use super::transmission::{arc_lengths, Probe, Removed};
 use crate::scan::Scan;
+use crate::util::vec3::{cross, dot, norm, normalise, sub};
 use nalgebra::{Matrix6, Rotation3, SymmetricEigen, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -270,7 +270,7 @@ fn derived_normals(
                 return Err(NominalError::NoDerivedNormal { i, j, why });
             };
             let why = "its neighbours are collinear";
-            let n = unit(cross(du, dv)).ok_or(NominalError::NoDerivedNormal { i, j, why })?;
+            let n = normalise(cross(du, dv)).ok_or(NominalError::NoDerivedNormal { i, j, why })?;
             normals[i * nv + j] = Some(n);
         }
     }
@@ -636,7 +636,7 @@ mod tests {
         }
         let n = Nominal::new(&nodes).unwrap();
         assert_eq!((n.nu, n.nv, n.normals), (4, 3, NormalSource::Lattice));
-        let want = unit([-0.1, 0.2, 1.0]).unwrap();
+        let want = normalise([-0.1, 0.2, 1.0]).unwrap();
         for p in &nodes {
             let (_, normal) = n.node(p.i, p.j).unwrap();
             let e = (0..3)

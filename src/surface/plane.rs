@@ -14,9 +14,10 @@
 //! The foot points are exact orthogonal projections, so no parameter
 //! correction is needed: the residual of a point is its signed distance.
 
-use super::bspline::{cross, dot, norm, sub, unit, BSplineSurface, KnotVector};
+use super::bspline::{BSplineSurface, KnotVector};
 use super::fit::{check_spans_a_surface, Fit, FitError, FootPoint, SurfaceKind};
 use crate::scan::Scan;
+use crate::util::vec3::{add, cross, dot, norm, normalise, scale, sub};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 /// Fits the least-squares plane to the measured nodes of `scan`.
@@ -95,7 +96,7 @@ fn smallest_axis(points: &[[f64; 3]], centre: [f64; 3]) -> Result<[f64; 3], FitE
     let eigen = SymmetricEigen::new(m);
     let k = eigen.eigenvalues.imin();
     let axis = eigen.eigenvectors.column(k);
-    unit([axis[0], axis[1], axis[2]]).ok_or_else(|| no_plane("the scatter matrix has no axis"))
+    normalise([axis[0], axis[1], axis[2]]).ok_or_else(|| no_plane("the scatter matrix has no axis"))
 }
 
 /// (e1, e2, n): two in-plane axes and the normal.
@@ -110,7 +111,7 @@ fn in_plane_axes(scan: &Scan, normal: [f64; 3]) -> Result<Frame, FitError> {
         true => scale(normal, -1.0),
         false => normal,
     };
-    let along = |d: [f64; 3]| unit(sub(d, scale(n, dot(d, n))));
+    let along = |d: [f64; 3]| normalise(sub(d, scale(n, dot(d, n))));
     let e1 = along(di)
         .or_else(|| along(cross(dj, n)))
         .ok_or_else(|| no_plane("the lattice has no direction in the plane"))?;
@@ -140,22 +141,14 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     })
 }
 
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     /// A tilted plane lattice with heights `extra` along its normal.
     fn tilted(extra: impl Fn(usize, usize) -> f64) -> (Scan, [f64; 3]) {
-        let n = unit([0.1, -0.2, 1.0]).unwrap();
-        let e1 = unit([1.0, 0.0, -0.1]).unwrap();
+        let n = normalise([0.1, -0.2, 1.0]).unwrap();
+        let e1 = normalise([1.0, 0.0, -0.1]).unwrap();
         let e2 = cross(n, e1);
         let mut s = Scan::new(20, 10);
         for i in 0..20 {

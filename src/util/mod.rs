@@ -7,3 +7,4 @@ pub mod fs;
 pub mod num;
 pub mod time;
 pub mod unix;
+pub mod vec3;
