@@ -25,7 +25,9 @@
 //! removes. When even it removes more than the bound (a patch shorter than
 //! about twice λc), the result's transmission warning says so.
 
-use super::fit::{averaging_knots, basis_matrix, lattice_parameters, mean_line_lengths};
+use super::parameterisation::{
+    averaging_knots, basis_matrix, lattice_parameters, mean_line_lengths,
+};
 use crate::scan::Scan;
 use std::f64::consts::PI;
 

@@ -20,8 +20,9 @@
 //! rotation) is solved in the well-determined subspace, and the modes held
 //! fixed are reported.
 
-use super::fit::FootPoint;
-use super::transmission::{arc_lengths, Probe, Removed};
+use super::parameterisation::arc_lengths;
+use super::transmission::{Probe, Removed};
+use super::types::FootPoint;
 use crate::scan::Scan;
 use crate::util::vec3::{cross, dot, norm, normalise, sub};
 use nalgebra::{Matrix6, Rotation3, SymmetricEigen, Vector3, Vector6};

@@ -15,7 +15,7 @@
 //! correction is needed: the residual of a point is its signed distance.
 
 use super::bspline::{BSplineSurface, KnotVector};
-use super::fit::{check_spans_a_surface, Fit, FitError, FootPoint, SurfaceKind};
+use super::types::{check_spans_a_surface, Fit, FitError, FootPoint, SurfaceKind};
 use crate::scan::Scan;
 use crate::util::vec3::{add, cross, dot, norm, normalise, scale, sub};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};

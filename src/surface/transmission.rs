@@ -21,11 +21,10 @@
 //! [0, 1]: 0 the fit leaves the sinusoid whole in the residual, 1 it removes
 //! it).
 
-use super::fit::{
-    local_basis, normal_matrix, not_positive_definite, sum_chunk, Fit, FitError, FootPoint,
-};
-use super::BSplineSurface;
-use crate::linalg::SpdFactor;
+use super::bspline::BSplineSurface;
+use super::normal_equations::{factored, local_basis, sum_chunk};
+use super::parameterisation::arc_lengths;
+use super::types::{Fit, FitError};
 use crate::scan::Scan;
 use rayon::prelude::*;
 
@@ -64,17 +63,11 @@ pub fn removed_fractions(
     let (ku, kv) = (&surface.knots_u, &surface.knots_v);
     // The fit's own last solve where it made one; otherwise the normal
     // equations at the feet (the complete lattice fitted once, the plane).
-    let formed;
-    let (params, factor) = match &fit.normal_equations {
-        Some(ne) => (&ne.params[..], &*ne.factor),
-        None => {
-            let params: Vec<(f64, f64)> = fit.feet.iter().map(|f| (f.u, f.v)).collect();
-            let gram = normal_matrix(&params, ku, kv)?;
-            let factor = SpdFactor::new(&gram, None).map_err(|_| not_positive_definite())?;
-            formed = (params, factor);
-            (&formed.0[..], &formed.1)
-        }
+    let equations = match &fit.normal_equations {
+        Some(ne) => ne.clone(),
+        None => factored(fit.feet.iter().map(|f| (f.u, f.v)).collect(), ku, kv)?,
     };
+    let (params, factor) = (&equations.params[..], &*equations.factor);
     let arc = arc_lengths(scan, &fit.feet);
     let sums = probe_sums(params, &arc, probes, surface);
     let n = factor.n();
@@ -132,42 +125,6 @@ fn half_wavenumber_sources(probes: &[Probe]) -> Vec<(usize, Option<usize>)> {
 /// `acc += w · x`, element by element.
 fn add_scaled(acc: &mut [f64], w: f64, x: &[f64]) {
     acc.iter_mut().zip(x).for_each(|(a, x)| *a += w * x);
-}
-
-/// Arc length of every measured node along its lattice line in i and in j,
-/// on the foot points (gaps bridged by their chord), from the line's first
-/// measured node.
-pub(crate) fn arc_lengths(scan: &Scan, feet: &[FootPoint]) -> Vec<[f64; 2]> {
-    let (nu, nv) = (scan.nu, scan.nv);
-    let mut index = vec![usize::MAX; nu * nv];
-    for (k, (i, j, _)) in scan.iter_measured().enumerate() {
-        index[i * nv + j] = k;
-    }
-    let mut arc = vec![[0.0; 2]; feet.len()];
-    let mut walk = |line: &mut dyn Iterator<Item = usize>, axis: usize| {
-        let mut last: Option<[f64; 3]> = None;
-        let mut length = 0.0;
-        for node in line {
-            let k = index[node];
-            if k == usize::MAX {
-                continue;
-            }
-            let p = feet[k].point;
-            if let Some(q) = last {
-                let d = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
-                length += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-            }
-            arc[k][axis] = length;
-            last = Some(p);
-        }
-    };
-    for j in 0..nv {
-        walk(&mut (0..nu).map(|i| i * nv + j), 0);
-    }
-    for i in 0..nu {
-        walk(&mut (0..nv).map(|j| i * nv + j), 1);
-    }
-    arc
 }
 
 /// The sums every probe needs: `Nᵀ s` over all nodes (the fit), `Nᵀ s`
