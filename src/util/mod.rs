@@ -9,3 +9,4 @@ pub mod num;
 pub mod rt;
 pub mod time;
 pub mod unix;
+pub mod vec3;
