@@ -3,7 +3,7 @@
 use clap::{CommandFactory, Parser, Subcommand};
 use freeformd::config::Decimal;
 use freeformd::config::{
-    environment_problems, Config, ControlPointsChoice, SchemeName, SurfaceChoice,
+    environment_problems, Config, ControlPointsChoice, DaemonConfig, SchemeName, SurfaceChoice,
 };
 use freeformd::mesh::MassKind;
 use freeformd::output::record::InputInfo;
@@ -263,14 +263,18 @@ fn main() -> ExitCode {
 /// `check-config`: the effective configuration on stdout, then each
 /// environment problem as a located sentence on stderr.
 fn check_config(file: &Path, environment: bool) -> ExitCode {
-    let cfg = match Config::load_daemon(file) {
-        Ok(cfg) => cfg,
+    let loaded = match DaemonConfig::load(file) {
+        Ok(d) => d,
         Err(e) => {
             eprintln!("freeformd: {e}");
             return ExitCode::from(2);
         }
     };
-    match toml::to_string_pretty(&cfg) {
+    for w in &loaded.warnings {
+        eprintln!("freeformd: warning: {w}");
+    }
+    let cfg = &loaded.config;
+    match toml::to_string_pretty(cfg) {
         Ok(text) => println!("{text}"),
         Err(e) => {
             eprintln!("freeformd: cannot print the configuration: {e}");
@@ -278,7 +282,7 @@ fn check_config(file: &Path, environment: bool) -> ExitCode {
         }
     }
     let problems = match environment {
-        true => environment_problems(&cfg, file),
+        true => environment_problems(&loaded, file),
         false => Vec::new(),
     };
     for p in &problems {
@@ -291,7 +295,7 @@ fn check_config(file: &Path, environment: bool) -> ExitCode {
         );
         return ExitCode::FAILURE;
     }
-    println!("ok: {}", ok_line(&cfg));
+    println!("ok: {}", ok_line(cfg));
     ExitCode::SUCCESS
 }
 

@@ -11,7 +11,7 @@
 //! and closed.
 
 use super::error::{read_config_text, Locator};
-use super::{Config, TransportKind};
+use super::{DaemonConfig, Transport};
 use std::fs::OpenOptions;
 use std::io::{ErrorKind, Read};
 use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
@@ -20,29 +20,23 @@ use std::path::{Path, PathBuf};
 /// One finding: (table, key, sentence).
 type Finding = (&'static str, &'static str, String);
 
-/// Every environment problem of `cfg`, loaded from `origin`, located in
+/// Every environment problem of `d`, loaded from `origin`, located in
 /// that file.
-pub fn environment_problems(cfg: &Config, origin: &Path) -> Vec<super::ConfigError> {
+pub fn environment_problems(d: &DaemonConfig, origin: &Path) -> Vec<super::ConfigError> {
     let text = read_config_text(origin).unwrap_or_default();
     let at = Locator {
         text: &text,
         origin,
     };
-    findings(cfg)
+    findings(d)
         .into_iter()
         .map(|(table, key, message)| at.error(table, key, message))
         .collect()
 }
 
-fn findings(cfg: &Config) -> Vec<Finding> {
-    let mut out = Vec::new();
-    let serial = matches!(
-        cfg.instrument.transport,
-        TransportKind::Serial | TransportKind::ModbusRtu
-    );
-    if let (true, Some(path)) = (serial, &cfg.instrument.path) {
-        out.extend(device_problem(path).map(|m| ("instrument", "path", m)));
-    }
+fn findings(d: &DaemonConfig) -> Vec<Finding> {
+    let cfg = &d.config;
+    let mut out = transport_findings(d);
     out.extend(writable_problem(&cfg.state.dir).map(|m| ("state", "dir", m)));
     out.extend(writable_problem(&cfg.output.dir).map(|m| ("output", "dir", m)));
     if cfg.plots.enabled {
@@ -65,16 +59,36 @@ fn findings(cfg: &Config) -> Vec<Finding> {
     if let Some(plc) = &cfg.plc {
         out.extend(listen_problem(&plc.listen).map(|m| ("plc", "listen", m)));
     }
-    if let (TransportKind::Folder, Some(f)) = (cfg.instrument.transport, &cfg.folder) {
-        out.extend(watched_folder_problem(&f.path).map(|m| ("folder", "path", m)));
-        out.extend(writable_problem(&f.archive_dir()).map(|m| ("folder", "archive", m)));
-        out.extend(writable_problem(&f.rejected_dir()).map(|m| ("folder", "rejected", m)));
-    }
     if let Some(dir) = cfg.aqdef.as_ref().and_then(|a| a.dir.as_ref()) {
         // The import folder may appear later (a share mounted after boot).
         if dir.exists() {
             out.extend(writable_problem(dir).map(|m| ("aqdef", "dir", m)));
         }
+    }
+    out
+}
+
+/// What the transport needs from this machine: its serial device (named
+/// at the key it was written as), or its watched folder.
+fn transport_findings(d: &DaemonConfig) -> Vec<Finding> {
+    let mut out = Vec::new();
+    match &d.transport {
+        Transport::Serial { path, .. } | Transport::ModbusRtu { path, .. } => {
+            let table = d.origins.table_of("path").unwrap_or("instrument");
+            out.extend(device_problem(path).map(|m| (table, "path", m)));
+        }
+        Transport::Folder(f) => {
+            out.extend(watched_folder_problem(&f.path).map(|m| ("folder", "path", m)));
+            out.extend(writable_problem(&f.archive_dir()).map(|m| ("folder", "archive", m)));
+            out.extend(writable_problem(&f.rejected_dir()).map(|m| ("folder", "rejected", m)));
+        }
+        // A TCP peer may be down while the daemon waits for it, and a
+        // listen address is the source's to bind: nothing to check here.
+        Transport::Tcp { .. }
+        | Transport::TcpListen { .. }
+        | Transport::ModbusTcp { .. }
+        | Transport::Simulated
+        | Transport::Ipp { .. } => {}
     }
     out
 }

@@ -1,9 +1,11 @@
-//! `[instrument]`: which device and how to talk to it.
+//! `[instrument]`: which instrument, which transport, and the enums of
+//! the transport keys (the tables that hold them are in `line.rs`,
+//! `modbus.rs`, `ipp.rs` and `folder.rs`; `transport.rs` resolves them).
 
 use super::Problem;
 use crate::protocol::cmml::ScanOrder;
 use crate::protocol::modbus_map::WordOrder;
-use crate::protocol::xyz_format::{Numbers, PointFormat, Template};
+use crate::protocol::xyz_format::Template;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -131,74 +133,40 @@ impl From<StopBits> for u8 {
     }
 }
 
-/// `[instrument]`: which device and how to talk to it.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
+/// `[instrument]`: which instrument, and which transport reaches it.
+///
+/// The transport's own keys are in its table (`[serial]`, `[tcp]`,
+/// `[modbus]`, `[ipp]`, `[folder]`, and `[xyz]` for point lists). The
+/// optional keys below are how they were written before those tables: they
+/// are still read in this release, each with a located deprecation warning
+/// (`Config::resolve_transport` decides what each one is worth), and are
+/// refused in the next.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
 pub struct InstrumentConfig {
     /// Used in result paths, logs and topics.
-    #[serde(default = "default_name")]
     pub name: String,
-    #[serde(default = "default_transport")]
     pub transport: TransportKind,
-    /// Serial device (serial, modbus-rtu).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub path: Option<PathBuf>,
-    #[serde(default = "default_baud")]
-    pub baud: u32,
-    #[serde(default = "default_ack")]
-    pub ack: AckMode,
-    /// host:port (modbus-tcp, tcp).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub address: Option<String>,
-    /// host:port to accept the device server's connection on (tcp-listen).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub listen: Option<String>,
-    #[serde(default = "default_unit_id")]
-    pub unit_id: u8,
-    /// modbus: the float word order, or "auto" (read from ENDIAN_PROBE on
-    /// connect).
-    #[serde(default)]
-    pub word_order: WordOrderSetting,
-    /// modbus-rtu: parity of the serial line (default even).
-    #[serde(default)]
-    pub parity: Parity,
-    /// modbus-rtu: stop bits, 1 or 2 (default 1).
-    #[serde(default)]
-    pub stop_bits: StopBits,
-    #[serde(default = "default_poll_interval")]
-    pub poll_interval_ms: u64,
-    #[serde(default = "default_timeout")]
-    pub timeout_ms: u64,
-    /// Serial line protocol: "cmml" (CMML/1) or "xyz" (plain point lists).
-    #[serde(default = "default_protocol")]
-    pub protocol: LineProtocol,
-    /// xyz: field separator, "auto" (commas, semicolons or whitespace) or
-    /// a single character.
-    #[serde(default)]
-    pub separator: Separator,
-    /// xyz: the shape of a point line: "x,y,z" (split by `separator`),
-    /// "x,y,z,w" (an optional fourth number) or a template such as
-    /// "X{x},Y{y},Z{z}".
-    #[serde(default)]
-    pub format: Template,
-    /// xyz: the decimal mark, "." or ",".
-    #[serde(default)]
-    pub decimal: Decimal,
-    /// xyz: mm per unit read (0.001 for integer micrometres).
-    #[serde(default = "default_scale")]
-    pub scale: f64,
-    /// xyz: lines to skip at the start of every grid (a controller's header).
-    #[serde(default)]
-    pub skip_header: usize,
-    /// xyz: lattice size; a grid ends after nu * nv points.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub lattice: Option<[u32; 2]>,
-    /// xyz: "raster" or "serpentine" order of the points in the lattice.
-    #[serde(default = "default_order")]
-    pub order: ScanOrder,
-    /// xyz: a gap this long ends the grid early (incomplete).
-    #[serde(default = "default_idle_gap")]
-    pub idle_gap_ms: u64,
+    pub(super) path: Option<PathBuf>,
+    pub(super) baud: Option<u32>,
+    pub(super) ack: Option<AckMode>,
+    pub(super) address: Option<String>,
+    pub(super) listen: Option<String>,
+    pub(super) unit_id: Option<u8>,
+    pub(super) word_order: Option<WordOrderSetting>,
+    pub(super) parity: Option<Parity>,
+    pub(super) stop_bits: Option<StopBits>,
+    pub(super) poll_interval_ms: Option<u64>,
+    pub(super) timeout_ms: Option<u64>,
+    pub(super) protocol: Option<LineProtocol>,
+    pub(super) separator: Option<Separator>,
+    pub(super) format: Option<Template>,
+    pub(super) decimal: Option<Decimal>,
+    pub(super) scale: Option<f64>,
+    pub(super) skip_header: Option<usize>,
+    pub(super) lattice: Option<[u32; 2]>,
+    pub(super) order: Option<ScanOrder>,
+    pub(super) idle_gap_ms: Option<u64>,
 }
 
 /// `protocol = "cmml" | "xyz"`.
@@ -269,66 +237,39 @@ impl From<Separator> for String {
     }
 }
 
-fn default_protocol() -> LineProtocol {
-    LineProtocol::Cmml
-}
-fn default_order() -> ScanOrder {
-    ScanOrder::Raster
-}
-fn default_idle_gap() -> u64 {
-    2000
-}
-fn default_scale() -> f64 {
-    1.0
-}
-
-fn default_name() -> String {
-    "cmm-01".into()
-}
-fn default_transport() -> TransportKind {
-    TransportKind::Serial
-}
-fn default_baud() -> u32 {
-    115_200
-}
-fn default_ack() -> AckMode {
-    AckMode::None
-}
-fn default_unit_id() -> u8 {
-    1
-}
-fn default_poll_interval() -> u64 {
-    20
-}
-fn default_timeout() -> u64 {
-    1000
-}
+/// The defaults of the transport keys, in whichever table they are written.
+pub(super) const DEFAULT_BAUD: u32 = 115_200;
+pub(super) const DEFAULT_UNIT_ID: u8 = 1;
+pub(super) const DEFAULT_POLL_INTERVAL_MS: u64 = 20;
+pub(super) const DEFAULT_TIMEOUT_MS: u64 = 1000;
+pub(super) const DEFAULT_SCALE: f64 = 1.0;
+pub(super) const DEFAULT_IDLE_GAP_MS: u64 = 2000;
 
 impl Default for InstrumentConfig {
     fn default() -> Self {
         InstrumentConfig {
-            name: default_name(),
-            transport: default_transport(),
+            name: "cmm-01".into(),
+            transport: TransportKind::Serial,
             path: None,
-            baud: default_baud(),
-            ack: default_ack(),
+            baud: None,
+            ack: None,
             address: None,
             listen: None,
-            unit_id: default_unit_id(),
-            word_order: WordOrderSetting::default(),
-            parity: Parity::default(),
-            stop_bits: StopBits::default(),
-            poll_interval_ms: default_poll_interval(),
-            timeout_ms: default_timeout(),
-            protocol: default_protocol(),
-            separator: Separator::Auto,
-            format: Template::default(),
-            decimal: Decimal::Point,
-            scale: default_scale(),
-            skip_header: 0,
+            unit_id: None,
+            word_order: None,
+            parity: None,
+            stop_bits: None,
+            poll_interval_ms: None,
+            timeout_ms: None,
+            protocol: None,
+            separator: None,
+            format: None,
+            decimal: None,
+            scale: None,
+            skip_header: None,
             lattice: None,
-            order: default_order(),
-            idle_gap_ms: default_idle_gap(),
+            order: None,
+            idle_gap_ms: None,
         }
     }
 }
@@ -337,138 +278,38 @@ impl Default for InstrumentConfig {
 pub const MAX_NAME_LEN: usize = 64;
 
 impl InstrumentConfig {
-    /// Where the instrument is, for people: the device path or the
-    /// address the transport uses.
-    pub fn device_label(&self) -> String {
-        let path = || self.path.as_ref().map(|p| p.display().to_string());
-        let label = match self.transport {
-            TransportKind::Serial => path().map(|p| format!("{p} at {} baud", self.baud)),
-            TransportKind::ModbusRtu => {
-                path().map(|p| format!("{p} at {} baud, unit {}", self.baud, self.unit_id))
-            }
-            TransportKind::ModbusTcp => self
-                .address
-                .as_ref()
-                .map(|a| format!("{a}, unit {}", self.unit_id)),
-            TransportKind::Simulated => Some("built-in pseudo-terminal".into()),
-            TransportKind::Tcp => self.address.as_ref().map(|a| format!("connect to {a}")),
-            TransportKind::TcpListen => self.listen.as_ref().map(|a| format!("listen on {a}")),
-            TransportKind::Ipp => self.address.as_ref().map(|a| format!("I++ DME server {a}")),
-            TransportKind::Folder => Some("the [folder] table's folder".into()),
-        };
-        label.unwrap_or_else(|| "not set".into())
+    /// The deprecated transport keys this `[instrument]` gives, in the
+    /// order of the file's documentation.
+    pub(super) fn flat_keys(&self) -> Vec<&'static str> {
+        [
+            ("path", self.path.is_some()),
+            ("baud", self.baud.is_some()),
+            ("ack", self.ack.is_some()),
+            ("address", self.address.is_some()),
+            ("listen", self.listen.is_some()),
+            ("unit_id", self.unit_id.is_some()),
+            ("word_order", self.word_order.is_some()),
+            ("parity", self.parity.is_some()),
+            ("stop_bits", self.stop_bits.is_some()),
+            ("poll_interval_ms", self.poll_interval_ms.is_some()),
+            ("timeout_ms", self.timeout_ms.is_some()),
+            ("protocol", self.protocol.is_some()),
+            ("separator", self.separator.is_some()),
+            ("format", self.format.is_some()),
+            ("decimal", self.decimal.is_some()),
+            ("scale", self.scale.is_some()),
+            ("skip_header", self.skip_header.is_some()),
+            ("lattice", self.lattice.is_some()),
+            ("order", self.order.is_some()),
+            ("idle_gap_ms", self.idle_gap_ms.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(key, given)| given.then_some(key))
+        .collect()
     }
 
     pub(super) fn problem(&self) -> Problem {
-        self.link_problem()
-            .or_else(|| self.xyz_problem())
-            .or_else(|| self.name_problem())
-            .or_else(|| {
-                if self.baud == 0 {
-                    Some(("instrument", "baud", "must be positive".into()))
-                } else if self.timeout_ms == 0 {
-                    Some(("instrument", "timeout_ms", "must be positive".into()))
-                } else {
-                    None
-                }
-            })
-    }
-
-    /// The device each transport needs.
-    fn link_problem(&self) -> Problem {
-        match self.transport {
-            TransportKind::Serial | TransportKind::ModbusRtu if self.path.is_none() => Some((
-                "instrument",
-                "path",
-                format!(
-                    "transport \"{}\" needs the serial device, e.g. path = \"/dev/ttyUSB0\"",
-                    self.transport
-                ),
-            )),
-            TransportKind::ModbusTcp => host_port_problem(
-                "address",
-                self.address.as_deref(),
-                self.transport,
-                "192.168.0.20:502",
-            ),
-            TransportKind::Tcp => host_port_problem(
-                "address",
-                self.address.as_deref(),
-                self.transport,
-                "192.168.0.30:4001",
-            ),
-            TransportKind::TcpListen => host_port_problem(
-                "listen",
-                self.listen.as_deref(),
-                self.transport,
-                "0.0.0.0:4001",
-            ),
-            TransportKind::Ipp => match &self.address {
-                None => Some((
-                    "instrument",
-                    "address",
-                    "transport \"ipp\" needs the I++ server, e.g. address = \"192.168.0.30:1294\""
-                        .into(),
-                )),
-                _ => None,
-            },
-            _ => None,
-        }
-    }
-
-    fn xyz_problem(&self) -> Problem {
-        if self.protocol != LineProtocol::Xyz {
-            return None;
-        }
-        if !matches!(
-            self.transport,
-            TransportKind::Serial | TransportKind::Tcp | TransportKind::TcpListen
-        ) {
-            return Some((
-                "instrument",
-                "protocol",
-                "protocol \"xyz\" is a serial line protocol (transport = \"serial\", \"tcp\" or \"tcp-listen\")".into(),
-            ));
-        }
-        if !(self.scale.is_finite() && self.scale > 0.0) {
-            return Some((
-                "instrument",
-                "scale",
-                format!("{} is not a positive number of mm per unit", self.scale),
-            ));
-        }
-        if self.decimal == Decimal::Comma && self.separator == Separator::Char(',') {
-            return Some((
-                "instrument",
-                "separator",
-                "\",\" cannot be both the separator and the decimal mark (decimal = \",\")".into(),
-            ));
-        }
-        match self.lattice {
-            None => Some((
-                "instrument",
-                "lattice",
-                "protocol \"xyz\" needs the lattice size, e.g. lattice = [60, 35]".into(),
-            )),
-            Some([nu, nv]) if nu < 2 || nv < 2 => Some((
-                "instrument",
-                "lattice",
-                format!("lattice [{nu}, {nv}] needs at least 2 nodes per direction"),
-            )),
-            _ => None,
-        }
-    }
-
-    /// The xyz line format the keys describe, checked at load.
-    pub fn point_format(&self) -> PointFormat {
-        PointFormat {
-            template: self.format.clone(),
-            separator: self.separator.char(),
-            numbers: Numbers {
-                decimal: self.decimal.char(),
-                scale: self.scale,
-            },
-        }
+        self.name_problem()
     }
 
     /// The name is a directory, part of MQTT topics and of log lines: a
@@ -494,21 +335,84 @@ impl InstrumentConfig {
     }
 }
 
-/// `key` of a TCP transport: present, and `host:port` with a port number.
-fn host_port_problem(
-    key: &'static str,
-    value: Option<&str>,
+/// `[instrument]` as result.json and `check-config` echo it: written in the
+/// old flat shape, every transport key with its effective default (what
+/// this echo always was); otherwise the name and the transport, the
+/// transport's keys being echoed in their own table.
+#[derive(Serialize)]
+struct Echo<'a> {
+    name: &'a str,
     transport: TransportKind,
-    example: &str,
-) -> Problem {
-    let message = match value {
-        None => format!(
-            "transport \"{transport}\" needs the device's host:port, e.g. {key} = \"{example}\""
-        ),
-        Some(a) => match a.rsplit_once(':') {
-            Some((host, port)) if !host.is_empty() && port.parse::<u16>().is_ok() => return None,
-            _ => format!("{a:?} is not host:port (e.g. {example:?})"),
-        },
-    };
-    Some(("instrument", key, message))
+    #[serde(skip_serializing_if = "Option::is_none")]
+    path: Option<&'a PathBuf>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    baud: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ack: Option<AckMode>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    address: Option<&'a str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    listen: Option<&'a str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    unit_id: Option<u8>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    word_order: Option<WordOrderSetting>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    parity: Option<Parity>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    stop_bits: Option<StopBits>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    poll_interval_ms: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    timeout_ms: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    protocol: Option<LineProtocol>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    separator: Option<Separator>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    format: Option<Template>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    decimal: Option<Decimal>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scale: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    skip_header: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lattice: Option<[u32; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    order: Option<ScanOrder>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    idle_gap_ms: Option<u64>,
+}
+
+impl Serialize for InstrumentConfig {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let i = self;
+        let flat = !i.flat_keys().is_empty();
+        let echo = Echo {
+            name: &i.name,
+            transport: i.transport,
+            path: i.path.as_ref(),
+            baud: flat.then(|| i.baud.unwrap_or(DEFAULT_BAUD)),
+            ack: flat.then(|| i.ack.unwrap_or(AckMode::None)),
+            address: i.address.as_deref(),
+            listen: i.listen.as_deref(),
+            unit_id: flat.then(|| i.unit_id.unwrap_or(DEFAULT_UNIT_ID)),
+            word_order: flat.then(|| i.word_order.unwrap_or(WordOrderSetting::ABCD)),
+            parity: flat.then(|| i.parity.unwrap_or(Parity::Even)),
+            stop_bits: flat.then(|| i.stop_bits.unwrap_or(StopBits::One)),
+            poll_interval_ms: flat.then(|| i.poll_interval_ms.unwrap_or(DEFAULT_POLL_INTERVAL_MS)),
+            timeout_ms: flat.then(|| i.timeout_ms.unwrap_or(DEFAULT_TIMEOUT_MS)),
+            protocol: flat.then(|| i.protocol.unwrap_or(LineProtocol::Cmml)),
+            separator: flat.then(|| i.separator.unwrap_or(Separator::Auto)),
+            format: flat.then(|| i.format.clone().unwrap_or(Template::Split { fourth: false })),
+            decimal: flat.then(|| i.decimal.unwrap_or(Decimal::Point)),
+            scale: flat.then(|| i.scale.unwrap_or(DEFAULT_SCALE)),
+            skip_header: flat.then(|| i.skip_header.unwrap_or(0)),
+            lattice: i.lattice,
+            order: flat.then(|| i.order.unwrap_or(ScanOrder::Raster)),
+            idle_gap_ms: flat.then(|| i.idle_gap_ms.unwrap_or(DEFAULT_IDLE_GAP_MS)),
+        };
+        echo.serialize(s)
+    }
 }

@@ -23,6 +23,13 @@ pub enum Trigger {
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct IppConfig {
+    /// The server's host:port (port 1294 when left out). Required.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub address: Option<String>,
+    /// The longest wait for a command's `&` and, after it, for its `%`
+    /// (default 1000).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timeout_ms: Option<u64>,
     /// CSV `i,j,x,y,z,nx,ny,nz`: the nominal lattice in part coordinates
     /// (mm) with outward unit normals, measured in row order.
     pub plan: PathBuf,

@@ -12,21 +12,30 @@ mod folder;
 mod http;
 mod instrument;
 mod ipp;
+mod line;
+mod modbus;
 mod processing;
 mod reference;
 mod service;
 mod sinks;
+mod transport;
 
 pub use credentials::CREDENTIALS_VAR;
 pub use environment::environment_problems;
 pub use error::ConfigError;
 pub use folder::{FolderConfig, FolderFormat};
 pub use http::HttpConfig;
+use instrument::{
+    DEFAULT_BAUD, DEFAULT_IDLE_GAP_MS, DEFAULT_POLL_INTERVAL_MS, DEFAULT_SCALE, DEFAULT_TIMEOUT_MS,
+    DEFAULT_UNIT_ID,
+};
 pub use instrument::{
     AckMode, Decimal, InstrumentConfig, LineProtocol, Parity, Separator, StopBits, TransportKind,
     WordOrderSetting,
 };
 pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
+pub use line::{SerialConfig, TcpConfig, XyzConfig};
+pub use modbus::ModbusConfig;
 pub use processing::{ControlPointsChoice, FilterConfig, FitConfig, ParametersConfig, SchemeName};
 pub use reference::{nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice};
 pub use service::{
@@ -37,6 +46,7 @@ pub use sinks::{
     aqdef_text_problem, is_figure_name, AqdefCharacteristic, AqdefConfig, MqttConfig, PlcConfig,
     QifConfig,
 };
+pub use transport::{Line, ModbusOptions, Origins, Transport, Xyz};
 
 use crate::pipeline::ProcessSettings;
 use crate::verdict::Tolerance;
@@ -90,6 +100,18 @@ pub struct Config {
     pub reference: ReferenceConfig,
     #[serde(default)]
     pub instrument: InstrumentConfig,
+    /// `transport = "serial"`: the port and its line protocol.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub serial: Option<SerialConfig>,
+    /// `transport = "tcp"` or `"tcp-listen"`: a serial device server.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tcp: Option<TcpConfig>,
+    /// `transport = "modbus-tcp"` or `"modbus-rtu"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub modbus: Option<ModbusConfig>,
+    /// `protocol = "xyz"` on a serial or TCP line: the point lists.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub xyz: Option<XyzConfig>,
     #[serde(default)]
     pub scan: ScanConfig,
     #[serde(default)]
@@ -133,6 +155,63 @@ pub struct Config {
 
 /// What is wrong with a table: (table, key, sentence).
 pub(crate) type Problem = Option<(&'static str, &'static str, String)>;
+
+/// A configuration the daemon can run: checked whole, its transport
+/// resolved once into the typed value the source is given.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DaemonConfig {
+    pub config: Config,
+    pub transport: Transport,
+    /// The table each transport key was read from (`instrument` for a
+    /// deprecated flat one), for what is located at a key later.
+    pub origins: Origins,
+    /// Deprecated or unused keys and tables, located, in file order:
+    /// `check-config` prints them and `run` logs them.
+    pub warnings: Vec<ConfigError>,
+}
+
+impl DaemonConfig {
+    /// Reads, checks and resolves the file at `path`; relative paths in it
+    /// are taken from its directory.
+    pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
+        let text = read_config_text(path)?;
+        let mut cfg = Config::parse(&text, path)?;
+        cfg.resolve_paths(&base_dir(path));
+        let at = Locator {
+            text: &text,
+            origin: path,
+        };
+        let resolved = cfg.resolve_transport().map_err(|f| f.locate(&at))?;
+        if let Some((table, key, message)) = cfg.daemon_problem() {
+            return Err(at.error(table, key, message));
+        }
+        if let Transport::Ipp { ipp, .. } = &resolved.transport {
+            // A plan that cannot be opened is named at the key that names
+            // it; what is wrong inside one, at its own file and line.
+            if let Err(e) = std::fs::File::open(&ipp.plan) {
+                let message = format!("the plan {} cannot be read: {e}", ipp.plan.display());
+                return Err(at.error("ipp", "plan", message));
+            }
+            Plan::read(&ipp.plan)?;
+        }
+        if let Some(path) = &cfg.reference.nominal {
+            if let Err(e) = std::fs::File::open(path) {
+                let message = format!("the nominal {} cannot be read: {e}", path.display());
+                return Err(at.error("reference", "nominal", message));
+            }
+        }
+        cfg.process_settings()?;
+        let mut warnings: Vec<ConfigError> =
+            resolved.warnings.iter().map(|w| w.locate(&at)).collect();
+        warnings.sort_by_key(|w| w.line);
+        Ok(DaemonConfig {
+            config: cfg,
+            transport: resolved.transport,
+            origins: resolved.origins,
+            warnings,
+        })
+    }
+}
 
 impl Config {
     /// Settings for the numerical pipeline. A nominal reference is read
@@ -183,39 +262,34 @@ impl Config {
     }
 
     /// Reads a configuration for the daemon: everything `load` checks, plus
-    /// the instrument, scan, state and simulated tables.
+    /// the instrument, scan, state and simulated tables (the transport
+    /// resolved and dropped: [`DaemonConfig::load`] keeps it).
     pub fn load_daemon(path: &Path) -> Result<Config, ConfigError> {
-        let text = read_config_text(path)?;
-        let mut cfg = Config::parse(&text, path)?;
-        cfg.resolve_paths(&base_dir(path));
-        let at = Locator {
-            text: &text,
-            origin: path,
-        };
-        if let Some((table, key, message)) = cfg.daemon_problem() {
-            return Err(at.error(table, key, message));
-        }
-        if let Some(ipp) = cfg
-            .ipp
-            .as_ref()
-            .filter(|_| cfg.instrument.transport == TransportKind::Ipp)
-        {
-            // A plan that cannot be opened is named at the key that names
-            // it; what is wrong inside one, at its own file and line.
-            if let Err(e) = std::fs::File::open(&ipp.plan) {
-                let message = format!("the plan {} cannot be read: {e}", ipp.plan.display());
-                return Err(at.error("ipp", "plan", message));
-            }
-            Plan::read(&ipp.plan)?;
-        }
-        if let Some(path) = &cfg.reference.nominal {
-            if let Err(e) = std::fs::File::open(path) {
-                let message = format!("the nominal {} cannot be read: {e}", path.display());
-                return Err(at.error("reference", "nominal", message));
-            }
-        }
-        cfg.process_settings()?;
-        Ok(cfg)
+        DaemonConfig::load(path).map(|d| d.config)
+    }
+
+    /// `[instrument]` and its transport's tables equal `other`'s: the
+    /// running source took them at start.
+    pub fn same_instrument(&self, other: &Config) -> bool {
+        self.instrument == other.instrument
+            && self.serial == other.serial
+            && self.tcp == other.tcp
+            && self.modbus == other.modbus
+            && self.xyz == other.xyz
+            && self.ipp == other.ipp
+            && self.folder == other.folder
+    }
+
+    /// Takes `[instrument]` and the transport tables from `old` (a reload
+    /// keeps what the running source uses).
+    pub fn keep_instrument_of(&mut self, old: &Config) {
+        self.instrument = old.instrument.clone();
+        self.serial = old.serial.clone();
+        self.tcp = old.tcp.clone();
+        self.modbus = old.modbus.clone();
+        self.xyz = old.xyz.clone();
+        self.ipp = old.ipp.clone();
+        self.folder = old.folder.clone();
     }
 
     /// Makes every relative path absolute against `base` (the config
@@ -318,33 +392,14 @@ impl Config {
             .or_else(|| self.folder_problem())
     }
 
-    /// `transport = "folder"` needs `[folder]`, whose keys are checked.
+    /// `[folder]`'s keys, checked whether or not the transport reads it.
     fn folder_problem(&self) -> Problem {
-        match (&self.folder, self.instrument.transport) {
-            (None, TransportKind::Folder) => Some((
-                "instrument",
-                "transport",
-                "transport \"folder\" needs a [folder] table with the folder to watch, e.g. \
-                 path = \"/srv/cmm-export\""
-                    .into(),
-            )),
-            (Some(f), _) => f.problem(),
-            (None, _) => None,
-        }
+        self.folder.as_ref().and_then(FolderConfig::problem)
     }
 
-    /// `transport = "ipp"` needs `[ipp]`, whose keys are checked.
+    /// `[ipp]`'s keys, checked whether or not the transport reads it.
     fn ipp_problem(&self) -> Problem {
-        match (&self.ipp, self.instrument.transport) {
-            (None, TransportKind::Ipp) => Some((
-                "instrument",
-                "transport",
-                "transport \"ipp\" needs an [ipp] table with the plan, e.g. plan = \"nominal.csv\""
-                    .into(),
-            )),
-            (Some(i), _) => i.problem(),
-            (None, _) => None,
-        }
+        self.ipp.as_ref().and_then(IppConfig::problem)
     }
 
     fn mqtt_problem(&self, m: &MqttConfig) -> Problem {
@@ -609,28 +664,6 @@ mod tests {
             // The name is checked by the daemon's validation (load_daemon).
             let p = cfg.daemon_problem().unwrap();
             assert_eq!((p.0, p.1), ("instrument", "name"), "{bad:?}: {}", p.2);
-        }
-    }
-
-    #[test]
-    fn a_transport_without_its_device_is_named_as_the_configuration_spells_it() {
-        for (transport, key) in [
-            ("serial", "path"),
-            ("modbus-rtu", "path"),
-            ("modbus-tcp", "address"),
-            ("tcp", "address"),
-            ("tcp-listen", "listen"),
-            ("ipp", "address"),
-        ] {
-            let text =
-                format!("[instrument]\ntransport = \"{transport}\"\n[ipp]\nplan = \"p.csv\"\n");
-            let cfg = Config::parse(&text, Path::new("cmm.toml")).unwrap();
-            let (table, k, message) = cfg.daemon_problem().unwrap();
-            assert_eq!((table, k), ("instrument", key), "{transport}: {message}");
-            assert!(
-                message.starts_with(&format!("transport \"{transport}\" needs")),
-                "{transport}: {message}"
-            );
         }
     }
 

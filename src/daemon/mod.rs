@@ -20,7 +20,7 @@ pub mod retention;
 pub mod status;
 pub mod worker;
 
-use crate::config::{Config, TransportKind};
+use crate::config::{Config, DaemonConfig, Transport, TransportKind};
 use crate::output::record::{Files, Record, Summary};
 use crate::runtime::{sd_notify, DaemonState, Shared};
 use crate::sim::serial::SerialSim;
@@ -75,27 +75,16 @@ impl Signals {
 
 /// Runs the daemon; returns the process exit code.
 pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
-    let cfg = match Config::load_daemon(config_path) {
-        Ok(mut c) => {
-            // `--scans N` on the built-in instrument: it measures N parts and
-            // no more, so the run does not stop in the middle of part N + 1
-            // (and the next run does not find that part half measured).
-            let simulated = c.instrument.transport == TransportKind::Simulated;
-            if let (Some(n), 0, true) = (opts.scans, c.simulated.scans, simulated) {
-                c.simulated.scans = n;
-            }
-            // Likewise an I++ instrument measures the plan N times, not N + 1.
-            if let (Some(n), Some(ipp)) = (opts.scans, c.ipp.as_mut()) {
-                ipp.max_passes = Some(n);
-            }
-            c
-        }
+    let mut loaded = match DaemonConfig::load(config_path) {
+        Ok(d) => d,
         Err(e) => {
             eprintln!("freeformd: {e}");
             return ExitCode::from(2);
         }
     };
-    logging::init(&cfg.log);
+    logging::init(&loaded.config.log);
+    let warnings = std::mem::take(&mut loaded.warnings);
+    let (cfg, transport) = with_scans(loaded, opts.scans);
     let sinks: Vec<&str> = crate::sinks::enabled(&cfg)
         .iter()
         .map(|s| s.name())
@@ -104,13 +93,17 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         version = env!("CARGO_PKG_VERSION"),
         config = %config_path.display(),
         instrument = %cfg.instrument.name,
-        transport = %cfg.instrument.transport,
-        device = %cfg.instrument.device_label(),
-        listen = %listen_addresses(&cfg),
+        transport = %transport.kind(),
+        device = %transport.device_label(),
+        listen = %listen_addresses(&cfg, &transport),
         sinks = %if sinks.is_empty() { "none".to_string() } else { sinks.join(",") },
         output = %cfg.output.dir.display(),
         "freeformd starting"
     );
+    // Deprecated and unused keys, each at its file:line and key.
+    for w in &warnings {
+        tracing::warn!("{w}");
+    }
     let state_dir = cfg.state.dir.join(&cfg.instrument.name);
     if let Err(e) =
         std::fs::create_dir_all(&state_dir).and_then(|_| std::fs::create_dir_all(&cfg.output.dir))
@@ -127,7 +120,7 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     };
     // Signals first, so a SIGTERM during recovery is not lost.
     let signals = Signals::register();
-    let running = match start(cfg, state_dir) {
+    let running = match start(cfg, &transport, state_dir) {
         Ok(r) => r,
         Err(code) => return code,
     };
@@ -145,17 +138,33 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     exit
 }
 
+/// `run --scans N`: the built-in instrument measures N parts and no more,
+/// so the run does not stop in the middle of part N + 1 (and the next run
+/// does not find that part half measured); an I++ instrument likewise
+/// measures the plan N times, not N + 1.
+fn with_scans(d: DaemonConfig, scans: Option<usize>) -> (Config, Transport) {
+    let (mut cfg, mut transport) = (d.config, d.transport);
+    let Some(n) = scans else {
+        return (cfg, transport);
+    };
+    if let (0, Transport::Simulated) = (cfg.simulated.scans, &transport) {
+        cfg.simulated.scans = n;
+    }
+    if let Transport::Ipp { ipp, .. } = &mut transport {
+        ipp.max_passes = Some(n);
+    }
+    (cfg, transport)
+}
+
 /// What the daemon serves, for the start-up line: `plc=ADDR,http=ADDR`,
 /// `tcp-listen=ADDR`, or `none`.
-fn listen_addresses(cfg: &Config) -> String {
+fn listen_addresses(cfg: &Config, transport: &Transport) -> String {
     let plc = cfg.plc.iter().map(|p| format!("plc={}", p.listen));
     let http = cfg.http.iter().map(|h| format!("http={}", h.listen));
-    let device = cfg
-        .instrument
-        .listen
-        .iter()
-        .filter(|_| cfg.instrument.transport == TransportKind::TcpListen)
-        .map(|l| format!("tcp-listen={l}"));
+    let device = match transport {
+        Transport::TcpListen { listen, .. } => Some(format!("tcp-listen={listen}")),
+        _ => None,
+    };
     let listens: Vec<String> = plc.chain(http).chain(device).collect();
     if listens.is_empty() {
         "none".into()
@@ -165,7 +174,7 @@ fn listen_addresses(cfg: &Config) -> String {
 }
 
 /// Recovers the journals and starts every thread.
-fn start(cfg: Config, state_dir: PathBuf) -> Result<Running, ExitCode> {
+fn start(cfg: Config, transport: &Transport, state_dir: PathBuf) -> Result<Running, ExitCode> {
     let shared = Arc::new(Shared::new(cfg.clone()));
     let durable = Arc::new(Durable::default());
     let (acc, resume) = accumulator::Accumulator::recover(
@@ -210,7 +219,7 @@ fn start(cfg: Config, state_dir: PathBuf) -> Result<Running, ExitCode> {
         resume_token: resume.token,
         state_dir: state_dir.clone(),
     };
-    let source = span.in_scope(|| crate::sources::spawn(&cfg.instrument, link.as_deref(), ctx));
+    let source = span.in_scope(|| crate::sources::spawn(transport, link.as_deref(), ctx));
     let (Ok(accumulator), Ok(worker), Ok(source)) = (accumulator, worker, source) else {
         tracing::error!("cannot start the daemon threads");
         return Err(ExitCode::from(1));
@@ -474,19 +483,16 @@ fn reload(shared: &Shared, path: &Path) {
     match Config::load_daemon(path) {
         Ok(new) => {
             let old = shared.config();
-            if new.instrument != old.instrument
-                || new.state != old.state
-                || new.output != old.output
-            {
+            if !new.same_instrument(&old) || new.state != old.state || new.output != old.output {
                 tracing::warn!(
-                    "[instrument], [state] and [output] changes take effect at the next restart"
+                    "[instrument] and transport tables, [state] and [output] changes take effect at the next restart"
                 );
             }
             if new.mqtt != old.mqtt || new.plc != old.plc {
                 tracing::warn!("[mqtt] and [plc] changes take effect at the next restart");
             }
             let mut merged = new;
-            merged.instrument = old.instrument;
+            merged.keep_instrument_of(&old);
             merged.state = old.state;
             merged.output = old.output;
             shared.set_config(merged);

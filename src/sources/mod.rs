@@ -3,9 +3,13 @@
 //! [`Durable`] watermark says is on disk. Sources never import sinks or
 //! output.
 //!
-//! Adding a transport: a file here, a variant of
-//! `config::TransportKind` (with its keys in `config/instrument.rs`), and an
-//! arm in [`spawn`]; the compiler lists what else must know of it.
+//! Each source is given its variant of the typed [`Transport`], resolved
+//! once when the configuration was loaded: no source reads a key, nor
+//! stands a default in for one validation "guaranteed".
+//!
+//! Adding a transport: a file here, a variant of `config::TransportKind`
+//! and of `config::Transport` (its table and resolution in `config/`), and
+//! an arm in [`spawn`]; the compiler lists what else must know of it.
 
 pub mod async_tty;
 pub mod events;
@@ -17,7 +21,7 @@ pub mod serial;
 pub mod stream;
 pub mod xyz;
 
-use crate::config::{AckMode, InstrumentConfig, LineProtocol, TransportKind};
+use crate::config::{FolderConfig, IppConfig, Line, ModbusOptions, Transport};
 pub use events::{Durable, Event, WholeGrid};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::SyncSender;
@@ -71,56 +75,86 @@ pub struct Context {
     pub state_dir: PathBuf,
 }
 
-/// Starts the source thread of `ins`. `simulated` is the pty of the
+/// A serial port is never dropped for silence (only a TCP link to a
+/// device server can be half-open).
+const NO_IDLE_TIMEOUT: Duration = Duration::MAX;
+
+/// The built-in instrument's pty takes any speed; this is the one asked.
+const SIMULATED_BAUD: u32 = 115_200;
+
+/// Starts the source thread of `transport`. `simulated` is the pty of the
 /// built-in instrument (`transport = "simulated"`).
 pub fn spawn(
-    ins: &InstrumentConfig,
+    transport: &Transport,
     simulated: Option<&Path>,
     ctx: Context,
 ) -> std::io::Result<JoinHandle<()>> {
-    let run: Box<dyn FnOnce() + Send> = match ins.transport {
-        TransportKind::Serial => {
-            let path = ins.path.clone().unwrap_or_default();
+    let run: Box<dyn FnOnce() + Send> = match transport {
+        Transport::Serial { path, baud, line } => {
             let endpoint = Endpoint::Serial {
-                path,
-                baud: ins.baud,
+                path: path.clone(),
+                baud: *baud,
             };
-            line_source(ins, endpoint, ins.ack == AckMode::Cumulative, ctx)
+            line_source(Opener::new(endpoint, NO_IDLE_TIMEOUT), line, ctx)
         }
-        TransportKind::Tcp => {
-            let address = ins.address.clone().unwrap_or_default();
-            let endpoint = Endpoint::TcpConnect { address };
-            line_source(ins, endpoint, ins.ack == AckMode::Cumulative, ctx)
+        Transport::Tcp {
+            address,
+            idle_timeout,
+            line,
+        } => {
+            let endpoint = Endpoint::TcpConnect {
+                address: address.clone(),
+            };
+            line_source(Opener::new(endpoint, *idle_timeout), line, ctx)
         }
-        TransportKind::TcpListen => {
-            let listen = ins.listen.clone().unwrap_or_default();
-            let endpoint = Endpoint::TcpListen { listen };
-            line_source(ins, endpoint, ins.ack == AckMode::Cumulative, ctx)
+        Transport::TcpListen {
+            listen,
+            idle_timeout,
+            line,
+        } => {
+            let endpoint = Endpoint::TcpListen {
+                listen: listen.clone(),
+            };
+            line_source(Opener::new(endpoint, *idle_timeout), line, ctx)
         }
-        // The built-in instrument always acknowledges.
-        TransportKind::Simulated => {
-            let path = simulated.map(Path::to_path_buf).unwrap_or_default();
+        // The built-in instrument speaks CMML/1 and always acknowledges.
+        Transport::Simulated => {
+            let Some(path) = simulated else {
+                return Err(std::io::Error::other(
+                    "transport \"simulated\" without its pseudo-terminal",
+                ));
+            };
             let endpoint = Endpoint::Serial {
-                path,
-                baud: ins.baud,
+                path: path.to_path_buf(),
+                baud: SIMULATED_BAUD,
             };
-            line_source(ins, endpoint, true, ctx)
+            let line = Line::Cmml { acks: true };
+            line_source(Opener::new(endpoint, NO_IDLE_TIMEOUT), &line, ctx)
         }
-        TransportKind::ModbusTcp => {
-            let link = modbus::Link::Tcp(ins.address.clone().unwrap_or_default());
-            modbus_source(ins, link, ctx)
+        Transport::ModbusTcp { address, modbus } => {
+            modbus_source(modbus::Link::Tcp(address.clone()), modbus, ctx)
         }
-        TransportKind::Ipp => ipp_source(ins, ctx),
-        TransportKind::Folder => folder_source(ctx),
-        TransportKind::ModbusRtu => {
+        Transport::ModbusRtu {
+            path,
+            baud,
+            parity,
+            stop_bits,
+            modbus,
+        } => {
             let link = modbus::Link::Rtu {
-                path: ins.path.clone().unwrap_or_default(),
-                baud: ins.baud,
-                parity: ins.parity,
-                stop_bits: ins.stop_bits,
+                path: path.clone(),
+                baud: *baud,
+                parity: *parity,
+                stop_bits: *stop_bits,
             };
-            modbus_source(ins, link, ctx)
+            modbus_source(link, modbus, ctx)
         }
+        Transport::Ipp {
+            address,
+            timeout,
+            ipp,
+        } => ipp_source(address, *timeout, ipp, ctx),
+        Transport::Folder(folder) => folder_source(folder, ctx),
     };
     let span = tracing::Span::current();
     std::thread::Builder::new()
@@ -129,17 +163,11 @@ pub fn spawn(
 }
 
 /// A serial line (or a TCP link to one) speaking CMML/1 or plain xyz lists.
-fn line_source(
-    ins: &InstrumentConfig,
-    endpoint: Endpoint,
-    acks: bool,
-    ctx: Context,
-) -> Box<dyn FnOnce() + Send> {
-    let opener = Opener::new(endpoint, Duration::from_millis(ins.timeout_ms));
-    match ins.protocol {
-        LineProtocol::Cmml => {
+fn line_source(opener: Opener, line: &Line, ctx: Context) -> Box<dyn FnOnce() + Send> {
+    match line {
+        Line::Cmml { acks } => {
             let s = serial::SerialSource {
-                acks,
+                acks: *acks,
                 shared: ctx.shared,
                 durable: ctx.durable,
                 tx: ctx.tx,
@@ -147,16 +175,15 @@ fn line_source(
             };
             Box::new(move || s.run(opener))
         }
-        LineProtocol::Xyz => {
-            // Validation guarantees the lattice; [2, 2] only keeps this total.
-            let [nu, nv] = ins.lattice.unwrap_or([2, 2]);
+        Line::Xyz(x) => {
+            let [nu, nv] = x.lattice;
             let s = xyz::XyzSource {
-                format: ins.point_format(),
-                skip_header: ins.skip_header,
+                format: x.format.clone(),
+                skip_header: x.skip_header,
                 nu,
                 nv,
-                order: ins.order,
-                idle_gap: Duration::from_millis(ins.idle_gap_ms),
+                order: x.order,
+                idle_gap: x.idle_gap,
                 shared: ctx.shared,
                 tx: ctx.tx,
                 grid_counter: ctx.state_dir.join("xyz-next-grid"),
@@ -166,16 +193,17 @@ fn line_source(
     }
 }
 
-/// An I++ DME client measuring the `[ipp]` plan (validation guarantees
-/// the table).
-fn ipp_source(ins: &InstrumentConfig, ctx: Context) -> Box<dyn FnOnce() + Send> {
-    let Some(cfg) = ctx.shared.config().ipp else {
-        return Box::new(|| tracing::error!("transport \"ipp\" without an [ipp] table"));
-    };
+/// An I++ DME client measuring the `[ipp]` plan.
+fn ipp_source(
+    address: &str,
+    timeout: Duration,
+    ipp: &IppConfig,
+    ctx: Context,
+) -> Box<dyn FnOnce() + Send> {
     let s = ipp::IppSource {
-        address: ins.address.clone().unwrap_or_default(),
-        timeout: Duration::from_millis(ins.timeout_ms),
-        cfg,
+        address: address.to_string(),
+        timeout,
+        cfg: ipp.clone(),
         shared: ctx.shared,
         durable: ctx.durable,
         tx: ctx.tx,
@@ -185,13 +213,10 @@ fn ipp_source(ins: &InstrumentConfig, ctx: Context) -> Box<dyn FnOnce() + Send> 
     Box::new(move || s.run())
 }
 
-/// The watched export folder of `[folder]` (validation guarantees the table).
-fn folder_source(ctx: Context) -> Box<dyn FnOnce() + Send> {
-    let Some(cfg) = ctx.shared.config().folder else {
-        return Box::new(|| tracing::error!("transport \"folder\" without a [folder] table"));
-    };
+/// The watched export folder of `[folder]`.
+fn folder_source(folder: &FolderConfig, ctx: Context) -> Box<dyn FnOnce() + Send> {
     let s = folder::FolderSource {
-        cfg,
+        cfg: folder.clone(),
         shared: ctx.shared,
         durable: ctx.durable,
         tx: ctx.tx,
@@ -201,16 +226,16 @@ fn folder_source(ctx: Context) -> Box<dyn FnOnce() + Send> {
 }
 
 fn modbus_source(
-    ins: &InstrumentConfig,
     link: modbus::Link,
+    opts: &ModbusOptions,
     ctx: Context,
 ) -> Box<dyn FnOnce() + Send> {
     let s = modbus::ModbusSource {
         link,
-        unit_id: ins.unit_id,
-        word_order: ins.word_order,
-        poll: Duration::from_millis(ins.poll_interval_ms),
-        timeout: Duration::from_millis(ins.timeout_ms),
+        unit_id: opts.unit_id,
+        word_order: opts.word_order,
+        poll: opts.poll,
+        timeout: opts.timeout,
         shared: ctx.shared,
         durable: ctx.durable,
         tx: ctx.tx,

@@ -238,7 +238,7 @@ impl ModbusSource {
             (None, Some(o)) => Ok(o),
             (Some(want), Some(o)) if want == o => Ok(o),
             (Some(want), Some(o)) => Err(format!(
-                "word order mismatch: the device sends floats as {o:?} but instrument.word_order is {want:?}; refusing its data"
+                "word order mismatch: the device sends floats as {o:?} but the configured word_order is {want:?}; refusing its data"
             )),
         }
     }
