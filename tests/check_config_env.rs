@@ -320,3 +320,144 @@ fn a_missing_plan_file_is_named_at_its_key_and_a_damaged_one_at_its_line() {
     assert_eq!(o.code, Some(2), "{}", o.err);
     assert!(o.err.contains("nominal.csv:1:"), "{}", o.err);
 }
+
+/// `good(d)` on `transport`, with `tables` after it (from line 14).
+fn on(d: &Path, transport: &str, tables: &str) -> String {
+    good(d).replace("\"simulated\"", &format!("\"{transport}\"")) + "\n" + tables
+}
+
+#[test]
+fn a_transport_table_is_read_without_warnings_and_its_device_named_at_its_own_key() {
+    let d = Dir::new("serial-table");
+    let file = d.0.join("cmm.toml");
+    let tables = format!(
+        "[serial]\npath = \"{}/ttyUSB7\"\nbaud = 9600\nack = \"cumulative\"\n",
+        d.0.display()
+    );
+    std::fs::write(&file, on(&d.0, "serial", &tables)).unwrap();
+    let o = check(&file, &[], None);
+    assert_eq!(o.code, Some(1), "{}", o.err);
+    let want = format!(
+        "{}:15:1: key serial.path: the serial device",
+        file.display()
+    );
+    assert!(o.err.contains(&want), "{}", o.err);
+    assert!(!o.err.contains("warning"), "{}", o.err);
+    let o = check(&file, &["--no-environment"], None);
+    assert_eq!(o.code, Some(0), "{}", o.err);
+    assert_eq!(o.err, "", "a table gives no warning");
+    assert!(o.out.contains("[serial]\n") && o.out.contains("baud = 9600"), "{}", o.out);
+    assert!(o.out.contains("ok: cmm-07, serial, no sinks"), "{}", o.out);
+}
+
+#[test]
+fn flat_transport_keys_are_still_read_with_a_located_deprecation_warning_each() {
+    let d = Dir::new("flat");
+    let file = d.0.join("cmm.toml");
+    let text = good(&d.0).replace(
+        "transport = \"simulated\"\n",
+        "transport = \"tcp\"\naddress = \"127.0.0.1:4001\"\ntimeout_ms = 6000\nbaud = 9600\n",
+    );
+    std::fs::write(&file, text).unwrap();
+    let o = check(&file, &["--no-environment"], None);
+    assert_eq!(o.code, Some(0), "{}", o.err);
+    let at = |line: usize, key: &str| {
+        format!(
+            "freeformd: warning: {}:{line}:1: key instrument.{key}: ",
+            file.display()
+        )
+    };
+    for (line, key, says) in [
+        (4, "address", "is deprecated in [instrument]: write it in [tcp]"),
+        (5, "timeout_ms", "is deprecated in [instrument]: write it in [tcp]"),
+        (6, "baud", "is not used by transport \"tcp\""),
+    ] {
+        let want = format!("{}{says}", at(line, key));
+        assert!(o.err.contains(&want), "{want} not in {}", o.err);
+    }
+    // The old shape's echo is what it always was.
+    assert!(o.out.contains("address = \"127.0.0.1:4001\""), "{}", o.out);
+    assert!(o.out.contains("ok: cmm-07, tcp, no sinks"), "{}", o.out);
+}
+
+#[test]
+fn a_transport_key_given_flat_and_in_its_table_is_an_error_at_the_table_key() {
+    let d = Dir::new("twice");
+    let file = d.0.join("cmm.toml");
+    let text = on(
+        &d.0,
+        "modbus-tcp",
+        "[modbus]\naddress = \"127.0.0.1:502\"\nunit_id = 3\n",
+    )
+    .replace(
+        "transport = \"modbus-tcp\"\n",
+        "transport = \"modbus-tcp\"\nunit_id = 4\n",
+    );
+    std::fs::write(&file, text).unwrap();
+    let o = check(&file, &["--no-environment"], None);
+    assert_eq!(o.code, Some(2), "{}", o.err);
+    let want = format!(
+        "{}:17:1: key modbus.unit_id: is given twice, here and as instrument.unit_id",
+        file.display()
+    );
+    assert!(o.err.contains(&want), "{}", o.err);
+}
+
+#[test]
+fn a_wrong_key_in_a_transport_table_is_named_at_its_line() {
+    let d = Dir::new("wrong-key");
+    let file = d.0.join("cmm.toml");
+    for (transport, tables, line, key) in [
+        ("tcp", "[tcp]\nadress = \"127.0.0.1:4001\"\n", 15, "tcp.adress"),
+        (
+            "tcp",
+            "[tcp]\naddress = \"127.0.0.1:4001\"\ntimeout_ms = 0\n",
+            16,
+            "tcp.timeout_ms",
+        ),
+        (
+            "tcp-listen",
+            "[tcp]\naddress = \"127.0.0.1:4001\"\nlisten = \"0.0.0.0:4001\"\n",
+            15,
+            "tcp.address",
+        ),
+        (
+            "modbus-tcp",
+            "[modbus]\naddress = \"plc:502\"\nstop_bits = 2\n",
+            16,
+            "modbus.stop_bits",
+        ),
+        (
+            "serial",
+            "[serial]\npath = \"/dev/null\"\nprotocol = \"xyz\"\n[xyz]\nformat = \"X{x}{y}Z{z}\"\n",
+            18,
+            "xyz.format",
+        ),
+        ("serial", "[serial]\nbaud = 9600\n", 14, "serial.path"),
+    ] {
+        std::fs::write(&file, on(&d.0, transport, tables)).unwrap();
+        let o = check(&file, &["--no-environment"], None);
+        assert_eq!(o.code, Some(2), "{tables}: {}", o.err);
+        let want = format!("{}:{line}:", file.display());
+        assert!(
+            o.err.contains(&want) && o.err.contains(&format!("key {key}: ")),
+            "{tables}: {want} key {key} not in {}",
+            o.err
+        );
+    }
+}
+
+#[test]
+fn a_transport_table_the_transport_does_not_read_is_warned_at_its_header() {
+    let d = Dir::new("unused-table");
+    let file = d.0.join("cmm.toml");
+    let text = on(&d.0, "simulated", "[modbus]\naddress = \"plc:502\"\n");
+    std::fs::write(&file, text).unwrap();
+    let o = check(&file, &["--no-environment"], None);
+    assert_eq!(o.code, Some(0), "{}", o.err);
+    let want = format!(
+        "freeformd: warning: {}:14:1: key modbus: is not used by transport \"simulated\"",
+        file.display()
+    );
+    assert!(o.err.contains(&want), "{}", o.err);
+}

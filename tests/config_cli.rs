@@ -177,3 +177,24 @@ fn check_config_refuses_nonsense_that_used_to_pass_and_fail_later() {
         assert!(err.contains(": key "), "{name}: {err}");
     }
 }
+
+#[test]
+fn run_logs_each_deprecated_transport_key_at_its_file_line_and_key() {
+    let env = Env::new("cfg-deprecated");
+    let cfg = env.config(
+        "transport = \"simulated\"\nbaud = 9600",
+        "[simulated]\nrate = 50\n[fit]\ncontrol_points = [8, 8]\n",
+    );
+    let mut d = env.spawn(&cfg, 99);
+    let want = format!(
+        "{}:4:1: key instrument.baud: is not used by transport \"simulated\"",
+        cfg.display()
+    );
+    env.wait_until(Duration::from_secs(30), "no located warning logged", || {
+        env.log().contains(&want)
+    });
+    let log = env.log();
+    let starting = log.find("freeformd starting").unwrap_or(usize::MAX);
+    assert!(starting < log.find(&want).unwrap(), "{log}");
+    env.stop(&mut d);
+}

@@ -491,9 +491,9 @@ fn bad_config_files_exit_2_naming_the_key_and_line_and_start_nothing() {
         ),
         (
             "[instrument]\ntransport = \"modbus-tcp\"\n",
-            "instrument.address",
+            "modbus.address",
         ),
-        ("[instrument]\ntransport = \"serial\"\n", "instrument.path"),
+        ("[instrument]\ntransport = \"serial\"\n", "serial.path"),
     ];
     for (text, needle) in cases {
         let p = env.dir.join("cmm.toml");

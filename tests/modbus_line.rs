@@ -165,7 +165,7 @@ fn a_fixed_word_order_still_refuses_a_device_that_sends_another() {
     let mut d = env.spawn(&cfg, 1);
     env.wait_until(Duration::from_secs(30), "no mismatch logged", || {
         env.log()
-            .contains("the device sends floats as BADC but instrument.word_order is CDAB")
+            .contains("the device sends floats as BADC but the configured word_order is CDAB")
     });
     env.stop(&mut d);
     assert!(!env.grid_dir(1).join("result.json").exists());

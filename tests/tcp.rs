@@ -201,12 +201,12 @@ fn tcp_listen_survives_a_half_open_device_server_that_connects_again() {
 fn tcp_transports_without_their_address_are_config_errors_naming_the_key() {
     let env = Env::new("tcp-badcfg");
     let cases = [
-        ("transport = \"tcp\"\n", "instrument.address"),
+        ("transport = \"tcp\"\n", "tcp.address"),
         (
             "transport = \"tcp\"\naddress = \"cmm-gw\"\n",
             "instrument.address",
         ),
-        ("transport = \"tcp-listen\"\n", "instrument.listen"),
+        ("transport = \"tcp-listen\"\n", "tcp.listen"),
         (
             "transport = \"tcp-listen\"\nlisten = \"0.0.0.0:99999\"\n",
             "instrument.listen",

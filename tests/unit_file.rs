@@ -43,7 +43,7 @@ fn a_bad_configuration_exits_2_which_the_unit_never_restarts() {
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("instrument.path"), "{err}");
+    assert!(err.contains("serial.path"), "{err}");
     std::fs::remove_dir_all(&d).unwrap();
 }
 
