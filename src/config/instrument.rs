@@ -9,19 +9,23 @@ use crate::protocol::xyz_format::Template;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
-/// `transport = ...`
+/// `transport = ...`: the name; [`super::Transport`] is the resolved value
+/// with the transport's options.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "kebab-case")]
 pub enum TransportKind {
+    /// A serial port (`[serial]`).
     Serial,
+    /// Modbus TCP (`[modbus]`).
     ModbusTcp,
+    /// Modbus RTU on a serial line (`[modbus]`).
     ModbusRtu,
     Simulated,
-    /// A line protocol over TCP, connecting to a serial device server.
+    /// A line protocol over TCP, connecting to a serial device server (`[tcp]`).
     Tcp,
-    /// A line protocol over TCP, accepting one device server at a time.
+    /// A line protocol over TCP, accepting one device server at a time (`[tcp]`).
     TcpListen,
-    /// An I++ DME server (`address`, port 1294 by default); `[ipp]` says what to measure.
+    /// An I++ DME server; `[ipp]` says where and what to measure.
     Ipp,
     /// Result files a measuring program writes into a folder; `[folder]` says which.
     Folder,

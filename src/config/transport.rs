@@ -195,7 +195,9 @@ pub(super) struct Resolver<'a> {
     warnings: Vec<Finding>,
 }
 
-/// What a resolved configuration says, besides its [`Transport`].
+/// Where each transport key was read: its table, or `instrument` for a
+/// deprecated flat key (so a later finding, such as check-config's missing
+/// serial device, is named where the key was written).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Origins(Vec<(&'static str, &'static str)>);
 
@@ -207,6 +209,8 @@ impl Origins {
     }
 }
 
+/// What the resolution gives: the value, where its keys came from, and
+/// what the file earns a warning for.
 pub(super) struct Resolved {
     pub transport: Transport,
     pub origins: Origins,

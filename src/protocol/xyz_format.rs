@@ -1,5 +1,5 @@
 //! The shapes of a point line that controllers print, as data: parsed once
-//! from `[instrument] format` (with `separator`, `decimal` and `scale`)
+//! from `[xyz] format` (with `separator`, `decimal` and `scale`)
 //! into a [`PointFormat`], then applied to every line of an xyz list.
 //!
 //! - `"x,y,z"` (the default): three numbers split by `separator` (auto:

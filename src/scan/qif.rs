@@ -11,7 +11,7 @@
 //! the scan in its sets; the single points are then other features).
 //!
 //! QIF does not say which lattice node a point is, so the caller gives the
-//! lattice size and order (`[instrument] lattice`/`order`, `process
+//! lattice size and order (`[folder] lattice`/`order`, `process
 //! --lattice --order`), and the points must fill it exactly. A document
 //! freeformd wrote says it itself: its point set carries the attributes
 //! [`LATTICE_ATTRIBUTE`] (`nu nv`) and, when nodes were not measured,
@@ -181,7 +181,7 @@ impl fmt::Display for QifReadError {
             ),
             E::NoLattice { points, source } => write!(
                 f,
-                "the QIF document holds {points} points ({source}) but does not say which lattice node each is; give the lattice (process --lattice NU,NV --order raster|serpentine, or [instrument] lattice and order)"
+                "the QIF document holds {points} points ({source}) but does not say which lattice node each is; give the lattice (process --lattice NU,NV --order raster|serpentine, or [folder] lattice and order)"
             ),
             E::TooManyPoints { points } => write!(
                 f,
