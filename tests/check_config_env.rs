@@ -346,7 +346,11 @@ fn a_transport_table_is_read_without_warnings_and_its_device_named_at_its_own_ke
     let o = check(&file, &["--no-environment"], None);
     assert_eq!(o.code, Some(0), "{}", o.err);
     assert_eq!(o.err, "", "a table gives no warning");
-    assert!(o.out.contains("[serial]\n") && o.out.contains("baud = 9600"), "{}", o.out);
+    assert!(
+        o.out.contains("[serial]\n") && o.out.contains("baud = 9600"),
+        "{}",
+        o.out
+    );
     assert!(o.out.contains("ok: cmm-07, serial, no sinks"), "{}", o.out);
 }
 
@@ -368,8 +372,16 @@ fn flat_transport_keys_are_still_read_with_a_located_deprecation_warning_each() 
         )
     };
     for (line, key, says) in [
-        (4, "address", "is deprecated in [instrument]: write it in [tcp]"),
-        (5, "timeout_ms", "is deprecated in [instrument]: write it in [tcp]"),
+        (
+            4,
+            "address",
+            "is deprecated in [instrument]: write it in [tcp]",
+        ),
+        (
+            5,
+            "timeout_ms",
+            "is deprecated in [instrument]: write it in [tcp]",
+        ),
         (6, "baud", "is not used by transport \"tcp\""),
     ] {
         let want = format!("{}{says}", at(line, key));
@@ -408,7 +420,12 @@ fn a_wrong_key_in_a_transport_table_is_named_at_its_line() {
     let d = Dir::new("wrong-key");
     let file = d.0.join("cmm.toml");
     for (transport, tables, line, key) in [
-        ("tcp", "[tcp]\nadress = \"127.0.0.1:4001\"\n", 15, "tcp.adress"),
+        (
+            "tcp",
+            "[tcp]\nadress = \"127.0.0.1:4001\"\n",
+            15,
+            "tcp.adress",
+        ),
         (
             "tcp",
             "[tcp]\naddress = \"127.0.0.1:4001\"\ntimeout_ms = 0\n",

@@ -409,7 +409,11 @@ impl Serialize for InstrumentConfig {
             timeout_ms: flat.then(|| i.timeout_ms.unwrap_or(DEFAULT_TIMEOUT_MS)),
             protocol: flat.then(|| i.protocol.unwrap_or(LineProtocol::Cmml)),
             separator: flat.then(|| i.separator.unwrap_or(Separator::Auto)),
-            format: flat.then(|| i.format.clone().unwrap_or(Template::Split { fourth: false })),
+            format: flat.then(|| {
+                i.format
+                    .clone()
+                    .unwrap_or(Template::Split { fourth: false })
+            }),
             decimal: flat.then(|| i.decimal.unwrap_or(Decimal::Point)),
             scale: flat.then(|| i.scale.unwrap_or(DEFAULT_SCALE)),
             skip_header: flat.then(|| i.skip_header.unwrap_or(0)),

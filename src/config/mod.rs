@@ -25,13 +25,13 @@ pub use environment::environment_problems;
 pub use error::ConfigError;
 pub use folder::{FolderConfig, FolderFormat};
 pub use http::HttpConfig;
-use instrument::{
-    DEFAULT_BAUD, DEFAULT_IDLE_GAP_MS, DEFAULT_POLL_INTERVAL_MS, DEFAULT_SCALE, DEFAULT_TIMEOUT_MS,
-    DEFAULT_UNIT_ID,
-};
 pub use instrument::{
     AckMode, Decimal, InstrumentConfig, LineProtocol, Parity, Separator, StopBits, TransportKind,
     WordOrderSetting,
+};
+use instrument::{
+    DEFAULT_BAUD, DEFAULT_IDLE_GAP_MS, DEFAULT_POLL_INTERVAL_MS, DEFAULT_SCALE, DEFAULT_TIMEOUT_MS,
+    DEFAULT_UNIT_ID,
 };
 pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
 pub use line::{SerialConfig, TcpConfig, XyzConfig};

@@ -123,7 +123,12 @@ impl Polling {
         Ok(Polling {
             unit_id: r.pick(t, "unit_id", &m.unit_id, &f.unit_id)?,
             word_order: r.pick(t, "word_order", &m.word_order, &f.word_order)?,
-            poll_interval_ms: r.pick(t, "poll_interval_ms", &m.poll_interval_ms, &f.poll_interval_ms)?,
+            poll_interval_ms: r.pick(
+                t,
+                "poll_interval_ms",
+                &m.poll_interval_ms,
+                &f.poll_interval_ms,
+            )?,
             timeout_ms: r.pick(t, "timeout_ms", &m.timeout_ms, &f.timeout_ms)?,
         })
     }

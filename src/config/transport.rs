@@ -14,11 +14,11 @@
 //! ask a new transport for its keys and checks.
 
 use super::error::{find_key_line, find_table_line, Locator};
+use super::{Config, DEFAULT_TIMEOUT_MS};
 use super::{
     ConfigError, FolderConfig, InstrumentConfig, IppConfig, Parity, StopBits, TransportKind,
     WordOrderSetting,
 };
-use super::{Config, DEFAULT_TIMEOUT_MS};
 use crate::protocol::cmml::ScanOrder;
 use crate::protocol::xyz_format::PointFormat;
 use std::path::PathBuf;
@@ -29,7 +29,11 @@ use std::time::Duration;
 #[derive(Clone, Debug, PartialEq)]
 pub enum Transport {
     /// A serial port carrying a line protocol.
-    Serial { path: PathBuf, baud: u32, line: Line },
+    Serial {
+        path: PathBuf,
+        baud: u32,
+        line: Line,
+    },
     /// A line protocol over TCP, connecting to a serial device server.
     Tcp {
         address: String,
@@ -343,7 +347,11 @@ pub(super) fn positive_ms(
 }
 
 /// `baud`: positive (115200 when not given).
-pub(super) fn positive_baud(r: &Resolver, table: Table, value: Option<u32>) -> Result<u32, Finding> {
+pub(super) fn positive_baud(
+    r: &Resolver,
+    table: Table,
+    value: Option<u32>,
+) -> Result<u32, Finding> {
     match value.unwrap_or(super::DEFAULT_BAUD) {
         0 => Err(r.at(table, "baud", "must be positive".into())),
         baud => Ok(baud),
@@ -547,7 +555,10 @@ mod tests {
         else {
             panic!("not ipp");
         };
-        assert_eq!((address.as_str(), timeout), ("cmm:1294", Duration::from_secs(3)));
+        assert_eq!(
+            (address.as_str(), timeout),
+            ("cmm:1294", Duration::from_secs(3))
+        );
         let sim = "[instrument]\ntransport = \"simulated\"\n";
         assert_eq!(resolve(sim).unwrap(), (Transport::Simulated, vec![]));
     }
@@ -621,10 +632,16 @@ mod tests {
                 (Some(6), "instrument.unit_id"),
             ]
         );
-        assert!(warnings[0].message.contains("deprecated"), "{}", warnings[0]);
+        assert!(
+            warnings[0].message.contains("deprecated"),
+            "{}",
+            warnings[0]
+        );
         assert!(warnings[0].message.contains("[serial]"), "{}", warnings[0]);
         assert!(
-            warnings[3].message.contains("not used by transport \"serial\""),
+            warnings[3]
+                .message
+                .contains("not used by transport \"serial\""),
             "{}",
             warnings[3]
         );
@@ -676,8 +693,13 @@ mod tests {
             assert_eq!((l, k.as_str()), (Some(line), key), "{text}: {m}");
         }
         // An unknown key is the schema's located error.
-        let e = resolve("[instrument]\ntransport = \"tcp\"\n[tcp]\nadress = \"gw:1\"\n").unwrap_err();
-        assert_eq!((e.line, e.key.as_deref()), (Some(4), Some("tcp.adress")), "{e}");
+        let e =
+            resolve("[instrument]\ntransport = \"tcp\"\n[tcp]\nadress = \"gw:1\"\n").unwrap_err();
+        assert_eq!(
+            (e.line, e.key.as_deref()),
+            (Some(4), Some("tcp.adress")),
+            "{e}"
+        );
     }
 
     #[test]
