@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Condvar, Mutex, RwLock};
+use std::sync::{Arc, Condvar, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
 /// What the daemon is doing, as a closed set (the PLC's state register).
@@ -213,7 +213,9 @@ impl Metrics {
 /// State shared by the daemon's threads.
 pub struct Shared {
     pub instrument: String,
-    config: RwLock<Config>,
+    /// The configuration as one shared snapshot: a reader takes the `Arc`
+    /// (a reference count, not a copy of every table), a reload swaps it.
+    config: RwLock<Arc<Config>>,
     pub shutdown: AtomicBool,
     /// An unrecoverable error (the journal cannot be written): exit non-zero
     /// so systemd restarts us.
@@ -243,7 +245,7 @@ impl Shared {
     pub fn new(cfg: Config) -> Shared {
         Shared {
             instrument: cfg.instrument.name.clone(),
-            config: RwLock::new(cfg),
+            config: RwLock::new(Arc::new(cfg)),
             shutdown: AtomicBool::new(false),
             fatal: AtomicBool::new(false),
             sinks_stop: AtomicBool::new(false),
@@ -260,17 +262,19 @@ impl Shared {
         }
     }
 
-    /// A snapshot of the current configuration.
-    pub fn config(&self) -> Config {
+    /// A snapshot of the current configuration, cheap enough for every
+    /// point (it is shared, not copied); it stays as it is across a reload.
+    pub fn config(&self) -> Arc<Config> {
         match self.config.read() {
-            Ok(c) => c.clone(),
-            Err(p) => p.into_inner().clone(),
+            Ok(c) => Arc::clone(&c),
+            Err(p) => Arc::clone(&p.into_inner()),
         }
     }
 
+    /// Swaps in a reloaded configuration for every later snapshot.
     pub fn set_config(&self, cfg: Config) {
         if let Ok(mut c) = self.config.write() {
-            *c = cfg;
+            *c = Arc::new(cfg);
         }
     }
 
@@ -431,6 +435,26 @@ mod tests {
             h.observe(v);
         }
         assert_eq!((h.counts.clone(), h.count, h.sum), (vec![2, 1], 4, 10.0));
+    }
+
+    #[test]
+    fn a_configuration_snapshot_is_shared_not_copied() {
+        let mut cfg = Config::default();
+        cfg.instrument.name = "cmm-a".into();
+        let s = Shared::new(cfg);
+        // The accumulator asks for the configuration at every point and
+        // every 20 ms tick: two asks must be one Config, not two copies.
+        let (a, b) = (s.config(), s.config());
+        assert_eq!(
+            a.instrument.name.as_ptr(),
+            b.instrument.name.as_ptr(),
+            "each call copied the whole Config"
+        );
+        let mut next = Config::default();
+        next.instrument.name = "cmm-b".into();
+        s.set_config(next);
+        assert_eq!(s.config().instrument.name, "cmm-b");
+        assert_eq!(a.instrument.name, "cmm-a", "a snapshot outlives a reload");
     }
 
     #[test]

@@ -486,9 +486,9 @@ fn reload(shared: &Shared, path: &Path) {
                 tracing::warn!("[mqtt] and [plc] changes take effect at the next restart");
             }
             let mut merged = new;
-            merged.instrument = old.instrument;
-            merged.state = old.state;
-            merged.output = old.output;
+            merged.instrument = old.instrument.clone();
+            merged.state = old.state.clone();
+            merged.output = old.output.clone();
             shared.set_config(merged);
             tracing::info!(config = %path.display(), "configuration reloaded");
         }

@@ -169,7 +169,7 @@ fn line_source(
 /// An I++ DME client measuring the `[ipp]` plan (validation guarantees
 /// the table).
 fn ipp_source(ins: &InstrumentConfig, ctx: Context) -> Box<dyn FnOnce() + Send> {
-    let Some(cfg) = ctx.shared.config().ipp else {
+    let Some(cfg) = ctx.shared.config().ipp.clone() else {
         return Box::new(|| tracing::error!("transport \"ipp\" without an [ipp] table"));
     };
     let s = ipp::IppSource {
@@ -187,7 +187,7 @@ fn ipp_source(ins: &InstrumentConfig, ctx: Context) -> Box<dyn FnOnce() + Send> 
 
 /// The watched export folder of `[folder]` (validation guarantees the table).
 fn folder_source(ctx: Context) -> Box<dyn FnOnce() + Send> {
-    let Some(cfg) = ctx.shared.config().folder else {
+    let Some(cfg) = ctx.shared.config().folder.clone() else {
         return Box::new(|| tracing::error!("transport \"folder\" without a [folder] table"));
     };
     let s = folder::FolderSource {
