@@ -356,12 +356,7 @@ impl FolderSource {
     /// A new grid id and the file's claim, durable before anything is queued.
     fn claim(&self, at: &Path, name: &str, bytes: usize) -> std::io::Result<Claim> {
         std::fs::create_dir_all(self.state.join("seen"))?;
-        let counter = self.state.join("next-grid");
-        let grid_id = std::fs::read_to_string(&counter)
-            .ok()
-            .and_then(|s| s.trim().parse::<u32>().ok())
-            .unwrap_or(1);
-        write_atomic(&counter, format!("{}\n", grid_id + 1).as_bytes())?;
+        let grid_id = super::grid_counter::take(&self.state.join("next-grid"))?;
         let now = now_ms();
         let claim = Claim {
             grid_id,

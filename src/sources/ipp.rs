@@ -105,7 +105,13 @@ impl IppSource {
                 self.shared.sleep(Duration::from_millis(200));
                 continue;
             }
-            let g = grid.get_or_insert_with(|| self.start_grid(&plan));
+            if grid.is_none() {
+                grid = self.start_grid(&plan);
+            }
+            // None: the daemon stops before the grid's id could be kept.
+            let Some(g) = grid.as_mut() else {
+                continue;
+            };
             let result = self.session(&plan, g, &mut last_tag, &mut backoff);
             match result {
                 Ok(()) => {
@@ -171,26 +177,23 @@ impl IppSource {
         })
     }
 
-    fn start_grid(&self, plan: &Plan) -> Grid {
-        let id = std::fs::read_to_string(&self.grid_counter)
-            .ok()
-            .and_then(|s| s.trim().parse::<u32>().ok())
-            .unwrap_or(1);
-        let _ =
-            crate::util::fs::write_atomic(&self.grid_counter, format!("{}\n", id + 1).as_bytes());
+    /// A new grid under an id kept on disk first; `None` when the daemon
+    /// stops while the counter cannot be written.
+    fn start_grid(&self, plan: &Plan) -> Option<Grid> {
+        let id = super::grid_counter::take_retrying(&self.grid_counter, &self.shared)?;
         self.send(Event::GridStarted {
             grid_id: id,
             nu: plan.nu,
             nv: plan.nv,
             token: token(id, 0),
         });
-        Grid {
+        Some(Grid {
             id,
             next: 0,
             tries: 0,
             misses: 0,
             at: None,
-        }
+        })
     }
 
     /// One connection: set up, then measure from `g.next` to the end.

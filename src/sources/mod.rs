@@ -10,6 +10,7 @@
 pub mod async_tty;
 pub mod events;
 pub mod folder;
+pub mod grid_counter;
 pub mod ipp;
 pub mod modbus;
 pub mod seq;
