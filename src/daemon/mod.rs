@@ -202,12 +202,14 @@ fn start(cfg: Config, state_dir: PathBuf) -> Result<Running, ExitCode> {
     let worker = in_span("worker", Box::new(move || w.run()));
     let sinks = span.in_scope(|| start_sinks(&cfg, &shared, &state_dir));
     span.in_scope(|| start_http(&cfg, &shared, &state_dir));
-    let (simulator, link) = span.in_scope(|| start_simulator(&cfg, &state_dir, resume.grid_id))?;
+    let (simulator, link) =
+        span.in_scope(|| start_simulator(&cfg, &state_dir, resume.last_grid_id))?;
     let ctx = crate::sources::Context {
         shared: shared.clone(),
         durable,
         tx,
         resume_token: resume.token,
+        resume_grid: resume.grid_id,
         state_dir: state_dir.clone(),
     };
     let source = span.in_scope(|| crate::sources::spawn(&cfg.instrument, link.as_deref(), ctx));

@@ -65,8 +65,10 @@ pub struct Context {
     pub shared: Arc<crate::runtime::Shared>,
     pub durable: Arc<Durable>,
     pub tx: SyncSender<Event>,
-    /// Highest journaled token of the grid open at start-up.
+    /// Highest journaled token at start-up (where the stream goes on).
     pub resume_token: Option<u64>,
+    /// The grid still open at start-up, which the source resumes.
+    pub resume_grid: Option<u32>,
     /// The instance's state directory (the xyz source keeps its grid
     /// counter there).
     pub state_dir: PathBuf,
@@ -145,6 +147,7 @@ fn line_source(
                 durable: ctx.durable,
                 tx: ctx.tx,
                 resume_token: ctx.resume_token,
+                resume_grid: ctx.resume_grid,
             };
             Box::new(move || s.run(opener))
         }

@@ -21,8 +21,10 @@ pub struct SerialSource {
     pub shared: Arc<Shared>,
     pub durable: Arc<Durable>,
     pub tx: SyncSender<Event>,
-    /// Highest journaled token of the grid open at start-up.
+    /// Highest journaled token at start-up (where the stream goes on).
     pub resume_token: Option<u64>,
+    /// The grid still open at start-up: its silence watch is armed at once.
+    pub resume_grid: Option<u32>,
 }
 
 /// How the coordinates of the current device session are read.
@@ -72,7 +74,7 @@ impl SerialSource {
                 seq: SeqTracker::new(self.acks, self.resume_token),
                 units: SessionUnits::Convert(1.0),
                 bad_lines: LogThrottle::new(Duration::from_secs(10)),
-                grid_open: self.resume_token.is_some(),
+                grid_open: self.resume_grid.is_some(),
             },
             source: &self,
             splitter: LineSplitter::new(),

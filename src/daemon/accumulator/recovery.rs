@@ -19,9 +19,15 @@ use std::time::Instant;
 /// What the source needs to resume after a restart.
 #[derive(Clone, Debug, Default)]
 pub struct Resume {
-    /// Highest journaled token of the open grid, if any.
+    /// Highest journaled token of the newest journal, if any: where the
+    /// source's stream goes on (its grid may have closed at recovery).
     pub token: Option<u64>,
+    /// The grid still open after recovery (its journal had no END or
+    /// ABORT), which the source resumes.
     pub grid_id: Option<u32>,
+    /// The newest grid a journal held, open or closed at recovery (the
+    /// built-in instrument numbers its grids after it).
+    pub last_grid_id: Option<u32>,
 }
 
 impl Accumulator {
@@ -69,9 +75,11 @@ impl Accumulator {
         }
         if let Some((path, r)) = last {
             resume.token = Some(r.mark.max(high_token(&r)));
-            resume.grid_id = Some(r.grid_id);
+            resume.last_grid_id = Some(r.grid_id);
             acc.device_id = r.device_id.clone();
             acc.resume_grid(&path, r)?;
+            // Resumed only if its journal did not say it ended.
+            resume.grid_id = acc.grid.as_ref().map(|g| g.grid_id);
         }
         Ok((acc, resume))
     }

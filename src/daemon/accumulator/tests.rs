@@ -366,3 +366,27 @@ fn a_journal_with_a_damaged_header_gets_a_failure_record() {
         "{why}"
     );
 }
+
+#[test]
+fn a_journal_that_says_its_grid_ended_leaves_no_grid_to_resume() {
+    let f = fixture("resume-ended", |d| {
+        journal(d, 7, &[(11, 0), (12, 1)], Some(2));
+    });
+    assert_eq!(f.pending().len(), 1, "grid 7 is closed from its journal");
+    assert!(f.acc.grid.is_none());
+    assert_eq!(f.resume.grid_id, None, "no open grid is resumed");
+    assert_eq!(f.resume.last_grid_id, Some(7));
+    assert_eq!(f.resume.token, Some(12), "the stream goes on after it");
+}
+
+#[test]
+fn a_journal_without_an_end_is_resumed_as_the_open_grid() {
+    let f = fixture("resume-open", |d| {
+        journal(d, 7, &[(11, 0), (12, 1)], None);
+    });
+    assert!(f.pending().is_empty());
+    assert_eq!(
+        (f.resume.grid_id, f.resume.last_grid_id, f.resume.token),
+        (Some(7), Some(7), Some(12))
+    );
+}
