@@ -9,7 +9,6 @@ use crate::daemon::journal::JournalWriter;
 use crate::runtime::{DaemonState, Progress};
 use crate::scan::Scan;
 use crate::sources::WholeGrid;
-use crate::util::fs::sync_dir;
 use crate::util::time::now_ms;
 use std::sync::atomic::Ordering;
 use std::time::Instant;
@@ -74,7 +73,7 @@ impl Accumulator {
         };
         log_closed(&meta);
         self.flush_burst()?;
-        self.enqueue(&g.scan, &meta)?;
+        self.enqueue(&g.scan, &meta, None)?;
         self.shared.grids_closed.fetch_add(1, Ordering::SeqCst);
         count_closed(&self.shared.metrics, &meta);
         self.note_token(g.token);
@@ -343,8 +342,8 @@ impl Accumulator {
     }
 
     /// Closes the open grid: hands it to the worker (processing or a
-    /// recorded failure) through the persisted pending queue, then removes
-    /// its journal.
+    /// recorded failure) through the persisted pending queue, its journal
+    /// moved into the entry in the same step (`pending`).
     pub(super) fn finish(&mut self, complete: bool, reason: Option<String>) -> std::io::Result<()> {
         self.sync()?;
         let Some(g) = self.grid.take() else {
@@ -352,14 +351,8 @@ impl Accumulator {
         };
         let journal = g.journal.path().to_path_buf();
         let (scan, meta) = self.closed(g, complete, reason);
-        self.record(&scan, meta.clone())?;
-        self.durably("remove a closed journal", |acc| {
-            match std::fs::remove_file(&journal) {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
-                _ => {}
-            }
-            sync_dir(&acc.state_dir)
-        })?;
+        self.record(&scan, meta.clone(), Some(&journal))?;
+        super::crash_point("grid-queued");
         self.shared.grids_closed.fetch_add(1, Ordering::SeqCst);
         count_closed(&self.shared.metrics, &meta);
         self.shared.set_status(
@@ -432,6 +425,8 @@ impl Accumulator {
             reason: outcome.reason,
             ..GridMeta::default()
         };
-        self.record(scan, meta)
+        // A refusal is never merged into a burst of short-lived grids,
+        // however few points and little time it had.
+        self.queue_alone(scan, &meta, None)
     }
 }

@@ -6,8 +6,11 @@
 
 use super::progress::log_closed;
 use super::{Accumulator, GridMeta, Merged, SHORT_GRID_MS, SHORT_GRID_POINTS};
+use crate::daemon::journal::GridRecord;
 use crate::scan::Scan;
 use crate::util::fs::{sync_dir, write_json_atomic};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 /// A short-lived grid this soon after the previous one joins its burst...
@@ -17,6 +20,43 @@ const BURST_GAP: Duration = Duration::from_millis(SHORT_GRID_MS);
 const BURST_MAX: Duration = Duration::from_secs(10);
 /// The burst being merged, kept on disk so a crash loses none of it.
 pub(super) const BURST_FILE: &str = "short-grids.json";
+
+/// What `short-grids.json` holds: the merged record, and the grid merged
+/// last while its journal is being removed.
+#[derive(Serialize, Deserialize)]
+struct BurstFile {
+    #[serde(flatten)]
+    meta: GridMeta,
+    /// A journal of this grid found at the next start is in the burst
+    /// already (a crash came before its removal): it is removed, not
+    /// closed a second time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    closing: Option<GridKey>,
+}
+
+/// Which grid a journal or a record is: the device's grid id alone can
+/// repeat (a device reboot), with its start time it does not.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(super) struct GridKey {
+    grid_id: u32,
+    device_id: String,
+    started_ms: u64,
+}
+
+impl GridKey {
+    fn of_meta(m: &GridMeta) -> GridKey {
+        GridKey {
+            grid_id: m.grid_id,
+            device_id: m.device_id.clone(),
+            started_ms: m.started_ms,
+        }
+    }
+
+    pub(super) fn is_of(&self, r: &GridRecord) -> bool {
+        (self.grid_id, self.device_id.as_str(), self.started_ms)
+            == (r.grid_id, r.device_id.as_str(), r.started_ms)
+    }
+}
 
 /// Short-lived grids being merged into one record.
 pub(super) struct Burst {
@@ -35,13 +75,18 @@ impl Accumulator {
     }
 
     /// Queues the record of a closed grid, or merges a short-lived one
-    /// into the burst it belongs to.
-    pub(super) fn record(&mut self, scan: &Scan, meta: GridMeta) -> std::io::Result<()> {
+    /// into the burst it belongs to; the grid's `journal` goes with its
+    /// record (into the pending entry, or removed once the burst keeps it).
+    pub(super) fn record(
+        &mut self,
+        scan: &Scan,
+        meta: GridMeta,
+        journal: Option<&Path>,
+    ) -> std::io::Result<()> {
         if !is_short(&meta) {
-            log_closed(&meta);
-            self.flush_burst()?;
-            return self.enqueue(scan, &meta);
+            return self.queue_alone(scan, &meta, journal);
         }
+        let closing = journal.map(|_| GridKey::of_meta(&meta));
         let now = Instant::now();
         let follows = self.last_short.is_some_and(|t| now - t < BURST_GAP);
         self.last_short = Some(now);
@@ -61,17 +106,42 @@ impl Accumulator {
                     started: now,
                 });
             }
-            None => {
-                log_closed(&meta);
-                return self.enqueue(scan, &meta);
-            }
+            None => return self.queue_alone(scan, &meta, journal),
         }
         let file = self.state_dir.join(BURST_FILE);
-        let Some(b) = self.burst.as_ref().map(|b| b.meta.clone()) else {
+        let Some(meta) = self.burst.as_ref().map(|b| b.meta.clone()) else {
             return Ok(());
         };
+        let b = BurstFile { meta, closing };
         self.durably("keep the short-lived grids", |_| {
             write_json_atomic(&file, &b)
+        })?;
+        self.remove_journal(journal)
+    }
+
+    /// Queues a record of its own (never merged), after the burst's.
+    pub(super) fn queue_alone(
+        &mut self,
+        scan: &Scan,
+        meta: &GridMeta,
+        journal: Option<&Path>,
+    ) -> std::io::Result<()> {
+        log_closed(meta);
+        self.flush_burst()?;
+        self.enqueue(scan, meta, journal)
+    }
+
+    /// Removes the journal of a grid the burst now keeps.
+    fn remove_journal(&mut self, journal: Option<&Path>) -> std::io::Result<()> {
+        let Some(journal) = journal else {
+            return Ok(());
+        };
+        self.durably("remove a closed journal", |acc| {
+            match std::fs::remove_file(journal) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+                _ => {}
+            }
+            sync_dir(&acc.state_dir)
         })
     }
 
@@ -88,37 +158,38 @@ impl Accumulator {
                 "short-lived grids merged into one record"
             );
         }
-        self.enqueue(&Scan::new(0, 0), &b)?;
-        self.burst = None;
+        // The burst's file moves into its entry: a crash never queues
+        // the burst twice.
         let file = self.state_dir.join(BURST_FILE);
-        self.durably("remove the merged short-lived grids", |acc| {
-            match std::fs::remove_file(&file) {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
-                _ => {}
-            }
-            sync_dir(&acc.state_dir)
-        })
+        let moved = file.exists().then_some(file.as_path());
+        self.enqueue(&Scan::new(0, 0), &b, moved)?;
+        self.burst = None;
+        Ok(())
     }
 
-    /// A burst a crash interrupted gets its record now.
-    pub(super) fn recover_burst(&mut self) -> std::io::Result<()> {
+    /// A burst a crash interrupted gets its record now (its file moves
+    /// into the entry, as a journal does); returns the grid merged last
+    /// whose journal may have outlived the merge.
+    pub(super) fn recover_burst(&mut self) -> std::io::Result<Option<GridKey>> {
         let file = self.state_dir.join(BURST_FILE);
         let bytes = match std::fs::read(&file) {
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             r => r?,
         };
-        match serde_json::from_slice::<GridMeta>(&bytes) {
-            Ok(meta) => {
-                self.enqueue(&Scan::new(0, 0), &meta)?;
-                std::fs::remove_file(&file)?;
+        let closing = match serde_json::from_slice::<BurstFile>(&bytes) {
+            Ok(b) => {
+                self.enqueue(&Scan::new(0, 0), &b.meta, Some(&file))?;
+                b.closing
             }
             Err(e) => {
                 let to = file.with_extension("json.bad");
                 tracing::error!(file = %file.display(), moved_to = %to.display(), error = %e, "the record of merged short-lived grids cannot be read; set aside");
                 std::fs::rename(&file, &to)?;
+                None
             }
-        }
-        sync_dir(&self.state_dir)
+        };
+        sync_dir(&self.state_dir)?;
+        Ok(closing)
     }
 }
 

@@ -62,6 +62,18 @@ pub const SHORT_GRID_POINTS: usize = 10;
 /// ...that ended within this many ms of its start is short-lived.
 pub const SHORT_GRID_MS: u64 = 2_000;
 
+/// Fault injection for the crash tests (`tests/accumulator_crash.rs`):
+/// with `FREEFORMD_CRASH_AT=<point>` in its environment the daemon aborts
+/// at that point, as `kill -9` would stop it, so a test can crash it at an
+/// exact step. Points: `grid-queued` (a closed grid's pending entry is
+/// written). Read once per closed grid, so it costs nothing measurable.
+fn crash_point(point: &str) {
+    if std::env::var_os("FREEFORMD_CRASH_AT").is_some_and(|p| p == point) {
+        tracing::error!(point, "FREEFORMD_CRASH_AT: aborting here");
+        std::process::abort();
+    }
+}
+
 /// The acquisition state of one instrument: the open grid, the durable
 /// watermark, the burst being merged and the storage outage, if any.
 pub struct Accumulator {

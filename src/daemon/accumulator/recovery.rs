@@ -4,7 +4,7 @@
 //! restored as the open grid (or closed, when its journal says it ended).
 
 use super::assembly::OpenGrid;
-use super::pending::next_pending_seq;
+use super::pending::{complete_staged, next_pending_seq};
 use super::{Accumulator, Counters};
 use crate::daemon::journal::{replay, GridRecord, JournalWriter, Replay};
 use crate::runtime::Shared;
@@ -42,6 +42,9 @@ impl Accumulator {
         std::fs::create_dir_all(state_dir.join("pending"))?;
         std::fs::create_dir_all(state_dir.join("failed"))?;
         probe_writable(&state_dir)?;
+        for entry in complete_staged(&state_dir.join("pending"))? {
+            tracing::info!(entry = %entry.display(), "a grid queued as the daemon stopped was put in place");
+        }
         let mut acc = Accumulator {
             shared,
             durable,
@@ -59,8 +62,13 @@ impl Accumulator {
             outage: None,
             refused_session: false,
         };
-        acc.recover_burst()?;
+        let merged_last = acc.recover_burst()?;
         let mut records = acc.replay_journals()?;
+        // A journal of the grid the burst merged last is in the burst
+        // already (the crash came before its removal).
+        if let Some(key) = merged_last {
+            records.retain(|(path, r)| !(key.is_of(r) && removed_as_merged(path)));
+        }
         records.sort_by_key(|(_, r)| r.started_ms);
         let mut resume = Resume::default();
         let last = records.pop();
@@ -192,6 +200,13 @@ impl Accumulator {
             recovered: true,
         })
     }
+}
+
+/// Removes the journal of a grid the burst had merged before a crash;
+/// `false` (the grid is closed again) if it cannot be removed.
+fn removed_as_merged(journal: &Path) -> bool {
+    tracing::info!(journal = %journal.display(), "journal of a grid already merged into a burst removed");
+    std::fs::remove_file(journal).is_ok()
 }
 
 /// Fails unless a file can be created, written, synced and removed in

@@ -368,6 +368,31 @@ fn a_journal_with_a_damaged_header_gets_a_failure_record() {
 }
 
 #[test]
+fn a_refused_grid_is_never_merged_into_a_burst_of_short_grids() {
+    let mut f = fixture("refusal-burst", |_| {});
+    // Grids 1..=3 each superseded at once: 1 alone, 2 and 3 a burst.
+    for g in 1..=3 {
+        f.feed([start(g, g as u64 * 10), pt(g, 0, 0.0, g as u64 * 10 + 1)]);
+    }
+    // An oversized GRID: grid 3 ends, grid 4 is refused (0 points, ended
+    // as it began: short-lived to look at, but a refusal).
+    f.feed([Event::GridStarted {
+        grid_id: 4,
+        nu: 100_000,
+        nv: 100_000,
+        token: 40,
+    }]);
+    f.feed(grid(5, &[0, 1, 2, 3, 4, 5], Some(6)));
+    let q = f.pending();
+    let ids: Vec<u32> = q.iter().map(|(m, _)| m.grid_id).collect();
+    assert_eq!(ids, [1, 2, 4, 5], "the refusal has a record of its own");
+    assert_eq!(q[1].0.merged.as_ref().map(|m| m.grids), Some(2));
+    assert_eq!(q[2].0.merged, None);
+    let why = q[2].0.reason.as_deref().unwrap();
+    assert!(why.starts_with("GRID 4 of 100000 x 100000"), "{why}");
+}
+
+#[test]
 fn a_journal_that_says_its_grid_ended_leaves_no_grid_to_resume() {
     let f = fixture("resume-ended", |d| {
         journal(d, 7, &[(11, 0), (12, 1)], Some(2));
@@ -389,4 +414,97 @@ fn a_journal_without_an_end_is_resumed_as_the_open_grid() {
         (f.resume.grid_id, f.resume.last_grid_id, f.resume.token),
         (Some(7), Some(7), Some(12))
     );
+}
+
+/// The pending entry of grid 7, staged (hidden) with its journal moved
+/// into it, as a crash just before the entry's last rename leaves it.
+fn staged_with_journal(d: &Path) {
+    let p = journal(d, 7, &[(11, 0), (12, 1)], Some(2));
+    let stage = d.join("pending").join(".00000001-grid-7.tmp");
+    std::fs::create_dir_all(&stage).unwrap();
+    let meta = GridMeta {
+        grid_id: 7,
+        started_ms: 1,
+        ended_ms: 5,
+        points: 2,
+        ..GridMeta::default()
+    };
+    write_json_atomic(&stage.join("meta.json"), &meta).unwrap();
+    std::fs::write(stage.join("scan.csv"), Scan::new(2, 3).to_csv()).unwrap();
+    std::fs::rename(&p, stage.join("journal")).unwrap();
+}
+
+#[test]
+fn a_grid_whose_entry_was_staged_with_its_journal_is_queued_once_at_the_next_start() {
+    let f = fixture("staged", |d| {
+        std::fs::create_dir_all(d.join("pending")).unwrap();
+        staged_with_journal(d);
+    });
+    let q = f.pending();
+    assert_eq!(q.len(), 1, "the staged entry is the grid's one record");
+    assert_eq!((q[0].0.grid_id, q[0].0.ended_ms), (7, 5));
+    assert!(!f.dir.join("grid-7.journal").exists());
+    assert_eq!(f.resume.grid_id, None);
+}
+
+#[test]
+fn a_closed_grid_leaves_its_journal_only_inside_its_pending_entry() {
+    let mut f = fixture("closed-journal", |_| {});
+    f.feed(grid(7, &[0, 1, 2, 3, 4, 5], Some(6)));
+    let entries = visible_entries(&f.dir.join("pending")).unwrap();
+    assert_eq!(entries.len(), 1);
+    assert!(entries[0].join("journal").exists(), "{entries:?}");
+    assert!(!f.dir.join("grid-7.journal").exists());
+    // The next start finds nothing to close again.
+    let shared = Arc::new(Shared::new(Config::default()));
+    let (_, resume) =
+        Accumulator::recover(shared, Arc::new(Durable::default()), f.dir.clone()).unwrap();
+    assert_eq!(resume.token, None);
+    assert_eq!(visible_entries(&f.dir.join("pending")).unwrap().len(), 1);
+}
+
+#[test]
+fn a_short_grid_whose_journal_outlived_its_merge_is_not_closed_again() {
+    let f = fixture("burst-journal", |d| {
+        journal(d, 5, &[(11, 0)], None);
+        // The burst as written just before grid 5's journal would have
+        // been removed.
+        let burst = serde_json::json!({
+            "instrument": "t", "grid_id": 2, "device_id": "CMM01", "nu": 0, "nv": 0,
+            "started_ms": 1, "ended_ms": 3, "points": 4, "coverage": 0.0,
+            "complete": false, "process": false, "reason": "4 grids (2 to 5)",
+            "counters": Counters::default(), "recovered": false,
+            "merged": {"grids": 4, "first_grid_id": 2, "last_grid_id": 5, "points": 4},
+            "closing": {"grid_id": 5, "device_id": "CMM01", "started_ms": 1}
+        });
+        write_json_atomic(&d.join(BURST_FILE), &burst).unwrap();
+    });
+    let q = f.pending();
+    assert_eq!(q.len(), 1, "the burst once, grid 5 not again");
+    assert_eq!(q[0].0.merged.as_ref().map(|m| m.last_grid_id), Some(5));
+    assert!(!f.dir.join("grid-5.journal").exists());
+    assert_eq!(f.resume.grid_id, None);
+    assert!(!f.dir.join(BURST_FILE).exists());
+}
+
+#[test]
+fn a_grid_read_whole_and_one_assembled_are_judged_by_one_rule() {
+    let min = 0.9;
+    // Every node: complete and processed, no reason.
+    let all = GridOutcome::judge(6, 6, true, Vec::new(), min);
+    assert_eq!((all.complete, all.process, all.reason), (true, true, None));
+    // Announced complete but no point: neither.
+    let none = GridOutcome::judge(0, 6, true, Vec::new(), min);
+    assert!(!none.complete && !none.process);
+    assert_eq!(
+        none.reason.as_deref(),
+        Some("no point arrived; coverage 0.0 % is below min_coverage 90.0 %")
+    );
+    // Incomplete above min_coverage: processed with its reason.
+    let most = GridOutcome::judge(19, 20, false, vec!["END announced 20".into()], min);
+    assert!(!most.complete && most.process);
+    assert_eq!(most.reason.as_deref(), Some("END announced 20"));
+    // A refusal: never processed.
+    let refused = GridOutcome::refused("GRID too big".into());
+    assert!(!refused.process && refused.reason.is_some());
 }
