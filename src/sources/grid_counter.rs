@@ -57,3 +57,32 @@ pub fn take_retrying(path: &Path, shared: &Shared) -> Option<u32> {
         shared.sleep(backoff.next_delay());
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    #[test]
+    fn a_stop_ends_the_retries_without_handing_out_an_id() {
+        let dir = std::env::temp_dir().join(format!("freeformd-counter-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // The counter's directory is a file: no write there can succeed.
+        std::fs::write(dir.join("state"), b"not a directory").unwrap();
+        let counter = dir.join("state").join("next-grid");
+        let shared = std::sync::Arc::new(Shared::new(Config::default()));
+        let stopper = shared.clone();
+        let t = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(300));
+            stopper.shutdown.store(true, Ordering::SeqCst);
+        });
+        assert_eq!(take_retrying(&counter, &shared), None);
+        assert_eq!(shared.state(), DaemonState::StorageNotWritable);
+        t.join().unwrap();
+        // Once it can be written, ids follow each other.
+        let counter = dir.join("next-grid");
+        assert_eq!((take(&counter).unwrap(), take(&counter).unwrap()), (1, 2));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
