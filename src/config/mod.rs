@@ -35,12 +35,12 @@ use instrument::{
     DEFAULT_UNIT_ID,
 };
 pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
+pub use line::{SerialConfig, TcpConfig, XyzConfig};
+pub use modbus::ModbusConfig;
 pub use output::{
     aqdef_text_problem, is_figure_name, AqdefCharacteristic, AqdefConfig, FileName, OutputFormat,
     QifConfig, Writer, FAILURE_JSON, GRID_JSON, POINTS_CSV, RESULT_JSON, SCAN_CSV,
 };
-pub use line::{SerialConfig, TcpConfig, XyzConfig};
-pub use modbus::ModbusConfig;
 pub use processing::{ControlPointsChoice, FilterConfig, FitConfig, ParametersConfig, SchemeName};
 pub use reference::{nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice};
 pub use service::{

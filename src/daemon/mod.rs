@@ -211,12 +211,14 @@ fn start(cfg: Config, transport: &Transport, state_dir: PathBuf) -> Result<Runni
     let worker = in_span("worker", Box::new(move || w.run()));
     let sinks = span.in_scope(|| start_sinks(&cfg, &shared, &state_dir));
     span.in_scope(|| start_http(&cfg, &shared, &state_dir));
-    let (simulator, link) = span.in_scope(|| start_simulator(&cfg, &state_dir, resume.grid_id))?;
+    let (simulator, link) =
+        span.in_scope(|| start_simulator(&cfg, &state_dir, resume.last_grid_id))?;
     let ctx = crate::sources::Context {
         shared: shared.clone(),
         durable,
         tx,
         resume_token: resume.token,
+        resume_grid: resume.grid_id,
         state_dir: state_dir.clone(),
     };
     let source = span.in_scope(|| crate::sources::spawn(transport, link.as_deref(), ctx));
@@ -493,8 +495,8 @@ fn reload(shared: &Shared, path: &Path) {
             }
             let mut merged = new;
             merged.keep_instrument_of(&old);
-            merged.state = old.state;
-            merged.output = old.output;
+            merged.state = old.state.clone();
+            merged.output = old.output.clone();
             shared.set_config(merged);
             tracing::info!(config = %path.display(), "configuration reloaded");
         }
