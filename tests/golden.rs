@@ -18,8 +18,8 @@
 
 mod common;
 
+use cmm_sim::serial::{SerialOptions, SerialSim};
 use common::{assert_schema, assert_summary, bin, free_port, small, validate_qif, Env};
-use freeformd::sim::serial::{SerialOptions, SerialSim};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;

@@ -7,12 +7,12 @@
 //! `chattr +i` when run as root, `chmod` otherwise; a test that cannot make
 //! its fault happen here says so and passes without checking).
 
+use cmm_sim::modbus::{ModbusDeviceFaults, ModbusFaults, ModbusOptions, ModbusSim};
+use cmm_sim::serial::{Hold, SerialDeviceFaults, SerialOptions, SerialSim};
 use freeformd::daemon::accumulator::GridMeta;
 use freeformd::daemon::journal::JournalWriter;
 use freeformd::output::record::Counters;
 use freeformd::scan::Scan;
-use freeformd::sim::modbus::{ModbusDeviceFaults, ModbusFaults, ModbusOptions, ModbusSim};
-use freeformd::sim::serial::{Hold, SerialDeviceFaults, SerialOptions, SerialSim};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,5 +1,5 @@
 //! `freeformd run` with `transport = "ipp"` against the simulated I++ DME
-//! server (`freeformd::sim::ipp`) over loopback TCP: the daemon drives the
+//! server (`cmm_sim::ipp`) over loopback TCP: the daemon drives the
 //! probe over a 30 × 20 plan on the textured knee, placed in the machine at
 //! a non-trivial pose, and every stored point must lie on the server's true
 //! surface within 1e-6 mm, each node measured once, with no protocol rule
@@ -7,10 +7,10 @@
 
 mod common;
 
+use cmm_sim::ipp::{height, plan_csv, IppFaults, IppOptions, IppSim, SimStats};
 use common::{bin, Env, FAST};
 use freeformd::protocol::ipp::Csy;
 use freeformd::scan::Scan;
-use freeformd::sim::ipp::{height, plan_csv, IppFaults, IppOptions, IppSim, SimStats};
 use freeformd::sim::Surface;
 use std::process::Command;
 use std::time::Duration;

@@ -2,15 +2,15 @@
 //! the NIST I++ DME test suite's command and response files
 //! (`tests/ipp_nist/`, from the NIST test suite 3.0 for I++ DME 1.4) and the
 //! example dialogues of the I++ DME specification 1.4.3 (sections 6.2.3.1,
-//! 6.3.1.7, 7.1–7.3), replayed over loopback TCP against `sim::ipp`.
+//! 6.3.1.7, 7.1–7.3), replayed over loopback TCP against `cmm_sim::ipp`.
 //! Plus property tests: any bytes never panic the splitter or the parsers,
 //! and what the formatter writes parses back to the same value.
 
+use cmm_sim::ipp::{IppOptions, IppSim};
 use freeformd::protocol::ipp::{
     format_command, format_response, parse_command, parse_items, parse_response, LineSplitter,
     Reply, Tag, MAX_LINE,
 };
-use freeformd::sim::ipp::{IppOptions, IppSim};
 use proptest::prelude::*;
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
@@ -217,7 +217,7 @@ fn the_specification_dialogues_get_the_specified_replies() {
         ["00013 &", "00013 %"]
     );
     // The surface under (2, 4) of the part frame, 30 mm below its origin.
-    let z = freeformd::sim::ipp::height(&IppOptions::default(), 12.0, 24.0).unwrap() - 30.0;
+    let z = cmm_sim::ipp::height(&IppOptions::default(), 12.0, 24.0).unwrap() - 30.0;
     let m = c.say(&format!("00015 PtMeas(X(2), Y(4), Z({z}), IJK(0,0,1))"));
     assert_eq!(m.len(), 3, "{m:?}");
     assert_eq!(names(&m[1]), ["X", "Y", "Z", "IJK", "ER"]);

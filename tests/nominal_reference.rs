@@ -669,10 +669,10 @@ fn on_a_cylinder_the_alignment_holds_the_axial_translation_and_rotation_fixed() 
 /// here from scan.csv and plan.csv by plain parsing.
 #[test]
 fn with_transport_ipp_the_plan_is_the_nominal_reference() {
+    use cmm_sim::ipp::{plan_csv, IppOptions, IppSim};
     use common::Env;
     use freeformd::output::record::NormalsFrom;
     use freeformd::protocol::ipp::Csy;
-    use freeformd::sim::ipp::{plan_csv, IppOptions, IppSim};
     use freeformd::sim::Surface;
     const POSE: [f64; 6] = [120.0, 80.0, -40.0, 12.0, 30.0, -20.0];
     let env = Env::new("nominal-ipp");

@@ -31,7 +31,7 @@ pub use processing::{ControlPointsChoice, FilterConfig, FitConfig, ParametersCon
 pub use reference::{nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice};
 pub use service::{
     LogConfig, LogFormat, OutputConfig, PlotsConfig, RetentionConfig, ScanConfig, SimulatedConfig,
-    SimulatedWaviness, StateConfig, DEFAULT_FONT,
+    SimulatedWaviness, StateConfig, SurfaceName, DEFAULT_FONT,
 };
 pub use sinks::{
     aqdef_text_problem, is_figure_name, AqdefCharacteristic, AqdefConfig, MqttConfig, PlcConfig,

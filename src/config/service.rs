@@ -2,7 +2,6 @@
 //! `[simulated]`, `[plots]` and `[log]`.
 
 use super::Problem;
-use crate::sim::SurfaceName;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -141,6 +140,50 @@ impl Default for StateConfig {
             sync_ms: default_sync_ms(),
             max_pending: default_max_pending(),
         }
+    }
+}
+
+/// The parts the built-in instrument can play, by name (`[simulated]
+/// surface`, and `cmm-sim --surface`). A name, not the part: the daemon
+/// maps it to the simulator's `sim::Surface` (with the radius it uses), so
+/// the configuration does not depend on the simulator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SurfaceName {
+    Paper,
+    Knee,
+    Plane,
+    Sphere,
+    Cylinder,
+}
+
+impl SurfaceName {
+    pub const ALL: [SurfaceName; 5] = [
+        SurfaceName::Paper,
+        SurfaceName::Knee,
+        SurfaceName::Plane,
+        SurfaceName::Sphere,
+        SurfaceName::Cylinder,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SurfaceName::Paper => "paper",
+            SurfaceName::Knee => "knee",
+            SurfaceName::Plane => "plane",
+            SurfaceName::Sphere => "sphere",
+            SurfaceName::Cylinder => "cylinder",
+        }
+    }
+}
+
+impl std::str::FromStr for SurfaceName {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        SurfaceName::ALL
+            .into_iter()
+            .find(|n| n.as_str() == s)
+            .ok_or_else(|| format!("unknown surface {s:?} (paper, knee, plane, sphere, cylinder)"))
     }
 }
 

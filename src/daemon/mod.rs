@@ -20,10 +20,11 @@ pub mod retention;
 pub mod status;
 pub mod worker;
 
-use crate::config::{Config, TransportKind};
+use crate::config::{Config, SurfaceName, TransportKind};
 use crate::output::record::{Files, Record, Summary};
 use crate::runtime::{sd_notify, DaemonState, Shared};
-use crate::sim::serial::SerialSim;
+use crate::sim::device::{CmmlDevice, DeviceOptions};
+use crate::sim::Surface;
 use crate::sinks::plc::{PlcResult, PlcState};
 use crate::sinks::Outbox;
 use crate::sources::{Durable, Event};
@@ -51,7 +52,7 @@ struct Running {
     accumulator: JoinHandle<()>,
     worker: JoinHandle<()>,
     sinks: Vec<JoinHandle<()>>,
-    simulator: Option<SerialSim>,
+    simulator: Option<CmmlDevice>,
     span: tracing::Span,
 }
 
@@ -502,7 +503,7 @@ fn start_simulator(
     cfg: &Config,
     state_dir: &Path,
     open_grid: Option<u32>,
-) -> Result<(Option<SerialSim>, Option<PathBuf>), ExitCode> {
+) -> Result<(Option<CmmlDevice>, Option<PathBuf>), ExitCode> {
     if cfg.instrument.transport != TransportKind::Simulated {
         return Ok((None, None));
     }
@@ -519,30 +520,26 @@ fn start_simulator(
     }
 }
 
-fn simulator(cfg: &Config, link: &Path, open_grid: Option<u32>) -> std::io::Result<SerialSim> {
+fn simulator(cfg: &Config, link: &Path, open_grid: Option<u32>) -> std::io::Result<CmmlDevice> {
     let s = &cfg.simulated;
     let count = if s.scans == 0 { usize::MAX } else { s.scans };
     let parts = s.clone();
     let scans = (0..count).map(move |k| simulated_part(&parts, k));
     let first_grid_id = next_grid_id(&cfg.output.dir.join(&cfg.instrument.name))
         .max(open_grid.map_or(1, |g| g.saturating_add(1)));
-    let opts = crate::sim::serial::SerialOptions {
+    let opts = DeviceOptions {
+        first_grid_id,
         rate: s.rate,
         idle: Duration::from_millis(s.idle_ms),
-        acks: true,
-        linger: true,
-        link: Some(link.to_path_buf()),
-        seed: s.seed,
-        first_grid_id,
-        ..Default::default()
+        link: link.to_path_buf(),
     };
-    SerialSim::start(scans, opts)
+    CmmlDevice::start(scans, opts)
 }
 
 /// The `k`-th part (0-based) the built-in instrument measures.
 fn simulated_part(s: &crate::config::SimulatedConfig, k: usize) -> crate::scan::Scan {
     use crate::sim::{generate, ScanSpec};
-    let mut spec = ScanSpec::for_surface(s.surface.surface(10.0));
+    let mut spec = ScanSpec::for_surface(simulated_surface(s.surface));
     if let Some([nu, nv]) = s.lattice {
         (spec.nu, spec.nv) = (nu, nv);
     }
@@ -556,6 +553,18 @@ fn simulated_part(s: &crate::config::SimulatedConfig, k: usize) -> crate::scan::
     spec.texture.random = Some((s.sq_of_part(k), s.correlation_mm));
     spec.texture.sine = s.waviness.map(|w| (w.amplitude_mm, w.wavelength_mm));
     generate(&spec).scan
+}
+
+/// The part `[simulated] surface` names; the sphere and the cylinder have
+/// a radius of 10 mm.
+fn simulated_surface(name: SurfaceName) -> Surface {
+    match name {
+        SurfaceName::Paper => Surface::Paper,
+        SurfaceName::Knee => Surface::Knee,
+        SurfaceName::Plane => Surface::Plane,
+        SurfaceName::Sphere => Surface::Sphere { radius: 10.0 },
+        SurfaceName::Cylinder => Surface::Cylinder { radius: 10.0 },
+    }
 }
 
 /// One past the largest grid id with a result directory under `dir`, so

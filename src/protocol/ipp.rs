@@ -1,6 +1,6 @@
 //! The I++ DME line codec (specification 1.4.3, sections 6.1 and 6.2),
 //! shared by the daemon's client (`sources::ipp`) and the simulated server
-//! (`sim::ipp`). Pure: no I/O.
+//! (`cmm_sim::ipp`). Pure: no I/O.
 //!
 //! A line is ASCII 32–126 ended by CR LF, at most [`MAX_LINE`] characters.
 //! A client line is a 5-character tag, a space and a method call; a server

@@ -245,17 +245,13 @@ fn main() -> ExitCode {
 }
 
 fn spec_of(part: &PartArgs) -> Result<ScanSpec, String> {
-    let surface = part
-        .surface
-        .parse::<SurfaceName>()
-        .map_err(|_| {
-            format!(
-                "unknown surface {:?} (paper, knee, plane, sphere, cylinder, file:PATH)",
-                part.surface
-            )
-        })?
-        .surface(part.radius);
-    let mut spec = ScanSpec::for_surface(surface);
+    let name = part.surface.parse::<SurfaceName>().map_err(|_| {
+        format!(
+            "unknown surface {:?} (paper, knee, plane, sphere, cylinder, file:PATH)",
+            part.surface
+        )
+    })?;
+    let mut spec = ScanSpec::for_surface(cmm_sim::part(name, part.radius));
     if let Some(l) = &part.lattice {
         let parts: Vec<Option<usize>> = l.split(',').map(|s| s.trim().parse().ok()).collect();
         match parts.as_slice() {
@@ -306,8 +302,7 @@ fn scans_of(part: &PartArgs, count: usize) -> Result<Vec<Scan>, String> {
 
 /// `generate --plan`: the nominal lattice of the part's form for `[ipp]`.
 fn run_plan(part: &PartArgs, plan: &PathBuf) -> Result<(), ExitCode> {
-    let text =
-        spec_of(part).map(|s| freeformd::sim::ipp::plan_csv(&s.surface, s.nu, s.nv, s.spacing));
+    let text = spec_of(part).map(|s| cmm_sim::ipp::plan_csv(&s.surface, s.nu, s.nv, s.spacing));
     match text.map(|t| std::fs::write(plan, t).map_err(|e| format!("{}: {e}", plan.display()))) {
         Ok(Ok(())) => Ok(()),
         Ok(Err(e)) | Err(e) => {

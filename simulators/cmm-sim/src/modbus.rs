@@ -4,12 +4,12 @@
 //! injection: slow and missing replies, exception responses, a wrong word
 //! order, and dropped connections.
 
-use crate::protocol::cmml::ScanOrder;
-use crate::protocol::modbus_map::{
+use freeformd::protocol::cmml::ScanOrder;
+use freeformd::protocol::modbus_map::{
     self as map, command, encode_u32, encode_window, holding, input, status, Record, WordOrder,
 };
-use crate::scan::Scan;
-use crate::sim::Rng;
+use freeformd::scan::Scan;
+use freeformd::sim::Rng;
 use std::collections::VecDeque;
 use std::io;
 use std::net::SocketAddr;
@@ -647,8 +647,8 @@ impl ModbusSim {
         link: Option<PathBuf>,
     ) -> io::Result<ModbusSim> {
         use serialport::SerialPort;
-        let (mut master, slave) = crate::sim::serial::open_pair(link.as_deref())?;
-        let path = crate::sim::serial::port_path(&slave, link.as_deref());
+        let (mut master, slave) = freeformd::sim::pty::open_pair(link.as_deref())?;
+        let path = freeformd::sim::pty::port_path(&slave, link.as_deref());
         let line = slave.try_clone_native().map_err(io::Error::other)?;
         master
             .set_timeout(Duration::from_millis(5))

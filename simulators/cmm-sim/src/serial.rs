@@ -10,11 +10,11 @@
 
 pub use super::wire::TcpRole;
 use super::wire::Wire;
-use crate::protocol::cmml::{
+use freeformd::protocol::cmml::{
     parse_host_line, Chunk, DeviceState, HostMessage, LineSplitter, Message, ScanOrder, Units,
 };
-use crate::scan::Scan;
-use crate::sim::Rng;
+use freeformd::scan::Scan;
+use freeformd::sim::Rng;
 use std::collections::VecDeque;
 use std::io::{self, Read};
 use std::path::PathBuf;
@@ -288,8 +288,6 @@ impl Drop for SerialSim {
         }
     }
 }
-
-pub(crate) use super::wire::{open_pair, port_path};
 
 /// One line from the host: `$ACK` and `$NAK` update what the device knows.
 fn host_line(c: Chunk<'_>, host: &Mutex<HostState>) {

@@ -19,12 +19,11 @@
 //! delay, a dropped connection, slow acknowledgements, and the formatting of
 //! other servers (F3 unquoted, `#` without a space).
 
-use super::Surface;
-use crate::protocol::ipp::{
+use freeformd::protocol::ipp::{
     self, calls, format_response, parse_command, CommandLine, Csy, ErrorReply, Item, LineSplitter,
     PtReport, Reply, Tag,
 };
-use crate::surface::bspline::{cross, dot, sub};
+use freeformd::sim::Surface;
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -910,6 +909,24 @@ fn scale(a: [f64; 3], k: f64) -> [f64; 3] {
 }
 fn normalise(v: [f64; 3]) -> [f64; 3] {
     scale(v, 1.0 / dot(v, v).sqrt())
+}
+
+// Vector arithmetic of the contact search (the library's own helpers in
+// `surface::bspline` are private to it).
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 #[cfg(test)]
