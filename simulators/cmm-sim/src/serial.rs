@@ -7,6 +7,11 @@
 //! logged through `tracing` at DEBUG (one INFO line per grid counts them)
 //! and recorded in [`SerialSim::injected`] so tests
 //! can compare what the host saw with what was done.
+//!
+//! The daemon's `transport = "simulated"` runs its own device,
+//! `freeformd::sim::device`: this one without faults, options or TCP (the
+//! library carries only what the daemon runs). A change to how the device
+//! side of CMML/1 behaves belongs in both.
 
 pub use super::wire::TcpRole;
 use super::wire::Wire;
