@@ -9,6 +9,10 @@
 //! which runs them; everything here serves only the simulator, tests and
 //! benches, so the daemon does not carry it.
 
+// `!(x > 0.0)` is deliberate, as in the library: it rejects NaN along with
+// the out-of-range values, which `x <= 0.0` would let through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod ipp;
 pub mod modbus;
 pub mod serial;
