@@ -5,7 +5,7 @@
 //! and one outbox entry per sink, not be closed a second time from its
 //! journal.
 
-use freeformd::sim::serial::{SerialOptions, SerialSim};
+use cmm_sim::serial::{SerialOptions, SerialSim};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;

@@ -45,7 +45,7 @@ pub use processing::{ControlPointsChoice, FilterConfig, FitConfig, ParametersCon
 pub use reference::{nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice};
 pub use service::{
     LogConfig, LogFormat, OutputConfig, PlotsConfig, RetentionConfig, ScanConfig, SimulatedConfig,
-    SimulatedWaviness, StateConfig, DEFAULT_FONT,
+    SimulatedWaviness, StateConfig, SurfaceName, DEFAULT_FONT,
 };
 pub use sinks::{AqdefSinkConfig, MqttConfig, PlcConfig};
 pub use transport::{Line, ModbusOptions, Origins, Transport, Xyz};

@@ -7,14 +7,19 @@
 //! logged through `tracing` at DEBUG (one INFO line per grid counts them)
 //! and recorded in [`SerialSim::injected`] so tests
 //! can compare what the host saw with what was done.
+//!
+//! The daemon's `transport = "simulated"` runs its own device,
+//! `freeformd::sim::device`: this one without faults, options or TCP (the
+//! library carries only what the daemon runs). A change to how the device
+//! side of CMML/1 behaves belongs in both.
 
 pub use super::wire::TcpRole;
 use super::wire::Wire;
-use crate::protocol::cmml::{
+use freeformd::protocol::cmml::{
     parse_host_line, Chunk, DeviceState, HostMessage, LineSplitter, Message, ScanOrder, Units,
 };
-use crate::scan::Scan;
-use crate::sim::Rng;
+use freeformd::scan::Scan;
+use freeformd::sim::Rng;
 use std::collections::VecDeque;
 use std::io::{self, Read};
 use std::path::PathBuf;
@@ -288,8 +293,6 @@ impl Drop for SerialSim {
         }
     }
 }
-
-pub(crate) use super::wire::{open_pair, port_path};
 
 /// One line from the host: `$ACK` and `$NAK` update what the device knows.
 fn host_line(c: Chunk<'_>, host: &Mutex<HostState>) {
