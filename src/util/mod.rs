@@ -5,5 +5,6 @@ pub mod backoff;
 pub mod cli_docs;
 pub mod fs;
 pub mod num;
+pub mod text;
 pub mod time;
 pub mod unix;
