@@ -20,8 +20,8 @@ pub use file::{
     ScanFileError,
 };
 pub use qif::{
-    format_ranges, looks_like_xml, scan_from_qif, PointSource, QifReadError, LATTICE_ATTRIBUTE,
-    MAX_QIF_BYTES, MAX_XML_NODES, MISSING_ATTRIBUTE,
+    check_depth, format_ranges, looks_like_xml, scan_from_qif, PointSource, QifReadError,
+    LATTICE_ATTRIBUTE, MAX_QIF_BYTES, MAX_XML_DEPTH, MAX_XML_NODES, MISSING_ATTRIBUTE,
 };
 
 /// Largest input file `freeformd process` reads (1 GiB): a 16 M node lattice
