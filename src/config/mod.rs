@@ -44,6 +44,13 @@ use error::{read_config_text, Locator};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+/// Largest configuration file read (1 MiB; a full one is a few KB). The
+/// TOML parser keeps some 50 bytes per byte of a long array, so a 48 MB
+/// file would cost gigabytes before its error: a larger regular file is
+/// refused from its size, unread, and a stream once it passes the bound.
+/// The parser bounds nesting itself (80 levels, a sentence at the line).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 /// `a/b/../c/./d` as `a/c/d`, without touching the file system (so a
 /// path that does not exist yet reads cleanly in logs and messages).
 fn lexically_normal(p: &Path) -> PathBuf {
