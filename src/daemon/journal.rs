@@ -357,10 +357,10 @@ fn truncate_tail(path: &Path, record: GridRecord, off: usize, len: usize) -> io:
     })
 }
 
-/// Moves an unreadable journal aside as `<name>.corrupt`.
+/// Moves an unreadable journal aside as `<name>.corrupt` (`<name>.2.corrupt`
+/// and on when a journal of the same grid id was quarantined before).
 fn quarantine(path: &Path, reason: String) -> io::Result<Replay> {
-    let to = path.with_extension("corrupt");
-    std::fs::rename(path, &to)?;
+    let to = crate::util::fs::move_aside(path, &path.with_extension(""), "corrupt")?;
     Ok(Replay::Quarantined { to, reason })
 }
 

@@ -22,7 +22,7 @@ pub mod stats;
 
 use crate::areal::Parameter;
 use crate::output::record::Record;
-use crate::util::fs::visible_entries;
+use crate::util::fs::{move_aside, visible_entries};
 use crate::verdict::{Component, Status};
 use rusqlite::{params, Connection, OptionalExtension};
 use serde::Serialize;
@@ -133,21 +133,22 @@ impl History {
     /// version is emptied, to be rebuilt by [`History::catch_up`]. A file
     /// that is not an SQLite database (or a damaged one: a bad header, or
     /// any page `quick_check` refuses) is moved aside to
-    /// `history.sqlite.corrupt` and a new one started: the index is
+    /// `history.sqlite.corrupt` (`history.sqlite.2.corrupt` and on when
+    /// that is taken: a second damage keeps the first copy) and a new one
+    /// started: the index is
     /// derived data, the result directories hold everything.
     pub fn open(path: &Path) -> Result<History, String> {
         let cannot =
             |e: rusqlite::Error| format!("cannot open the result history {}: {e}", path.display());
         match open_once(path) {
             Err(e) if is_damage(&e) => {
-                let aside = path.with_extension("sqlite.corrupt");
-                tracing::warn!(path = %path.display(), moved_to = %aside.display(), error = %e, "the result history is damaged; rebuilding it from the result directories");
-                std::fs::rename(path, &aside).map_err(|e| {
+                let aside = move_aside(path, path, "corrupt").map_err(|e| {
                     format!(
                         "the result history {} is damaged and cannot be moved aside: {e}",
                         path.display()
                     )
                 })?;
+                tracing::warn!(path = %path.display(), moved_to = %aside.display(), error = %e, "the result history is damaged; rebuilding it from the result directories");
                 for side in ["-wal", "-shm"] {
                     let _ = std::fs::remove_file(format!("{}{side}", path.display()));
                 }
