@@ -1,0 +1,292 @@
+//! Hostile input that reaches a parser or a log (issue 25): every reader
+//! is bounded in depth and size, so an over-deep or oversized file is one
+//! located sentence, never a stack overflow or gigabytes of memory, in
+//! `process` and in the daemon; a file that made a reader fail goes to
+//! `rejected/` once and the daemon keeps running across a restart;
+//! external text in the log stays on its line. Real files and real
+//! processes throughout; every wait has a deadline.
+
+mod common;
+
+use common::{bin, Env, FAST};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::Duration;
+
+const LIMIT: Duration = Duration::from_secs(60);
+
+/// A directory of its own for a test that runs no daemon.
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("freeformd-hostile-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// `freeformd ARGS`.
+fn freeformd(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(bin()).args(args).output().unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The daemon's pinned QIF document (a valid one, with its lattice).
+fn pinned_qif() -> String {
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/daemon");
+    std::fs::read_to_string(golden.join("result.qif"))
+        .unwrap()
+        .replace("<TIME>", "2026-12-17T22:00:00.000Z")
+}
+
+/// `qif` with `depth` nested elements just inside its root element (on
+/// the root's line), as an attacker would hide them in an export.
+fn nested_qif(qif: &str, depth: usize) -> String {
+    let open = qif.find("<QIFDocument").unwrap();
+    let root_end = open + qif[open..].find('>').unwrap() + 1;
+    format!(
+        "{}{}{}{}",
+        &qif[..root_end],
+        "<Attributes>".repeat(depth),
+        "</Attributes>".repeat(depth),
+        &qif[root_end..]
+    )
+}
+
+fn line_of(text: &str, needle: &str) -> usize {
+    text[..text.find(needle).unwrap()].matches('\n').count() + 1
+}
+
+#[test]
+fn a_qif_of_a_hundred_thousand_nested_elements_is_refused_by_process_at_its_line() {
+    let d = scratch("deep-process");
+    let qif = nested_qif(&pinned_qif(), 100_000);
+    let path = d.join("deep.qif");
+    std::fs::write(&path, &qif).unwrap();
+    let out = d.join("out");
+    let o = freeformd(&["process".as_ref(), path.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let line = line_of(&qif, "<QIFDocument");
+    assert_eq!(
+        err.trim_end(),
+        format!(
+            "freeformd: {}: line {line}: the elements nest more than 256 deep; a QIF document nests a few dozen at most, so this is not one freeformd reads",
+            path.display()
+        )
+    );
+    assert!(!out.exists());
+}
+
+/// The daemon's configuration for a QIF folder `inbox`.
+fn qif_folder(env: &Env, inbox: &Path) -> PathBuf {
+    env.config(
+        "transport = \"folder\"",
+        &format!(
+            "{FAST}\n[plots]\nenabled = false\n\n[folder]\npath = \"{}\"\nformat = \"qif\"\nsettle_ms = 200\nrescan_ms = 200\n",
+            inbox.display()
+        ),
+    )
+}
+
+#[test]
+fn a_deeply_nested_qif_in_the_folder_is_rejected_once_and_the_daemon_keeps_running_across_a_restart(
+) {
+    let env = Env::new("hostile-deep-folder");
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let cfg = qif_folder(&env, &inbox);
+    // There before the first start, as after a crash it caused.
+    std::fs::write(inbox.join("deep.qif"), nested_qif(&pinned_qif(), 100_000)).unwrap();
+    let mut daemon = env.spawn(&cfg, 100);
+    let reason = inbox.join("rejected").join("deep.qif.reason.txt");
+    env.wait_until(LIMIT, "deep.qif not rejected", || reason.exists());
+    let why = std::fs::read_to_string(&reason).unwrap();
+    assert!(why.contains("the elements nest more than 256 deep"), "{why}");
+    // The daemon lives on and takes the next file.
+    std::fs::write(env.dir.join("part.tmp"), pinned_qif()).unwrap();
+    std::fs::rename(env.dir.join("part.tmp"), inbox.join("part.qif")).unwrap();
+    let result = env.grid_dir(1).join("result.json");
+    env.wait_until(LIMIT, "no result after the rejection", || result.exists());
+    assert_eq!(daemon.try_wait().unwrap(), None, "{}", env.log());
+    env.stop(&mut daemon);
+    // A restart finds nothing to trip over, and rejects nothing twice.
+    let mut again = env.spawn(&cfg, 100);
+    env.wait_until(LIMIT, "second start not watching", || {
+        env.log().matches("watching the folder").count() == 2
+    });
+    std::thread::sleep(Duration::from_millis(600));
+    assert_eq!(again.try_wait().unwrap(), None, "{}", env.log());
+    env.stop(&mut again);
+    let rejected: Vec<_> = std::fs::read_dir(inbox.join("rejected")).unwrap().collect();
+    assert_eq!(rejected.len(), 2, "deep.qif and its reason only");
+    assert_eq!(env.log().matches("file rejected").count(), 1, "{}", env.log());
+}
+
+/// Runs `cmd` to its end (killed after a minute): its exit code, its
+/// stderr and its peak resident memory in KiB, from `wait4` on this child
+/// alone (the other tests' children do not count).
+fn run_measured(cmd: &mut Command) -> (Option<i32>, String, i64) {
+    use std::io::Read;
+    let mut child = cmd
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id() as libc::pid_t;
+    let watchdog = std::thread::spawn(move || {
+        std::thread::sleep(LIMIT);
+        // SAFETY: kill(2) with a pid we spawned and have not reaped yet
+        // (main waits for this thread before wait4), so it is still ours.
+        unsafe { libc::kill(pid, libc::SIGKILL) };
+    });
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    let mut status = 0;
+    // SAFETY: rusage is plain integers, for which all zeros is a value.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: pid is our unreaped child; status and usage are valid for
+    // writes for the duration of the call.
+    let reaped = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    assert_eq!(reaped, pid);
+    drop(watchdog);
+    let code = libc::WIFEXITED(status).then(|| libc::WEXITSTATUS(status));
+    (code, err, usage.ru_maxrss)
+}
+
+fn check_config(path: &Path) -> (Option<i32>, String, i64) {
+    run_measured(
+        Command::new(bin())
+            .args(["check-config", "--no-environment"])
+            .arg(path),
+    )
+}
+
+#[test]
+fn a_48_mb_configuration_is_refused_from_its_size_in_a_small_bound_of_memory() {
+    use std::io::Write;
+    let d = scratch("big-config");
+    let path = d.join("big.toml");
+    let mut f = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    write!(f, "[filter]\ncutoffs_mm = [").unwrap();
+    for _ in 0..6_000_000 {
+        f.write_all(b"0.8,0.8,").unwrap();
+    }
+    writeln!(f, "0.8]").unwrap();
+    drop(f);
+    let bytes = std::fs::metadata(&path).unwrap().len();
+    assert!(bytes > 48_000_000);
+    let (code, err, peak_kib) = check_config(&path);
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(
+        err.trim_end(),
+        format!(
+            "freeformd: {}: the file is {bytes} bytes, more than the 1048576 bytes (1 MiB) a configuration file may have; it was not read",
+            path.display()
+        )
+    );
+    assert!(peak_kib < 64 << 10, "peak {peak_kib} KiB");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn an_endless_configuration_stream_is_refused_within_its_bound() {
+    let (code, err, peak_kib) = check_config(Path::new("/dev/zero"));
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(
+        err.trim_end(),
+        "freeformd: /dev/zero: the file goes on past 1048576 bytes (1 MiB), more than a configuration file may have"
+    );
+    assert!(peak_kib < 64 << 10, "peak {peak_kib} KiB");
+}
+
+#[test]
+fn over_deep_toml_is_a_located_sentence_not_a_stack_overflow() {
+    let d = scratch("deep-toml");
+    let deep = 100_000;
+    let cases = [
+        (
+            "arrays",
+            format!("[filter]\ncutoffs_mm = {}{}\n", "[".repeat(deep), "]".repeat(deep)),
+        ),
+        (
+            "inline",
+            format!("[filter]\nx = {}{}\n", "{a = ".repeat(deep), "}".repeat(deep)),
+        ),
+        (
+            "dotted",
+            format!("[filter]\n{} = 1\n", vec!["a"; deep].join(".")),
+        ),
+        (
+            "header",
+            format!("[{}]\n", vec!["a"; deep].join(".")),
+        ),
+    ];
+    for (name, text) in cases {
+        let path = d.join(format!("{name}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let (code, err, _) = check_config(&path);
+        assert_eq!(code, Some(2), "{name}: {err}");
+        assert_eq!(err.lines().count(), 1, "{name}: {err}");
+        let at = format!("freeformd: {}:", path.display());
+        assert!(err.starts_with(&at), "{name}: {err}");
+        let located = err[at.len()..].split(':').next().unwrap();
+        assert!(located.parse::<usize>().is_ok(), "{name}: no line in {err}");
+    }
+}
+
+/// `[[[...` of `depth`, closed.
+fn deep_json(depth: usize) -> String {
+    format!("{{\"a\": {}{}}}", "[".repeat(depth), "]".repeat(depth))
+}
+
+#[test]
+fn over_deep_json_in_results_outboxes_and_status_is_a_located_sentence() {
+    use freeformd::daemon::status::{snapshot, Snapshot};
+    use freeformd::history::History;
+    use freeformd::sinks::Outbox;
+    let d = scratch("deep-json");
+    let json = deep_json(100_000);
+    // A result directory the history indexes.
+    let results = d.join("results");
+    std::fs::create_dir_all(results.join("7")).unwrap();
+    std::fs::write(results.join("7").join("result.json"), &json).unwrap();
+    let mut h = History::open(&d.join("history.sqlite")).unwrap();
+    let caught = h.catch_up(&results).unwrap();
+    assert_eq!(caught.added, 0);
+    let [why] = &caught.unreadable[..] else {
+        panic!("{caught:?}")
+    };
+    assert!(why.contains("not a result file: recursion limit exceeded at line 1 column"), "{why}");
+    // An outbox entry: set aside, not delivered, not a crash.
+    let outbox = Outbox::open(&d.join("outbox")).unwrap();
+    std::fs::write(d.join("outbox").join("0000000000001-7.json"), &json).unwrap();
+    assert!(outbox.oldest().is_none());
+    assert!(d.join("outbox").join("0000000000001-7.bad").exists());
+    // The status file `freeformd status` reads.
+    std::fs::write(d.join("status.json"), &json).unwrap();
+    match snapshot(&d) {
+        // serde_json skips an unknown field without recursing; a known
+        // one over-deep is refused at its depth.
+        Snapshot::Unreadable(why) => assert!(why.contains("at line 1 column"), "{why}"),
+        _ => panic!("an over-deep status file was read"),
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_second_history_corruption_keeps_the_first_corrupt_copy() {
+    use freeformd::history::History;
+    let d = scratch("history-corrupt");
+    let db = d.join("history.sqlite");
+    for damage in ["first damage, not a database", "second damage, not one either"] {
+        std::fs::write(&db, damage.repeat(200)).unwrap();
+        drop(History::open(&db).unwrap());
+    }
+    let first = std::fs::read_to_string(d.join("history.sqlite.corrupt")).unwrap();
+    let second = std::fs::read_to_string(d.join("history.sqlite.2.corrupt")).unwrap();
+    assert!(first.starts_with("first damage"), "{first:.40}");
+    assert!(second.starts_with("second damage"), "{second:.40}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
