@@ -24,13 +24,46 @@ pub struct HttpConfig {
     /// Parts the page's trend charts show.
     #[serde(default = "default_trend_parts")]
     pub trend_parts: usize,
+    /// Connections served at once; one more is closed as it is accepted.
+    /// Held below the process's descriptor limit whatever it says.
+    #[serde(default = "default_max_connections")]
+    pub max_connections: usize,
+    /// Time a request head has from its first byte to its end.
+    #[serde(default = "default_header_timeout_ms")]
+    pub header_timeout_ms: u64,
+    /// Time a connection may wait for a request without a byte moving
+    /// (before the first, between kept-alive ones, a reader that stopped).
+    #[serde(default = "default_idle_timeout_ms")]
+    pub idle_timeout_ms: u64,
+    /// Largest request body (the API only reads; a larger one is 413).
+    #[serde(default = "default_max_body_bytes")]
+    pub max_body_bytes: u64,
 }
+
+/// Most `[http] max_connections` (each is a descriptor and a task).
+pub const MAX_HTTP_CONNECTIONS: usize = 4096;
+/// Most `[http] header_timeout_ms` and `idle_timeout_ms` (10 minutes).
+pub const MAX_HTTP_TIMEOUT_MS: u64 = 600_000;
+/// Most `[http] max_body_bytes` (1 MiB).
+pub const MAX_HTTP_BODY_BYTES: u64 = 1 << 20;
 
 fn default_http_listen() -> String {
     "127.0.0.1:8080".into()
 }
 fn default_trend_parts() -> usize {
     100
+}
+fn default_max_connections() -> usize {
+    64
+}
+fn default_header_timeout_ms() -> u64 {
+    5_000
+}
+fn default_idle_timeout_ms() -> u64 {
+    5_000
+}
+fn default_max_body_bytes() -> u64 {
+    64 << 10
 }
 
 impl Default for HttpConfig {
@@ -40,6 +73,10 @@ impl Default for HttpConfig {
             token: None,
             token_file: None,
             trend_parts: default_trend_parts(),
+            max_connections: default_max_connections(),
+            header_timeout_ms: default_header_timeout_ms(),
+            idle_timeout_ms: default_idle_timeout_ms(),
+            max_body_bytes: default_max_body_bytes(),
         }
     }
 }
@@ -76,7 +113,17 @@ impl HttpConfig {
         if self.trend_parts == 0 || self.trend_parts > 10_000 {
             return Some(("http", "trend_parts", "must be between 1 and 10000".into()));
         }
-        None
+        self.limits_problem()
+    }
+
+    fn limits_problem(&self) -> Problem {
+        let between = |key: &'static str, v: u64, lo: u64, hi: u64| {
+            (v < lo || v > hi).then(|| ("http", key, format!("is {v}; it must be between {lo} and {hi}")))
+        };
+        between("max_connections", self.max_connections as u64, 1, MAX_HTTP_CONNECTIONS as u64)
+            .or_else(|| between("header_timeout_ms", self.header_timeout_ms, 100, MAX_HTTP_TIMEOUT_MS))
+            .or_else(|| between("idle_timeout_ms", self.idle_timeout_ms, 100, MAX_HTTP_TIMEOUT_MS))
+            .or_else(|| between("max_body_bytes", self.max_body_bytes, 0, MAX_HTTP_BODY_BYTES))
     }
 
     /// The token, from `token` or the first line of `token_file`.
@@ -87,7 +134,11 @@ impl HttpConfig {
         let Some(path) = &self.token_file else {
             return Ok(None);
         };
-        let text = std::fs::read_to_string(path)
+        // The first line is all that is wanted: a huge or endless file
+        // is not read past 4 KiB.
+        let mut text = String::new();
+        std::fs::File::open(path)
+            .and_then(|f| std::io::Read::read_to_string(&mut std::io::Read::take(f, 4096), &mut text))
             .map_err(|e| format!("http.token_file {}: {e}", path.display()))?;
         match text.lines().next().map(str::trim) {
             Some(t) if !t.is_empty() => Ok(Some(t.to_string())),

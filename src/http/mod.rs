@@ -7,6 +7,11 @@
 //! into the binary (no CDN: shop-floor networks are often offline); it
 //! polls `/api/status` and draws its trend charts as inline SVG.
 //!
+//! Bounds (`limits`): a connection limit held below the descriptor limit,
+//! a header timeout, an idle timeout and a body limit, all before any
+//! token is checked, so that no one can starve the acquisition of
+//! descriptors by opening connections.
+//!
 //! Access: on a loopback address anyone on the machine may read; on any
 //! other address the configuration must name a token, and every request
 //! but `/login` needs it, as `Authorization: Bearer <token>` or the cookie
@@ -15,6 +20,7 @@
 //! request path reaches anything else.
 
 pub mod api;
+pub mod limits;
 pub mod metrics;
 
 use crate::config::{Config, HttpConfig};
@@ -51,8 +57,8 @@ struct App {
     trend_parts: usize,
 }
 
-/// Binds `cfg.listen` and serves on a thread of its own; returns the bound
-/// address.
+/// Binds `cfg.listen` and serves on a thread of its own, under
+/// [`limits::Limits`]; returns the bound address.
 pub fn start(
     cfg: &HttpConfig,
     shared: Arc<Shared>,
@@ -69,6 +75,15 @@ pub fn start(
         .and_then(|l| l.set_nonblocking(true).map(|_| l))
         .map_err(|e| format!("cannot listen on {addr}: {e}"))?;
     let bound = listener.local_addr().map_err(|e| e.to_string())?;
+    let plc = shared
+        .config()
+        .plc
+        .as_ref()
+        .map_or(0, |p| p.max_connections + 1);
+    let (limits, lowered) = limits::Limits::of(cfg, limits::soft_nofile(), plc);
+    if let Some(why) = lowered {
+        tracing::warn!("{why}");
+    }
     let app = App {
         shared,
         history: Arc::new(Mutex::new(history)),
@@ -81,13 +96,13 @@ pub fn start(
         .name("http".into())
         .spawn(move || {
             let _in = span.enter();
-            serve(listener, app);
+            serve(listener, app, limits);
         })
         .map_err(|e| format!("cannot start the web server thread: {e}"))?;
     Ok(bound)
 }
 
-fn serve(listener: std::net::TcpListener, app: App) {
+fn serve(listener: std::net::TcpListener, app: App, limits: limits::Limits) {
     let Ok(rt) = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -97,25 +112,14 @@ fn serve(listener: std::net::TcpListener, app: App) {
     };
     let shared = app.shared.clone();
     rt.block_on(async move {
-        let listener = match tokio::net::TcpListener::from_std(listener) {
-            Ok(l) => l,
-            Err(e) => return tracing::error!(error = %e, "the web server cannot listen"),
-        };
-        let stop = async move {
-            while !shared.sinks_stop.load(std::sync::atomic::Ordering::SeqCst) {
-                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
-            }
-        };
-        if let Err(e) = axum::serve(listener, router(app))
-            .with_graceful_shutdown(stop)
-            .await
-        {
-            tracing::error!(error = %e, "the web server stopped");
+        match tokio::net::TcpListener::from_std(listener) {
+            Ok(l) => limits::accept_loop(l, router(app, limits.max_body_bytes), limits, shared).await,
+            Err(e) => tracing::error!(error = %e, "the web server cannot listen"),
         }
     });
 }
 
-fn router(app: App) -> Router {
+fn router(app: App, max_body_bytes: u64) -> Router {
     Router::new()
         .route(
             "/",
@@ -137,6 +141,9 @@ fn router(app: App) -> Router {
         .route("/metrics", get(metrics_page))
         .layer(axum::middleware::from_fn_with_state(app.clone(), authorise))
         .route("/login", get(login))
+        .layer(axum::middleware::from_fn(move |req, next| {
+            limits::limit_body(max_body_bytes, req, next)
+        }))
         .with_state(app)
 }
 

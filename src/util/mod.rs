@@ -3,6 +3,7 @@
 
 pub mod backoff;
 pub mod cli_docs;
+pub mod episode;
 pub mod fs;
 pub mod num;
 pub mod text;
