@@ -28,6 +28,7 @@ use crate::scan::Scan;
 use crate::sources::{Durable, Event, WholeGrid};
 use crate::util::backoff::Backoff;
 use crate::util::fs::{sync_dir, visible_entries, write_atomic, write_json_atomic};
+use crate::util::text::escaped;
 use crate::util::time::now_ms;
 use serde::{Deserialize, Serialize};
 use std::io::Write as _;
@@ -378,11 +379,16 @@ impl Accumulator {
             o.retries += 1;
             return;
         }
-        tracing::error!(state = %self.state_dir.display(), error = %e, "state directory not writable (cannot {what}): acknowledgements stopped, the instrument keeps its data; retrying until it is writable");
+        // Out of descriptors is not a state directory fault: say which.
+        let cause = match e.raw_os_error() {
+            Some(libc::EMFILE | libc::ENFILE) => "no file descriptor left",
+            _ => "state directory not writable",
+        };
+        tracing::error!(state = %self.state_dir.display(), error = %e, "{cause} (cannot {what}): acknowledgements stopped, the instrument keeps its data; retrying until it can");
         self.durable.set_storage_down(true);
         self.shared.set_status(
             DaemonState::StorageNotWritable,
-            format!("state directory not writable ({e}): acquisition paused, retrying"),
+            format!("{cause} ({e}): acquisition paused, retrying"),
         );
         self.outage = Some(Outage {
             since: Instant::now(),
@@ -644,7 +650,7 @@ impl Accumulator {
         resume_grid: Option<u32>,
         token: u64,
     ) -> std::io::Result<()> {
-        tracing::info!(device = %device_id, resume_grid = %resume_grid.map_or("none".into(), |g| g.to_string()), "device session started");
+        tracing::info!(device = %escaped(&device_id), resume_grid = %resume_grid.map_or("none".into(), |g| g.to_string()), "device session started");
         if std::mem::take(&mut self.refused_session) && self.grid.is_none() {
             self.shared.set_status(
                 DaemonState::Idle,
@@ -668,7 +674,7 @@ impl Accumulator {
     /// A session the source refused: the open grid is over, the refusal is
     /// counted, logged and shown in the status line.
     fn on_session_refused(&mut self, device_id: &str, reason: &str) -> std::io::Result<()> {
-        tracing::error!(device = %device_id, %reason, "device session refused: nothing of it is taken in");
+        tracing::error!(device = %escaped(&device_id), reason = %escaped(&reason), "device session refused: nothing of it is taken in");
         if let Some(g) = &self.grid {
             let id = g.grid_id;
             self.finish(

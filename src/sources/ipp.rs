@@ -30,6 +30,8 @@ use crate::protocol::ipp::{
 };
 use crate::runtime::{DaemonState, Shared};
 use crate::util::backoff::Backoff;
+use crate::util::episode::Episode;
+use crate::util::text::escaped;
 use std::collections::VecDeque;
 use std::io::{Read, Write};
 use std::net::{TcpStream, ToSocketAddrs};
@@ -120,7 +122,7 @@ impl IppSource {
                 }
                 Err(End::Shutdown) => break,
                 Err(End::Fatal(e)) => {
-                    tracing::error!(grid = g.id, severity = e.severity, code = e.code, method = %e.method, text = %e.text, "fatal I++ server error: the grid ends");
+                    tracing::error!(grid = g.id, severity = e.severity, code = e.code, method = %escaped(&e.method), text = %escaped(&e.text), "fatal I++ server error: the grid ends");
                     self.send(Event::Aborted {
                         grid_id: g.id,
                         code: format!("I++ {e}"),
@@ -136,7 +138,7 @@ impl IppSource {
 
     fn wait(&self, backoff: &mut Backoff, why: &str) {
         let d = backoff.next_delay();
-        tracing::warn!(address = %self.address, error = %why, retry_in_ms = d.as_millis() as u64, "I++ session ended");
+        tracing::warn!(address = %self.address, error = %escaped(why), retry_in_ms = d.as_millis() as u64, "I++ session ended");
         self.shared
             .set_status(DaemonState::WaitingForDevice, format!("I++: {why}"));
         self.shared.sleep(d);
@@ -272,7 +274,7 @@ impl IppSource {
         match link.transact("OnPtMeasReport(X(), Y(), Z(), IJK(), ER())", self)? {
             Outcome::Ok(_) => Ok(()),
             Outcome::Err(e) => {
-                tracing::warn!(error = %e, "the server cannot report IJK and ER: points are the reported positions, without probe compensation along the nominal normal");
+                tracing::warn!(error = %escaped(&e), "the server cannot report IJK and ER: points are the reported positions, without probe compensation along the nominal normal");
                 self.clear(link)?;
                 self.expect_ok(link, "OnPtMeasReport(X(), Y(), Z())")
                     .map(|_| ())
@@ -283,7 +285,7 @@ impl IppSource {
     /// A command the server does not support (0501) is cleared and left out.
     fn unsupported(&self, link: &mut Link, cmd: &str, e: &ErrorReply) -> Result<(), End> {
         if e.code == 501 || e.severity < 2 {
-            tracing::info!(command = cmd, error = %e, "the server does not support it: carrying on without");
+            tracing::info!(command = cmd, error = %escaped(e), "the server does not support it: carrying on without");
             return self.clear(link);
         }
         Err(End::Link(format!("{cmd} failed: {e}")))
@@ -310,8 +312,10 @@ impl IppSource {
         loop {
             match link.transact("ClearAllErrors()", self)? {
                 Outcome::Ok(_) => {
-                    if logged || link.estop {
-                        tracing::info!("the machine is released: measuring resumes");
+                    let reports = link.stops.end();
+                    if logged || link.estop || reports.is_some() {
+                        let reports = reports.unwrap_or(0);
+                        tracing::info!(reports, "the machine is released: measuring resumes");
                     }
                     link.estop = false;
                     return Ok(());
@@ -319,7 +323,7 @@ impl IppSource {
                 Outcome::Err(e) if e.severity == 9 => return Err(End::Fatal(e)),
                 Outcome::Err(e) => {
                     if !logged {
-                        tracing::error!(severity = e.severity, code = e.code, text = %e.text, "the machine needs the operator (ClearAllErrors refused): waiting");
+                        tracing::error!(severity = e.severity, code = e.code, text = %escaped(&e.text), "the machine needs the operator (ClearAllErrors refused): waiting");
                         self.shared.set_status(
                             DaemonState::WaitingForDevice,
                             format!("I++: waiting for the operator: {e}"),
@@ -425,7 +429,7 @@ impl IppSource {
     fn missed(&self, g: &mut Grid, plan: &Plan, k: usize, e: &ErrorReply) {
         let pt = &plan.points[k];
         g.misses += 1;
-        tracing::warn!(grid = g.id, i = pt.i, j = pt.j, severity = e.severity, code = e.code, text = %e.text, "no surface at the node: left missing");
+        tracing::warn!(grid = g.id, i = pt.i, j = pt.j, severity = e.severity, code = e.code, text = %escaped(&e.text), "no surface at the node: left missing");
         self.send(Event::Device {
             state: format!("miss at ({}, {})", pt.i, pt.j),
             token: token(g.id, k + 1),
@@ -449,7 +453,7 @@ impl IppSource {
         // An emergency stop is the operator's, not the node's fault.
         let operator = link.estop || e.code == 500;
         if !is_miss(&e) {
-            tracing::warn!(grid = g.id, row = g.next, severity = e.severity, code = e.code, method = %e.method, text = %e.text, "I++ server error: cleared, the node is measured again");
+            tracing::warn!(grid = g.id, row = g.next, severity = e.severity, code = e.code, method = %escaped(&e.method), text = %escaped(&e.text), "I++ server error: cleared, the node is measured again");
             g.tries += u32::from(!operator);
         }
         self.clear(link)?;
@@ -584,6 +588,18 @@ struct Link {
     open: VecDeque<Open>,
     /// An emergency stop was reported and not yet cleared.
     estop: bool,
+    /// The stop reports (unsolicited, or commands refused with 0500) of
+    /// one emergency stop: logged once, counted, the count logged when
+    /// the machine is released or the link ends.
+    stops: Episode,
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        if let Some(reports) = self.stops.end() {
+            tracing::info!(reports, "emergency stop reports while the link was up");
+        }
+    }
 }
 
 impl Link {
@@ -611,6 +627,7 @@ impl Link {
             timeout,
             open: VecDeque::new(),
             estop: false,
+            stops: Episode::new(Duration::from_secs(10)),
         })
     }
 
@@ -674,7 +691,7 @@ impl Link {
         let r = match parse_response(&line) {
             Ok(r) => r,
             Err(e) => {
-                tracing::debug!(%line, error = %e, "I++ line refused");
+                tracing::debug!(line = %escaped(&line), error = %escaped(&e), "I++ line refused");
                 src.send(Event::Rejected {
                     reason: format!("I++ line: {e}"),
                 });
@@ -686,7 +703,7 @@ impl Link {
             return Ok(None);
         }
         let Some(pos) = self.open.iter().position(|o| o.tag == r.tag) else {
-            tracing::warn!(%line, "I++ reply for no open command: ignored");
+            tracing::warn!(line = %escaped(&line), "I++ reply for no open command: ignored");
             return Ok(None);
         };
         let o = &mut self.open[pos];
@@ -697,7 +714,11 @@ impl Link {
             }
             Reply::Data(d) => o.data.push(d),
             Reply::Error(e) => {
-                log_error(&o.command, &e);
+                // An emergency stop refuses every command until released:
+                // one line for the episode, not one per refusal.
+                if e.code != 500 || self.stops.begins() {
+                    log_error(&o.command, &e);
+                }
                 if e.code == 500 {
                     self.estop = true;
                 }
@@ -722,13 +743,15 @@ impl Link {
             Reply::Error(e) => {
                 if e.severity >= 3 {
                     self.estop = true;
-                    tracing::error!(severity = e.severity, code = e.code, text = %e.text, "I++ server: the machine stopped (unsolicited)");
+                    if self.stops.begins() {
+                        tracing::error!(severity = e.severity, code = e.code, text = %escaped(&e.text), "I++ server: the machine stopped (unsolicited); further stop reports are counted until it is released");
+                    }
                 } else {
-                    tracing::warn!(severity = e.severity, code = e.code, text = %e.text, "I++ server event");
+                    tracing::warn!(severity = e.severity, code = e.code, text = %escaped(&e.text), "I++ server event");
                 }
             }
             Reply::Data(d) => {
-                tracing::info!(data = %d, "I++ server event (manual hit or key): ignored")
+                tracing::info!(data = %escaped(&d), "I++ server event (manual hit or key): ignored")
             }
             _ => {}
         }
@@ -746,7 +769,7 @@ impl Link {
                     match l {
                         Ok(l) => self.lines.push_back(l),
                         Err(e) => {
-                            tracing::warn!(error = %e, "I++ line refused");
+                            tracing::warn!(error = %escaped(&e), "I++ line refused");
                             src.send(Event::Rejected {
                                 reason: format!("I++ line: {e}"),
                             });
@@ -769,10 +792,10 @@ fn log_error(command: &str, e: &ErrorReply) {
     let cmd = command.split('(').next().unwrap_or(command);
     match e.severity {
         0 | 1 => {
-            tracing::info!(command = cmd, severity = e.severity, code = e.code, text = %e.text, "I++ server note")
+            tracing::info!(command = %escaped(cmd), severity = e.severity, code = e.code, text = %escaped(&e.text), "I++ server note")
         }
         _ => {
-            tracing::warn!(command = cmd, severity = e.severity, code = e.code, text = %e.text, "I++ server error")
+            tracing::warn!(command = %escaped(cmd), severity = e.severity, code = e.code, text = %escaped(&e.text), "I++ server error")
         }
     }
 }

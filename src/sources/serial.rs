@@ -11,6 +11,7 @@ use super::stream::{self, LineHandler, Opener, Stream};
 use super::LogThrottle;
 use crate::protocol::cmml::{parse_line, Chunk, HostMessage, LineSplitter, Message, Units};
 use crate::runtime::Shared;
+use crate::util::text::escaped;
 use std::io::Write;
 use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
@@ -104,7 +105,7 @@ impl SerialSource {
             Chunk::Truncated => "truncated line".into(),
         };
         if let Some(more) = link.bad_lines.allow(Instant::now()) {
-            tracing::warn!(%reason, also_since_last_report = more, "line rejected");
+            tracing::warn!(reason = %escaped(&reason), also_since_last_report = more, "line rejected");
         }
         out.events.push(Event::Rejected { reason });
     }
@@ -147,7 +148,7 @@ impl SerialSource {
         match Units::parse(&units) {
             Some(u) => {
                 if u != Units::Millimetre {
-                    tracing::info!(device = %device_id, %units, "coordinates converted to mm");
+                    tracing::info!(device = %escaped(&device_id), units = %escaped(&units), "coordinates converted to mm");
                 }
                 link.units = SessionUnits::Convert(u.mm_per_unit());
                 out.events.push(Event::Hello {
@@ -295,7 +296,7 @@ fn event(m: Message, token: u64, scale: f64) -> Event {
             text,
             ..
         } => {
-            tracing::warn!(severity, %code, %text, "device error");
+            tracing::warn!(severity, code = %escaped(&code), text = %escaped(&text), "device error");
             Event::Device {
                 state: format!("error {code}: {text}"),
                 token,
