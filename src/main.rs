@@ -11,7 +11,7 @@ use freeformd::output::report::summary;
 use freeformd::output::{replace_result_dir, Job};
 use freeformd::pipeline::process;
 use freeformd::protocol::cmml::ScanOrder;
-use freeformd::scan::{CsvOptions, Scan};
+use freeformd::scan::{CsvOptions, FileDigest, Scan};
 use freeformd::surface::Align;
 use freeformd::util::cli_docs::DocsCommand;
 use std::path::{Path, PathBuf};
@@ -365,8 +365,8 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     }
 
     let t0 = Instant::now();
-    let (scan, bytes): (Scan, Vec<u8>) =
-        match freeformd::scan::read_scan_file_with(&args.scan, &args.csv_options()) {
+    let (scan, digest): (Scan, FileDigest) =
+        match freeformd::scan::read_scan_stream(&args.scan, &args.csv_options()) {
             Ok(read) => read,
             Err(e) => return fail(&args.scan, &e.to_string()),
         };
@@ -390,7 +390,11 @@ fn run_process(args: ProcessArgs) -> ExitCode {
             &format!("cannot create the output directory: {e}"),
         );
     }
-    let input = InputInfo::of(&args.scan, &bytes);
+    let input = InputInfo {
+        path: args.scan.display().to_string(),
+        bytes: digest.bytes as usize,
+        sha256: digest.hex(),
+    };
     let coverage = scan.measured() as f64 / (scan.nu * scan.nv).max(1) as f64;
     let job = Job {
         processed: &processed,

@@ -9,7 +9,7 @@ use freeformd::protocol::cmml::{
 use freeformd::protocol::modbus_map::{
     decode_window, encode_window, input, window_crc, Record, WordOrder, RECORDS_PER_WINDOW,
 };
-use freeformd::scan::{read_scan_file, Scan, MAX_NODES};
+use freeformd::scan::{read_scan_file, read_scan_stream, CsvOptions, FileDigest, Scan, MAX_NODES};
 use proptest::prelude::*;
 
 const CASES: u32 = 256;
@@ -231,6 +231,36 @@ proptest! {
                 bounded(&scan)?;
             }
             Err(e) => prop_assert!(is_sentence(&e.to_string()), "{:?}", e.to_string()),
+        }
+    }
+
+    /// The streamed reader (`process`, the folder) reads what the
+    /// whole-file reader reads, refuses what it refuses with the same
+    /// sentence, and hashes the same bytes.
+    #[test]
+    fn the_streamed_reader_agrees_with_the_whole_file_reader(
+        bytes in prop::collection::vec(any::<u8>(), 0..2048),
+        csv in csv_file(),
+        dialect in scan_in_a_dialect(),
+        pick in 0u8..3,
+    ) {
+        let path = std::env::temp_dir().join(format!("freeformd-fuzz-stream-{}.csv", std::process::id()));
+        let content = match pick {
+            0 => bytes,
+            1 => csv.into_bytes(),
+            _ => dialect.1.into_bytes(),
+        };
+        std::fs::write(&path, &content).unwrap();
+        let whole = read_scan_file(&path);
+        let stream = read_scan_stream(&path, &CsvOptions::default());
+        let _ = std::fs::remove_file(&path);
+        match (whole, stream) {
+            (Ok((a, raw)), Ok((b, digest))) => {
+                prop_assert_eq!(a, b);
+                prop_assert_eq!(digest, FileDigest::of(&raw));
+            }
+            (Err(a), Err(b)) => prop_assert_eq!(a.to_string(), b.to_string()),
+            (a, b) => prop_assert!(false, "whole {:?}, stream {:?}", a.map(|r| r.0), b.map(|r| r.0)),
         }
     }
 

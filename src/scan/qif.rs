@@ -878,7 +878,11 @@ mod tests {
     }
 
     fn nested(depth: usize) -> String {
-        format!("{}{}", "<Attributes>".repeat(depth), "</Attributes>".repeat(depth))
+        format!(
+            "{}{}",
+            "<Attributes>".repeat(depth),
+            "</Attributes>".repeat(depth)
+        )
     }
 
     #[test]
@@ -887,7 +891,11 @@ mod tests {
         let text = doc(&file_units("mm", None), &body);
         let e = scan_from_qif(&text, Some([1, 1]), ScanOrder::Raster).unwrap_err();
         assert_eq!(e, QifReadError::TooDeep { line: 5 });
-        assert!(e.to_string().starts_with("line 5: the elements nest more than 256 deep"), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("line 5: the elements nest more than 256 deep"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -902,7 +910,10 @@ mod tests {
             .join()
             .unwrap();
         assert_eq!(outcome.unwrap_err(), QifReadError::NoPoints);
-        assert!(matches!(check_depth(&over), Err(QifReadError::TooDeep { .. })));
+        assert!(matches!(
+            check_depth(&over),
+            Err(QifReadError::TooDeep { .. })
+        ));
     }
 
     #[test]

@@ -32,8 +32,11 @@
 use super::events::{Durable, Event, WholeGrid};
 use crate::config::{FolderConfig, FolderFormat};
 use crate::runtime::{DaemonState, Shared};
-use crate::scan::{qif_scan_of_bytes, read_scan_bytes, scan_of_bytes, Scan, ScanFileError};
+use crate::scan::{
+    qif_scan_of_bytes, read_csv_stream, read_scan_bytes, FileDigest, Scan, ScanFileError,
+};
 use crate::util::fs::{sync_dir, write_atomic, write_json_atomic};
+use crate::util::text::escaped;
 use crate::util::time::now_ms;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -268,7 +271,7 @@ impl FolderSource {
                     }
                 }
                 Taken::Retry(e) => {
-                    tracing::warn!(file = %path.display(), error = %e, "cannot take the file yet; trying again after settle_ms");
+                    tracing::warn!(file = %escaped(&path.display()), error = %e, "cannot take the file yet; trying again after settle_ms");
                     if let Some(c) = candidates.get_mut(&path) {
                         c.since = Instant::now();
                         c.renamed = false;
@@ -281,41 +284,40 @@ impl FolderSource {
     /// Reads, claims, queues and archives one file (or rejects it).
     fn take(&mut self, path: &Path, token: &mut u64) -> Taken {
         let name = file_name(path);
-        let bytes = match read_scan_bytes(path) {
-            Ok(b) => b,
+        let (scan, digest) = match self.read(path) {
+            Ok(read) => read,
             Err(ScanFileError::Io(e)) if e.kind() == std::io::ErrorKind::NotFound => {
                 return Taken::Done
             }
             Err(ScanFileError::Io(e)) => return Taken::Retry(e),
             Err(e) => return self.reject(path, &e.to_string()),
         };
-        let sha = sha256_hex(&bytes);
+        let sha = digest.hex();
         let claim_path = self.state.join("seen").join(format!("{sha}.json"));
         let claim = match read_claim(&claim_path) {
             Ok(c) => c,
             Err(e) => return Taken::Retry(e),
         };
         if let Some(c) = claim.as_ref().filter(|c| c.archived) {
-            tracing::warn!(file = %name, grid = c.grid_id, first_file = %c.file, sha256 = %sha, "duplicate of a file already processed (same bytes): no second result");
+            tracing::warn!(file = %escaped(&name), grid = c.grid_id, first_file = %escaped(&c.file), sha256 = %sha, "duplicate of a file already processed (same bytes): no second result");
             let to = format!("{}-duplicate-{name}", c.grid_id);
             return self.archive(path, &to);
         }
-        let scan = match self.read(&bytes) {
-            Ok(s) => s,
-            Err(reason) => return self.reject(path, &reason),
-        };
+        if let Err(reason) = self.within_max_points(&scan) {
+            return self.reject(path, &reason);
+        }
         let claim = match claim {
             Some(c) => {
-                tracing::info!(file = %name, grid = c.grid_id, "queued again: an earlier run stopped between claiming the file and archiving it");
+                tracing::info!(file = %escaped(&name), grid = c.grid_id, "queued again: an earlier run stopped between claiming the file and archiving it");
                 c
             }
-            None => match self.claim(&claim_path, &name, bytes.len()) {
+            None => match self.claim(&claim_path, &name, digest.bytes as usize) {
                 Ok(c) => c,
                 Err(e) => return Taken::Retry(e),
             },
         };
         *token += 1;
-        tracing::info!(file = %name, grid = claim.grid_id, nu = scan.nu, nv = scan.nv, sha256 = %sha, "file taken");
+        tracing::info!(file = %escaped(&name), grid = claim.grid_id, nu = scan.nu, nv = scan.nv, sha256 = %sha, "file taken");
         if !self.queue(&claim, scan, *token) {
             return Taken::Done;
         }
@@ -325,22 +327,28 @@ impl FolderSource {
             ..claim
         };
         if let Err(e) = write_json_atomic(&claim_path, &done) {
-            tracing::error!(file = %name, error = %e, "the claim could not be marked archived; the grid is queued once all the same");
+            tracing::error!(file = %escaped(&name), error = %e, "the claim could not be marked archived; the grid is queued once all the same");
         }
         archived
     }
 
-    /// The scan in a file's bytes, by `format`, or why there is none (also
-    /// a lattice over `[scan] max_points`, the daemon's memory bound).
-    fn read(&self, bytes: &[u8]) -> Result<Scan, String> {
-        let scan = match self.cfg.format {
-            FolderFormat::Csv => {
-                scan_of_bytes(bytes, &self.cfg.csv_options()).map_err(|e| e.to_string())?
-            }
+    /// The scan in a file, by `format`, and the file's digest. A CSV is
+    /// read as a stream (memory follows its rows, not its bytes); a QIF
+    /// document whole.
+    fn read(&self, path: &Path) -> Result<(Scan, FileDigest), ScanFileError> {
+        let opts = self.cfg.csv_options();
+        match self.cfg.format {
+            FolderFormat::Csv => read_csv_stream(path, &opts),
             FolderFormat::Qif => {
-                qif_scan_of_bytes(bytes, &self.cfg.csv_options()).map_err(|e| e.to_string())?
+                let bytes = read_scan_bytes(path)?;
+                Ok((qif_scan_of_bytes(&bytes, &opts)?, FileDigest::of(&bytes)))
             }
-        };
+        }
+    }
+
+    /// Why a scan is too large for the daemon, if it is: a lattice over
+    /// `[scan] max_points`, the daemon's memory bound.
+    fn within_max_points(&self, scan: &Scan) -> Result<(), String> {
         let max = self.shared.config().scan.max_points;
         if scan.nodes.len() > max {
             return Err(format!(
@@ -350,7 +358,7 @@ impl FolderSource {
                 scan.nodes.len()
             ));
         }
-        Ok(scan)
+        Ok(())
     }
 
     /// A new grid id and the file's claim, durable before anything is queued.
@@ -404,16 +412,16 @@ impl FolderSource {
         let dir = self.cfg.archive_dir();
         match move_file(path, &dir, to) {
             Ok((target, moved)) => {
-                tracing::info!(file = %file_name(path), to = %target.display(), "archived");
+                tracing::info!(file = %escaped(&file_name(path)), to = %escaped(&target.display()), "archived");
                 if moved {
                     Taken::Done
                 } else {
-                    tracing::info!(file = %path.display(), "the folder cannot be written: the file stays, copied to the archive");
+                    tracing::info!(file = %escaped(&path.display()), "the folder cannot be written: the file stays, copied to the archive");
                     Taken::LeftInPlace
                 }
             }
             Err(e) => {
-                tracing::error!(file = %path.display(), archive = %dir.display(), error = %e, "cannot archive the file; its grid is queued, the file stays");
+                tracing::error!(file = %escaped(&path.display()), archive = %dir.display(), error = %e, "cannot archive the file; its grid is queued, the file stays");
                 Taken::LeftInPlace
             }
         }
@@ -423,7 +431,7 @@ impl FolderSource {
     fn reject(&self, path: &Path, reason: &str) -> Taken {
         let name = file_name(path);
         let dir = self.cfg.rejected_dir();
-        tracing::error!(file = %name, %reason, rejected = %dir.display(), "file rejected");
+        tracing::error!(file = %escaped(&name), reason = %escaped(reason), rejected = %dir.display(), "file rejected");
         let written = std::fs::create_dir_all(&dir).and_then(|_| {
             let target = free_name(&dir, &name);
             let why = format!("{name} was not read: {reason}\n");
@@ -434,7 +442,7 @@ impl FolderSource {
             Ok(true) => Taken::Done,
             Ok(false) => Taken::LeftInPlace,
             Err(e) => {
-                tracing::error!(file = %path.display(), error = %e, "cannot move the rejected file; it stays");
+                tracing::error!(file = %escaped(&path.display()), error = %e, "cannot move the rejected file; it stays");
                 Taken::LeftInPlace
             }
         }
@@ -483,14 +491,6 @@ fn file_name(path: &Path) -> String {
     path.file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default()
-}
-
-fn sha256_hex(bytes: &[u8]) -> String {
-    use sha2::{Digest, Sha256};
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
 }
 
 /// The claim at `path`; `None` when there is none. A damaged claim (it is
