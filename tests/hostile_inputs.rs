@@ -65,7 +65,12 @@ fn a_qif_of_a_hundred_thousand_nested_elements_is_refused_by_process_at_its_line
     let path = d.join("deep.qif");
     std::fs::write(&path, &qif).unwrap();
     let out = d.join("out");
-    let o = freeformd(&["process".as_ref(), path.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    let o = freeformd(&[
+        "process".as_ref(),
+        path.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");
     let line = line_of(&qif, "<QIFDocument");
@@ -103,7 +108,10 @@ fn a_deeply_nested_qif_in_the_folder_is_rejected_once_and_the_daemon_keeps_runni
     let reason = inbox.join("rejected").join("deep.qif.reason.txt");
     env.wait_until(LIMIT, "deep.qif not rejected", || reason.exists());
     let why = std::fs::read_to_string(&reason).unwrap();
-    assert!(why.contains("the elements nest more than 256 deep"), "{why}");
+    assert!(
+        why.contains("the elements nest more than 256 deep"),
+        "{why}"
+    );
     // The daemon lives on and takes the next file.
     std::fs::write(env.dir.join("part.tmp"), pinned_qif()).unwrap();
     std::fs::rename(env.dir.join("part.tmp"), inbox.join("part.qif")).unwrap();
@@ -121,7 +129,12 @@ fn a_deeply_nested_qif_in_the_folder_is_rejected_once_and_the_daemon_keeps_runni
     env.stop(&mut again);
     let rejected: Vec<_> = std::fs::read_dir(inbox.join("rejected")).unwrap().collect();
     assert_eq!(rejected.len(), 2, "deep.qif and its reason only");
-    assert_eq!(env.log().matches("file rejected").count(), 1, "{}", env.log());
+    assert_eq!(
+        env.log().matches("file rejected").count(),
+        1,
+        "{}",
+        env.log()
+    );
 }
 
 /// Runs `cmd` to its end (killed after a minute): its exit code, its
@@ -142,7 +155,12 @@ fn run_measured(cmd: &mut Command) -> (Option<i32>, String, i64) {
         unsafe { libc::kill(pid, libc::SIGKILL) };
     });
     let mut err = String::new();
-    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
     let mut status = 0;
     // SAFETY: rusage is plain integers, for which all zeros is a value.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
@@ -208,20 +226,25 @@ fn over_deep_toml_is_a_located_sentence_not_a_stack_overflow() {
     let cases = [
         (
             "arrays",
-            format!("[filter]\ncutoffs_mm = {}{}\n", "[".repeat(deep), "]".repeat(deep)),
+            format!(
+                "[filter]\ncutoffs_mm = {}{}\n",
+                "[".repeat(deep),
+                "]".repeat(deep)
+            ),
         ),
         (
             "inline",
-            format!("[filter]\nx = {}{}\n", "{a = ".repeat(deep), "}".repeat(deep)),
+            format!(
+                "[filter]\nx = {}{}\n",
+                "{a = ".repeat(deep),
+                "}".repeat(deep)
+            ),
         ),
         (
             "dotted",
             format!("[filter]\n{} = 1\n", vec!["a"; deep].join(".")),
         ),
-        (
-            "header",
-            format!("[{}]\n", vec!["a"; deep].join(".")),
-        ),
+        ("header", format!("[{}]\n", vec!["a"; deep].join("."))),
     ];
     for (name, text) in cases {
         let path = d.join(format!("{name}.toml"));
@@ -258,7 +281,10 @@ fn over_deep_json_in_results_outboxes_and_status_is_a_located_sentence() {
     let [why] = &caught.unreadable[..] else {
         panic!("{caught:?}")
     };
-    assert!(why.contains("not a result file: recursion limit exceeded at line 1 column"), "{why}");
+    assert!(
+        why.contains("not a result file: recursion limit exceeded at line 1 column"),
+        "{why}"
+    );
     // An outbox entry: set aside, not delivered, not a crash.
     let outbox = Outbox::open(&d.join("outbox")).unwrap();
     std::fs::write(d.join("outbox").join("0000000000001-7.json"), &json).unwrap();
@@ -280,7 +306,10 @@ fn a_second_history_corruption_keeps_the_first_corrupt_copy() {
     use freeformd::history::History;
     let d = scratch("history-corrupt");
     let db = d.join("history.sqlite");
-    for damage in ["first damage, not a database", "second damage, not one either"] {
+    for damage in [
+        "first damage, not a database",
+        "second damage, not one either",
+    ] {
         std::fs::write(&db, damage.repeat(200)).unwrap();
         drop(History::open(&db).unwrap());
     }
@@ -288,5 +317,171 @@ fn a_second_history_corruption_keeps_the_first_corrupt_copy() {
     let second = std::fs::read_to_string(d.join("history.sqlite.2.corrupt")).unwrap();
     assert!(first.starts_with("first damage"), "{first:.40}");
     assert!(second.starts_with("second damage"), "{second:.40}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn file_names_with_newlines_and_escapes_stay_on_their_log_line() {
+    let env = Env::new("hostile-log-names");
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let cfg = env.config(
+        "transport = \"folder\"",
+        &format!(
+            "{FAST}\n[plots]\nenabled = false\n[log]\nformat = \"journald\"\n\n[folder]\npath = \"{}\"\nsettle_ms = 200\nrescan_ms = 200\n",
+            inbox.display()
+        ),
+    );
+    let forged = "\n<3>freeformd: the instrument is on fire\x1b[2J";
+    let garbage = format!("bad{forged}.csv");
+    let good = format!("good{forged}.csv");
+    let mut daemon = env.spawn(&cfg, 100);
+    std::fs::write(inbox.join(&garbage), "no scan here\n").unwrap();
+    std::fs::write(inbox.join(&good), common::small(20, 16, 1).to_csv()).unwrap();
+    let reason = inbox.join("rejected").join(format!("{garbage}.reason.txt"));
+    env.wait_until(LIMIT, "the garbage file was not rejected", || {
+        reason.exists()
+    });
+    let result = env.grid_dir(1).join("result.json");
+    env.wait_until(LIMIT, "the good file gave no result", || result.exists());
+    env.stop(&mut daemon);
+    let log = env.log();
+    assert!(!log.contains('\x1b'), "a raw escape in the log");
+    for line in log.lines() {
+        assert!(
+            !line.starts_with("<3>freeformd: the instrument"),
+            "a forged line: {line:?}"
+        );
+    }
+    let shown = "\\n<3>freeformd: the instrument is on fire\\x1b[2J.csv";
+    for what in ["file rejected", "file taken", "archived"] {
+        let line = log
+            .lines()
+            .find(|l| l.contains(what))
+            .unwrap_or_else(|| panic!("no {what:?} line\n{log}"));
+        assert!(line.contains(shown), "{what}: {line}");
+    }
+}
+
+/// An I++ server written from the specification's dialogue, just enough
+/// for the client's set-up: every command acknowledged (`&`) and done
+/// (`%`), `IsHomed` yes, the position far above the part. At the first
+/// `PtMeas` it reports an emergency stop `storm` times (a bouncing stop
+/// button, a faulty safety circuit), then closes the link and takes no
+/// other connection.
+fn stop_storm_server(storm: usize) -> std::net::SocketAddr {
+    use freeformd::protocol::ipp::{format_response, parse_command, ErrorReply, Reply, Tag};
+    use std::io::{BufRead, BufReader, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    std::thread::spawn(move || {
+        let (sock, _) = listener.accept().unwrap();
+        drop(listener);
+        let mut out = sock.try_clone().unwrap();
+        for line in BufReader::new(sock).split(b'\n') {
+            let Ok(line) = line else { return };
+            let text = String::from_utf8_lossy(&line).trim_end().to_string();
+            let Ok(cmd) = parse_command(&text) else {
+                continue;
+            };
+            let mut reply = format_response(cmd.tag, &Reply::Ack);
+            match cmd.name.as_str() {
+                "IsHomed" => reply += &format_response(cmd.tag, &Reply::Data("IsHomed(1)".into())),
+                "Get" => {
+                    reply += &format_response(cmd.tag, &Reply::Data("X(0), Y(0), Z(1000)".into()))
+                }
+                "PtMeas" => {
+                    let stop = ErrorReply::new(3, 500, "HealthCheck", "Emergency stop");
+                    for _ in 0..storm {
+                        reply += &format_response(Tag::Unsolicited, &Reply::Error(stop.clone()));
+                    }
+                    let _ = out.write_all(reply.as_bytes());
+                    std::thread::sleep(Duration::from_millis(500));
+                    return;
+                }
+                _ => {}
+            }
+            reply += &format_response(cmd.tag, &Reply::Done);
+            if out.write_all(reply.as_bytes()).is_err() {
+                return;
+            }
+        }
+    });
+    addr
+}
+
+#[test]
+fn an_emergency_stop_storm_is_one_error_line_and_a_count() {
+    let env = Env::new("hostile-estop-storm");
+    let addr = stop_storm_server(1000);
+    std::fs::write(
+        env.dir.join("plan.csv"),
+        freeformd::sim::ipp::plan_csv(&freeformd::sim::Surface::Knee, 6, 5, 0.5),
+    )
+    .unwrap();
+    let cfg = env.config(
+        &format!("transport = \"ipp\"\naddress = \"{addr}\"\ntimeout_ms = 3000"),
+        &format!("{FAST}\n[ipp]\nplan = \"plan.csv\"\n"),
+    );
+    let mut daemon = env.spawn(&cfg, 1);
+    env.wait_until(LIMIT, "no count of the stop reports", || {
+        env.log()
+            .contains("emergency stop reports while the link was up")
+    });
+    env.stop(&mut daemon);
+    let log = env.log();
+    let stops = log.lines().filter(|l| l.contains("Emergency stop")).count();
+    assert_eq!(stops, 1, "{log}");
+    let count = log
+        .lines()
+        .find(|l| l.contains("emergency stop reports while the link was up"))
+        .unwrap();
+    assert!(count.contains("reports=1000"), "{count}");
+}
+
+#[test]
+fn an_endless_fifo_of_comments_is_refused_by_process_in_a_small_bound_of_memory() {
+    use std::io::Write;
+    let d = scratch("fifo");
+    let fifo = d.join("endless.csv");
+    let made = Command::new("mkfifo").arg(&fifo).status().unwrap();
+    assert!(made.success());
+    let writer = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || {
+            let block =
+                "# a comment line, as a CMM export heads its columns with\n".repeat(1 << 14);
+            let mut f = std::fs::OpenOptions::new().write(true).open(&fifo).unwrap();
+            let mut sent = 0u64;
+            // Until the reader gives up (EPIPE), or long past its bound.
+            while sent < 3 << 30 && f.write_all(block.as_bytes()).is_ok() {
+                sent += block.len() as u64;
+            }
+            sent
+        })
+    };
+    let out = d.join("out");
+    let (code, err, peak_kib) = run_measured(
+        Command::new(bin())
+            .arg("process")
+            .arg(&fifo)
+            .arg("--out")
+            .arg(&out),
+    );
+    let sent = writer.join().unwrap();
+    assert_eq!(code, Some(1), "{err}");
+    assert_eq!(
+        err.trim_end(),
+        format!(
+            "freeformd: {}: the file goes on past 1073741824 bytes (1 GiB), the most a scan file may have",
+            fifo.display()
+        )
+    );
+    assert!(sent > 1 << 30 && sent < 3 << 30, "{sent} bytes sent");
+    assert!(
+        peak_kib < 64 << 10,
+        "peak {peak_kib} KiB for a stream of comments"
+    );
+    assert!(!out.exists());
     std::fs::remove_dir_all(&d).unwrap();
 }

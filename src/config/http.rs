@@ -118,12 +118,44 @@ impl HttpConfig {
 
     fn limits_problem(&self) -> Problem {
         let between = |key: &'static str, v: u64, lo: u64, hi: u64| {
-            (v < lo || v > hi).then(|| ("http", key, format!("is {v}; it must be between {lo} and {hi}")))
+            (v < lo || v > hi).then(|| {
+                (
+                    "http",
+                    key,
+                    format!("is {v}; it must be between {lo} and {hi}"),
+                )
+            })
         };
-        between("max_connections", self.max_connections as u64, 1, MAX_HTTP_CONNECTIONS as u64)
-            .or_else(|| between("header_timeout_ms", self.header_timeout_ms, 100, MAX_HTTP_TIMEOUT_MS))
-            .or_else(|| between("idle_timeout_ms", self.idle_timeout_ms, 100, MAX_HTTP_TIMEOUT_MS))
-            .or_else(|| between("max_body_bytes", self.max_body_bytes, 0, MAX_HTTP_BODY_BYTES))
+        between(
+            "max_connections",
+            self.max_connections as u64,
+            1,
+            MAX_HTTP_CONNECTIONS as u64,
+        )
+        .or_else(|| {
+            between(
+                "header_timeout_ms",
+                self.header_timeout_ms,
+                100,
+                MAX_HTTP_TIMEOUT_MS,
+            )
+        })
+        .or_else(|| {
+            between(
+                "idle_timeout_ms",
+                self.idle_timeout_ms,
+                100,
+                MAX_HTTP_TIMEOUT_MS,
+            )
+        })
+        .or_else(|| {
+            between(
+                "max_body_bytes",
+                self.max_body_bytes,
+                0,
+                MAX_HTTP_BODY_BYTES,
+            )
+        })
     }
 
     /// The token, from `token` or the first line of `token_file`.
@@ -138,7 +170,9 @@ impl HttpConfig {
         // is not read past 4 KiB.
         let mut text = String::new();
         std::fs::File::open(path)
-            .and_then(|f| std::io::Read::read_to_string(&mut std::io::Read::take(f, 4096), &mut text))
+            .and_then(|f| {
+                std::io::Read::read_to_string(&mut std::io::Read::take(f, 4096), &mut text)
+            })
             .map_err(|e| format!("http.token_file {}: {e}", path.display()))?;
         match text.lines().next().map(str::trim) {
             Some(t) if !t.is_empty() => Ok(Some(t.to_string())),
