@@ -214,7 +214,9 @@ fn second_grid_time(name: &str, flood: usize) -> (Duration, String, usize) {
     let t1 = Instant::now();
     env.wait_until(LIMIT, "no record for grid 2", || done(&two));
     let took = t1.elapsed();
-    let opened = flood.as_ref().map_or(0, |f| f.opened.load(Ordering::SeqCst));
+    let opened = flood
+        .as_ref()
+        .map_or(0, |f| f.opened.load(Ordering::SeqCst));
     drop(flood);
     assert!(
         one.join("result.json").exists() && two.join("result.json").exists(),
@@ -228,17 +230,23 @@ fn second_grid_time(name: &str, flood: usize) -> (Duration, String, usize) {
         answer = get(port, "/api/status").filter(|(code, _)| *code == 200);
         std::thread::sleep(Duration::from_millis(200));
     }
-    assert!(answer.is_some(), "the page does not answer after the flood\n{}", env.log());
+    assert!(
+        answer.is_some(),
+        "the page does not answer after the flood\n{}",
+        env.log()
+    );
     assert_eq!(daemon.try_wait().unwrap(), None, "{}", env.log());
     env.stop(&mut daemon);
     (took, env.log(), opened)
 }
 
 #[test]
-fn nine_hundred_idle_and_slow_connections_under_rlimit_512_leave_a_streamed_grid_its_normal_time()
-{
+fn nine_hundred_idle_and_slow_connections_under_rlimit_512_leave_a_streamed_grid_its_normal_time() {
     let own = raise_own_nofile();
-    assert!(own >= 2048, "the test needs 900 sockets; RLIMIT_NOFILE is {own}");
+    assert!(
+        own >= 2048,
+        "the test needs 900 sockets; RLIMIT_NOFILE is {own}"
+    );
     let (quiet, _, _) = second_grid_time("http-flood-quiet", 0);
     let (flooded, log, opened) = second_grid_time("http-flood", 900);
     assert!(
@@ -250,9 +258,17 @@ fn nine_hundred_idle_and_slow_connections_under_rlimit_512_leave_a_streamed_grid
         "grid 2 took {flooded:?} under the flood, {quiet:?} without it\n{log}"
     );
     // The real cause in the log, once per episode, and no false one.
-    assert!(!log.contains("not writable") && !log.contains("no file descriptor left"), "{log}");
-    let warnings = log.matches("the web server is at its connection limit").count();
-    assert!((1..=10).contains(&warnings), "{warnings} limit warnings\n{log}");
+    assert!(
+        !log.contains("not writable") && !log.contains("no file descriptor left"),
+        "{log}"
+    );
+    let warnings = log
+        .matches("the web server is at its connection limit")
+        .count();
+    assert!(
+        (1..=10).contains(&warnings),
+        "{warnings} limit warnings\n{log}"
+    );
 }
 
 /// A daemon watching an empty folder (nothing else to do) with the web
@@ -285,13 +301,19 @@ fn the_limit_the_timeouts_and_the_body_bound_hold_without_a_token() {
         .collect();
     std::thread::sleep(Duration::from_millis(100));
     let mut fifth = TcpStream::connect(("127.0.0.1", port)).unwrap();
-    assert!(closed_within(&mut fifth, Duration::from_millis(300)), "the fifth was served");
+    assert!(
+        closed_within(&mut fifth, Duration::from_millis(300)),
+        "the fifth was served"
+    );
     // The idle ones are closed after idle_timeout_ms, not before.
     for s in &mut idle {
         assert!(!closed_within(s, Duration::from_millis(1)));
     }
     for s in &mut idle {
-        assert!(closed_within(s, Duration::from_secs(3)), "an idle connection stayed");
+        assert!(
+            closed_within(s, Duration::from_secs(3)),
+            "an idle connection stayed"
+        );
     }
     let idle_for = t0.elapsed();
     assert!(
@@ -319,7 +341,8 @@ fn the_limit_the_timeouts_and_the_body_bound_hold_without_a_token() {
     let mut kept = TcpStream::connect(("127.0.0.1", port)).unwrap();
     kept.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     for _ in 0..2 {
-        kept.write_all(b"GET /api/status HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+        kept.write_all(b"GET /api/status HTTP/1.1\r\nHost: x\r\n\r\n")
+            .unwrap();
         let mut b = [0u8; 4096];
         let n = kept.read(&mut b).unwrap();
         assert!(String::from_utf8_lossy(&b[..n]).starts_with("HTTP/1.1 401"));
@@ -343,7 +366,8 @@ fn the_limit_the_timeouts_and_the_body_bound_hold_without_a_token() {
     env.stop(&mut daemon);
     let log = env.log();
     assert_eq!(
-        log.matches("the web server is at its connection limit").count(),
+        log.matches("the web server is at its connection limit")
+            .count(),
         1,
         "{log}"
     );

@@ -111,10 +111,7 @@ pub async fn accept_loop(
     let mut backoff = Duration::from_millis(100);
     while !shared.sinks_stop.load(Ordering::SeqCst) {
         if let Some(closed) = full.ends() {
-            tracing::info!(
-                closed,
-                "the web server is below its connection limit again"
-            );
+            tracing::info!(closed, "the web server is below its connection limit again");
         }
         let accepted = tokio::select! {
             a = listener.accept() => a,
@@ -432,7 +429,10 @@ mod tests {
         let (l, why) = Limits::of(&cfg(1000), Some(1024), 16);
         assert_eq!(l.max_connections, 1024 - 128 - 16);
         let why = why.unwrap();
-        assert!(why.contains("at most 880 connections at once, not the 1000"), "{why}");
+        assert!(
+            why.contains("at most 880 connections at once, not the 1000"),
+            "{why}"
+        );
         let (l, _) = Limits::of(&cfg(64), Some(100), 0);
         assert_eq!(l.max_connections, 1, "one connection whatever is left");
         assert_eq!(Limits::of(&cfg(4096), None, 0).0.max_connections, 4096);

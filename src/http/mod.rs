@@ -113,7 +113,9 @@ fn serve(listener: std::net::TcpListener, app: App, limits: limits::Limits) {
     let shared = app.shared.clone();
     rt.block_on(async move {
         match tokio::net::TcpListener::from_std(listener) {
-            Ok(l) => limits::accept_loop(l, router(app, limits.max_body_bytes), limits, shared).await,
+            Ok(l) => {
+                limits::accept_loop(l, router(app, limits.max_body_bytes), limits, shared).await
+            }
             Err(e) => tracing::error!(error = %e, "the web server cannot listen"),
         }
     });

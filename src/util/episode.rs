@@ -45,9 +45,7 @@ impl Episode {
     /// Ends the episode going on now (the condition is known to be over),
     /// returning its count; None when there was none.
     pub fn end(&mut self) -> Option<u64> {
-        self.last
-            .take()
-            .map(|_| std::mem::take(&mut self.count))
+        self.last.take().map(|_| std::mem::take(&mut self.count))
     }
 
     /// The events of the episode going on (0 when none is).

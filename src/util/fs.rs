@@ -82,7 +82,10 @@ pub fn write_snapshot(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 /// not support that, the name is checked first.
 pub fn move_aside(path: &Path, base: &Path, ext: &str) -> std::io::Result<PathBuf> {
     use rustix::fs::{renameat_with, RenameFlags, CWD};
-    let name = base.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
+    let name = base
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
     for n in 1u32.. {
         let target = match n {
             1 => base.with_file_name(format!("{name}.{ext}")),
@@ -123,7 +126,11 @@ mod tests {
             .collect();
         assert_eq!(
             names,
-            ["history.sqlite.corrupt", "history.sqlite.2.corrupt", "history.sqlite.3.corrupt"]
+            [
+                "history.sqlite.corrupt",
+                "history.sqlite.2.corrupt",
+                "history.sqlite.3.corrupt"
+            ]
         );
         for (p, text) in aside.iter().zip(["first", "second", "third"]) {
             assert_eq!(std::fs::read_to_string(p).unwrap(), text);
