@@ -137,44 +137,37 @@ fn a_deeply_nested_qif_in_the_folder_is_rejected_once_and_the_daemon_keeps_runni
     );
 }
 
-/// Runs `cmd` to its end (killed after a minute): its exit code, its
-/// stderr and its peak resident memory in KiB, from `wait4` on this child
-/// alone (the other tests' children do not count).
-fn run_measured(cmd: &mut Command) -> (Option<i32>, String, i64) {
-    use std::io::Read;
-    let mut child = cmd
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let pid = child.id() as libc::pid_t;
-    let watchdog = std::thread::spawn(move || {
-        std::thread::sleep(LIMIT);
-        // SAFETY: kill(2) with a pid we spawned and have not reaped yet
-        // (main waits for this thread before wait4), so it is still ours.
-        unsafe { libc::kill(pid, libc::SIGKILL) };
-    });
-    let mut err = String::new();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    let mut status = 0;
-    // SAFETY: rusage is plain integers, for which all zeros is a value.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: pid is our unreaped child; status and usage are valid for
-    // writes for the duration of the call.
-    let reaped = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
-    assert_eq!(reaped, pid);
-    drop(watchdog);
-    let code = libc::WIFEXITED(status).then(|| libc::WEXITSTATUS(status));
-    (code, err, usage.ru_maxrss)
+/// Most address space a refusal may take (256 MiB): a process that
+/// buffered what it refuses (a gigabyte stream, the 2.4 GB a 48 MB TOML
+/// costs the parser) runs out of memory under it instead. (A peak RSS from
+/// `wait4` would count the test process's own, inherited at exec.)
+const SMALL_BOUND: u64 = 256 << 20;
+
+/// Runs `cmd` to its end under [`SMALL_BOUND`] of address space: its exit
+/// code and its stderr.
+fn run_bounded(cmd: &mut Command) -> (Option<i32>, String) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: the closure runs in the child between fork and exec, where
+    // only async-signal-safe calls are allowed; setrlimit(2) is a plain
+    // system call (it allocates nothing and takes no lock).
+    unsafe {
+        cmd.pre_exec(|| {
+            let lim = libc::rlimit {
+                rlim_cur: SMALL_BOUND as libc::rlim_t,
+                rlim_max: SMALL_BOUND as libc::rlim_t,
+            };
+            match libc::setrlimit(libc::RLIMIT_AS, &lim) {
+                0 => Ok(()),
+                _ => Err(std::io::Error::last_os_error()),
+            }
+        });
+    }
+    let o = cmd.output().unwrap();
+    (o.status.code(), stderr(&o))
 }
 
-fn check_config(path: &Path) -> (Option<i32>, String, i64) {
-    run_measured(
+fn check_config(path: &Path) -> (Option<i32>, String) {
+    run_bounded(
         Command::new(bin())
             .args(["check-config", "--no-environment"])
             .arg(path),
@@ -182,7 +175,7 @@ fn check_config(path: &Path) -> (Option<i32>, String, i64) {
 }
 
 #[test]
-fn a_48_mb_configuration_is_refused_from_its_size_in_a_small_bound_of_memory() {
+fn a_48_mb_configuration_is_refused_from_its_size_within_a_small_bound_of_memory() {
     use std::io::Write;
     let d = scratch("big-config");
     let path = d.join("big.toml");
@@ -195,7 +188,7 @@ fn a_48_mb_configuration_is_refused_from_its_size_in_a_small_bound_of_memory() {
     drop(f);
     let bytes = std::fs::metadata(&path).unwrap().len();
     assert!(bytes > 48_000_000);
-    let (code, err, peak_kib) = check_config(&path);
+    let (code, err) = check_config(&path);
     assert_eq!(code, Some(2), "{err}");
     assert_eq!(
         err.trim_end(),
@@ -204,19 +197,17 @@ fn a_48_mb_configuration_is_refused_from_its_size_in_a_small_bound_of_memory() {
             path.display()
         )
     );
-    assert!(peak_kib < 64 << 10, "peak {peak_kib} KiB");
     std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
 fn an_endless_configuration_stream_is_refused_within_its_bound() {
-    let (code, err, peak_kib) = check_config(Path::new("/dev/zero"));
+    let (code, err) = check_config(Path::new("/dev/zero"));
     assert_eq!(code, Some(2), "{err}");
     assert_eq!(
         err.trim_end(),
         "freeformd: /dev/zero: the file goes on past 1048576 bytes (1 MiB), more than a configuration file may have"
     );
-    assert!(peak_kib < 64 << 10, "peak {peak_kib} KiB");
 }
 
 #[test]
@@ -249,7 +240,7 @@ fn over_deep_toml_is_a_located_sentence_not_a_stack_overflow() {
     for (name, text) in cases {
         let path = d.join(format!("{name}.toml"));
         std::fs::write(&path, text).unwrap();
-        let (code, err, _) = check_config(&path);
+        let (code, err) = check_config(&path);
         assert_eq!(code, Some(2), "{name}: {err}");
         assert_eq!(err.lines().count(), 1, "{name}: {err}");
         let at = format!("freeformd: {}:", path.display());
@@ -457,11 +448,12 @@ fn an_endless_fifo_of_comments_is_refused_by_process_in_a_small_bound_of_memory(
             while sent < 3 << 30 && f.write_all(block.as_bytes()).is_ok() {
                 sent += block.len() as u64;
             }
-            sent
+            // The block the reader gave up in counts too.
+            sent + block.len() as u64
         })
     };
     let out = d.join("out");
-    let (code, err, peak_kib) = run_measured(
+    let (code, err) = run_bounded(
         Command::new(bin())
             .arg("process")
             .arg(&fifo)
@@ -478,10 +470,53 @@ fn an_endless_fifo_of_comments_is_refused_by_process_in_a_small_bound_of_memory(
         )
     );
     assert!(sent > 1 << 30 && sent < 3 << 30, "{sent} bytes sent");
-    assert!(
-        peak_kib < 64 << 10,
-        "peak {peak_kib} KiB for a stream of comments"
-    );
     assert!(!out.exists());
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_file_the_last_run_died_reading_is_rejected_before_anything_is_read() {
+    let env = Env::new("hostile-died-reading");
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let cfg = env.config(
+        "transport = \"folder\"",
+        &format!(
+            "{FAST}\n[plots]\nenabled = false\n[folder]\npath = \"{}\"\nsettle_ms = 200\nrescan_ms = 200\n",
+            inbox.display()
+        ),
+    );
+    // The mark a run leaves when it is killed reading a file (here one that
+    // reads fine: what the mark says is all that counts).
+    let poison = inbox.join("poison.csv");
+    std::fs::write(&poison, common::small(20, 16, 1).to_csv()).unwrap();
+    let meta = std::fs::metadata(&poison).unwrap();
+    let mtime = meta
+        .modified()
+        .unwrap()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap();
+    let state = env.dir.join("state").join("cmm-t").join("folder");
+    std::fs::create_dir_all(&state).unwrap();
+    let mark = serde_json::json!({
+        "file": "poison.csv",
+        "signature": [meta.len(), {"secs_since_epoch": mtime.as_secs(), "nanos_since_epoch": mtime.subsec_nanos()}],
+    });
+    std::fs::write(state.join("reading"), mark.to_string()).unwrap();
+    let mut daemon = env.spawn(&cfg, 100);
+    let reason = inbox.join("rejected").join("poison.csv.reason.txt");
+    env.wait_until(LIMIT, "poison.csv not rejected", || reason.exists());
+    let why = std::fs::read_to_string(&reason).unwrap();
+    assert!(
+        why.contains("freeformd stopped while reading this file"),
+        "{why}"
+    );
+    env.wait_until(LIMIT, "the mark stays", || !state.join("reading").exists());
+    // The daemon reads on, and unmarks what it has read.
+    std::fs::write(inbox.join("next.csv"), common::small(20, 16, 2).to_csv()).unwrap();
+    let result = env.grid_dir(1).join("result.json");
+    env.wait_until(LIMIT, "no result for the next file", || result.exists());
+    env.stop(&mut daemon);
+    assert!(!state.join("reading").exists());
+    assert_eq!(env.result(1)["source_file"], "next.csv");
 }

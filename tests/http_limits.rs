@@ -249,6 +249,9 @@ fn nine_hundred_idle_and_slow_connections_under_rlimit_512_leave_a_streamed_grid
     );
     let (quiet, _, _) = second_grid_time("http-flood-quiet", 0);
     let (flooded, log, opened) = second_grid_time("http-flood", 900);
+    eprintln!(
+        "grid 2: {quiet:?} without the flood, {flooded:?} with it ({opened} connections opened)"
+    );
     assert!(
         opened >= 900,
         "the flood opened only {opened} connections\n{log}"

@@ -489,10 +489,7 @@ mod tests {
     fn a_streamed_csv_is_the_whole_files_scan_with_every_line_end_at_every_chunk_edge() {
         let rows = "0,0,1,2,3|0,1,1,3,3|1,0,2,2,3|1,1,2,3,3";
         for end in ["\n", "\r\n", "\r"] {
-            let body = format!(
-                "# µm\n\ni,j,x,y,z{end}{}{end}",
-                rows.replace('|', end)
-            );
+            let body = format!("# µm\n\ni,j,x,y,z{end}{}{end}", rows.replace('|', end));
             for pad in 0..6 {
                 // The comment pushes the line ends across the chunk edge.
                 let text = format!("\u{feff}#{}\n{body}", "c".repeat(CHUNK - 7 + pad));

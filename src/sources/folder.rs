@@ -24,7 +24,10 @@
 //!
 //! A file that cannot be read as its format is moved to `rejected` with
 //! `<name>.reason.txt` (the reason written first, so a rejected file never
-//! lacks it). A folder the daemon may only read (archive and rejected
+//! lacks it). The file being read is marked in `<state>/folder/reading`
+//! first: a run that dies reading it (killed for memory, a crash) leaves
+//! the mark, and the next start rejects that file before reading anything,
+//! so no file in the folder can stop the daemon at every start. A folder the daemon may only read (archive and rejected
 //! elsewhere) keeps its files: they are copied, remembered by size and
 //! mtime, and not taken again in this run (after a restart their claims
 //! make them duplicates).
@@ -73,6 +76,17 @@ struct Claim {
 /// Size and mtime: a file whose signature stands still has settled.
 type Signature = (u64, Option<SystemTime>);
 
+/// `<state>/folder/reading`: the [`Reading`] in progress.
+const READING: &str = "reading";
+
+/// The file being read, marked before its bytes are read and unmarked
+/// after: a mark found at start names a file the last run died reading.
+#[derive(Debug, Serialize, Deserialize)]
+struct Reading {
+    file: String,
+    signature: Signature,
+}
+
 /// A file seen in the folder, not yet taken.
 struct Candidate {
     signature: Option<Signature>,
@@ -108,6 +122,7 @@ impl FolderSource {
         let mut next_rescan = Instant::now();
         let mut token = self.durable.get();
         let mut missing = true;
+        self.set_aside_what_stopped_a_read(&mut kept);
         tracing::info!(folder = %self.cfg.path.display(), pattern = %self.cfg.pattern(), settle_ms = self.cfg.settle_ms, rescan_ms = self.cfg.rescan_ms, "watching the folder");
         while !self.shared.shutdown.load(Ordering::SeqCst) {
             if watcher.is_none() && Instant::now() >= next_rescan {
@@ -281,10 +296,45 @@ impl FolderSource {
         }
     }
 
+    /// A file whose reading the last run did not live through (killed for
+    /// memory, a crash): rejected before anything else is read, so that
+    /// no file can stop the daemon at every start. One that cannot leave
+    /// the folder is kept out of this run, and its mark stays for the next.
+    fn set_aside_what_stopped_a_read(&self, kept: &mut HashMap<PathBuf, Signature>) {
+        let mark = self.state.join(READING);
+        let Ok(bytes) = std::fs::read(&mark) else {
+            return;
+        };
+        if let Ok(r) = serde_json::from_slice::<Reading>(&bytes) {
+            let plain = Path::new(&r.file).file_name() == Some(r.file.as_ref());
+            let path = self.cfg.path.join(&r.file);
+            if plain && signature(&path) == Some(r.signature) {
+                let why = "freeformd stopped while reading this file (killed, out of memory, or a crash); it is set aside so that it cannot stop the daemon at every start: move it back into the folder to read it again";
+                if matches!(self.reject(&path, why), Taken::LeftInPlace) {
+                    kept.insert(path, r.signature);
+                    return;
+                }
+            }
+        }
+        let _ = std::fs::remove_file(&mark);
+    }
+
     /// Reads, claims, queues and archives one file (or rejects it).
     fn take(&mut self, path: &Path, token: &mut u64) -> Taken {
         let name = file_name(path);
-        let (scan, digest) = match self.read(path) {
+        let mark = self.state.join(READING);
+        let reading = Reading {
+            file: name.clone(),
+            signature: signature(path).unwrap_or((0, None)),
+        };
+        if let Err(e) =
+            std::fs::create_dir_all(&self.state).and_then(|_| write_json_atomic(&mark, &reading))
+        {
+            return Taken::Retry(e);
+        }
+        let read = self.read(path);
+        let _ = std::fs::remove_file(&mark);
+        let (scan, digest) = match read {
             Ok(read) => read,
             Err(ScanFileError::Io(e)) if e.kind() == std::io::ErrorKind::NotFound => {
                 return Taken::Done
