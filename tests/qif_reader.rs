@@ -401,8 +401,9 @@ fn piece() -> impl Strategy<Value = Piece> {
 /// A well-formed document of `pieces` in a QIF root, and its depth (the
 /// root is level 1).
 fn tree(pieces: &[Piece]) -> (String, usize) {
-    let mut text =
-        format!("<?xml version=\"1.0\"?><QIFDocument xmlns=\"http://qifstandards.org/xsd/qif3\">");
+    let mut text = String::from(
+        "<?xml version=\"1.0\"?><QIFDocument xmlns=\"http://qifstandards.org/xsd/qif3\">",
+    );
     let (mut open, mut deepest) = (0usize, 0usize);
     for p in pieces {
         match *p {

@@ -330,11 +330,10 @@ impl Lines {
                 }
                 break;
             }
-            if self.source.read as usize == self.source.len && self.source.pos == 0 {
-                if self.source.pending().starts_with(b"\xEF\xBB\xBF") {
-                    self.source.pos = 3;
-                    continue;
-                }
+            let at_start = self.source.read as usize == self.source.len && self.source.pos == 0;
+            if at_start && self.source.pending().starts_with(b"\xEF\xBB\xBF") {
+                self.source.pos = 3;
+                continue;
             }
             let pending = self.source.pending();
             if std::mem::take(&mut self.after_cr) && pending[0] == b'\n' {
