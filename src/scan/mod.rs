@@ -16,12 +16,12 @@ mod qif;
 
 pub use csv::{CsvError, CsvOptions};
 pub use file::{
-    qif_scan_of_bytes, read_scan_bytes, read_scan_file, read_scan_file_with, scan_of_bytes,
-    ScanFileError,
+    qif_scan_of_bytes, read_csv_stream, read_scan_bytes, read_scan_file, read_scan_file_with,
+    read_scan_stream, scan_of_bytes, FileDigest, ScanFileError,
 };
 pub use qif::{
-    format_ranges, looks_like_xml, scan_from_qif, PointSource, QifReadError, LATTICE_ATTRIBUTE,
-    MAX_QIF_BYTES, MAX_XML_NODES, MISSING_ATTRIBUTE,
+    check_depth, format_ranges, looks_like_xml, scan_from_qif, PointSource, QifReadError,
+    LATTICE_ATTRIBUTE, MAX_QIF_BYTES, MAX_XML_DEPTH, MAX_XML_NODES, MISSING_ATTRIBUTE,
 };
 
 /// Largest input file `freeformd process` reads (1 GiB): a 16 M node lattice

@@ -24,7 +24,10 @@
 //!
 //! A file that cannot be read as its format is moved to `rejected` with
 //! `<name>.reason.txt` (the reason written first, so a rejected file never
-//! lacks it). A folder the daemon may only read (archive and rejected
+//! lacks it). The file being read is marked in `<state>/folder/reading`
+//! first: a run that dies reading it (killed for memory, a crash) leaves
+//! the mark, and the next start rejects that file before reading anything,
+//! so no file in the folder can stop the daemon at every start. A folder the daemon may only read (archive and rejected
 //! elsewhere) keeps its files: they are copied, remembered by size and
 //! mtime, and not taken again in this run (after a restart their claims
 //! make them duplicates).
@@ -32,8 +35,11 @@
 use super::events::{Durable, Event, WholeGrid};
 use crate::config::{FolderConfig, FolderFormat};
 use crate::runtime::{DaemonState, Shared};
-use crate::scan::{qif_scan_of_bytes, read_scan_bytes, scan_of_bytes, Scan, ScanFileError};
+use crate::scan::{
+    qif_scan_of_bytes, read_csv_stream, read_scan_bytes, FileDigest, Scan, ScanFileError,
+};
 use crate::util::fs::{sync_dir, write_atomic, write_json_atomic};
+use crate::util::text::escaped;
 use crate::util::time::now_ms;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -70,6 +76,17 @@ struct Claim {
 /// Size and mtime: a file whose signature stands still has settled.
 type Signature = (u64, Option<SystemTime>);
 
+/// `<state>/folder/reading`: the [`Reading`] in progress.
+const READING: &str = "reading";
+
+/// The file being read, marked before its bytes are read and unmarked
+/// after: a mark found at start names a file the last run died reading.
+#[derive(Debug, Serialize, Deserialize)]
+struct Reading {
+    file: String,
+    signature: Signature,
+}
+
 /// A file seen in the folder, not yet taken.
 struct Candidate {
     signature: Option<Signature>,
@@ -105,6 +122,7 @@ impl FolderSource {
         let mut next_rescan = Instant::now();
         let mut token = self.durable.get();
         let mut missing = true;
+        self.set_aside_what_stopped_a_read(&mut kept);
         tracing::info!(folder = %self.cfg.path.display(), pattern = %self.cfg.pattern(), settle_ms = self.cfg.settle_ms, rescan_ms = self.cfg.rescan_ms, "watching the folder");
         while !self.shared.shutdown.load(Ordering::SeqCst) {
             if watcher.is_none() && Instant::now() >= next_rescan {
@@ -268,7 +286,7 @@ impl FolderSource {
                     }
                 }
                 Taken::Retry(e) => {
-                    tracing::warn!(file = %path.display(), error = %e, "cannot take the file yet; trying again after settle_ms");
+                    tracing::warn!(file = %escaped(&path.display()), error = %e, "cannot take the file yet; trying again after settle_ms");
                     if let Some(c) = candidates.get_mut(&path) {
                         c.since = Instant::now();
                         c.renamed = false;
@@ -278,44 +296,78 @@ impl FolderSource {
         }
     }
 
+    /// A file whose reading the last run did not live through (killed for
+    /// memory, a crash): rejected before anything else is read, so that
+    /// no file can stop the daemon at every start. One that cannot leave
+    /// the folder is kept out of this run, and its mark stays for the next.
+    fn set_aside_what_stopped_a_read(&self, kept: &mut HashMap<PathBuf, Signature>) {
+        let mark = self.state.join(READING);
+        let Ok(bytes) = std::fs::read(&mark) else {
+            return;
+        };
+        if let Ok(r) = serde_json::from_slice::<Reading>(&bytes) {
+            let plain = Path::new(&r.file).file_name() == Some(r.file.as_ref());
+            let path = self.cfg.path.join(&r.file);
+            if plain && signature(&path) == Some(r.signature) {
+                let why = "freeformd stopped while reading this file (killed, out of memory, or a crash); it is set aside so that it cannot stop the daemon at every start: move it back into the folder to read it again";
+                if matches!(self.reject(&path, why), Taken::LeftInPlace) {
+                    kept.insert(path, r.signature);
+                    return;
+                }
+            }
+        }
+        let _ = std::fs::remove_file(&mark);
+    }
+
     /// Reads, claims, queues and archives one file (or rejects it).
     fn take(&mut self, path: &Path, token: &mut u64) -> Taken {
         let name = file_name(path);
-        let bytes = match read_scan_bytes(path) {
-            Ok(b) => b,
+        let mark = self.state.join(READING);
+        let reading = Reading {
+            file: name.clone(),
+            signature: signature(path).unwrap_or((0, None)),
+        };
+        if let Err(e) =
+            std::fs::create_dir_all(&self.state).and_then(|_| write_json_atomic(&mark, &reading))
+        {
+            return Taken::Retry(e);
+        }
+        let read = self.read(path);
+        let _ = std::fs::remove_file(&mark);
+        let (scan, digest) = match read {
+            Ok(read) => read,
             Err(ScanFileError::Io(e)) if e.kind() == std::io::ErrorKind::NotFound => {
                 return Taken::Done
             }
             Err(ScanFileError::Io(e)) => return Taken::Retry(e),
             Err(e) => return self.reject(path, &e.to_string()),
         };
-        let sha = sha256_hex(&bytes);
+        let sha = digest.hex();
         let claim_path = self.state.join("seen").join(format!("{sha}.json"));
         let claim = match read_claim(&claim_path) {
             Ok(c) => c,
             Err(e) => return Taken::Retry(e),
         };
         if let Some(c) = claim.as_ref().filter(|c| c.archived) {
-            tracing::warn!(file = %name, grid = c.grid_id, first_file = %c.file, sha256 = %sha, "duplicate of a file already processed (same bytes): no second result");
+            tracing::warn!(file = %escaped(&name), grid = c.grid_id, first_file = %escaped(&c.file), sha256 = %sha, "duplicate of a file already processed (same bytes): no second result");
             let to = format!("{}-duplicate-{name}", c.grid_id);
             return self.archive(path, &to);
         }
-        let scan = match self.read(&bytes) {
-            Ok(s) => s,
-            Err(reason) => return self.reject(path, &reason),
-        };
+        if let Err(reason) = self.within_max_points(&scan) {
+            return self.reject(path, &reason);
+        }
         let claim = match claim {
             Some(c) => {
-                tracing::info!(file = %name, grid = c.grid_id, "queued again: an earlier run stopped between claiming the file and archiving it");
+                tracing::info!(file = %escaped(&name), grid = c.grid_id, "queued again: an earlier run stopped between claiming the file and archiving it");
                 c
             }
-            None => match self.claim(&claim_path, &name, bytes.len()) {
+            None => match self.claim(&claim_path, &name, digest.bytes as usize) {
                 Ok(c) => c,
                 Err(e) => return Taken::Retry(e),
             },
         };
         *token += 1;
-        tracing::info!(file = %name, grid = claim.grid_id, nu = scan.nu, nv = scan.nv, sha256 = %sha, "file taken");
+        tracing::info!(file = %escaped(&name), grid = claim.grid_id, nu = scan.nu, nv = scan.nv, sha256 = %sha, "file taken");
         if !self.queue(&claim, scan, *token) {
             return Taken::Done;
         }
@@ -325,22 +377,28 @@ impl FolderSource {
             ..claim
         };
         if let Err(e) = write_json_atomic(&claim_path, &done) {
-            tracing::error!(file = %name, error = %e, "the claim could not be marked archived; the grid is queued once all the same");
+            tracing::error!(file = %escaped(&name), error = %e, "the claim could not be marked archived; the grid is queued once all the same");
         }
         archived
     }
 
-    /// The scan in a file's bytes, by `format`, or why there is none (also
-    /// a lattice over `[scan] max_points`, the daemon's memory bound).
-    fn read(&self, bytes: &[u8]) -> Result<Scan, String> {
-        let scan = match self.cfg.format {
-            FolderFormat::Csv => {
-                scan_of_bytes(bytes, &self.cfg.csv_options()).map_err(|e| e.to_string())?
-            }
+    /// The scan in a file, by `format`, and the file's digest. A CSV is
+    /// read as a stream (memory follows its rows, not its bytes); a QIF
+    /// document whole.
+    fn read(&self, path: &Path) -> Result<(Scan, FileDigest), ScanFileError> {
+        let opts = self.cfg.csv_options();
+        match self.cfg.format {
+            FolderFormat::Csv => read_csv_stream(path, &opts),
             FolderFormat::Qif => {
-                qif_scan_of_bytes(bytes, &self.cfg.csv_options()).map_err(|e| e.to_string())?
+                let bytes = read_scan_bytes(path)?;
+                Ok((qif_scan_of_bytes(&bytes, &opts)?, FileDigest::of(&bytes)))
             }
-        };
+        }
+    }
+
+    /// Why a scan is too large for the daemon, if it is: a lattice over
+    /// `[scan] max_points`, the daemon's memory bound.
+    fn within_max_points(&self, scan: &Scan) -> Result<(), String> {
         let max = self.shared.config().scan.max_points;
         if scan.nodes.len() > max {
             return Err(format!(
@@ -350,7 +408,7 @@ impl FolderSource {
                 scan.nodes.len()
             ));
         }
-        Ok(scan)
+        Ok(())
     }
 
     /// A new grid id and the file's claim, durable before anything is queued.
@@ -399,16 +457,16 @@ impl FolderSource {
         let dir = self.cfg.archive_dir();
         match move_file(path, &dir, to) {
             Ok((target, moved)) => {
-                tracing::info!(file = %file_name(path), to = %target.display(), "archived");
+                tracing::info!(file = %escaped(&file_name(path)), to = %escaped(&target.display()), "archived");
                 if moved {
                     Taken::Done
                 } else {
-                    tracing::info!(file = %path.display(), "the folder cannot be written: the file stays, copied to the archive");
+                    tracing::info!(file = %escaped(&path.display()), "the folder cannot be written: the file stays, copied to the archive");
                     Taken::LeftInPlace
                 }
             }
             Err(e) => {
-                tracing::error!(file = %path.display(), archive = %dir.display(), error = %e, "cannot archive the file; its grid is queued, the file stays");
+                tracing::error!(file = %escaped(&path.display()), archive = %dir.display(), error = %e, "cannot archive the file; its grid is queued, the file stays");
                 Taken::LeftInPlace
             }
         }
@@ -418,7 +476,7 @@ impl FolderSource {
     fn reject(&self, path: &Path, reason: &str) -> Taken {
         let name = file_name(path);
         let dir = self.cfg.rejected_dir();
-        tracing::error!(file = %name, %reason, rejected = %dir.display(), "file rejected");
+        tracing::error!(file = %escaped(&name), reason = %escaped(reason), rejected = %dir.display(), "file rejected");
         let written = std::fs::create_dir_all(&dir).and_then(|_| {
             let target = free_name(&dir, &name);
             let why = format!("{name} was not read: {reason}\n");
@@ -429,7 +487,7 @@ impl FolderSource {
             Ok(true) => Taken::Done,
             Ok(false) => Taken::LeftInPlace,
             Err(e) => {
-                tracing::error!(file = %path.display(), error = %e, "cannot move the rejected file; it stays");
+                tracing::error!(file = %escaped(&path.display()), error = %e, "cannot move the rejected file; it stays");
                 Taken::LeftInPlace
             }
         }
@@ -478,14 +536,6 @@ fn file_name(path: &Path) -> String {
     path.file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default()
-}
-
-fn sha256_hex(bytes: &[u8]) -> String {
-    use sha2::{Digest, Sha256};
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
 }
 
 /// The claim at `path`; `None` when there is none. A damaged claim (it is

@@ -9,6 +9,7 @@ use crate::daemon::journal::JournalWriter;
 use crate::runtime::{DaemonState, Progress};
 use crate::scan::Scan;
 use crate::sources::WholeGrid;
+use crate::util::text::escaped;
 use crate::util::time::now_ms;
 use std::sync::atomic::Ordering;
 use std::time::Instant;
@@ -98,7 +99,7 @@ impl Accumulator {
         resume_grid: Option<u32>,
         token: u64,
     ) -> std::io::Result<()> {
-        tracing::info!(device = %device_id, resume_grid = %resume_grid.map_or("none".into(), |g| g.to_string()), "device session started");
+        tracing::info!(device = %escaped(&device_id), resume_grid = %resume_grid.map_or("none".into(), |g| g.to_string()), "device session started");
         if std::mem::take(&mut self.refused_session) && self.grid.is_none() {
             self.shared.set_status(
                 DaemonState::Idle,
@@ -126,7 +127,7 @@ impl Accumulator {
         device_id: &str,
         reason: &str,
     ) -> std::io::Result<()> {
-        tracing::error!(device = %device_id, %reason, "device session refused: nothing of it is taken in");
+        tracing::error!(device = %escaped(device_id), reason = %escaped(reason), "device session refused: nothing of it is taken in");
         if let Some(g) = &self.grid {
             let id = g.grid_id;
             self.finish(

@@ -54,11 +54,12 @@ impl Accumulator {
             o.retries += 1;
             return;
         }
-        tracing::error!(state = %self.state_dir.display(), error = %e, "state directory not writable (cannot {what}): acknowledgements stopped, the instrument keeps its data; retrying until it is writable");
+        let cause = outage_cause(e);
+        tracing::error!(state = %self.state_dir.display(), error = %e, "{cause} (cannot {what}): acknowledgements stopped, the instrument keeps its data; retrying until it can");
         self.durable.set_storage_down(true);
         self.shared.set_status(
             DaemonState::StorageNotWritable,
-            format!("state directory not writable ({e}): acquisition paused, retrying"),
+            format!("{cause} ({e}): acquisition paused, retrying"),
         );
         self.outage = Some(Outage {
             since: Instant::now(),
@@ -91,5 +92,17 @@ impl Accumulator {
                 "idle: state directory writable again".into(),
             ),
         }
+    }
+}
+
+/// Out of descriptors is not a state directory fault: the status says which,
+/// so an operator does not go looking at a directory that is fine.
+fn outage_cause(e: &std::io::Error) -> &'static str {
+    use rustix::io::Errno;
+    match e.raw_os_error() {
+        Some(n) if n == Errno::MFILE.raw_os_error() || n == Errno::NFILE.raw_os_error() => {
+            "no file descriptor left"
+        }
+        _ => "state directory not writable",
     }
 }
