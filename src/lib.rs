@@ -8,7 +8,7 @@
 //! | layer | modules | what it is |
 //! |---|---|---|
 //! | 0 | `util` | file, time, backoff and fd helpers; imports nothing of the crate |
-//! | 1 | `scan` `surface` `mesh` `linalg` `diffusion` `areal` `pipeline` `verdict` `protocol` `sim` | the pure domain and the wire codecs shared with the simulator |
+//! | 1 | `scan` `surface` `cad` `mesh` `linalg` `diffusion` `areal` `pipeline` `verdict` `protocol` `sim` | the pure domain and the wire codecs shared with the simulator |
 //! | 2 | `config` | every TOML table: schema, defaults, validation, located errors |
 //! | 3 | `output` `runtime` | result files and typed records; the daemon's shared state |
 //! | 4 | `sources` `sinks` | one file per transport; one file per sink; never each other |
@@ -29,6 +29,7 @@ pub mod util;
 
 // Layer 1.
 pub mod areal;
+pub mod cad;
 pub mod diffusion;
 pub mod linalg;
 pub mod mesh;

@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 fn layer(top: &str) -> Option<u8> {
     Some(match top {
         "util" => 0,
-        "areal" | "diffusion" | "linalg" | "mesh" | "pipeline" | "protocol" | "scan" | "sim"
-        | "surface" | "verdict" => 1,
+        "areal" | "cad" | "diffusion" | "linalg" | "mesh" | "pipeline" | "protocol" | "scan"
+        | "sim" | "surface" | "verdict" => 1,
         "config" => 2,
         "output" | "runtime" => 3,
         "sources" | "sinks" | "history" | "http" => 4,
