@@ -40,6 +40,9 @@ struct Cli {
 enum Command {
     /// Fit, filter and characterise one recorded lattice scan.
     Process(ProcessArgs),
+    /// Write the I++ plan (nominal points and normals, i,j,x,y,z,nx,ny,nz)
+    /// of a lattice on a CAD face.
+    Plan(PlanArgs),
     /// Run the acquisition daemon for one instrument.
     Run {
         /// The instrument's TOML configuration.
@@ -177,10 +180,39 @@ struct ProcessArgs {
     /// i,j,x,y,z[,nx,ny,nz] of the scan's lattice (normals derived when absent).
     #[arg(long)]
     nominal: Option<PathBuf>,
-    /// What to fit on top of the nominal (--nominal or the config's
-    /// [reference]): none or rigid (a best-fit rigid motion).
+    /// A face of the part's CAD model as the reference surface: a STEP
+    /// (AP203/AP214/AP242) or STL file.
+    #[arg(long, conflicts_with = "nominal")]
+    cad: Option<PathBuf>,
+    /// The CAD face, 1-based among the file's ADVANCED_FACEs in file
+    /// order (default: the face nearest the scan).
+    #[arg(long, requires = "cad")]
+    face: Option<usize>,
+    /// What to fit on top of the nominal or CAD face (--nominal, --cad or
+    /// the config's [reference]): none or rigid (a best-fit rigid motion).
     #[arg(long, value_parser = parse_enum::<Align>)]
     align: Option<Align>,
+}
+
+#[derive(clap::Args)]
+struct PlanArgs {
+    /// The CAD file (STEP or STL).
+    #[arg(long)]
+    cad: PathBuf,
+    /// The face, 1-based among the file's ADVANCED_FACEs in file order (an
+    /// STL is face 1).
+    #[arg(long)]
+    face: usize,
+    /// Nodes NU,NV of the lattice.
+    #[arg(long, value_parser = parse_pair)]
+    lattice: [usize; 2],
+    /// Distance between neighbouring nodes (mm), on the face's tangent
+    /// plane at its centre.
+    #[arg(long)]
+    spacing: f64,
+    /// Where to write the plan CSV (default: standard output).
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 impl ProcessArgs {
@@ -223,6 +255,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Process(args) => run_process(args),
+        Command::Plan(args) => run_plan(&args),
         Command::Status { config } => freeformd::daemon::status::status(&config),
         Command::Replay {
             config,
@@ -356,6 +389,12 @@ fn run_process(args: ProcessArgs) -> ExitCode {
         cfg.reference.surface = SurfaceChoice::Nominal;
         cfg.reference.nominal = Some(n.clone());
     }
+    if let Some(c) = &args.cad {
+        cfg.reference.surface = SurfaceChoice::Cad;
+        cfg.reference.cad = Some(c.clone());
+        cfg.reference.nominal = None;
+        cfg.reference.face = args.face;
+    }
     if let Some(a) = args.align {
         cfg.reference.align = a;
     }
@@ -413,6 +452,34 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     print!("{}", summary(&written.record));
     println!("results in {}", args.out.display());
     ExitCode::SUCCESS
+}
+
+/// `plan`: the plan CSV of a lattice on a CAD face (exit 1 with the
+/// sentence when the file or the lattice does not do).
+fn run_plan(args: &PlanArgs) -> ExitCode {
+    use freeformd::cad::{file::read_cad_file, plan::plan_csv};
+    let model = match read_cad_file(&args.cad) {
+        Ok(m) => m,
+        Err(e) => return fail(&args.cad, &e.to_string()),
+    };
+    let [nu, nv] = args.lattice;
+    let csv = model
+        .face(args.face)
+        .and_then(|face| plan_csv(face, nu, nv, args.spacing));
+    let csv = match csv {
+        Ok(c) => c,
+        Err(e) => return fail(&args.cad, &e.to_string()),
+    };
+    match &args.out {
+        Some(out) => match freeformd::util::fs::write_atomic(out, csv.as_bytes()) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => fail(out, &format!("cannot write the plan: {e}")),
+        },
+        None => {
+            print!("{csv}");
+            ExitCode::SUCCESS
+        }
+    }
 }
 
 fn file_stem(p: &Path) -> String {

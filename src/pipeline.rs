@@ -3,6 +3,8 @@
 //! transmission at each cut-off. Pure: no I/O.
 
 use crate::areal::{areal_parameters, ArealParameters, Facets, ParameterSettings};
+use crate::cad::reference::{cad_feet, choose_face, Chosen, MAX_MEDIAN_DISTANCE_MM};
+use crate::cad::{CadError, CadModel};
 use crate::diffusion::robust::{robust_smooth, RobustReport};
 use crate::diffusion::{
     bias_correction, diffuse_corrected, time_for_cutoff, Diffused, Scheme, TimeReport,
@@ -12,7 +14,7 @@ use crate::scan::Scan;
 use crate::surface::nominal::{align_rigid, none_removed, rigid_removed};
 use crate::surface::{
     auto_shape, fit_reference, removed_fractions, Align, ControlPoints, Fit, FitError, FitSettings,
-    Nominal, NominalError, NormalSource, Probe, Removed, RigidAlignment, SurfaceKind,
+    FootPoint, Nominal, NominalError, NormalSource, Probe, Removed, RigidAlignment, SurfaceKind,
 };
 use std::fmt;
 use std::sync::Arc;
@@ -64,6 +66,28 @@ pub enum Reference {
     Fit,
     /// A nominal lattice of the scan's nodes ([`crate::surface::nominal`]).
     Nominal(NominalReference),
+    /// A face of the part's CAD model ([`crate::cad`]).
+    Cad(CadReference),
+}
+
+/// A CAD reference: the parsed file, its name, the face (`None`: the
+/// nearest to the scan) and what is fitted on top of it.
+#[derive(Clone, Debug)]
+pub struct CadReference {
+    pub model: Arc<CadModel>,
+    /// The file it was read from, as result.json names it.
+    pub file: String,
+    pub face: Option<usize>,
+    pub align: Align,
+}
+
+impl PartialEq for CadReference {
+    /// The same parsed file (one parse per file version), face and
+    /// alignment.
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.model, &other.model)
+            && (&self.file, self.face, self.align) == (&other.file, other.face, other.align)
+    }
 }
 
 /// A nominal reference: the lattice, where it came from, and what is
@@ -159,6 +183,50 @@ pub struct NominalOutcome {
     pub file: String,
     pub normals: NormalSource,
     pub alignment: Option<RigidAlignment>,
+    /// The CAD face's report when the nominal is a CAD model (its normals
+    /// are then the face's, reported as `File`).
+    pub cad: Option<CadOutcome>,
+}
+
+/// What a CAD reference did: the face, how it was chosen, the points left
+/// off it, and the deviation from it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CadOutcome {
+    /// 1-based among the file's faces.
+    pub face: usize,
+    pub chosen: Chosen,
+    /// The ADVANCED_FACE instance and its line (0 for an STL).
+    pub face_id: u64,
+    pub face_line: usize,
+    /// The face's surface entity (`B_SPLINE_SURFACE_WITH_KNOTS`, ...).
+    pub surface: &'static str,
+    /// `step` or `stl`.
+    pub format: &'static str,
+    /// The file's length unit as read.
+    pub unit: String,
+    /// How many faces the file has.
+    pub faces: usize,
+    /// The median distance of the scan from the face before any alignment
+    /// (mm).
+    pub median_distance_mm: f64,
+    /// The tolerance off the face: the scan's median spacing (mm).
+    pub spacing_mm: f64,
+    /// Measured points left out: their feet lie off the face by more than
+    /// `spacing_mm`.
+    pub left_out: usize,
+    /// Rounds of new feet the alignment took (0 without one).
+    pub rounds: usize,
+    /// The residual of the points kept: mean, RMS, smallest, largest (mm).
+    pub deviation: Deviation,
+}
+
+/// Statistics of the residual from a nominal.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Deviation {
+    pub mean_mm: f64,
+    pub rms_mm: f64,
+    pub min_mm: f64,
+    pub max_mm: f64,
 }
 
 /// The processed scan.
@@ -210,6 +278,8 @@ pub enum ProcessError {
     Settings(String),
     Fit(FitError),
     Nominal(NominalError),
+    /// The CAD reference: a sentence naming the face.
+    Cad(CadError),
     Mesh(String),
     Diffusion(String),
 }
@@ -220,6 +290,7 @@ impl fmt::Display for ProcessError {
             ProcessError::Settings(s) => write!(f, "invalid filter settings: {s}"),
             ProcessError::Fit(e) => e.fmt(f),
             ProcessError::Nominal(e) => e.fmt(f),
+            ProcessError::Cad(e) => e.fmt(f),
             ProcessError::Mesh(s) => write!(f, "the mesh cannot be built: {s}"),
             ProcessError::Diffusion(s) => write!(f, "{s}"),
         }
@@ -233,7 +304,9 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let filter = &settings.filter;
     check_filter_settings(filter)?;
     check_scan(scan, &filter.cutoffs_mm)?;
-    let (mut fit, nominal) = reference_surface(scan, settings)?;
+    let (mut fit, nominal, kept) = reference_surface(scan, settings)?;
+    // A CAD reference leaves out the points off its face.
+    let scan = kept.as_ref().unwrap_or(scan);
     let mut timings = StageTimings {
         fit: fit.lsq_ms,
         foot_points: fit.projection_ms,
@@ -428,12 +501,125 @@ impl FilterStage<'_> {
 fn reference_surface(
     scan: &Scan,
     settings: &ProcessSettings,
-) -> Result<(Fit, Option<NominalOutcome>), ProcessError> {
+) -> Result<(Fit, Option<NominalOutcome>, Option<Scan>), ProcessError> {
     match &settings.reference {
         Reference::Fit => fit_reference(scan, &resolved_fit(scan, settings))
-            .map(|fit| (fit, None))
+            .map(|fit| (fit, None, None))
             .map_err(ProcessError::Fit),
-        Reference::Nominal(n) => nominal_reference(scan, n).map(|(f, o)| (f, Some(o))),
+        Reference::Nominal(n) => nominal_reference(scan, n).map(|(f, o)| (f, Some(o), None)),
+        Reference::Cad(c) => cad_reference(scan, c).map(|(f, o, kept)| (f, Some(o), Some(kept))),
+    }
+}
+
+/// The feet of the measured nodes on the CAD face (the nearest, unless
+/// one is named), with the rigid alignment if asked, as a [`Fit`] without
+/// a spline; the scan without the nodes off the face.
+fn cad_reference(
+    scan: &Scan,
+    c: &CadReference,
+) -> Result<(Fit, NominalOutcome, Scan), ProcessError> {
+    let t0 = Instant::now();
+    let points: Vec<[f64; 3]> = scan.iter_measured().map(|(_, _, p)| p).collect();
+    let choice = choose_face(&c.model, c.face, &points).map_err(ProcessError::Cad)?;
+    let face = choice.face;
+    if !(choice.median_distance_mm <= MAX_MEDIAN_DISTANCE_MM) {
+        return Err(ProcessError::Cad(CadError::new(format!(
+            "the scan lies a median {:.4} mm from face {} of the CAD model ({}{}), more than the              {MAX_MEDIAN_DISTANCE_MM} mm a CAD reference allows: the wrong face or file, or the              scan is not in the CAD model's coordinates",
+            choice.median_distance_mm,
+            face.number,
+            face.surface_name(),
+            match choice.chosen {
+                Chosen::Nearest => ", the nearest",
+                Chosen::Given => "",
+            }
+        ))));
+    }
+    let rigid = c.align == Align::Rigid;
+    let on_face = cad_feet(scan, face, rigid).map_err(ProcessError::Cad)?;
+    let mut kept_scan = Scan::new(scan.nu, scan.nv);
+    let mut feet = Vec::with_capacity(points.len());
+    let surface_parameters = matches!(face.geometry, crate::cad::Geometry::Surface(_));
+    let scale = |k: usize, n: usize| k as f64 / (n.max(2) - 1) as f64;
+    for (k, (i, j, p)) in scan.iter_measured().enumerate() {
+        if !on_face.kept(k) {
+            continue;
+        }
+        kept_scan.set(i, j, p);
+        let f = on_face.feet[k];
+        let (u, v) = match surface_parameters {
+            true => (f.u, f.v),
+            false => (scale(i, scan.nu), scale(j, scan.nv)),
+        };
+        feet.push(FootPoint {
+            u,
+            v,
+            point: f.point,
+            normal: f.normal,
+            residual: f.residual,
+        });
+    }
+    let left_out = points.len() - feet.len();
+    if kept_scan.measured() < 3 {
+        return Err(ProcessError::Cad(CadError::new(format!(
+            "only {} of the {} measured points lie on face {} (within one lattice spacing, {:.4}              mm, of its edges): the scan is not on that face",
+            kept_scan.measured(),
+            points.len(),
+            face.number,
+            on_face.spacing_mm
+        ))));
+    }
+    let deviation = deviation(&feet);
+    let alignment = on_face.alignment;
+    let fit = Fit {
+        kind: SurfaceKind::Nominal,
+        surface: None,
+        rms_history: alignment
+            .as_ref()
+            .map_or(vec![deviation.rms_mm], |a| a.rms_history.clone()),
+        rms: deviation.rms_mm,
+        max_abs: deviation.max_mm.abs().max(deviation.min_mm.abs()),
+        iterations: alignment.as_ref().map_or(0, |a| a.iterations),
+        converged: alignment.as_ref().is_none_or(|a| a.converged),
+        feet,
+        lsq_ms: 0.0,
+        projection_ms: ms(t0),
+        normal_equations: None,
+    };
+    let (format, unit) = match &c.model.format {
+        crate::cad::CadFormat::Step { unit, .. } => ("step", unit.clone()),
+        crate::cad::CadFormat::Stl { .. } => ("stl", "mm".to_string()),
+    };
+    let outcome = NominalOutcome {
+        file: c.file.clone(),
+        normals: NormalSource::File,
+        alignment,
+        cad: Some(CadOutcome {
+            face: face.number,
+            chosen: choice.chosen,
+            face_id: face.id,
+            face_line: face.line,
+            surface: face.surface_name(),
+            format,
+            unit,
+            faces: c.model.face_count(),
+            median_distance_mm: choice.median_distance_mm,
+            spacing_mm: on_face.spacing_mm,
+            left_out,
+            rounds: on_face.rounds,
+            deviation,
+        }),
+    };
+    Ok((fit, outcome, kept_scan))
+}
+
+fn deviation(feet: &[FootPoint]) -> Deviation {
+    let n = feet.len().max(1) as f64;
+    let r = || feet.iter().map(|f| f.residual);
+    Deviation {
+        mean_mm: r().sum::<f64>() / n,
+        rms_mm: (r().map(|x| x * x).sum::<f64>() / n).sqrt(),
+        min_mm: r().fold(f64::INFINITY, f64::min),
+        max_mm: r().fold(f64::NEG_INFINITY, f64::max),
     }
 }
 
@@ -475,6 +661,7 @@ fn nominal_reference(
         file: n.file.clone(),
         normals: n.lattice.normals,
         alignment,
+        cad: None,
     };
     Ok((fit, outcome))
 }

@@ -20,6 +20,7 @@
 //!   are.
 
 pub mod file;
+pub mod plan;
 pub mod reference;
 pub mod step;
 pub mod stl;

@@ -240,6 +240,18 @@ impl Mesh {
         Ok(mesh)
     }
 
+    /// The mean of the vertices.
+    pub fn centroid(&self) -> [f64; 3] {
+        let n = self.vertices.len().max(1) as f64;
+        let mut c = [0.0; 3];
+        for v in &self.vertices {
+            for k in 0..3 {
+                c[k] += v[k] / n;
+            }
+        }
+        c
+    }
+
     pub fn triangle_count(&self) -> usize {
         self.triangles.len()
     }

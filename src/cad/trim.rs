@@ -173,6 +173,21 @@ impl Trim {
         self.distance_to_edges(point)
     }
 
+    /// The mean of the loops' segment midpoints, weighted by length (the
+    /// centroid of the face's edges); `None` without loops.
+    pub fn centroid(&self) -> Option<[f64; 3]> {
+        let (mut c, mut total) = ([0.0; 3], 0.0);
+        for &(a, b) in &self.segments {
+            let d = sub(b, a);
+            let w = dot(d, d).sqrt();
+            for k in 0..3 {
+                c[k] += w * 0.5 * (a[k] + b[k]);
+            }
+            total += w;
+        }
+        (total > 0.0).then(|| c.map(|x| x / total))
+    }
+
     /// The distance of `p` to the nearest loop segment (infinite without).
     pub fn distance_to_edges(&self, p: [f64; 3]) -> f64 {
         self.segments

@@ -28,7 +28,9 @@ pub use instrument::{
 };
 pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
 pub use processing::{ControlPointsChoice, FilterConfig, FitConfig, ParametersConfig, SchemeName};
-pub use reference::{nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice};
+pub use reference::{
+    cad_reference, nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice,
+};
 pub use service::{
     LogConfig, LogFormat, OutputConfig, PlotsConfig, RetentionConfig, ScanConfig, SimulatedConfig,
     SimulatedWaviness, StateConfig, DEFAULT_FONT,
@@ -138,9 +140,13 @@ impl Config {
     /// Settings for the numerical pipeline. A nominal reference is read
     /// here, from its file (errors name it, and its line where it has one).
     pub fn process_settings(&self) -> Result<ProcessSettings, ConfigError> {
-        let reference = match self.nominal_path() {
-            Some(path) => nominal_reference(&path, self.reference.align)?,
-            None => crate::pipeline::Reference::Fit,
+        let r = &self.reference;
+        let reference = match (self.nominal_path(), &r.cad) {
+            (_, Some(cad)) if r.surface == SurfaceChoice::Cad => {
+                cad_reference(cad, r.face, r.align)?
+            }
+            (Some(path), _) => nominal_reference(&path, r.align)?,
+            _ => crate::pipeline::Reference::Fit,
         };
         Ok(ProcessSettings {
             fit: self.fit.settings(),
@@ -157,7 +163,7 @@ impl Config {
             .then(|| self.ipp.as_ref().map(|i| i.plan.clone()))
             .flatten();
         match self.reference.surface {
-            SurfaceChoice::Fit => None,
+            SurfaceChoice::Fit | SurfaceChoice::Cad => None,
             SurfaceChoice::Nominal => self.reference.nominal.clone().or(ipp),
         }
     }
@@ -214,6 +220,12 @@ impl Config {
                 return Err(at.error("reference", "nominal", message));
             }
         }
+        if let Some(path) = &cfg.reference.cad {
+            if let Err(e) = std::fs::File::open(path) {
+                let message = format!("the CAD file {} cannot be read: {e}", path.display());
+                return Err(at.error("reference", "cad", message));
+            }
+        }
         cfg.process_settings()?;
         Ok(cfg)
     }
@@ -242,6 +254,9 @@ impl Config {
         }
         if let Some(n) = &mut self.reference.nominal {
             abs(n);
+        }
+        if let Some(c) = &mut self.reference.cad {
+            abs(c);
         }
         if let Some(f) = &mut self.folder {
             f.resolve_paths(abs);

@@ -12,7 +12,7 @@ use crate::config::Config;
 use crate::diffusion::robust::RobustReport;
 use crate::mesh::MassKind;
 use crate::pipeline::Processed;
-use crate::surface::{ControlPoints, SurfaceKind};
+use crate::surface::{Align, ControlPoints, SurfaceKind};
 use crate::verdict::Verdict;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -123,10 +123,30 @@ pub struct FitRecord {
     pub transmission: Vec<TransmissionRecord>,
 }
 
-/// `reference`: the nominal surface the residual is measured from.
+/// `reference`: the nominal surface the residual is measured from, by
+/// its `kind`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ReferenceRecord {
-    pub kind: ReferenceKind,
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum ReferenceRecord {
+    /// A nominal lattice file.
+    Nominal(NominalRecord),
+    /// A face of a CAD model.
+    Cad(Box<CadRecord>),
+}
+
+impl ReferenceRecord {
+    /// What was fitted on top of the nominal.
+    pub fn alignment(&self) -> &AlignmentRecord {
+        match self {
+            ReferenceRecord::Nominal(n) => &n.alignment,
+            ReferenceRecord::Cad(c) => &c.alignment,
+        }
+    }
+}
+
+/// `reference` of a nominal lattice.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NominalRecord {
     /// The nominal file (the `[ipp] plan`, `[reference] nominal` or
     /// `--nominal`).
     pub nominal_file: String,
@@ -134,11 +154,51 @@ pub struct ReferenceRecord {
     pub alignment: AlignmentRecord,
 }
 
-/// Which reference surface.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ReferenceKind {
-    Nominal,
+/// `reference` of a CAD face.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CadRecord {
+    /// The CAD file (`[reference] cad` or `--cad`).
+    pub file: String,
+    /// `step` or `stl`.
+    pub format: String,
+    /// The file's length unit as read (STL: mm).
+    pub unit: String,
+    /// The face, 1-based among the file's ADVANCED_FACEs in file order.
+    pub face: usize,
+    /// How many faces the file has.
+    pub faces: usize,
+    /// `given` (face = N, --face N) or `nearest` (the face with the
+    /// smallest median distance from the scan).
+    pub face_chosen: String,
+    /// The ADVANCED_FACE instance `#n` and its line (absent for an STL).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub entity: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub line: Option<usize>,
+    /// The face's surface entity.
+    pub surface: String,
+    /// `none` or `rigid`.
+    pub align: Align,
+    pub alignment: AlignmentRecord,
+    /// The scan's median distance from the face before any alignment (mm).
+    pub median_distance_mm: f64,
+    /// Points whose foot lay off the face by more than `spacing_mm` (the
+    /// scan's median lattice spacing): left out of the result.
+    pub left_out_points: usize,
+    pub spacing_mm: f64,
+    /// Rounds of new closest points the alignment took (0 without one).
+    pub alignment_rounds: usize,
+    /// The residual of the points kept from the face, after any alignment.
+    pub deviation: DeviationRecord,
+}
+
+/// The nominal deviation statistics (mm).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DeviationRecord {
+    pub mean_mm: f64,
+    pub rms_mm: f64,
+    pub min_mm: f64,
+    pub max_mm: f64,
 }
 
 /// Where the nominal normals came from.
@@ -196,17 +256,50 @@ pub struct HeldRotationRecord {
 impl ReferenceRecord {
     fn of(n: &crate::pipeline::NominalOutcome) -> ReferenceRecord {
         use crate::surface::NormalSource;
-        ReferenceRecord {
-            kind: ReferenceKind::Nominal,
-            nominal_file: n.file.clone(),
-            normals: match n.normals {
-                NormalSource::File => NormalsFrom::File,
-                NormalSource::Lattice => NormalsFrom::Lattice,
+        let alignment = n.alignment.as_ref().map_or(AlignmentRecord::None, |a| {
+            AlignmentRecord::Rigid(Box::new(rigid(a)))
+        });
+        let Some(c) = &n.cad else {
+            return ReferenceRecord::Nominal(NominalRecord {
+                nominal_file: n.file.clone(),
+                normals: match n.normals {
+                    NormalSource::File => NormalsFrom::File,
+                    NormalSource::Lattice => NormalsFrom::Lattice,
+                },
+                alignment,
+            });
+        };
+        let step = c.format == "step";
+        let d = c.deviation;
+        ReferenceRecord::Cad(Box::new(CadRecord {
+            file: n.file.clone(),
+            format: c.format.into(),
+            unit: c.unit.clone(),
+            face: c.face,
+            faces: c.faces,
+            face_chosen: match c.chosen {
+                crate::cad::reference::Chosen::Given => "given".into(),
+                crate::cad::reference::Chosen::Nearest => "nearest".into(),
             },
-            alignment: n.alignment.as_ref().map_or(AlignmentRecord::None, |a| {
-                AlignmentRecord::Rigid(Box::new(rigid(a)))
-            }),
-        }
+            entity: step.then(|| format!("#{}", c.face_id)),
+            line: step.then_some(c.face_line),
+            surface: c.surface.into(),
+            align: match n.alignment {
+                Some(_) => Align::Rigid,
+                None => Align::None,
+            },
+            alignment,
+            median_distance_mm: c.median_distance_mm,
+            left_out_points: c.left_out,
+            spacing_mm: c.spacing_mm,
+            alignment_rounds: c.rounds,
+            deviation: DeviationRecord {
+                mean_mm: d.mean_mm,
+                rms_mm: d.rms_mm,
+                min_mm: d.min_mm,
+                max_mm: d.max_mm,
+            },
+        }))
     }
 }
 
@@ -597,6 +690,15 @@ fn warnings(p: &Processed) -> Vec<String> {
             "{} triangles with (nearly) coincident foot points were left out of the operator",
             p.degenerate_triangles
         ));
+    }
+    if let Some(c) = p.nominal.as_ref().and_then(|n| n.cad.as_ref()) {
+        if c.left_out > 0 {
+            warnings.push(format!(
+                "{} measured points were left out: their closest points lie off CAD face {} by \
+                 more than one lattice spacing ({:.4} mm)",
+                c.left_out, c.face, c.spacing_mm
+            ));
+        }
     }
     warnings
 }

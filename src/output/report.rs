@@ -3,7 +3,9 @@
 //! Numbers are written with Rust's shortest round-trip formatting, so every
 //! f64 in a file parses back to the same bits.
 
-use super::record::{AlignmentRecord, ControlPointsRule, ResultRecord, SurfaceRecord};
+use super::record::{
+    AlignmentRecord, ControlPointsRule, ReferenceRecord, ResultRecord, SurfaceRecord,
+};
 use crate::pipeline::Processed;
 use std::fmt::Write as _;
 
@@ -85,7 +87,7 @@ pub fn points_csv(p: &Processed) -> Vec<String> {
 fn reference_line(r: &ResultRecord) -> String {
     let fit = &r.fit;
     if let Some(n) = &r.reference {
-        let align = match &n.alignment {
+        let align = match n.alignment() {
             AlignmentRecord::None => "not aligned".to_string(),
             AlignmentRecord::Rigid(a) => format!(
                 "rigidly aligned by {:.4} mm, {:.4}°",
@@ -93,7 +95,19 @@ fn reference_line(r: &ResultRecord) -> String {
                 a.rotation_deg
             ),
         };
-        return format!("nominal {} ({align})", n.nominal_file);
+        return match n {
+            ReferenceRecord::Nominal(n) => format!("nominal {} ({align})", n.nominal_file),
+            ReferenceRecord::Cad(c) => format!(
+                "cad {} face {}{} {} ({align})",
+                c.file,
+                c.face,
+                match c.face_chosen.as_str() {
+                    "nearest" => " (nearest)",
+                    _ => "",
+                },
+                c.surface
+            ),
+        };
     }
     let [cu, cv] = fit.control_points.unwrap_or_default();
     let [du, dv] = fit.degree.unwrap_or_default();
