@@ -524,7 +524,9 @@ fn cad_reference(
     let face = choice.face;
     if !(choice.median_distance_mm <= MAX_MEDIAN_DISTANCE_MM) {
         return Err(ProcessError::Cad(CadError::new(format!(
-            "the scan lies a median {:.4} mm from face {} of the CAD model ({}{}), more than the              {MAX_MEDIAN_DISTANCE_MM} mm a CAD reference allows: the wrong face or file, or the              scan is not in the CAD model's coordinates",
+            "the scan lies a median {:.4} mm from face {} of the CAD model ({}{}), more than the \
+             {MAX_MEDIAN_DISTANCE_MM} mm a CAD reference allows: the wrong face or file, or the \
+             scan is not in the CAD model's coordinates",
             choice.median_distance_mm,
             face.number,
             face.surface_name(),
@@ -561,7 +563,8 @@ fn cad_reference(
     let left_out = points.len() - feet.len();
     if kept_scan.measured() < 3 {
         return Err(ProcessError::Cad(CadError::new(format!(
-            "only {} of the {} measured points lie on face {} (within one lattice spacing, {:.4}              mm, of its edges): the scan is not on that face",
+            "only {} of the {} measured points lie on face {} (within one lattice spacing, {:.4} \
+             mm, of its edges): the scan is not on that face",
             kept_scan.measured(),
             points.len(),
             face.number,
@@ -579,7 +582,7 @@ fn cad_reference(
         rms: deviation.rms_mm,
         max_abs: deviation.max_mm.abs().max(deviation.min_mm.abs()),
         iterations: alignment.as_ref().map_or(0, |a| a.iterations),
-        converged: alignment.as_ref().is_none_or(|a| a.converged),
+        converged: on_face.converged && alignment.as_ref().is_none_or(|a| a.converged),
         feet,
         lsq_ms: 0.0,
         projection_ms: ms(t0),

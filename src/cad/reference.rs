@@ -37,8 +37,9 @@ pub const NEAREST_SAMPLE: usize = 1024;
 pub const MAX_MEDIAN_DISTANCE_MM: f64 = 1.0;
 
 /// The alignment's rounds of new feet stop when the motion changes by less
-/// than this (mm at the points' RMS radius), or after [`MAX_ICP_ROUNDS`].
-pub const ALIGN_STEP_MM: f64 = 1e-10;
+/// than this (mm where the points are), or after [`MAX_ICP_ROUNDS`] (an
+/// STL's feet jump between facets, so its rounds settle at about this).
+pub const ALIGN_STEP_MM: f64 = 1e-7;
 pub const MAX_ICP_ROUNDS: usize = 30;
 
 /// How the face was chosen.
@@ -135,6 +136,8 @@ pub struct CadFeet {
     pub spacing_mm: f64,
     /// Rounds of new feet the alignment took.
     pub rounds: usize,
+    /// Whether the rounds settled within [`ALIGN_STEP_MM`].
+    pub converged: bool,
 }
 
 impl CadFeet {
@@ -154,9 +157,11 @@ pub fn cad_feet(scan: &Scan, face: &Face, rigid: bool) -> Result<CadFeet, CadErr
         alignment: None,
         spacing_mm,
         rounds: 0,
+        converged: true,
     };
     if rigid {
         let mut last: Option<RigidAlignment> = None;
+        out.converged = false;
         while out.rounds < MAX_ICP_ROUNDS {
             out.rounds += 1;
             let a = align_kept(&points, &feet, spacing_mm)?;
@@ -168,6 +173,7 @@ pub fn cad_feet(scan: &Scan, face: &Face, rigid: bool) -> Result<CadFeet, CadErr
                 .map_or(f64::INFINITY, |l| motion_change(l, &a));
             last = Some(a);
             if change <= ALIGN_STEP_MM {
+                out.converged = true;
                 break;
             }
         }

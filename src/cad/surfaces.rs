@@ -442,6 +442,22 @@ fn newton(
             }
             (-(g22 * f - g12 * g) / gdet, -(g11 * g - g12 * f) / gdet)
         };
+        // A step this short is inside Newton's quadratic convergence, where
+        // the distance's rounding (ulp of the coordinates times the
+        // distance) can no longer tell better from worse: taken as it is.
+        let length = norm([0, 1, 2].map(|a| du * d.su[a] + dv * d.sv[a]));
+        if length < 1e-7 {
+            let (un, vn) = clamp(u + du, v + dv);
+            d = s.derivs(un, vn);
+            u = un;
+            v = vn;
+            if length < 1e-13 {
+                break;
+            }
+            e = sub(d.s, p);
+            dist2 = dot(e, e);
+            continue;
+        }
         let mut accepted = false;
         for _ in 0..30 {
             let (un, vn) = clamp(u + du, v + dv);
