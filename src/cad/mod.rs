@@ -158,7 +158,7 @@ impl Face {
                 let trimmed = self
                     .trim
                     .as_ref()
-                    .map_or(0.0, |t| t.outside_mm(sp.point, (sp.u, sp.v)));
+                    .map_or(0.0, |t| t.outside_mm(sp.point, (sp.u, sp.v), normal));
                 Some(Foot {
                     u: sp.u,
                     v: sp.v,

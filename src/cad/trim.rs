@@ -21,7 +21,7 @@
 //! polyline (mm), which the reference compares with the lattice spacing.
 
 use super::surfaces::Surface;
-use crate::surface::bspline::{dot, sub};
+use crate::surface::bspline::{cross, dot, sub};
 use std::f64::consts::TAU;
 
 /// One bound of a face: its points in space, in the bound's sense.
@@ -95,6 +95,12 @@ pub struct Trim {
     bands: Vec<Polygon>,
     /// The loops' segments in space.
     segments: Vec<([f64; 3], [f64; 3])>,
+    /// The loops as closed polylines in space, in their sense.
+    loops: Vec<Vec<[f64; 3]>>,
+    /// Decide inside by the side of the nearest edge (a sphere's or a
+    /// cone's parameters are singular at a pole or apex, where loops in
+    /// parameters are not polygons).
+    by_edges: bool,
 }
 
 /// A v beyond any face (mm or rad): the far edge of a band's polygon.
@@ -104,15 +110,21 @@ impl Trim {
     /// The trim of `loops` on `surface`.
     pub fn new(surface: &Surface, same_sense: bool, loops: Vec<Loop>) -> Result<Trim, String> {
         let periodic = surface.domain().periodic_u;
+        let by_edges = matches!(surface, Surface::Sphere { .. } | Surface::Cone { .. });
         let mut closed: Vec<(bool, Polygon)> = Vec::new();
         let mut bands = Vec::new();
         let mut segments = Vec::new();
+        let mut polylines = Vec::new();
         for l in loops {
             if l.points.len() < 2 {
                 continue;
             }
             for w in l.points.windows(2) {
                 segments.push((w[0], w[1]));
+            }
+            polylines.push(l.points.clone());
+            if by_edges {
+                continue;
             }
             let uv = parameters(surface, &l.points)?;
             let net = uv[uv.len() - 1].0 - uv[0].0;
@@ -149,6 +161,8 @@ impl Trim {
             holes: closed.into_iter().map(|(_, p)| p).collect(),
             bands,
             segments,
+            loops: polylines,
+            by_edges,
         })
     }
 
@@ -166,11 +180,65 @@ impl Trim {
 
     /// 0 for a foot within the face, else its distance (mm) to the nearest
     /// edge of the face.
-    pub fn outside_mm(&self, point: [f64; 3], uv: (f64, f64)) -> f64 {
-        if self.segments.is_empty() || self.contains(uv) {
+    pub fn outside_mm(&self, point: [f64; 3], uv: (f64, f64), normal: [f64; 3]) -> f64 {
+        if self.segments.is_empty() {
+            return 0.0;
+        }
+        if self.by_edges {
+            return self.outside_by_edges(point, normal);
+        }
+        if self.contains(uv) {
             return 0.0;
         }
         self.distance_to_edges(point)
+    }
+
+    /// Inside when the foot is on the face's side of its nearest edge: to
+    /// the left of the loop seen from the face's normal (at a corner, of
+    /// both edges for a convex one, of either for a reflex one).
+    fn outside_by_edges(&self, q: [f64; 3], normal: [f64; 3]) -> f64 {
+        let mut best = (f64::INFINITY, 0usize, 0usize, 0.0f64);
+        for (l, pts) in self.loops.iter().enumerate() {
+            for k in 0..pts.len() - 1 {
+                let (d2, t) = segment_parameter(q, pts[k], pts[k + 1]);
+                if d2 < best.0 {
+                    best = (d2, l, k, t);
+                }
+            }
+        }
+        let (d2, l, k, t) = best;
+        let pts = &self.loops[l];
+        let n = pts.len() - 1;
+        let left = |k: usize| {
+            let (a, b) = (pts[k], pts[k + 1]);
+            let m = cross(normal, sub(b, a));
+            let c = [0, 1, 2].map(|i| a[i] + t.clamp(0.0, 1.0) * (b[i] - a[i]));
+            (dot(sub(q, c), m), sub(b, a))
+        };
+        let inside = match t {
+            t if t > 0.0 && t < 1.0 => left(k).0 >= 0.0,
+            _ => {
+                // The corner at the segment's start or end, with the segment
+                // before or after it (the loop is closed: point n is point 0).
+                let (k1, k2) = if t <= 0.0 {
+                    ((k + n - 1) % n, k)
+                } else {
+                    (k, (k + 1) % n)
+                };
+                let (s1, d1) = side_at(q, pts[k1], pts[k1 + 1], normal);
+                let (s2, d2_) = side_at(q, pts[k2], pts[k2 + 1], normal);
+                let convex = dot(cross(d1, d2_), normal) >= 0.0;
+                match convex {
+                    true => s1 >= 0.0 && s2 >= 0.0,
+                    false => s1 >= 0.0 || s2 >= 0.0,
+                }
+            }
+        };
+        if inside {
+            0.0
+        } else {
+            d2.sqrt()
+        }
     }
 
     /// The mean of the loops' segment midpoints, weighted by length (the
@@ -215,6 +283,27 @@ fn parameters(surface: &Surface, points: &[[f64; 3]]) -> Result<Vec<(f64, f64)>,
         uv.push((u, f.v));
     }
     Ok(uv)
+}
+
+/// Which side of the line of segment `ab` point `q` is on, seen from
+/// `normal` (positive: left), and the segment's direction.
+fn side_at(q: [f64; 3], a: [f64; 3], b: [f64; 3], normal: [f64; 3]) -> (f64, [f64; 3]) {
+    let d = sub(b, a);
+    (dot(sub(q, a), cross(normal, d)), d)
+}
+
+/// The squared distance of `p` to segment `ab` and the parameter of its
+/// nearest point (unclamped ends are 0 and 1).
+fn segment_parameter(p: [f64; 3], a: [f64; 3], b: [f64; 3]) -> (f64, f64) {
+    let ab = sub(b, a);
+    let len2 = dot(ab, ab);
+    let t = match len2 > 0.0 {
+        true => (dot(sub(p, a), ab) / len2).clamp(0.0, 1.0),
+        false => 0.0,
+    };
+    let q = [0, 1, 2].map(|k| a[k] + t * ab[k]);
+    let d = sub(p, q);
+    (dot(d, d), t)
 }
 
 fn segment_distance2(p: [f64; 3], a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -263,8 +352,14 @@ mod tests {
         ];
         let t = Trim::new(&Surface::Plane(frame()), true, loops).unwrap();
         assert!(t.contains((2.0, 0.0)) && !t.contains((0.0, 0.0)) && !t.contains((4.0, 0.0)));
-        assert_eq!(t.outside_mm([5.0, 0.0, 0.0], (5.0, 0.0)), 2.0);
-        assert_eq!(t.outside_mm([0.5, 0.0, 0.0], (0.5, 0.0)), 0.5);
+        assert_eq!(
+            t.outside_mm([5.0, 0.0, 0.0], (5.0, 0.0), [0.0, 0.0, 1.0]),
+            2.0
+        );
+        assert_eq!(
+            t.outside_mm([0.5, 0.0, 0.0], (0.5, 0.0), [0.0, 0.0, 1.0]),
+            0.5
+        );
     }
 
     #[test]
@@ -300,6 +395,6 @@ mod tests {
         }
         // 1 mm above the top circle, within the chords' sagitta (5° steps
         // on R 2 mm: 2 µm).
-        assert!((t.outside_mm([2.0, 0.0, 6.0], (0.0, 6.0)) - 1.0).abs() < 1e-5);
+        assert!((t.outside_mm([2.0, 0.0, 6.0], (0.0, 6.0), [1.0, 0.0, 0.0]) - 1.0).abs() < 1e-5);
     }
 }
