@@ -17,7 +17,7 @@ mod periodic;
 
 use freeformd::areal::{areal_parameters, Facets, ParameterSettings};
 use freeformd::config::{nominal_reference, read_nominal};
-use freeformd::output::record::{AlignmentRecord, Record};
+use freeformd::output::record::{AlignmentRecord, Record, ReferenceRecord};
 use freeformd::pipeline::{process, ProcessSettings, Processed};
 use freeformd::scan::{read_scan_file, Scan};
 use freeformd::surface::{Align, NormalSource};
@@ -538,7 +538,11 @@ fn process_with_nominal_and_align_rigid_reports_the_motion_in_result_json() {
     let Record::Result(r) = Record::load(&d.join("out")).unwrap() else {
         panic!("no result")
     };
-    let reference = r.reference.expect("result.json names the reference");
+    let Some(ReferenceRecord::Nominal(reference)) =
+        r.reference.expect("result.json names the reference").into()
+    else {
+        panic!("a nominal reference")
+    };
     assert_eq!(reference.nominal_file, nominal);
     let AlignmentRecord::Rigid(a) = reference.alignment else {
         panic!("not rigid")
@@ -699,7 +703,11 @@ fn with_transport_ipp_the_plan_is_the_nominal_reference() {
     let Record::Result(r) = Record::load(&env.grid_dir(1)).unwrap() else {
         panic!("no result: {}", env.log())
     };
-    let reference = r.reference.expect("the plan is the reference");
+    let Some(ReferenceRecord::Nominal(reference)) =
+        r.reference.expect("the plan is the reference").into()
+    else {
+        panic!("a nominal reference")
+    };
     assert_eq!(reference.nominal_file, plan.display().to_string());
     assert_eq!(reference.normals, NormalsFrom::File);
     assert!(matches!(reference.alignment, AlignmentRecord::None));

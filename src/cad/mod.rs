@@ -112,8 +112,10 @@ pub struct Unusable {
     pub why: CadError,
 }
 
-/// One of the file's faces.
+/// One of the file's faces. (A face is a few hundred bytes and a model a
+/// few hundred faces: boxing the usable ones would buy nothing.)
 #[derive(Clone, Debug)]
+#[allow(clippy::large_enum_variant)]
 pub enum FaceEntry {
     Usable(Face),
     Unusable(Unusable),

@@ -56,8 +56,11 @@ pub fn plan_csv(face: &Face, nu: usize, nv: usize, spacing: f64) -> Result<Strin
     Ok(s)
 }
 
+/// A point and two directions.
+type Centre = ([f64; 3], [f64; 3], [f64; 3]);
+
 /// The face's centre foot and the lattice directions there.
-fn frame(face: &Face) -> Result<([f64; 3], [f64; 3], [f64; 3]), CadError> {
+fn frame(face: &Face) -> Result<Centre, CadError> {
     let c = match &face.geometry {
         Geometry::Mesh(m) => m.centroid(),
         Geometry::Surface(_) => face

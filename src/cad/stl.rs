@@ -531,7 +531,7 @@ mod tests {
         let e = parse_stl(&b).unwrap_err().to_string();
         assert!(e.contains("truncated"), "{e}");
         let text = ascii(&grid());
-        let e = parse_stl(text[..text.len() - 30].as_bytes()).unwrap_err();
+        let e = parse_stl(&text.as_bytes()[..text.len() - 30]).unwrap_err();
         assert!(e.to_string().contains("truncated"), "{e}");
         let e = parse_stl(
             b"hello world, this is long enough to have a count somewhere in it........ 1234",

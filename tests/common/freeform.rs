@@ -491,24 +491,19 @@ impl Step {
         let faces = Self::refs(&self.faces.clone());
         let shell = self.add(&format!("OPEN_SHELL('',({faces}))"));
         let model = self.add(&format!("SHELL_BASED_SURFACE_MODEL('',(#{shell}))"));
-        let (length, extra) = match self.unit_mm {
-            u if u == 1.0 => (
-                "(LENGTH_UNIT()NAMED_UNIT(*)SI_UNIT(.MILLI.,.METRE.))".to_string(),
-                String::new(),
-            ),
-            u => {
-                let mm = self.add("(LENGTH_UNIT()NAMED_UNIT(*)SI_UNIT(.MILLI.,.METRE.))");
+        let mm_unit = "(LENGTH_UNIT()NAMED_UNIT(*)SI_UNIT(.MILLI.,.METRE.))";
+        let length = match self.unit_mm == 1.0 {
+            true => mm_unit.to_string(),
+            false => {
+                let mm = self.add(mm_unit);
+                let dims = self.add("DIMENSIONAL_EXPONENTS(1.,0.,0.,0.,0.,0.,0.)");
                 let m = self.add(&format!(
                     "LENGTH_MEASURE_WITH_UNIT(LENGTH_MEASURE({}),#{mm})",
-                    real(u)
+                    real(self.unit_mm)
                 ));
-                (
-                    format!("(CONVERSION_BASED_UNIT('INCH',#{m})LENGTH_UNIT()NAMED_UNIT(#{mm}))"),
-                    String::new(),
-                )
+                format!("(CONVERSION_BASED_UNIT('INCH',#{m})LENGTH_UNIT()NAMED_UNIT(#{dims}))")
             }
         };
-        let _ = extra;
         let lu = self.add(&length);
         let au = self.add("(NAMED_UNIT(*)PLANE_ANGLE_UNIT()SI_UNIT($,.RADIAN.))");
         let ctx = self.add(&format!(

@@ -272,13 +272,10 @@ impl<'a> Graph<'a> {
         };
         let (p, q) = (degree(&b[0], "u degree")?, degree(&b[1], "v degree")?);
         let rows = list(&b[2], s, "control points")?;
-        let ncv = list(
-            &rows[0..].first().unwrap_or(&Value::Null),
-            s,
-            "control points",
-        )
-        .map(|r| r.len())
-        .unwrap_or(0);
+        let ncv = match rows.first() {
+            Some(row) => list(row, s, "control points")?.len(),
+            None => 0,
+        };
         let mut control = Vec::with_capacity(rows.len() * ncv);
         for row in rows {
             let row = list(row, s, "control points")?;
