@@ -8,7 +8,7 @@
 //! | layer | modules | what it is |
 //! |---|---|---|
 //! | 0 | `util` | file, time, backoff and fd helpers; imports nothing of the crate |
-//! | 1 | `scan` `surface` `mesh` `linalg` `diffusion` `areal` `pipeline` `verdict` | the pure numerical domain |
+//! | 1 | `scan` `surface` `cad` `mesh` `linalg` `diffusion` `areal` `pipeline` `verdict` | the pure numerical domain |
 //! | 1 | `protocol` | the wire codecs (CMML/1, the Modbus map, xyz formats, I++ DME), pure, shared with `cmm-sim` |
 //! | 1 | `sim` | the built-in instrument of `transport = "simulated"`: generated parts (pure) and the fault-free CMML/1 device on a pty (a thread and pty I/O) |
 //! | 2 | `config` | every TOML table: schema, defaults, validation, located errors |
@@ -34,6 +34,7 @@ pub mod util;
 
 // Layer 1.
 pub mod areal;
+pub mod cad;
 pub mod diffusion;
 pub mod linalg;
 pub mod mesh;

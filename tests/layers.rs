@@ -14,10 +14,11 @@ use std::path::{Path, PathBuf};
 /// The layer table this test enforces, top-level module by module. The
 /// tables heading `src/lib.rs` and ARCHITECTURE.md must say the same
 /// (`every_layer_table_is_the_one_this_test_enforces`).
-const LAYERS: [(&str, u8); 19] = [
+const LAYERS: [(&str, u8); 20] = [
     ("util", 0),
     ("scan", 1),
     ("surface", 1),
+    ("cad", 1),
     ("mesh", 1),
     ("linalg", 1),
     ("diffusion", 1),

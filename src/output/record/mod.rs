@@ -16,10 +16,10 @@ mod summary;
 
 pub use failure::{FailureRecord, InputDigest, FAILURE_FILE_SCHEMA};
 pub use result::{
-    AlignmentRecord, ControlPointsRule, FilterRecord, FitRecord, HeightReference, HeldFixedRecord,
-    HeldRotationRecord, NormalsFrom, ParameterUnits, ParametersRecord, ReferenceKind,
-    ReferenceRecord, RemovedRecord, ResultRecord, RigidRecord, Software, SurfaceRecord, Timings,
-    TransmissionRecord, RESULT_FILE_SCHEMA,
+    AlignmentRecord, CadRecord, ControlPointsRule, DeviationRecord, FilterRecord, FitRecord,
+    HeightReference, HeldFixedRecord, HeldRotationRecord, NominalRecord, NormalsFrom,
+    ParameterUnits, ParametersRecord, ReferenceRecord, RemovedRecord, ResultRecord, RigidRecord,
+    Software, SurfaceRecord, Timings, TransmissionRecord, RESULT_FILE_SCHEMA,
 };
 pub use summary::{Files, FilterSummary, FitSummary, Summary, SUMMARY_SCHEMA};
 
