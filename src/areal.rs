@@ -92,14 +92,14 @@ fn absent() -> f64 {
 /// One Smr(c): the material ratio (%) at height `c_mm` above the mean.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RatioAtHeight {
-    pub c_mm: f64,
+    pub(crate) c_mm: f64,
     pub percent: f64,
 }
 
 /// One Smc(p): the height (mm, above the mean) at material ratio `p_percent`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct HeightAtRatio {
-    pub p_percent: f64,
+    pub(crate) p_percent: f64,
     pub mm: f64,
 }
 
@@ -264,7 +264,11 @@ impl ArealParameters {
 /// The area-weighted mean of `heights` over the vertices where `select`
 /// holds (`None` when the selection has no area): the level every height
 /// parameter is taken about.
-pub fn weighted_mean(heights: &[f64], area: &[f64], select: impl Fn(usize) -> bool) -> Option<f64> {
+pub(crate) fn weighted_mean(
+    heights: &[f64],
+    area: &[f64],
+    select: impl Fn(usize) -> bool,
+) -> Option<f64> {
     let (mut a_sum, mut s1) = (0.0, 0.0);
     for (v, (&z, &a)) in heights.iter().zip(area).enumerate() {
         if select(v) {

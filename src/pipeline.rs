@@ -129,15 +129,15 @@ pub struct FilterOutcome {
     /// The robust filter's iterations and down-weighted nodes, if robust.
     pub robust: Option<RobustReport>,
     /// `s` (mm²) of the bias correction this cut-off was diffused with.
-    pub correction_mm2: f64,
+    pub(crate) correction_mm2: f64,
     pub time: f64,
     pub steps: usize,
     pub time_error_bound: f64,
     /// The scheme used for this cut-off (`Scheme::name`).
     pub scheme: &'static str,
     pub pole: Option<f64>,
-    pub spectral_bound: Option<f64>,
-    pub margin_mm: f64,
+    pub(crate) spectral_bound: Option<f64>,
+    pub(crate) margin_mm: f64,
     pub evaluated_points: usize,
     /// Smooth (long-wave) part per measured node; `None` where not interior.
     pub smooth: Vec<Option<f64>>,
@@ -155,7 +155,7 @@ pub struct StageTimings {
     pub foot_points: f64,
     pub mesh: f64,
     pub operators: f64,
-    pub factorisation: f64,
+    pub(crate) factorisation: f64,
     pub solves: f64,
     /// The polynomial scheme's stencil products.
     pub polynomial: f64,
@@ -169,12 +169,12 @@ pub struct StageTimings {
 }
 
 /// Multiples of each cut-off at which the fit's transmission is measured.
-pub const TRANSMISSION_MULTIPLES: [f64; 3] = [1.0, 2.0, 4.0];
+pub(crate) const TRANSMISSION_MULTIPLES: [f64; 3] = [1.0, 2.0, 4.0];
 
 /// Above this fraction of a sinusoid of the longest cut-off removed by the
 /// fit (in either direction), the result carries a warning: the F-operator
 /// is eating the band the L-filter separates.
-pub const TRANSMISSION_WARNING: f64 = 0.10;
+pub(crate) const TRANSMISSION_WARNING: f64 = 0.10;
 
 /// The fit's transmission at one cut-off: the fraction of a sinusoid of
 /// wavelength λc, 2 λc and 4 λc ([`TRANSMISSION_MULTIPLES`]) it removes,
@@ -203,10 +203,10 @@ pub struct NominalOutcome {
 pub struct CadOutcome {
     /// 1-based among the file's faces.
     pub face: usize,
-    pub chosen: Chosen,
+    pub(crate) chosen: Chosen,
     /// The ADVANCED_FACE instance and its line (0 for an STL).
-    pub face_id: u64,
-    pub face_line: usize,
+    pub(crate) face_id: u64,
+    pub(crate) face_line: usize,
     /// The face's surface entity (`B_SPLINE_SURFACE_WITH_KNOTS`, ...).
     pub surface: &'static str,
     /// `step` or `stl`.
@@ -217,9 +217,9 @@ pub struct CadOutcome {
     pub faces: usize,
     /// The median distance of the scan from the face before any alignment
     /// (mm).
-    pub median_distance_mm: f64,
+    pub(crate) median_distance_mm: f64,
     /// The tolerance off the face: the scan's median spacing (mm).
-    pub spacing_mm: f64,
+    pub(crate) spacing_mm: f64,
     /// Measured points left out: their feet lie off the face by more than
     /// `spacing_mm`.
     pub left_out: usize,
@@ -232,10 +232,10 @@ pub struct CadOutcome {
 /// Statistics of the residual from a nominal.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Deviation {
-    pub mean_mm: f64,
+    pub(crate) mean_mm: f64,
     pub rms_mm: f64,
-    pub min_mm: f64,
-    pub max_mm: f64,
+    pub(crate) min_mm: f64,
+    pub(crate) max_mm: f64,
 }
 
 /// The processed scan.
@@ -262,9 +262,9 @@ pub struct Processed {
     pub s_filter_report: Option<TimeReport>,
     pub filters: Vec<FilterOutcome>,
     pub factorizations: usize,
-    pub factor_nnz: usize,
+    pub(crate) factor_nnz: usize,
     pub median_spacing_mm: f64,
-    pub degenerate_triangles: usize,
+    pub(crate) degenerate_triangles: usize,
     pub timings: StageTimings,
 }
 

@@ -109,7 +109,7 @@ pub struct DiskWarning {
 }
 
 /// How many of a run's results `Shared::run_results` keeps.
-pub const RUN_RESULTS_KEPT: usize = 1000;
+pub(crate) const RUN_RESULTS_KEPT: usize = 1000;
 
 /// The newest result or failure written, for `freeformd status`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -144,7 +144,7 @@ impl Histogram {
         }
     }
 
-    pub fn observe(&mut self, v: f64) {
+    pub(crate) fn observe(&mut self, v: f64) {
         if let Some(i) = self.bounds.iter().position(|b| v <= *b) {
             self.counts[i] += 1;
         }
@@ -154,29 +154,30 @@ impl Histogram {
 }
 
 /// Seconds a grid takes from the queue to its result files.
-pub const PROCESSING_BUCKETS: &[f64] = &[0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0];
+pub(crate) const PROCESSING_BUCKETS: &[f64] =
+    &[0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0];
 /// Seconds of one journal fsync.
-pub const SYNC_BUCKETS: &[f64] = &[
+pub(crate) const SYNC_BUCKETS: &[f64] = &[
     0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0,
 ];
 
 /// What `/metrics` exports beyond the status: counters since the start.
 pub struct Metrics {
     /// Points stored in closed grids.
-    pub points_accepted: AtomicU64,
+    pub(crate) points_accepted: AtomicU64,
     /// Rejections of closed grids, by reason (the grid counters' names).
     pub rejected_lines: AtomicU64,
     pub duplicates: AtomicU64,
     pub conflicts: AtomicU64,
-    pub out_of_range: AtomicU64,
+    pub(crate) out_of_range: AtomicU64,
     pub gaps: AtomicU64,
     /// Results by verdict, and grids with a failure record.
     pub passed: AtomicU64,
-    pub failed_verdict: AtomicU64,
-    pub not_evaluated: AtomicU64,
-    pub failures: AtomicU64,
+    pub(crate) failed_verdict: AtomicU64,
+    pub(crate) not_evaluated: AtomicU64,
+    pub(crate) failures: AtomicU64,
     pub processing: Mutex<Histogram>,
-    pub journal_sync: Mutex<Histogram>,
+    pub(crate) journal_sync: Mutex<Histogram>,
 }
 
 impl Default for Metrics {
@@ -199,7 +200,7 @@ impl Default for Metrics {
 }
 
 impl Metrics {
-    pub fn observe(h: &Mutex<Histogram>, seconds: f64) {
+    pub(crate) fn observe(h: &Mutex<Histogram>, seconds: f64) {
         if let Ok(mut h) = h.lock() {
             h.observe(seconds);
         }
@@ -272,14 +273,14 @@ impl Shared {
     }
 
     /// Swaps in a reloaded configuration for every later snapshot.
-    pub fn set_config(&self, cfg: Config) {
+    pub(crate) fn set_config(&self, cfg: Config) {
         if let Ok(mut c) = self.config.write() {
             *c = Arc::new(cfg);
         }
     }
 
     /// The state and the status line people read (systemd, `status`, MQTT).
-    pub fn set_status(&self, state: DaemonState, line: String) {
+    pub(crate) fn set_status(&self, state: DaemonState, line: String) {
         if let Ok(mut st) = self.status.lock() {
             *st = (state, line);
         }
@@ -296,7 +297,7 @@ impl Shared {
             .unwrap_or(DaemonState::WaitingForDevice)
     }
 
-    pub fn set_progress(&self, p: Progress) {
+    pub(crate) fn set_progress(&self, p: Progress) {
         if let Ok(mut cur) = self.progress.lock() {
             *cur = p;
         }
@@ -309,13 +310,13 @@ impl Shared {
             .unwrap_or(Progress::Starting)
     }
 
-    pub fn set_sink_state(&self, sink: &str, s: SinkState) {
+    pub(crate) fn set_sink_state(&self, sink: &str, s: SinkState) {
         if let Ok(mut m) = self.sinks.lock() {
             m.insert(sink.to_string(), s);
         }
     }
 
-    pub fn sink_states(&self) -> BTreeMap<String, SinkState> {
+    pub(crate) fn sink_states(&self) -> BTreeMap<String, SinkState> {
         self.sinks.lock().map(|m| m.clone()).unwrap_or_default()
     }
 
@@ -324,7 +325,7 @@ impl Shared {
         self.disk.lock().map(|d| d.clone()).unwrap_or_default()
     }
 
-    pub fn set_disk_warnings(&self, w: Vec<DiskWarning>) {
+    pub(crate) fn set_disk_warnings(&self, w: Vec<DiskWarning>) {
         if let Ok(mut d) = self.disk.lock() {
             *d = w;
         }
@@ -335,14 +336,14 @@ impl Shared {
     }
 
     /// The results of this run, oldest first.
-    pub fn run_results(&self) -> Vec<LastResult> {
+    pub(crate) fn run_results(&self) -> Vec<LastResult> {
         self.run_results
             .lock()
             .map(|l| l.clone())
             .unwrap_or_default()
     }
 
-    pub fn set_last_result(&self, r: LastResult) {
+    pub(crate) fn set_last_result(&self, r: LastResult) {
         if let Ok(mut l) = self.run_results.lock() {
             if l.len() == RUN_RESULTS_KEPT {
                 l.remove(0);
@@ -354,14 +355,14 @@ impl Shared {
         }
     }
 
-    pub fn wake_worker(&self) {
+    pub(crate) fn wake_worker(&self) {
         if let Ok(mut w) = self.work.0.lock() {
             *w = true;
             self.work.1.notify_all();
         }
     }
 
-    pub fn wait_for_work(&self, timeout: Duration) {
+    pub(crate) fn wait_for_work(&self, timeout: Duration) {
         if let Ok(w) = self.work.0.lock() {
             if let Ok((mut w, _)) = self
                 .work

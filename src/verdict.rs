@@ -303,7 +303,7 @@ pub struct Verdict {
 }
 
 impl Verdict {
-    pub fn not_evaluated(reason: impl Into<String>) -> Verdict {
+    pub(crate) fn not_evaluated(reason: impl Into<String>) -> Verdict {
         Verdict {
             status: Status::NotEvaluated,
             reason: Some(reason.into()),

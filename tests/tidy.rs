@@ -25,7 +25,10 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
 
 fn src_files(under: &str) -> Vec<PathBuf> {
     let mut files = Vec::new();
-    rust_files(&Path::new(env!("CARGO_MANIFEST_DIR")).join(under), &mut files);
+    rust_files(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join(under),
+        &mut files,
+    );
     files.sort();
     files
 }
@@ -65,7 +68,12 @@ fn a_file_is_measured_up_to_its_test_module() {
 /// generated parts, nothing that listens on a socket or speaks Modbus.
 #[test]
 fn the_library_sim_module_runs_no_tcp_or_modbus_server() {
-    let servers = ["TcpListener", "tokio_modbus", "protocol::modbus", "protocol::ipp"];
+    let servers = [
+        "TcpListener",
+        "tokio_modbus",
+        "protocol::modbus",
+        "protocol::ipp",
+    ];
     let found: Vec<String> = src_files("src/sim")
         .iter()
         .flat_map(|p| {

@@ -6,7 +6,7 @@ use std::path::Path;
 
 /// The largest CAD file read (a 140-face part is 300 kB; a fine STL of a
 /// face a few tens of MB).
-pub const MAX_CAD_BYTES: u64 = 512 << 20;
+pub(crate) const MAX_CAD_BYTES: u64 = 512 << 20;
 
 /// Reads and parses a STEP or STL file; errors are sentences (with the
 /// file's line where there is one), the caller adds the path.

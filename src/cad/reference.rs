@@ -29,22 +29,22 @@ use crate::util::vec3::{dot, sub};
 use rayon::prelude::*;
 
 /// The nearest face is judged on at most this many of the scan's points.
-pub const NEAREST_SAMPLE: usize = 1024;
+pub(crate) const NEAREST_SAMPLE: usize = 1024;
 
 /// A scan whose points lie a median distance above this from the face
 /// (mm) is refused: it is the wrong face or file, or not in the CAD's
 /// coordinates (a part coordinate system first: `[ipp] part_csy`).
-pub const MAX_MEDIAN_DISTANCE_MM: f64 = 1.0;
+pub(crate) const MAX_MEDIAN_DISTANCE_MM: f64 = 1.0;
 
 /// The alignment's rounds of new feet stop when the motion changes by less
 /// than this (mm where the points are), or after [`MAX_ICP_ROUNDS`] (an
 /// STL's feet jump between facets, so its rounds settle at about this).
-pub const ALIGN_STEP_MM: f64 = 1e-7;
-pub const MAX_ICP_ROUNDS: usize = 30;
+pub(crate) const ALIGN_STEP_MM: f64 = 1e-7;
+pub(crate) const MAX_ICP_ROUNDS: usize = 30;
 
 /// How the face was chosen.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Chosen {
+pub(crate) enum Chosen {
     /// `face = N`, `--face N`.
     Given,
     /// The nearest usable face.
@@ -53,15 +53,15 @@ pub enum Chosen {
 
 /// The face of a scan and how it was chosen.
 #[derive(Clone, Copy, Debug)]
-pub struct FaceChoice<'a> {
+pub(crate) struct FaceChoice<'a> {
     pub face: &'a Face,
-    pub chosen: Chosen,
+    pub(crate) chosen: Chosen,
     /// Median distance of the sampled points to the face (mm).
-    pub median_distance_mm: f64,
+    pub(crate) median_distance_mm: f64,
 }
 
 /// The face `number`, or the nearest to `points`.
-pub fn choose_face<'a>(
+pub(crate) fn choose_face<'a>(
     model: &'a CadModel,
     number: Option<usize>,
     points: &[[f64; 3]],
@@ -126,14 +126,14 @@ fn median_distance(face: &Face, points: &[[f64; 3]]) -> f64 {
 
 /// The feet of a scan's measured points on a face.
 #[derive(Clone, Debug)]
-pub struct CadFeet {
+pub(crate) struct CadFeet {
     /// One per measured node (in `Scan::iter_measured` order).
     pub feet: Vec<Foot>,
     /// The alignment, if one was asked for.
     pub alignment: Option<RigidAlignment>,
     /// The scan's median lattice spacing (mm): the tolerance outside the
     /// face.
-    pub spacing_mm: f64,
+    pub(crate) spacing_mm: f64,
     /// Rounds of new feet the alignment took.
     pub rounds: usize,
     /// Whether the rounds settled within [`ALIGN_STEP_MM`].
@@ -148,7 +148,7 @@ impl CadFeet {
 }
 
 /// The feet of `scan` on `face`, after the rigid alignment if `rigid`.
-pub fn cad_feet(scan: &Scan, face: &Face, rigid: bool) -> Result<CadFeet, CadError> {
+pub(crate) fn cad_feet(scan: &Scan, face: &Face, rigid: bool) -> Result<CadFeet, CadError> {
     let points: Vec<[f64; 3]> = scan.iter_measured().map(|(_, _, p)| p).collect();
     let spacing_mm = median_spacing(scan);
     let mut feet = lattice_feet(scan, face, &points)?;
@@ -293,7 +293,7 @@ fn foot(face: &Face, p: [f64; 3], start: Option<(f64, f64)>) -> Result<Foot, Cad
 }
 
 /// The median length of the lattice edges between measured neighbours.
-pub fn median_spacing(scan: &Scan) -> f64 {
+pub(crate) fn median_spacing(scan: &Scan) -> f64 {
     let mut lengths = Vec::new();
     for i in 0..scan.nu {
         for j in 0..scan.nv {

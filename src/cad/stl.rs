@@ -48,7 +48,7 @@ struct Node {
 const LEAF: usize = 8;
 
 /// An STL file's model: one face of triangles.
-pub fn parse_stl(bytes: &[u8]) -> Result<CadModel, CadError> {
+pub(crate) fn parse_stl(bytes: &[u8]) -> Result<CadModel, CadError> {
     let (binary, triangles) = match binary_count(bytes) {
         Some(n) => (true, binary_triangles(bytes, n)?),
         None => (false, ascii_triangles(bytes)?),
@@ -250,10 +250,6 @@ impl Mesh {
             }
         }
         c
-    }
-
-    pub fn triangle_count(&self) -> usize {
-        self.triangles.len()
     }
 
     fn corners(&self, t: usize) -> [[f64; 3]; 3] {

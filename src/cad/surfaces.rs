@@ -123,7 +123,7 @@ pub struct Domain {
     pub u: (f64, f64),
     pub v: (f64, f64),
     /// Whether u is an angle (2π-periodic).
-    pub periodic_u: bool,
+    pub(crate) periodic_u: bool,
 }
 
 impl Surface {
@@ -166,7 +166,7 @@ impl Surface {
     }
 
     /// The point and its derivatives up to second order at `(u, v)`.
-    pub fn derivs(&self, u: f64, v: f64) -> SurfaceDerivs {
+    pub(crate) fn derivs(&self, u: f64, v: f64) -> SurfaceDerivs {
         match self {
             Surface::Plane(f) => SurfaceDerivs {
                 s: f.world([u, v, 0.0]),
@@ -301,7 +301,7 @@ fn sphere(f: &Frame, r: f64, u: f64, v: f64) -> SurfaceDerivs {
 
 /// The parameter interval `[t_p, t_n]` a knot vector defines (clamped or
 /// not).
-pub fn knot_domain(k: &KnotVector) -> (f64, f64) {
+pub(crate) fn knot_domain(k: &KnotVector) -> (f64, f64) {
     (k.knots()[k.degree()], k.knots()[k.n_ctrl()])
 }
 
@@ -315,7 +315,7 @@ impl Nurbs {
 
     /// Point and derivatives up to second order (P&T A3.6 on the
     /// homogeneous points, then the quotient rule of A4.4).
-    pub fn derivs(&self, u: f64, v: f64) -> SurfaceDerivs {
+    pub(crate) fn derivs(&self, u: f64, v: f64) -> SurfaceDerivs {
         let (p, q) = (self.knots_u.degree(), self.knots_v.degree());
         let su = self.knots_u.find_span(u);
         let sv = self.knots_v.find_span(v);

@@ -28,7 +28,7 @@ use std::f64::consts::TAU;
 #[derive(Clone, Debug, PartialEq)]
 pub struct Loop {
     /// A FACE_OUTER_BOUND.
-    pub outer: bool,
+    pub(crate) outer: bool,
     pub points: Vec<[f64; 3]>,
 }
 
@@ -257,7 +257,7 @@ impl Trim {
     }
 
     /// The distance of `p` to the nearest loop segment (infinite without).
-    pub fn distance_to_edges(&self, p: [f64; 3]) -> f64 {
+    pub(crate) fn distance_to_edges(&self, p: [f64; 3]) -> f64 {
         self.segments
             .iter()
             .map(|&(a, b)| segment_distance2(p, a, b))

@@ -59,7 +59,7 @@ pub struct FolderConfig {
     /// How often the folder is listed again, for file systems whose
     /// changes inotify does not see (NFS, SMB/CIFS mounts).
     #[serde(default = "default_rescan")]
-    pub rescan_ms: u64,
+    pub(crate) rescan_ms: u64,
     /// Where processed files go (`<grid id>-<name>`); default
     /// `<path>/archive`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -106,7 +106,7 @@ fn known_format<'de, D: Deserializer<'de>>(d: D) -> Result<FolderFormat, D::Erro
 
 /// Shortest settle and rescan interval: below it a file being copied over
 /// a network share is likely taken between two writes.
-pub const MIN_SETTLE_MS: u64 = 100;
+pub(crate) const MIN_SETTLE_MS: u64 = 100;
 
 impl FolderConfig {
     /// The glob of the files taken.
@@ -116,13 +116,13 @@ impl FolderConfig {
             .unwrap_or(self.format.default_pattern())
     }
 
-    pub fn archive_dir(&self) -> PathBuf {
+    pub(crate) fn archive_dir(&self) -> PathBuf {
         self.archive
             .clone()
             .unwrap_or_else(|| self.path.join("archive"))
     }
 
-    pub fn rejected_dir(&self) -> PathBuf {
+    pub(crate) fn rejected_dir(&self) -> PathBuf {
         self.rejected
             .clone()
             .unwrap_or_else(|| self.path.join("rejected"))

@@ -41,11 +41,11 @@ pub struct HttpConfig {
 }
 
 /// Most `[http] max_connections` (each is a descriptor and a task).
-pub const MAX_HTTP_CONNECTIONS: usize = 4096;
+pub(crate) const MAX_HTTP_CONNECTIONS: usize = 4096;
 /// Most `[http] header_timeout_ms` and `idle_timeout_ms` (10 minutes).
-pub const MAX_HTTP_TIMEOUT_MS: u64 = 600_000;
+pub(crate) const MAX_HTTP_TIMEOUT_MS: u64 = 600_000;
 /// Most `[http] max_body_bytes` (1 MiB).
-pub const MAX_HTTP_BODY_BYTES: u64 = 1 << 20;
+pub(crate) const MAX_HTTP_BODY_BYTES: u64 = 1 << 20;
 
 fn default_http_listen() -> String {
     "127.0.0.1:8080".into()
@@ -159,7 +159,7 @@ impl HttpConfig {
     }
 
     /// The token, from `token` or the first line of `token_file`.
-    pub fn read_token(&self) -> Result<Option<String>, String> {
+    pub(crate) fn read_token(&self) -> Result<Option<String>, String> {
         if let Some(t) = &self.token {
             return Ok(Some(t.clone()));
         }

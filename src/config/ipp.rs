@@ -36,28 +36,28 @@ pub struct IppConfig {
     /// Passes over the plan this run makes before it waits (`run --scans
     /// N`); not a configuration key.
     #[serde(skip)]
-    pub max_passes: Option<usize>,
+    pub(crate) max_passes: Option<usize>,
     /// `ChangeTool` name; none keeps the server's active tool.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tool: Option<String>,
     /// Safe distance along the normal for the moves between points.
     #[serde(default = "default_clearance")]
-    pub clearance_mm: f64,
+    pub(crate) clearance_mm: f64,
     /// `Tool.PtMeasPar.Approach`, `.Search`, `.Retract` (set after the
     /// tool change); none keeps the tool's own.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub approach_mm: Option<f64>,
+    pub(crate) approach_mm: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub search_mm: Option<f64>,
+    pub(crate) search_mm: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub retract_mm: Option<f64>,
+    pub(crate) retract_mm: Option<f64>,
     /// `[x0, y0, z0, theta, psi, phi]` (mm, degrees) of
     /// `SetCsyTransformation(PartCsy, ...)`; none measures in the server's
     /// active coordinate system.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub part_csy: Option<[f64; 6]>,
     #[serde(default)]
-    pub trigger: Trigger,
+    pub(crate) trigger: Trigger,
     /// How often one node is tried again after an error that is not a
     /// miss before it is recorded as missing.
     #[serde(default = "default_retries")]

@@ -63,7 +63,7 @@ use std::path::{Path, PathBuf};
 /// file would cost gigabytes before its error: a larger regular file is
 /// refused from its size, unread, and a stream once it passes the bound.
 /// The parser bounds nesting itself (80 levels, a sentence at the line).
-pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+pub(crate) const MAX_CONFIG_BYTES: u64 = 1 << 20;
 
 /// `a/b/../c/./d` as `a/c/d`, without touching the file system (so a
 /// path that does not exist yet reads cleanly in logs and messages).
@@ -175,7 +175,7 @@ pub struct DaemonConfig {
     pub transport: Transport,
     /// The table each transport key was read from (`instrument` for a
     /// deprecated flat one), for what is located at a key later.
-    pub origins: Origins,
+    pub(crate) origins: Origins,
     /// Deprecated or unused keys and tables, located, in file order:
     /// `check-config` prints them and `run` logs them.
     pub warnings: Vec<ConfigError>,
@@ -252,7 +252,7 @@ impl Config {
 
     /// The nominal file of `surface = "nominal"`: `[reference] nominal`,
     /// or with `transport = "ipp"` the `[ipp] plan`; `None` for the fit.
-    pub fn nominal_path(&self) -> Option<PathBuf> {
+    pub(crate) fn nominal_path(&self) -> Option<PathBuf> {
         let ipp = (self.instrument.transport == TransportKind::Ipp)
             .then(|| self.ipp.as_ref().map(|i| i.plan.clone()))
             .flatten();
@@ -285,13 +285,13 @@ impl Config {
     /// Reads a configuration for the daemon: everything `load` checks, plus
     /// the instrument, scan, state and simulated tables (the transport
     /// resolved and dropped: [`DaemonConfig::load`] keeps it).
-    pub fn load_daemon(path: &Path) -> Result<Config, ConfigError> {
+    pub(crate) fn load_daemon(path: &Path) -> Result<Config, ConfigError> {
         DaemonConfig::load(path).map(|d| d.config)
     }
 
     /// `[instrument]` and its transport's tables equal `other`'s: the
     /// running source took them at start.
-    pub fn same_instrument(&self, other: &Config) -> bool {
+    pub(crate) fn same_instrument(&self, other: &Config) -> bool {
         self.instrument == other.instrument
             && self.serial == other.serial
             && self.tcp == other.tcp
@@ -303,7 +303,7 @@ impl Config {
 
     /// Takes `[instrument]` and the transport tables from `old` (a reload
     /// keeps what the running source uses).
-    pub fn keep_instrument_of(&mut self, old: &Config) {
+    pub(crate) fn keep_instrument_of(&mut self, old: &Config) {
         self.instrument = old.instrument.clone();
         self.serial = old.serial.clone();
         self.tcp = old.tcp.clone();
@@ -316,7 +316,7 @@ impl Config {
     /// Makes every relative path absolute against `base` (the config
     /// file's directory), so the daemon, `status` and `replay` find the
     /// same directories wherever they are started from.
-    pub fn resolve_paths(&mut self, base: &Path) {
+    pub(crate) fn resolve_paths(&mut self, base: &Path) {
         self.resolve_paths_with(base, credentials::directory().as_deref());
     }
 

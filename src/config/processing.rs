@@ -26,7 +26,7 @@ pub struct FitConfig {
     /// Stop correcting when a pass lowers the RMS by less than this fraction
     /// of the uncorrected RMS.
     #[serde(default = "default_correction_tolerance")]
-    pub correction_tolerance: f64,
+    pub(crate) correction_tolerance: f64,
 }
 
 fn default_degree() -> [usize; 2] {
@@ -141,7 +141,7 @@ impl ControlPointsChoice {
 
 /// The longest cut-off accepted: a bound on nonsense such as `1e308`
 /// (the scan's own extent is checked when a scan is processed).
-pub const MAX_CUTOFF_MM: f64 = 10_000.0;
+pub(crate) const MAX_CUTOFF_MM: f64 = 10_000.0;
 
 /// `scheme = "auto" | "polynomial" | "chebyshev" | "backward-euler"`.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
@@ -365,7 +365,7 @@ pub struct ParametersConfig {
 
 /// At most this many Smr(c) or Smc(p) points (each is a number per
 /// component and cut-off in every result).
-pub const MAX_MATERIAL_POINTS: usize = 16;
+pub(crate) const MAX_MATERIAL_POINTS: usize = 16;
 
 fn default_smr_heights() -> Vec<f64> {
     ParameterSettings::default().smr_heights_mm

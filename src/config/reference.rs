@@ -61,7 +61,7 @@ pub struct ReferenceConfig {
 impl ReferenceConfig {
     /// The default table (the fit): not echoed, so results and the printed
     /// configuration are as before `[reference]` existed.
-    pub fn is_default(&self) -> bool {
+    pub(crate) fn is_default(&self) -> bool {
         *self == ReferenceConfig::default()
     }
 

@@ -106,7 +106,7 @@ impl JournalWriter {
     }
 
     /// Reopens an existing (replayed, possibly truncated) journal for append.
-    pub fn append_to(path: &Path) -> io::Result<JournalWriter> {
+    pub(crate) fn append_to(path: &Path) -> io::Result<JournalWriter> {
         let file = OpenOptions::new().append(true).open(path)?;
         let written = file.metadata()?.len();
         Ok(JournalWriter {
@@ -175,10 +175,6 @@ impl JournalWriter {
         self.buf.clear();
         self.dirty = false;
         Ok(())
-    }
-
-    pub fn has_unsynced(&self) -> bool {
-        !self.buf.is_empty()
     }
 }
 

@@ -39,14 +39,14 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 /// Use of a file system (percent of its blocks, as `df` counts them)
 /// above which the daemon warns.
-pub const FULL_PCT: f64 = 90.0;
+pub(crate) const FULL_PCT: f64 = 90.0;
 
 /// Prefix of a directory being deleted.
 const RETIRING: &str = ".retired-";
 
 /// One finished result directory.
 #[derive(Clone, Debug, PartialEq)]
-pub struct ResultDir {
+pub(crate) struct ResultDir {
     /// The directory's name (the result's key everywhere).
     pub key: String,
     pub path: PathBuf,
@@ -58,7 +58,7 @@ pub struct ResultDir {
 
 /// Why a result is deleted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Why {
+pub(crate) enum Why {
     /// Older than `keep_days`.
     Expired,
     /// The results together are over `max_bytes`.
@@ -75,7 +75,7 @@ pub enum Hold {
 
 /// Which of `dirs` (oldest first) to delete under `cfg` at `now`, with
 /// why; `hold` says which must stay. Pure: the rules, without the files.
-pub fn choose(
+pub(crate) fn choose(
     dirs: &[ResultDir],
     cfg: &RetentionConfig,
     now: SystemTime,
@@ -104,29 +104,29 @@ pub fn choose(
 
 /// What one sweep did, for its log line.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct Swept {
+pub(crate) struct Swept {
     pub deleted: usize,
-    pub deleted_bytes: u64,
-    pub expired: usize,
-    pub over_size: usize,
+    pub(crate) deleted_bytes: u64,
+    pub(crate) expired: usize,
+    pub(crate) over_size: usize,
     /// Quarantined journals and set-aside pending entries past keep_days.
     pub set_aside_deleted: usize,
     pub kept: usize,
-    pub kept_bytes: u64,
+    pub(crate) kept_bytes: u64,
     /// Key and record time of the oldest result kept.
     pub oldest_kept: Option<(String, SystemTime)>,
     /// Results a limit would have deleted, kept because queued or not indexed.
     pub held_queued: usize,
     pub held_unindexed: usize,
     /// Still over max_bytes after the sweep.
-    pub over_limit: bool,
+    pub(crate) over_limit: bool,
     /// The first deletion that failed (the sweep stops there).
     pub error: Option<String>,
 }
 
 /// The sweeper of one instrument: its directories and what it remembers
 /// between sweeps (directory sizes, which warnings are standing).
-pub struct Retention {
+pub(crate) struct Retention {
     /// `<output>/<instrument>`.
     results: PathBuf,
     /// `<state>/<instrument>`.
@@ -393,7 +393,7 @@ impl Retention {
 
     /// Checks the state and output file systems; warns (once per episode)
     /// and records in `shared` those over [`FULL_PCT`].
-    pub fn check_disks(&mut self, shared: &Shared) {
+    pub(crate) fn check_disks(&mut self, shared: &Shared) {
         let warnings = full_file_systems(&self.state, &self.results);
         let now_full: BTreeSet<&'static str> = warnings.iter().map(|w| w.role.as_str()).collect();
         for w in &warnings {
@@ -417,7 +417,7 @@ impl Retention {
 
 /// The file systems of `state` and `results` over [`FULL_PCT`] (one entry
 /// when both are on one file system).
-pub fn full_file_systems(state: &Path, results: &Path) -> Vec<DiskWarning> {
+pub(crate) fn full_file_systems(state: &Path, results: &Path) -> Vec<DiskWarning> {
     let (s, r) = (disk_use(state), disk_use(results));
     let mut out = Vec::new();
     let same = matches!((&s, &r), (Some(a), Some(b)) if a.0 == b.0);
@@ -440,7 +440,7 @@ pub fn full_file_systems(state: &Path, results: &Path) -> Vec<DiskWarning> {
 
 /// (file system id, percent used) of the file system holding `path`, as
 /// `df` computes Use%: used / (used + available to unprivileged users).
-pub fn disk_use(path: &Path) -> Option<(u64, f64)> {
+pub(crate) fn disk_use(path: &Path) -> Option<(u64, f64)> {
     let st = rustix::fs::statvfs(path).ok()?;
     let used = st.f_blocks.saturating_sub(st.f_bfree);
     let room = used + st.f_bavail;

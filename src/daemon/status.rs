@@ -40,7 +40,7 @@ pub struct StatusFile {
 
 /// Rewrites `status.json` in the instrument's state directory. Not
 /// fsynced: it is a snapshot.
-pub fn write_status_file(shared: &Shared, state_dir: &Path, started_ms: u64) {
+pub(crate) fn write_status_file(shared: &Shared, state_dir: &Path, started_ms: u64) {
     let now = now_ms();
     let v = StatusFile {
         schema: STATUS_FILE_SCHEMA.into(),
@@ -84,7 +84,7 @@ pub fn snapshot(state_dir: &Path) -> Snapshot {
 
 /// The pid of the daemon running on `state_dir`, judged by its status file
 /// (rewritten twice a second) and `/proc`.
-pub fn running_pid(state_dir: &Path) -> Option<u32> {
+pub(crate) fn running_pid(state_dir: &Path) -> Option<u32> {
     let Snapshot::Read(s) = snapshot(state_dir) else {
         return None;
     };

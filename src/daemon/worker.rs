@@ -33,7 +33,7 @@ use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-pub struct Worker {
+pub(crate) struct Worker {
     shared: Arc<Shared>,
     state_dir: PathBuf,
     pending: PathBuf,
@@ -59,7 +59,7 @@ impl Worker {
     }
 
     /// Indexes every result and failure written into `history`.
-    pub fn with_history(mut self, history: Option<History>) -> Worker {
+    pub(crate) fn with_history(mut self, history: Option<History>) -> Worker {
         self.history = history.map(Mutex::new);
         self
     }

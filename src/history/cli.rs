@@ -19,7 +19,7 @@ pub struct HistoryQuery {
 }
 
 /// The database and result directories of the instance `cfg` configures.
-pub fn locations(cfg: &Config) -> (PathBuf, PathBuf) {
+pub(crate) fn locations(cfg: &Config) -> (PathBuf, PathBuf) {
     let name = &cfg.instrument.name;
     (
         super::path(&cfg.state.dir.join(name)),
@@ -29,7 +29,7 @@ pub fn locations(cfg: &Config) -> (PathBuf, PathBuf) {
 
 /// Opens the instance's history and brings it up to date with the result
 /// directories (so it always agrees with the files).
-pub fn open_current(cfg: &Config) -> Result<History, String> {
+pub(crate) fn open_current(cfg: &Config) -> Result<History, String> {
     let (db, results) = locations(cfg);
     if let Some(dir) = db.parent() {
         std::fs::create_dir_all(dir)
@@ -98,7 +98,7 @@ pub fn reindex(config_path: &Path) -> ExitCode {
 }
 
 /// The upper limit `[tolerance]` sets on a series, if any.
-pub fn limit_of(cfg: &Config, s: SeriesKey) -> Option<f64> {
+pub(crate) fn limit_of(cfg: &Config, s: SeriesKey) -> Option<f64> {
     cfg.tolerance.limit(CheckKey::Areal {
         component: s.component,
         parameter: s.parameter,

@@ -80,7 +80,7 @@ pub struct Entry {
     pub coverage: f64,
     pub points: Option<usize>,
     pub fit_rms: Option<f64>,
-    pub form_max_abs: Option<f64>,
+    pub(crate) form_max_abs: Option<f64>,
     pub failure: Option<String>,
     /// Retention deleted its directory: its values still count in trends
     /// and Cp/Cpk, but it has no files to show or link to.
@@ -160,7 +160,7 @@ impl History {
 
     /// Indexes the record in the result directory `dir` (replacing an
     /// earlier entry of the same key), in one transaction.
-    pub fn index_dir(&mut self, dir: &Path) -> Result<(), String> {
+    pub(crate) fn index_dir(&mut self, dir: &Path) -> Result<(), String> {
         let record = Record::load(dir)?;
         let tx = self
             .conn
@@ -218,7 +218,7 @@ impl History {
     /// Marks the indexed result `key` as deleted by retention: its entry
     /// stays when its directory goes. Fails for a key not indexed (the
     /// caller then keeps the directory).
-    pub fn retire(&mut self, key: &str) -> Result<(), String> {
+    pub(crate) fn retire(&mut self, key: &str) -> Result<(), String> {
         if !self.contains(key)? {
             return Err(format!("the result {key} is not in the history"));
         }
@@ -229,7 +229,7 @@ impl History {
     }
 
     /// Whether retention deleted the directory of `key`.
-    pub fn is_retired(&self, key: &str) -> Result<bool, String> {
+    pub(crate) fn is_retired(&self, key: &str) -> Result<bool, String> {
         self.conn
             .query_row("SELECT 1 FROM retired WHERE key = ?1", [key], |_| Ok(()))
             .optional()
@@ -238,7 +238,7 @@ impl History {
     }
 
     /// How many indexed results retention deleted the directory of.
-    pub fn retired_count(&self) -> Result<usize, String> {
+    pub(crate) fn retired_count(&self) -> Result<usize, String> {
         self.conn
             .query_row(
                 "SELECT count(*) FROM retired JOIN results USING (key)",
@@ -552,7 +552,7 @@ pub fn parameter_named(s: &str) -> Option<Parameter> {
     Parameter::ALL.into_iter().find(|p| p.as_str() == s)
 }
 
-pub fn component_named(s: &str) -> Option<Component> {
+pub(crate) fn component_named(s: &str) -> Option<Component> {
     [Component::Roughness, Component::Waviness]
         .into_iter()
         .find(|c| c.as_str() == s)

@@ -13,13 +13,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
-pub const STATUS_SCHEMA: &str = "freeformd.http-status/1";
-pub const RESULTS_SCHEMA: &str = "freeformd.http-results/1";
-pub const TRENDS_SCHEMA: &str = "freeformd.http-trends/1";
+pub(crate) const STATUS_SCHEMA: &str = "freeformd.http-status/1";
+pub(crate) const RESULTS_SCHEMA: &str = "freeformd.http-results/1";
+pub(crate) const TRENDS_SCHEMA: &str = "freeformd.http-trends/1";
 
 /// `/api/status`: what the daemon is doing now.
 #[derive(Clone, Debug, Serialize)]
-pub struct StatusView {
+pub(crate) struct StatusView {
     pub schema: &'static str,
     pub instrument: String,
     pub state: DaemonState,
@@ -31,7 +31,7 @@ pub struct StatusView {
     pub sinks: BTreeMap<String, SinkState>,
     /// The state and output file systems over 90 % full.
     pub disk_warnings: Vec<DiskWarning>,
-    pub trend_parts: usize,
+    pub(crate) trend_parts: usize,
 }
 
 impl StatusView {
@@ -54,7 +54,7 @@ impl StatusView {
 
 /// `/api/results?last=N`: the newest N indexed results, oldest first.
 #[derive(Clone, Debug, Serialize)]
-pub struct ResultsView {
+pub(crate) struct ResultsView {
     pub schema: &'static str,
     /// Results in the history.
     pub total: usize,
@@ -108,27 +108,27 @@ impl Missing {
 
 /// One point of a trend: the part's key and the value (mm).
 #[derive(Clone, Debug, Serialize)]
-pub struct TrendPoint {
+pub(crate) struct TrendPoint {
     pub key: String,
     pub value: f64,
 }
 
 /// One parameter's series with its limit and statistics.
 #[derive(Clone, Debug, Serialize)]
-pub struct Trend {
+pub(crate) struct Trend {
     pub component: Component,
     pub parameter: crate::areal::Parameter,
     pub cutoff_mm: f64,
     /// Upper limit from `[tolerance]`; the lower one is 0.
     pub limit: Option<f64>,
     pub points: Vec<TrendPoint>,
-    pub capability: Option<Capability>,
+    pub(crate) capability: Option<Capability>,
 }
 
 /// `/api/trends?last=N`: every limited parameter (or, without limits,
 /// roughness Sq at each cut-off) over the newest N parts.
 #[derive(Clone, Debug, Serialize)]
-pub struct TrendsView {
+pub(crate) struct TrendsView {
     pub schema: &'static str,
     pub trends: Vec<Trend>,
 }
@@ -203,18 +203,18 @@ pub fn result_dir(results_dir: &Path, key: &str) -> Option<PathBuf> {
 
 /// `/api/results/<key>`: the result's summary (`freeformd.result/2`) with
 /// its checks and files.
-pub fn summary_of(dir: &Path, key: &str, cfg: &Config) -> Result<Summary, String> {
+pub(crate) fn summary_of(dir: &Path, key: &str, cfg: &Config) -> Result<Summary, String> {
     let record = Record::load(dir)?;
     Ok(Summary::new(&record, key, files_of(dir, cfg)))
 }
 
 /// The files of the result in `dir` that `cfg`'s formats name: what the
 /// page links to and the only files served.
-pub fn files_of(dir: &Path, cfg: &Config) -> Files {
+pub(crate) fn files_of(dir: &Path, cfg: &Config) -> Files {
     Files::of(dir, cfg)
 }
 
 /// Whether `name` is one of the files a result's page links to.
-pub fn is_listed(files: &Files, name: &str) -> bool {
+pub(crate) fn is_listed(files: &Files, name: &str) -> bool {
     files.names().any(|n| n == name)
 }

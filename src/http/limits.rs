@@ -45,7 +45,7 @@ use tokio::net::TcpStream;
 /// the instrument's port or socket, inotify, the runtimes' epoll and
 /// event descriptors, sinks. A running daemon holds about 40; the PLC
 /// server's connections are counted on top.
-pub const RESERVED_DESCRIPTORS: u64 = 128;
+pub(crate) const RESERVED_DESCRIPTORS: u64 = 128;
 
 /// The most request-head bytes a connection buffers (hyper's read buffer).
 const MAX_HEAD_BYTES: usize = 64 << 10;
@@ -54,8 +54,8 @@ const MAX_HEAD_BYTES: usize = 64 << 10;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Limits {
     pub max_connections: usize,
-    pub header_timeout: Duration,
-    pub idle_timeout: Duration,
+    pub(crate) header_timeout: Duration,
+    pub(crate) idle_timeout: Duration,
     pub max_body_bytes: u64,
 }
 
@@ -93,7 +93,7 @@ impl Limits {
 }
 
 /// The process's soft `RLIMIT_NOFILE`; None when unlimited.
-pub fn soft_nofile() -> Option<u64> {
+pub(crate) fn soft_nofile() -> Option<u64> {
     rustix::process::getrlimit(rustix::process::Resource::Nofile).current
 }
 
@@ -198,7 +198,7 @@ async fn serve_connection(stream: TcpStream, router: Router, limits: Limits, slo
 
 /// Refuses a request whose body would pass `max`: 413, and the connection
 /// closed so that the body is never read.
-pub async fn limit_body(max: u64, req: Request, next: Next) -> Response {
+pub(crate) async fn limit_body(max: u64, req: Request, next: Next) -> Response {
     let h = req.headers();
     let length = h
         .get(header::CONTENT_LENGTH)

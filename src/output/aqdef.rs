@@ -33,11 +33,11 @@ use crate::verdict::{CheckKey, Component, Tolerance};
 use std::fmt::Write as _;
 
 /// Separates the characteristics of a value line.
-pub const VALUE_SEPARATOR: char = '\u{0f}';
+pub(crate) const VALUE_SEPARATOR: char = '\u{0f}';
 /// Separates the fields of one value.
-pub const FIELD_SEPARATOR: char = '\u{14}';
+pub(crate) const FIELD_SEPARATOR: char = '\u{14}';
 /// Decimal places Q-DAS shows (K2022): six in mm are 1 nm.
-pub const DECIMAL_PLACES: u32 = 6;
+pub(crate) const DECIMAL_PLACES: u32 = 6;
 
 /// One characteristic of a DFQ, as written.
 #[derive(Clone, Debug, PartialEq)]
@@ -45,14 +45,14 @@ pub struct Characteristic {
     pub key: CheckKey,
     pub number: String,
     pub description: String,
-    pub upper_limit: Option<f64>,
+    pub(crate) upper_limit: Option<f64>,
     pub unit: Option<&'static str>,
     /// `None`: not evaluated (attribute 255).
     pub value: Option<f64>,
 }
 
 /// The value `key` has in `r`.
-pub fn value_of(r: &ResultRecord, key: CheckKey) -> Option<f64> {
+pub(crate) fn value_of(r: &ResultRecord, key: CheckKey) -> Option<f64> {
     let v = match key {
         CheckKey::FormMaxAbs => Some(r.fit.max_abs),
         CheckKey::FitRms => Some(r.fit.rms),
@@ -98,7 +98,7 @@ pub fn characteristics(
 }
 
 /// `DD.MM.YYYY/HH:MM:SS` of an ISO 8601 UTC time (`YYYY-MM-DDTHH:MM:SS…`).
-pub fn date_time(iso: &str) -> Option<String> {
+pub(crate) fn date_time(iso: &str) -> Option<String> {
     let b = iso.as_bytes();
     let digits = |r: std::ops::Range<usize>| {
         iso.get(r.clone())
@@ -137,7 +137,7 @@ pub struct Part<'a> {
     /// When the part was measured, `DD.MM.YYYY/HH:MM:SS`.
     pub when: String,
     /// K0014: the result's key (daemon only).
-    pub part_id: Option<&'a str>,
+    pub(crate) part_id: Option<&'a str>,
     /// K2401/K2402: instrument name and device id (daemon only).
     pub instrument: Option<(&'a str, &'a str)>,
 }

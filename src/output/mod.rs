@@ -50,7 +50,7 @@ pub struct Written {
 
 /// A file that could not be written.
 #[derive(Debug)]
-pub struct WriteError {
+pub(crate) struct WriteError {
     pub file: String,
     pub error: std::io::Error,
 }
@@ -74,7 +74,7 @@ fn io(file: &str) -> impl FnOnce(std::io::Error) -> WriteError + '_ {
 /// [`Writer::ResultDir`] writes that `cfg` asks for, in the order of
 /// [`OutputFormat::ALL`] (points.csv, the figures if enabled, result.json,
 /// the QIF document and the AQDEF file if configured).
-pub fn write_result_dir(dir: &Path, job: Job<'_>) -> Result<Written, WriteError> {
+pub(crate) fn write_result_dir(dir: &Path, job: Job<'_>) -> Result<Written, WriteError> {
     let p = job.processed;
     let cfg = job.cfg;
     let verdict = crate::verdict::judge(p, job.coverage, &cfg.tolerance);
@@ -170,7 +170,7 @@ impl Writing<'_> {
 /// Whether `name` is a file [`write_result_dir`] writes with `cfg` (the
 /// configured QIF and AQDEF names included, the figures whether enabled or
 /// not): what an earlier run of `freeformd process --out` left.
-pub fn is_own_file(name: &str, cfg: &Config) -> bool {
+pub(crate) fn is_own_file(name: &str, cfg: &Config) -> bool {
     OutputFormat::ALL
         .into_iter()
         .any(|f| f.writer() == Writer::ResultDir && f.names(name, cfg))
@@ -241,7 +241,7 @@ fn swap_into_place(tmp: &Path, out: &Path, old: &Path) -> std::io::Result<()> {
 }
 
 /// Writes the QIF document of `record` as `dir/file`.
-pub fn write_qif(
+pub(crate) fn write_qif(
     dir: &Path,
     file: &str,
     record: &ResultRecord,
@@ -255,7 +255,7 @@ pub fn write_qif(
 
 /// Writes the AQDEF file of `record` into `dir` (its name is the result's
 /// key), as `[aqdef] file`; nothing without `[aqdef]`.
-pub fn write_dfq(dir: &Path, record: &ResultRecord, cfg: &Config) -> Result<(), WriteError> {
+pub(crate) fn write_dfq(dir: &Path, record: &ResultRecord, cfg: &Config) -> Result<(), WriteError> {
     let Some(a) = &cfg.aqdef else {
         return Ok(());
     };

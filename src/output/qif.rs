@@ -47,7 +47,7 @@ use crate::pipeline::Processed;
 use crate::verdict::{CheckKey, Component, Status, Tolerance, Verdict};
 use std::fmt::Write;
 
-pub const NAMESPACE: &str = "http://qifstandards.org/xsd/qif3";
+pub(crate) const NAMESPACE: &str = "http://qifstandards.org/xsd/qif3";
 
 /// The QIF element family a characteristic is written as.
 #[derive(Clone, Copy, Debug, PartialEq)]

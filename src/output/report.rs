@@ -11,7 +11,7 @@ use std::fmt::Write as _;
 
 /// Column label of a cut-off: the shortest decimal that round-trips
 /// (`0.8` → `0.8`, `8.0` → `8`).
-pub fn cutoff_label(c: f64) -> String {
+pub(crate) fn cutoff_label(c: f64) -> String {
     format!("{c}")
 }
 
@@ -19,7 +19,7 @@ pub fn cutoff_label(c: f64) -> String {
 /// and then chunks of rows formatted in parallel; the file is their
 /// concatenation (`util::fs::write_atomic_parts` writes them without joining: at
 /// 10⁶ nodes that saves copying 300 MB).
-pub fn points_csv(p: &Processed) -> Vec<String> {
+pub(crate) fn points_csv(p: &Processed) -> Vec<String> {
     use rayon::prelude::*;
     let mut header = String::from("i,j,x,y,z,u,v,foot_x,foot_y,foot_z,residual,interior");
     for f in &p.filters {

@@ -16,7 +16,7 @@ pub const MAX_LINE: usize = 200;
 pub const PROTO_VERSION: u32 = 1;
 
 /// CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no xor-out.
-pub fn crc16_ccitt_false(data: &[u8]) -> u16 {
+pub(crate) fn crc16_ccitt_false(data: &[u8]) -> u16 {
     let mut crc: u16 = 0xFFFF;
     for &b in data {
         crc ^= (b as u16) << 8;
@@ -87,7 +87,7 @@ pub enum Units {
 
 impl Units {
     /// The spellings accepted in HELLO, for messages.
-    pub const ACCEPTED: &'static str = "mm, in, inch (any letter case)";
+    pub(crate) const ACCEPTED: &'static str = "mm, in, inch (any letter case)";
 
     /// `mm`, `in` or `inch`, in any letter case; anything else is `None`
     /// (the session is refused, never guessed).

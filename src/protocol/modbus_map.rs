@@ -41,7 +41,7 @@ pub const PROTO: u16 = 1;
 pub const ENDIAN_PROBE_VALUE: f64 = 1234.5678;
 /// Records per window and registers per record.
 pub const RECORDS_PER_WINDOW: usize = 7;
-pub const RECORD_LEN: usize = 16;
+pub(crate) const RECORD_LEN: usize = 16;
 
 /// STATUS bits.
 pub mod status {
@@ -107,7 +107,7 @@ impl WordOrder {
         }
     }
 
-    pub fn decode_f64(self, r: [u16; 4]) -> f64 {
+    pub(crate) fn decode_f64(self, r: [u16; 4]) -> f64 {
         // Each permutation is an involution, so decoding re-applies it.
         let w = match self {
             WordOrder::ABCD => r,

@@ -32,14 +32,14 @@ use std::time::{Duration, Instant};
 pub const DEVICE_ID: &str = "CMM01";
 
 /// Messages the device holds unacknowledged before it stops producing.
-pub const RING: usize = 4096;
+pub(crate) const RING: usize = 4096;
 
 /// Heartbeat interval while idle.
 const HEARTBEAT: Duration = Duration::from_secs(5);
 
 /// How the built-in device plays its scans.
 #[derive(Clone, Debug)]
-pub struct DeviceOptions {
+pub(crate) struct DeviceOptions {
     /// The grid id of the first scan; the next ones count up from it.
     pub first_grid_id: u32,
     /// Points per second (0 = as fast as the host takes them).
@@ -51,7 +51,7 @@ pub struct DeviceOptions {
 }
 
 /// A running built-in device (its thread stops when this is dropped).
-pub struct CmmlDevice {
+pub(crate) struct CmmlDevice {
     stop: Arc<AtomicBool>,
     handle: Option<JoinHandle<io::Result<()>>>,
 }

@@ -16,9 +16,9 @@ use std::time::{Duration, Instant};
 
 pub const MAGIC: u16 = 0x4646;
 pub const VERSION: u16 = 1;
-pub const MAX_CUTOFFS: usize = 4;
+pub(crate) const MAX_CUTOFFS: usize = 4;
 /// Registers in the image (0..IMAGE_LEN).
-pub const IMAGE_LEN: usize = 18 + 12 * MAX_CUTOFFS;
+pub(crate) const IMAGE_LEN: usize = 18 + 12 * MAX_CUTOFFS;
 
 /// The latest result as the PLC sees it.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -27,7 +27,7 @@ pub struct PlcResult {
     /// 1 PASS, 2 FAIL, 3 NOT_EVALUATED.
     pub verdict: u16,
     pub coverage: f64,
-    pub fit_rms_mm: f64,
+    pub(crate) fit_rms_mm: f64,
     /// (cut-off, roughness Sq, roughness Sa), mm.
     pub cutoffs: Vec<(f64, f64, f64)>,
 }

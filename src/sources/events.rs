@@ -130,11 +130,11 @@ impl Event {
 }
 
 impl Durable {
-    pub fn storage_down(&self) -> bool {
+    pub(crate) fn storage_down(&self) -> bool {
         self.storage_down.load(Ordering::SeqCst)
     }
 
-    pub fn set_storage_down(&self, down: bool) {
+    pub(crate) fn set_storage_down(&self, down: bool) {
         self.storage_down.store(down, Ordering::SeqCst);
     }
 
@@ -142,7 +142,7 @@ impl Durable {
         self.token.lock().map(|t| *t).unwrap_or(0)
     }
 
-    pub fn advance(&self, token: u64) {
+    pub(crate) fn advance(&self, token: u64) {
         if let Ok(mut t) = self.token.lock() {
             if token > *t {
                 *t = token;

@@ -52,11 +52,11 @@ use std::time::{Duration, Instant, SystemTime};
 /// How often the source looks at its candidates (and the shutdown flag).
 const TICK: Duration = Duration::from_millis(25);
 
-pub struct FolderSource {
+pub(crate) struct FolderSource {
     pub cfg: FolderConfig,
     pub shared: Arc<Shared>,
-    pub durable: Arc<Durable>,
-    pub tx: SyncSender<Event>,
+    pub(crate) durable: Arc<Durable>,
+    pub(crate) tx: SyncSender<Event>,
     /// `<state>/<instrument>/folder`: the grid counter and the claims.
     pub state: PathBuf,
 }

@@ -27,7 +27,7 @@ pub fn take(path: &Path) -> std::io::Result<u32> {
 
 /// [`take`], retried until the counter can be written; `None` when the
 /// daemon stops first (no grid is begun then).
-pub fn take_retrying(path: &Path, shared: &Shared) -> Option<u32> {
+pub(crate) fn take_retrying(path: &Path, shared: &Shared) -> Option<u32> {
     let mut backoff = Backoff::new(Duration::from_millis(100), Duration::from_secs(5));
     let mut since: Option<Instant> = None;
     loop {

@@ -41,16 +41,16 @@ use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-pub struct IppSource {
+pub(crate) struct IppSource {
     pub address: String,
     /// Per command, for the `&` and for the `%`.
     pub timeout: Duration,
     pub cfg: IppConfig,
     pub shared: Arc<Shared>,
-    pub durable: Arc<Durable>,
-    pub tx: SyncSender<Event>,
-    pub resume_token: Option<u64>,
-    pub grid_counter: PathBuf,
+    pub(crate) durable: Arc<Durable>,
+    pub(crate) tx: SyncSender<Event>,
+    pub(crate) resume_token: Option<u64>,
+    pub(crate) grid_counter: PathBuf,
 }
 
 /// Why a session ended.

@@ -35,7 +35,7 @@ use stream::{Endpoint, Opener};
 /// held back in between (a noisy line must not flood the journal of the
 /// system, nor go unmentioned).
 #[derive(Debug)]
-pub struct LogThrottle {
+pub(crate) struct LogThrottle {
     every: Duration,
     last: Option<Instant>,
     held_back: u64,
@@ -67,15 +67,15 @@ impl LogThrottle {
 /// What every source is given.
 pub struct Context {
     pub shared: Arc<crate::runtime::Shared>,
-    pub durable: Arc<Durable>,
-    pub tx: SyncSender<Event>,
+    pub(crate) durable: Arc<Durable>,
+    pub(crate) tx: SyncSender<Event>,
     /// Highest journaled token at start-up (where the stream goes on).
-    pub resume_token: Option<u64>,
+    pub(crate) resume_token: Option<u64>,
     /// The grid still open at start-up, which the source resumes.
     pub resume_grid: Option<u32>,
     /// The instance's state directory (the xyz source keeps its grid
     /// counter there).
-    pub state_dir: PathBuf,
+    pub(crate) state_dir: PathBuf,
 }
 
 /// A serial port is never dropped for silence (only a TCP link to a

@@ -29,7 +29,7 @@ use tokio_modbus::client::{Context, Reader, Writer};
 use tokio_modbus::Slave;
 
 #[derive(Clone, Debug)]
-pub enum Link {
+pub(crate) enum Link {
     Tcp(String),
     Rtu {
         path: PathBuf,
@@ -63,17 +63,17 @@ impl std::fmt::Display for Link {
     }
 }
 
-pub struct ModbusSource {
+pub(crate) struct ModbusSource {
     pub link: Link,
     pub unit_id: u8,
     pub word_order: WordOrderSetting,
     pub poll: Duration,
     pub timeout: Duration,
     pub shared: Arc<Shared>,
-    pub durable: Arc<Durable>,
-    pub tx: SyncSender<Event>,
+    pub(crate) durable: Arc<Durable>,
+    pub(crate) tx: SyncSender<Event>,
     /// Highest journaled token of the grid open at start-up.
-    pub resume_token: Option<u64>,
+    pub(crate) resume_token: Option<u64>,
 }
 
 /// Why a session ended.

@@ -24,13 +24,13 @@
 use std::time::{Duration, Instant};
 
 /// A step back this small is a repeat of a frame already delivered.
-pub const REPEAT_WINDOW: u64 = 16;
+pub(crate) const REPEAT_WINDOW: u64 = 16;
 /// A step forward at most this large can be lost messages (a gap); a
 /// larger one is a wild SEQ or a new numbering. Also the farthest back a
 /// go-back-N resend is looked for.
-pub const GAP_WINDOW: u64 = 65_536;
+pub(crate) const GAP_WINDOW: u64 = 65_536;
 /// NAKs for one SEQ before it is given up as never sent.
-pub const NAK_ATTEMPTS: u32 = 4;
+pub(crate) const NAK_ATTEMPTS: u32 = 4;
 /// A NAK for the same SEQ is not repeated sooner than this on new frames...
 const NAK_QUIET: Duration = Duration::from_millis(200);
 /// ...and is repeated after this when nothing answers it.
@@ -67,7 +67,7 @@ struct Held<T> {
 /// The SEQ bookkeeping of one serial source (across port reopenings and
 /// device sessions).
 #[derive(Debug)]
-pub struct SeqTracker<T> {
+pub(crate) struct SeqTracker<T> {
     acks: bool,
     session: u64,
     /// Next SEQ expected (u64: after SEQ u32::MAX comes 2^32); `None` until
@@ -105,20 +105,21 @@ impl<T> SeqTracker<T> {
         (self.session << 32) | seq as u64
     }
 
-    pub fn expected(&self) -> Option<u64> {
+    #[cfg(test)]
+    pub(crate) fn expected(&self) -> Option<u64> {
         self.expected
     }
 
     /// With acks, the `$NAK` to send as soon as the port is open: ask for
     /// everything after what is journaled.
-    pub fn on_open(&mut self, now: Instant) -> Option<u32> {
+    pub(crate) fn on_open(&mut self, now: Instant) -> Option<u32> {
         let e = self.expected.filter(|_| self.acks)?;
         self.record_nak(e, now);
         Some(e as u32)
     }
 
     /// The `$ACK` due now that `durable` is on disk, if any.
-    pub fn ack_due(&mut self, durable: u64) -> Option<u32> {
+    pub(crate) fn ack_due(&mut self, durable: u64) -> Option<u32> {
         if !self.acks || durable <= self.last_ack || durable >> 32 != self.session {
             return None;
         }

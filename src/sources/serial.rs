@@ -17,13 +17,13 @@ use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-pub struct SerialSource {
+pub(crate) struct SerialSource {
     pub acks: bool,
     pub shared: Arc<Shared>,
-    pub durable: Arc<Durable>,
-    pub tx: SyncSender<Event>,
+    pub(crate) durable: Arc<Durable>,
+    pub(crate) tx: SyncSender<Event>,
     /// Highest journaled token at start-up (where the stream goes on).
-    pub resume_token: Option<u64>,
+    pub(crate) resume_token: Option<u64>,
     /// The grid still open at start-up: its silence watch is armed at once.
     pub resume_grid: Option<u32>,
 }

@@ -21,22 +21,22 @@ use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-pub struct XyzSource {
+pub(crate) struct XyzSource {
     /// The line format (`format`, `separator`, `decimal`, `scale`).
     pub format: PointFormat,
-    pub skip_header: usize,
+    pub(crate) skip_header: usize,
     pub nu: u32,
     pub nv: u32,
     pub order: ScanOrder,
-    pub idle_gap: Duration,
+    pub(crate) idle_gap: Duration,
     pub shared: Arc<Shared>,
-    pub tx: SyncSender<Event>,
+    pub(crate) tx: SyncSender<Event>,
     /// Where the next grid id is kept across restarts.
-    pub grid_counter: PathBuf,
+    pub(crate) grid_counter: PathBuf,
 }
 
 /// Reads `x y z` with the given (or any common) separator.
-pub fn parse_xyz_line(line: &str, sep: Option<char>) -> XyzLine {
+pub(crate) fn parse_xyz_line(line: &str, sep: Option<char>) -> XyzLine {
     let format = PointFormat {
         separator: sep,
         ..PointFormat::default()

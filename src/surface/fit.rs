@@ -121,7 +121,7 @@ pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
 /// Points whose distance from the scan's median point is more than this
 /// many times the median distance are reported as outliers when a fit
 /// fails (and the other points span a surface).
-pub const OUTLIER_FACTOR: f64 = 100.0;
+pub(crate) const OUTLIER_FACTOR: f64 = 100.0;
 
 impl FitSettings {
     /// The explicit control-point counts; `Auto` must have been resolved

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 /// A run of one kind of event; it ends after `quiet` without one.
 #[derive(Debug)]
-pub struct Episode {
+pub(crate) struct Episode {
     quiet: Duration,
     last: Option<Instant>,
     count: u64,
@@ -27,7 +27,7 @@ impl Episode {
     }
 
     /// The event happened; true if it begins an episode (the caller logs).
-    pub fn begins(&mut self) -> bool {
+    pub(crate) fn begins(&mut self) -> bool {
         self.count += 1;
         self.last.replace(Instant::now()).is_none()
     }
@@ -48,6 +48,7 @@ impl Episode {
         self.last.take().map(|_| std::mem::take(&mut self.count))
     }
 
+    #[cfg(test)]
     /// The events of the episode going on (0 when none is).
     pub fn count(&self) -> u64 {
         self.count

@@ -14,7 +14,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 }
 
 /// Writes the concatenation of `parts` to `path` atomically and durably.
-pub fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std::io::Result<()> {
+pub(crate) fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std::io::Result<()> {
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
@@ -33,13 +33,13 @@ pub fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std::io::R
 }
 
 /// Pretty JSON and a newline, written atomically and durably.
-pub fn write_json_atomic(path: &Path, v: &impl serde::Serialize) -> std::io::Result<()> {
+pub(crate) fn write_json_atomic(path: &Path, v: &impl serde::Serialize) -> std::io::Result<()> {
     let text = serde_json::to_string_pretty(v).map_err(std::io::Error::other)?;
     write_atomic(path, (text + "\n").as_bytes())
 }
 
 /// Makes the directory's entries (creations, renames, removals) durable.
-pub fn sync_dir(dir: &Path) -> std::io::Result<()> {
+pub(crate) fn sync_dir(dir: &Path) -> std::io::Result<()> {
     std::fs::File::open(dir)?.sync_all()
 }
 
@@ -63,7 +63,7 @@ pub fn visible_entries(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
 
 /// Writes a snapshot (a file rewritten often, whose loss costs nothing but
 /// a moment of staleness) atomically, without the fsyncs.
-pub fn write_snapshot(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+pub(crate) fn write_snapshot(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
@@ -80,7 +80,7 @@ pub fn write_snapshot(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 /// The rename itself refuses an existing target (`RENAME_NOREPLACE`), so
 /// two processes cannot pick the same name; where the file system does
 /// not support that, the name is checked first.
-pub fn move_aside(path: &Path, base: &Path, ext: &str) -> std::io::Result<PathBuf> {
+pub(crate) fn move_aside(path: &Path, base: &Path, ext: &str) -> std::io::Result<PathBuf> {
     use rustix::fs::{renameat_with, RenameFlags, CWD};
     let name = base
         .file_name()

@@ -13,12 +13,12 @@
 use std::fmt;
 
 /// `text` for a log field or message: see the module doc.
-pub fn escaped<T: fmt::Display + ?Sized>(text: &T) -> Escaped<'_, T> {
+pub(crate) fn escaped<T: fmt::Display + ?Sized>(text: &T) -> Escaped<'_, T> {
     Escaped(text)
 }
 
 /// The [`fmt::Display`] of [`escaped`].
-pub struct Escaped<'a, T: ?Sized>(&'a T);
+pub(crate) struct Escaped<'a, T: ?Sized>(&'a T);
 
 impl<T: fmt::Display + ?Sized> fmt::Display for Escaped<'_, T> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

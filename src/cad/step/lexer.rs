@@ -49,7 +49,7 @@ pub enum Kind {
 
 /// A byte sequence the tokenizer cannot read.
 #[derive(Clone, Debug, PartialEq)]
-pub struct LexError {
+pub(crate) struct LexError {
     pub line: usize,
     pub message: String,
 }
@@ -62,10 +62,10 @@ impl fmt::Display for LexError {
 
 /// The longest string, keyword or number the tokenizer takes (a string of
 /// a megabyte is not a name: the file is damaged or hostile).
-pub const MAX_TOKEN_BYTES: usize = 1 << 20;
+pub(crate) const MAX_TOKEN_BYTES: usize = 1 << 20;
 
 /// The tokens of `text`, in order.
-pub fn tokenize(text: &[u8]) -> Result<Vec<Token>, LexError> {
+pub(crate) fn tokenize(text: &[u8]) -> Result<Vec<Token>, LexError> {
     let mut lexer = Lexer {
         text,
         at: 0,

@@ -17,7 +17,7 @@ pub mod records;
 use super::{CadError, CadModel};
 
 /// The faces of a STEP file's text.
-pub fn parse_step(text: &[u8]) -> Result<CadModel, CadError> {
+pub(crate) fn parse_step(text: &[u8]) -> Result<CadModel, CadError> {
     let tokens = lexer::tokenize(text).map_err(|e| CadError::at(e.line, e.message))?;
     let table = records::parse(&tokens).map_err(|e| CadError::at(e.line, e.message))?;
     drop(tokens);

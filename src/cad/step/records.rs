@@ -54,7 +54,7 @@ impl Instance {
 
     /// The type name as a person reads it: `CIRCLE`, or the partial types
     /// of a complex instance `(A B C)`.
-    pub fn type_name(&self) -> String {
+    pub(crate) fn type_name(&self) -> String {
         match self.records.as_slice() {
             [r] => r.name.clone(),
             rs => {
@@ -79,11 +79,11 @@ pub struct Table {
 
 /// At most this many entity instances (a 140-face part has 6 000; a
 /// large assembly a few million).
-pub const MAX_ENTITIES: usize = 20_000_000;
+pub(crate) const MAX_ENTITIES: usize = 20_000_000;
 
 /// Lists nest at most this deep (a B-spline surface's control points are
 /// three deep, its weights two).
-pub const MAX_DEPTH: usize = 32;
+pub(crate) const MAX_DEPTH: usize = 32;
 
 /// Why the tokens are not an exchange structure: the line and a sentence.
 #[derive(Clone, Debug, PartialEq)]

@@ -59,7 +59,7 @@ pub struct Counters {
     pub rejected_lines: u64,
     pub duplicates: u64,
     pub conflicts: u64,
-    pub out_of_range: u64,
+    pub(crate) out_of_range: u64,
     pub gaps: u64,
 }
 

@@ -150,13 +150,13 @@ pub struct CadRecord {
     pub align: Align,
     pub alignment: AlignmentRecord,
     /// The scan's median distance from the face before any alignment (mm).
-    pub median_distance_mm: f64,
+    pub(crate) median_distance_mm: f64,
     /// Points whose foot lay off the face by more than `spacing_mm` (the
     /// scan's median lattice spacing): left out of the result.
     pub left_out_points: usize,
-    pub spacing_mm: f64,
+    pub(crate) spacing_mm: f64,
     /// Rounds of new closest points the alignment took (0 without one).
-    pub alignment_rounds: usize,
+    pub(crate) alignment_rounds: usize,
     /// The residual of the points kept from the face, after any alignment.
     pub deviation: DeviationRecord,
 }
@@ -164,10 +164,10 @@ pub struct CadRecord {
 /// The nominal deviation statistics (mm).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DeviationRecord {
-    pub mean_mm: f64,
+    pub(crate) mean_mm: f64,
     pub rms_mm: f64,
-    pub min_mm: f64,
-    pub max_mm: f64,
+    pub(crate) min_mm: f64,
+    pub(crate) max_mm: f64,
 }
 
 /// Where the nominal normals came from.
@@ -194,11 +194,11 @@ pub enum AlignmentRecord {
 pub struct RigidRecord {
     pub translation_mm: [f64; 3],
     /// `R` as a rotation vector: axis times angle, radians.
-    pub rotation_vector_rad: [f64; 3],
+    pub(crate) rotation_vector_rad: [f64; 3],
     /// The rotation angle, degrees.
     pub rotation_deg: f64,
     /// `R`, row by row.
-    pub rotation_matrix: [[f64; 3]; 3],
+    pub(crate) rotation_matrix: [[f64; 3]; 3],
     pub iterations: usize,
     pub converged: bool,
     /// The rigid modes the nominal does not determine, held at zero.
@@ -320,9 +320,9 @@ pub struct FilterRecord {
     pub scheme: String,
     pub laplacian: MassKind,
     pub time_error_bound: Option<f64>,
-    pub pole_mm2: Option<f64>,
-    pub spectral_bound_per_mm2: Option<f64>,
-    pub margin_mm: f64,
+    pub(crate) pole_mm2: Option<f64>,
+    pub(crate) spectral_bound_per_mm2: Option<f64>,
+    pub(crate) margin_mm: f64,
     pub evaluated_points: usize,
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
@@ -343,13 +343,13 @@ pub struct ParameterUnits {
     /// Sa Sq Sp Sv Sz Sk Spk Svk Sxp, Smc(p).
     pub heights: String,
     /// Ssk Sku Sdq.
-    pub dimensionless: Vec<String>,
+    pub(crate) dimensionless: Vec<String>,
     /// Sdr (developed area over reference area, minus one).
-    pub area_ratio: String,
+    pub(crate) area_ratio: String,
     /// Smr1 Smr2, Smr(c).
-    pub material_ratios: String,
+    pub(crate) material_ratios: String,
     /// Vmp Vmc Vvc Vvv.
-    pub volumes: String,
+    pub(crate) volumes: String,
 }
 
 /// `parameters`: how the areal parameters of every filter are defined and
@@ -368,7 +368,7 @@ pub struct ParametersRecord {
     /// The material ratios of `Smc(p)`, %.
     pub smc_ratios_percent: Vec<f64>,
     /// How Sk, Spk, Svk, Smr1 and Smr2 are found.
-    pub core_method: String,
+    pub(crate) core_method: String,
     /// What Sdq and Sdr are taken on.
     pub slopes: String,
 }
@@ -454,7 +454,7 @@ pub struct ResultRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub parameters: Option<ParametersRecord>,
     pub factorizations: usize,
-    pub factor_nnz: usize,
+    pub(crate) factor_nnz: usize,
     pub timings_ms: Timings,
     pub verdict: Verdict,
     pub warnings: Vec<String>,
