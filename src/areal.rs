@@ -127,29 +127,33 @@ impl Default for ParameterSettings {
     }
 }
 
-/// One of the areal parameters with a single value, by name (the
-/// ISO 25178-2 symbol). Smr(c) and Smc(p) are lists and not among them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Parameter {
-    Sa,
-    Sq,
-    Sp,
-    Sv,
-    Sz,
-    Ssk,
-    Sku,
-    Sdq,
-    Sdr,
-    Sk,
-    Spk,
-    Svk,
-    Smr1,
-    Smr2,
-    Sxp,
-    Vmp,
-    Vmc,
-    Vvc,
-    Vvv,
+crate::closed_set! {
+    /// One of the areal parameters with a single value, by name (the
+    /// ISO 25178-2 symbol). Smr(c) and Smc(p) are lists and not among them.
+    /// `Parameter::ALL` (the order result.json lists them) is generated with
+    /// the enum: a new parameter cannot be left out of what iterates it.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+    pub enum Parameter {
+        Sa,
+        Sq,
+        Sp,
+        Sv,
+        Sz,
+        Ssk,
+        Sku,
+        Sdq,
+        Sdr,
+        Sk,
+        Spk,
+        Svk,
+        Smr1,
+        Smr2,
+        Sxp,
+        Vmp,
+        Vmc,
+        Vvc,
+        Vvv,
+    }
 }
 
 /// The unit a parameter is reported in.
@@ -176,29 +180,6 @@ impl Unit {
 }
 
 impl Parameter {
-    /// Every parameter, in the order result.json lists them.
-    pub const ALL: [Parameter; 19] = [
-        Parameter::Sa,
-        Parameter::Sq,
-        Parameter::Sp,
-        Parameter::Sv,
-        Parameter::Sz,
-        Parameter::Ssk,
-        Parameter::Sku,
-        Parameter::Sdq,
-        Parameter::Sdr,
-        Parameter::Sk,
-        Parameter::Spk,
-        Parameter::Svk,
-        Parameter::Smr1,
-        Parameter::Smr2,
-        Parameter::Sxp,
-        Parameter::Vmp,
-        Parameter::Vmc,
-        Parameter::Vvc,
-        Parameter::Vvv,
-    ];
-
     pub fn as_str(self) -> &'static str {
         match self {
             Parameter::Sa => "Sa",

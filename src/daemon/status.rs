@@ -203,7 +203,7 @@ fn print_queues(state_dir: &Path, sinks: Option<&BTreeMap<String, SinkState>>) {
     if state_dir.join("short-grids.json").exists() {
         println!("  short-lived failed grids are being merged (short-grids.json)");
     }
-    for &sink in SinkKind::ALL {
+    for sink in SinkKind::ALL {
         let dir = crate::sinks::outbox_dir(state_dir, sink);
         if !dir.exists() {
             continue;
