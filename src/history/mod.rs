@@ -428,14 +428,30 @@ fn is_damage(e: &rusqlite::Error) -> bool {
     matches!(e.sqlite_error_code(), Some(NotADatabase | DatabaseCorrupt))
 }
 
-/// The result directories below `results_dir` that hold a record, by key.
+/// The result directories below `results_dir` that hold a record, by key:
+/// directories and records reached without a link (a link in the results
+/// tree indexes nothing).
 fn result_dirs(results_dir: &Path) -> Vec<(String, PathBuf)> {
     visible_entries(results_dir)
         .unwrap_or_default()
         .into_iter()
-        .filter(|d| d.join("result.json").exists() || d.join("failure.json").exists())
+        .filter(|d| std::fs::symlink_metadata(d).is_ok_and(|m| m.is_dir()))
+        .filter(|d| has_plain_record(d))
         .filter_map(|d| Some((d.file_name()?.to_str()?.to_string(), d)))
         .collect()
+}
+
+/// Whether the record [`Record::load`] reads in `dir` (`result.json`, else
+/// `failure.json`) is a regular file, not a link.
+fn has_plain_record(dir: &Path) -> bool {
+    for name in ["result.json", "failure.json"] {
+        match std::fs::symlink_metadata(dir.join(name)) {
+            Ok(m) => return m.is_file(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(_) => return false,
+        }
+    }
+    false
 }
 
 fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::Result<()> {

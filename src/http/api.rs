@@ -193,12 +193,37 @@ fn trend_series(h: &History, cfg: &Config) -> Result<Vec<SeriesKey>, String> {
 }
 
 /// The result directory of `key` below `results_dir`, only when `key` is
-/// the name of one of its entries (so no path can lead elsewhere).
+/// the name of one of its entries (so no path can lead elsewhere) and that
+/// entry is a directory itself, not a link to one.
 pub fn result_dir(results_dir: &Path, key: &str) -> Option<PathBuf> {
     crate::util::fs::visible_entries(results_dir)
         .ok()?
         .into_iter()
-        .find(|d| d.file_name().is_some_and(|n| n == key) && d.is_dir())
+        .find(|d| {
+            d.file_name().is_some_and(|n| n == key)
+                && std::fs::symlink_metadata(d).is_ok_and(|m| m.is_dir())
+        })
+}
+
+/// The bytes of the file `name` of a result directory, read only when it
+/// is a regular file reached without a link (`O_NOFOLLOW`, then `fstat`
+/// of what was opened): a link in the results tree serves nothing.
+pub fn read_result_file(dir: &Path, name: &str) -> std::io::Result<Vec<u8>> {
+    use rustix::fs::{open, Mode, OFlags};
+    use std::io::Read;
+    let flags = OFlags::RDONLY | OFlags::NOFOLLOW | OFlags::NONBLOCK | OFlags::CLOEXEC;
+    let mut file = std::fs::File::from(open(dir.join(name), flags, Mode::empty()).map_err(
+        |e| match e {
+            rustix::io::Errno::LOOP => std::io::Error::other("a link, not a file of the result"),
+            e => e.into(),
+        },
+    )?);
+    if !file.metadata()?.is_file() {
+        return Err(std::io::Error::other("not a regular file"));
+    }
+    let mut bytes = Vec::new();
+    file.read_to_end(&mut bytes)?;
+    Ok(bytes)
 }
 
 /// `/api/results/<key>`: the result's summary (`freeformd.result/2`) with

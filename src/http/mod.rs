@@ -293,8 +293,8 @@ async fn file(State(app): State<App>, UrlPath((key, name)): UrlPath<(String, Str
             format!("result {key} has no file {name:?}"),
         );
     }
-    let path = dir.join(&name);
-    match tokio::task::spawn_blocking(move || std::fs::read(path)).await {
+    let file = name.clone();
+    match tokio::task::spawn_blocking(move || api::read_result_file(&dir, &file)).await {
         Ok(Ok(bytes)) => ([(header::CONTENT_TYPE, content_type(&name))], bytes).into_response(),
         Ok(Err(e)) => refuse(StatusCode::NOT_FOUND, format!("{name}: {e}")),
         Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),

@@ -194,6 +194,15 @@ pub fn read_csv_stream(
     csv_of(Bounded::open(path)?, opts)
 }
 
+/// [`read_csv_stream`] of a file already open (the watched folder opens
+/// its candidates itself, without following links).
+pub fn read_csv_stream_of(
+    file: std::fs::File,
+    opts: &CsvOptions,
+) -> Result<(Scan, FileDigest), ScanFileError> {
+    csv_of(Bounded::of(file)?, opts)
+}
+
 fn csv_of(source: Bounded, opts: &CsvOptions) -> Result<(Scan, FileDigest), ScanFileError> {
     let mut lines = Lines {
         source,
@@ -224,7 +233,10 @@ struct Bounded {
 
 impl Bounded {
     fn open(path: &Path) -> Result<Bounded, ScanFileError> {
-        let file = std::fs::File::open(path).map_err(ScanFileError::Io)?;
+        Bounded::of(std::fs::File::open(path).map_err(ScanFileError::Io)?)
+    }
+
+    fn of(file: std::fs::File) -> Result<Bounded, ScanFileError> {
         let meta = file.metadata().map_err(ScanFileError::Io)?;
         if meta.is_file() && meta.len() > MAX_INPUT_BYTES {
             return Err(ScanFileError::TooLarge { bytes: meta.len() });
@@ -411,7 +423,11 @@ impl Iterator for Lines {
 /// The bytes of a text file, under the bounds of [`read_scan_file`]
 /// (size, no NUL byte, not UTF-16), for a reader of any text format.
 pub fn read_scan_bytes(path: &Path) -> Result<Vec<u8>, ScanFileError> {
-    let file = std::fs::File::open(path).map_err(ScanFileError::Io)?;
+    read_scan_bytes_of(std::fs::File::open(path).map_err(ScanFileError::Io)?)
+}
+
+/// [`read_scan_bytes`] of a file already open.
+pub fn read_scan_bytes_of(file: std::fs::File) -> Result<Vec<u8>, ScanFileError> {
     let meta = file.metadata().map_err(ScanFileError::Io)?;
     if meta.is_file() && meta.len() > MAX_INPUT_BYTES {
         return Err(ScanFileError::TooLarge { bytes: meta.len() });

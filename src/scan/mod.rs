@@ -16,7 +16,7 @@ mod qif;
 
 pub use csv::{CsvError, CsvOptions};
 pub use file::{
-    qif_scan_of_bytes, read_csv_stream, read_scan_bytes, read_scan_file, read_scan_file_with,
+    qif_scan_of_bytes, read_csv_stream, read_csv_stream_of, read_scan_bytes, read_scan_bytes_of, read_scan_file, read_scan_file_with,
     read_scan_stream, scan_of_bytes, FileDigest, ScanFileError,
 };
 pub use qif::{

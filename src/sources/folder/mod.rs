@@ -1,13 +1,24 @@
 //! The watched export folder: a measuring program writes one result file
 //! per part into a folder, freeformd takes each file once, as one grid.
 //!
-//! When a file is complete: once its size and mtime have not changed for
-//! `settle_ms` (a program writing in several chunks, a copy over a share),
-//! or at once when it is renamed into the folder (a program that writes
-//! elsewhere and renames, which is atomic). inotify (through `notify`)
-//! says when to look; a listing every `rescan_ms` finds what inotify
-//! cannot see (NFS and SMB/CIFS mounts report nothing of writes made by
-//! other machines) and what was there before the start.
+//! When a file is complete ([`settle`], a pure state machine): once its
+//! writer closed it (`IN_CLOSE_WRITE`) and it then stayed still for
+//! `settle_ms` (a program writing in several chunks, pausing with the file
+//! open), at once when it is renamed into the folder (a program that
+//! writes elsewhere and renames, which is atomic), and, where no event can
+//! come (NFS and SMB/CIFS mounts report nothing of writes made by other
+//! machines; files there before the start, found by the listing every
+//! `rescan_ms`), once its size and mtime have not changed for `settle_ms`.
+//! An empty file is never complete. A file that changes while it is read,
+//! or after its claim, is read again as a new version.
+//!
+//! Nothing is followed ([`files`]): a candidate is opened with
+//! `O_NOFOLLOW` and the descriptor checked (a regular file with one name,
+//! on the folder's file system) before a byte is read. A symbolic link or
+//! a hard link in the folder is moved to `rejected` unread, with a reason
+//! that names only what it is; what is set aside there is group-readable,
+//! not world-readable. A file that cannot be set aside or archived
+//! because the disk is full stays a candidate and is tried again.
 //!
 //! Once, ever: before a grid is queued, the SHA-256 of the file's bytes is
 //! claimed in `<state>/folder/seen/<sha>.json` (with its grid id and
@@ -36,18 +47,24 @@ use super::events::{Durable, Event, WholeGrid};
 use crate::config::{FolderConfig, FolderFormat};
 use crate::runtime::{DaemonState, Shared};
 use crate::scan::{
-    qif_scan_of_bytes, read_csv_stream, read_scan_bytes, FileDigest, Scan, ScanFileError,
+    qif_scan_of_bytes, read_csv_stream_of, read_scan_bytes_of, FileDigest, Scan, ScanFileError,
 };
+use crate::util::episode::Episode;
 use crate::util::fs::{sync_dir, write_atomic, write_json_atomic};
 use crate::util::text::escaped;
 use crate::util::time::now_ms;
+use files::Opened;
 use serde::{Deserialize, Serialize};
+use settle::{Candidate, Heard, Kind, Look, Next};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, SyncSender};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
+
+pub mod files;
+pub mod settle;
 
 /// How often the source looks at its candidates (and the shutdown flag).
 const TICK: Duration = Duration::from_millis(25);
@@ -73,7 +90,7 @@ struct Claim {
     archived: bool,
 }
 
-/// Size and mtime: a file whose signature stands still has settled.
+/// Size and mtime, as the reading mark records them.
 type Signature = (u64, Option<SystemTime>);
 
 /// `<state>/folder/reading`: the [`Reading`] in progress.
@@ -87,29 +104,47 @@ struct Reading {
     signature: Signature,
 }
 
-/// A file seen in the folder, not yet taken.
-struct Candidate {
-    signature: Option<Signature>,
-    since: Instant,
-    /// Renamed into the folder: complete at once.
-    renamed: bool,
+fn signature_of(look: &Look) -> Signature {
+    (look.bytes, look.mtime)
 }
 
 /// What became of a file the source took.
 enum Taken {
     /// Done with it (queued, duplicate, rejected, vanished).
     Done,
-    /// Queued or set aside, but the file could not leave the folder.
+    /// Queued or set aside, but the file could not leave the folder (or
+    /// it is not a file to take): not taken again while it stays as is.
     LeftInPlace,
-    /// Reading or moving failed for a reason that may pass.
+    /// Reading or moving failed for a reason that may pass (a full disk).
     Retry(std::io::Error),
+    /// It changed while it was read or after its claim: its next version
+    /// is read once finished.
+    Changed,
 }
 
 /// What notify tells the loop.
 enum Seen {
-    Changed(PathBuf),
-    RenamedIn(PathBuf),
+    Heard(PathBuf, Heard),
     Removed(PathBuf),
+    /// The event queue overflowed.
+    Lost,
+}
+
+/// The loop's memory of the folder.
+struct Watch {
+    candidates: HashMap<PathBuf, Candidate>,
+    /// Files left in place, by their look: not taken again while it holds.
+    kept: HashMap<PathBuf, Look>,
+    /// The clock of the state machine.
+    epoch: Instant,
+    /// Failures that may pass (a full disk), logged once an episode.
+    retries: Episode,
+}
+
+impl Watch {
+    fn now_ms(&self) -> u64 {
+        self.epoch.elapsed().as_millis() as u64
+    }
 }
 
 impl FolderSource {
@@ -117,22 +152,26 @@ impl FolderSource {
     pub fn run(mut self) {
         let (ntx, nrx) = std::sync::mpsc::channel();
         let mut watcher = None;
-        let mut candidates: HashMap<PathBuf, Candidate> = HashMap::new();
-        let mut kept: HashMap<PathBuf, Signature> = HashMap::new();
+        let mut w = Watch {
+            candidates: HashMap::new(),
+            kept: HashMap::new(),
+            epoch: Instant::now(),
+            retries: Episode::new(Duration::from_secs(60)),
+        };
         let mut next_rescan = Instant::now();
         let mut token = self.durable.get();
         let mut missing = true;
-        self.set_aside_what_stopped_a_read(&mut kept);
+        self.set_aside_what_stopped_a_read(&mut w.kept);
         tracing::info!(folder = %self.cfg.path.display(), pattern = %self.cfg.pattern(), settle_ms = self.cfg.settle_ms, rescan_ms = self.cfg.rescan_ms, "watching the folder");
         while !self.shared.shutdown.load(Ordering::SeqCst) {
             if watcher.is_none() && Instant::now() >= next_rescan {
                 watcher = self.watch(ntx.clone());
             }
             for seen in drain(&nrx, TICK) {
-                self.note(seen, &mut candidates);
+                self.note(seen, &mut w);
             }
             if Instant::now() >= next_rescan {
-                let listed = self.rescan(&mut candidates, &kept);
+                let listed = self.rescan(&mut w);
                 if listed && missing {
                     self.shared.set_status(
                         DaemonState::Idle,
@@ -142,7 +181,7 @@ impl FolderSource {
                 missing = !listed;
                 next_rescan = Instant::now() + Duration::from_millis(self.cfg.rescan_ms);
             }
-            self.take_settled(&mut candidates, &mut kept, &mut token);
+            self.take_settled(&mut w, &mut token);
         }
         drop(watcher);
         tracing::info!("folder source stopped");
@@ -187,33 +226,40 @@ impl FolderSource {
             && glob::Pattern::new(self.cfg.pattern()).is_ok_and(|p| p.matches_with(name, options))
     }
 
-    fn note(&self, seen: Seen, candidates: &mut HashMap<PathBuf, Candidate>) {
-        let (path, renamed) = match seen {
+    fn note(&self, seen: Seen, w: &mut Watch) {
+        let now = w.now_ms();
+        let (path, heard) = match seen {
             Seen::Removed(p) => {
-                candidates.remove(&p);
+                w.candidates.remove(&p);
+                w.kept.remove(&p);
                 return;
             }
-            Seen::Changed(p) => (p, false),
-            Seen::RenamedIn(p) => (p, true),
+            Seen::Lost => {
+                for c in w.candidates.values_mut() {
+                    c.heard(Heard::Lost, now);
+                }
+                return;
+            }
+            Seen::Heard(p, heard) => (p, heard),
         };
         if !self.wanted(&path) {
             return;
         }
-        let c = candidates.entry(path).or_insert_with(|| Candidate {
-            signature: None,
-            since: Instant::now(),
-            renamed: false,
-        });
-        c.renamed |= renamed;
+        if heard != Heard::Listed {
+            w.kept.remove(&path);
+        }
+        match w.candidates.get_mut(&path) {
+            Some(c) => c.heard(heard, now),
+            None => {
+                w.candidates.insert(path, Candidate::new(heard, now));
+            }
+        }
     }
 
-    /// Lists the folder: files inotify did not report become candidates.
-    /// False when the folder cannot be listed (a share not mounted yet).
-    fn rescan(
-        &self,
-        candidates: &mut HashMap<PathBuf, Candidate>,
-        kept: &HashMap<PathBuf, Signature>,
-    ) -> bool {
+    /// Lists the folder: files (and links, to be set aside) inotify did
+    /// not report become candidates. False when the folder cannot be
+    /// listed (a share not mounted yet).
+    fn rescan(&self, w: &mut Watch) -> bool {
         let entries = match std::fs::read_dir(&self.cfg.path) {
             Ok(rd) => rd,
             Err(e) => {
@@ -224,73 +270,97 @@ impl FolderSource {
                 return false;
             }
         };
+        let dev = files::device_of(&self.cfg.path);
+        let now = w.now_ms();
         for entry in entries.flatten() {
             let path = entry.path();
-            let is_file = entry.file_type().is_ok_and(|t| t.is_file());
-            if !is_file || !self.wanted(&path) || candidates.contains_key(&path) {
+            let listed = entry
+                .file_type()
+                .is_ok_and(|t| t.is_file() || t.is_symlink());
+            if !listed || !self.wanted(&path) || w.candidates.contains_key(&path) {
                 continue;
             }
-            if kept
-                .get(&path)
-                .is_some_and(|s| signature(&path).as_ref() == Some(s))
-            {
-                continue;
+            if let Some(k) = w.kept.get(&path) {
+                if files::look_at(&path, dev).as_ref() == Some(k) {
+                    continue;
+                }
+                w.kept.remove(&path);
             }
-            candidates.insert(
-                path,
-                Candidate {
-                    signature: None,
-                    since: Instant::now(),
-                    renamed: false,
-                },
-            );
+            w.candidates
+                .insert(path, Candidate::new(Heard::Listed, now));
         }
         true
     }
 
-    /// Takes every candidate that has settled (or was renamed in).
-    fn take_settled(
-        &mut self,
-        candidates: &mut HashMap<PathBuf, Candidate>,
-        kept: &mut HashMap<PathBuf, Signature>,
-        token: &mut u64,
-    ) {
-        let settle = Duration::from_millis(self.cfg.settle_ms);
-        let mut ready: Vec<PathBuf> = Vec::new();
-        candidates.retain(|path, c| {
-            let Some(now) = signature(path) else {
-                return false;
-            };
-            if c.signature != Some(now) {
-                c.signature = Some(now);
-                c.since = Instant::now();
+    /// Takes every candidate that is finished, sets aside the links.
+    fn take_settled(&mut self, w: &mut Watch, token: &mut u64) {
+        let now = w.now_ms();
+        let dev = files::device_of(&self.cfg.path);
+        let mut ready: Vec<(PathBuf, Next)> = Vec::new();
+        let mut ignored: Vec<(PathBuf, Look)> = Vec::new();
+        w.candidates.retain(|path, c| {
+            let look = files::look_at(path, dev);
+            match c.looked(look, now, self.cfg.settle_ms) {
+                Next::Wait => true,
+                Next::Forget => false,
+                Next::Ignore => {
+                    ignored.extend(look.map(|l| (path.clone(), l)));
+                    false
+                }
+                next => {
+                    ready.push((path.clone(), next));
+                    true
+                }
             }
-            if c.renamed || c.since.elapsed() >= settle {
-                ready.push(path.clone());
-            }
-            true
         });
-        ready.sort();
-        for path in ready {
+        for (path, look) in ignored {
+            tracing::warn!(file = %escaped(&path.display()), "not a regular file of the folder's file system (a directory, a FIFO, a device, a mount): left alone, unread");
+            w.kept.insert(path, look);
+        }
+        ready.sort_by(|a, b| a.0.cmp(&b.0));
+        for (path, next) in ready {
             if self.shared.shutdown.load(Ordering::SeqCst) {
                 return;
             }
-            match self.take(&path, token) {
-                Taken::Done => {
-                    candidates.remove(&path);
+            let taken = match next {
+                Next::SetAside(kind) => self.set_aside(&path, kind),
+                Next::TakeUnclosed => {
+                    tracing::warn!(file = %escaped(&file_name(&path)), still_ms = settle::WRITER_SILENT_MS, "the file was written and its close never heard; still for long, it is taken");
+                    self.take(&path, token)
                 }
-                Taken::LeftInPlace => {
-                    candidates.remove(&path);
-                    if let Some(s) = signature(&path) {
-                        kept.insert(path, s);
-                    }
+                _ => self.take(&path, token),
+            };
+            self.after(w, path, taken, dev);
+        }
+        if let Some(n) = w.retries.ends() {
+            tracing::info!(failures = n, "files could be taken again (the condition passed)");
+        }
+    }
+
+    /// The candidate's state after an attempt to take it.
+    fn after(&self, w: &mut Watch, path: PathBuf, taken: Taken, dev: Option<u64>) {
+        let now = w.now_ms();
+        match taken {
+            Taken::Done => {
+                w.candidates.remove(&path);
+            }
+            Taken::LeftInPlace => {
+                w.candidates.remove(&path);
+                if let Some(look) = files::look_at(&path, dev) {
+                    w.kept.insert(path, look);
                 }
-                Taken::Retry(e) => {
+            }
+            Taken::Retry(e) => {
+                if w.retries.begins() {
                     tracing::warn!(file = %escaped(&path.display()), error = %e, "cannot take the file yet; trying again after settle_ms");
-                    if let Some(c) = candidates.get_mut(&path) {
-                        c.since = Instant::now();
-                        c.renamed = false;
-                    }
+                }
+                if let Some(c) = w.candidates.get_mut(&path) {
+                    c.retry(now);
+                }
+            }
+            Taken::Changed => {
+                if let Some(c) = w.candidates.get_mut(&path) {
+                    c.changed(now);
                 }
             }
         }
@@ -300,7 +370,7 @@ impl FolderSource {
     /// memory, a crash): rejected before anything else is read, so that
     /// no file can stop the daemon at every start. One that cannot leave
     /// the folder is kept out of this run, and its mark stays for the next.
-    fn set_aside_what_stopped_a_read(&self, kept: &mut HashMap<PathBuf, Signature>) {
+    fn set_aside_what_stopped_a_read(&self, kept: &mut HashMap<PathBuf, Look>) {
         let mark = self.state.join(READING);
         let Ok(bytes) = std::fs::read(&mark) else {
             return;
@@ -308,10 +378,11 @@ impl FolderSource {
         if let Ok(r) = serde_json::from_slice::<Reading>(&bytes) {
             let plain = Path::new(&r.file).file_name() == Some(r.file.as_ref());
             let path = self.cfg.path.join(&r.file);
-            if plain && signature(&path) == Some(r.signature) {
+            let look = files::look_at(&path, files::device_of(&self.cfg.path));
+            if let Some(look) = look.filter(|l| plain && signature_of(l) == r.signature) {
                 let why = "freeformd stopped while reading this file (killed, out of memory, or a crash); it is set aside so that it cannot stop the daemon at every start: move it back into the folder to read it again";
-                if matches!(self.reject(&path, why), Taken::LeftInPlace) {
-                    kept.insert(path, r.signature);
+                if !matches!(self.reject(&path, why), Taken::Done) {
+                    kept.insert(path, look);
                     return;
                 }
             }
@@ -322,18 +393,32 @@ impl FolderSource {
     /// Reads, claims, queues and archives one file (or rejects it).
     fn take(&mut self, path: &Path, token: &mut u64) -> Taken {
         let name = file_name(path);
+        let dev = files::device_of(&self.cfg.path);
+        let opened = match files::open_candidate(path, dev) {
+            Ok(Ok(o)) => o,
+            Ok(Err(Kind::Other)) => return Taken::LeftInPlace,
+            Ok(Err(kind)) => return self.set_aside(path, kind),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Taken::Done,
+            Err(e) => return Taken::Retry(e),
+        };
+        let before = opened.look;
         let mark = self.state.join(READING);
         let reading = Reading {
             file: name.clone(),
-            signature: signature(path).unwrap_or((0, None)),
+            signature: signature_of(&before),
         };
         if let Err(e) =
             std::fs::create_dir_all(&self.state).and_then(|_| write_json_atomic(&mark, &reading))
         {
             return Taken::Retry(e);
         }
-        let read = self.read(path);
+        let read = self.read(&opened);
         let _ = std::fs::remove_file(&mark);
+        if !self.unchanged(path, &opened, &before, dev) {
+            tracing::info!(file = %escaped(&name), "the file changed while it was read; it is read again once finished");
+            return Taken::Changed;
+        }
+        drop(opened);
         let (scan, digest) = match read {
             Ok(read) => read,
             Err(ScanFileError::Io(e)) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -342,6 +427,27 @@ impl FolderSource {
             Err(ScanFileError::Io(e)) => return Taken::Retry(e),
             Err(e) => return self.reject(path, &e.to_string()),
         };
+        self.take_read(path, &name, scan, digest, &before, token)
+    }
+
+    /// Whether the file read is still the version opened: the descriptor's
+    /// size and mtime, and the name still naming it.
+    fn unchanged(&self, path: &Path, opened: &Opened, before: &Look, dev: Option<u64>) -> bool {
+        let now = files::look_again(opened, dev).ok();
+        now.as_ref().is_some_and(|l| settle::same_version(before, l))
+            && files::look_at(path, dev).is_some_and(|l| settle::same_version(before, &l))
+    }
+
+    /// Claims, queues and archives a file read whole.
+    fn take_read(
+        &mut self,
+        path: &Path,
+        name: &str,
+        scan: Scan,
+        digest: FileDigest,
+        before: &Look,
+        token: &mut u64,
+    ) -> Taken {
         let sha = digest.hex();
         let claim_path = self.state.join("seen").join(format!("{sha}.json"));
         let claim = match read_claim(&claim_path) {
@@ -361,7 +467,7 @@ impl FolderSource {
                 tracing::info!(file = %escaped(&name), grid = c.grid_id, "queued again: an earlier run stopped between claiming the file and archiving it");
                 c
             }
-            None => match self.claim(&claim_path, &name, digest.bytes as usize) {
+            None => match self.claim(&claim_path, name, digest.bytes as usize) {
                 Ok(c) => c,
                 Err(e) => return Taken::Retry(e),
             },
@@ -371,10 +477,17 @@ impl FolderSource {
         if !self.queue(&claim, scan, *token) {
             return Taken::Done;
         }
-        let archived = self.archive(path, &format!("{}-{name}", claim.grid_id));
         let done = Claim {
             archived: true,
             ..claim
+        };
+        let dev = files::device_of(&self.cfg.path);
+        let changed = !files::look_at(path, dev).is_some_and(|l| settle::same_version(before, &l));
+        let archived = if changed {
+            tracing::warn!(file = %escaped(&name), grid = done.grid_id, "the file changed after it was claimed: the version read is queued, the new one is read as a new file");
+            Taken::Changed
+        } else {
+            self.archive(path, &format!("{}-{name}", done.grid_id))
         };
         if let Err(e) = write_json_atomic(&claim_path, &done) {
             tracing::error!(file = %escaped(&name), error = %e, "the claim could not be marked archived; the grid is queued once all the same");
@@ -382,15 +495,16 @@ impl FolderSource {
         archived
     }
 
-    /// The scan in a file, by `format`, and the file's digest. A CSV is
-    /// read as a stream (memory follows its rows, not its bytes); a QIF
-    /// document whole.
-    fn read(&self, path: &Path) -> Result<(Scan, FileDigest), ScanFileError> {
+    /// The scan in an opened file, by `format`, and the file's digest. A
+    /// CSV is read as a stream (memory follows its rows, not its bytes); a
+    /// QIF document whole.
+    fn read(&self, opened: &Opened) -> Result<(Scan, FileDigest), ScanFileError> {
         let opts = self.cfg.csv_options();
+        let file = opened.file.try_clone().map_err(ScanFileError::Io)?;
         match self.cfg.format {
-            FolderFormat::Csv => read_csv_stream(path, &opts),
+            FolderFormat::Csv => read_csv_stream_of(file, &opts),
             FolderFormat::Qif => {
-                let bytes = read_scan_bytes(path)?;
+                let bytes = read_scan_bytes_of(file)?;
                 Ok((qif_scan_of_bytes(&bytes, &opts)?, FileDigest::of(&bytes)))
             }
         }
@@ -465,8 +579,37 @@ impl FolderSource {
                     Taken::LeftInPlace
                 }
             }
+            Err(e) if files::is_full(&e) => Taken::Retry(e),
             Err(e) => {
                 tracing::error!(file = %escaped(&path.display()), archive = %dir.display(), error = %e, "cannot archive the file; its grid is queued, the file stays");
+                Taken::LeftInPlace
+            }
+        }
+    }
+
+    /// Moves a link, or a file with other names, into `rejected` unread
+    /// (renamed, never copied: a copy would read what it names), with a
+    /// reason that says only what it is.
+    fn set_aside(&self, path: &Path, kind: Kind) -> Taken {
+        let what = match kind {
+            Kind::Link => "is a symbolic link: the folder takes only files written into it, and follows no link",
+            Kind::ManyNames => "has other names (a hard link to a file elsewhere): the folder takes only files written into it",
+            Kind::Regular | Kind::Other => return Taken::LeftInPlace,
+        };
+        let name = file_name(path);
+        let dir = self.cfg.rejected_dir();
+        tracing::error!(file = %escaped(&name), reason = what, rejected = %dir.display(), "file set aside unread");
+        let moved = std::fs::create_dir_all(&dir).and_then(|_| {
+            let target = free_name(&dir, &name);
+            files::write_set_aside(&reason_path(&target), format!("{name} was not read: it {what}\n").as_bytes())?;
+            std::fs::rename(path, &target)?;
+            sync_dir(&dir)
+        });
+        match moved {
+            Ok(()) => Taken::Done,
+            Err(e) if files::is_full(&e) => Taken::Retry(e),
+            Err(e) => {
+                tracing::error!(file = %escaped(&path.display()), error = %e, "cannot move it aside (rejected is on another file system, or the folder is read-only); it stays, unread");
                 Taken::LeftInPlace
             }
         }
@@ -480,12 +623,17 @@ impl FolderSource {
         let written = std::fs::create_dir_all(&dir).and_then(|_| {
             let target = free_name(&dir, &name);
             let why = format!("{name} was not read: {reason}\n");
-            write_atomic(&reason_path(&target), why.as_bytes())?;
-            move_to(path, &target)
+            files::write_set_aside(&reason_path(&target), why.as_bytes())?;
+            let moved = move_aside(path, &target);
+            if moved.is_err() {
+                let _ = std::fs::remove_file(reason_path(&target));
+            }
+            moved
         });
         match written {
             Ok(true) => Taken::Done,
             Ok(false) => Taken::LeftInPlace,
+            Err(e) if files::is_full(&e) => Taken::Retry(e),
             Err(e) => {
                 tracing::error!(file = %escaped(&path.display()), error = %e, "cannot move the rejected file; it stays");
                 Taken::LeftInPlace
@@ -496,40 +644,39 @@ impl FolderSource {
 
 /// The events that arrive within `wait`, as what the loop needs of them.
 fn drain(rx: &Receiver<notify::Result<notify::Event>>, wait: Duration) -> Vec<Seen> {
-    use notify::event::{AccessKind, AccessMode, ModifyKind, RenameMode};
-    use notify::EventKind;
     let mut out = Vec::new();
     let mut next = rx.recv_timeout(wait).ok();
     while let Some(ev) = next {
-        if let Ok(ev) = ev {
-            let last = ev.paths.last().cloned();
-            match (ev.kind, last) {
-                (
-                    EventKind::Modify(ModifyKind::Name(RenameMode::To | RenameMode::Both)),
-                    Some(p),
-                ) => out.push(Seen::RenamedIn(p)),
-                (
-                    EventKind::Modify(ModifyKind::Name(RenameMode::From)) | EventKind::Remove(_),
-                    Some(p),
-                ) => out.push(Seen::Removed(p)),
-                // Reads (the source's own among them) change nothing.
-                (
-                    EventKind::Create(_)
-                    | EventKind::Modify(_)
-                    | EventKind::Access(AccessKind::Close(AccessMode::Write)),
-                    Some(p),
-                ) => out.push(Seen::Changed(p)),
-                _ => {}
-            }
+        match ev {
+            Ok(ev) if ev.need_rescan() => out.push(Seen::Lost),
+            Ok(ev) => out.extend(seen_of(ev)),
+            Err(_) => out.push(Seen::Lost),
         }
         next = rx.try_recv().ok();
     }
     out
 }
 
-fn signature(path: &Path) -> Option<Signature> {
-    let m = std::fs::metadata(path).ok()?;
-    m.is_file().then(|| (m.len(), m.modified().ok()))
+/// What one inotify event says of its file.
+fn seen_of(ev: notify::Event) -> Option<Seen> {
+    use notify::event::{AccessKind, AccessMode, ModifyKind, RenameMode};
+    use notify::EventKind;
+    let p = ev.paths.last().cloned()?;
+    let heard = match ev.kind {
+        EventKind::Modify(ModifyKind::Name(RenameMode::To | RenameMode::Both)) => {
+            Heard::RenamedIn
+        }
+        EventKind::Modify(ModifyKind::Name(RenameMode::From)) | EventKind::Remove(_) => {
+            return Some(Seen::Removed(p))
+        }
+        EventKind::Access(AccessKind::Close(AccessMode::Write)) => Heard::Closed,
+        // A change of metadata (chmod, touch) says no writer has it.
+        EventKind::Modify(ModifyKind::Metadata(_)) => Heard::Listed,
+        EventKind::Create(_) | EventKind::Modify(_) => Heard::Written,
+        // Reads (the source's own among them) change nothing.
+        _ => return None,
+    };
+    Some(Seen::Heard(p, heard))
 }
 
 fn file_name(path: &Path) -> String {
@@ -559,7 +706,7 @@ fn reason_path(target: &Path) -> PathBuf {
 fn free_name(dir: &Path, name: &str) -> PathBuf {
     let mut target = dir.join(name);
     for n in 1.. {
-        if !target.exists() {
+        if std::fs::symlink_metadata(&target).is_err() {
             break;
         }
         target = dir.join(format!("{name}.{n}"));
@@ -572,14 +719,26 @@ fn free_name(dir: &Path, name: &str) -> PathBuf {
 fn move_file(path: &Path, dir: &Path, to: &str) -> std::io::Result<(PathBuf, bool)> {
     std::fs::create_dir_all(dir)?;
     let target = free_name(dir, to);
-    let moved = move_to(path, &target)?;
+    let moved = move_to(path, &target, write_atomic)?;
     Ok((target, moved))
 }
 
+/// [`move_to`] into `rejected`: what is set aside gets the set-aside mode.
+fn move_aside(path: &Path, target: &Path) -> std::io::Result<bool> {
+    let moved = move_to(path, target, files::write_set_aside)?;
+    files::restrict(target)?;
+    Ok(moved)
+}
+
 /// Renames `path` to `target`, or (another file system, a folder that
-/// cannot be written) copies it durably and removes it; false when the
-/// original could not be removed.
-fn move_to(path: &Path, target: &Path) -> std::io::Result<bool> {
+/// cannot be written) copies it durably with `write` and removes it;
+/// false when the original could not be removed. The copy reads the file
+/// without following a link.
+fn move_to(
+    path: &Path,
+    target: &Path,
+    write: fn(&Path, &[u8]) -> std::io::Result<()>,
+) -> std::io::Result<bool> {
     let dir = target.parent().unwrap_or(Path::new("."));
     if std::fs::rename(path, target).is_ok() {
         sync_dir(dir)?;
@@ -588,7 +747,17 @@ fn move_to(path: &Path, target: &Path) -> std::io::Result<bool> {
         }
         return Ok(true);
     }
-    let bytes = std::fs::read(path)?;
-    write_atomic(target, &bytes)?;
+    let mut opened = match files::open_candidate(path, None)? {
+        Ok(o) => o,
+        Err(kind) => {
+            return Err(std::io::Error::other(format!(
+                "{} is no longer a regular file ({kind:?}); not copied",
+                path.display()
+            )))
+        }
+    };
+    let mut bytes = Vec::new();
+    std::io::Read::read_to_end(&mut opened.file, &mut bytes)?;
+    write(target, &bytes)?;
     Ok(std::fs::remove_file(path).is_ok())
 }
