@@ -399,7 +399,9 @@ fn every_text_below(dir: &Path) -> String {
         if t.is_dir() {
             out.push_str(&every_text_below(&p));
         } else if t.is_file() {
-            out.push_str(&String::from_utf8_lossy(&std::fs::read(&p).unwrap_or_default()));
+            out.push_str(&String::from_utf8_lossy(
+                &std::fs::read(&p).unwrap_or_default(),
+            ));
         }
     }
     out
@@ -492,7 +494,10 @@ fn rejected_files_and_their_reasons_are_not_world_readable() {
     env.wait_until(LIMIT, "garbage.csv not rejected", || reason.exists());
     env.stop(&mut daemon);
     for name in ["garbage.csv", "garbage.csv.reason.txt"] {
-        let mode = std::fs::metadata(rejected.join(name)).unwrap().permissions().mode();
+        let mode = std::fs::metadata(rejected.join(name))
+            .unwrap()
+            .permissions()
+            .mode();
         assert_eq!(mode & 0o777, 0o640, "{name}: {mode:o}");
     }
 }
@@ -512,10 +517,12 @@ fn a_writer_that_pauses_longer_than_settle_ms_holding_the_file_open_gives_the_wh
     let lines: Vec<&str> = text.lines().collect();
     let half = 1 + (lines.len() - 1) / 2;
     let mut f = std::fs::File::create(inbox.join("slow.csv")).unwrap();
-    f.write_all((lines[..half].join("\n") + "\n").as_bytes()).unwrap();
+    f.write_all((lines[..half].join("\n") + "\n").as_bytes())
+        .unwrap();
     f.flush().unwrap();
     std::thread::sleep(Duration::from_millis(1500));
-    f.write_all((lines[half..].join("\n") + "\n").as_bytes()).unwrap();
+    f.write_all((lines[half..].join("\n") + "\n").as_bytes())
+        .unwrap();
     drop(f);
     wait_for_result(&env, 1);
     std::thread::sleep(Duration::from_millis(800));
@@ -544,7 +551,11 @@ fn a_file_created_empty_and_filled_later_is_read_once_filled() {
     std::fs::write(inbox.join("later.csv"), scan.to_csv()).unwrap();
     wait_for_result(&env, 1);
     env.stop(&mut daemon);
-    assert!(names_in(&inbox.join("rejected")).is_empty(), "{}", env.log());
+    assert!(
+        names_in(&inbox.join("rejected")).is_empty(),
+        "{}",
+        env.log()
+    );
     assert_eq!(names_in(&inbox.join("archive")), ["1-later.csv"]);
     env.assert_matches_process(1, &cfg, &scan);
 }
@@ -558,21 +569,23 @@ fn a_file_left_in_place_because_the_disk_was_full_is_taken_when_space_returns() 
         eprintln!("skipped: mounting a tmpfs needs root");
         return;
     };
-    let cfg = folder_config(
-        &env,
-        &inbox,
-        &format!("rejected = \"{}\"", fs.0.display()),
-    );
+    let cfg = folder_config(&env, &inbox, &format!("rejected = \"{}\"", fs.0.display()));
     let filler = fs.fill();
     let mut daemon = env.spawn(&cfg, 100);
     wait_for_log(&env, "watching the folder", 1);
-    std::fs::write(inbox.join("garbage.csv"), "hello, world\nno scan here\n".repeat(50)).unwrap();
+    std::fs::write(
+        inbox.join("garbage.csv"),
+        "hello, world\nno scan here\n".repeat(50),
+    )
+    .unwrap();
     wait_for_log(&env, "cannot take the file yet", 1);
     assert!(inbox.join("garbage.csv").exists());
     std::fs::remove_file(&filler).unwrap();
     let reason = fs.0.join("garbage.csv.reason.txt");
-    env.wait_until(LIMIT, "garbage.csv not rejected once space returned", || {
-        reason.exists() && !inbox.join("garbage.csv").exists()
-    });
+    env.wait_until(
+        LIMIT,
+        "garbage.csv not rejected once space returned",
+        || reason.exists() && !inbox.join("garbage.csv").exists(),
+    );
     env.stop(&mut daemon);
 }

@@ -400,8 +400,14 @@ fn a_result_dated_in_the_future_does_not_cost_the_newest_real_results() {
     env.run(&cfg, 1, LIMIT);
     let log = env.log();
     let now = keys(&env);
-    assert!(!now.contains(forged), "the future-dated one stayed: {now:?}\n{log}");
-    assert!(now.contains(&old[3]), "the newest real result went: {now:?}\n{log}");
+    assert!(
+        !now.contains(forged),
+        "the future-dated one stayed: {now:?}\n{log}"
+    );
+    assert!(
+        now.contains(&old[3]),
+        "the newest real result went: {now:?}\n{log}"
+    );
     assert_eq!(now.len(), 2, "{now:?}");
     assert_eq!(lines(&log, "dated in the future").len(), 1, "{log}");
 }

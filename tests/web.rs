@@ -1045,8 +1045,5 @@ fn links_in_the_results_tree_serve_and_index_nothing() {
         .unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
     let real = result_dirs(&env).len() - 1;
-    assert!(
-        out.starts_with(&format!("{real} results indexed")),
-        "{out}"
-    );
+    assert!(out.starts_with(&format!("{real} results indexed")), "{out}");
 }

@@ -52,8 +52,10 @@ pub struct FolderConfig {
     pub pattern: Option<String>,
     #[serde(default, deserialize_with = "known_format")]
     pub format: FolderFormat,
-    /// A file is taken once its size and mtime have not changed for this
-    /// long (a file renamed into the folder is taken at once).
+    /// A file is taken once its writer closed it and it then stayed still
+    /// this long; where no close can be heard (NFS, SMB), once its size
+    /// and mtime have not changed for this long. A file renamed into the
+    /// folder is taken at once; an empty file never.
     #[serde(default = "default_settle")]
     pub settle_ms: u64,
     /// How often the folder is listed again, for file systems whose

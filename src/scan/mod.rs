@@ -16,8 +16,9 @@ mod qif;
 
 pub use csv::{CsvError, CsvOptions};
 pub use file::{
-    qif_scan_of_bytes, read_csv_stream, read_csv_stream_of, read_scan_bytes, read_scan_bytes_of, read_scan_file, read_scan_file_with,
-    read_scan_stream, scan_of_bytes, FileDigest, ScanFileError,
+    qif_scan_of_bytes, read_csv_stream, read_csv_stream_of, read_scan_bytes, read_scan_bytes_of,
+    read_scan_file, read_scan_file_with, read_scan_stream, scan_of_bytes, FileDigest,
+    ScanFileError,
 };
 pub use qif::{
     check_depth, format_ranges, looks_like_xml, scan_from_qif, PointSource, QifReadError,

@@ -35,13 +35,23 @@ pub fn iso8601(ms: u64) -> String {
 /// writes it; `None` for any other text or an instant before 1970.
 pub fn parse_iso8601(s: &str) -> Option<u64> {
     let b = s.as_bytes();
-    let seps = [(4, b'-'), (7, b'-'), (10, b'T'), (13, b':'), (16, b':'), (19, b'.'), (23, b'Z')];
+    let seps = [
+        (4, b'-'),
+        (7, b'-'),
+        (10, b'T'),
+        (13, b':'),
+        (16, b':'),
+        (19, b'.'),
+        (23, b'Z'),
+    ];
     if b.len() != 24 || seps.iter().any(|&(i, c)| b[i] != c) {
         return None;
     }
     let num = |r: std::ops::Range<usize>| -> Option<i64> {
         let t = s.get(r)?;
-        t.bytes().all(|c| c.is_ascii_digit()).then(|| t.parse().ok())?
+        t.bytes()
+            .all(|c| c.is_ascii_digit())
+            .then(|| t.parse().ok())?
     };
     let (y, m, d) = (num(0..4)?, num(5..7)?, num(8..10)?);
     let (hh, mm, ss, ms) = (num(11..13)?, num(14..16)?, num(17..19)?, num(20..23)?);
@@ -66,10 +76,22 @@ mod tests {
 
     #[test]
     fn parse_iso8601_reads_what_iso8601_writes() {
-        for ms in [0, 1, 86_399_999, 951_782_400_000, 1_767_225_599_999, 4_102_444_800_123] {
+        for ms in [
+            0,
+            1,
+            86_399_999,
+            951_782_400_000,
+            1_767_225_599_999,
+            4_102_444_800_123,
+        ] {
             assert_eq!(parse_iso8601(&iso8601(ms)), Some(ms), "{}", iso8601(ms));
         }
-        for bad in ["", "2026-13-01T00:00:00.000Z", "2026-01-01 00:00:00.000Z", "+026-01-01T00:00:00.000Z"] {
+        for bad in [
+            "",
+            "2026-13-01T00:00:00.000Z",
+            "2026-01-01 00:00:00.000Z",
+            "+026-01-01T00:00:00.000Z",
+        ] {
             assert_eq!(parse_iso8601(bad), None, "{bad}");
         }
     }

@@ -65,7 +65,10 @@ pub struct Opened {
 /// blocking on a FIFO (`O_NONBLOCK`), and checks what was opened
 /// (`fstat`): a regular file with one name on the folder's file system.
 /// `Ok(Err(kind))` names what it was instead.
-pub fn open_candidate(path: &Path, folder_dev: Option<u64>) -> std::io::Result<Result<Opened, Kind>> {
+pub fn open_candidate(
+    path: &Path,
+    folder_dev: Option<u64>,
+) -> std::io::Result<Result<Opened, Kind>> {
     use rustix::fs::{open, Mode, OFlags};
     let flags = OFlags::RDONLY | OFlags::NOFOLLOW | OFlags::NONBLOCK | OFlags::CLOEXEC;
     let fd = match open(path, flags, Mode::empty()) {

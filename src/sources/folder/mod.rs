@@ -333,7 +333,10 @@ impl FolderSource {
             self.after(w, path, taken, dev);
         }
         if let Some(n) = w.retries.ends() {
-            tracing::info!(failures = n, "files could be taken again (the condition passed)");
+            tracing::info!(
+                failures = n,
+                "files could be taken again (the condition passed)"
+            );
         }
     }
 
@@ -434,7 +437,8 @@ impl FolderSource {
     /// size and mtime, and the name still naming it.
     fn unchanged(&self, path: &Path, opened: &Opened, before: &Look, dev: Option<u64>) -> bool {
         let now = files::look_again(opened, dev).ok();
-        now.as_ref().is_some_and(|l| settle::same_version(before, l))
+        now.as_ref()
+            .is_some_and(|l| settle::same_version(before, l))
             && files::look_at(path, dev).is_some_and(|l| settle::same_version(before, &l))
     }
 
@@ -601,7 +605,10 @@ impl FolderSource {
         tracing::error!(file = %escaped(&name), reason = what, rejected = %dir.display(), "file set aside unread");
         let moved = std::fs::create_dir_all(&dir).and_then(|_| {
             let target = free_name(&dir, &name);
-            files::write_set_aside(&reason_path(&target), format!("{name} was not read: it {what}\n").as_bytes())?;
+            files::write_set_aside(
+                &reason_path(&target),
+                format!("{name} was not read: it {what}\n").as_bytes(),
+            )?;
             std::fs::rename(path, &target)?;
             sync_dir(&dir)
         });
@@ -663,9 +670,7 @@ fn seen_of(ev: notify::Event) -> Option<Seen> {
     use notify::EventKind;
     let p = ev.paths.last().cloned()?;
     let heard = match ev.kind {
-        EventKind::Modify(ModifyKind::Name(RenameMode::To | RenameMode::Both)) => {
-            Heard::RenamedIn
-        }
+        EventKind::Modify(ModifyKind::Name(RenameMode::To | RenameMode::Both)) => Heard::RenamedIn,
         EventKind::Modify(ModifyKind::Name(RenameMode::From)) | EventKind::Remove(_) => {
             return Some(Seen::Removed(p))
         }
