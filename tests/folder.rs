@@ -589,3 +589,43 @@ fn a_file_left_in_place_because_the_disk_was_full_is_taken_when_space_returns() 
     );
     env.stop(&mut daemon);
 }
+
+#[test]
+fn a_file_changed_after_its_claim_is_read_again_as_a_new_version_not_archived() {
+    let env = Env::new("folder-changed");
+    if !common::is_root() {
+        eprintln!("skipped: holding the pending queue with chattr +i needs root");
+        return;
+    }
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let cfg = folder_config(&env, &inbox, "");
+    let (first, second) = (small(20, 16, 11), small(20, 16, 12));
+    let mut daemon = env.spawn(&cfg, 100);
+    wait_for_log(&env, "watching the folder", 1);
+    // The pending queue refuses entries: the claimed grid cannot become
+    // durable, so the file waits between its claim and its archive.
+    let pending = env.dir.join("state/cmm-t/pending");
+    std::fs::create_dir_all(&pending).unwrap();
+    let held = Command::new("chattr")
+        .arg("+i")
+        .arg(&pending)
+        .status()
+        .is_ok_and(|s| s.success());
+    if !held {
+        env.stop(&mut daemon);
+        eprintln!("skipped: chattr +i does not work here");
+        return;
+    }
+    std::fs::write(inbox.join("a.csv"), first.to_csv()).unwrap();
+    wait_for_log(&env, "file taken", 1);
+    std::fs::write(inbox.join("a.csv"), second.to_csv()).unwrap();
+    let _ = Command::new("chattr").arg("-i").arg(&pending).status();
+    wait_for_result(&env, 2);
+    env.stop(&mut daemon);
+    assert_eq!(result_dirs(&env), ["1", "2"], "{}", env.log());
+    assert_eq!(names_in(&inbox.join("archive")), ["2-a.csv"]);
+    assert!(env.log().contains("changed after it was claimed"));
+    env.assert_matches_process(1, &cfg, &first);
+    env.assert_matches_process(2, &cfg, &second);
+}

@@ -229,6 +229,12 @@ pub fn read_result_file(dir: &Path, name: &str) -> std::io::Result<Vec<u8>> {
 /// `/api/results/<key>`: the result's summary (`freeformd.result/2`) with
 /// its checks and files.
 pub fn summary_of(dir: &Path, key: &str, cfg: &Config) -> Result<Summary, String> {
+    for name in [crate::config::RESULT_JSON, crate::config::FAILURE_JSON] {
+        let link = std::fs::symlink_metadata(dir.join(name)).is_ok_and(|m| m.is_symlink());
+        if link {
+            return Err(format!("{key}/{name} is a link, not a record: not read"));
+        }
+    }
     let record = Record::load(dir)?;
     Ok(Summary::new(&record, key, files_of(dir, cfg)))
 }

@@ -605,11 +605,12 @@ impl FolderSource {
         tracing::error!(file = %escaped(&name), reason = what, rejected = %dir.display(), "file set aside unread");
         let moved = std::fs::create_dir_all(&dir).and_then(|_| {
             let target = free_name(&dir, &name);
-            files::write_set_aside(
-                &reason_path(&target),
-                format!("{name} was not read: it {what}\n").as_bytes(),
-            )?;
-            std::fs::rename(path, &target)?;
+            let why = format!("{name} was not read: it {what}\n");
+            files::write_set_aside(&reason_path(&target), why.as_bytes())?;
+            if let Err(e) = std::fs::rename(path, &target) {
+                let _ = std::fs::remove_file(reason_path(&target));
+                return Err(e);
+            }
             sync_dir(&dir)
         });
         match moved {
@@ -675,8 +676,9 @@ fn seen_of(ev: notify::Event) -> Option<Seen> {
             return Some(Seen::Removed(p))
         }
         EventKind::Access(AccessKind::Close(AccessMode::Write)) => Heard::Closed,
-        // A change of metadata (chmod, touch) says no writer has it.
-        EventKind::Modify(ModifyKind::Metadata(_)) => Heard::Listed,
+        // A change of metadata (chmod, touch), or a rename of unknown
+        // direction, says nothing of a writer.
+        EventKind::Modify(ModifyKind::Metadata(_) | ModifyKind::Name(_)) => Heard::Listed,
         EventKind::Create(_) | EventKind::Modify(_) => Heard::Written,
         // Reads (the source's own among them) change nothing.
         _ => return None,
