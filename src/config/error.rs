@@ -159,8 +159,11 @@ pub(super) struct Locator<'a> {
 
 impl Locator<'_> {
     pub fn error(&self, table: &str, key: &str, message: String) -> ConfigError {
-        let line =
-            find_key_line(self.text, table, key).or_else(|| find_table_line(self.text, table));
+        // `a.b`, a key of an inline table, is found at the line of `a`.
+        let head = key.split('.').next().unwrap_or(key);
+        let line = find_key_line(self.text, table, key)
+            .or_else(|| find_key_line(self.text, table, head))
+            .or_else(|| find_table_line(self.text, table));
         ConfigError {
             file: self.origin.to_path_buf(),
             line,

@@ -100,6 +100,9 @@ impl HttpConfig {
         if self.token.as_ref().is_some_and(|t| t.trim().is_empty()) {
             return Some(("http", "token", "must not be empty".into()));
         }
+        if let Some(m) = self.token.as_deref().and_then(token_problem) {
+            return Some(("http", "token", m));
+        }
         if !addr.ip().is_loopback() && self.token.is_none() && self.token_file.is_none() {
             return Some((
                 "http",
@@ -175,8 +178,26 @@ impl HttpConfig {
             })
             .map_err(|e| format!("http.token_file {}: {e}", path.display()))?;
         match text.lines().next().map(str::trim) {
-            Some(t) if !t.is_empty() => Ok(Some(t.to_string())),
-            _ => Err(format!("http.token_file {} is empty", path.display())),
+            Some(t) if !t.is_empty() => match token_problem(t) {
+                None => Ok(Some(t.to_string())),
+                Some(m) => Err(format!("http.token_file {}: the token {m}", path.display())),
+            },
+            _ => Err(format!(
+                "http.token_file {} is empty: its first line is the token",
+                path.display()
+            )),
         }
     }
+}
+
+/// A token a client can send: a header value loses white space at its
+/// ends (so `"abc "` could never match) and holds no control characters.
+fn token_problem(t: &str) -> Option<String> {
+    if t.trim() != t {
+        return Some("has white space at its start or end, which no client can send".into());
+    }
+    if t.chars().any(|c| c.is_control() || !c.is_ascii()) {
+        return Some("must be printable ASCII (it is sent in an HTTP header)".into());
+    }
+    None
 }

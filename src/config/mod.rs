@@ -5,6 +5,7 @@
 //! Every table denies unknown keys; errors name the file, line, column and
 //! key. `config/reference.toml` documents every key with its default.
 
+mod bounds;
 mod credentials;
 mod environment;
 mod error;
@@ -21,6 +22,7 @@ mod service;
 mod sinks;
 mod transport;
 
+pub use bounds::{Bound, Range, BOUNDS};
 pub use credentials::CREDENTIALS_VAR;
 pub use environment::environment_problems;
 pub use error::ConfigError;
@@ -264,9 +266,15 @@ impl Config {
 
     /// Parses configuration text; `origin` names the file in errors.
     pub fn parse(text: &str, origin: &Path) -> Result<Config, ConfigError> {
+        let at = Locator { text, origin };
+        // Every number within its range first (`bounds.rs`), then the types.
+        let doc: toml::Table =
+            toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
+        if let Some(e) = bounds::problem(&doc, &at) {
+            return Err(e);
+        }
         let cfg: Config =
             toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
-        let at = Locator { text, origin };
         if let Some((table, key, message)) = cfg.problem() {
             return Err(at.error(table, key, message));
         }
@@ -720,7 +728,7 @@ mod tests {
             assert_eq!((l, k.as_str()), (Some(line), key), "{text}: {m}");
         }
         let (_, _, m) = located("[retention]\nkeep_days = 0\n");
-        assert!(m.contains("days above 0"), "{m}");
+        assert!(m.contains("above 0 and at most 36525 (days)"), "{m}");
     }
 
     #[test]
@@ -745,9 +753,8 @@ mod tests {
 
     #[test]
     fn max_points_is_capped_and_checked_against_the_memory_limit() {
-        let cfg = parse("[scan]\nmax_points = 100_000_000_000\n").unwrap();
-        let p = cfg.scan.memory_problem(None).unwrap();
-        assert_eq!((p.0, p.1), ("scan", "max_points"));
+        let (_, key, message) = located("[scan]\nmax_points = 100_000_000_000\n");
+        assert_eq!(key, "scan.max_points", "{message}");
         let cfg = parse("[scan]\nmax_points = 4_000_000\n").unwrap();
         assert!(cfg.scan.memory_problem(None).is_none());
         let p = cfg.scan.memory_problem(Some(2 << 30)).unwrap();

@@ -593,9 +593,9 @@ mod tests {
     #[test]
     fn a_wrong_threshold_is_named_with_its_line_and_key() {
         for (lines, line, key, says) in [
-            ("smc_ratios_percent = [10, 120]", 4, "smc_ratios_percent", "120 is not a material ratio"),
+            ("smc_ratios_percent = [10, 120]", 4, "smc_ratios_percent", "120 is out of range"),
             ("sxp_percent = [50, 2.5]", 4, "sxp_percent", "two material ratios p < q"),
-            ("\nvolume_percent = [10, 101]", 5, "volume_percent", "between 0 and 100 %"),
+            ("\nvolume_percent = [10, 101]", 5, "volume_percent", "from 0 to 100 (%)"),
             ("smr_heights_mm = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]", 4, "smr_heights_mm", "more than the 16"),
             ("sxp_percent = [2.5]", 4, "sxp_percent", ""),
             ("smr_height_mm = [0.0]", 4, "smr_height_mm", ""),

@@ -533,6 +533,6 @@ impl RetentionConfig {
     /// `keep_days` as a duration.
     pub fn keep(&self) -> Option<std::time::Duration> {
         self.keep_days
-            .map(|d| std::time::Duration::from_secs_f64(d * 86_400.0))
+            .map(|d| std::time::Duration::try_from_secs_f64(d * 86_400.0).unwrap_or_default())
     }
 }

@@ -42,7 +42,10 @@ impl Accumulator {
     }
 
     pub(super) fn check_stall(&mut self) -> std::io::Result<()> {
-        let stall = Duration::from_secs_f64(self.shared.config().scan.stall_timeout_s);
+        // The configuration bounds it (a week); a value that slipped past
+        // would stall never rather than panic.
+        let secs = self.shared.config().scan.stall_timeout_s;
+        let stall = Duration::try_from_secs_f64(secs).unwrap_or(Duration::MAX);
         let Some(g) = self.grid.as_ref() else {
             return Ok(());
         };
