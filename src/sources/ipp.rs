@@ -359,13 +359,21 @@ impl IppSource {
 
     /// Sends the commands of rows from `g.next` on until the plan ends or
     /// an error stops it (returned after every open command completed).
+    ///
+    /// A `PtMeas` waits for the journal to hold every row before it, but
+    /// the socket is read meanwhile: a server may complete the `GoTo`
+    /// pipelined behind a `PtMeas` before that `PtMeas` (completions are
+    /// per tag), and the reply the journal waits for is then still unread.
+    /// Reading on keeps the open commands' timeouts running too.
     fn run_rows(
         &self,
         link: &mut Link,
         plan: &Plan,
         g: &mut Grid,
     ) -> Result<Option<ErrorReply>, End> {
-        let mut ops = (g.next..plan.points.len()).flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)]);
+        let mut ops = (g.next..plan.points.len())
+            .flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)])
+            .peekable();
         let mut failed: Option<ErrorReply> = None;
         loop {
             let may_send = failed.is_none()
@@ -373,16 +381,22 @@ impl IppSource {
                 && link.open.len() < 2
                 && link.open.back().is_none_or(|t| t.acked);
             if may_send {
-                if let Some(op) = ops.next() {
-                    if let Op::PtMeas(k) = op {
-                        self.wait_durable(g.id, k)?;
+                match ops.peek().copied() {
+                    Some(Op::PtMeas(k)) if !self.durable_now(g.id, k, link.open.is_empty())? => {}
+                    Some(op) => {
+                        ops.next();
+                        g.at = Some(op.row());
+                        link.send(&op.command(&plan.points, self.cfg.clearance_mm), Some(op))?;
+                        continue;
                     }
-                    g.at = Some(op.row());
-                    link.send(&op.command(&plan.points, self.cfg.clearance_mm), Some(op))?;
-                    continue;
+                    None => {}
                 }
             }
             if link.open.is_empty() {
+                if may_send && ops.peek().is_some() {
+                    // Waiting for the journal alone: nothing to read.
+                    continue;
+                }
                 return Ok(failed);
             }
             let Some(done) = link.next_completion(self)? else {
@@ -414,6 +428,12 @@ impl IppSource {
         let n = r.ijk.and_then(unit).unwrap_or(pt.n);
         let er = r.er.unwrap_or(0.0);
         let xyz = [0, 1, 2].map(|a| c[a] - er * n[a]);
+        let distance = dist2(xyz, pt.p).sqrt();
+        let reach = self.reach_mm();
+        if !(distance <= reach) {
+            self.implausible(g, pt, k, distance, reach);
+            return Ok(());
+        }
         self.send(Event::point(
             g.id,
             pt.i,
@@ -427,6 +447,40 @@ impl IppSource {
         g.next = k + 1;
         g.tries = 0;
         Ok(())
+    }
+
+    /// The farthest a contact can lie from its node: the probe starts
+    /// `approach` before it and searches `search` past it (an unset one,
+    /// the tool's own, counted as the clearance the probe starts from),
+    /// plus [`CONTACT_TOLERANCE_MM`].
+    fn reach_mm(&self) -> f64 {
+        let c = self.cfg.clearance_mm;
+        let approach = self.cfg.approach_mm.unwrap_or(c).max(c);
+        approach + self.cfg.search_mm.unwrap_or(c) + CONTACT_TOLERANCE_MM
+    }
+
+    /// A contact the probe cannot have made at its node (a wrong report, a
+    /// collision with a fixture, a wrong csy): not a point; the node is
+    /// left missing like a miss, with a warning naming it and the distance.
+    fn implausible(&self, g: &mut Grid, pt: &PlanPoint, k: usize, distance: f64, reach: f64) {
+        g.misses += 1;
+        tracing::warn!(
+            grid = g.id,
+            i = pt.i,
+            j = pt.j,
+            distance_mm = %format!("{distance:.3}"),
+            reach_mm = %format!("{reach:.3}"),
+            "a contact farther from its node than the probe can reach: not a point, the node is left missing"
+        );
+        self.send(Event::Device {
+            state: format!(
+                "contact {distance:.3} mm from node ({}, {}): left missing",
+                pt.i, pt.j
+            ),
+            token: token(g.id, k + 1),
+        });
+        g.next = k + 1;
+        g.tries = 0;
     }
 
     fn missed(&self, g: &mut Grid, plan: &Plan, k: usize, e: &ErrorReply) {
@@ -502,17 +556,29 @@ impl IppSource {
         Ok(())
     }
 
-    /// Waits until every row before `k` of grid `id` is on disk.
-    fn wait_durable(&self, id: u32, k: usize) -> Result<(), End> {
+    /// Every row before `k` of grid `id` is on disk. With nothing open on
+    /// the link it waits a moment for that; otherwise it only looks, and
+    /// the caller reads the socket.
+    fn durable_now(&self, id: u32, k: usize, idle: bool) -> Result<bool, End> {
         let t = token(id, k);
-        while !self.durable.wait_for(t, Duration::from_millis(200)) {
-            if self.stopping() {
-                return Err(End::Shutdown);
-            }
+        let wait = if idle {
+            Duration::from_millis(200)
+        } else {
+            Duration::ZERO
+        };
+        if self.durable.wait_for(t, wait) {
+            return Ok(true);
         }
-        Ok(())
+        if self.stopping() {
+            return Err(End::Shutdown);
+        }
+        Ok(false)
     }
 }
+
+/// How far beyond approach + search a contact may still lie from its
+/// node (mm): the tip's compensation and a skid along a steep surface.
+pub const CONTACT_TOLERANCE_MM: f64 = 1.0;
 
 fn token(grid: u32, row: usize) -> u64 {
     (grid as u64) << 32 | row as u64
