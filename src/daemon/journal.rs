@@ -46,6 +46,10 @@ pub struct GridRecord {
     pub rejected: u64,
     /// What replay had to skip, for the grid's reason.
     pub damage: Vec<String>,
+    /// The highest token of the intact records before the first damaged
+    /// stretch (`None` without damage, or with none before it): what was
+    /// lost came after it, so a device that can resend is asked from there.
+    pub damaged_after: Option<u64>,
 }
 
 /// Appends records to a grid journal.
@@ -261,6 +265,7 @@ fn header(p: &[u8]) -> Option<GridRecord> {
         counters: Counters::default(),
         rejected: 0,
         damage: Vec::new(),
+        damaged_after: None,
     })
 }
 
@@ -328,6 +333,10 @@ pub fn replay(path: &Path) -> io::Result<Replay> {
         };
         match resync(&bytes, off + 1) {
             Some(next) => {
+                if record.damage.is_empty() {
+                    let before = record.points.iter().map(|p| p.0).max().unwrap_or(0);
+                    record.damaged_after = Some(before.max(record.mark)).filter(|&t| t > 0);
+                }
                 let lost = next - off;
                 record.damage.push(format!(
                     "journal {name}: {lost} bytes from byte {off} failed their checksum and were skipped (about {} points lost; {why})",

@@ -220,6 +220,7 @@ fn start(cfg: Config, transport: &Transport, state_dir: PathBuf) -> Result<Runni
         tx,
         resume_token: resume.token,
         resume_grid: resume.grid_id,
+        resend_after: resume.resend_after,
         state_dir: state_dir.clone(),
     };
     let source = span.in_scope(|| crate::sources::spawn(transport, link.as_deref(), ctx));

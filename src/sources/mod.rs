@@ -73,6 +73,9 @@ pub struct Context {
     pub resume_token: Option<u64>,
     /// The grid still open at start-up, which the source resumes.
     pub resume_grid: Option<u32>,
+    /// The open grid's journal lost records after this token (CMML/1 with
+    /// acks asks the device for them again).
+    pub resend_after: Option<u64>,
     /// The instance's state directory (the xyz source keeps its grid
     /// counter there).
     pub state_dir: PathBuf,
@@ -176,6 +179,7 @@ fn line_source(opener: Opener, line: &Line, ctx: Context) -> Box<dyn FnOnce() + 
                 tx: ctx.tx,
                 resume_token: ctx.resume_token,
                 resume_grid: ctx.resume_grid,
+                resend_after: ctx.resend_after,
             };
             Box::new(move || s.run(opener))
         }

@@ -101,6 +101,21 @@ impl<T> SeqTracker<T> {
         }
     }
 
+    /// With acks, asks again from after `t` rather than after the resume
+    /// token: the journal lost records after `t` (damaged on disk, never
+    /// acknowledged), and the device still holds what it was not told was
+    /// stored. A `t` of another session, or without acks, changes nothing.
+    pub fn resending_after(mut self, t: Option<u64>) -> SeqTracker<T> {
+        let Some(t) = t.filter(|t| self.acks && t >> 32 == self.session) else {
+            return self;
+        };
+        let e = (t & 0xFFFF_FFFF) + 1;
+        if self.expected.is_some_and(|x| e < x) {
+            self.expected = Some(e);
+        }
+        self
+    }
+
     pub fn token(&self, seq: u32) -> u64 {
         (self.session << 32) | seq as u64
     }
@@ -119,6 +134,12 @@ impl<T> SeqTracker<T> {
 
     /// The `$ACK` due now that `durable` is on disk, if any.
     pub fn ack_due(&mut self, durable: u64) -> Option<u32> {
+        // Never past what this run delivered: while a resend fills what
+        // the journal lost, the durable token (the highest journaled) is
+        // ahead of it, and acknowledging it would let the device drop the
+        // very messages asked for.
+        let delivered = self.expected.map_or(durable, |e| self.token(0) | e.saturating_sub(1));
+        let durable = durable.min(delivered);
         if !self.acks || durable <= self.last_ack || durable >> 32 != self.session {
             return None;
         }
@@ -299,6 +320,28 @@ mod tests {
             t.frame(s, s, now, &mut out);
         }
         render(&out)
+    }
+
+    #[test]
+    fn records_the_journal_lost_are_asked_again_and_not_acknowledged_before_they_come() {
+        let now = Instant::now();
+        let session = 1u64 << 32;
+        // Journaled up to SEQ 40; the records after SEQ 20 were damaged.
+        let mut t = SeqTracker::<u32>::new(true, Some(session | 40))
+            .resending_after(Some(session | 20));
+        assert_eq!(t.on_open(now), Some(21));
+        // The durable token is the journal's highest: no ack beyond 20.
+        assert_eq!(t.ack_due(session | 40), None);
+        let seqs: Vec<u32> = (21..=45).collect();
+        let got = run(&mut t, &seqs, now);
+        let want: Vec<String> = seqs.iter().map(|s| format!("D{s}")).collect();
+        assert_eq!(got, want);
+        assert_eq!(t.ack_due(session | 45), Some(45));
+        // Without acks nothing changes, nor for another session.
+        let t = SeqTracker::<u32>::new(false, Some(session | 40)).resending_after(Some(session | 20));
+        assert_eq!(t.expected(), Some(41));
+        let t = SeqTracker::<u32>::new(true, Some(session | 40)).resending_after(Some(20));
+        assert_eq!(t.expected(), Some(41));
     }
 
     fn render(out: &[Step<u32>]) -> Vec<String> {

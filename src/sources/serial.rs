@@ -26,6 +26,9 @@ pub struct SerialSource {
     pub resume_token: Option<u64>,
     /// The grid still open at start-up: its silence watch is armed at once.
     pub resume_grid: Option<u32>,
+    /// The open grid's journal lost records after this token: with acks
+    /// the first NAK asks from there (`SeqTracker::resending_after`).
+    pub resend_after: Option<u64>,
 }
 
 /// How the coordinates of the current device session are read.
@@ -72,7 +75,8 @@ impl SerialSource {
         let shared = self.shared.clone();
         let mut session = Session {
             link: Link {
-                seq: SeqTracker::new(self.acks, self.resume_token),
+                seq: SeqTracker::new(self.acks, self.resume_token)
+                    .resending_after(self.resend_after),
                 units: SessionUnits::Convert(1.0),
                 bad_lines: LogThrottle::new(Duration::from_secs(10)),
                 grid_open: self.resume_grid.is_some(),

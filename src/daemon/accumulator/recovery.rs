@@ -28,6 +28,10 @@ pub struct Resume {
     /// The newest grid a journal held, open or closed at recovery (the
     /// built-in instrument numbers its grids after it).
     pub last_grid_id: Option<u32>,
+    /// The open grid's journal lost records after this token (damaged on
+    /// disk): a source whose device resends (CMML/1 with acks) asks for
+    /// everything after it, so the grid can complete.
+    pub resend_after: Option<u64>,
 }
 
 impl Accumulator {
@@ -84,10 +88,19 @@ impl Accumulator {
         if let Some((path, r)) = last {
             resume.token = Some(r.mark.max(high_token(&r)));
             resume.last_grid_id = Some(r.grid_id);
+            let damaged_after = r.damaged_after;
             acc.device_id = r.device_id.clone();
             acc.resume_grid(&path, r)?;
             // Resumed only if its journal did not say it ended.
             resume.grid_id = acc.grid.as_ref().map(|g| g.grid_id);
+            resume.resend_after = damaged_after.filter(|_| resume.grid_id.is_some());
+            if let (Some(t), Some(grid)) = (resume.resend_after, resume.grid_id) {
+                tracing::warn!(
+                    grid,
+                    after_seq = t & 0xFFFF_FFFF,
+                    "the open grid's journal lost records after this SEQ: asked again where the device can resend"
+                );
+            }
         }
         Ok((acc, resume))
     }
