@@ -138,7 +138,9 @@ impl<T> SeqTracker<T> {
         // the journal lost, the durable token (the highest journaled) is
         // ahead of it, and acknowledging it would let the device drop the
         // very messages asked for.
-        let delivered = self.expected.map_or(durable, |e| self.token(0) | e.saturating_sub(1));
+        let delivered = self
+            .expected
+            .map_or(durable, |e| self.token(0) | e.saturating_sub(1));
         let durable = durable.min(delivered);
         if !self.acks || durable <= self.last_ack || durable >> 32 != self.session {
             return None;
@@ -155,6 +157,10 @@ impl<T> SeqTracker<T> {
             return None;
         }
         self.last_nak = Some((n, now));
+        // A repeat is an attempt too: a device whose every resend starts
+        // past `e` (it no longer holds `e`) is then given up, not asked
+        // forever.
+        self.nak_attempts += 1;
         Some(n)
     }
 
@@ -327,8 +333,8 @@ mod tests {
         let now = Instant::now();
         let session = 1u64 << 32;
         // Journaled up to SEQ 40; the records after SEQ 20 were damaged.
-        let mut t = SeqTracker::<u32>::new(true, Some(session | 40))
-            .resending_after(Some(session | 20));
+        let mut t =
+            SeqTracker::<u32>::new(true, Some(session | 40)).resending_after(Some(session | 20));
         assert_eq!(t.on_open(now), Some(21));
         // The durable token is the journal's highest: no ack beyond 20.
         assert_eq!(t.ack_due(session | 40), None);
@@ -338,7 +344,8 @@ mod tests {
         assert_eq!(got, want);
         assert_eq!(t.ack_due(session | 45), Some(45));
         // Without acks nothing changes, nor for another session.
-        let t = SeqTracker::<u32>::new(false, Some(session | 40)).resending_after(Some(session | 20));
+        let t =
+            SeqTracker::<u32>::new(false, Some(session | 40)).resending_after(Some(session | 20));
         assert_eq!(t.expected(), Some(41));
         let t = SeqTracker::<u32>::new(true, Some(session | 40)).resending_after(Some(20));
         assert_eq!(t.expected(), Some(41));
