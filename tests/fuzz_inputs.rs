@@ -424,3 +424,72 @@ proptest! {
         }
     }
 }
+
+/// A value for the key of `BOUNDS[which]` as TOML, and whether its range
+/// takes it.
+fn bound_case(which: usize, bits: u64, whole: bool) -> (String, String, bool) {
+    use freeformd::config::{Range, BOUNDS};
+    let b = BOUNDS[which % BOUNDS.len()];
+    let table = b.tables[(bits as usize) % b.tables.len()];
+    let (text, inside) = match (b.range, whole) {
+        (Range::Whole { min, max }, true) => {
+            let n = bits as i64;
+            (n.to_string(), (min..=max).contains(&n))
+        }
+        (range, _) => {
+            let x = f64::from_bits(bits);
+            let shown = if x.is_nan() {
+                "nan".to_string()
+            } else if x.is_infinite() {
+                if x > 0.0 { "inf" } else { "-inf" }.to_string()
+            } else {
+                format!("{x:?}")
+            };
+            let inside = match range {
+                Range::Real {
+                    min,
+                    max,
+                    above_min,
+                } => (if above_min { x > min } else { x >= min }) && x <= max,
+                Range::Whole { .. } => false,
+            };
+            (shown, inside)
+        }
+    };
+    let key = b.key.replace(".*", ".Sq_max_mm");
+    let assignment = match key.split_once('.') {
+        Some((head, inner)) => format!("{head} = {{ {inner} = {text} }}"),
+        None => format!("{key} = {text}"),
+    };
+    let header = if table == "tolerance.filter" {
+        "[[tolerance.filter]]".to_string()
+    } else {
+        format!("[{table}]")
+    };
+    (
+        format!("{header}\n{assignment}\n"),
+        format!("{table}.{key}"),
+        inside,
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: CASES, ..ProptestConfig::default() })]
+
+    /// Any number for any bounded key: never a panic; outside its range a
+    /// refusal at its line and key.
+    #[test]
+    fn any_number_for_any_configuration_key_is_taken_or_refused_at_its_key(
+        which in 0usize..1000,
+        bits in any::<u64>(),
+        whole in any::<bool>(),
+    ) {
+        let (text, key, inside) = bound_case(which, bits, whole);
+        let r = freeformd::config::Config::parse(&text, std::path::Path::new("f.toml"));
+        if !inside {
+            let e = r.unwrap_err();
+            prop_assert_eq!(e.line, Some(2), "{}: {}", text, e);
+            prop_assert_eq!(e.key.as_deref(), Some(key.as_str()), "{}: {}", text, e);
+        }
+    }
+}
