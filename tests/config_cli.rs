@@ -335,10 +335,7 @@ fn every_number_of_the_reference_configuration_has_a_bound_refused_beyond_it_at_
                     Err(e) => e,
                 };
                 let shown = e.to_string();
-                assert!(
-                    shown.starts_with(&format!("hostile.toml:5:")),
-                    "{text}: {shown}"
-                );
+                assert!(shown.starts_with("hostile.toml:5:"), "{text}: {shown}");
                 // The TOML parser names a number it cannot hold by its line.
                 if !bad.starts_with("18446744073709551616") {
                     assert!(
@@ -379,4 +376,14 @@ fn a_stall_timeout_no_duration_holds_is_refused_by_check_config_and_run_alike() 
     assert_eq!(o.status.code(), Some(2), "{run_err}");
     assert!(run_err.contains("key scan.stall_timeout_s"), "{run_err}");
     assert!(!run_err.contains("panicked"), "{run_err}");
+}
+
+#[test]
+fn docs_limits_lists_every_bound_of_the_configuration() {
+    let doc =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/limits.md")).unwrap();
+    for b in freeformd::config::BOUNDS {
+        let row = format!("| {} | `{}` |", b.tables.join(", "), b.key);
+        assert!(doc.contains(&row), "docs/limits.md has no row {row}");
+    }
 }
