@@ -445,6 +445,7 @@ fn run_process(args: ProcessArgs) -> ExitCode {
         input,
         coverage,
         grid: None,
+        part: None,
         read_ms,
         started,
         time_the_write: true,

@@ -7,6 +7,7 @@
 //! changes what a PLC sees.
 
 use crate::config::Config;
+use crate::protocol::part::{PartId, PartSource};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -239,6 +240,8 @@ pub struct Shared {
     /// The nearly full file systems, as of the last check.
     disk: Mutex<Vec<DiskWarning>>,
     work: (Mutex<bool>, Condvar),
+    /// Where a measurement trigger waits for the source (`[ipp] trigger`).
+    pub triggers: Triggers,
 }
 
 impl Shared {
@@ -259,6 +262,7 @@ impl Shared {
             sinks: Mutex::new(BTreeMap::new()),
             disk: Mutex::new(Vec::new()),
             work: (Mutex::new(false), Condvar::new()),
+            triggers: Triggers::default(),
         }
     }
 
@@ -382,6 +386,120 @@ impl Shared {
     }
 }
 
+/// Why a trigger was not taken (each with the sentence to show).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum TriggerRefusal {
+    /// This daemon is not started by that kind of trigger.
+    NotAccepted(String),
+    /// A measurement is under way (or the last trigger is not taken yet):
+    /// refused, never queued.
+    Busy(String),
+}
+
+impl TriggerRefusal {
+    pub fn message(&self) -> &str {
+        match self {
+            TriggerRefusal::NotAccepted(m) | TriggerRefusal::Busy(m) => m,
+        }
+    }
+}
+
+#[derive(Default)]
+struct TriggerSlot {
+    /// The channels the source takes triggers from (empty: none, it
+    /// measures continuously).
+    accepts: Vec<PartSource>,
+    /// The source waits for a trigger now.
+    waiting: bool,
+    /// A trigger taken and not yet picked up by the source.
+    pending: Option<PartId>,
+    /// What the source does while it does not wait (for `Busy`).
+    busy: String,
+}
+
+/// The one measurement trigger between the channels that deliver it (the
+/// state directory's socket, `POST /api/measure`, the PLC registers) and
+/// the source that waits for it: at most one is held, and only while the
+/// source waits, so a trigger while measuring is refused, not queued.
+#[derive(Default)]
+pub struct Triggers {
+    slot: Mutex<TriggerSlot>,
+    taken: Condvar,
+}
+
+impl Triggers {
+    /// The source takes triggers from `accepts` (called once at its start).
+    pub fn accept_from(&self, accepts: &[PartSource]) {
+        if let Ok(mut s) = self.slot.lock() {
+            s.accepts = accepts.to_vec();
+            s.busy = "it is starting".into();
+        }
+    }
+
+    /// Whether a trigger of `source` would be looked at (the PLC's
+    /// registers 100–116 are writable only then).
+    pub fn accepts(&self, source: PartSource) -> bool {
+        self.slot
+            .lock()
+            .map(|s| s.accepts.contains(&source))
+            .unwrap_or(false)
+    }
+
+    /// Offers a trigger: taken only while the source waits for one.
+    pub fn offer(&self, part: PartId) -> Result<(), TriggerRefusal> {
+        let Ok(mut s) = self.slot.lock() else {
+            return Err(TriggerRefusal::Busy("the trigger slot is poisoned".into()));
+        };
+        if !s.accepts.contains(&part.source) {
+            let how = match s.accepts.first() {
+                None => "it measures continuously (trigger = \"continuous\")".to_string(),
+                Some(PartSource::Plc) => "it takes triggers from the PLC only (trigger = \"plc\")".into(),
+                Some(_) => "it takes triggers from freeformd trigger and POST /api/measure only (trigger = \"command\")".into(),
+            };
+            return Err(TriggerRefusal::NotAccepted(format!(
+                "the daemon takes no {} trigger: {how}",
+                part.source.as_str()
+            )));
+        }
+        if !s.waiting || s.pending.is_some() {
+            return Err(TriggerRefusal::Busy(format!(
+                "the daemon is busy: {}; the trigger is refused, not queued",
+                s.busy
+            )));
+        }
+        s.pending = Some(part);
+        s.waiting = false;
+        s.busy = "the trigger is being taken".into();
+        self.taken.notify_all();
+        Ok(())
+    }
+
+    /// The source waits for a trigger from now on.
+    pub fn arm(&self) {
+        if let Ok(mut s) = self.slot.lock() {
+            s.waiting = true;
+        }
+    }
+
+    /// The source stops waiting (it measures `busy`, or resumes a grid).
+    pub fn disarm(&self, busy: String) {
+        if let Ok(mut s) = self.slot.lock() {
+            s.waiting = false;
+            s.busy = busy;
+        }
+    }
+
+    /// Takes the trigger offered, waiting up to `timeout` for one.
+    pub fn take(&self, timeout: Duration) -> Option<PartId> {
+        let s = self.slot.lock().ok()?;
+        let (mut s, _) = self
+            .taken
+            .wait_timeout_while(s, timeout, |s| s.pending.is_none())
+            .ok()?;
+        s.pending.take()
+    }
+}
+
 /// systemd notification (`sd_notify`) over `$NOTIFY_SOCKET`; a no-op when
 /// not run by systemd.
 pub fn sd_notify(msg: &str) {
@@ -455,6 +573,30 @@ mod tests {
         s.set_config(next);
         assert_eq!(s.config().instrument.name, "cmm-b");
         assert_eq!(a.instrument.name, "cmm-a", "a snapshot outlives a reload");
+    }
+
+    #[test]
+    fn a_trigger_is_taken_only_while_the_source_waits_and_never_queued() {
+        let t = Triggers::default();
+        let http = PartId::new(None, PartSource::Http);
+        let refused = t.offer(http.clone()).unwrap_err();
+        assert!(matches!(refused, TriggerRefusal::NotAccepted(_)), "{refused:?}");
+        assert!(refused.message().contains("continuously"));
+        t.accept_from(&[PartSource::Command, PartSource::Http]);
+        assert!(matches!(t.offer(http.clone()), Err(TriggerRefusal::Busy(_))));
+        t.arm();
+        t.offer(http.clone()).unwrap();
+        let busy = t.offer(PartId::new(None, PartSource::Command)).unwrap_err();
+        assert!(busy.message().contains("busy"), "{busy:?}");
+        assert_eq!(t.take(Duration::from_millis(10)), Some(http));
+        t.disarm("measuring grid 3".into());
+        let busy = t.offer(PartId::new(None, PartSource::Command)).unwrap_err();
+        assert!(busy.message().contains("measuring grid 3"), "{busy:?}");
+        assert_eq!(t.take(Duration::from_millis(10)), None);
+        assert!(matches!(
+            t.offer(PartId::new(None, PartSource::Plc)),
+            Err(TriggerRefusal::NotAccepted(_))
+        ));
     }
 
     #[test]

@@ -218,7 +218,8 @@ fn a_non_finite_xyz_point_leaves_its_node_empty_and_is_counted() {
 
 // ---------------------------------------------------------------- item 3
 
-const JOURNAL_HEADER: usize = 4 + 1 + 20 + 5 + 4; // device id "CMM01"
+// The header (device id "CMM01") and the PART record (no serial).
+const JOURNAL_HEADER: usize = 4 + 1 + 20 + 5 + 4 + (4 + 1 + 1 + 4);
 const JOURNAL_POINT: usize = 4 + 1 + 40 + 4;
 
 /// Writes the journal of grid `grid_id` holding every point of `scan`,
@@ -231,6 +232,7 @@ fn write_journal(path: &Path, grid_id: u32, scan: &Scan, started_ms: u64) {
         scan.nv as u32,
         "CMM01",
         started_ms,
+        &freeformd::protocol::part::PartId::device(),
     )
     .unwrap();
     let mut token = (1u64 << 32) | 2;

@@ -10,13 +10,31 @@ use super::ConfigError;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// `trigger = "continuous"`: the plan is measured again as soon as the
-/// last measurement is done (`run --scans N` stops after N results).
+/// What starts a measurement of the plan.
 #[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum Trigger {
+    /// The plan is measured again as soon as the last measurement is done
+    /// (`run --scans N` stops after N results).
     #[default]
     Continuous,
+    /// Once per `freeformd trigger` or `POST /api/measure`; no motion
+    /// before it.
+    Command,
+    /// Once per write of 1 to the `[plc]` server's register 100.
+    Plc,
+}
+
+impl Trigger {
+    /// The channels a trigger is taken from (none: continuous).
+    pub fn sources(self) -> &'static [crate::protocol::part::PartSource] {
+        use crate::protocol::part::PartSource;
+        match self {
+            Trigger::Continuous => &[],
+            Trigger::Command => &[PartSource::Command, PartSource::Http],
+            Trigger::Plc => &[PartSource::Plc],
+        }
+    }
 }
 
 /// `[ipp]`.

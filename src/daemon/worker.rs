@@ -214,6 +214,7 @@ impl Worker {
             input,
             coverage: meta.coverage,
             grid: Some(grid_info(meta)),
+            part: meta.part.clone(),
             read_ms: 0.0,
             started: t0,
             time_the_write: false,
@@ -252,7 +253,8 @@ impl Worker {
         cfg: &Config,
         input: &InputInfo,
     ) -> std::io::Result<()> {
-        let record = FailureRecord::new(grid_info(meta), reason.clone(), input);
+        let mut record = FailureRecord::new(grid_info(meta), reason.clone(), input);
+        record.part = meta.part.clone();
         write_json_atomic(&out.join(FAILURE_JSON), &record)?;
         self.publish(cfg, out, &Record::Failure(Box::new(record)), meta.ended_ms)?;
         self.remember(meta, out, "NOT_EVALUATED", Some(reason.clone()));

@@ -28,6 +28,9 @@ pub struct Job<'a> {
     pub coverage: f64,
     /// The daemon's identity of the grid; `None` for `freeformd process`.
     pub grid: Option<GridInfo>,
+    /// The part measured (a trigger's, a device's or a file name's serial;
+    /// `process --part`); `None`: result.json has no `part`.
+    pub part: Option<crate::protocol::part::PartId>,
     /// Time spent reading the input (ms).
     pub read_ms: f64,
     /// When the job began: `timings_ms.total` is measured from here.
@@ -80,6 +83,7 @@ pub fn write_result_dir(dir: &Path, job: Job<'_>) -> Result<Written, WriteError>
     let verdict = crate::verdict::judge(p, job.coverage, &cfg.tolerance);
     let mut record = ResultRecord::new(p, cfg, &job.input, &verdict, job.read_ms, 0.0);
     record.grid = job.grid;
+    record.part = job.part;
     let mut writing = Writing {
         dir,
         p,

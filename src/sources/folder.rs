@@ -437,6 +437,7 @@ impl FolderSource {
             scan,
             source_file: claim.file.clone(),
             device_id: format!("folder:{}", self.cfg.path.display()),
+            part: crate::protocol::part::PartId::new(None, crate::protocol::part::PartSource::File),
             started_ms: claim.started_ms,
             ended_ms: claim.ended_ms,
             token,

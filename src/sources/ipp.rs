@@ -23,7 +23,8 @@
 //! probe first retreats along the nearest node's normal to clearance.
 
 use super::events::{Durable, Event};
-use crate::config::{IppConfig, Plan, PlanPoint};
+use crate::config::{IppConfig, Plan, PlanPoint, Trigger};
+use crate::protocol::part::PartId;
 use crate::protocol::ipp::{
     self as codec, format_command, parse_response, Csy, ErrorReply, LineSplitter, PtReport, Reply,
     Tag, Tags,
@@ -84,6 +85,7 @@ struct Grid {
 
 impl IppSource {
     pub fn run(self) {
+        self.shared.triggers.accept_from(self.cfg.trigger.sources());
         let plan = match Plan::read(&self.cfg.plan) {
             Ok(p) => p,
             Err(e) => {
@@ -108,7 +110,10 @@ impl IppSource {
                 continue;
             }
             if grid.is_none() {
-                grid = self.start_grid(&plan);
+                let Some(part) = self.wait_for_trigger() else {
+                    continue;
+                };
+                grid = self.start_grid(&plan, part);
             }
             // None: the daemon stops before the grid's id could be kept.
             let Some(g) = grid.as_mut() else {
@@ -179,14 +184,42 @@ impl IppSource {
         })
     }
 
-    /// A new grid under an id kept on disk first; `None` when the daemon
-    /// stops while the counter cannot be written.
-    fn start_grid(&self, plan: &Plan) -> Option<Grid> {
+    /// The part of the next measurement: at once with `trigger =
+    /// "continuous"`, else once a trigger arrives (nothing is connected,
+    /// so nothing moves, until then); `None` when the daemon stops first.
+    fn wait_for_trigger(&self) -> Option<PartId> {
+        if self.cfg.trigger == Trigger::Continuous {
+            return Some(PartId::device());
+        }
+        let triggers = &self.shared.triggers;
+        triggers.arm();
+        self.shared.set_status(
+            DaemonState::Idle,
+            format!("idle: waiting for a trigger ({})", trigger_name(self.cfg.trigger)),
+        );
+        while !self.stopping() {
+            if let Some(part) = triggers.take(Duration::from_millis(200)) {
+                triggers.disarm("a measurement is under way".into());
+                tracing::info!(part = %escaped(part.serial_str().unwrap_or("-")), source = part.source.as_str(), "trigger accepted: measuring the plan once");
+                return Some(part);
+            }
+        }
+        triggers.disarm("it is stopping".into());
+        None
+    }
+
+    /// A new grid of `part` under an id kept on disk first; `None` when the
+    /// daemon stops while the counter cannot be written.
+    fn start_grid(&self, plan: &Plan, part: PartId) -> Option<Grid> {
         let id = super::grid_counter::take_retrying(&self.grid_counter, &self.shared)?;
+        self.shared
+            .triggers
+            .disarm(format!("it is measuring grid {id}"));
         self.send(Event::GridStarted {
             grid_id: id,
             nu: plan.nu,
             nv: plan.nv,
+            part,
             token: token(id, 0),
         });
         Some(Grid {
@@ -433,8 +466,10 @@ impl IppSource {
         let pt = &plan.points[k];
         g.misses += 1;
         tracing::warn!(grid = g.id, i = pt.i, j = pt.j, severity = e.severity, code = e.code, text = %escaped(&e.text), "no surface at the node: left missing");
-        self.send(Event::Device {
-            state: format!("miss at ({}, {})", pt.i, pt.j),
+        self.send(Event::Missed {
+            grid_id: g.id,
+            i: pt.i,
+            j: pt.j,
             token: token(g.id, k + 1),
         });
         g.next = k + 1;
@@ -511,6 +546,14 @@ impl IppSource {
             }
         }
         Ok(())
+    }
+}
+
+fn trigger_name(t: Trigger) -> &'static str {
+    match t {
+        Trigger::Continuous => "continuous",
+        Trigger::Command => "freeformd trigger or POST /api/measure",
+        Trigger::Plc => "the PLC's register 100",
     }
 }
 

@@ -290,6 +290,7 @@ impl ModbusSource {
                 grid_id: s.grid_id,
                 nu: s.nu,
                 nv: s.nv,
+                part: crate::protocol::part::PartId::device(),
                 token: st.token(s.acked),
             })?;
         }

@@ -264,7 +264,8 @@ fn event(m: Message, token: u64, scale: f64) -> Event {
             grid_id,
             nu,
             nv,
-            token,
+            part: crate::protocol::part::PartId::device(),
+                token,
         },
         Message::Point {
             grid_id, i, j, xyz, ..

@@ -171,6 +171,7 @@ impl XyzSource {
                 grid_id: id,
                 nu: self.nu,
                 nv: self.nv,
+                part: crate::protocol::part::PartId::device(),
                 token: st.token,
             });
             st.grid = Some(Grid {

@@ -6,6 +6,7 @@
 use super::progress::{count_closed, log_closed};
 use super::{Accumulator, Counters, GridMeta, GridOutcome};
 use crate::daemon::journal::JournalWriter;
+use crate::protocol::part::PartId;
 use crate::runtime::{DaemonState, Progress};
 use crate::scan::Scan;
 use crate::sources::WholeGrid;
@@ -21,6 +22,7 @@ pub(super) struct OpenGrid {
     pub(super) nv: u32,
     pub(super) device_id: String,
     pub(super) started_ms: u64,
+    pub(super) part: PartId,
     pub(super) nodes: Vec<Option<[f64; 3]>>,
     pub(super) received: usize,
     pub(super) counters: Counters,
@@ -70,6 +72,7 @@ impl Accumulator {
             process: outcome.process,
             reason: outcome.reason,
             source_file: Some(g.source_file),
+            part: Some(g.part),
             ..GridMeta::default()
         };
         log_closed(&meta);
@@ -151,8 +154,8 @@ impl Accumulator {
     pub(super) fn on_grid_started(
         &mut self,
         grid_id: u32,
-        nu: u32,
-        nv: u32,
+        (nu, nv): (u32, u32),
+        part: PartId,
         token: u64,
     ) -> std::io::Result<()> {
         if self.grid.as_ref().is_some_and(|g| g.grid_id == grid_id) {
@@ -183,15 +186,16 @@ impl Accumulator {
         let started_ms = now_ms();
         let device = self.device_id.clone();
         let journal = self.durably(&format!("create the journal of grid {grid_id}"), |_| {
-            JournalWriter::create(&path, grid_id, nu, nv, &device, started_ms)
+            JournalWriter::create(&path, grid_id, nu, nv, &device, started_ms, &part)
         })?;
-        tracing::info!(grid = grid_id, nu, nv, "grid started");
+        tracing::info!(grid = grid_id, nu, nv, part = %escaped(part.serial_str().unwrap_or("-")), source = part.source.as_str(), "grid started");
         self.grid = Some(OpenGrid {
             grid_id,
             nu,
             nv,
             device_id: device,
             started_ms,
+            part,
             nodes: vec![None; cells as usize],
             received: 0,
             counters: std::mem::take(&mut self.loose),
@@ -282,6 +286,20 @@ impl Accumulator {
             None => {
                 self.loose.rejected_lines += 1;
                 tracing::warn!(grid = grid_id, node = %format_args!("({}, {})", node.0, node.1), %reason, "point rejected (for a grid that is not open)");
+            }
+        }
+        self.note_token(token);
+    }
+
+    /// A node the probe found no surface at: counted, its node left empty.
+    pub(super) fn on_missed(&mut self, grid_id: u32, node: (u32, u32), token: u64) {
+        match self.grid.as_mut().filter(|g| g.grid_id == grid_id) {
+            Some(g) => {
+                g.last_point = Instant::now();
+                g.counters.misses += 1;
+            }
+            None => {
+                tracing::debug!(grid = grid_id, node = %format_args!("({}, {})", node.0, node.1), "miss for a grid that is not open");
             }
         }
         self.note_token(token);
@@ -394,6 +412,7 @@ impl Accumulator {
             recovered: g.recovered,
             merged: None,
             source_file: None,
+            part: Some(g.part),
         };
         let scan = Scan {
             nu: g.nu as usize,

@@ -161,8 +161,9 @@ impl Accumulator {
                 grid_id,
                 nu,
                 nv,
+                part,
                 token,
-            } => self.on_grid_started(grid_id, nu, nv, token),
+            } => self.on_grid_started(grid_id, (nu, nv), part, token),
             Event::Point {
                 grid_id,
                 i,
@@ -190,6 +191,15 @@ impl Accumulator {
                 code,
                 token,
             } => self.on_aborted(grid_id, &code, token),
+            Event::Missed {
+                grid_id,
+                i,
+                j,
+                token,
+            } => {
+                self.on_missed(grid_id, (i, j), token);
+                Ok(())
+            }
             Event::Device { token, .. } => {
                 self.note_token(token);
                 Ok(())

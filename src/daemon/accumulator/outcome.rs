@@ -3,6 +3,7 @@
 //! [`GridMeta`], the record the pending queue stores for the worker.
 
 use crate::daemon::journal::Counters;
+use crate::protocol::part::PartId;
 use serde::{Deserialize, Serialize};
 
 /// How a grid ended, stored with it in the pending queue.
@@ -35,6 +36,10 @@ pub struct GridMeta {
     /// The file the grid was read from (`transport = "folder"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source_file: Option<String>,
+    /// The part the grid measured (absent from an entry queued before
+    /// parts were recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<PartId>,
 }
 
 /// The short-lived grids one record stands for.

@@ -7,6 +7,7 @@ use super::assembly::OpenGrid;
 use super::pending::{complete_staged, next_pending_seq};
 use super::{Accumulator, Counters};
 use crate::daemon::journal::{replay, GridRecord, JournalWriter, Replay};
+use crate::protocol::part::PartId;
 use crate::runtime::Shared;
 use crate::scan::Scan;
 use crate::sources::Durable;
@@ -187,6 +188,7 @@ impl Accumulator {
             nv: r.nv,
             device_id: r.device_id,
             started_ms: r.started_ms,
+            part: r.part.unwrap_or_else(PartId::device),
             nodes,
             received,
             counters: r.counters,

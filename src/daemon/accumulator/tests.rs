@@ -68,6 +68,7 @@ fn start(grid_id: u32, token: u64) -> Event {
         grid_id,
         nu: 2,
         nv: 3,
+        part: crate::protocol::part::PartId::device(),
         token,
     }
 }
@@ -189,6 +190,7 @@ fn ten_points(grid_id: u32, token: u64) -> Vec<Event> {
         grid_id,
         nu: 4,
         nv: 3,
+        part: crate::protocol::part::PartId::device(),
         token,
     }];
     v.extend((0..10).map(|k| pt(grid_id, k, 0.0, token + 1 + k as u64)));
@@ -237,6 +239,7 @@ fn an_oversized_grid_is_refused_with_a_failure_record() {
             grid_id: 3,
             nu: 100_000,
             nv: 100_000,
+            part: crate::protocol::part::PartId::device(),
             token: 1,
         },
         pt(3, 0, 0.0, 2),
@@ -308,7 +311,7 @@ fn a_burst_left_by_a_crash_gets_its_record_at_the_next_start() {
 
 fn journal(dir: &Path, grid_id: u32, points: &[(u64, u32)], end: Option<u32>) -> PathBuf {
     let p = dir.join(format!("grid-{grid_id}.journal"));
-    let mut w = JournalWriter::create(&p, grid_id, 2, 3, "CMM01", 1).unwrap();
+    let mut w = JournalWriter::create(&p, grid_id, 2, 3, "CMM01", 1, &crate::protocol::part::PartId::device()).unwrap();
     for &(token, k) in points {
         w.point(token, k / 3, k % 3, [k as f64, 1.0, 0.0]);
     }
@@ -380,6 +383,7 @@ fn a_refused_grid_is_never_merged_into_a_burst_of_short_grids() {
         grid_id: 4,
         nu: 100_000,
         nv: 100_000,
+        part: crate::protocol::part::PartId::device(),
         token: 40,
     }]);
     f.feed(grid(5, &[0, 1, 2, 3, 4, 5], Some(6)));

@@ -61,6 +61,11 @@ pub struct Counters {
     pub conflicts: u64,
     pub out_of_range: u64,
     pub gaps: u64,
+    /// Nodes the probe found no surface at, or reported as bad (I++: a
+    /// miss, a node that failed every try, a scan point of Q ≥ 100); 0 in
+    /// a file written before it was counted.
+    #[serde(default)]
+    pub misses: u64,
 }
 
 /// What the daemon knows of a grid beyond its points (absent for
@@ -119,6 +124,14 @@ impl Record {
         match self {
             Record::Result(r) => r.grid.as_ref(),
             Record::Failure(f) => Some(&f.grid),
+        }
+    }
+
+    /// The part the record is of, if known.
+    pub fn part(&self) -> Option<&crate::protocol::part::PartId> {
+        match self {
+            Record::Result(r) => r.part.as_ref(),
+            Record::Failure(f) => f.part.as_ref(),
         }
     }
 

@@ -9,6 +9,7 @@ use crate::mesh::MassKind;
 use crate::pipeline::Processed;
 use crate::surface::{Align, ControlPoints, SurfaceKind};
 use crate::verdict::Verdict;
+use crate::protocol::part::PartId;
 use serde::{Deserialize, Serialize};
 
 /// `software`: who wrote the file.
@@ -440,6 +441,10 @@ pub struct ResultRecord {
     pub schema: String,
     pub software: Software,
     pub input: InputInfo,
+    /// Which part this is: its serial (`null` when none was given) and
+    /// where the identity came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<PartId>,
     pub points: usize,
     pub lattice: [usize; 2],
     pub interior_points: usize,
@@ -483,6 +488,7 @@ impl ResultRecord {
                 version: env!("CARGO_PKG_VERSION").into(),
             },
             input: input.clone(),
+            part: None,
             points: p.nodes.len(),
             lattice: [nu, nv],
             interior_points: p.interior.iter().filter(|&&b| b).count(),

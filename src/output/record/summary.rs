@@ -123,6 +123,9 @@ pub struct Summary {
     pub instrument: Option<String>,
     pub grid_id: Option<u32>,
     pub device_id: Option<String>,
+    /// The part (result.json's `part`), absent when unknown.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<crate::protocol::part::PartId>,
     pub started: Option<String>,
     pub ended: Option<String>,
     pub coverage: Option<f64>,
@@ -155,6 +158,7 @@ impl Summary {
             instrument: g.map(|g| g.instrument.clone()),
             grid_id: g.map(|g| g.grid_id),
             device_id: g.map(|g| g.device_id.clone()),
+            part: record.part().cloned(),
             started: g.map(|g| g.started.clone()),
             ended: g.map(|g| g.ended.clone()),
             coverage: g.map(|g| g.coverage),
