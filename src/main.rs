@@ -52,6 +52,23 @@ enum Command {
         #[arg(long)]
         scans: Option<usize>,
     },
+    /// Start one measurement on the running daemon of a configuration
+    /// (`[ipp] trigger = "command"`), through the socket in its state
+    /// directory.
+    ///
+    /// Exit status: 0 the daemon accepted the trigger; 1 it refused it
+    /// (busy measuring, not triggered by command, a bad serial); 3 no
+    /// daemon runs for the configuration. Each with a sentence.
+    Trigger {
+        /// The instrument's TOML configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// The part's serial (at most 32 printable ASCII characters, no
+        /// spaces): result.json `part.serial`, the DFQ's K0014, the QIF's
+        /// SerialNumber, the history.
+        #[arg(long)]
+        part: Option<String>,
+    },
     /// Show what the instance of a configuration is doing (from its state directory).
     Status {
         /// The instrument's TOML configuration.
@@ -109,6 +126,9 @@ struct HistoryArgs {
     /// How many of the newest results.
     #[arg(long, default_value_t = 20)]
     last: usize,
+    /// Only the results of this part serial (result.json `part.serial`).
+    #[arg(long)]
+    part: Option<String>,
     /// An areal parameter by its ISO 25178-2 name (Sa, Sq, ..., Sdr, Sk, Spk, ..., Vvv): its column and statistics.
     #[arg(long, value_parser = parse_parameter, requires = "cutoff")]
     param: Option<freeformd::areal::Parameter>,
@@ -257,6 +277,7 @@ fn main() -> ExitCode {
         Command::Process(args) => run_process(args),
         Command::Plan(args) => run_plan(&args),
         Command::Status { config } => freeformd::daemon::status::status(&config),
+        Command::Trigger { config, part } => trigger(&config, part.as_deref()),
         Command::Replay {
             config,
             dirs,
@@ -280,6 +301,7 @@ fn main() -> ExitCode {
                     });
             let q = freeformd::history::cli::HistoryQuery {
                 last: a.last,
+                part: a.part,
                 series,
             };
             freeformd::history::cli::history(&a.config, &q)
@@ -504,4 +526,32 @@ fn fail(path: &Path, message: &str) -> ExitCode {
 
 fn ms(t0: Instant) -> f64 {
     t0.elapsed().as_secs_f64() * 1e3
+}
+
+/// `freeformd trigger`: the answer of the daemon of `config`, as an exit
+/// status with its sentence.
+fn trigger(config: &Path, part: Option<&str>) -> ExitCode {
+    use freeformd::daemon::trigger::{send, Answer};
+    let cfg = match Config::load_daemon(config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let state_dir = cfg.state.dir.join(&cfg.instrument.name);
+    match send(&state_dir, part) {
+        Answer::Accepted(m) => {
+            println!("freeformd: trigger accepted: {m}");
+            ExitCode::SUCCESS
+        }
+        Answer::Refused(m) => {
+            eprintln!("freeformd: trigger refused: {m}");
+            ExitCode::from(1)
+        }
+        Answer::NotRunning(m) => {
+            eprintln!("freeformd: {m}");
+            ExitCode::from(3)
+        }
+    }
 }

@@ -18,6 +18,7 @@ pub mod logging;
 pub mod replay;
 pub mod retention;
 pub mod status;
+pub mod trigger;
 pub mod worker;
 
 use crate::config::{Config, DaemonConfig, SurfaceName, Transport, TransportKind};
@@ -212,6 +213,11 @@ fn start(cfg: Config, transport: &Transport, state_dir: PathBuf) -> Result<Runni
     let worker = in_span("worker", Box::new(move || w.run()));
     let sinks = span.in_scope(|| start_sinks(&cfg, &shared, &state_dir));
     span.in_scope(|| start_http(&cfg, &shared, &state_dir));
+    span.in_scope(|| {
+        if let Err(e) = trigger::start(&state_dir, shared.clone()) {
+            tracing::warn!(socket = %trigger::socket_path(&state_dir).display(), error = %e, "no trigger socket: freeformd trigger cannot reach this daemon");
+        }
+    });
     let (simulator, link) =
         span.in_scope(|| start_simulator(&cfg, &state_dir, resume.last_grid_id))?;
     let ctx = crate::sources::Context {

@@ -14,6 +14,8 @@ use std::process::ExitCode;
 #[derive(Clone, Debug)]
 pub struct HistoryQuery {
     pub last: usize,
+    /// Only the results of this part serial.
+    pub part: Option<String>,
     /// A parameter's series and its statistics.
     pub series: Option<SeriesKey>,
 }
@@ -108,7 +110,10 @@ pub fn limit_of(cfg: &Config, s: SeriesKey) -> Option<f64> {
 
 /// The table of the last results and, for a series, its statistics.
 pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, String> {
-    let entries = h.last(q.last)?;
+    let entries = match &q.part {
+        Some(serial) => h.of_part(serial, q.last)?,
+        None => h.last(q.last)?,
+    };
     let mut out = String::new();
     let head = q.series.map(|s| {
         format!(
@@ -120,7 +125,7 @@ pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, Str
     });
     let _ = writeln!(
         out,
-        "{:<10} {:>6}  {:<24} {:<13} {:>8} {:>12}{}",
+        "{:<10} {:>6}  {:<24} {:<13} {:>8} {:>12}{}  part",
         "key",
         "grid",
         "ended",
@@ -155,13 +160,19 @@ fn row(e: &Entry, series: Option<SeriesKey>) -> String {
         });
         format!("  {:>12}", um(v.map(|v| v.value)))
     });
+    let part = e
+        .part
+        .as_ref()
+        .map_or("-".to_string(), |p| {
+            format!("{} ({})", p.serial_str().unwrap_or("-"), p.source.as_str())
+        });
     let retired = if e.retired {
         "  retired: files deleted"
     } else {
         ""
     };
     format!(
-        "{:<10} {:>6}  {:<24} {:<13} {:>7.1}% {:>12}{}{retired}\n",
+        "{:<10} {:>6}  {:<24} {:<13} {:>7.1}% {:>12}{}  {part}{retired}\n",
         e.key,
         e.grid_id,
         e.ended,

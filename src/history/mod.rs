@@ -22,6 +22,7 @@ pub mod stats;
 
 use crate::areal::Parameter;
 use crate::output::record::Record;
+use crate::protocol::part::{PartId, PartSource, Serial};
 use crate::util::fs::{move_aside, visible_entries};
 use crate::verdict::{Component, Status};
 use rusqlite::{params, Connection, OptionalExtension};
@@ -30,8 +31,18 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// Bumped when the tables change: an older database is rebuilt.
-const SCHEMA_VERSION: i64 = 2;
+/// Bumped when the tables change: an older database is rebuilt, except
+/// version 2, which is migrated in place ([`MIGRATE_2_TO_3`]).
+const SCHEMA_VERSION: i64 = 3;
+
+/// Version 3 added the part (`part_serial`, `part_source`, indexed by
+/// serial). Results indexed under version 2 predate parts: NULL is right.
+const MIGRATE_2_TO_3: &str = "
+ALTER TABLE results ADD COLUMN part_serial TEXT;
+ALTER TABLE results ADD COLUMN part_source TEXT;
+CREATE INDEX IF NOT EXISTS results_by_part ON results (part_serial, ended);
+PRAGMA user_version = 3;
+";
 
 const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS results (
@@ -47,9 +58,12 @@ CREATE TABLE IF NOT EXISTS results (
     fit_rms REAL,
     form_max_abs REAL,
     failure TEXT,
-    dir TEXT NOT NULL
+    dir TEXT NOT NULL,
+    part_serial TEXT,
+    part_source TEXT
 );
 CREATE INDEX IF NOT EXISTS results_by_end ON results (ended, key);
+CREATE INDEX IF NOT EXISTS results_by_part ON results (part_serial, ended);
 CREATE TABLE IF NOT EXISTS params (
     key TEXT NOT NULL REFERENCES results (key) ON DELETE CASCADE,
     component TEXT NOT NULL,
@@ -82,6 +96,9 @@ pub struct Entry {
     pub fit_rms: Option<f64>,
     pub form_max_abs: Option<f64>,
     pub failure: Option<String>,
+    /// The part (result.json's `part`), absent when unknown.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub part: Option<PartId>,
     /// Retention deleted its directory: its values still count in trends
     /// and Cp/Cpk, but it has no files to show or link to.
     pub retired: bool,
@@ -284,6 +301,13 @@ impl History {
         Ok(entries)
     }
 
+    /// The newest `n` entries of the part `serial`, oldest first.
+    pub fn of_part(&self, serial: &str, n: usize) -> Result<Vec<Entry>, String> {
+        let mut entries = self.entries("part_serial = ?1", &serial, n)?;
+        self.attach_values(&mut entries)?;
+        Ok(entries)
+    }
+
     /// The entry of `key`, if indexed.
     pub fn get(&self, key: &str) -> Result<Option<Entry>, String> {
         let mut e = self.entries("key = ?1", &key, 1)?;
@@ -300,7 +324,8 @@ impl History {
         let q = format!(
             "SELECT key, instrument, grid_id, device_id, started, ended, verdict, coverage,
                     points, fit_rms, form_max_abs, failure,
-                    EXISTS (SELECT 1 FROM retired WHERE retired.key = newest.key)
+                    EXISTS (SELECT 1 FROM retired WHERE retired.key = newest.key),
+                    part_serial, part_source
              FROM (SELECT * FROM results WHERE {filter} ORDER BY ended DESC, key DESC LIMIT ?2)
                   AS newest
              ORDER BY ended, key"
@@ -393,7 +418,9 @@ fn open_once(path: &Path) -> rusqlite::Result<History> {
     conn.execute_batch("PRAGMA journal_mode = WAL; PRAGMA foreign_keys = ON;")?;
     check_pages(&conn)?;
     let version: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
-    if version != SCHEMA_VERSION {
+    if version == 2 {
+        conn.execute_batch(MIGRATE_2_TO_3)?;
+    } else if version != SCHEMA_VERSION {
         conn.execute_batch(&format!(
             "DROP TABLE IF EXISTS params; DROP TABLE IF EXISTS results;
              DROP TABLE IF EXISTS retired;
@@ -458,8 +485,9 @@ fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::
     tx.execute("DELETE FROM retired WHERE key = ?1", [&key])?;
     tx.execute(
         "INSERT INTO results (key, instrument, grid_id, device_id, started, ended, verdict,
-                              coverage, points, fit_rms, form_max_abs, failure, dir)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+                              coverage, points, fit_rms, form_max_abs, failure, dir,
+                              part_serial, part_source)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
         params![
             key,
             grid.map_or("", |g| g.instrument.as_str()),
@@ -474,6 +502,8 @@ fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::
             form,
             failure,
             dir.display().to_string(),
+            record.part().and_then(|p| p.serial_str()),
+            record.part().map(|p| p.source.as_str()),
         ],
     )?;
     let Record::Result(r) = record else {
@@ -523,8 +553,18 @@ fn entry_of_row(r: &rusqlite::Row) -> rusqlite::Result<Entry> {
         form_max_abs: r.get(10)?,
         failure: r.get(11)?,
         retired: r.get(12)?,
+        part: part_of(r.get(13)?, r.get(14)?),
         values: Vec::new(),
     })
+}
+
+/// The part of a row (`None` for a source this version does not know).
+fn part_of(serial: Option<String>, source: Option<String>) -> Option<PartId> {
+    let source = PartSource::ALL
+        .into_iter()
+        .find(|s| Some(s.as_str()) == source.as_deref())?;
+    let serial = serial.and_then(|s| Serial::parse(&s, "the history").ok());
+    Some(PartId::new(serial, source))
 }
 
 /// A row of `params`; `None` for a name this version does not know.
