@@ -52,7 +52,8 @@ impl StatusView {
     }
 }
 
-/// `/api/results?last=N`: the newest N indexed results, oldest first.
+/// `/api/results?last=N[&part=SERIAL]`: the newest N indexed results (of
+/// that part), oldest first.
 #[derive(Clone, Debug, Serialize)]
 pub struct ResultsView {
     pub schema: &'static str,
@@ -65,12 +66,16 @@ pub struct ResultsView {
 }
 
 impl ResultsView {
-    pub fn of(h: &History, last: usize) -> Result<ResultsView, String> {
+    /// The newest `last` results, or of those of the part `part`.
+    pub fn of(h: &History, last: usize, part: Option<&str>) -> Result<ResultsView, String> {
         Ok(ResultsView {
             schema: RESULTS_SCHEMA,
             total: h.count()?,
             retired: h.retired_count()?,
-            results: h.last(last)?,
+            results: match part {
+                Some(serial) => h.of_part(serial, last)?,
+                None => h.last(last)?,
+            },
         })
     }
 }

@@ -137,6 +137,7 @@ fn router(app: App, max_body_bytes: u64) -> Router {
         )
         .route("/api/status", get(status))
         .route("/api/results", get(results))
+        .route("/api/measure", axum::routing::post(measure))
         .route("/api/results/{key}", get(result))
         .route("/api/results/{key}/files/{name}", get(file))
         .route("/api/trends", get(trends))
@@ -232,6 +233,58 @@ struct LastQuery {
     last: Option<usize>,
 }
 
+#[derive(Deserialize)]
+struct ResultsQuery {
+    last: Option<usize>,
+    part: Option<String>,
+}
+
+/// The body of `POST /api/measure`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MeasureBody {
+    part: Option<String>,
+}
+
+/// `POST /api/measure` `{"part": "SERIAL"}` (or an empty body): 202 when
+/// the daemon takes the trigger, 409 while it is busy or when it is not
+/// triggered this way, 400 for a body or serial it cannot take.
+async fn measure(State(app): State<App>, body: axum::body::Bytes) -> Response {
+    use crate::protocol::part::{PartId, PartSource, Serial};
+    use crate::runtime::TriggerRefusal;
+    let body: MeasureBody = if body.iter().all(u8::is_ascii_whitespace) {
+        MeasureBody { part: None }
+    } else {
+        match serde_json::from_slice(&body) {
+            Ok(b) => b,
+            Err(e) => {
+                return refuse(
+                    StatusCode::BAD_REQUEST,
+                    format!("the body is not {{\"part\": \"SERIAL\"}}: {e}"),
+                )
+            }
+        }
+    };
+    let serial = match body.part.as_deref().map(|s| Serial::parse(s, "POST /api/measure")) {
+        None => None,
+        Some(Ok(s)) => Some(s),
+        Some(Err(e)) => return refuse(StatusCode::BAD_REQUEST, e),
+    };
+    let part = PartId::new(serial, PartSource::Http);
+    let shown = part.serial_str().unwrap_or("no serial").to_string();
+    match app.shared.triggers.offer(part) {
+        Ok(()) => (
+            StatusCode::ACCEPTED,
+            Json(serde_json::json!({"accepted": true, "part": shown})),
+        )
+            .into_response(),
+        Err(TriggerRefusal::Busy(m) | TriggerRefusal::NotAccepted(m)) => {
+            tracing::warn!(reason = %m, "trigger refused (POST /api/measure)");
+            refuse(StatusCode::CONFLICT, m)
+        }
+    }
+}
+
 /// Runs `f` on the history off the runtime's thread. The handlers only
 /// read, so a lock poisoned by a panic in one of them leaves a connection
 /// with nothing half-written: the next request uses it again rather than
@@ -256,9 +309,10 @@ async fn with_history<T: Send + 'static>(
     }
 }
 
-async fn results(State(app): State<App>, Query(q): Query<LastQuery>) -> Response {
+async fn results(State(app): State<App>, Query(q): Query<ResultsQuery>) -> Response {
     let last = q.last.unwrap_or(50).min(MAX_LAST);
-    match with_history(&app, move |h, _| api::ResultsView::of(h, last)).await {
+    let part = q.part;
+    match with_history(&app, move |h, _| api::ResultsView::of(h, last, part.as_deref())).await {
         Ok(v) => Json(v).into_response(),
         Err(r) => r,
     }

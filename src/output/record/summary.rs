@@ -228,6 +228,7 @@ pub(crate) mod tests {
                 bytes: 1,
                 sha256: "ab".into(),
             },
+            part: None,
             points: 4,
             lattice: [2, 2],
             interior_points: 0,
