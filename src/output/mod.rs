@@ -275,7 +275,12 @@ pub fn write_dfq(dir: &Path, record: &ResultRecord, cfg: &Config) -> Result<(), 
         .unwrap_or_default();
     let part = aqdef::Part {
         when,
-        part_id: g.map(|_| key.as_str()),
+        // The part's serial when one is known, the result's key otherwise.
+        part_id: record
+            .part
+            .as_ref()
+            .and_then(|p| p.serial_str())
+            .or(g.map(|_| key.as_str())),
         instrument: g.map(|g| (g.instrument.as_str(), g.device_id.as_str())),
     };
     let bytes = aqdef::dfq(a, &chars, &part);
