@@ -159,6 +159,10 @@ struct ProcessArgs {
     /// Directory for result.json and points.csv (created if missing).
     #[arg(long)]
     out: PathBuf,
+    /// The part's serial (at most 32 printable ASCII characters, no
+    /// spaces): result.json `part`, the DFQ's K0014, the QIF's SerialNumber.
+    #[arg(long)]
+    part: Option<String>,
     /// Configuration file; its [fit], [filter] and [parameters] tables are used.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -376,7 +380,16 @@ fn ok_line(cfg: &Config) -> String {
 }
 
 fn run_process(args: ProcessArgs) -> ExitCode {
+    use freeformd::protocol::part::{PartId, PartSource, Serial};
     let started = Instant::now();
+    let part = match args.part.as_deref().map(|s| Serial::parse(s, "--part")) {
+        None => None,
+        Some(Ok(s)) => Some(PartId::new(Some(s), PartSource::File)),
+        Some(Err(e)) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let mut cfg = match &args.config {
         Some(path) => match Config::load(path) {
             Ok(c) => c,
@@ -467,7 +480,7 @@ fn run_process(args: ProcessArgs) -> ExitCode {
         input,
         coverage,
         grid: None,
-        part: None,
+        part,
         read_ms,
         started,
         time_the_write: true,

@@ -11,6 +11,7 @@
 use super::instrument::{Decimal, Separator};
 use super::Problem;
 use crate::protocol::cmml::ScanOrder;
+use crate::protocol::part::{PartId, PartSource, Serial};
 use crate::scan::CsvOptions;
 use serde::{Deserialize, Deserializer, Serialize};
 use std::path::{Path, PathBuf};
@@ -80,6 +81,10 @@ pub struct FolderConfig {
     /// "raster" or "serpentine": how those rows fill the lattice.
     #[serde(default = "default_order")]
     pub order: ScanOrder,
+    /// A regular expression on the file name whose group `serial` is the
+    /// part's serial (`^(?P<serial>[A-Z0-9-]+)_`); none: no serial.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part_pattern: Option<String>,
 }
 
 fn default_settle() -> u64 {
@@ -149,7 +154,46 @@ impl FolderConfig {
         }
     }
 
+    /// The part a file of this name is: its serial from `part_pattern`
+    /// (none when there is no pattern or the name does not match), or a
+    /// sentence naming the file when the group holds no valid serial.
+    pub fn part_of(&self, file_name: &str) -> Result<PartId, String> {
+        let none = PartId::new(None, PartSource::File);
+        let Some(re) = self.part_regex() else {
+            return Ok(none);
+        };
+        let Some(m) = re.captures(file_name).and_then(|c| c.name("serial")) else {
+            return Ok(none);
+        };
+        let from = format!("the file name {:?}", file_name);
+        Serial::parse(m.as_str(), &from).map(|s| PartId::new(Some(s), PartSource::File))
+    }
+
+    fn part_regex(&self) -> Option<regex::Regex> {
+        regex::Regex::new(self.part_pattern.as_deref()?).ok()
+    }
+
+    fn part_pattern_problem(&self) -> Problem {
+        let p = self.part_pattern.as_deref()?;
+        match regex::Regex::new(p) {
+            Err(e) => Some((
+                "folder",
+                "part_pattern",
+                format!("{p:?} is not a regular expression: {e}"),
+            )),
+            Ok(re) if !re.capture_names().any(|n| n == Some("serial")) => Some((
+                "folder",
+                "part_pattern",
+                format!("{p:?} has no group named serial: write (?P<serial>...)"),
+            )),
+            Ok(_) => None,
+        }
+    }
+
     pub(super) fn problem(&self) -> Problem {
+        if let Some(p) = self.part_pattern_problem() {
+            return Some(p);
+        }
         if let Err(e) = glob::Pattern::new(self.pattern()) {
             return Some((
                 "folder",

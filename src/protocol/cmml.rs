@@ -120,12 +120,15 @@ pub enum Message {
         units: String,
         resume_grid: Option<u32>,
     },
+    /// `serial`: the part's serial, an optional 7th field (printable
+    /// ASCII without spaces or `,` `*` `$`, at most 32 characters).
     Grid {
         seq: u32,
         grid_id: u32,
         nu: u32,
         nv: u32,
         order: ScanOrder,
+        serial: Option<String>,
     },
     Point {
         seq: u32,
@@ -204,8 +207,12 @@ impl Message {
                 nu,
                 nv,
                 order,
+                serial,
             } => {
                 let _ = write!(b, "GRID,{seq},{grid_id},{nu},{nv},{}", order.code());
+                if let Some(s) = serial {
+                    let _ = write!(b, ",{s}");
+                }
             }
             Message::Point {
                 seq,
@@ -512,7 +519,9 @@ fn parse_hello(f: &Fields) -> Result<Message, LineError> {
 }
 
 fn parse_grid(f: &Fields) -> Result<Message, LineError> {
-    f.count(f.f.len() == 6)?;
+    f.count(f.f.len() == 6 || f.f.len() == 7)?;
+    // The serial is checked by the source, which names where it came from.
+    let serial = f.f.get(6).map(|s| s.to_string());
     Ok(Message::Grid {
         seq: f.u32(1, "seq")?,
         grid_id: f.u32(2, "grid_id")?,
@@ -523,6 +532,7 @@ fn parse_grid(f: &Fields) -> Result<Message, LineError> {
             "SN" => ScanOrder::Serpentine,
             _ => return Err(f.bad("order")),
         },
+        serial,
     })
 }
 

@@ -204,6 +204,7 @@ impl Line {
             nu,
             nv,
             order: ScanOrder::Raster,
+            serial: None,
         })?;
         let interval = (rate > 0.0).then(|| Duration::from_secs_f64(1.0 / rate));
         let mut next = Instant::now();

@@ -437,7 +437,10 @@ impl FolderSource {
             scan,
             source_file: claim.file.clone(),
             device_id: format!("folder:{}", self.cfg.path.display()),
-            part: crate::protocol::part::PartId::new(None, crate::protocol::part::PartSource::File),
+            part: self.cfg.part_of(&claim.file).unwrap_or_else(|e| {
+                tracing::warn!(error = %crate::util::text::escaped(&e), "no part serial: the result has none");
+                crate::protocol::part::PartId::new(None, crate::protocol::part::PartSource::File)
+            }),
             started_ms: claim.started_ms,
             ended_ms: claim.ended_ms,
             token,

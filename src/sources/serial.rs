@@ -254,17 +254,36 @@ impl LineHandler for Session<'_> {
     }
 }
 
+/// The part of a GRID message: its serial field, checked; a serial that is
+/// none is logged with where it came from and left out (the grid goes on).
+fn grid_part(grid_id: u32, serial: Option<&str>) -> crate::protocol::part::PartId {
+    use crate::protocol::part::{PartId, PartSource, Serial};
+    let from = format!("the CMML/1 GRID message of grid {grid_id}");
+    match serial.map(|s| Serial::parse(s, &from)) {
+        None => PartId::device(),
+        Some(Ok(s)) => PartId::new(Some(s), PartSource::Device),
+        Some(Err(e)) => {
+            tracing::warn!(grid = grid_id, error = %crate::util::text::escaped(&e), "part serial refused: the grid has none");
+            PartId::device()
+        }
+    }
+}
+
 /// The event of a delivered message; coordinates in mm (`scale` mm per
 /// unit), a point with a non-finite one rejected.
 fn event(m: Message, token: u64, scale: f64) -> Event {
     match m {
         Message::Grid {
-            grid_id, nu, nv, ..
+            grid_id,
+            nu,
+            nv,
+            serial,
+            ..
         } => Event::GridStarted {
             grid_id,
             nu,
             nv,
-            part: crate::protocol::part::PartId::device(),
+            part: grid_part(grid_id, serial.as_deref()),
                 token,
         },
         Message::Point {

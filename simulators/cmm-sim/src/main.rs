@@ -109,6 +109,10 @@ struct ServeArgs {
     /// Stable symlink to the pty (serial, modbus-rtu).
     #[arg(long)]
     link: Option<PathBuf>,
+    /// A part serial for GRID's serial field (serial, tcp), one per scan in
+    /// turn; repeat it for several.
+    #[arg(long = "part-serial")]
+    part_serials: Vec<String>,
     /// Listen address (modbus-tcp, tcp); port 0 picks a free one.
     #[arg(long, default_value = "127.0.0.1:1502")]
     listen: String,
@@ -388,6 +392,7 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
                 acks: a.acks,
                 linger: forever,
                 link: a.link.clone(),
+                serials: a.part_serials.clone(),
                 faults: SerialFaults {
                     garbage: a.garbage,
                     bad_crc: a.bad_crc,

@@ -111,6 +111,9 @@ pub struct SerialOptions {
     pub units: String,
     pub hold: Option<Hold>,
     pub seed: u64,
+    /// The part serials GRID carries, one per scan in turn (none: GRID
+    /// has no serial field).
+    pub serials: Vec<String>,
 }
 
 impl Default for SerialOptions {
@@ -131,6 +134,7 @@ impl Default for SerialOptions {
             units: "mm".into(),
             hold: None,
             seed: 1,
+            serials: Vec::new(),
         }
     }
 }
@@ -666,12 +670,18 @@ impl Device {
     fn scan(&mut self, grid_id: u32, scan: &Scan, point_index: &mut usize) -> io::Result<bool> {
         let (nu, nv) = (scan.nu as u32, scan.nv as u32);
         let order = self.opts.order;
+        let serials = &self.opts.serials;
+        let serial = (!serials.is_empty()).then(|| {
+            let k = grid_id.wrapping_sub(self.opts.first_grid_id) as usize;
+            serials[k % serials.len()].clone()
+        });
         self.send(|seq| Message::Grid {
             seq,
             grid_id,
             nu,
             nv,
             order,
+            serial: serial.clone(),
         })?;
         let faults_before = self.injected.lock().map_or(0, |v| v.len());
         let nodes = self.visiting_order(scan);
