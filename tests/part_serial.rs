@@ -129,3 +129,39 @@ fn process_part_puts_the_serial_in_result_json_and_refuses_a_bad_one() {
     assert!(e.contains("--part") && e.contains("printable"), "{e}");
     assert!(!bad.exists(), "nothing written for a bad serial");
 }
+
+#[test]
+fn the_modbus_serial_block_gives_each_result_its_serial_and_a_bad_one_none() {
+    use cmm_sim::modbus::{ModbusOptions, ModbusSim};
+    let env = Env::new("part-modbus");
+    let scans = vec![
+        common::part(Surface::Knee, 3),
+        common::part(Surface::Paper, 4),
+    ];
+    let opts = ModbusOptions {
+        idle: Duration::from_millis(200),
+        serials: vec!["SN-MB-5".into(), "SN\u{7}BEL".into()],
+        ..ModbusOptions::default()
+    };
+    let sim = ModbusSim::start_tcp(scans, opts, "127.0.0.1:0".parse().unwrap()).unwrap();
+    let instrument = format!(
+        "transport = \"modbus-tcp\"\naddress = \"{}\"\npoll_interval_ms = 5",
+        sim.addr.unwrap()
+    );
+    let cfg = env.config(&instrument, FAST);
+    env.run(&cfg, 2, Duration::from_secs(120));
+    assert_eq!(
+        env.result(1)["part"],
+        serde_json::json!({"serial": "SN-MB-5", "source": "device"})
+    );
+    assert_eq!(
+        env.result(2)["part"],
+        serde_json::json!({"serial": null, "source": "device"})
+    );
+    let log = env.log();
+    assert!(
+        log.contains("serial block (input 24-39) of grid 2") && log.contains("printable"),
+        "{log}"
+    );
+    sim.stop();
+}

@@ -19,6 +19,12 @@ pub mod input {
     pub const AVAILABLE: u16 = 20;
     /// Registers 0..=20 form the status block.
     pub const STATUS_BLOCK_LEN: u16 = 21;
+    /// Registers 24..=39: the current grid's part serial (32 ASCII
+    /// characters, two per register, high byte first, NUL-padded; all NUL:
+    /// none). Read once per grid; a device without the block answers
+    /// ILLEGAL DATA ADDRESS and its grids have no serial.
+    pub const PART_SERIAL: u16 = 24;
+    pub const PART_SERIAL_LEN: u16 = 16;
     pub const FIRST_SEQ: u16 = 100;
     pub const COUNT: u16 = 102;
     pub const WIN_CRC: u16 = 103;
