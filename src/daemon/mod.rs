@@ -392,19 +392,29 @@ fn stop(r: Running) {
 
 /// What `run --scans N` prints when it is done: the last grid, then the
 /// summary `freeformd process` prints, and where the files are.
-/// One row per result of this run: grid, verdict, coverage and Sq of the
-/// roughness and waviness per cut-off (µm), then a blank line.
+/// One row per result of this run: grid, verdict, coverage, the nodes
+/// missed (`counters.misses`), the part serial and Sq of the roughness and
+/// waviness per cut-off (µm), then a blank line.
 fn run_table(results: &[crate::runtime::LastResult]) -> String {
     use crate::util::num::sig;
     use std::fmt::Write as _;
     let mut s = String::from("this run's results (Sq in µm per cut-off, roughness / waviness):\n");
     let _ = writeln!(
         s,
-        "  {:>6}  {:<13}  {:>8}  parameters",
-        "grid", "verdict", "coverage"
+        "  {:>6}  {:<13}  {:>8}  {:>6}  {:<12}  parameters",
+        "grid", "verdict", "coverage", "misses", "part"
     );
     for l in results {
-        let params = match Record::load(Path::new(&l.dir)) {
+        let record = Record::load(Path::new(&l.dir));
+        let misses = record.as_ref().ok().and_then(Record::grid).map_or("-".into(), |g| g.counters.misses.to_string());
+        let part = record
+            .as_ref()
+            .ok()
+            .and_then(Record::part)
+            .and_then(|p| p.serial_str())
+            .unwrap_or("-")
+            .to_string();
+        let params = match record {
             Ok(Record::Result(r)) => r
                 .filters
                 .iter()
@@ -427,7 +437,7 @@ fn run_table(results: &[crate::runtime::LastResult]) -> String {
         let coverage = format!("{} %", sig(l.coverage * 100.0, 3));
         let _ = writeln!(
             s,
-            "  {:>6}  {:<13}  {:>8}  {params}",
+            "  {:>6}  {:<13}  {:>8}  {misses:>6}  {part:<12}  {params}",
             l.grid_id, l.verdict, coverage
         );
     }

@@ -55,6 +55,7 @@ async function refreshLists() {
   const newest = res.results[res.results.length - 1];
   if (newest) {
     $("last-grid").textContent = newest.grid_id;
+    $("last-part").textContent = partText(newest.part);
     $("last-verdict").textContent = newest.verdict;
     $("last-verdict").className = "big " + newest.verdict;
   }
@@ -68,9 +69,16 @@ async function refreshLists() {
 // sent to a 404; its values still count in the trends.
 function resultRow(r) {
   const cells = `<td>${esc(r.key)}</td><td>${r.grid_id}</td><td>${esc(r.ended)}</td>` +
-    `<td class="${r.verdict}">${r.verdict}</td><td>${(100 * r.coverage).toFixed(1)} %</td><td>${um(r.fit_rms)}</td>`;
+    `<td class="${r.verdict}">${r.verdict}</td><td>${(100 * r.coverage).toFixed(1)} %</td><td>${um(r.fit_rms)}</td>` +
+    `<td class="part">${esc(partText(r.part))}</td>`;
   if (r.retired) return `<tr class="retired" title="[retention] deleted its files; its values still count in the trends">${cells}<td>retired: files deleted</td></tr>`;
   return `<tr class="link" data-key="${esc(r.key)}">${cells}<td></td></tr>`;
+}
+
+// A part as people read it: its serial and where it came from.
+function partText(p) {
+  if (!p) return "–";
+  return (p.serial === null ? "no serial" : p.serial) + " (" + p.source + ")";
 }
 
 // One trend as an SVG: points over part index, the upper limit (and the
@@ -128,6 +136,7 @@ async function showResult(key) {
     const f = r.files, base = "/api/results/" + encodeURIComponent(key) + "/files/";
     const link = n => n ? `<a href="${base}${encodeURIComponent(n)}">${esc(n)}</a>` : "";
     let h = `<p><a href="#/">← all results</a></p><h2>Result ${esc(r.key)}: <span class="${r.verdict.status}">${r.verdict.status}</span></h2>`;
+    h += `<p>part ${esc(partText(r.part))}</p>`;
     h += `<p>grid ${r.grid_id}, ${esc(r.started)} – ${esc(r.ended)}, coverage ${(100 * r.coverage).toFixed(1)} %` +
       (r.fit ? `, fit RMS ${um(r.fit.rms)} µm, form ${um(r.fit.max_abs)} µm` : "") + "</p>";
     if (r.failure) h += `<p class="NOT_EVALUATED">${esc(r.failure)}</p>`;
