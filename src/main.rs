@@ -39,7 +39,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Fit, filter and characterise one recorded lattice scan.
-    Process(ProcessArgs),
+    Process(Box<ProcessArgs>),
     /// Write the I++ plan (nominal points and normals, i,j,x,y,z,nx,ny,nz)
     /// of a lattice on a CAD face.
     Plan(PlanArgs),
@@ -278,7 +278,7 @@ fn parse_pair(s: &str) -> Result<[usize; 2], String> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Process(args) => run_process(args),
+        Command::Process(args) => run_process(*args),
         Command::Plan(args) => run_plan(&args),
         Command::Status { config } => freeformd::daemon::status::status(&config),
         Command::Trigger { config, part } => trigger(&config, part.as_deref()),

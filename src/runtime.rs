@@ -580,10 +580,16 @@ mod tests {
         let t = Triggers::default();
         let http = PartId::new(None, PartSource::Http);
         let refused = t.offer(http.clone()).unwrap_err();
-        assert!(matches!(refused, TriggerRefusal::NotAccepted(_)), "{refused:?}");
+        assert!(
+            matches!(refused, TriggerRefusal::NotAccepted(_)),
+            "{refused:?}"
+        );
         assert!(refused.message().contains("continuously"));
         t.accept_from(&[PartSource::Command, PartSource::Http]);
-        assert!(matches!(t.offer(http.clone()), Err(TriggerRefusal::Busy(_))));
+        assert!(matches!(
+            t.offer(http.clone()),
+            Err(TriggerRefusal::Busy(_))
+        ));
         t.arm();
         t.offer(http.clone()).unwrap();
         let busy = t.offer(PartId::new(None, PartSource::Command)).unwrap_err();

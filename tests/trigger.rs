@@ -160,14 +160,22 @@ fn a_command_trigger_measures_once_per_trigger_with_its_serial_and_nothing_moves
     // No daemon yet: exit 3 with a sentence.
     let none = trigger(&cfg, Some("SN-1"));
     assert_eq!(none.status.code(), Some(3), "{}", stderr(&none));
-    assert!(stderr(&none).contains("no daemon runs"), "{}", stderr(&none));
+    assert!(
+        stderr(&none).contains("no daemon runs"),
+        "{}",
+        stderr(&none)
+    );
 
     let mut daemon = env.spawn(&cfg, 2);
     env.wait_until(Duration::from_secs(20), "the trigger socket", || {
         env.dir.join("state/cmm-t/trigger.sock").exists()
     });
     std::thread::sleep(Duration::from_secs(3));
-    assert_eq!(motions(&sim), Vec::<String>::new(), "motion before a trigger");
+    assert_eq!(
+        motions(&sim),
+        Vec::<String>::new(),
+        "motion before a trigger"
+    );
     assert_eq!(results(&env), 0);
 
     // Bad serials: refused with a sentence naming where they came from.
@@ -187,7 +195,10 @@ fn a_command_trigger_measures_once_per_trigger_with_its_serial_and_nothing_moves
     assert_eq!(code, 400, "{text}");
     assert!(text.contains("POST /api/measure"), "{text}");
     std::thread::sleep(Duration::from_millis(500));
-    assert!(motions(&sim).is_empty(), "a refused trigger moved the probe");
+    assert!(
+        motions(&sim).is_empty(),
+        "a refused trigger moved the probe"
+    );
 
     // The command trigger: accepted; a second one while busy is refused.
     let o = trigger(&cfg, Some("SN-1"));
@@ -225,12 +236,21 @@ fn a_command_trigger_measures_once_per_trigger_with_its_serial_and_nothing_moves
 
     // The serial in the history and the API (a daemon serving the page).
     let h = Command::new(bin())
-        .args(["history", "--config", cfg.to_str().unwrap(), "--part", "SN-2"])
+        .args([
+            "history",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--part",
+            "SN-2",
+        ])
         .output()
         .unwrap();
     let table = String::from_utf8_lossy(&h.stdout);
     assert!(h.status.success(), "{}", stderr(&h));
-    let rows: Vec<&str> = table.lines().filter(|l| l.contains("SN-2 (http)")).collect();
+    let rows: Vec<&str> = table
+        .lines()
+        .filter(|l| l.contains("SN-2 (http)"))
+        .collect();
     assert_eq!(rows.len(), 1, "{table}");
     assert!(!table.contains("SN-1"), "{table}");
     let mut daemon = env.spawn(&cfg, 0);
@@ -254,7 +274,7 @@ fn a_command_trigger_measures_once_per_trigger_with_its_serial_and_nothing_moves
         serde_json::json!({"serial": "SN-1", "source": "command"})
     );
     env.stop(&mut daemon);
-    assert_eq!(motions(&sim).is_empty(), false);
+    assert!(!motions(&sim).is_empty(), "the triggers measured");
 }
 
 #[test]
@@ -294,7 +314,10 @@ fn the_plc_handshake_measures_once_with_the_serial_and_refuses_read_only_writes(
     assert_eq!(v["bad_serial"]["exception"], 3, "{v}");
     assert_eq!(v["serial"]["ok"], true, "{v}");
     assert_eq!(v["trigger"]["ok"], true, "{v}");
-    assert_eq!(v["after"][0], 0, "register 100 is cleared on acceptance: {v}");
+    assert_eq!(
+        v["after"][0], 0,
+        "register 100 is cleared on acceptance: {v}"
+    );
     assert_eq!(v["busy"]["exception"], 6, "{v}");
     assert_part(&env, 1, "SN-PLC-7", "plc");
     env.exits_cleanly(&mut daemon, Duration::from_secs(60));

@@ -406,7 +406,11 @@ fn run_table(results: &[crate::runtime::LastResult]) -> String {
     );
     for l in results {
         let record = Record::load(Path::new(&l.dir));
-        let misses = record.as_ref().ok().and_then(Record::grid).map_or("-".into(), |g| g.counters.misses.to_string());
+        let misses = record
+            .as_ref()
+            .ok()
+            .and_then(Record::grid)
+            .map_or("-".into(), |g| g.counters.misses.to_string());
         let part = record
             .as_ref()
             .ok()

@@ -131,7 +131,10 @@ pub fn send(state_dir: &Path, serial: Option<&str>) -> Answer {
             ))
         }
         Err(e) => {
-            return Answer::Refused(format!("cannot reach the daemon at {}: {e}", path.display()))
+            return Answer::Refused(format!(
+                "cannot reach the daemon at {}: {e}",
+                path.display()
+            ))
         }
     };
     let _ = conn.set_read_timeout(Some(Duration::from_secs(5)));

@@ -160,12 +160,9 @@ fn row(e: &Entry, series: Option<SeriesKey>) -> String {
         });
         format!("  {:>12}", um(v.map(|v| v.value)))
     });
-    let part = e
-        .part
-        .as_ref()
-        .map_or("-".to_string(), |p| {
-            format!("{} ({})", p.serial_str().unwrap_or("-"), p.source.as_str())
-        });
+    let part = e.part.as_ref().map_or("-".to_string(), |p| {
+        format!("{} ({})", p.serial_str().unwrap_or("-"), p.source.as_str())
+    });
     let retired = if e.retired {
         "  retired: files deleted"
     } else {

@@ -265,7 +265,11 @@ async fn measure(State(app): State<App>, body: axum::body::Bytes) -> Response {
             }
         }
     };
-    let serial = match body.part.as_deref().map(|s| Serial::parse(s, "POST /api/measure")) {
+    let serial = match body
+        .part
+        .as_deref()
+        .map(|s| Serial::parse(s, "POST /api/measure"))
+    {
         None => None,
         Some(Ok(s)) => Some(s),
         Some(Err(e)) => return refuse(StatusCode::BAD_REQUEST, e),
@@ -312,7 +316,11 @@ async fn with_history<T: Send + 'static>(
 async fn results(State(app): State<App>, Query(q): Query<ResultsQuery>) -> Response {
     let last = q.last.unwrap_or(50).min(MAX_LAST);
     let part = q.part;
-    match with_history(&app, move |h, _| api::ResultsView::of(h, last, part.as_deref())).await {
+    match with_history(&app, move |h, _| {
+        api::ResultsView::of(h, last, part.as_deref())
+    })
+    .await
+    {
         Ok(v) => Json(v).into_response(),
         Err(r) => r,
     }

@@ -736,6 +736,15 @@ mod tests {
                 nu: 60,
                 nv: 35,
                 order: ScanOrder::Serpentine,
+                serial: None,
+            },
+            Message::Grid {
+                seq: 3,
+                grid_id: 8,
+                nu: 2,
+                nv: 2,
+                order: ScanOrder::Raster,
+                serial: Some("SN-123".into()),
             },
             Message::Point {
                 seq: 3,

@@ -213,10 +213,7 @@ mod tests {
         );
         for bad in ["SN 1", "SN\u{7f}", "SNé", "a\nb"] {
             let e = Serial::parse(bad, "the trigger").unwrap_err();
-            assert!(
-                e.contains("the trigger") && e.contains("printable"),
-                "{e}"
-            );
+            assert!(e.contains("the trigger") && e.contains("printable"), "{e}");
         }
         assert!(Serial::parse("", "x").unwrap_err().contains("empty"));
     }

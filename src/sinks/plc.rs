@@ -125,7 +125,8 @@ pub fn image(state: &PlcState, shared: &Shared, started: Instant, order: WordOrd
             r[b + 4..b + 8].copy_from_slice(&order.encode_f64(*sq));
             r[b + 8..b + 12].copy_from_slice(&order.encode_f64(*sa));
         }
-        r[RESULT_SERIAL..RESULT_SERIAL + 16].copy_from_slice(&serial_registers(res.serial.as_ref()));
+        r[RESULT_SERIAL..RESULT_SERIAL + 16]
+            .copy_from_slice(&serial_registers(res.serial.as_ref()));
     }
     r[TRIGGER..IMAGE_LEN].copy_from_slice(&state.writable);
     r
@@ -236,7 +237,11 @@ impl Service {
                         tracing::warn!(error = %e, "PLC trigger refused");
                         ILLEGAL_DATA_VALUE
                     })?;
-                match self.shared.triggers.offer(PartId::new(serial, PartSource::Plc)) {
+                match self
+                    .shared
+                    .triggers
+                    .offer(PartId::new(serial, PartSource::Plc))
+                {
                     Ok(()) => next[0] = 0,
                     Err(r) => {
                         tracing::warn!(reason = r.message(), "PLC trigger refused");
@@ -463,7 +468,10 @@ mod tests {
             (f(&img[18..22]), f(&img[22..26]), f(&img[26..30])),
             (0.8, 0.0002, 0.0001)
         );
-        assert!(img[30..].iter().all(|&w| w == 0), "no second cut-off, no serial");
+        assert!(
+            img[30..].iter().all(|&w| w == 0),
+            "no second cut-off, no serial"
+        );
     }
 
     #[test]
@@ -497,7 +505,12 @@ mod tests {
         let mut w = vec![16, 0, 100, 0, 3, 6, 0, 1];
         w.extend_from_slice(b"SN-1");
         assert_eq!(svc.respond(&w), [16, 0, 100, 0, 3]);
-        let img = image(&svc.state.lock().unwrap(), &svc.shared, svc.started, svc.order);
+        let img = image(
+            &svc.state.lock().unwrap(),
+            &svc.shared,
+            svc.started,
+            svc.order,
+        );
         assert_eq!((img[TRIGGER], img[101], img[102]), (0, 0x534E, 0x2D31));
         let part = svc.shared.triggers.take(Duration::from_millis(10)).unwrap();
         assert_eq!(part.serial_str(), Some("SN-1"));
@@ -510,7 +523,12 @@ mod tests {
             svc.respond(&[16, 0, 100, 0, 2, 4, 0, 1, b'A', b' ']),
             [0x90, ILLEGAL_DATA_VALUE]
         );
-        let img = image(&svc.state.lock().unwrap(), &svc.shared, svc.started, svc.order);
+        let img = image(
+            &svc.state.lock().unwrap(),
+            &svc.shared,
+            svc.started,
+            svc.order,
+        );
         assert_eq!(img[101], 0x534E, "the refused write stored nothing");
         assert_eq!(svc.respond(&[6, 0, 100, 0, 2]), [0x86, ILLEGAL_DATA_VALUE]);
     }

@@ -24,11 +24,11 @@
 
 use super::events::{Durable, Event};
 use crate::config::{IppConfig, Plan, PlanPoint, Trigger};
-use crate::protocol::part::PartId;
 use crate::protocol::ipp::{
     self as codec, format_command, parse_response, Csy, ErrorReply, LineSplitter, PtReport, Reply,
     Tag, Tags,
 };
+use crate::protocol::part::PartId;
 use crate::runtime::{DaemonState, Shared};
 use crate::util::backoff::Backoff;
 use crate::util::episode::Episode;
@@ -195,7 +195,10 @@ impl IppSource {
         triggers.arm();
         self.shared.set_status(
             DaemonState::Idle,
-            format!("idle: waiting for a trigger ({})", trigger_name(self.cfg.trigger)),
+            format!(
+                "idle: waiting for a trigger ({})",
+                trigger_name(self.cfg.trigger)
+            ),
         );
         while !self.stopping() {
             if let Some(part) = triggers.take(Duration::from_millis(200)) {

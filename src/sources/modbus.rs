@@ -274,7 +274,10 @@ impl ModbusSource {
     /// device without it (an exception) or when it is all NUL; a serial
     /// that is none is logged with where it came from and left out.
     async fn part_of(&self, ctx: &mut Context, grid: u32) -> PartId {
-        let regs = match self.read_input(ctx, input::PART_SERIAL, input::PART_SERIAL_LEN).await {
+        let regs = match self
+            .read_input(ctx, input::PART_SERIAL, input::PART_SERIAL_LEN)
+            .await
+        {
             Ok(r) => r,
             Err(e) => {
                 tracing::debug!(grid, error = %e, "no serial block: the grid has no part serial");

@@ -284,7 +284,7 @@ fn event(m: Message, token: u64, scale: f64) -> Event {
             nu,
             nv,
             part: grid_part(grid_id, serial.as_deref()),
-                token,
+            token,
         },
         Message::Point {
             grid_id, i, j, xyz, ..

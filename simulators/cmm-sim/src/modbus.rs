@@ -370,7 +370,8 @@ impl RegisterDevice {
         let (a, n) = (addr as usize, count as usize);
         let in_status = a + n <= input::STATUS_BLOCK_LEN as usize;
         let in_window = a >= 100 && a + n <= 216;
-        let serial = input::PART_SERIAL as usize..(input::PART_SERIAL + input::PART_SERIAL_LEN) as usize;
+        let serial =
+            input::PART_SERIAL as usize..(input::PART_SERIAL + input::PART_SERIAL_LEN) as usize;
         let in_serial = a >= serial.start && a + n <= serial.end;
         if n == 0 || n > 125 || !(in_status || in_window || in_serial) {
             return Err(Exception::IllegalDataAddress);

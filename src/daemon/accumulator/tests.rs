@@ -311,7 +311,16 @@ fn a_burst_left_by_a_crash_gets_its_record_at_the_next_start() {
 
 fn journal(dir: &Path, grid_id: u32, points: &[(u64, u32)], end: Option<u32>) -> PathBuf {
     let p = dir.join(format!("grid-{grid_id}.journal"));
-    let mut w = JournalWriter::create(&p, grid_id, 2, 3, "CMM01", 1, &crate::protocol::part::PartId::device()).unwrap();
+    let mut w = JournalWriter::create(
+        &p,
+        grid_id,
+        2,
+        3,
+        "CMM01",
+        1,
+        &crate::protocol::part::PartId::device(),
+    )
+    .unwrap();
     for &(token, k) in points {
         w.point(token, k / 3, k % 3, [k as f64, 1.0, 0.0]);
     }

@@ -7,9 +7,9 @@ use crate::config::Config;
 use crate::diffusion::robust::RobustReport;
 use crate::mesh::MassKind;
 use crate::pipeline::Processed;
+use crate::protocol::part::PartId;
 use crate::surface::{Align, ControlPoints, SurfaceKind};
 use crate::verdict::Verdict;
-use crate::protocol::part::PartId;
 use serde::{Deserialize, Serialize};
 
 /// `software`: who wrote the file.
