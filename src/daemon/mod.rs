@@ -18,6 +18,7 @@ pub mod logging;
 pub mod replay;
 pub mod retention;
 pub mod status;
+pub mod trigger;
 pub mod worker;
 
 use crate::config::{Config, DaemonConfig, SurfaceName, Transport, TransportKind};
@@ -212,6 +213,11 @@ fn start(cfg: Config, transport: &Transport, state_dir: PathBuf) -> Result<Runni
     let worker = in_span("worker", Box::new(move || w.run()));
     let sinks = span.in_scope(|| start_sinks(&cfg, &shared, &state_dir));
     span.in_scope(|| start_http(&cfg, &shared, &state_dir));
+    span.in_scope(|| {
+        if let Err(e) = trigger::start(&state_dir, shared.clone()) {
+            tracing::warn!(socket = %trigger::socket_path(&state_dir).display(), error = %e, "no trigger socket: freeformd trigger cannot reach this daemon");
+        }
+    });
     let (simulator, link) =
         span.in_scope(|| start_simulator(&cfg, &state_dir, resume.last_grid_id))?;
     let ctx = crate::sources::Context {
@@ -387,19 +393,33 @@ fn stop(r: Running) {
 
 /// What `run --scans N` prints when it is done: the last grid, then the
 /// summary `freeformd process` prints, and where the files are.
-/// One row per result of this run: grid, verdict, coverage and Sq of the
-/// roughness and waviness per cut-off (µm), then a blank line.
+/// One row per result of this run: grid, verdict, coverage, the nodes
+/// missed (`counters.misses`), the part serial and Sq of the roughness and
+/// waviness per cut-off (µm), then a blank line.
 fn run_table(results: &[crate::runtime::LastResult]) -> String {
     use crate::util::num::sig;
     use std::fmt::Write as _;
     let mut s = String::from("this run's results (Sq in µm per cut-off, roughness / waviness):\n");
     let _ = writeln!(
         s,
-        "  {:>6}  {:<13}  {:>8}  parameters",
-        "grid", "verdict", "coverage"
+        "  {:>6}  {:<13}  {:>8}  {:>6}  {:<12}  parameters",
+        "grid", "verdict", "coverage", "misses", "part"
     );
     for l in results {
-        let params = match Record::load(Path::new(&l.dir)) {
+        let record = Record::load(Path::new(&l.dir));
+        let misses = record
+            .as_ref()
+            .ok()
+            .and_then(Record::grid)
+            .map_or("-".into(), |g| g.counters.misses.to_string());
+        let part = record
+            .as_ref()
+            .ok()
+            .and_then(Record::part)
+            .and_then(|p| p.serial_str())
+            .unwrap_or("-")
+            .to_string();
+        let params = match record {
             Ok(Record::Result(r)) => r
                 .filters
                 .iter()
@@ -422,7 +442,7 @@ fn run_table(results: &[crate::runtime::LastResult]) -> String {
         let coverage = format!("{} %", sig(l.coverage * 100.0, 3));
         let _ = writeln!(
             s,
-            "  {:>6}  {:<13}  {:>8}  {params}",
+            "  {:>6}  {:<13}  {:>8}  {misses:>6}  {part:<12}  {params}",
             l.grid_id, l.verdict, coverage
         );
     }

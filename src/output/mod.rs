@@ -28,6 +28,9 @@ pub struct Job<'a> {
     pub coverage: f64,
     /// The daemon's identity of the grid; `None` for `freeformd process`.
     pub grid: Option<GridInfo>,
+    /// The part measured (a trigger's, a device's or a file name's serial;
+    /// `process --part`); `None`: result.json has no `part`.
+    pub part: Option<crate::protocol::part::PartId>,
     /// Time spent reading the input (ms).
     pub read_ms: f64,
     /// When the job began: `timings_ms.total` is measured from here.
@@ -80,6 +83,7 @@ pub(crate) fn write_result_dir(dir: &Path, job: Job<'_>) -> Result<Written, Writ
     let verdict = crate::verdict::judge(p, job.coverage, &cfg.tolerance);
     let mut record = ResultRecord::new(p, cfg, &job.input, &verdict, job.read_ms, 0.0);
     record.grid = job.grid;
+    record.part = job.part;
     let mut writing = Writing {
         dir,
         p,
@@ -271,7 +275,12 @@ pub(crate) fn write_dfq(dir: &Path, record: &ResultRecord, cfg: &Config) -> Resu
         .unwrap_or_default();
     let part = aqdef::Part {
         when,
-        part_id: g.map(|_| key.as_str()),
+        // The part's serial when one is known, the result's key otherwise.
+        part_id: record
+            .part
+            .as_ref()
+            .and_then(|p| p.serial_str())
+            .or(g.map(|_| key.as_str())),
         instrument: g.map(|g| (g.instrument.as_str(), g.device_id.as_str())),
     };
     let bytes = aqdef::dfq(a, &chars, &part);

@@ -7,6 +7,7 @@ use crate::config::Config;
 use crate::diffusion::robust::RobustReport;
 use crate::mesh::MassKind;
 use crate::pipeline::Processed;
+use crate::protocol::part::PartId;
 use crate::surface::{Align, ControlPoints, SurfaceKind};
 use crate::verdict::Verdict;
 use serde::{Deserialize, Serialize};
@@ -440,6 +441,10 @@ pub struct ResultRecord {
     pub schema: String,
     pub software: Software,
     pub input: InputInfo,
+    /// Which part this is: its serial (`null` when none was given) and
+    /// where the identity came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<PartId>,
     pub points: usize,
     pub lattice: [usize; 2],
     pub interior_points: usize,
@@ -483,6 +488,7 @@ impl ResultRecord {
                 version: env!("CARGO_PKG_VERSION").into(),
             },
             input: input.clone(),
+            part: None,
             points: p.nodes.len(),
             lattice: [nu, nv],
             interior_points: p.interior.iter().filter(|&&b| b).count(),
