@@ -273,7 +273,7 @@ fn folder_settings_that_cannot_work_are_refused_at_their_line_and_key() {
         (
             "[folder]\npath = \"in\"\nsettle_ms = 10\n",
             "key folder.settle_ms",
-            "shorter than the 100 ms",
+            "it must be a whole number from 100 to",
         ),
         (
             "[folder]\npath = \"in\"\npattern = \"[a\"\n",

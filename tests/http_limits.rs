@@ -396,8 +396,8 @@ fn http_bounds_outside_their_ranges_are_refused_at_their_line_and_key() {
         assert_eq!(o.status.code(), Some(2), "{line}: {err}");
         let text = std::fs::read_to_string(&cfg).unwrap();
         let n = text[..text.find(line).unwrap()].matches('\n').count() + 1;
-        let at = format!("{}:{n}:1: key {key}: is ", cfg.display());
+        let at = format!("{}:{n}:1: key {key}: ", cfg.display());
         assert!(err.contains(&at), "{line}: {err}");
-        assert!(err.contains("it must be between"), "{err}");
+        assert!(err.contains("is out of range: it must be"), "{err}");
     }
 }

@@ -177,7 +177,7 @@ fn a_bad_parity_or_stop_bits_is_located_at_its_key() {
     let env = Env::new("bad-line");
     for (keys, needle) in [
         ("parity = \"mark\"", "instrument.parity"),
-        ("stop_bits = 3", "1 or 2 stop bits"),
+        ("stop_bits = 3", "it must be a whole number from 1 to 2"),
         ("stop_bits = \"two\"", "instrument.stop_bits"),
         ("word_order = \"AUTO\"", "instrument.word_order"),
     ] {

@@ -103,8 +103,13 @@ fn results(env: &Env) -> usize {
 /// is the serial and aqdefreader reads the file; the QIF (validated by
 /// `Env::result`) has it as ActualComponent/SerialNumber.
 fn assert_part(env: &Env, grid: u32, serial: &str, source: &str) {
+    // result.json is written before the QIF and the DFQ (OutputFormat::ALL's
+    // order): wait for all three.
     env.wait_until(Duration::from_secs(120), "the result", || {
-        env.grid_dir(grid).join("result.json").exists()
+        let dir = env.grid_dir(grid);
+        dir.join("result.json").exists()
+            && dir.join("result.dfq").exists()
+            && !common::files_ending(&dir, ".qif").is_empty()
     });
     let r = env.result(grid);
     assert_eq!(
