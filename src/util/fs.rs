@@ -15,20 +15,51 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 
 /// Writes the concatenation of `parts` to `path` atomically and durably.
 pub(crate) fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std::io::Result<()> {
+    write_atomic_as(path, parts, None)
+}
+
+/// Writes `bytes` to `path` atomically and durably with the permission
+/// bits `mode` exactly (not masked by the umask), from the moment the
+/// temporary file exists: a file that must never be readable by everyone
+/// is not, not even for a moment.
+pub(crate) fn write_atomic_mode(path: &Path, bytes: &[u8], mode: u32) -> std::io::Result<()> {
+    write_atomic_as(path, &[bytes], Some(mode))
+}
+
+fn write_atomic_as(
+    path: &Path,
+    parts: &[impl AsRef<[u8]>],
+    mode: Option<u32>,
+) -> std::io::Result<()> {
+    use std::os::unix::fs::{OpenOptionsExt as _, PermissionsExt as _};
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    {
-        let mut f = std::fs::File::create(&tmp)?;
+    let written = (|| {
+        let mut options = std::fs::OpenOptions::new();
+        options.write(true).create(true).truncate(true);
+        if let Some(mode) = mode {
+            options.mode(mode);
+        }
+        let mut f = options.open(&tmp)?;
+        if let Some(mode) = mode {
+            // The mode given at creation passes through the umask; this
+            // one does not.
+            f.set_permissions(std::fs::Permissions::from_mode(mode))?;
+        }
         for part in parts {
             f.write_all(part.as_ref())?;
         }
         f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
     }
-    std::fs::rename(&tmp, path)?;
+    written?;
     sync_dir(dir)
 }
 

@@ -9,8 +9,7 @@
 
 use super::settle::{Kind, Look};
 use std::fs::{File, Metadata};
-use std::io::Write;
-use std::os::unix::fs::{MetadataExt, OpenOptionsExt, PermissionsExt};
+use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::Path;
 
 /// The mode of what the folder sets aside (rejected files and their
@@ -92,31 +91,7 @@ pub fn look_again(opened: &Opened, folder_dev: Option<u64>) -> std::io::Result<L
 /// Writes `bytes` to `path` atomically and durably, created with
 /// [`SET_ASIDE_MODE`] (never readable by everyone, not even for a moment).
 pub fn write_set_aside(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let written = (|| {
-        let mut f = std::fs::OpenOptions::new()
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .mode(SET_ASIDE_MODE)
-            .open(&tmp)?;
-        // The mode given at creation passes through the umask; this one
-        // does not.
-        f.set_permissions(std::fs::Permissions::from_mode(SET_ASIDE_MODE))?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    written?;
-    crate::util::fs::sync_dir(dir)
+    crate::util::fs::write_atomic_mode(path, bytes, SET_ASIDE_MODE)
 }
 
 /// Gives the regular file `path` (just set aside) [`SET_ASIDE_MODE`],
