@@ -13,6 +13,8 @@
 
 use std::fmt;
 
+pub mod scan;
+
 /// Longest line either side accepts, CR LF excluded (the specification's
 /// "should not exceed 65536").
 pub const MAX_LINE: usize = 65536;
