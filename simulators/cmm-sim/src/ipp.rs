@@ -31,6 +31,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+mod scan;
+pub use scan::ScanOptions;
+
 /// The part and the machine.
 #[derive(Clone, Debug)]
 pub struct IppOptions {
@@ -45,6 +48,8 @@ pub struct IppOptions {
     /// (a server that cannot report them answers 0506).
     pub no_ijk: bool,
     pub faults: IppFaults,
+    /// Scanning, its faults and the machine-time model.
+    pub scan: ScanOptions,
 }
 
 impl Default for IppOptions {
@@ -56,6 +61,7 @@ impl Default for IppOptions {
             pose: Csy::default(),
             no_ijk: false,
             faults: IppFaults::default(),
+            scan: ScanOptions::default(),
         }
     }
 }
@@ -91,7 +97,14 @@ pub struct SimStats {
     pub commands: Vec<String>,
     pub sessions: u32,
     pub violations: Vec<String>,
+    /// Failed contacts: `PtMeas` errors 1006 and `Q(100)` scan points.
     pub misses: u32,
+    /// `ScanOnCurve` commands that reported points.
+    pub scans: u32,
+    /// Simulated machine time in seconds, one a pass like `touched`:
+    /// moves at the move speed, a probing time a `PtMeas` or scan, scan
+    /// length over the scan speed.
+    pub machine_s: Vec<f64>,
 }
 
 /// The probe and everything the client set.
@@ -108,6 +121,7 @@ struct Machine {
     report: Vec<String>,
     /// Other `Tool.` properties as set (speeds, accelerations).
     props: std::collections::BTreeMap<String, f64>,
+    scan: scan::ScanState,
 }
 
 impl Machine {
@@ -122,6 +136,7 @@ impl Machine {
             use_part: false,
             report: vec!["X".into(), "Y".into(), "Z".into()],
             props: std::collections::BTreeMap::new(),
+            scan: scan::ScanState::default(),
         }
     }
 
@@ -147,6 +162,7 @@ struct State {
     machine: Machine,
     stats: SimStats,
     pt_meas_count: u32,
+    scan_count: u32,
     estop_until: Option<Instant>,
 }
 
@@ -175,6 +191,7 @@ impl IppSim {
             machine: Machine::new(),
             stats: SimStats::default(),
             pt_meas_count: 0,
+            scan_count: 0,
             estop_until: None,
         }));
         let stop = Arc::new(AtomicBool::new(false));
@@ -384,6 +401,10 @@ impl Conn {
         if cmd.name == "PtMeas" && matches!(self.pt_meas_fault(state), Some(Fault::Drop)) {
             return Ok(Flow::Drop);
         }
+        if cmd.name == "ScanOnCurve" && scan::drop_due(&mut lock(state)) {
+            self.send(sock, cmd.tag, &Reply::Ack)?;
+            return Ok(Flow::Drop);
+        }
         self.send(sock, cmd.tag, &Reply::Ack)?;
         self.announce_estop(sock, state)?;
         for reply in self.execute(state, &cmd) {
@@ -430,11 +451,14 @@ impl Conn {
                 self.error = s.estop_until.is_some();
                 s.stats.sessions += 1;
                 s.machine.report = vec!["X".into(), "Y".into(), "Z".into()];
+                s.machine.scan = scan::ScanState::default();
                 return vec![];
             }
             "EndSession" => {
                 if std::mem::take(&mut self.session) {
+                    s.pass_mut();
                     s.stats.touched.push(Vec::new());
+                    s.stats.machine_s.push(0.0);
                 }
                 return vec![];
             }
@@ -502,7 +526,7 @@ fn terse(line: &str) -> String {
 /// Everything after the session and error checks.
 fn command(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
     let err = |sev, code, text: &str| vec![Reply::Error(ErrorReply::new(sev, code, name, text))];
-    let motion = matches!(name, "GoTo" | "PtMeas");
+    let motion = matches!(name, "GoTo" | "PtMeas" | "ScanOnCurve");
     if motion && !s.machine.homed {
         s.stats.violations.push(format!("{name} before Home()"));
         return err(3, 1000, "Machine in error state");
@@ -552,6 +576,7 @@ fn command(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
         }
         "GoTo" => go_to(s, name, args),
         "PtMeas" => pt_meas(s, name, args),
+        _ if scan::is_scan_command(name) => scan::command(s, name, args),
         _ => err(3, 501, "Unsupported command"),
     }
 }
@@ -712,10 +737,8 @@ fn pt_meas(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
     };
     let c_m = pose.to_machine(c_part);
     s.machine.pos = add(c_m, scale(n_m, s.machine.retract.max(0.0)));
-    match s.stats.touched.last_mut() {
-        Some(pass) => pass.push(p),
-        None => s.stats.touched.push(vec![p]),
-    }
+    s.clock(s.opts.scan.probe_time);
+    s.pass_mut().push(p);
     let (c, n) = (
         csy.to_part(c_m),
         csy.dir_to_part(pose.dir_to_machine(n_surf)),
@@ -739,6 +762,26 @@ fn pt_meas(s: &mut State, name: &str, args: &[Item]) -> Vec<Reply> {
 }
 
 impl State {
+    /// The touched nominals of the pass under way (one made if none is).
+    fn pass_mut(&mut self) -> &mut Vec<[f64; 3]> {
+        if self.stats.touched.is_empty() {
+            self.stats.touched.push(Vec::new());
+        }
+        while self.stats.machine_s.len() < self.stats.touched.len() {
+            self.stats.machine_s.push(0.0);
+        }
+        let last = self.stats.touched.len() - 1;
+        &mut self.stats.touched[last]
+    }
+
+    /// Adds machine time to the pass under way.
+    fn clock(&mut self, seconds: f64) {
+        self.pass_mut();
+        if let Some(t) = self.stats.machine_s.last_mut() {
+            *t += seconds;
+        }
+    }
+
     /// A straight move of the tip centre; through the part it is a
     /// collision (2504), recorded as a violation, and the probe stays.
     fn move_to(&mut self, to: [f64; 3], name: &str) -> Result<(), ErrorReply> {
@@ -774,6 +817,8 @@ impl State {
                 }
             }
         }
+        let d = sub(to, from);
+        self.clock(dot(d, d).sqrt() / self.opts.scan.move_speed);
         self.machine.pos = to;
         Ok(())
     }

@@ -48,6 +48,28 @@ pub struct ServeIppArgs {
     /// Write like terser servers: F3 unquoted, '#' without a space.
     #[arg(long)]
     terse: bool,
+    /// Refuse scanning with this error code: 501 (unsupported) or 2002
+    /// (the probe cannot scan).
+    #[arg(long)]
+    refuse_scan: Option<u16>,
+    /// A head error (2001) half way through the K-th ScanOnCurve (once).
+    #[arg(long)]
+    scan_error_at: Option<u32>,
+    /// Drop the connection at the K-th ScanOnCurve (once).
+    #[arg(long)]
+    scan_drop_at: Option<u32>,
+    /// Scan points blocked in one '#' line.
+    #[arg(long, default_value_t = 4)]
+    per_line: usize,
+    /// Machine-time model: positioning speed (mm/s) ...
+    #[arg(long, default_value_t = 100.0)]
+    move_speed: f64,
+    /// ... time of one PtMeas contact beyond its moves (s) ...
+    #[arg(long, default_value_t = 1.0)]
+    probe_time: f64,
+    /// ... and the scan speed where the client sets none (mm/s).
+    #[arg(long, default_value_t = 10.0)]
+    scan_speed: f64,
 }
 
 fn numbers<const N: usize>(s: &str, what: &str) -> Result<[f64; N], String> {
@@ -85,6 +107,15 @@ pub fn run(a: ServeIppArgs) -> Result<(), String> {
             slow_ack: Duration::from_millis(a.slow_ack_ms),
             terse: a.terse,
         },
+        scan: cmm_sim::ipp::ScanOptions {
+            refuse: a.refuse_scan,
+            error_at: a.scan_error_at,
+            drop_at: a.scan_drop_at,
+            per_line: a.per_line,
+            move_speed: a.move_speed,
+            probe_time: a.probe_time,
+            scan_speed: a.scan_speed,
+        },
     };
     let addr = a.listen.parse().map_err(|_| {
         format!(
@@ -95,7 +126,17 @@ pub fn run(a: ServeIppArgs) -> Result<(), String> {
     let sim =
         IppSim::start(opts, addr).map_err(|e| format!("cannot serve on {}: {e}", a.listen))?;
     println!("{}", sim.addr);
+    // Each pass's machine time once its session ended (the last entry is
+    // the pass under way).
+    let mut reported = 0;
     loop {
-        std::thread::sleep(Duration::from_secs(3600));
+        std::thread::sleep(Duration::from_millis(500));
+        let stats = sim.stats();
+        let done = stats.machine_s.len().saturating_sub(1);
+        for (k, t) in stats.machine_s.iter().enumerate().take(done).skip(reported) {
+            let points = stats.touched.get(k).map_or(0, Vec::len);
+            eprintln!("pass {}: machine time {t:.1} s for {points} points", k + 1);
+        }
+        reported = reported.max(done);
     }
 }
