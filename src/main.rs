@@ -39,7 +39,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Fit, filter and characterise one recorded lattice scan.
-    Process(ProcessArgs),
+    Process(Box<ProcessArgs>),
     /// Write the I++ plan (nominal points and normals, i,j,x,y,z,nx,ny,nz)
     /// of a lattice on a CAD face.
     Plan(PlanArgs),
@@ -51,6 +51,23 @@ enum Command {
         /// Stop by itself after this many grids have a result (or a recorded failure).
         #[arg(long)]
         scans: Option<usize>,
+    },
+    /// Start one measurement on the running daemon of a configuration
+    /// (`[ipp] trigger = "command"`), through the socket in its state
+    /// directory.
+    ///
+    /// Exit status: 0 the daemon accepted the trigger; 1 it refused it
+    /// (busy measuring, not triggered by command, a bad serial); 3 no
+    /// daemon runs for the configuration. Each with a sentence.
+    Trigger {
+        /// The instrument's TOML configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// The part's serial (at most 32 printable ASCII characters, no
+        /// spaces): result.json `part.serial`, the DFQ's K0014, the QIF's
+        /// SerialNumber, the history.
+        #[arg(long)]
+        part: Option<String>,
     },
     /// Show what the instance of a configuration is doing (from its state directory).
     Status {
@@ -109,6 +126,9 @@ struct HistoryArgs {
     /// How many of the newest results.
     #[arg(long, default_value_t = 20)]
     last: usize,
+    /// Only the results of this part serial (result.json `part.serial`).
+    #[arg(long)]
+    part: Option<String>,
     /// An areal parameter by its ISO 25178-2 name (Sa, Sq, ..., Sdr, Sk, Spk, ..., Vvv): its column and statistics.
     #[arg(long, value_parser = parse_parameter, requires = "cutoff")]
     param: Option<freeformd::areal::Parameter>,
@@ -139,6 +159,10 @@ struct ProcessArgs {
     /// Directory for result.json and points.csv (created if missing).
     #[arg(long)]
     out: PathBuf,
+    /// The part's serial (at most 32 printable ASCII characters, no
+    /// spaces): result.json `part`, the DFQ's K0014, the QIF's SerialNumber.
+    #[arg(long)]
+    part: Option<String>,
     /// Configuration file; its [fit], [filter] and [parameters] tables are used.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -254,9 +278,10 @@ fn parse_pair(s: &str) -> Result<[usize; 2], String> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Process(args) => run_process(args),
+        Command::Process(args) => run_process(*args),
         Command::Plan(args) => run_plan(&args),
         Command::Status { config } => freeformd::daemon::status::status(&config),
+        Command::Trigger { config, part } => trigger(&config, part.as_deref()),
         Command::Replay {
             config,
             dirs,
@@ -280,6 +305,7 @@ fn main() -> ExitCode {
                     });
             let q = freeformd::history::cli::HistoryQuery {
                 last: a.last,
+                part: a.part,
                 series,
             };
             freeformd::history::cli::history(&a.config, &q)
@@ -354,7 +380,16 @@ fn ok_line(cfg: &Config) -> String {
 }
 
 fn run_process(args: ProcessArgs) -> ExitCode {
+    use freeformd::protocol::part::{PartId, PartSource, Serial};
     let started = Instant::now();
+    let part = match args.part.as_deref().map(|s| Serial::parse(s, "--part")) {
+        None => None,
+        Some(Ok(s)) => Some(PartId::new(Some(s), PartSource::File)),
+        Some(Err(e)) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let mut cfg = match &args.config {
         Some(path) => match Config::load(path) {
             Ok(c) => c,
@@ -445,6 +480,7 @@ fn run_process(args: ProcessArgs) -> ExitCode {
         input,
         coverage,
         grid: None,
+        part,
         read_ms,
         started,
         time_the_write: true,
@@ -503,4 +539,32 @@ fn fail(path: &Path, message: &str) -> ExitCode {
 
 fn ms(t0: Instant) -> f64 {
     t0.elapsed().as_secs_f64() * 1e3
+}
+
+/// `freeformd trigger`: the answer of the daemon of `config`, as an exit
+/// status with its sentence.
+fn trigger(config: &Path, part: Option<&str>) -> ExitCode {
+    use freeformd::daemon::trigger::{send, Answer};
+    let cfg = match Config::load_daemon(config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let state_dir = cfg.state.dir.join(&cfg.instrument.name);
+    match send(&state_dir, part) {
+        Answer::Accepted(m) => {
+            println!("freeformd: trigger accepted: {m}");
+            ExitCode::SUCCESS
+        }
+        Answer::Refused(m) => {
+            eprintln!("freeformd: trigger refused: {m}");
+            ExitCode::from(1)
+        }
+        Answer::NotRunning(m) => {
+            eprintln!("freeformd: {m}");
+            ExitCode::from(3)
+        }
+    }
 }

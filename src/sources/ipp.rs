@@ -23,11 +23,12 @@
 //! probe first retreats along the nearest node's normal to clearance.
 
 use super::events::{Durable, Event};
-use crate::config::{IppConfig, Plan, PlanPoint};
+use crate::config::{IppConfig, Plan, PlanPoint, Trigger};
 use crate::protocol::ipp::{
     self as codec, format_command, parse_response, Csy, ErrorReply, LineSplitter, PtReport, Reply,
     Tag, Tags,
 };
+use crate::protocol::part::PartId;
 use crate::runtime::{DaemonState, Shared};
 use crate::util::backoff::Backoff;
 use crate::util::episode::Episode;
@@ -84,6 +85,7 @@ struct Grid {
 
 impl IppSource {
     pub fn run(self) {
+        self.shared.triggers.accept_from(self.cfg.trigger.sources());
         let plan = match Plan::read(&self.cfg.plan) {
             Ok(p) => p,
             Err(e) => {
@@ -108,7 +110,10 @@ impl IppSource {
                 continue;
             }
             if grid.is_none() {
-                grid = self.start_grid(&plan);
+                let Some(part) = self.wait_for_trigger() else {
+                    continue;
+                };
+                grid = self.start_grid(&plan, part);
             }
             // None: the daemon stops before the grid's id could be kept.
             let Some(g) = grid.as_mut() else {
@@ -179,14 +184,45 @@ impl IppSource {
         })
     }
 
-    /// A new grid under an id kept on disk first; `None` when the daemon
-    /// stops while the counter cannot be written.
-    fn start_grid(&self, plan: &Plan) -> Option<Grid> {
+    /// The part of the next measurement: at once with `trigger =
+    /// "continuous"`, else once a trigger arrives (nothing is connected,
+    /// so nothing moves, until then); `None` when the daemon stops first.
+    fn wait_for_trigger(&self) -> Option<PartId> {
+        if self.cfg.trigger == Trigger::Continuous {
+            return Some(PartId::device());
+        }
+        let triggers = &self.shared.triggers;
+        triggers.arm();
+        self.shared.set_status(
+            DaemonState::Idle,
+            format!(
+                "idle: waiting for a trigger ({})",
+                trigger_name(self.cfg.trigger)
+            ),
+        );
+        while !self.stopping() {
+            if let Some(part) = triggers.take(Duration::from_millis(200)) {
+                triggers.disarm("a measurement is under way".into());
+                tracing::info!(part = %escaped(part.serial_str().unwrap_or("-")), source = part.source.as_str(), "trigger accepted: measuring the plan once");
+                return Some(part);
+            }
+        }
+        triggers.disarm("it is stopping".into());
+        None
+    }
+
+    /// A new grid of `part` under an id kept on disk first; `None` when the
+    /// daemon stops while the counter cannot be written.
+    fn start_grid(&self, plan: &Plan, part: PartId) -> Option<Grid> {
         let id = super::grid_counter::take_retrying(&self.grid_counter, &self.shared)?;
+        self.shared
+            .triggers
+            .disarm(format!("it is measuring grid {id}"));
         self.send(Event::GridStarted {
             grid_id: id,
             nu: plan.nu,
             nv: plan.nv,
+            part,
             token: token(id, 0),
         });
         Some(Grid {
@@ -359,13 +395,21 @@ impl IppSource {
 
     /// Sends the commands of rows from `g.next` on until the plan ends or
     /// an error stops it (returned after every open command completed).
+    ///
+    /// A `PtMeas` waits for the journal to hold every row before it, but
+    /// the socket is read meanwhile: a server may complete the `GoTo`
+    /// pipelined behind a `PtMeas` before that `PtMeas` (completions are
+    /// per tag), and the reply the journal waits for is then still unread.
+    /// Reading on keeps the open commands' timeouts running too.
     fn run_rows(
         &self,
         link: &mut Link,
         plan: &Plan,
         g: &mut Grid,
     ) -> Result<Option<ErrorReply>, End> {
-        let mut ops = (g.next..plan.points.len()).flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)]);
+        let mut ops = (g.next..plan.points.len())
+            .flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)])
+            .peekable();
         let mut failed: Option<ErrorReply> = None;
         loop {
             let may_send = failed.is_none()
@@ -373,16 +417,22 @@ impl IppSource {
                 && link.open.len() < 2
                 && link.open.back().is_none_or(|t| t.acked);
             if may_send {
-                if let Some(op) = ops.next() {
-                    if let Op::PtMeas(k) = op {
-                        self.wait_durable(g.id, k)?;
+                match ops.peek().copied() {
+                    Some(Op::PtMeas(k)) if !self.durable_now(g.id, k, link.open.is_empty())? => {}
+                    Some(op) => {
+                        ops.next();
+                        g.at = Some(op.row());
+                        link.send(&op.command(&plan.points, self.cfg.clearance_mm), Some(op))?;
+                        continue;
                     }
-                    g.at = Some(op.row());
-                    link.send(&op.command(&plan.points, self.cfg.clearance_mm), Some(op))?;
-                    continue;
+                    None => {}
                 }
             }
             if link.open.is_empty() {
+                if may_send && ops.peek().is_some() {
+                    // Waiting for the journal alone: nothing to read.
+                    continue;
+                }
                 return Ok(failed);
             }
             let Some(done) = link.next_completion(self)? else {
@@ -414,6 +464,12 @@ impl IppSource {
         let n = r.ijk.and_then(unit).unwrap_or(pt.n);
         let er = r.er.unwrap_or(0.0);
         let xyz = [0, 1, 2].map(|a| c[a] - er * n[a]);
+        let distance = dist2(xyz, pt.p).sqrt();
+        let reach = self.reach_mm();
+        if !(distance <= reach) {
+            self.implausible(g, pt, k, distance, reach);
+            return Ok(());
+        }
         self.send(Event::point(
             g.id,
             pt.i,
@@ -429,12 +485,48 @@ impl IppSource {
         Ok(())
     }
 
+    /// The farthest a contact can lie from its node: the probe starts
+    /// `approach` before it and searches `search` past it (an unset one,
+    /// the tool's own, counted as the clearance the probe starts from),
+    /// plus [`CONTACT_TOLERANCE_MM`].
+    fn reach_mm(&self) -> f64 {
+        let c = self.cfg.clearance_mm;
+        let approach = self.cfg.approach_mm.unwrap_or(c).max(c);
+        approach + self.cfg.search_mm.unwrap_or(c) + CONTACT_TOLERANCE_MM
+    }
+
+    /// A contact the probe cannot have made at its node (a wrong report, a
+    /// collision with a fixture, a wrong csy): not a point; the node is
+    /// left missing like a miss, with a warning naming it and the distance.
+    fn implausible(&self, g: &mut Grid, pt: &PlanPoint, k: usize, distance: f64, reach: f64) {
+        g.misses += 1;
+        tracing::warn!(
+            grid = g.id,
+            i = pt.i,
+            j = pt.j,
+            distance_mm = %format!("{distance:.3}"),
+            reach_mm = %format!("{reach:.3}"),
+            "a contact farther from its node than the probe can reach: not a point, the node is left missing"
+        );
+        self.send(Event::Device {
+            state: format!(
+                "contact {distance:.3} mm from node ({}, {}): left missing",
+                pt.i, pt.j
+            ),
+            token: token(g.id, k + 1),
+        });
+        g.next = k + 1;
+        g.tries = 0;
+    }
+
     fn missed(&self, g: &mut Grid, plan: &Plan, k: usize, e: &ErrorReply) {
         let pt = &plan.points[k];
         g.misses += 1;
         tracing::warn!(grid = g.id, i = pt.i, j = pt.j, severity = e.severity, code = e.code, text = %escaped(&e.text), "no surface at the node: left missing");
-        self.send(Event::Device {
-            state: format!("miss at ({}, {})", pt.i, pt.j),
+        self.send(Event::Missed {
+            grid_id: g.id,
+            i: pt.i,
+            j: pt.j,
             token: token(g.id, k + 1),
         });
         g.next = k + 1;
@@ -502,15 +594,35 @@ impl IppSource {
         Ok(())
     }
 
-    /// Waits until every row before `k` of grid `id` is on disk.
-    fn wait_durable(&self, id: u32, k: usize) -> Result<(), End> {
+    /// Every row before `k` of grid `id` is on disk. With nothing open on
+    /// the link it waits a moment for that; otherwise it only looks, and
+    /// the caller reads the socket.
+    fn durable_now(&self, id: u32, k: usize, idle: bool) -> Result<bool, End> {
         let t = token(id, k);
-        while !self.durable.wait_for(t, Duration::from_millis(200)) {
-            if self.stopping() {
-                return Err(End::Shutdown);
-            }
+        let wait = if idle {
+            Duration::from_millis(200)
+        } else {
+            Duration::ZERO
+        };
+        if self.durable.wait_for(t, wait) {
+            return Ok(true);
         }
-        Ok(())
+        if self.stopping() {
+            return Err(End::Shutdown);
+        }
+        Ok(false)
+    }
+}
+
+/// How far beyond approach + search a contact may still lie from its
+/// node (mm): the tip's compensation and a skid along a steep surface.
+pub const CONTACT_TOLERANCE_MM: f64 = 1.0;
+
+fn trigger_name(t: Trigger) -> &'static str {
+    match t {
+        Trigger::Continuous => "continuous",
+        Trigger::Command => "freeformd trigger or POST /api/measure",
+        Trigger::Plc => "the PLC's register 100",
     }
 }
 

@@ -26,6 +26,9 @@ pub(crate) struct SerialSource {
     pub(crate) resume_token: Option<u64>,
     /// The grid still open at start-up: its silence watch is armed at once.
     pub resume_grid: Option<u32>,
+    /// The open grid's journal lost records after this token: with acks
+    /// the first NAK asks from there (`SeqTracker::resending_after`).
+    pub resend_after: Option<u64>,
 }
 
 /// How the coordinates of the current device session are read.
@@ -72,7 +75,8 @@ impl SerialSource {
         let shared = self.shared.clone();
         let mut session = Session {
             link: Link {
-                seq: SeqTracker::new(self.acks, self.resume_token),
+                seq: SeqTracker::new(self.acks, self.resume_token)
+                    .resending_after(self.resend_after),
                 units: SessionUnits::Convert(1.0),
                 bad_lines: LogThrottle::new(Duration::from_secs(10)),
                 grid_open: self.resume_grid.is_some(),
@@ -254,16 +258,36 @@ impl LineHandler for Session<'_> {
     }
 }
 
+/// The part of a GRID message: its serial field, checked; a serial that is
+/// none is logged with where it came from and left out (the grid goes on).
+fn grid_part(grid_id: u32, serial: Option<&str>) -> crate::protocol::part::PartId {
+    use crate::protocol::part::{PartId, PartSource, Serial};
+    let from = format!("the CMML/1 GRID message of grid {grid_id}");
+    match serial.map(|s| Serial::parse(s, &from)) {
+        None => PartId::device(),
+        Some(Ok(s)) => PartId::new(Some(s), PartSource::Device),
+        Some(Err(e)) => {
+            tracing::warn!(grid = grid_id, error = %crate::util::text::escaped(&e), "part serial refused: the grid has none");
+            PartId::device()
+        }
+    }
+}
+
 /// The event of a delivered message; coordinates in mm (`scale` mm per
 /// unit), a point with a non-finite one rejected.
 fn event(m: Message, token: u64, scale: f64) -> Event {
     match m {
         Message::Grid {
-            grid_id, nu, nv, ..
+            grid_id,
+            nu,
+            nv,
+            serial,
+            ..
         } => Event::GridStarted {
             grid_id,
             nu,
             nv,
+            part: grid_part(grid_id, serial.as_deref()),
             token,
         },
         Message::Point {
