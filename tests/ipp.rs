@@ -439,6 +439,16 @@ fn scripted_server(
     (addr, measured)
 }
 
+/// Grid 1 measured and its record written (a stop before the worker has
+/// written it would leave it queued for the next start; the 6 x 5 plan is
+/// too small for the fit, so the record is a failure.json).
+fn wait_for_result(env: &Env) {
+    env.wait_until(Duration::from_secs(60), "grid 1's record", || {
+        let dir = env.grid_dir(1);
+        dir.join("result.json").exists() || dir.join("failure.json").exists()
+    });
+}
+
 fn scripted_run(name: &str, script: Script) -> (Env, std::process::Child) {
     let env = Env::new(name);
     let (addr, _) = scripted_server(script);
@@ -458,9 +468,7 @@ fn scripted_run(name: &str, script: Script) -> (Env, std::process::Child) {
 #[test]
 fn a_server_that_completes_the_goto_before_the_ptmeas_gives_every_point_and_no_hang() {
     let (env, mut daemon) = scripted_run("ipp-reorder", Script::CompleteGoToFirst);
-    env.wait_until(Duration::from_secs(60), "the plan measured", || {
-        env.log().contains("plan measured")
-    });
+    wait_for_result(&env);
     env.stop(&mut daemon);
     let scan = stored(&env, 1);
     assert_eq!(scan.nodes.iter().flatten().count(), 30, "{}", env.log());
@@ -469,9 +477,7 @@ fn a_server_that_completes_the_goto_before_the_ptmeas_gives_every_point_and_no_h
 #[test]
 fn a_contact_far_from_its_node_is_a_miss_named_with_its_distance_not_a_point() {
     let (env, mut daemon) = scripted_run("ipp-far", Script::FarContact { row: 7, off: 50.0 });
-    env.wait_until(Duration::from_secs(60), "the plan measured", || {
-        env.log().contains("plan measured")
-    });
+    wait_for_result(&env);
     env.stop(&mut daemon);
     let log = env.log();
     let warning = log

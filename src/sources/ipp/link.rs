@@ -1,8 +1,7 @@
 //! The TCP link to the server: tags, the line splitter, the open
 //! transactions (one pipelined), timeouts and the emergency-stop episode.
 
-use super::touch::Op;
-use super::{End, IppSource};
+use super::{End, IppSource, Op};
 use crate::protocol::ipp::{
     format_command, parse_response, ErrorReply, LineSplitter, Reply, Tag, Tags,
 };

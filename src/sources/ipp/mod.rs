@@ -28,23 +28,17 @@ mod touch;
 
 use super::events::{Durable, Event};
 use crate::config::{IppConfig, Plan, PlanPoint, Trigger};
-use crate::protocol::ipp::{
-    self as codec, format_command, parse_response, Csy, ErrorReply, LineSplitter, PtReport, Reply,
-    Tag, Tags,
-};
+use crate::protocol::ipp::{self as codec, ErrorReply};
 use crate::protocol::part::PartId;
 use crate::runtime::{DaemonState, Shared};
 use crate::util::backoff::Backoff;
-use crate::util::episode::Episode;
 use crate::util::text::escaped;
-use std::collections::VecDeque;
-use std::io::{Read, Write};
-use std::net::{TcpStream, ToSocketAddrs};
+use link::Link;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 pub(crate) struct IppSource {
     pub address: String,
@@ -292,4 +286,29 @@ fn unit(v: [f64; 3]) -> Option<[f64; 3]> {
 
 fn dist2(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum()
+}
+
+/// A plan step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Op {
+    GoTo(usize),
+    PtMeas(usize),
+}
+
+impl Op {
+    fn row(self) -> usize {
+        match self {
+            Op::GoTo(k) | Op::PtMeas(k) => k,
+        }
+    }
+
+    fn command(self, pts: &[PlanPoint], clearance: f64) -> String {
+        match self {
+            Op::GoTo(k) => {
+                let p = &pts[k];
+                codec::go_to([0, 1, 2].map(|a| p.p[a] + clearance * p.n[a]))
+            }
+            Op::PtMeas(k) => codec::pt_meas(pts[k].p, pts[k].n),
+        }
+    }
 }

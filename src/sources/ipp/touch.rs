@@ -3,9 +3,9 @@
 //! contact journaled before the next `PtMeas` goes out.
 
 use super::link::Link;
-use super::{dist2, is_miss, token, unit, End, Grid, IppSource, CONTACT_TOLERANCE_MM};
+use super::{dist2, is_miss, token, unit, End, Grid, IppSource, Op, CONTACT_TOLERANCE_MM};
 use crate::config::{Plan, PlanPoint};
-use crate::protocol::ipp::{self as codec, ErrorReply, PtReport};
+use crate::protocol::ipp::{ErrorReply, PtReport};
 use crate::sources::events::Event;
 use crate::util::text::escaped;
 use std::time::Duration;
@@ -228,30 +228,5 @@ impl IppSource {
             return Err(End::Shutdown);
         }
         Ok(false)
-    }
-}
-
-/// A plan step.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(super) enum Op {
-    GoTo(usize),
-    PtMeas(usize),
-}
-
-impl Op {
-    pub(super) fn row(self) -> usize {
-        match self {
-            Op::GoTo(k) | Op::PtMeas(k) => k,
-        }
-    }
-
-    pub(super) fn command(self, pts: &[PlanPoint], clearance: f64) -> String {
-        match self {
-            Op::GoTo(k) => {
-                let p = &pts[k];
-                codec::go_to([0, 1, 2].map(|a| p.p[a] + clearance * p.n[a]))
-            }
-            Op::PtMeas(k) => codec::pt_meas(pts[k].p, pts[k].n),
-        }
     }
 }
