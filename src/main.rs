@@ -197,6 +197,10 @@ struct ProcessArgs {
     /// S-filter nesting index λs in mm: roughness becomes the S-L band.
     #[arg(long = "s-filter")]
     s_filter: Option<f64>,
+    /// λf in mm, the top of the waviness band λc … λf (default 5 × the
+    /// longest cut-off); above it is the long-wave remainder.
+    #[arg(long = "waviness-max")]
+    waviness_max: Option<f64>,
     /// Robust L-filter (Tukey-reweighted diffusion): spikes do not smear.
     #[arg(long)]
     robust: bool,
@@ -420,6 +424,9 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     }
     if let Some(s) = args.s_filter {
         cfg.filter.s_filter_mm = Some(s);
+    }
+    if let Some(f) = args.waviness_max {
+        cfg.filter.waviness_max_mm = Some(f);
     }
     if args.robust {
         cfg.filter.robust = true;

@@ -25,7 +25,7 @@ mod evaluation;
 mod reference;
 
 use checks::{check_filter_settings, check_scan};
-pub use checks::{s_filter_problem, scan_extent};
+pub use checks::{s_filter_problem, scan_extent, waviness_max_problem};
 use evaluation::{diffuse_residual, median_spacing, mesh_of_feet, ms, triangles, Evaluation};
 use reference::{fit_transmission, reference_surface};
 
@@ -51,6 +51,29 @@ pub struct FilterSettings {
     /// [`crate::diffusion::bias_correction`], which cancels most of the
     /// discrete Laplacian's `(h/λ)²` transmission error.
     pub bias_correction: bool,
+    /// λf (mm), the top of the waviness band: waviness is the smooth part
+    /// at λc less the smooth part at λf, and what lies above λf is the
+    /// long-wave remainder. `None`: [`DEFAULT_WAVINESS_MAX_CUTOFFS`] × the
+    /// longest cut-off ([`FilterSettings::waviness_max`]).
+    pub waviness_max_mm: Option<f64>,
+}
+
+/// λf by default, in units of the longest cut-off: a band of a factor 5
+/// holds the waviness a cut-off of the next ISO step up (0.8 → 2.5 → 8 mm
+/// are factors of about 3.2) would call form, so a 3 mm waviness under
+/// λc 0.8 is in it (λf 4 mm).
+pub const DEFAULT_WAVINESS_MAX_CUTOFFS: f64 = 5.0;
+
+impl FilterSettings {
+    /// λf: `waviness_max_mm`, or [`DEFAULT_WAVINESS_MAX_CUTOFFS`] × the
+    /// longest cut-off; `None` without cut-offs.
+    pub fn waviness_max(&self) -> Option<f64> {
+        let longest = self.cutoffs_mm.iter().copied().reduce(f64::max)?;
+        Some(
+            self.waviness_max_mm
+                .unwrap_or(DEFAULT_WAVINESS_MAX_CUTOFFS * longest),
+        )
+    }
 }
 
 impl Default for FilterSettings {
@@ -63,6 +86,7 @@ impl Default for FilterSettings {
             s_filter_mm: None,
             robust: false,
             bias_correction: true,
+            waviness_max_mm: None,
         }
     }
 }
@@ -139,6 +163,13 @@ pub struct FilterOutcome {
     pub(crate) spectral_bound: Option<f64>,
     pub(crate) margin_mm: f64,
     pub evaluated_points: usize,
+    /// `[λc, λf]`: the band the waviness parameters are of.
+    pub waviness_band_mm: [f64; 2],
+    /// The long-wave remainder above λf over the evaluated nodes.
+    pub remainder: Option<Remainder>,
+    /// The longest wavelength the reference surface keeps to 97 % when that
+    /// is shorter than λf (the band is then not whole); `None`: it keeps λf.
+    pub waviness_kept_mm: Option<f64>,
     /// Smooth (long-wave) part per measured node; `None` where not interior.
     pub smooth: Vec<Option<f64>>,
     /// Nodes the areal parameters use (interior and beyond the margin).
@@ -146,6 +177,15 @@ pub struct FilterOutcome {
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
     pub warnings: Vec<String>,
+}
+
+/// What lies above λf on a cut-off's evaluated nodes: the residual diffused
+/// to λf's time, about its area-weighted mean (mm).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Remainder {
+    pub sq: f64,
+    /// The largest distance from the mean.
+    pub max: f64,
 }
 
 /// Wall time per stage (ms).
@@ -168,8 +208,14 @@ pub struct StageTimings {
     pub parameters: f64,
 }
 
-/// Multiples of each cut-off at which the fit's transmission is measured.
+/// Multiples of each cut-off at which the fit's transmission is measured
+/// (and λf besides, [`CutoffTransmission`]).
 pub(crate) const TRANSMISSION_MULTIPLES: [f64; 3] = [1.0, 2.0, 4.0];
+
+/// Above this fraction of a sinusoid of λf removed by the reference (in
+/// either direction, over the longest cut-off's nodes), the waviness band
+/// is not whole: the result names the longest wavelength kept to 97 %.
+pub(crate) const WAVINESS_KEPT_WARNING: f64 = 0.03;
 
 /// Above this fraction of a sinusoid of the longest cut-off removed by the
 /// fit (in either direction), the result carries a warning: the F-operator
@@ -177,8 +223,8 @@ pub(crate) const TRANSMISSION_MULTIPLES: [f64; 3] = [1.0, 2.0, 4.0];
 pub(crate) const TRANSMISSION_WARNING: f64 = 0.10;
 
 /// The fit's transmission at one cut-off: the fraction of a sinusoid of
-/// wavelength λc, 2 λc and 4 λc ([`TRANSMISSION_MULTIPLES`]) it removes,
-/// over the nodes that cut-off evaluates.
+/// wavelength λc, 2 λc and 4 λc ([`TRANSMISSION_MULTIPLES`]) and of λf it
+/// removes, over the nodes that cut-off evaluates.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CutoffTransmission {
     pub cutoff_mm: f64,
@@ -260,6 +306,9 @@ pub struct Processed {
     pub s_filtered: Option<Vec<f64>>,
     /// How the S-filter's time was computed.
     pub s_filter_report: Option<TimeReport>,
+    /// The residual diffused to λf's time per measured node (the smooth
+    /// part above the waviness band); `None` without cut-offs.
+    pub long_wave: Option<Vec<f64>>,
     pub filters: Vec<FilterOutcome>,
     pub factorizations: usize,
     pub(crate) factor_nnz: usize,
@@ -278,6 +327,13 @@ impl Processed {
             None => self.fit.feet[k].residual,
         };
         filter.smooth[k].map(|s| base - s)
+    }
+
+    /// The waviness of `filter` at measured node `k` (`None` where the node
+    /// is not interior): its smooth part less the smooth part at λf.
+    pub fn waviness_at(&self, filter: &FilterOutcome, k: usize) -> Option<f64> {
+        let long = self.long_wave.as_ref().map_or(0.0, |l| l[k]);
+        filter.smooth[k].map(|s| s - long)
     }
 }
 
@@ -356,14 +412,18 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     // Only the transmission needs the fit's normal equations (the
     // parameters alone are 16 bytes a node).
     fit.normal_equations = None;
-    let ((transmission, warning), transmission_ms) = transmission;
+    let (transmission, transmission_ms) = transmission;
     timings.transmission = transmission_ms;
     // One filter per cut-off, so `k` is always there.
-    if let Some((k, w)) = warning {
+    for (k, w) in transmission.warnings {
         if let Some(f) = filtered.filters.get_mut(k) {
             f.warnings.push(w);
         }
     }
+    for f in &mut filtered.filters {
+        f.waviness_kept_mm = transmission.kept_mm;
+    }
+    let transmission = transmission.per_cutoff;
     Ok(Processed {
         nodes,
         points,
@@ -375,6 +435,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
         vertex_area: filtered.vertex_area,
         s_filtered: filtered.s_filtered,
         s_filter_report: filtered.s_filter_report,
+        long_wave: filtered.long_wave,
         filters: filtered.filters,
         factorizations: filtered.factorizations,
         factor_nnz: filtered.factor_nnz,
@@ -416,6 +477,7 @@ struct Filtered {
     vertex_area: Vec<f64>,
     s_filtered: Option<Vec<f64>>,
     s_filter_report: Option<TimeReport>,
+    long_wave: Option<Vec<f64>>,
     filters: Vec<FilterOutcome>,
     factorizations: usize,
     factor_nnz: usize,
@@ -445,6 +507,7 @@ impl FilterStage<'_> {
             vertex_area: Vec::new(),
             s_filtered: None,
             s_filter_report: None,
+            long_wave: None,
             filters: Vec::new(),
             factorizations: 0,
             factor_nnz: 0,
@@ -461,8 +524,13 @@ impl FilterStage<'_> {
                 out.s_filtered = d.values.pop();
                 out.s_filter_report = d.reports.pop();
             }
+            // λf's time comes before λs's, after the cut-offs'.
+            let long = d.values.pop().unwrap_or_default();
+            d.reports.pop();
             let evaluation = Evaluation {
                 residual: out.s_filtered.as_deref().unwrap_or(&residual),
+                long: &long,
+                waviness_max_mm: filter.waviness_max().unwrap_or(f64::INFINITY),
                 s_filter_mm: filter.s_filter_mm,
                 interior: self.interior,
                 mass: &ops.mass,
@@ -499,6 +567,7 @@ impl FilterStage<'_> {
                 outcome.robust = robust;
                 out.filters.push(outcome);
             }
+            out.long_wave = Some(long);
         }
         out.vertex_area = ops.mass;
         Ok(out)

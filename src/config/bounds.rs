@@ -170,6 +170,7 @@ pub const BOUNDS: &[Bound] = &[
     },
     real(&["filter"], "margin_cutoffs", 0.0, 100.0, "cut-offs"),
     positive(&["filter"], "s_filter_mm", MAX_MM, "mm"),
+    positive(&["filter"], "waviness_max_mm", MAX_MM, "mm"),
     real(&["parameters"], "smr_heights_mm", -MAX_MM, MAX_MM, "mm"),
     real(&["parameters"], "smc_ratios_percent", 0.0, 100.0, "%"),
     real(&["parameters"], "sxp_percent", 0.0, 100.0, "%"),

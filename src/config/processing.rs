@@ -183,6 +183,10 @@ pub struct FilterConfig {
     /// The discretisation-bias correction `exp(−t(A + sA²))`.
     #[serde(default = "default_bias_correction")]
     pub bias_correction: bool,
+    /// λf (mm), the top of the waviness band λc … λf; above it is the
+    /// long-wave remainder. Absent: 5 × the longest cut-off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waviness_max_mm: Option<f64>,
 }
 
 fn default_bias_correction() -> bool {
@@ -217,6 +221,7 @@ impl Default for FilterConfig {
             s_filter_mm: None,
             robust: false,
             bias_correction: default_bias_correction(),
+            waviness_max_mm: None,
         }
     }
 }
@@ -271,6 +276,7 @@ impl FilterConfig {
             s_filter_mm: self.s_filter_mm,
             robust: self.robust,
             bias_correction: self.bias_correction,
+            waviness_max_mm: self.waviness_max_mm,
         }
     }
 
@@ -338,6 +344,11 @@ impl FilterConfig {
         if let Some(message) = crate::pipeline::s_filter_problem(self.s_filter_mm, &self.cutoffs_mm)
         {
             return Some(("filter", "s_filter_mm", message));
+        }
+        if let Some(message) =
+            crate::pipeline::waviness_max_problem(self.waviness_max_mm, &self.cutoffs_mm)
+        {
+            return Some(("filter", "waviness_max_mm", message));
         }
         None
     }

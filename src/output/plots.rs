@@ -630,11 +630,8 @@ fn cutoff_fields(p: &Processed, f: &FilterOutcome, head: &str) -> [Field; 2] {
     let l = super::report::cutoff_label(f.cutoff_mm);
     let t = format!("t = {} mm²", sig(f.time, 3));
     // Greyed: not interior, or inside the band the parameters leave out.
-    let shown: Vec<Option<f64>> = f
-        .smooth
-        .iter()
-        .zip(&f.evaluated)
-        .map(|(s, &e)| s.filter(|_| e))
+    let shown: Vec<Option<f64>> = (0..f.smooth.len())
+        .map(|k| p.waviness_at(f, k).filter(|_| f.evaluated[k]))
         .collect();
     let rough: Vec<Option<f64>> = (0..shown.len())
         .map(|k| shown[k].and_then(|_| p.rough_at(f, k)))
@@ -643,7 +640,10 @@ fn cutoff_fields(p: &Processed, f: &FilterOutcome, head: &str) -> [Field; 2] {
     [
         Field {
             name: format!("smooth_{l}"),
-            title: format!("{head}: smooth part (waviness), λc {l} mm, {t}"),
+            title: format!(
+                "{head}: waviness, band λc {l} … λf {} mm, {t}",
+                super::report::cutoff_label(f.waviness_band_mm[1])
+            ),
             note: sq_note(
                 "waviness",
                 f.waviness.as_ref().map(|w| w.Sq),

@@ -15,6 +15,15 @@ pub(crate) fn cutoff_label(c: f64) -> String {
     format!("{c}")
 }
 
+/// ` (band 0.8–4 mm)` for a waviness band `[λc, λf]`; empty for a result
+/// written before the band existed.
+pub(crate) fn band_label(band: Option<[f64; 2]>) -> String {
+    match band {
+        Some([lc, lf]) => format!(" (band {}–{} mm)", cutoff_label(lc), cutoff_label(lf)),
+        None => String::new(),
+    }
+}
+
 /// `points.csv`: one row per measured node in `(i, j)` order, as the header
 /// and then chunks of rows formatted in parallel; the file is their
 /// concatenation (`util::fs::write_atomic_parts` writes them without joining: at
@@ -154,14 +163,19 @@ pub fn summary(r: &ResultRecord) -> String {
             (Some(rough), Some(wavy)) => {
                 let _ = writeln!(
                     s,
-                    "λc {} mm (t = {:.6} mm², {} pts): roughness Sa {:.3} Sq {:.3} Sz {:.3} µm; waviness Sq {:.3} µm",
+                    "λc {} mm (t = {:.6} mm², {} pts): roughness Sa {:.3} Sq {:.3} Sz {:.3} µm; waviness{} Sq {:.3} µm{}",
                     cutoff_label(f.cutoff_mm),
                     f.time,
                     f.evaluated_points,
                     rough.Sa * 1e3,
                     rough.Sq * 1e3,
                     rough.Sz * 1e3,
-                    wavy.Sq * 1e3
+                    band_label(f.waviness_band_mm),
+                    wavy.Sq * 1e3,
+                    match &f.remainder {
+                        Some(r) => format!("; above {} mm Sq {:.3} µm", cutoff_label(r.above_mm), r.Sq * 1e3),
+                        None => String::new(),
+                    }
                 );
             }
             _ => {

@@ -32,6 +32,9 @@ pub(super) fn check_filter_settings(filter: &FilterSettings) -> Result<(), Proce
     if let Some(message) = s_filter_problem(filter.s_filter_mm, cutoffs) {
         return Err(ProcessError::Settings(message));
     }
+    if let Some(message) = waviness_max_problem(filter.waviness_max_mm, cutoffs) {
+        return Err(ProcessError::Settings(message));
+    }
     filter.scheme.check().map_err(ProcessError::Settings)
 }
 
@@ -48,6 +51,25 @@ pub fn s_filter_problem(s_filter_mm: Option<f64>, cutoffs_mm: &[f64]) -> Option<
         format!(
             "the S-filter's λs {s} mm is not shorter than the cut-off {shortest} mm: the S-L band \
              between them would be empty"
+        )
+    })
+}
+
+/// Why λf cannot top the waviness band, if it cannot: it must be a
+/// positive length longer than every cut-off (the band λc … λf is empty
+/// otherwise).
+pub fn waviness_max_problem(waviness_max_mm: Option<f64>, cutoffs_mm: &[f64]) -> Option<String> {
+    let f = waviness_max_mm?;
+    if !(f.is_finite() && f > 0.0) {
+        return Some(format!(
+            "the waviness band's top λf {f} mm is not a positive length"
+        ));
+    }
+    let longest = cutoffs_mm.iter().copied().reduce(f64::max)?;
+    (f <= longest).then(|| {
+        format!(
+            "the waviness band's top λf {f} mm is not longer than the cut-off {longest} mm: the \
+             band λc … λf between them would be empty"
         )
     })
 }

@@ -20,8 +20,9 @@ pub(super) fn triangles(mesh: &LatticeMesh) -> Vec<[u32; 3]> {
     triangles
 }
 
-/// The residual diffused to the time of every cut-off (`None` without
-/// cut-offs).
+/// The residual diffused to the time of every cut-off, then λf's (the top
+/// of the waviness band, one more time of the same solve), then λs's if
+/// there is an S-filter (`None` without cut-offs).
 pub(super) fn diffuse_residual(
     ops: &Operators,
     residual: &[f64],
@@ -31,8 +32,10 @@ pub(super) fn diffuse_residual(
     let times: Vec<f64> = filter
         .cutoffs_mm
         .iter()
-        .chain(&filter.s_filter_mm)
-        .map(|&c| time_for_cutoff(c))
+        .copied()
+        .chain(filter.waviness_max())
+        .chain(filter.s_filter_mm)
+        .map(time_for_cutoff)
         .collect();
     if filter.cutoffs_mm.is_empty() {
         return Ok(None);
@@ -47,6 +50,9 @@ pub(super) struct Evaluation<'a> {
     /// The surface the rough part is taken from: the residual, or the
     /// S-filtered residual with an S-filter.
     pub(super) residual: &'a [f64],
+    /// The residual diffused to λf: what the waviness band stops at.
+    pub(super) long: &'a [f64],
+    pub(super) waviness_max_mm: f64,
     pub(super) s_filter_mm: Option<f64>,
     pub(super) interior: &'a [bool],
     pub(super) mass: &'a [f64],
@@ -57,7 +63,9 @@ pub(super) struct Evaluation<'a> {
 }
 
 impl Evaluation<'_> {
-    /// Roughness and waviness of one cut-off from its smooth part.
+    /// Roughness and waviness (the band λc … λf: the smooth part less the
+    /// smooth part at λf) of one cut-off from its smooth part, and the
+    /// long-wave remainder above λf on the same nodes.
     pub(super) fn outcome(
         &self,
         cutoff: f64,
@@ -75,11 +83,16 @@ impl Evaluation<'_> {
             .zip(smooth_all)
             .map(|(r, s)| r - s)
             .collect();
+        let band: Vec<f64> = smooth_all
+            .iter()
+            .zip(self.long)
+            .map(|(s, l)| s - l)
+            .collect();
         // The two components' parameters are independent: one per core.
         let parameters = |heights: &[f64]| {
             areal_parameters(heights, self.mass, evaluated, &self.facets, self.parameters)
         };
-        let (roughness, waviness) = rayon::join(|| parameters(&rough), || parameters(smooth_all));
+        let (roughness, waviness) = rayon::join(|| parameters(&rough), || parameters(&band));
         FilterOutcome {
             cutoff_mm: cutoff,
             s_filter_mm: self.s_filter_mm,
@@ -93,6 +106,9 @@ impl Evaluation<'_> {
             spectral_bound: report.spectral_bound,
             margin_mm,
             evaluated_points,
+            waviness_band_mm: [cutoff, self.waviness_max_mm],
+            remainder: remainder(self.long, self.mass, region),
+            waviness_kept_mm: None,
             evaluated: region.to_vec(),
             smooth: smooth_all
                 .iter()
@@ -129,6 +145,26 @@ impl Evaluation<'_> {
         }
         warnings
     }
+}
+
+/// The area-weighted RMS of `long` about its mean over the region, and its
+/// largest distance from that mean (`None`: no evaluated node with area).
+fn remainder(long: &[f64], mass: &[f64], region: &[bool]) -> Option<Remainder> {
+    let nodes = || {
+        long.iter()
+            .zip(mass)
+            .zip(region)
+            .filter(|(_, &e)| e)
+            .map(|((&h, &m), _)| (h, m))
+    };
+    let area: f64 = nodes().map(|(_, m)| m).sum();
+    if !(area > 0.0) {
+        return None;
+    }
+    let mean = nodes().map(|(h, m)| h * m).sum::<f64>() / area;
+    let sq = (nodes().map(|(h, m)| m * (h - mean).powi(2)).sum::<f64>() / area).sqrt();
+    let max = nodes().map(|(h, _)| (h - mean).abs()).fold(0.0, f64::max);
+    Some(Remainder { sq, max })
 }
 
 pub(super) fn ms(t0: Instant) -> f64 {

@@ -178,10 +178,10 @@ pub(super) fn nominal_reference(
 }
 
 /// The fit settings with `ControlPoints::Auto` replaced by the degree and
-/// counts the longest cut-off calls for (`surface::auto`).
+/// counts the waviness band's top λf calls for (`surface::auto`).
 pub(super) fn resolved_fit(scan: &Scan, settings: &ProcessSettings) -> FitSettings {
     let fit = &settings.fit;
-    let longest = settings.filter.cutoffs_mm.iter().copied().reduce(f64::max);
+    let longest = settings.filter.waviness_max();
     let (degree, (ncu, ncv)) = match fit.control_points {
         ControlPoints::Explicit(a, b) => (fit.degree, (a, b)),
         ControlPoints::Plane => return fit.clone(),
@@ -203,12 +203,24 @@ pub(super) fn resolved_fit(scan: &Scan, settings: &ProcessSettings) -> FitSettin
     }
 }
 
-/// The fit's transmission at every cut-off, over the nodes each evaluates
-/// (all measured nodes where it evaluates none), and the warning of
-/// [`TRANSMISSION_WARNING`] with the index of the longest cut-off it
-/// belongs to. A failure to compute it (the fit's own normal equations
-/// were solvable, so this does not happen in practice) is a warning, not a
-/// lost result.
+/// What [`fit_transmission`] found: the removed fractions per cut-off,
+/// the warnings with the index of the filter each belongs to, and the
+/// longest wavelength the reference keeps to 97 % when that is short of
+/// λf.
+pub(super) struct Transmission {
+    pub(super) per_cutoff: Vec<CutoffTransmission>,
+    pub(super) warnings: Vec<(usize, String)>,
+    pub(super) kept_mm: Option<f64>,
+}
+
+/// The fit's transmission at every cut-off (λc, 2 λc, 4 λc and λf), over
+/// the nodes each evaluates (all measured nodes where it evaluates none);
+/// the warning of [`TRANSMISSION_WARNING`] for the longest cut-off, and
+/// that of [`WAVINESS_KEPT_WARNING`] when the reference takes more than
+/// 3 % of λf, naming the longest wavelength it keeps to 97 %
+/// ([`kept_wavelength`]). A failure to compute it (the fit's own normal
+/// equations were solvable, so this does not happen in practice) is a
+/// warning, not a lost result.
 pub(super) fn fit_transmission(
     scan: &Scan,
     fit: &Fit,
@@ -216,43 +228,54 @@ pub(super) fn fit_transmission(
     points: &[[f64; 3]],
     filter: &FilterSettings,
     regions: &[Vec<bool>],
-) -> (Vec<CutoffTransmission>, Option<(usize, String)>) {
+) -> Transmission {
     let cutoffs = &filter.cutoffs_mm;
+    let mut out = Transmission {
+        per_cutoff: Vec::new(),
+        warnings: Vec::new(),
+        kept_mm: None,
+    };
     let longest = (0..cutoffs.len()).max_by(|&a, &b| cutoffs[a].total_cmp(&cutoffs[b]));
-    let Some(longest) = longest else {
-        return (Vec::new(), None);
+    let (Some(longest), Some(waviness_max)) = (longest, filter.waviness_max()) else {
+        return out;
     };
     let everywhere = vec![true; fit.feet.len()];
+    let nodes_of = |region: &'_ [bool]| -> bool { region.contains(&true) };
     let probes: Vec<Probe> = cutoffs
         .iter()
         .zip(regions)
         .flat_map(|(&cutoff, region)| {
-            let nodes = match region.contains(&true) {
+            let nodes = match nodes_of(region) {
                 true => &region[..],
                 false => &everywhere[..],
             };
-            TRANSMISSION_MULTIPLES.map(|m| Probe {
-                wavelength_mm: m * cutoff,
-                nodes,
-            })
+            TRANSMISSION_MULTIPLES
+                .iter()
+                .map(move |m| m * cutoff)
+                .chain([waviness_max])
+                .map(move |wavelength_mm| Probe {
+                    wavelength_mm,
+                    nodes,
+                })
         })
         .collect();
-    let removed = match nominal {
-        None => removed_fractions(scan, fit, &probes),
+    let removed_of = |probes: &[Probe]| match nominal {
+        None => removed_fractions(scan, fit, probes),
         Some(n) => Ok(match &n.alignment {
-            None => none_removed(&probes),
-            Some(a) => rigid_removed(scan, points, &fit.feet, a, &probes),
+            None => none_removed(probes),
+            Some(a) => rigid_removed(scan, points, &fit.feet, a, probes),
         }),
     };
-    let removed = match removed {
+    let removed = match removed_of(&probes) {
         Ok(r) => r,
         Err(e) => {
             let warning = format!("the fit's transmission could not be computed: {e}");
-            return (Vec::new(), Some((cutoffs.len() - 1, warning)));
+            out.warnings.push((cutoffs.len() - 1, warning));
+            return out;
         }
     };
-    let per_cutoff = TRANSMISSION_MULTIPLES.len();
-    let transmission: Vec<CutoffTransmission> = cutoffs
+    let per_cutoff = TRANSMISSION_MULTIPLES.len() + 1;
+    out.per_cutoff = cutoffs
         .iter()
         .zip(removed.chunks(per_cutoff))
         .map(|(&cutoff_mm, r)| CutoffTransmission {
@@ -268,8 +291,77 @@ pub(super) fn fit_transmission(
         (None, _) => "fit with fewer control points (control_points = \"auto\")",
         (Some(_), _) => "the patch is too small for the alignment to leave that wavelength alone",
     };
-    let warning = transmission_warning(&transmission[longest].removed[0], hint);
-    (transmission, warning.map(|w| (longest, w)))
+    let at_longest = &out.per_cutoff[longest].removed;
+    if let Some(w) = transmission_warning(&at_longest[0], hint) {
+        out.warnings.push((longest, w));
+    }
+    let at_top = worst(&at_longest[per_cutoff - 1]);
+    if at_top.is_some_and(|r| r > WAVINESS_KEPT_WARNING) {
+        let region = match nodes_of(&regions[longest]) {
+            true => &regions[longest][..],
+            false => &everywhere[..],
+        };
+        let kept = kept_wavelength(waviness_max, region, |p| removed_of(p).ok());
+        out.kept_mm = Some(kept);
+        out.warnings.push((
+            longest,
+            format!(
+                "the reference surface removes {:.1} % of a sinusoid of λf = {waviness_max} mm, the \
+                 top of the waviness band: it keeps 97 % only up to {} mm, so the waviness \
+                 parameters are low for wavelengths between that and λf (the patch is too small \
+                 for the form and λf together); a CAD reference (--cad, [reference] surface = \
+                 \"cad\") removes the limit, a shorter waviness_max_mm narrows the band to what \
+                 the fit keeps",
+                at_top.unwrap_or(0.0) * 100.0,
+                super::checks::four_digits(kept),
+            ),
+        ));
+    }
+    out
+}
+
+/// The larger of the removed fractions along u and v.
+fn worst(r: &Removed) -> Option<f64> {
+    [r.u, r.v].into_iter().flatten().reduce(f64::max)
+}
+
+/// Ratio of the wavelength ladder [`kept_wavelength`] walks down from λf.
+const KEPT_LADDER_RATIO: f64 = 0.9;
+/// Rungs of that ladder: down to 0.9⁴⁰ ≈ 1.5 % of λf.
+const KEPT_LADDER_RUNGS: usize = 40;
+
+/// The longest wavelength below λf whose sinusoid the reference removes at
+/// most [`WAVINESS_KEPT_WARNING`] of (in both directions, over `region`):
+/// a ladder of wavelengths λf·0.9ᵏ probed in one solve, the first rung
+/// that passes and the one above it interpolated linearly in the removed
+/// fraction. The removal falls with the wavelength on every reference
+/// freeformd fits, so the first passing rung is the answer to 10 %, the
+/// interpolation to about 1 %.
+fn kept_wavelength(
+    waviness_max: f64,
+    region: &[bool],
+    removed_of: impl Fn(&[Probe]) -> Option<Vec<Removed>>,
+) -> f64 {
+    let ladder: Vec<Probe> = (0..=KEPT_LADDER_RUNGS)
+        .map(|k| Probe {
+            wavelength_mm: waviness_max * KEPT_LADDER_RATIO.powi(k as i32),
+            nodes: region,
+        })
+        .collect();
+    let Some(removed) = removed_of(&ladder) else {
+        return 0.0;
+    };
+    let fractions: Vec<f64> = removed.iter().map(|r| worst(r).unwrap_or(0.0)).collect();
+    let Some(k) = fractions.iter().position(|&r| r <= WAVINESS_KEPT_WARNING) else {
+        return ladder[KEPT_LADDER_RUNGS].wavelength_mm;
+    };
+    if k == 0 {
+        return waviness_max;
+    }
+    let (above, below) = (fractions[k - 1], fractions[k]);
+    let (l_above, l_below) = (ladder[k - 1].wavelength_mm, ladder[k].wavelength_mm);
+    let s = ((WAVINESS_KEPT_WARNING - below) / (above - below)).clamp(0.0, 1.0);
+    l_below + s * (l_above - l_below)
 }
 
 /// The warning when the fit removes more than [`TRANSMISSION_WARNING`] of a

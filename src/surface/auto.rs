@@ -1,29 +1,37 @@
 //! `control_points = "auto"`: the shape of the reference surface (degree
-//! and control points per lattice direction) chosen from the longest
-//! cut-off and the patch, so that the F-operator removes form and leaves
-//! the texture the L-filter is about to separate.
+//! and control points per lattice direction) chosen from the top of the
+//! waviness band λf (`[filter] waviness_max_mm`) and the patch, so that the
+//! F-operator removes form and leaves in the residual everything the
+//! filters separate: roughness below λc and waviness from λc to λf.
 //!
 //! The rule, per direction:
-//! 1. Start from the knot spacing of [`AUTO_KNOT_SPACING_CUTOFFS`] × the
-//!    longest cut-off λc: as many spans of the fit's degree as the mean
-//!    lattice line holds. On a patch many spans long this keeps every
-//!    wavelength up to about 3 λc in the residual.
+//! 1. Start from the knot spacing of [`AUTO_KNOT_SPACING_WAVINESS_MAX`] ×
+//!    λf: as many spans of the fit's degree as the mean lattice line
+//!    holds. On a patch many spans long this keeps 99.6 % of a sinusoid of
+//!    λf (and more of every shorter one) in the residual.
 //! 2. On a short patch few spans are left, and a spline of few spans
 //!    follows a long sinusoid like a polynomial: one bicubic span over a
 //!    4 mm patch removes half of a 2.5 mm sinusoid. So the candidates are
 //!    tried from the richest down (fewer spans, then one span of a lower
 //!    degree, down to a straight line), and the first that removes at most
-//!    [`AUTO_MAX_REMOVED`] of a sinusoid of λc is taken.
+//!    [`AUTO_MAX_REMOVED`] of a sinusoid of λf is taken.
 //! 3. "Removes" is computed, not assumed: the least-squares fit of a
-//!    sinusoid of λc (sine and cosine phases) on this direction's own
+//!    sinusoid of λf (sine and cosine phases) on this direction's own
 //!    chord-length parameters with the knots the fit will use. For a
 //!    complete lattice the fit is separable, so this is exactly what the
 //!    surface fit does to a sinusoid along this direction on a flat patch;
-//!    `fit.transmission` in result.json then reports what the real fit did.
+//!    `fit.transmission` in result.json then reports what the real fit did
+//!    (and warns, naming the longest wavelength it keeps to 97 %, when it
+//!    removes more than 3 % of λf).
+//! 4. A direction along which the patch is curved ([`curved_directions`])
+//!    stops at one span of degree 2: a straight line there is no answer,
+//!    it leaves the form in the band. On a curved patch too small for its
+//!    form and λf together the quadratic is taken anyway and the result
+//!    says what it keeps; a CAD reference (`surface = "cad"`) has no such
+//!    limit.
 //!
-//! A straight line is the floor: a plane is the least any F-operator
-//! removes. When even it removes more than the bound (a patch shorter than
-//! about twice λc), the result's transmission warning says so.
+//! A straight line is the floor of a flat direction: a plane is the least
+//! any F-operator removes.
 
 use super::parameterisation::{
     averaging_knots, basis_matrix, lattice_parameters, mean_line_lengths,
@@ -31,24 +39,34 @@ use super::parameterisation::{
 use crate::scan::Scan;
 use std::f64::consts::PI;
 
-/// Knot spacing the automatic fit starts from, in units of the longest
-/// cut-off.
+/// Knot spacing the automatic fit starts from, in units of λf (the top of
+/// the waviness band).
 ///
 /// A least-squares cubic spline with knot spacing Δ acts on a sinusoid of
 /// wavelength λ almost like the ideal low-pass of the cardinal spline
 /// projection, `R(ω) = sinc⁸(ω/2) / Σ_k sinc⁸(ω/2 + πk)` with
-/// `ω = 2πΔ/λ`: it removes half of λ = 2Δ, nearly all of λ ≥ 3Δ and
-/// nearly none of λ ≤ 1.5Δ. With Δ = 2 λc the reference keeps every
-/// wavelength up to about 3 λc in the residual (4 λc half), so the L-filter
-/// sees the whole band it separates, and the fit still follows form on
-/// scales longer than about 6 λc (3Δ).
-pub const AUTO_KNOT_SPACING_CUTOFFS: f64 = 2.0;
+/// `ω = 2πΔ/λ`: it removes half of λ = 2Δ, 1.7 % of λ = 1.6Δ and 0.4 % of
+/// λ = 1.5Δ. With Δ = λf/1.5 the reference keeps 99.6 % of λf where the
+/// patch holds many spans, leaving room for what a finite patch adds, and
+/// still follows form on scales longer than about 2 λf (3Δ).
+pub const AUTO_KNOT_SPACING_WAVINESS_MAX: f64 = 1.0 / 1.5;
 
-/// The largest fraction of a sinusoid of the longest cut-off the automatic
-/// fit may remove along a direction (half the 10 % at which a result is
-/// warned about, leaving room for what the estimate on the lattice
-/// parameters does not see: curvature, holes, the evaluated region).
-pub(crate) const AUTO_MAX_REMOVED: f64 = 0.05;
+/// The largest fraction of a sinusoid of λf the automatic fit may remove
+/// along a direction: below the 3 % at which a result is warned about
+/// (the band's 97 %), leaving room for what the estimate on the lattice
+/// parameters does not see: curvature, holes, the evaluated region.
+pub(crate) const AUTO_MAX_REMOVED: f64 = 0.025;
+
+/// A direction is curved when the quadratic form along it over the least-
+/// squares plane (its RMS over the nodes) exceeds this many times what the
+/// quadratic leaves (texture and waviness), and at least
+/// [`CURVED_FORM_FLOOR_MM`]: then the form is larger than the texture the
+/// band is about, and a plane would leave it in the band.
+pub(crate) const CURVED_FORM_RATIO: f64 = 1.0;
+
+/// Below this RMS (mm) a quadratic form is rounding, not curvature: a
+/// synthetic plane without texture is flat.
+pub(crate) const CURVED_FORM_FLOOR_MM: f64 = 1e-7;
 
 /// What `ControlPoints::Auto` resolves to.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -56,50 +74,111 @@ pub struct AutoShape {
     /// Degree in u and v (at most the configured degree).
     pub degree: (usize, usize),
     pub control_points: (usize, usize),
-    /// The estimated fraction of a sinusoid of the longest cut-off removed
-    /// along u and v (`None`: no cut-off, or too few nodes to tell).
+    /// The estimated fraction of a sinusoid of λf removed along u and v
+    /// (`None`: no band, or too few nodes to tell).
     pub removed: (Option<f64>, Option<f64>),
+    /// Whether the patch curves along u and v ([`curved_directions`]).
+    pub curved: (bool, bool),
 }
 
 /// The shape of `ControlPoints::Auto` for this scan, the configured degree
-/// (the largest tried) and the longest cut-off. Without a cut-off the
-/// surface is a single patch of the configured degree.
-pub fn auto_shape(
-    scan: &Scan,
-    degree: (usize, usize),
-    longest_cutoff_mm: Option<f64>,
-) -> AutoShape {
-    let cutoff = longest_cutoff_mm.filter(|c| c.is_finite() && *c > 0.0);
+/// (the largest tried) and the longest wavelength the residual must keep,
+/// λf. Without one the surface is a single patch of the configured degree.
+pub fn auto_shape(scan: &Scan, degree: (usize, usize), waviness_max_mm: Option<f64>) -> AutoShape {
+    let kept = waviness_max_mm.filter(|c| c.is_finite() && *c > 0.0);
     let (length_u, length_v) = mean_line_lengths(scan);
     let params = lattice_parameters(scan).ok();
-    let direction = |length: f64, degree: usize, nodes: usize, params: Option<&[f64]>| {
-        let line = Line {
-            length,
-            nodes,
-            params,
-        };
-        match cutoff {
-            Some(c) if length.is_finite() && length > 0.0 => line.choose(degree, c),
-            _ => (degree, line.capped(degree + 1), None),
-        }
+    let curved = match kept {
+        Some(_) => curved_directions(scan),
+        None => (false, false),
     };
+    let direction =
+        |length: f64, degree: usize, nodes: usize, params: Option<&[f64]>, curved: bool| {
+            let line = Line {
+                length,
+                nodes,
+                params,
+            };
+            match kept {
+                Some(c) if length.is_finite() && length > 0.0 => line.choose(degree, c, curved),
+                _ => (degree, line.capped(degree + 1), None),
+            }
+        };
     let u = direction(
         length_u,
         degree.0,
         scan.nu,
         params.as_ref().map(|p| &p.0[..]),
+        curved.0,
     );
     let v = direction(
         length_v,
         degree.1,
         scan.nv,
         params.as_ref().map(|p| &p.1[..]),
+        curved.1,
     );
     AutoShape {
         degree: (u.0, v.0),
         control_points: (u.1, v.1),
         removed: (u.2, v.2),
+        curved,
     }
+}
+
+/// Along which lattice directions (i, j) the patch is curved: the heights
+/// over the least-squares plane are fitted by a quadratic in the
+/// normalised lattice indices, `a + b x + c y + d x² + e xy + f y²`; the
+/// form along i is `d x² + e xy / 2`, along j `f y² + e xy / 2` (each less
+/// its mean), and a direction is curved when that form's RMS exceeds
+/// [`CURVED_FORM_RATIO`] × the RMS of what the quadratic leaves and
+/// [`CURVED_FORM_FLOOR_MM`]. Cheap (one plane, one 6 × 6 solve) and blind
+/// to form that is not quadratic over the patch, which on a patch small
+/// enough for the question to arise is all there is to see.
+pub(crate) fn curved_directions(scan: &Scan) -> (bool, bool) {
+    let Ok(plane) = super::plane::fit_plane(scan) else {
+        return (false, false);
+    };
+    let scale = |k: usize, n: usize| k as f64 / (n.max(2) - 1) as f64 - 0.5;
+    let xy: Vec<(f64, f64)> = scan
+        .iter_measured()
+        .map(|(i, j, _)| (scale(i, scan.nu), scale(j, scan.nv)))
+        .collect();
+    let heights: Vec<f64> = plane.feet.iter().map(|f| f.residual).collect();
+    let basis = |(x, y): (f64, f64)| [1.0, x, y, x * x, x * y, y * y];
+    let mut gram = nalgebra::Matrix6::<f64>::zeros();
+    let mut rhs = nalgebra::Vector6::<f64>::zeros();
+    for (&p, &h) in xy.iter().zip(&heights) {
+        let b = nalgebra::Vector6::from(basis(p));
+        gram += b * b.transpose();
+        rhs += b * h;
+    }
+    let Some(coef) = gram.cholesky().map(|c| c.solve(&rhs)) else {
+        return (false, false);
+    };
+    let n = xy.len().max(1) as f64;
+    let rms_about_mean = |values: &[f64]| {
+        let mean = values.iter().sum::<f64>() / n;
+        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt()
+    };
+    let along_i: Vec<f64> = xy
+        .iter()
+        .map(|&(x, y)| coef[3] * x * x + 0.5 * coef[4] * x * y)
+        .collect();
+    let along_j: Vec<f64> = xy
+        .iter()
+        .map(|&(x, y)| coef[5] * y * y + 0.5 * coef[4] * x * y)
+        .collect();
+    let rest: Vec<f64> = xy
+        .iter()
+        .zip(&heights)
+        .map(|(&p, h)| h - basis(p).iter().zip(coef.iter()).map(|(a, c)| a * c).sum::<f64>())
+        .collect();
+    let threshold = (CURVED_FORM_RATIO * rms_about_mean(&rest)).max(CURVED_FORM_FLOOR_MM);
+    (
+        rms_about_mean(&along_i) > threshold,
+        rms_about_mean(&along_j) > threshold,
+    )
 }
 
 /// One lattice direction: its mean line length, node count and chord-length
@@ -117,17 +196,23 @@ impl Line<'_> {
         count.min(self.nodes.max(2))
     }
 
-    /// (degree, control points, estimated removal at `cutoff`): the first
-    /// candidate within [`AUTO_MAX_REMOVED`], or the last (a line).
-    fn choose(&self, degree: usize, cutoff: f64) -> (usize, usize, Option<f64>) {
-        let spans = ((self.length / (AUTO_KNOT_SPACING_CUTOFFS * cutoff)).floor() as usize).max(1);
+    /// (degree, control points, estimated removal at `kept`): the first
+    /// candidate within [`AUTO_MAX_REMOVED`], or the last (a line; on a
+    /// curved direction one span of degree 2).
+    fn choose(&self, degree: usize, kept: f64, curved: bool) -> (usize, usize, Option<f64>) {
+        let spacing = AUTO_KNOT_SPACING_WAVINESS_MAX * kept;
+        let spans = ((self.length / spacing).floor() as usize).max(1);
+        let floor = match curved {
+            true => 2.min(degree.max(1)),
+            false => 1,
+        };
         let mut last = None;
-        for (d, n) in candidates(degree, spans) {
+        for (d, n) in candidates(degree, spans).filter(|&(d, _)| d >= floor) {
             let n = self.capped(n);
             let d = d.min(n - 1);
             let removed = self
                 .params
-                .and_then(|t| removed_1d(t, self.length, d, n, cutoff));
+                .and_then(|t| removed_1d(t, self.length, d, n, kept));
             last = Some((d, n, removed));
             if removed.is_none_or(|r| r <= AUTO_MAX_REMOVED) {
                 break;
@@ -136,7 +221,6 @@ impl Line<'_> {
         last.unwrap_or((degree, self.capped(degree + 1), None))
     }
 }
-
 /// (degree, control points) from the richest down: `spans` spans of
 /// `degree`, fewer spans, then one span of each lower degree down to 1.
 fn candidates(degree: usize, spans: usize) -> impl Iterator<Item = (usize, usize)> {

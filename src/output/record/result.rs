@@ -325,9 +325,34 @@ pub struct FilterRecord {
     pub(crate) spectral_bound_per_mm2: Option<f64>,
     pub(crate) margin_mm: f64,
     pub evaluated_points: usize,
+    /// `[λc, λf]`: the waviness parameters are of this band (absent from
+    /// results written before it existed, whose waviness was everything
+    /// above λc).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waviness_band_mm: Option<[f64; 2]>,
+    /// The longest wavelength the reference surface keeps to 97 %, when it
+    /// is shorter than λf: the band is not whole (absent: it is).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waviness_kept_mm: Option<f64>,
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
+    /// What lies above λf on the same nodes: the long-wave remainder, not
+    /// waviness (absent: no evaluated node, or an older result).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remainder: Option<RemainderRecord>,
     pub warnings: Vec<String>,
+}
+
+/// `remainder` of a filter: the residual diffused to λf's time over the
+/// evaluated nodes, about its area-weighted mean (mm).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RemainderRecord {
+    /// λf: the remainder is what lies above it.
+    pub above_mm: f64,
+    #[allow(non_snake_case)]
+    pub Sq: f64,
+    /// The largest distance from the mean.
+    pub max: f64,
 }
 
 /// The level heights and material ratios are taken about.
@@ -567,8 +592,15 @@ fn filter_records(p: &Processed, laplacian: MassKind) -> Vec<FilterRecord> {
             spectral_bound_per_mm2: f.spectral_bound,
             margin_mm: f.margin_mm,
             evaluated_points: f.evaluated_points,
+            waviness_band_mm: Some(f.waviness_band_mm),
+            waviness_kept_mm: f.waviness_kept_mm,
             roughness: f.roughness.clone(),
             waviness: f.waviness.clone(),
+            remainder: f.remainder.map(|r| RemainderRecord {
+                above_mm: f.waviness_band_mm[1],
+                Sq: r.sq,
+                max: r.max,
+            }),
             warnings: f.warnings.clone(),
         })
         .collect()

@@ -26,6 +26,13 @@ pub struct FitSummary {
 pub struct FilterSummary {
     pub cutoff_mm: f64,
     pub evaluated_points: usize,
+    /// `[λc, λf]`, the band of the waviness parameters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waviness_band_mm: Option<[f64; 2]>,
+    /// The longest wavelength the reference keeps to 97 % when shorter
+    /// than λf: the band is not whole (result.json's warning says more).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waviness_kept_mm: Option<f64>,
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
 }
@@ -198,6 +205,8 @@ impl FilterSummary {
         FilterSummary {
             cutoff_mm: f.cutoff_mm,
             evaluated_points: f.evaluated_points,
+            waviness_band_mm: f.waviness_band_mm,
+            waviness_kept_mm: f.waviness_kept_mm,
             roughness: f.roughness.clone(),
             waviness: f.waviness.clone(),
         }
@@ -262,6 +271,9 @@ pub(crate) mod tests {
                 spectral_bound_per_mm2: None,
                 margin_mm: 0.4,
                 evaluated_points: 3,
+                waviness_band_mm: Some([0.8, 4.0]),
+                waviness_kept_mm: None,
+                remainder: None,
                 roughness: Some(ArealParameters {
                     Sa: 0.0001,
                     Sq: 0.0002,
