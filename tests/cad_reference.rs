@@ -9,13 +9,14 @@
 //! every direction, Sq 1 µm) and a waviness (2 µm amplitude, 3 mm along y:
 //! 7 whole periods) along the exact normal, so the exact residual is that
 //! field. With λc = 1.5 mm (about 10 node spacings) the texture lies
-//! below the cut-off and the waviness above it. "Waviness" is, as the code
-//! defines it today, the smooth part of the L-filter at λc; so the fields
-//! put in are compared as the ISO Gaussian passes them: each sinusoid
-//! times exp(−π(α λc/λ)²) in the smooth part and the rest in the rough
-//! part, λ its wavelength along the surface (the metric of the face at the
-//! node), and Sq taken over the nodes the filter evaluates. The Gaussian
-//! passes 84 % of the 3 mm waviness and 1 % or less of the texture, so
+//! below the cut-off and the waviness above it. Waviness is the band λc …
+//! λf (issue 24, item 2; λf the default 5 λc = 7.5 mm): the smooth part at
+//! λc less the smooth part at λf. So the fields put in are compared as the
+//! ISO Gaussians pass them: each sinusoid times exp(−π(α λc/λ)²) −
+//! exp(−π(α λf/λ)²) in the waviness and times 1 − exp(−π(α λc/λ)²) in the
+//! rough part, λ its wavelength along the surface (the metric of the face
+//! at the node), and Sq taken over the nodes the filter evaluates. The band
+//! passes 83 % of the 3 mm waviness and 1 % or less of the texture, so
 //! both tolerances test the reference, not the filter's shape.
 
 mod common;
@@ -39,6 +40,8 @@ use std::process::Command;
 const NU: usize = 200;
 const NV: usize = 140;
 const CUTOFF: f64 = 1.5;
+/// λf, the top of the waviness band: the default 5 × λc.
+const TOP: f64 = 7.5;
 
 fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("freeformd-cad-{}-{name}", std::process::id()));
@@ -75,22 +78,25 @@ fn components() -> Vec<([f64; 2], f64, f64)> {
     c
 }
 
-/// The field at node (i, j): raw, and its ISO Gaussian smooth part.
+/// The field at node (i, j): raw, and its ISO Gaussian smooth part at λc,
+/// and the band λc … λf.
 fn field(c: &[([f64; 2], f64, f64)], u: f64, v: f64) -> (f64, f64) {
     let (x, y) = (LX * u, LY * v);
     // The metric of z(x, y): κ² = |k|² − (k·∇z)² / (1 + |∇z|²).
     let (_, su, sv, _) = exact(u, v);
     let g = [su[2] / LX, sv[2] / LY];
     let g2 = 1.0 + g[0] * g[0] + g[1] * g[1];
-    let (mut raw, mut smooth) = (0.0, 0.0);
+    let (mut raw, mut smooth, mut band) = (0.0, 0.0, 0.0);
     for &(k, a, phase) in c {
         let kg = k[0] * g[0] + k[1] * g[1];
         let kappa = (k[0] * k[0] + k[1] * k[1] - kg * kg / g2).sqrt();
         let value = a * (k[0] * x + k[1] * y + phase).cos();
         raw += value;
-        smooth += gaussian_transmission(CUTOFF, 2.0 * PI / kappa) * value;
+        let at_cutoff = gaussian_transmission(CUTOFF, 2.0 * PI / kappa);
+        smooth += at_cutoff * value;
+        band += (at_cutoff - gaussian_transmission(TOP, 2.0 * PI / kappa)) * value;
     }
-    (raw, smooth)
+    (raw, smooth, band)
 }
 
 fn uv(i: usize, j: usize) -> (f64, f64) {
@@ -124,17 +130,18 @@ fn settings(path: &Path, face: Option<usize>, align: Align) -> ProcessSettings {
     }
 }
 
-/// Measured and expected roughness and waviness Sq (mm) over the nodes
-/// the filter evaluated.
+/// Measured and expected roughness and waviness Sq (mm, waviness of the
+/// band λc … λf) over the nodes the filter evaluated.
 fn sq(p: &Processed) -> [(f64, f64); 2] {
     let c = components();
     let f = &p.filters[0];
+    assert_eq!(f.waviness_band_mm, [CUTOFF, TOP]);
     let (mut rough, mut smooth) = (Vec::new(), Vec::new());
     for &(i, j) in &p.nodes {
         let (u, v) = uv(i, j);
-        let (raw, s) = field(&c, u, v);
+        let (raw, s, band) = field(&c, u, v);
         rough.push(raw - s);
-        smooth.push(s);
+        smooth.push(band);
     }
     let evaluated = |v: usize| f.evaluated[v];
     let (facets, ps) = (Facets::NONE, ParameterSettings::default());

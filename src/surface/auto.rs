@@ -172,7 +172,13 @@ pub(crate) fn curved_directions(scan: &Scan) -> (bool, bool) {
     let rest: Vec<f64> = xy
         .iter()
         .zip(&heights)
-        .map(|(&p, h)| h - basis(p).iter().zip(coef.iter()).map(|(a, c)| a * c).sum::<f64>())
+        .map(|(&p, h)| {
+            h - basis(p)
+                .iter()
+                .zip(coef.iter())
+                .map(|(a, c)| a * c)
+                .sum::<f64>()
+        })
         .collect();
     let threshold = (CURVED_FORM_RATIO * rms_about_mean(&rest)).max(CURVED_FORM_FLOOR_MM);
     (
@@ -265,27 +271,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_long_patch_keeps_knots_two_cutoffs_apart() {
-        // 40 mm by 20 mm at 0.1 mm, λc 0.8: spans of 1.6 mm at least, 25
-        // and 12 of them; a 1.6 mm spline removes about 1 % of 0.8 mm.
-        let a = auto_shape(&Scan::flat(401, 201, 0.1), (3, 3), Some(0.8));
-        assert_eq!((a.degree, a.control_points), ((3, 3), (28, 15)));
+    fn a_long_patch_keeps_97_5_percent_of_lambda_f_with_fewer_spans_than_the_cardinal_spacing() {
+        // 40 mm by 20 mm at 0.1 mm, λf 4 mm (λc 0.8): spans of 2.67 mm at
+        // most (15 and 7), but the ends of a finite line take far more of
+        // λf than the cardinal formula's 0.4 %, so fewer spans keep 97.5 %
+        // of it: 4 cubic spans along the 40 mm, one quadratic along 20.
+        let a = auto_shape(&Scan::flat(401, 201, 0.1), (3, 3), Some(4.0));
+        assert_eq!((a.degree, a.control_points), ((3, 2), (7, 3)), "{a:?}");
         let (ru, rv) = (a.removed.0.unwrap(), a.removed.1.unwrap());
-        assert!(ru < 0.02 && rv < 0.02, "{ru} {rv}");
+        assert!(
+            ru <= AUTO_MAX_REMOVED && rv <= AUTO_MAX_REMOVED,
+            "{ru} {rv}"
+        );
     }
 
     #[test]
-    fn a_patch_shorter_than_two_cutoffs_is_fitted_by_a_plane() {
-        // 4 mm at λc 2.5 mm: one bicubic span removes about half of the
-        // cut-off's sinusoid, a quadratic 15 %, a straight line 7 %.
+    fn a_patch_shorter_than_about_two_lambda_f_is_fitted_by_a_plane() {
+        // 4 mm at λf 12.5 mm (λc 2.5): one bicubic span removes most of
+        // λf's sinusoid, a quadratic much of it; only the line is left.
         let s = Scan::flat(161, 161, 0.025);
-        let a = auto_shape(&s, (3, 3), Some(2.5));
+        let a = auto_shape(&s, (3, 3), Some(12.5));
         assert_eq!((a.degree, a.control_points), ((1, 1), (2, 2)));
         let t = lattice_parameters(&s).unwrap().0;
         let cubic = removed_1d(&t, 4.0, 3, 4, 2.5).unwrap();
         let quadratic = removed_1d(&t, 4.0, 2, 3, 2.5).unwrap();
         assert!(cubic > 0.45 && quadratic > 0.1, "{cubic} {quadratic}");
-        assert!((a.removed.0.unwrap() - 0.066).abs() < 0.005, "{a:?}");
     }
 
     #[test]
@@ -320,28 +330,48 @@ mod tests {
     }
 
     #[test]
-    fn the_table_of_docs_metrology_is_what_auto_picks() {
-        // Patch length / λc, then the degree and control points picked and
-        // the estimated removal at λc (docs/metrology.md, to 0.01).
-        let rows = [
-            (1.6, 1, 2, 0.07),
-            (3.0, 2, 3, 0.04),
-            (5.0, 3, 5, 0.05),
-            (8.0, 3, 7, 0.03),
-            (40.0, 3, 23, 0.01),
-        ];
-        for (length, degree, count, removed) in rows {
-            let n = (length * 20.0) as usize + 1;
-            let a = auto_shape(&Scan::flat(n, 11, 0.05), (3, 3), Some(1.0));
+    fn what_auto_picks_removes_at_most_2_5_percent_of_lambda_f_or_is_a_line() {
+        // Patch length / λf: the shape picked and its estimated removal at
+        // λf, λf / 2 and λf / 5 (docs/metrology.md prints this table).
+        for length in [1.0, 2.0, 3.0, 5.0, 8.0, 20.0] {
+            let n = (length * 40.0) as usize + 1;
+            let s = Scan::flat(n, 11, 0.025);
+            let a = auto_shape(&s, (3, 3), Some(1.0));
             let r = a.removed.0.unwrap();
-            eprintln!("{length}: {a:?}");
-            assert_eq!(
-                (a.degree.0, a.control_points.0),
-                (degree, count),
+            let t = lattice_parameters(&s).unwrap().0;
+            let at = |w: f64| removed_1d(&t, length, a.degree.0, a.control_points.0, w).unwrap();
+            eprintln!(
+                "| {length} | degree {}, {} control points | {:.3} | {:.3} | {:.3} |",
+                a.degree.0,
+                a.control_points.0,
+                r,
+                at(0.5),
+                at(0.2)
+            );
+            assert!(
+                r <= AUTO_MAX_REMOVED || a.control_points.0 == 2,
                 "{length}: {a:?}"
             );
-            assert!((r - removed).abs() < 0.01, "{length}: removed {r}");
+            assert!(at(0.2) < 0.02, "{length}: λc is kept");
         }
+    }
+
+    #[test]
+    fn a_curved_direction_is_told_from_a_flat_one_and_keeps_a_quadratic() {
+        // 4 mm across a 10 mm cylinder (0.2 mm of sag) and flat along it.
+        let (nu, nv, h, r) = (81, 81, 0.05, 10.0);
+        let mut s = Scan::new(nu, nv);
+        for i in 0..nu {
+            for j in 0..nv {
+                let theta = (i as f64 * h - 2.0) / r;
+                s.set(i, j, [r * theta.sin(), j as f64 * h, r * theta.cos()]);
+            }
+        }
+        assert_eq!(curved_directions(&s), (true, false));
+        assert_eq!(curved_directions(&Scan::flat(nu, nv, h)), (false, false));
+        let a = auto_shape(&s, (3, 3), Some(4.0));
+        assert!(a.degree.0 >= 2 && a.curved == (true, false), "{a:?}");
+        assert_eq!((a.degree.1, a.control_points.1), (1, 2), "{a:?}");
     }
 
     #[test]
@@ -356,7 +386,7 @@ mod tests {
         use crate::surface::transmission::{removed_fractions, Probe};
         let s = Scan::flat(121, 81, 0.05);
         let a = auto_shape(&s, (3, 3), Some(1.0));
-        assert_eq!(a.degree, (3, 2), "{a:?}");
+        assert!(a.degree.0 >= 2 && a.degree.1 >= 2, "{a:?}");
         let settings = FitSettings {
             degree: a.degree,
             control_points: ControlPoints::Explicit(a.control_points.0, a.control_points.1),

@@ -18,8 +18,9 @@ pub use failure::{FailureRecord, InputDigest, FAILURE_FILE_SCHEMA};
 pub use result::{
     AlignmentRecord, CadRecord, ControlPointsRule, DeviationRecord, FilterRecord, FitRecord,
     HeightReference, HeldFixedRecord, HeldRotationRecord, NominalRecord, NormalsFrom,
-    ParameterUnits, ParametersRecord, ReferenceRecord, RemovedRecord, ResultRecord, RigidRecord,
-    Software, SurfaceRecord, Timings, TransmissionRecord, RESULT_FILE_SCHEMA,
+    ParameterUnits, ParametersRecord, ReferenceRecord, RemainderRecord, RemovedRecord,
+    ResultRecord, RigidRecord, Software, SurfaceRecord, Timings, TransmissionRecord,
+    RESULT_FILE_SCHEMA,
 };
 pub use summary::{Files, FilterSummary, FitSummary, Summary, SUMMARY_SCHEMA};
 

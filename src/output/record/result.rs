@@ -346,10 +346,10 @@ pub struct FilterRecord {
 /// `remainder` of a filter: the residual diffused to λf's time over the
 /// evaluated nodes, about its area-weighted mean (mm).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(non_snake_case)]
 pub struct RemainderRecord {
     /// λf: the remainder is what lies above it.
     pub above_mm: f64,
-    #[allow(non_snake_case)]
     pub Sq: f64,
     /// The largest distance from the mean.
     pub max: f64,

@@ -1,7 +1,7 @@
 //! The summary every sink sends ([`Summary`], `freeformd.result/2`) and
 //! its [`Files`], the list of a result directory's files by format.
 
-use super::{FilterRecord, Record};
+use super::{FilterRecord, Record, RemainderRecord};
 use crate::areal::ArealParameters;
 use crate::config::{is_figure_name, Config, OutputFormat};
 use crate::verdict::Verdict;
@@ -35,6 +35,9 @@ pub struct FilterSummary {
     pub waviness_kept_mm: Option<f64>,
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
+    /// The long-wave remainder above λf (not waviness).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remainder: Option<RemainderRecord>,
 }
 
 /// `files` of a summary: the result directory and the files in it.
@@ -209,6 +212,7 @@ impl FilterSummary {
             waviness_kept_mm: f.waviness_kept_mm,
             roughness: f.roughness.clone(),
             waviness: f.waviness.clone(),
+            remainder: f.remainder,
         }
     }
 }

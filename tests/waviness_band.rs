@@ -1,0 +1,389 @@
+//! The waviness band λc … λf (issue 24, item 2) against an independent
+//! reference: the ISO Gaussian band-pass `G(λc) f − G(λf) f` of the field
+//! put on the part, computed here by direct separable convolution with the
+//! ISO weighting function `s(x) = exp(−π (x / (α λ))²) / (α λ)`,
+//! `α = √(ln 2 / π)`, on the developed lattice, never by freeformd's filter.
+//!
+//! The field is made of zero-flux cosines of the developed patch,
+//! `cos(π m s / Lx) cos(π n y / Ly)` (s the arc length across, y along the
+//! lattice), so its even extension is periodic and every boundary rule
+//! agrees on its Gaussian: the convolution reflects at the edges, and is
+//! checked against the closed form `exp(−ln 2 (λc / λ)²)` per component.
+//! Texture: 40 such components of 0.2–0.4 mm (Sq 1 µm); waviness: 2 µm
+//! amplitude at 3 mm across (patch lengths multiples of 1.5 mm for that).
+//! Sq is taken over the nodes freeformd evaluated, with its vertex areas as
+//! weights (the area-weighted RMS about the mean, written out here).
+//!
+//! Measured (`cargo test --test waviness_band -- --nocapture`) is in
+//! docs/metrology.md, "The waviness band".
+
+mod common;
+
+use common::{csv_rows, process_in};
+use freeformd::pipeline::{process, FilterSettings, ProcessSettings, Processed};
+use freeformd::scan::Scan;
+use std::f64::consts::PI;
+
+const CUTOFF: f64 = 0.8;
+/// The default λf: 5 × the longest cut-off.
+const TOP: f64 = 4.0;
+const KEPT: &str = "keeps 97 % only up to";
+
+/// How the developed lattice (s across, y along) sits in space.
+#[derive(Clone, Copy, Debug)]
+enum Shape {
+    /// A plane tilted by 3° about y.
+    Plane,
+    /// A cylinder of this radius (mm) about y, curved across.
+    Cylinder(f64),
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Patch {
+    lx: f64,
+    ly: f64,
+    h: f64,
+    shape: Shape,
+}
+
+/// A field component: (m, n, amplitude mm) of `a cos(π m s/Lx) cos(π n y/Ly)`.
+type Component = (f64, f64, f64);
+
+impl Patch {
+    fn nodes(&self) -> (usize, usize) {
+        (
+            (self.lx / self.h).round() as usize + 1,
+            (self.ly / self.h).round() as usize + 1,
+        )
+    }
+
+    fn developed(&self, i: usize, j: usize) -> (f64, f64) {
+        (i as f64 * self.h, j as f64 * self.h)
+    }
+
+    /// The surface point and unit normal at developed (s, y).
+    fn place(&self, s: f64, y: f64) -> ([f64; 3], [f64; 3]) {
+        match self.shape {
+            Shape::Plane => {
+                let (c, sn) = (3f64.to_radians().cos(), 3f64.to_radians().sin());
+                ([s * c, y, 3.0 + s * sn], [-sn, 0.0, c])
+            }
+            Shape::Cylinder(r) => {
+                let theta = (s - self.lx / 2.0) / r;
+                let n = [theta.sin(), 0.0, theta.cos()];
+                ([r * n[0], y, r * n[2] - r + 3.0], n)
+            }
+        }
+    }
+
+    fn wavelength(&self, (m, n, _): Component) -> f64 {
+        2.0 / ((m / self.lx).powi(2) + (n / self.ly).powi(2)).sqrt()
+    }
+
+    /// The texture (40 components of 0.2–0.4 mm, Sq 1 µm) and the 3 mm
+    /// waviness across, 2 µm amplitude.
+    fn components(&self) -> Vec<Component> {
+        let mut seed: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut rnd = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let count = 40;
+        // A product of two cosines has mean square a²/4.
+        let a = 2.0 * 1e-3 / (count as f64).sqrt();
+        let mut c: Vec<Component> = (0..count)
+            .map(|_| {
+                let (lambda, phi) = (0.2 + 0.2 * rnd(), 0.1 + 1.37 * rnd());
+                let m = (2.0 * self.lx * phi.cos() / lambda).round().max(1.0);
+                let n = (2.0 * self.ly * phi.sin() / lambda).round().max(1.0);
+                (m, n, a)
+            })
+            .collect();
+        c.push((2.0 * self.lx / 3.0, 0.0, 2e-3));
+        c
+    }
+
+    fn field_at(c: &[Component], p: &Patch, s: f64, y: f64) -> f64 {
+        c.iter()
+            .map(|&(m, n, a)| a * (PI * m * s / p.lx).cos() * (PI * n * y / p.ly).cos())
+            .sum()
+    }
+
+    /// The field on the lattice, row-major in (i, j).
+    fn field(&self, c: &[Component]) -> Vec<f64> {
+        let (nu, nv) = self.nodes();
+        let mut f = Vec::with_capacity(nu * nv);
+        for i in 0..nu {
+            for j in 0..nv {
+                let (s, y) = self.developed(i, j);
+                f.push(Self::field_at(c, self, s, y));
+            }
+        }
+        f
+    }
+
+    fn scan(&self, c: &[Component]) -> Scan {
+        let (nu, nv) = self.nodes();
+        let mut scan = Scan::new(nu, nv);
+        for i in 0..nu {
+            for j in 0..nv {
+                let (s, y) = self.developed(i, j);
+                let (p, n) = self.place(s, y);
+                let d = Self::field_at(c, self, s, y);
+                scan.set(i, j, [0, 1, 2].map(|a| p[a] + d * n[a]));
+            }
+        }
+        scan
+    }
+}
+
+/// `k` folded into `0..n` by reflection at both ends (the even extension,
+/// period 2(n − 1)).
+fn mirror(k: isize, n: usize) -> usize {
+    let period = 2 * (n as isize - 1);
+    let m = k.rem_euclid(period);
+    (if m > n as isize - 1 { period - m } else { m }) as usize
+}
+
+/// The ISO Gaussian (cut-off `cutoff`) of a row-major nu × nv field at
+/// spacing h: the sampled weighting function to ±3 α λc, normalised,
+/// along i and then along j, reflecting at the edges.
+fn gaussian(values: &[f64], nu: usize, nv: usize, h: f64, cutoff: f64) -> Vec<f64> {
+    let alpha = (2f64.ln() / PI).sqrt();
+    let reach = (3.0 * alpha * cutoff / h).ceil() as isize;
+    let w: Vec<f64> = (-reach..=reach)
+        .map(|k| (-PI * (k as f64 * h / (alpha * cutoff)).powi(2)).exp())
+        .collect();
+    let total: f64 = w.iter().sum();
+    let w: Vec<f64> = w.iter().map(|x| x / total).collect();
+    let pass = |get: &dyn Fn(usize, usize) -> f64, along_i: bool| -> Vec<f64> {
+        let mut out = vec![0.0; nu * nv];
+        for i in 0..nu {
+            for j in 0..nv {
+                out[i * nv + j] = (-reach..=reach)
+                    .zip(&w)
+                    .map(|(k, wk)| match along_i {
+                        true => wk * get(mirror(i as isize + k, nu), j),
+                        false => wk * get(i, mirror(j as isize + k, nv)),
+                    })
+                    .sum();
+            }
+        }
+        out
+    };
+    let first = pass(&|i, j| values[i * nv + j], true);
+    pass(&|i, j| first[i * nv + j], false)
+}
+
+/// ISO's transmission of a sinusoid of wavelength `lambda` by the
+/// Gaussian of cut-off `cutoff`.
+fn transmission(cutoff: f64, lambda: f64) -> f64 {
+    (-(2f64.ln()) * (cutoff / lambda).powi(2)).exp()
+}
+
+/// The area-weighted RMS about the area-weighted mean over the evaluated
+/// nodes.
+fn weighted_sq(values: &[f64], area: &[f64], evaluated: &[bool]) -> f64 {
+    let nodes = || {
+        values
+            .iter()
+            .zip(area)
+            .zip(evaluated)
+            .filter(|(_, &e)| e)
+            .map(|((&v, &a), _)| (v, a))
+    };
+    let total: f64 = nodes().map(|(_, a)| a).sum();
+    let mean = nodes().map(|(v, a)| v * a).sum::<f64>() / total;
+    (nodes().map(|(v, a)| a * (v - mean).powi(2)).sum::<f64>() / total).sqrt()
+}
+
+/// What one patch gave: the signed relative deviations of roughness and
+/// waviness Sq from the reference, freeformd's waviness warning if any.
+#[derive(Debug)]
+struct Outcome {
+    rough: f64,
+    wavy: f64,
+    wavy_sq_um: f64,
+    kept_mm: Option<f64>,
+    warning: Option<String>,
+    fit: String,
+}
+
+fn default_settings() -> ProcessSettings {
+    ProcessSettings {
+        filter: FilterSettings {
+            cutoffs_mm: vec![CUTOFF],
+            ..FilterSettings::default()
+        },
+        ..ProcessSettings::default()
+    }
+}
+
+/// Runs freeformd with default settings (λc 0.8) on the patch and compares.
+fn run(p: &Patch) -> (Outcome, Processed) {
+    let c = p.components();
+    let (nu, nv) = p.nodes();
+    let field = p.field(&c);
+    let smooth_c = gaussian(&field, nu, nv, p.h, CUTOFF);
+    let smooth_f = gaussian(&field, nu, nv, p.h, TOP);
+    // The convolution against the closed form per component, at a node in
+    // the middle (the test's own check: 1e-6 of the amplitude sum).
+    let (i0, j0) = (nu / 2, nv / 3);
+    let (s0, y0) = p.developed(i0, j0);
+    let closed = |cutoff: f64| -> f64 {
+        c.iter()
+            .map(|&k| {
+                let t = transmission(cutoff, p.wavelength(k));
+                t * Patch::field_at(&[k], p, s0, y0)
+            })
+            .sum()
+    };
+    for (conv, cutoff) in [(&smooth_c, CUTOFF), (&smooth_f, TOP)] {
+        let d = conv[i0 * nv + j0] - closed(cutoff);
+        assert!(
+            d.abs() < 1e-9,
+            "the convolution misses the closed form by {d} mm"
+        );
+    }
+    let processed = process(&p.scan(&c), &default_settings()).unwrap();
+    let f = &processed.filters[0];
+    assert_eq!(f.waviness_band_mm, [CUTOFF, TOP]);
+    let at = |v: &[f64]| -> Vec<f64> {
+        processed
+            .nodes
+            .iter()
+            .map(|&(i, j)| v[i * nv + j])
+            .collect()
+    };
+    let band: Vec<f64> = smooth_c.iter().zip(&smooth_f).map(|(a, b)| a - b).collect();
+    let rough: Vec<f64> = field.iter().zip(&smooth_c).map(|(a, b)| a - b).collect();
+    let area = &processed.vertex_area;
+    let expected_w = weighted_sq(&at(&band), area, &f.evaluated);
+    let expected_r = weighted_sq(&at(&rough), area, &f.evaluated);
+    let (rm, wm) = (f.roughness.as_ref().unwrap(), f.waviness.as_ref().unwrap());
+    let outcome = Outcome {
+        rough: rm.Sq / expected_r - 1.0,
+        wavy: wm.Sq / expected_w - 1.0,
+        wavy_sq_um: wm.Sq * 1e3,
+        kept_mm: f.waviness_kept_mm,
+        warning: f.warnings.iter().find(|w| w.contains(KEPT)).cloned(),
+        fit: match &processed.fit.surface {
+            Some(s) => format!(
+                "{:?} degree ({}, {}), {} x {}",
+                processed.fit.kind,
+                s.knots_u.degree(),
+                s.knots_v.degree(),
+                s.ncu(),
+                s.knots_v.n_ctrl()
+            ),
+            None => format!("{:?}", processed.fit.kind),
+        },
+    };
+    eprintln!(
+        "{:?} {} x {} mm: {}: roughness Sq {:+.3} %, waviness Sq {:.4} µm ({:+.2} % of {:.4}), kept {:?}",
+        p.shape,
+        p.lx,
+        p.ly,
+        outcome.fit,
+        outcome.rough * 100.0,
+        outcome.wavy_sq_um,
+        outcome.wavy * 100.0,
+        expected_w * 1e3,
+        outcome.kept_mm
+    );
+    (outcome, processed)
+}
+
+/// Within 3 % of the band, or warned with the wavelength the fit keeps.
+fn met_or_warned(what: &str, o: &Outcome) {
+    assert!(o.rough.abs() < 0.01, "{what}: roughness {}", o.rough);
+    if o.wavy.abs() >= 0.03 {
+        let (Some(w), Some(kept)) = (&o.warning, o.kept_mm) else {
+            panic!(
+                "{what}: waviness {:+.2} % of its band and no warning",
+                o.wavy * 100.0
+            );
+        };
+        assert!(kept < TOP && w.contains(KEPT), "{what}: {w}");
+    }
+}
+
+#[test]
+fn default_settings_on_a_12_mm_plane_meet_1_percent_roughness_and_3_percent_of_the_band() {
+    let p = Patch {
+        lx: 12.0,
+        ly: 12.0,
+        h: 0.04,
+        shape: Shape::Plane,
+    };
+    let (o, processed) = run(&p);
+    assert!(o.rough.abs() < 0.01, "roughness {}", o.rough);
+    assert!(o.wavy.abs() < 0.03, "waviness {}", o.wavy);
+    assert!(o.warning.is_none() && o.kept_mm.is_none(), "{o:?}");
+    let r = processed.filters[0].remainder.unwrap();
+    assert!(r.sq >= 0.0 && r.max >= r.sq, "{r:?}");
+}
+
+#[test]
+fn the_issue_s_patches_meet_3_percent_of_the_band_or_say_which_wavelength_the_fit_keeps() {
+    // The issue measured 4, 10 and 20 mm plane patches and a cylinder
+    // patch (waviness Sq −85, −66, −52 and −67 % with the old default);
+    // here 4.5, 10.5 and 19.5 mm, so the 3 mm waviness is a zero-flux
+    // cosine of the patch, and a 10.5 mm patch of a 20 mm cylinder.
+    for (l, shape) in [
+        (4.5, Shape::Plane),
+        (10.5, Shape::Plane),
+        (19.5, Shape::Plane),
+        (10.5, Shape::Cylinder(20.0)),
+    ] {
+        let p = Patch {
+            lx: l,
+            ly: l,
+            h: 0.05,
+            shape,
+        };
+        let (o, _) = run(&p);
+        met_or_warned(&format!("{shape:?} {l} mm"), &o);
+    }
+}
+
+#[test]
+fn a_small_curved_patch_meets_the_band_or_result_json_names_the_wavelength_the_fit_keeps() {
+    // 4.5 mm of a 10 mm cylinder (1.1° a node, 0.25 mm of sag): a plane
+    // would leave the form in the band, a quadratic takes part of λf.
+    let p = Patch {
+        lx: 4.5,
+        ly: 4.5,
+        h: 0.04,
+        shape: Shape::Cylinder(10.0),
+    };
+    let (o, _) = run(&p);
+    met_or_warned("cylinder R 10, 4.5 mm", &o);
+    let (nu, nv) = p.nodes();
+    let scan = p.scan(&p.components());
+    let points: Vec<(usize, usize, [f64; 3])> = (0..nu)
+        .flat_map(|i| (0..nv).map(move |j| (i, j)))
+        .filter_map(|(i, j)| scan.get(i, j).map(|q| (i, j, q)))
+        .collect();
+    let config = "[filter]\ncutoffs_mm = [0.8]\n\n[plots]\nenabled = false\n";
+    let (_, r) = process_in("waviness-band-curved", &csv_rows(&points), config);
+    let f = &r["filters"][0];
+    assert_eq!(f["waviness_band_mm"], serde_json::json!([0.8, 4.0]));
+    assert!(f["remainder"]["Sq"].as_f64().is_some(), "{f}");
+    let warned = f["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|w| w.as_str().unwrap().contains(KEPT));
+    assert_eq!(warned, o.warning.is_some(), "{f}");
+    assert_eq!(f["waviness_kept_mm"].as_f64(), o.kept_mm, "{f}");
+    if o.wavy.abs() >= 0.03 {
+        assert!(
+            warned,
+            "waviness {:+.2} % of its band and no warning",
+            o.wavy * 100.0
+        );
+    }
+}
