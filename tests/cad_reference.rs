@@ -80,7 +80,7 @@ fn components() -> Vec<([f64; 2], f64, f64)> {
 
 /// The field at node (i, j): raw, and its ISO Gaussian smooth part at λc,
 /// and the band λc … λf.
-fn field(c: &[([f64; 2], f64, f64)], u: f64, v: f64) -> (f64, f64) {
+fn field(c: &[([f64; 2], f64, f64)], u: f64, v: f64) -> (f64, f64, f64) {
     let (x, y) = (LX * u, LY * v);
     // The metric of z(x, y): κ² = |k|² − (k·∇z)² / (1 + |∇z|²).
     let (_, su, sv, _) = exact(u, v);

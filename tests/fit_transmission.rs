@@ -2,11 +2,12 @@
 //! where the right residual is the sinusoid itself.
 //!
 //! - `control_points = "auto"` leaves at least 90 % of a sinusoid of the
-//!   cut-off's wavelength in the residual, along both lattice directions;
+//!   cut-off's wavelength in the residual, along both lattice directions
+//!   (it keeps λf, 5 λc by default: tests/waviness_band.rs);
 //! - the reported `fit.transmission` is what the real (nonlinear, parameter
 //!   corrected) fit does to a sinusoid, measured on its residual;
 //! - explicit counts give the documented transmission: that of the
-//!   cardinal cubic spline projection of `surface::auto::AUTO_KNOT_SPACING_CUTOFFS`,
+//!   cardinal cubic spline projection of a knot spacing Δ,
 //!   `R(ω) = sinc⁸(ω/2) / Σ_k sinc⁸(ω/2 + πk)`, `ω = 2πΔ/λ`, where the
 //!   patch holds many spans, and the finite-patch table of
 //!   docs/metrology.md where it holds few;
@@ -97,21 +98,23 @@ fn cardinal_removed(knot_spacing: f64, lambda: f64) -> f64 {
 #[test]
 fn the_auto_fit_leaves_at_least_90_percent_of_a_sinusoid_of_the_cutoff() {
     // 4 mm square at λc/20 spacing, λc = 0.8 mm, amplitude 1 µm: the auto
-    // rule gives knot spacing ≥ 1.6 mm (two spans, 5 x 5 cubic).
+    // rule keeps λf = 4 mm (5 λc), which on a patch this short only the
+    // least-squares plane does (and even it takes part of λf: the waviness
+    // band's warning, not the cut-off's).
     let (side, h, lc, a) = (4.0, 0.04, 0.8, 0.001);
     for along_u in [true, false] {
         for phase in [0.0, PI / 2.0] {
             let scan = sinusoid_plane(side, h, a, lc, phase, along_u);
             let p = process(&scan, &settings(ControlPoints::Auto, lc)).unwrap();
-            let spline = p.fit.surface.as_ref().expect("the fit's spline");
-            assert_eq!((spline.ncu(), spline.ncv()), (5, 5), "auto counts");
+            assert_eq!(p.fit.kind, freeformd::surface::SurfaceKind::Plane, "auto");
             let wave = wave_of(&scan, a, lc, phase, along_u);
             let kept = kept(&p, &wave);
             assert!(kept >= 0.9, "along u {along_u}, phase {phase}: kept {kept}");
             let removed = &p.transmission[0].removed[0];
             let reported = if along_u { removed.u } else { removed.v }.unwrap();
             assert!(reported <= 0.1, "reported removal {reported}");
-            assert!(p.filters[0].warnings.iter().all(|w| !w.contains("removes")));
+            let cutoff_warning = |w: &String| w.contains("(the longest cut-off)");
+            assert!(!p.filters[0].warnings.iter().any(cutoff_warning));
         }
     }
 }
@@ -167,7 +170,8 @@ fn explicit_counts_give_the_documented_transmission() {
         let spacing = side / spans as f64;
         let cp = ControlPoints::Explicit(spans + 3, spans + 3);
         let p = process(&scan, &settings(cp, lc)).unwrap();
-        for (m, r) in p.transmission[0].removed.iter().enumerate() {
+        // The first three probes are λc, 2 λc and 4 λc (the fourth is λf).
+        for (m, r) in p.transmission[0].removed.iter().take(3).enumerate() {
             let cardinal = cardinal_removed(spacing, r.wavelength_mm);
             let (expected, tol) = match table.iter().find(|t| t.0 == spans) {
                 Some((_, row)) => (row[m], 0.01),
@@ -198,7 +202,8 @@ fn a_fit_that_removes_the_cutoff_band_is_warned_about() {
     assert!(w.contains("wavelength 0.8 mm (the longest cut-off)"), "{w}");
     assert!(w.contains("control_points = \"auto\""), "{w}");
     let p = process(&scan, &settings(ControlPoints::Auto, lc)).unwrap();
-    assert!(p.filters[0].warnings.iter().all(|w| !w.contains("removes")));
+    let cutoff_warning = |w: &String| w.contains("(the longest cut-off)");
+    assert!(!p.filters[0].warnings.iter().any(cutoff_warning));
 }
 
 /// A rigid rotation by `angle` about the y axis, then a shift.

@@ -189,9 +189,19 @@ fn normals_derived_from_the_lattice_are_exact_inside_and_point_like_the_fit_s() 
             .fold(0.0, f64::max);
         assert!(e < if edge { 1e-4 } else { 1e-12 }, "node ({i}, {j}): {e}");
     }
-    // The same part through the default B-spline fit: the residuals agree
-    // in sign (the fit keeps most of a 1 mm texture).
-    let fit = process(&scan, &ProcessSettings::default()).unwrap();
+    // The same part through a B-spline fit that follows the arc (8 × 4
+    // cubic, spans of 2.4 mm: the default keeps λf = 12.5 mm here, so on
+    // this 12 mm patch it is a quadratic across, which leaves some of the
+    // circle's form): the residuals agree in sign (the fit keeps most of a
+    // 1 mm texture).
+    let explicit = ProcessSettings {
+        fit: freeformd::surface::FitSettings {
+            control_points: freeformd::surface::ControlPoints::Explicit(8, 4),
+            ..Default::default()
+        },
+        ..ProcessSettings::default()
+    };
+    let fit = process(&scan, &explicit).unwrap();
     let dot = |a: &Processed, b: &Processed| -> f64 {
         a.fit
             .feet

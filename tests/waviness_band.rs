@@ -50,11 +50,19 @@ struct Patch {
 type Component = (f64, f64, f64);
 
 impl Patch {
+    /// Nodes per side: the lattice ends on the patch's edges (h divides
+    /// both lengths), where the zero-flux cosines are even.
     fn nodes(&self) -> (usize, usize) {
-        (
-            (self.lx / self.h).round() as usize + 1,
-            (self.ly / self.h).round() as usize + 1,
-        )
+        let count = |l: f64| {
+            let spans = (l / self.h).round();
+            assert!(
+                (spans * self.h - l).abs() < 1e-9,
+                "{} does not divide {l}",
+                self.h
+            );
+            spans as usize + 1
+        };
+        (count(self.lx), count(self.ly))
     }
 
     fn developed(&self, i: usize, j: usize) -> (f64, f64) {
@@ -356,7 +364,7 @@ fn a_small_curved_patch_meets_the_band_or_result_json_names_the_wavelength_the_f
     let p = Patch {
         lx: 4.5,
         ly: 4.5,
-        h: 0.04,
+        h: 0.0375,
         shape: Shape::Cylinder(10.0),
     };
     let (o, _) = run(&p);

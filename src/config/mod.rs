@@ -293,7 +293,7 @@ impl Config {
     /// Reads a configuration for the daemon: everything `load` checks, plus
     /// the instrument, scan, state and simulated tables (the transport
     /// resolved and dropped: [`DaemonConfig::load`] keeps it).
-    pub(crate) fn load_daemon(path: &Path) -> Result<Config, ConfigError> {
+    pub fn load_daemon(path: &Path) -> Result<Config, ConfigError> {
         DaemonConfig::load(path).map(|d| d.config)
     }
 
