@@ -394,7 +394,16 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let (transmission, filtered) = rayon::join(
         || {
             let t0 = Instant::now();
-            let t = fit_transmission(scan, &fit, nominal.as_ref(), &points, filter, &regions);
+            let explicit = matches!(settings.fit.control_points, ControlPoints::Explicit(..));
+            let t = fit_transmission(
+                scan,
+                &fit,
+                nominal.as_ref(),
+                &points,
+                filter,
+                &regions,
+                explicit,
+            );
             (t, ms(t0))
         },
         || {

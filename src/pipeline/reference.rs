@@ -228,6 +228,7 @@ pub(super) fn fit_transmission(
     points: &[[f64; 3]],
     filter: &FilterSettings,
     regions: &[Vec<bool>],
+    explicit: bool,
 ) -> Transmission {
     let cutoffs = &filter.cutoffs_mm;
     let mut out = Transmission {
@@ -303,21 +304,35 @@ pub(super) fn fit_transmission(
         };
         let kept = kept_wavelength(waviness_max, region, |p| removed_of(p).ok());
         out.kept_mm = Some(kept);
+        let why = kept_hint(nominal.is_some(), explicit);
         out.warnings.push((
             longest,
             format!(
                 "the reference surface removes {:.1} % of a sinusoid of λf = {waviness_max} mm, the \
                  top of the waviness band: it keeps 97 % only up to {} mm, so the waviness \
-                 parameters are low for wavelengths between that and λf (the patch is too small \
-                 for the form and λf together); a CAD reference (--cad, [reference] surface = \
-                 \"cad\") removes the limit, a shorter waviness_max_mm narrows the band to what \
-                 the fit keeps",
+                 parameters are low for wavelengths between that and λf ({why}); a shorter \
+                 waviness_max_mm narrows the band to what the reference keeps",
                 at_top.unwrap_or(0.0) * 100.0,
                 super::checks::four_digits(kept),
             ),
         ));
     }
     out
+}
+
+/// Why the reference takes part of λf, and what removes the limit.
+fn kept_hint(nominal: bool, explicit: bool) -> &'static str {
+    match (nominal, explicit) {
+        (true, _) => "the patch is too small for the rigid alignment to leave λf alone",
+        (false, true) => {
+            "the explicit control points follow it: control_points = \"auto\" keeps λf where \
+             the patch allows, a CAD reference (--cad, [reference] surface = \"cad\") everywhere"
+        }
+        (false, false) => {
+            "the patch is too small for the form and λf together; a CAD reference (--cad, \
+             [reference] surface = \"cad\") removes the limit"
+        }
+    }
 }
 
 /// The larger of the removed fractions along u and v.

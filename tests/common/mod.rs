@@ -282,10 +282,18 @@ pub fn files_ending(dir: &Path, suffix: &str) -> Vec<PathBuf> {
     v
 }
 
-/// The official QIF 3.0 schema: `shared/qif3/` beside the repository.
+/// The official QIF 3.0 schema: `shared/qif3/` beside the repository (or
+/// beside the directory of its worktrees, `wt/<name>`).
 pub fn qif_schema() -> PathBuf {
-    let xsd = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/qif3/QIFApplications/QIFDocument.xsd");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let at = |up: &str| {
+        root.join(up)
+            .join("shared/qif3/QIFApplications/QIFDocument.xsd")
+    };
+    let xsd = [at(".."), at("../..")]
+        .into_iter()
+        .find(|p| p.exists())
+        .unwrap_or_else(|| at(".."));
     assert!(
         xsd.exists(),
         "{}: the QIF 3.0 XSDs are not there (shared/qif3/ must sit beside the repository)",
