@@ -1,9 +1,11 @@
 //! The CAD reference against the default spline reference on the 200 ×
 //! 140 lattice of `tests/cad_reference.rs` (a 30 × 21 mm freeform B-spline
 //! face with 4 mm of sag, texture and waviness along the normal), in
-//! process (the library, not the binary), median of 5 runs each:
+//! process (the library, not the binary), λc 1.5 mm and the default
+//! waviness band (λf 7.5 mm), median of 5 runs each (docs/benchmarks.md,
+//! "The CAD reference against the default spline"):
 //!
-//!     cargo bench --bench cad
+//!     cargo bench --bench cad      # or cargo test --bench cad (opt-level 2)
 //!
 //! "reference" is the stage that makes the reference surface and the feet
 //! (the fit and its foot points; the CAD face's closest points, and its
