@@ -378,8 +378,16 @@ fn resending_device(
 fn damaged_open_journal(state: &Path, scan: &Scan) {
     let j7 = state.join("grid-7.journal");
     let now = freeformd::util::time::now_ms();
-    let mut w =
-        JournalWriter::create(&j7, 7, scan.nu as u32, scan.nv as u32, "CMM01", now - 500).unwrap();
+    let mut w = JournalWriter::create(
+        &j7,
+        7,
+        scan.nu as u32,
+        scan.nv as u32,
+        "CMM01",
+        now - 500,
+        &freeformd::protocol::part::PartId::device(),
+    )
+    .unwrap();
     for (k, (i, j, p)) in scan.iter_measured().enumerate().take(60) {
         w.point((1u64 << 32) | (3 + k as u64), i as u32, j as u32, p);
     }

@@ -395,3 +395,60 @@ fn a_small_curved_patch_meets_the_band_or_result_json_names_the_wavelength_the_f
         );
     }
 }
+
+/// `freeformd process` of the 4.5 mm plane with `args`, in a fresh
+/// directory: its exit status, stderr and result.json (if written).
+fn process_plane(name: &str, args: &[&str]) -> (bool, String, Option<serde_json::Value>) {
+    let p = Patch {
+        lx: 4.5,
+        ly: 4.5,
+        h: 0.05,
+        shape: Shape::Plane,
+    };
+    let scan = p.scan(&p.components());
+    let points: Vec<(usize, usize, [f64; 3])> = scan.iter_measured().collect();
+    let dir = std::env::temp_dir().join(format!("freeformd-band-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("scan.csv"), csv_rows(&points)).unwrap();
+    std::fs::write(dir.join("c.toml"), "[plots]\nenabled = false\n").unwrap();
+    let out = dir.join("out");
+    let o = std::process::Command::new(common::bin())
+        .arg("process")
+        .arg(dir.join("scan.csv"))
+        .arg("--out")
+        .arg(&out)
+        .arg("--config")
+        .arg(dir.join("c.toml"))
+        .args(args)
+        .output()
+        .unwrap();
+    let result = std::fs::read_to_string(out.join("result.json"))
+        .ok()
+        .map(|t| serde_json::from_str(&t).unwrap());
+    let summary = String::from_utf8_lossy(&o.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    (o.status.success(), summary + &stderr, result)
+}
+
+#[test]
+fn waviness_max_sets_the_band_top_and_one_not_above_the_cutoff_is_refused_with_a_sentence() {
+    let (ok, text, r) = process_plane("top", &["--cutoff", "0.8", "--waviness-max", "3.5"]);
+    assert!(ok, "{text}");
+    let r = r.unwrap();
+    common::assert_schema("result-file", &r);
+    assert_eq!(
+        r["filters"][0]["waviness_band_mm"],
+        serde_json::json!([0.8, 3.5])
+    );
+    assert_eq!(r["filters"][0]["remainder"]["above_mm"], 3.5);
+    let probes = r["fit"]["transmission"][0]["removed"].as_array().unwrap();
+    assert_eq!(probes.last().unwrap()["wavelength_mm"], 3.5);
+    assert!(text.contains("waviness (band 0.8–3.5 mm)"), "{text}");
+    let (ok, text, _) = process_plane("low", &["--cutoff", "0.8", "--waviness-max", "0.8"]);
+    assert!(!ok, "{text}");
+    assert!(
+        text.contains("the waviness band's top λf 0.8 mm is not longer than the cut-off 0.8 mm"),
+        "{text}"
+    );
+}
