@@ -18,8 +18,11 @@
 //! λc = 0.25 / 0.8 / 2.5 mm, with the default settings (`control_points =
 //! "auto"`, which on a patch shorter than two longest cut-offs is the
 //! least-squares plane, `surface::auto`): roughness Sq −0.17 / −0.01 /
-//! −0.00 %, Sa −0.17 / −0.01 / −0.00 %, waviness Sq +0.01 / −0.00 /
-//! +0.01 %. Before the automatic fit knew short patches it was one bicubic
+//! −0.00 %, Sa −0.17 / −0.01 / −0.00 %, waviness Sq −0.63 / −0.74 /
+//! −0.55 % (the band λc … λf, λf = 12.5 mm: the 12.5 mm Gaussian passes
+//! nothing of these waves, so the truth is still the smooth part at λc;
+//! before the band +0.01 / −0.00 / +0.01 %, the difference being the
+//! zero-flux diffusion to λf on a patch a third of λf long). Before the automatic fit knew short patches it was one bicubic
 //! span here and lost 51–55 % of the waviness; a bilinear patch (degree 1,
 //! 2 × 2 control points) still loses 10 % of it to its twist term.
 
