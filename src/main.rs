@@ -481,6 +481,7 @@ fn run_process(args: ProcessArgs) -> ExitCode {
         coverage,
         grid: None,
         part,
+        warnings: Vec::new(),
         read_ms,
         started,
         time_the_write: true,

@@ -412,7 +412,7 @@ fn an_emergency_stop_storm_is_one_error_line_and_a_count() {
     .unwrap();
     let cfg = env.config(
         &format!("transport = \"ipp\"\naddress = \"{addr}\"\ntimeout_ms = 3000"),
-        &format!("{FAST}\n[ipp]\nplan = \"plan.csv\"\n"),
+        &format!("{FAST}\n[ipp]\nplan = \"plan.csv\"\nmethod = \"touch\"\n"),
     );
     let mut daemon = env.spawn(&cfg, 1);
     env.wait_until(LIMIT, "no count of the stop reports", || {

@@ -3,7 +3,8 @@
 //! probe over a 30 × 20 plan on the textured knee, placed in the machine at
 //! a non-trivial pose, and every stored point must lie on the server's true
 //! surface within 1e-6 mm, each node measured once, with no protocol rule
-//! broken; then each fault a real cell produces.
+//! broken; then each fault a real cell produces. These are the touch
+//! tests (`method = "touch"`); tests/ipp_scan.rs scans.
 
 mod common;
 
@@ -48,7 +49,7 @@ fn configure(env: &Env, sim: &IppSim, ipp_extra: &str) -> std::path::PathBuf {
         sim.addr
     );
     let extra = format!(
-        "{FAST}\n[ipp]\nplan = \"plan.csv\"\ntool = \"Probe1\"\nclearance_mm = 3\napproach_mm = 2\nsearch_mm = 4\nretract_mm = 1\npart_csy = {POSE:?}\n{ipp_extra}\n"
+        "{FAST}\n[ipp]\nplan = \"plan.csv\"\ntool = \"Probe1\"\nclearance_mm = 3\napproach_mm = 2\nsearch_mm = 4\nretract_mm = 1\npart_csy = {POSE:?}\nmethod = \"touch\"\n{ipp_extra}\n"
     );
     env.config(&instrument, &extra)
 }
@@ -293,7 +294,7 @@ fn a_server_that_never_acknowledges_is_a_timeout_naming_the_command() {
     .unwrap();
     let cfg = env.config(
         &format!("transport = \"ipp\"\naddress = \"{addr}\"\ntimeout_ms = 300"),
-        "[ipp]\nplan = \"plan.csv\"\n",
+        "[ipp]\nplan = \"plan.csv\"\nmethod = \"touch\"\n",
     );
     let mut d = env.spawn(&cfg, 1);
     // Accept and read, never answer.
@@ -459,7 +460,7 @@ fn scripted_run(name: &str, script: Script) -> (Env, std::process::Child) {
     .unwrap();
     let cfg = env.config(
         &format!("transport = \"ipp\"\naddress = \"{addr}\"\ntimeout_ms = 2000"),
-        &format!("{FAST}\n[ipp]\nplan = \"plan.csv\"\nclearance_mm = 3\napproach_mm = 2\nsearch_mm = 4\n"),
+        &format!("{FAST}\n[ipp]\nplan = \"plan.csv\"\nmethod = \"touch\"\nclearance_mm = 3\napproach_mm = 2\nsearch_mm = 4\n"),
     );
     let daemon = env.spawn(&cfg, 1);
     (env, daemon)

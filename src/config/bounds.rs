@@ -129,6 +129,7 @@ pub const BOUNDS: &[Bound] = &[
     real(&["ipp"], "retract_mm", -1_000.0, 1_000.0, "mm"),
     real(&["ipp"], "part_csy", -1e6, 1e6, "mm or degrees"),
     whole(&["ipp"], "retries", 0, 1_000, "tries"),
+    positive(&["ipp"], "scan_speed_mm_s", 1_000.0, "mm/s"),
     whole(&["folder"], "settle_ms", 100, HOUR_MS, "ms"),
     whole(&["folder"], "rescan_ms", 100, HOUR_MS, "ms"),
     // The service.

@@ -37,6 +37,22 @@ impl Trigger {
     }
 }
 
+/// How the plan's nodes are measured.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Scan row by row where the server can; a server that answers the
+    /// scanning commands with 0501 or 2002 is measured point by point,
+    /// with a warning.
+    #[default]
+    Auto,
+    /// One `ScanOnCurve` a lattice row, never point by point: a server
+    /// that cannot scan fails the grid naming its error.
+    Scan,
+    /// One `PtMeas` a node.
+    Touch,
+}
+
 /// `[ipp]`.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -80,6 +96,12 @@ pub struct IppConfig {
     /// miss before it is recorded as missing.
     #[serde(default = "default_retries")]
     pub retries: u32,
+    #[serde(default)]
+    pub(crate) method: Method,
+    /// `SetProp(Tool.ScanPar.Speed(v))` after every `StartSession`; none
+    /// keeps the tool's own scan speed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(crate) scan_speed_mm_s: Option<f64>,
 }
 
 fn default_clearance() -> f64 {
@@ -102,6 +124,7 @@ impl IppConfig {
         for (key, v) in [
             ("approach_mm", self.approach_mm),
             ("search_mm", self.search_mm),
+            ("scan_speed_mm_s", self.scan_speed_mm_s),
         ] {
             if v.is_some_and(|v| !positive(v)) {
                 return Some(("ipp", key, "must be a positive length in mm".into()));

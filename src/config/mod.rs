@@ -36,7 +36,7 @@ use instrument::{
     DEFAULT_BAUD, DEFAULT_IDLE_GAP_MS, DEFAULT_POLL_INTERVAL_MS, DEFAULT_SCALE, DEFAULT_TIMEOUT_MS,
     DEFAULT_UNIT_ID,
 };
-pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
+pub use ipp::{IppConfig, Method, Plan, PlanPoint, Trigger};
 pub use line::{SerialConfig, TcpConfig, XyzConfig};
 pub use modbus::ModbusConfig;
 pub use output::{

@@ -25,6 +25,9 @@ const ABORT: u8 = 4;
 const MARK: u8 = 5;
 /// The part the grid measured ([`PartId::to_bytes`]), right after the header.
 const PART: u8 = 6;
+/// A warning for the grid's result (UTF-8 text, at most [`MAX_WARNING`] bytes).
+const WARNING: u8 = 7;
+const MAX_WARNING: usize = 1024;
 
 /// Counters carried in MARK records (replayed after a restart).
 pub use crate::output::record::Counters;
@@ -51,6 +54,8 @@ pub struct GridRecord {
     pub rejected: u64,
     /// What replay had to skip, for the grid's reason.
     pub damage: Vec<String>,
+    /// The source's warnings for the result, in arrival order.
+    pub warnings: Vec<String>,
     /// The highest token of the intact records before the first damaged
     /// stretch (`None` without damage, or with none before it): what was
     /// lost came after it, so a device that can resend is asked from there.
@@ -148,6 +153,18 @@ impl JournalWriter {
         push_record(&mut self.buf, END, &n_points.to_le_bytes());
     }
 
+    /// A warning for the grid's result, cut to [`MAX_WARNING`] bytes (at a
+    /// character boundary).
+    pub fn warning(&mut self, text: &str) {
+        let mut end = text.len().min(MAX_WARNING);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        if end > 0 {
+            push_record(&mut self.buf, WARNING, &text.as_bytes()[..end]);
+        }
+    }
+
     pub fn abort(&mut self, code: &str) {
         push_record(&mut self.buf, ABORT, code.as_bytes());
     }
@@ -241,6 +258,7 @@ fn fits(kind: u8, len: usize) -> bool {
         ABORT => (1..=256).contains(&len),
         MARK => len == 48 || len == 56 || len == 64,
         PART => (1..=1 + crate::protocol::part::MAX_SERIAL).contains(&len),
+        WARNING => (1..=MAX_WARNING).contains(&len),
         _ => false,
     }
 }
@@ -271,6 +289,7 @@ fn header(p: &[u8]) -> Option<GridRecord> {
         counters: Counters::default(),
         rejected: 0,
         damage: Vec::new(),
+        warnings: Vec::new(),
         damaged_after: None,
     })
 }
@@ -287,6 +306,9 @@ fn apply(r: &mut GridRecord, kind: u8, p: &[u8]) -> bool {
         )),
         END if p.len() == 4 => r.end = Some(read_u32(p, 0)),
         ABORT => r.abort = Some(String::from_utf8_lossy(p).into_owned()),
+        WARNING if (1..=MAX_WARNING).contains(&p.len()) => {
+            r.warnings.push(String::from_utf8_lossy(p).into_owned())
+        }
         PART if r.part.is_none() => match PartId::from_bytes(p) {
             Some(part) => r.part = Some(part),
             None => return false,

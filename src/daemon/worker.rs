@@ -215,6 +215,7 @@ impl Worker {
             coverage: meta.coverage,
             grid: Some(grid_info(meta)),
             part: meta.part.clone(),
+            warnings: meta.warnings.clone(),
             read_ms: 0.0,
             started: t0,
             time_the_write: false,

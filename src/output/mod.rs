@@ -31,6 +31,9 @@ pub struct Job<'a> {
     /// The part measured (a trigger's, a device's or a file name's serial;
     /// `process --part`); `None`: result.json has no `part`.
     pub part: Option<crate::protocol::part::PartId>,
+    /// What the acquisition says about how the scan was measured:
+    /// result.json's first `warnings`, before the processing's.
+    pub warnings: Vec<String>,
     /// Time spent reading the input (ms).
     pub read_ms: f64,
     /// When the job began: `timings_ms.total` is measured from here.
@@ -84,6 +87,7 @@ pub(crate) fn write_result_dir(dir: &Path, job: Job<'_>) -> Result<Written, Writ
     let mut record = ResultRecord::new(p, cfg, &job.input, &verdict, job.read_ms, 0.0);
     record.grid = job.grid;
     record.part = job.part;
+    record.warnings.splice(0..0, job.warnings);
     let mut writing = Writing {
         dir,
         p,

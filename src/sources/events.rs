@@ -54,6 +54,14 @@ pub enum Event {
         j: u32,
         token: u64,
     },
+    /// Something the result of `grid_id` must say about how it was measured
+    /// (I++: a server that cannot scan, measured point by point): journaled
+    /// with the grid, listed once in result.json's `warnings`.
+    Warning {
+        grid_id: u32,
+        text: String,
+        token: u64,
+    },
     /// Heartbeat or device error: nothing to store, but covered by acks.
     Device { state: String, token: u64 },
     /// A line or frame was rejected (bad CRC, truncated, over-long, ...).

@@ -217,6 +217,7 @@ fn ipp_source(
         tx: ctx.tx,
         resume_token: ctx.resume_token,
         grid_counter: ctx.state_dir.join("ipp-next-grid"),
+        said_cannot_scan: Default::default(),
     };
     Box::new(move || s.run())
 }

@@ -33,6 +33,8 @@ pub(super) struct OpenGrid {
     pub(super) high_token: u64,
     /// What replaying the journal had to skip.
     pub(super) damage: Vec<String>,
+    /// What the source said the result must say ([`crate::sources::Event::Warning`]).
+    pub(super) warnings: Vec<String>,
     pub(super) journal: JournalWriter,
     pub(super) last_point: Instant,
     pub(super) progress_at: Instant,
@@ -202,6 +204,7 @@ impl Accumulator {
             rejected: 0,
             high_token: 0,
             damage: Vec::new(),
+            warnings: Vec::new(),
             journal,
             last_point: Instant::now(),
             progress_at: Instant::now(),
@@ -300,6 +303,21 @@ impl Accumulator {
             }
             None => {
                 tracing::debug!(grid = grid_id, node = %format_args!("({}, {})", node.0, node.1), "miss for a grid that is not open");
+            }
+        }
+        self.note_token(token);
+    }
+
+    /// A warning for the open grid's result: journaled with it, kept once.
+    pub(super) fn on_warning(&mut self, grid_id: u32, text: String, token: u64) {
+        match self.grid.as_mut().filter(|g| g.grid_id == grid_id) {
+            Some(g) if !g.warnings.contains(&text) => {
+                g.journal.warning(&text);
+                g.warnings.push(text);
+            }
+            Some(_) => {}
+            None => {
+                tracing::debug!(grid = grid_id, text = %escaped(&text), "warning for a grid that is not open");
             }
         }
         self.note_token(token);
@@ -413,6 +431,7 @@ impl Accumulator {
             merged: None,
             source_file: None,
             part: Some(g.part),
+            warnings: g.warnings,
         };
         let scan = Scan {
             nu: g.nu as usize,

@@ -200,6 +200,14 @@ impl Accumulator {
                 self.on_missed(grid_id, (i, j), token);
                 Ok(())
             }
+            Event::Warning {
+                grid_id,
+                text,
+                token,
+            } => {
+                self.on_warning(grid_id, text, token);
+                Ok(())
+            }
             Event::Device { token, .. } => {
                 self.note_token(token);
                 Ok(())

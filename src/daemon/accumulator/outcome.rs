@@ -40,6 +40,10 @@ pub struct GridMeta {
     /// parts were recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub part: Option<PartId>,
+    /// What the source said the result must say about how the grid was
+    /// measured (result.json's `warnings`, before the processing's).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
 /// The short-lived grids one record stands for.

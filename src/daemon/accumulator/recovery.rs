@@ -208,6 +208,7 @@ impl Accumulator {
             rejected: r.rejected,
             high_token: high,
             damage: r.damage,
+            warnings: r.warnings,
             journal: JournalWriter::append_to(path)?,
             last_point: Instant::now(),
             progress_at: Instant::now(),

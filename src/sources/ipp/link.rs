@@ -26,6 +26,9 @@ pub(super) struct Open {
     pub(super) op: Option<Op>,
     pub(super) acked: bool,
     pub(super) sent: Instant,
+    /// How much longer than the timeout its `%` may take after the `&`
+    /// (a scan: the time the path takes).
+    pub(super) patience: Duration,
     pub(super) data: Vec<String>,
     pub(super) errors: Vec<ErrorReply>,
 }
@@ -109,6 +112,7 @@ impl Link {
             op,
             acked: false,
             sent: Instant::now(),
+            patience: Duration::ZERO,
             data: Vec::new(),
             errors: Vec::new(),
         });
@@ -117,7 +121,21 @@ impl Link {
 
     /// One command on its own, to its `%`.
     pub(super) fn transact(&mut self, method: &str, src: &IppSource) -> Result<Outcome, End> {
+        self.transact_within(method, src, Duration::ZERO)
+    }
+
+    /// One command on its own, to its `%`, which may take `patience` more
+    /// than the timeout after the `&`.
+    pub(super) fn transact_within(
+        &mut self,
+        method: &str,
+        src: &IppSource,
+        patience: Duration,
+    ) -> Result<Outcome, End> {
         self.send(method, None)?;
+        if let Some(o) = self.open.back_mut() {
+            o.patience = patience;
+        }
         loop {
             if let Some(d) = self.next_completion(src)? {
                 return Ok(match d.errors.into_iter().find(|e| e.severity >= 2) {
@@ -133,13 +151,14 @@ impl Link {
     pub(super) fn next_completion(&mut self, src: &IppSource) -> Result<Option<Done>, End> {
         let Some(line) = self.next_line(src)? else {
             if let Some(o) = self.open.front() {
-                if o.sent.elapsed() > self.timeout && !(self.estop && o.acked) {
+                let limit = self.timeout + if o.acked { o.patience } else { Duration::ZERO };
+                if o.sent.elapsed() > limit && !(self.estop && o.acked) {
                     let what = if o.acked { "%" } else { "&" };
                     return Err(End::Link(format!(
                         "no {what} for {} {} within {} ms",
                         o.tag,
                         o.command,
-                        self.timeout.as_millis()
+                        limit.as_millis()
                     )));
                 }
             }

@@ -23,6 +23,7 @@
 //! probe first retreats along the nearest node's normal to clearance.
 
 mod link;
+mod scan;
 mod session;
 mod touch;
 
@@ -35,7 +36,7 @@ use crate::util::backoff::Backoff;
 use crate::util::text::escaped;
 use link::Link;
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::Duration;
@@ -50,6 +51,8 @@ pub(crate) struct IppSource {
     pub(crate) tx: SyncSender<Event>,
     pub(crate) resume_token: Option<u64>,
     pub(crate) grid_counter: PathBuf,
+    /// The log said once that the server cannot scan.
+    pub(crate) said_cannot_scan: AtomicBool,
 }
 
 /// Why a session ended.
@@ -79,6 +82,11 @@ struct Grid {
     /// The row of the last command sent in this process: the probe is on
     /// its normal line, so the retreat follows that line.
     at: Option<usize>,
+    /// The server cannot scan (`method = "auto"`): the rest of the grid is
+    /// measured point by point.
+    touch: bool,
+    /// Scan replies of the row `next` that could not be used.
+    bad_replies: u32,
 }
 
 impl IppSource {
@@ -178,6 +186,8 @@ impl IppSource {
                 tries: 0,
                 misses: 0,
                 at: None,
+                touch: false,
+                bad_replies: 0,
             }
         })
     }
@@ -229,6 +239,8 @@ impl IppSource {
             tries: 0,
             misses: 0,
             at: None,
+            touch: false,
+            bad_replies: 0,
         })
     }
 
@@ -248,7 +260,7 @@ impl IppSource {
                 DaemonState::Acquiring,
                 format!("measuring grid {} on {}", g.id, self.address),
             );
-            self.measure(&mut link, plan, g)
+            self.measure_plan(&mut link, plan, g)
         });
         *last_tag = link.tags_used();
         if !matches!(result, Err(End::Link(_))) {
@@ -256,6 +268,21 @@ impl IppSource {
             let _ = link.transact("EndSession()", self);
         }
         result
+    }
+}
+
+impl IppSource {
+    /// The rest of the plan: scanned row by row where the method and the
+    /// server allow (after this session's scanning set-up), else, or from
+    /// where scanning fell back, point by point.
+    fn measure_plan(&self, link: &mut Link, plan: &Plan, g: &mut Grid) -> Result<(), End> {
+        if let Some(s) = self.scan_set_up(link, g)? {
+            self.scan(link, plan, g, &s)?;
+            if !g.touch {
+                return Ok(());
+            }
+        }
+        self.measure(link, plan, g)
     }
 }
 

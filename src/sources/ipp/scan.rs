@@ -23,8 +23,7 @@ use super::link::{Link, Outcome};
 use super::{token, End, Grid, IppSource};
 use crate::config::{Method, Plan};
 use crate::protocol::ipp::scan::{
-    density_at_nominals, scan_on_curve, scan_speed, ScanCollector, ScanField, ScanFormat,
-    ScanPoint,
+    density_at_nominals, scan_on_curve, scan_speed, ScanCollector, ScanField, ScanFormat, ScanPoint,
 };
 use crate::protocol::ipp::{self as codec, calls, parse_items, ErrorReply, PtReport};
 use crate::sources::events::Event;
@@ -243,11 +242,8 @@ impl IppSource {
             pts[from..to].iter().map(|p| (p.p, p.n)).collect();
         // Somewhere along the row until the reply says where it ended.
         g.at = None;
-        let done = link.transact_within(
-            &scan_on_curve(&nominals),
-            self,
-            self.scan_time(&nominals),
-        )?;
+        let done =
+            link.transact_within(&scan_on_curve(&nominals), self, self.scan_time(&nominals))?;
         let data = match done {
             Outcome::Ok(d) => d,
             Outcome::Err(e) => return Ok(RowEnd::Error(e)),
@@ -282,7 +278,14 @@ impl IppSource {
 
     /// A row's points: the surface points to the journal (Q ≥ 100: the node
     /// is missing and counted), then a sync, before the next row's scan.
-    fn store_row(&self, g: &mut Grid, plan: &Plan, s: &ScanSession, from: usize, points: &[ScanPoint]) {
+    fn store_row(
+        &self,
+        g: &mut Grid,
+        plan: &Plan,
+        s: &ScanSession,
+        from: usize,
+        points: &[ScanPoint],
+    ) {
         let reach = self.reach_mm();
         let mut bad = 0;
         for (k, p) in (from..).zip(points) {
@@ -310,7 +313,12 @@ impl IppSource {
             }));
         }
         if bad > 0 {
-            tracing::warn!(grid = g.id, i = plan.points[from].i, bad, "scanned points reported bad (Q >= 100): their nodes are left missing");
+            tracing::warn!(
+                grid = g.id,
+                i = plan.points[from].i,
+                bad,
+                "scanned points reported bad (Q >= 100): their nodes are left missing"
+            );
         }
         self.send(Event::Sync);
         g.next = from + points.len();
@@ -402,9 +410,9 @@ impl IppSource {
             return Err(End::Link(format!("Get(X(), Y(), Z()) answered {d:?}")));
         };
         let pts = &plan.points;
-        let Some(k) = (from..to).min_by(|a, b| {
-            super::dist2(pts[*a].p, q).total_cmp(&super::dist2(pts[*b].p, q))
-        }) else {
+        let Some(k) = (from..to)
+            .min_by(|a, b| super::dist2(pts[*a].p, q).total_cmp(&super::dist2(pts[*b].p, q)))
+        else {
             return Ok(None);
         };
         let pt = &pts[k];
