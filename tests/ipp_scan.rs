@@ -433,3 +433,108 @@ fn malformed_scan_replies_are_refused_with_a_sentence_and_nothing_of_them_is_sto
     );
     env.stop(&mut daemon);
 }
+
+/// A bare client of the simulated server: each command to its `%`.
+struct Wire {
+    sock: std::net::TcpStream,
+    split: freeformd::protocol::ipp::LineSplitter,
+    lines: std::collections::VecDeque<String>,
+    tag: u32,
+}
+
+impl Wire {
+    fn connect(sim: &IppSim) -> Wire {
+        Wire {
+            sock: std::net::TcpStream::connect(sim.addr).unwrap(),
+            split: Default::default(),
+            lines: Default::default(),
+            tag: 0,
+        }
+    }
+
+    fn call(&mut self, cmd: &str) {
+        use freeformd::protocol::ipp::{parse_response, Reply};
+        use std::io::{Read, Write};
+        self.tag = self.tag % 99_999 + 1;
+        let line = format!("{:05} {cmd}\r\n", self.tag);
+        self.sock.write_all(line.as_bytes()).unwrap();
+        let mut buf = vec![0u8; 65536];
+        loop {
+            while let Some(l) = self.lines.pop_front() {
+                match parse_response(&l).unwrap().reply {
+                    Reply::Done => return,
+                    Reply::Error(e) => panic!("{cmd}: {e}"),
+                    _ => {}
+                }
+            }
+            let n = self.sock.read(&mut buf).unwrap();
+            assert!(n > 0, "closed during {cmd}");
+            for l in self.split.push(&buf[..n]) {
+                self.lines.push_back(l.unwrap());
+            }
+        }
+    }
+}
+
+/// The simulated machine time (s) of a `nu` × `nv` knee plan by touch and
+/// by scan, as the daemon sends them (per node a `GoTo` to its clearance
+/// point and a `PtMeas`; per row a `GoTo` to its first clearance point and
+/// one `ScanOnCurve`), each pass from the same set-up.
+fn machine_times(nu: usize, nv: usize) -> (f64, f64) {
+    use freeformd::protocol::ipp::scan::{
+        density_at_nominals, scan_on_curve, scan_speed, ScanFormat,
+    };
+    use freeformd::protocol::ipp::{go_to, pt_meas};
+    let sim = start(&options(IppFaults::default(), ScanOptions::default()));
+    let plan = freeformd::config::Plan::parse(&plan_csv(&Surface::Knee, nu, nv, SPACING)).unwrap();
+    let clear = |p: &freeformd::config::PlanPoint| go_to([0, 1, 2].map(|a| p.p[a] + 3.0 * p.n[a]));
+    let mut w = Wire::connect(&sim);
+    for scan in [false, true] {
+        for cmd in [
+            "StartSession()".to_string(),
+            "Home()".into(),
+            Csy::new(POSE).command(),
+            "SetCoordSystem(PartCsy)".into(),
+            ScanFormat::full().command(),
+            density_at_nominals(),
+            scan_speed(10.0),
+        ] {
+            w.call(&cmd);
+        }
+        let mut k = 0;
+        while k < plan.points.len() {
+            let i = plan.points[k].i;
+            let row: Vec<_> = plan.points[k..].iter().take_while(|p| p.i == i).collect();
+            if scan {
+                w.call(&clear(row[0]));
+                w.call(&scan_on_curve(
+                    &row.iter().map(|p| (p.p, p.n)).collect::<Vec<_>>(),
+                ));
+            } else {
+                for p in &row {
+                    w.call(&clear(p));
+                    w.call(&pt_meas(p.p, p.n));
+                }
+            }
+            k += row.len();
+        }
+        w.call("EndSession()");
+    }
+    let t = sim.stats().machine_s;
+    (t[0], t[1])
+}
+
+/// The numbers of docs/benchmarks.md's machine-time table (`cargo test
+/// --test ipp_scan -- --ignored --nocapture`): the demo lattice and 60 × 35.
+#[test]
+#[ignore]
+fn the_machine_time_of_touch_and_scan_for_the_benchmark_lattices() {
+    for (nu, nv) in [(60, 35), (250, 150)] {
+        let (touch, scan) = machine_times(nu, nv);
+        println!(
+            "{nu} x {nv}: touch {touch:.0} s, scan {scan:.0} s, {:.1}x",
+            touch / scan
+        );
+        assert!(touch >= 5.0 * scan);
+    }
+}

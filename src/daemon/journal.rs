@@ -211,7 +211,10 @@ impl JournalWriter {
 #[derive(Debug)]
 pub enum Replay {
     /// Intact (possibly after truncating a torn tail of `truncated` bytes).
-    Grid { record: GridRecord, truncated: u64 },
+    Grid {
+        record: Box<GridRecord>,
+        truncated: u64,
+    },
     /// Unreadable: moved aside to `to`.
     Quarantined { to: PathBuf, reason: String },
 }
@@ -381,7 +384,7 @@ pub fn replay(path: &Path) -> io::Result<Replay> {
         }
     }
     Ok(Replay::Grid {
-        record,
+        record: Box::new(record),
         truncated: 0,
     })
 }
@@ -394,7 +397,7 @@ fn truncate_tail(path: &Path, record: GridRecord, off: usize, len: usize) -> io:
     let mut f = f;
     f.seek(SeekFrom::End(0))?;
     Ok(Replay::Grid {
-        record,
+        record: Box::new(record),
         truncated: (len - off) as u64,
     })
 }
@@ -445,6 +448,25 @@ mod tests {
         );
         w.end(6);
         w.sync().unwrap();
+    }
+
+    #[test]
+    fn a_warning_comes_back_in_order_and_an_over_long_one_cut_at_a_character() {
+        let p = tmp("warning");
+        let mut w = JournalWriter::create(&p, 7, 3, 2, "CMM01", 1234, &part()).unwrap();
+        w.warning("measured point by point");
+        w.point(1, 0, 0, [1.0, 2.0, 3.0]);
+        let long = "é".repeat(MAX_WARNING);
+        w.warning(&long);
+        w.sync().unwrap();
+        let Replay::Grid { record, .. } = replay(&p).unwrap() else {
+            panic!("quarantined");
+        };
+        assert_eq!(record.points.len(), 1);
+        assert_eq!(record.warnings.len(), 2);
+        assert_eq!(record.warnings[0], "measured point by point");
+        // 2-byte characters: the cut falls on a boundary, MAX_WARNING bytes.
+        assert_eq!(record.warnings[1], "é".repeat(MAX_WARNING / 2));
     }
 
     #[test]

@@ -129,7 +129,7 @@ impl Accumulator {
                         points = record.points.len(),
                         "journal replayed"
                     );
-                    records.push((path, record));
+                    records.push((path, *record));
                 }
                 Replay::Quarantined { to, reason } => {
                     tracing::error!(journal = %path.display(), quarantined = %to.display(), %reason, "unreadable journal set aside");
