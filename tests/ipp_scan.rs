@@ -184,21 +184,24 @@ fn a_server_that_cannot_scan_is_measured_by_touch_with_a_warning_under_auto() {
 
 #[test]
 fn a_server_that_cannot_scan_fails_the_grid_naming_the_error_under_scan() {
-    let scan_opts = ScanOptions {
-        refuse: Some(501),
-        ..ScanOptions::default()
-    };
-    let opts = options(IppFaults::default(), scan_opts);
-    let env = Env::new("scan-refused-strict");
-    let sim = start(&opts);
-    let cfg = configure(&env, &sim, "scan");
-    env.run(&cfg, 1, Duration::from_secs(120));
-    let failure = env.failure(1);
-    let reason = failure.to_string();
-    assert!(reason.contains("0501"), "{reason}");
-    assert!(reason.contains("Unsupported command"), "{reason}");
-    let stats = sim.stats();
-    assert_eq!(count(&stats, "PtMeas"), 0);
+    for (code, text) in [
+        (501u16, "Unsupported command"),
+        (2002, "Type of probe does not allow this operation"),
+    ] {
+        let scan_opts = ScanOptions {
+            refuse: Some(code),
+            ..ScanOptions::default()
+        };
+        let opts = options(IppFaults::default(), scan_opts);
+        let env = Env::new(&format!("scan-refused-strict-{code}"));
+        let sim = start(&opts);
+        let cfg = configure(&env, &sim, "scan");
+        env.run(&cfg, 1, Duration::from_secs(120));
+        let reason = env.failure(1).to_string();
+        assert!(reason.contains(&format!("{code:04}")), "{reason}");
+        assert!(reason.contains(text), "{reason}");
+        assert_eq!(count(&sim.stats(), "PtMeas"), 0);
+    }
 }
 
 #[test]
