@@ -129,7 +129,7 @@ impl Accumulator {
                         points = record.points.len(),
                         "journal replayed"
                     );
-                    records.push((path, record));
+                    records.push((path, *record));
                 }
                 Replay::Quarantined { to, reason } => {
                     tracing::error!(journal = %path.display(), quarantined = %to.display(), %reason, "unreadable journal set aside");
@@ -208,6 +208,7 @@ impl Accumulator {
             rejected: r.rejected,
             high_token: high,
             damage: r.damage,
+            warnings: r.warnings,
             journal: JournalWriter::append_to(path)?,
             last_point: Instant::now(),
             progress_at: Instant::now(),
