@@ -152,19 +152,23 @@ pub enum Parameter {
     Vvv,
 }
 
-/// The unit a parameter is reported in.
+/// The unit a parameter is stored in (result.json, the summary, the
+/// history, the DFQ and QIF) and the unit and scale people read it in (the
+/// history's table and statistics, the web page, the terminal summary):
+/// every consumer formats a parameter through [`Parameter::unit`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Unit {
+    /// Stored in mm, shown in µm.
     Millimetre,
     /// A ratio of lengths (Ssk, Sku, Sdq).
     Dimensionless,
     Percent,
-    /// Volume per unit area.
+    /// Volume per unit area: stored in mm³/mm², shown in µm³/µm².
     CubicMillimetrePerSquareMillimetre,
 }
 
 impl Unit {
-    /// The symbol (`None`: dimensionless).
+    /// The symbol of the stored value (`None`: dimensionless).
     pub fn symbol(self) -> Option<&'static str> {
         match self {
             Unit::Millimetre => Some("mm"),
@@ -172,6 +176,63 @@ impl Unit {
             Unit::Percent => Some("%"),
             Unit::CubicMillimetrePerSquareMillimetre => Some("mm³/mm²"),
         }
+    }
+
+    /// The symbol people read (`None`: dimensionless).
+    pub fn shown_symbol(self) -> Option<&'static str> {
+        match self {
+            Unit::Millimetre => Some("µm"),
+            Unit::Dimensionless => None,
+            Unit::Percent => Some("%"),
+            Unit::CubicMillimetrePerSquareMillimetre => Some("µm³/µm²"),
+        }
+    }
+
+    /// The factor from the stored value to the shown one.
+    pub fn shown_scale(self) -> f64 {
+        match self {
+            Unit::Millimetre | Unit::CubicMillimetrePerSquareMillimetre => 1e3,
+            Unit::Dimensionless | Unit::Percent => 1.0,
+        }
+    }
+
+    /// A stored value in the shown unit, four decimals, without the
+    /// symbol (`-` for a value that is not finite).
+    pub fn number(self, stored: f64) -> String {
+        match stored.is_finite() {
+            true => format!("{:.4}", stored * self.shown_scale()),
+            false => "-".to_string(),
+        }
+    }
+
+    /// A stored value as people read it: number and symbol (`1.2346 µm`,
+    /// `8.7038 %`, `0.0242`).
+    pub fn format(self, stored: f64) -> String {
+        match self.shown_symbol() {
+            Some(sym) if stored.is_finite() => format!("{} {sym}", self.number(stored)),
+            _ => self.number(stored),
+        }
+    }
+
+    /// `" (µm)"` for a column or axis heading; empty when dimensionless.
+    pub fn heading(self) -> String {
+        self.shown_symbol()
+            .map_or_else(String::new, |s| format!(" ({s})"))
+    }
+}
+
+/// The JSON of a unit for the page and the API:
+/// `{"symbol": "mm", "shown": "µm", "scale": 1000}` (`null` symbols when
+/// dimensionless), so a browser scales and labels without knowing the
+/// parameters.
+impl Serialize for Unit {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let mut st = s.serialize_struct("Unit", 3)?;
+        st.serialize_field("symbol", &self.symbol())?;
+        st.serialize_field("shown", &self.shown_symbol())?;
+        st.serialize_field("scale", &self.shown_scale())?;
+        st.end()
     }
 }
 
@@ -223,6 +284,8 @@ impl Parameter {
         }
     }
 
+    /// The unit of the parameter's value, and of its limit in
+    /// `[tolerance]`: every consumer formats it through this.
     pub fn unit(self) -> Unit {
         use Parameter::*;
         match self {
@@ -545,5 +608,20 @@ mod tests {
         assert!((p.Sq - sq).abs() < 1e-15, "{}", p.Sq);
         assert_eq!((p.Sp, p.Sv, p.Sz), (0.75, 2.25, 3.0));
         assert!(heights_only(&h, &w, |_| false).is_none());
+    }
+
+    #[test]
+    fn every_unit_formats_its_stored_value_in_the_unit_people_read() {
+        assert_eq!(Parameter::Sq.unit().format(0.0012345), "1.2345 µm");
+        assert_eq!(Parameter::Smr1.unit().format(8.70376), "8.7038 %");
+        assert_eq!(Parameter::Ssk.unit().format(0.0242121), "0.0242");
+        assert_eq!(Parameter::Vvv.unit().format(4e-5), "0.0400 µm³/µm²");
+        assert_eq!(Parameter::Sdr.unit().heading(), " (%)");
+        assert_eq!(Parameter::Sku.unit().heading(), "");
+        assert_eq!(Parameter::Sa.unit().format(f64::NAN), "-");
+        let json = serde_json::to_value(Parameter::Sa.unit()).unwrap();
+        assert_eq!(json, serde_json::json!({"symbol": "mm", "shown": "µm", "scale": 1000.0}));
+        let json = serde_json::to_value(Parameter::Sdq.unit()).unwrap();
+        assert_eq!(json, serde_json::json!({"symbol": null, "shown": null, "scale": 1.0}));
     }
 }

@@ -18,6 +18,9 @@ use std::fmt;
 use std::sync::Arc;
 use std::time::Instant;
 
+pub mod warning;
+pub use warning::{Warning, WarningKind};
+
 /// Filter settings (`[filter]`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct FilterSettings {
@@ -112,7 +115,7 @@ pub struct FilterOutcome {
     pub evaluated: Vec<bool>,
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
-    pub warnings: Vec<String>,
+    pub warnings: Vec<Warning>,
 }
 
 /// Wall time per stage (ms).
@@ -518,7 +521,7 @@ fn fit_transmission(
     points: &[[f64; 3]],
     filter: &FilterSettings,
     regions: &[Vec<bool>],
-) -> (Vec<CutoffTransmission>, Option<(usize, String)>) {
+) -> (Vec<CutoffTransmission>, Option<(usize, Warning)>) {
     let cutoffs = &filter.cutoffs_mm;
     let longest = (0..cutoffs.len()).max_by(|&a, &b| cutoffs[a].total_cmp(&cutoffs[b]));
     let Some(longest) = longest else {
@@ -549,7 +552,11 @@ fn fit_transmission(
     let removed = match removed {
         Ok(r) => r,
         Err(e) => {
-            let warning = format!("the fit's transmission could not be computed: {e}");
+            let warning = Warning::new(
+                WarningKind::TransmissionUnknown,
+                cutoffs.last().copied(),
+                format!("the fit's transmission could not be computed: {e}"),
+            );
             return (Vec::new(), Some((cutoffs.len() - 1, warning)));
         }
     };
@@ -576,19 +583,24 @@ fn fit_transmission(
 
 /// The warning when the fit removes more than [`TRANSMISSION_WARNING`] of a
 /// sinusoid of the longest cut-off along u or v.
-fn transmission_warning(at_cutoff: &Removed, hint: &str) -> Option<String> {
+fn transmission_warning(at_cutoff: &Removed, hint: &str) -> Option<Warning> {
     let worst = [('u', at_cutoff.u), ('v', at_cutoff.v)]
         .into_iter()
         .filter_map(|(d, r)| r.map(|r| (d, r)))
         .max_by(|a, b| a.1.total_cmp(&b.1))?;
     (worst.1 > TRANSMISSION_WARNING).then(|| {
-        format!(
+        let message = format!(
             "the reference surface removes {:.0} % of a sinusoid of wavelength {} mm (the longest \
              cut-off) along {}: roughness and waviness near that cut-off are lost before \
              filtering; {hint}",
             worst.1 * 100.0,
             at_cutoff.wavelength_mm,
             worst.0
+        );
+        Warning::new(
+            WarningKind::FitRemovesCutoff,
+            Some(at_cutoff.wavelength_mm),
+            message,
         )
     })
 }
@@ -809,21 +821,18 @@ impl Evaluation<'_> {
         }
     }
 
-    fn warnings(&self, cutoff: f64, margin_mm: f64, evaluated_points: usize) -> Vec<String> {
-        let median_spacing_mm = self.median_spacing_mm;
-        let mut warnings = Vec::new();
-        if cutoff < 8.0 * median_spacing_mm {
-            warnings.push(format!(
-                "cut-off {cutoff} mm spans only {:.1} node spacings (median spacing {:.4} mm); \
-                 at fewer than about 8 the discrete operator no longer follows the Gaussian",
-                cutoff / median_spacing_mm,
-                median_spacing_mm
-            ));
-        }
+    fn warnings(&self, cutoff: f64, margin_mm: f64, evaluated_points: usize) -> Vec<Warning> {
+        let mut warnings: Vec<Warning> = Warning::of_spacings(cutoff, self.median_spacing_mm)
+            .into_iter()
+            .collect();
         if evaluated_points == 0 {
-            warnings.push(format!(
-                "no interior node lies {margin_mm} mm or more from the boundary; areal parameters \
-                 are not evaluated for this cut-off"
+            warnings.push(Warning::new(
+                WarningKind::NoEvaluatedNodes,
+                Some(cutoff),
+                format!(
+                    "no interior node lies {margin_mm} mm or more from the boundary; areal \
+                     parameters are not evaluated for this cut-off"
+                ),
             ));
         }
         warnings

@@ -1,8 +1,16 @@
 //! Tolerances and the verdict of a result: PASS, FAIL or NOT_EVALUATED, with
-//! every checked limit listed as measured value beside limit. Pure.
+//! every checked limit listed as measured value beside limit, and every
+//! warning of the result. Pure.
+//!
+//! A warning is part of the verdict: one whose kind says the filter is
+//! invalid at the lattice ([`WarningKind::invalidates_filter`]: fewer than
+//! 4 node spacings per cut-off) makes the result NOT_EVALUATED when a limit
+//! is on that cut-off, unless `[tolerance] on_warning = "pass"`; with
+//! `on_warning = "not_evaluated"` every warning does (a cut-off's on the
+//! limits of that cut-off, the fit's on every limit).
 
 use crate::areal::Parameter;
-use crate::pipeline::Processed;
+use crate::pipeline::{Processed, Warning, WarningKind};
 use serde::{Deserialize, Serialize};
 
 /// Upper limits on the areal parameters of one texture component, each key
@@ -195,6 +203,26 @@ impl CheckKey {
     }
 }
 
+/// `[tolerance] on_warning`: what a warning does to the verdict.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum OnWarning {
+    /// The checks decide; the warnings are listed beside them.
+    Pass,
+    /// The result is NOT_EVALUATED, naming the warning.
+    NotEvaluated,
+}
+
+impl OnWarning {
+    /// What `setting` (unset: by kind) does with a warning of `kind`.
+    pub fn for_kind(setting: Option<OnWarning>, kind: WarningKind) -> OnWarning {
+        setting.unwrap_or(match kind.invalidates_filter() {
+            true => OnWarning::NotEvaluated,
+            false => OnWarning::Pass,
+        })
+    }
+}
+
 /// `[tolerance]`: every limit optional.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -208,6 +236,11 @@ pub struct Tolerance {
     /// Coverage below this is NOT_EVALUATED.
     #[serde(default = "default_coverage")]
     pub min_coverage: f64,
+    /// What a warning does to the verdict; unset: NOT_EVALUATED for a
+    /// warning that says the filter is invalid at the lattice, nothing for
+    /// the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub on_warning: Option<OnWarning>,
     #[serde(default, rename = "filter", skip_serializing_if = "Vec::is_empty")]
     pub filters: Vec<FilterLimits>,
 }
@@ -222,6 +255,7 @@ impl Default for Tolerance {
             form_max_abs_mm: None,
             fit_rms_max_mm: None,
             min_coverage: default_coverage(),
+            on_warning: None,
             filters: Vec::new(),
         }
     }
@@ -247,6 +281,27 @@ impl Tolerance {
                 .find(|(c, p, _)| *c == component && *p == parameter)
                 .and_then(|(_, _, l)| l),
         }
+    }
+
+    /// Whether any limit is on the cut-off `cutoff_mm`.
+    fn limits_cutoff(&self, cutoff_mm: f64) -> bool {
+        self.filters
+            .iter()
+            .filter(|f| f.cutoff_mm == cutoff_mm)
+            .any(|f| !(f.roughness.is_empty() && f.waviness.is_empty()))
+    }
+
+    /// The first of `warnings` that makes a result NOT_EVALUATED under
+    /// these limits: one `on_warning` turns into NOT_EVALUATED whose
+    /// cut-off has a limit (the fit's: any limit).
+    pub fn blocking<'w>(&self, warnings: &'w [Warning]) -> Option<&'w Warning> {
+        warnings.iter().find(|w| {
+            OnWarning::for_kind(self.on_warning, w.kind) == OnWarning::NotEvaluated
+                && match w.cutoff_mm {
+                    Some(c) => self.limits_cutoff(c),
+                    None => !self.is_empty(),
+                }
+        })
     }
 
     pub fn is_empty(&self) -> bool {
@@ -291,8 +346,9 @@ impl Status {
     }
 }
 
-/// The verdict: status, the violated limits, every check, and why a result
-/// was not evaluated.
+/// The verdict: status, the violated limits, every check, why a result
+/// was not evaluated, and every warning of the result (the filters' and
+/// the fit's; absent from results written before it existed).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Verdict {
     pub status: Status,
@@ -300,6 +356,8 @@ pub struct Verdict {
     pub reason: Option<String>,
     pub violated: Vec<Check>,
     pub checks: Vec<Check>,
+    #[serde(default)]
+    pub warnings: Vec<Warning>,
 }
 
 impl Verdict {
@@ -309,12 +367,35 @@ impl Verdict {
             reason: Some(reason.into()),
             violated: Vec::new(),
             checks: Vec::new(),
+            warnings: Vec::new(),
         }
+    }
+
+    /// The cut-offs whose values the verdict could not judge because of a
+    /// warning: a NOT_EVALUATED verdict's warnings that
+    /// `tol` makes block (the exports mark their values invalid).
+    pub fn unjudged_cutoffs(&self, tol: &Tolerance) -> Vec<f64> {
+        if self.status != Status::NotEvaluated {
+            return Vec::new();
+        }
+        self.warnings
+            .iter()
+            .filter(|w| OnWarning::for_kind(tol.on_warning, w.kind) == OnWarning::NotEvaluated)
+            .filter_map(|w| w.cutoff_mm)
+            .collect()
     }
 }
 
-/// Judges a processed scan of the given coverage against the tolerances.
+/// Judges a processed scan of the given coverage against the tolerances;
+/// the verdict lists every warning of `p`.
 pub fn judge(p: &Processed, coverage: f64, tol: &Tolerance) -> Verdict {
+    let warnings = p.warnings();
+    let mut v = judge_checks(p, coverage, tol, &warnings);
+    v.warnings = warnings;
+    v
+}
+
+fn judge_checks(p: &Processed, coverage: f64, tol: &Tolerance, warnings: &[Warning]) -> Verdict {
     if tol.is_empty() {
         return Verdict::not_evaluated("no tolerance is configured");
     }
@@ -324,6 +405,9 @@ pub fn judge(p: &Processed, coverage: f64, tol: &Tolerance) -> Verdict {
             coverage * 100.0,
             tol.min_coverage * 100.0
         ));
+    }
+    if let Some(w) = tol.blocking(warnings) {
+        return Verdict::not_evaluated(format!("{}{}", blocking_head(w, tol), w.message));
     }
     let mut checks = Vec::new();
     let mut check = |key: CheckKey, measured: f64, limit: f64| {
@@ -379,7 +463,22 @@ pub fn judge(p: &Processed, coverage: f64, tol: &Tolerance) -> Verdict {
         reason: None,
         violated,
         checks,
+        warnings: Vec::new(),
     }
+}
+
+/// How the reason of a verdict a warning blocked begins: why that warning
+/// counts.
+fn blocking_head(w: &Warning, tol: &Tolerance) -> String {
+    let what = match w.cutoff_mm {
+        Some(c) => format!("the limits at {c} mm cannot be judged"),
+        None => "the limits cannot be judged".to_string(),
+    };
+    let why = match tol.on_warning {
+        Some(_) => "[tolerance] on_warning = \"not_evaluated\"",
+        None => "the filter is invalid at this lattice (on_warning = \"pass\" judges anyway)",
+    };
+    format!("{what}: {why}: ")
 }
 
 #[cfg(test)]
@@ -390,10 +489,15 @@ mod tests {
     use crate::surface::FitSettings;
 
     fn processed() -> Processed {
+        processed_at(0.1)
+    }
+
+    /// 30 × 30 nodes `h` apart, one cut-off of 0.8 mm.
+    fn processed_at(h: f64) -> Processed {
         let mut s = Scan::new(30, 30);
         for i in 0..30 {
             for j in 0..30 {
-                let (x, y) = (i as f64 * 0.1, j as f64 * 0.1);
+                let (x, y) = (i as f64 * h, j as f64 * h);
                 s.set(i, j, [x, y, 0.001 * (7.0 * x).sin() * (5.0 * y).cos()]);
             }
         }
@@ -487,5 +591,71 @@ mod tests {
             toml::from_str("Sdq_max = 0.1\nSk_max_mm = 0.002\nVmc_max_mm3_per_mm2 = 0.001\n")
                 .unwrap();
         assert_eq!(limits.limits().iter().filter(|l| l.1.is_some()).count(), 3);
+    }
+
+    #[test]
+    fn a_filter_invalid_at_the_lattice_is_not_evaluated_unless_on_warning_is_pass() {
+        // 0.3 mm spacing: 2.7 spacings per 0.8 mm cut-off.
+        let p = processed_at(0.3);
+        let r = p.filters[0].roughness.clone().unwrap();
+        let mut tol = Tolerance {
+            filters: vec![FilterLimits {
+                cutoff_mm: 0.8,
+                roughness: ArealLimits {
+                    Sq_max_mm: Some(2.0 * r.Sq),
+                    ..ArealLimits::default()
+                },
+                waviness: ArealLimits::default(),
+            }],
+            ..Tolerance::default()
+        };
+        let v = judge(&p, 1.0, &tol);
+        assert_eq!(v.status, Status::NotEvaluated);
+        assert_eq!(v.warnings.len(), 1, "{:?}", v.warnings);
+        assert_eq!(v.warnings[0].kind, WarningKind::FilterUnresolved);
+        let reason = v.reason.clone().unwrap();
+        assert!(reason.contains("the limits at 0.8 mm cannot be judged"), "{reason}");
+        assert!(reason.contains("2.7 node spacings"), "{reason}");
+        assert_eq!(v.unjudged_cutoffs(&tol), [0.8]);
+        tol.on_warning = Some(OnWarning::Pass);
+        let v = judge(&p, 1.0, &tol);
+        assert_eq!(v.status, Status::Pass);
+        assert_eq!(v.warnings.len(), 1);
+        assert!(v.unjudged_cutoffs(&tol).is_empty());
+        // A limit elsewhere (form only) is judged despite the warning.
+        let form = Tolerance {
+            form_max_abs_mm: Some(1.0),
+            ..Tolerance::default()
+        };
+        assert_eq!(judge(&p, 1.0, &form).status, Status::Pass);
+        // A well-resolved filter has no warning; "not_evaluated" then
+        // changes nothing, and the key reads from TOML.
+        let tol: Tolerance = toml::from_str(
+            "on_warning = \"not_evaluated\"\n[[filter]]\ncutoff_mm = 0.8\nroughness = { Sq_max_mm = 1.0 }\n",
+        )
+        .unwrap();
+        let fine = judge(&processed(), 1.0, &tol);
+        assert_eq!((fine.status, fine.warnings.len()), (Status::Pass, 0));
+        assert!(toml::from_str::<Tolerance>("on_warning = \"maybe\"").is_err());
+    }
+
+    #[test]
+    fn on_warning_not_evaluated_makes_every_warning_count() {
+        // A well-resolved filter whose fit stopped unconverged: a warning
+        // of the fit, not of a cut-off.
+        let mut p = processed();
+        p.fit.converged = false;
+        let w = p.warnings();
+        assert_eq!(w.len(), 1);
+        assert_eq!((w[0].kind, w[0].cutoff_mm), (WarningKind::FitNotConverged, None));
+        let mut tol = Tolerance {
+            form_max_abs_mm: Some(1.0),
+            ..Tolerance::default()
+        };
+        assert_eq!(judge(&p, 1.0, &tol).status, Status::Pass);
+        tol.on_warning = Some(OnWarning::NotEvaluated);
+        let v = judge(&p, 1.0, &tol);
+        assert_eq!(v.status, Status::NotEvaluated);
+        assert!(v.reason.unwrap().contains("on_warning = \"not_evaluated\""));
     }
 }

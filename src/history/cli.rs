@@ -4,6 +4,7 @@
 
 use super::stats::{capability, Capability};
 use super::{Entry, History, SeriesKey};
+use crate::areal::Unit;
 use crate::config::Config;
 use crate::verdict::CheckKey;
 use std::fmt::Write as _;
@@ -112,10 +113,11 @@ pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, Str
     let mut out = String::new();
     let head = q.series.map(|s| {
         format!(
-            "  {} {} {} mm (µm)",
+            "  {} {} {} mm{}",
             s.component.as_str(),
             s.parameter.as_str(),
-            s.cutoff_mm
+            s.cutoff_mm,
+            s.parameter.unit().heading()
         )
     });
     let _ = writeln!(
@@ -126,7 +128,7 @@ pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, Str
         "ended",
         "verdict",
         "coverage",
-        "fit RMS (µm)",
+        format!("fit RMS{}", Unit::Millimetre.heading()),
         head.as_deref().unwrap_or("")
     );
     for e in &entries {
@@ -148,12 +150,15 @@ pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, Str
 }
 
 fn row(e: &Entry, series: Option<SeriesKey>) -> String {
-    let um = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{:.4}", v * 1e3));
+    let number = |unit: Unit, v: Option<f64>| unit.number(v.unwrap_or(f64::NAN));
     let value = series.map(|s| {
         let v = e.values.iter().find(|v| {
             v.component == s.component && v.parameter == s.parameter && v.cutoff_mm == s.cutoff_mm
         });
-        format!("  {:>12}", um(v.map(|v| v.value)))
+        format!(
+            "  {:>12}",
+            number(s.parameter.unit(), v.map(|v| v.value))
+        )
     });
     let retired = if e.retired {
         "  retired: files deleted"
@@ -167,7 +172,7 @@ fn row(e: &Entry, series: Option<SeriesKey>) -> String {
         e.ended,
         e.verdict.as_str(),
         e.coverage * 100.0,
-        um(e.fit_rms),
+        number(Unit::Millimetre, e.fit_rms),
         value.unwrap_or_default()
     )
 }
@@ -183,19 +188,20 @@ fn stats_text(s: SeriesKey, c: Option<Capability>) -> String {
         return format!("{name}: no values\n");
     };
     let num = |v: Option<f64>, what: &str| v.map_or(format!("- ({what})"), |v| format!("{v:.3}"));
+    let unit = s.parameter.unit();
     let mut out = format!(
-        "{name}: n = {}, mean = {:.4} µm, σ = {} µm\n",
+        "{name}: n = {}, mean = {}, σ = {}\n",
         c.n,
-        c.mean * 1e3,
+        unit.format(c.mean),
         c.sigma
-            .map_or("- (needs two values)".into(), |s| format!("{:.4}", s * 1e3))
+            .map_or("- (needs two values)".into(), |s| unit.format(s))
     );
     match c.usl {
         Some(usl) => {
             let _ = writeln!(
                 out,
-                "limits: LSL = 0 (natural), USL = {:.4} µm; Cp = {}, Cpk = {}",
-                usl * 1e3,
+                "limits: LSL = 0 (natural), USL = {}; Cp = {}, Cpk = {}",
+                unit.format(usl),
                 num(c.cp, "σ is 0 or unknown"),
                 num(c.cpk, "σ is 0 or unknown")
             );

@@ -20,8 +20,9 @@
 pub mod cli;
 pub mod stats;
 
-use crate::areal::Parameter;
+use crate::areal::{Parameter, Unit};
 use crate::output::record::Record;
+use crate::pipeline::Warning;
 use crate::util::fs::visible_entries;
 use crate::verdict::{Component, Status};
 use rusqlite::{params, Connection, OptionalExtension};
@@ -30,8 +31,9 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// Bumped when the tables change: an older database is rebuilt.
-const SCHEMA_VERSION: i64 = 2;
+/// Bumped when the tables change: an older database is rebuilt (3 added
+/// `results.warnings`).
+const SCHEMA_VERSION: i64 = 3;
 
 const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS results (
@@ -47,6 +49,7 @@ CREATE TABLE IF NOT EXISTS results (
     fit_rms REAL,
     form_max_abs REAL,
     failure TEXT,
+    warnings TEXT NOT NULL DEFAULT '[]',
     dir TEXT NOT NULL
 );
 CREATE INDEX IF NOT EXISTS results_by_end ON results (ended, key);
@@ -85,16 +88,20 @@ pub struct Entry {
     /// Retention deleted its directory: its values still count in trends
     /// and Cp/Cpk, but it has no files to show or link to.
     pub retired: bool,
+    /// The verdict's warnings (the filters' and the fit's).
+    pub warnings: Vec<Warning>,
     pub values: Vec<Value>,
 }
 
-/// One areal parameter of one component at one cut-off.
+/// One areal parameter of one component at one cut-off, in its unit
+/// (`unit`: the parameter's, [`Parameter::unit`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Value {
     pub component: Component,
     pub cutoff_mm: f64,
     pub parameter: Parameter,
     pub value: f64,
+    pub unit: Unit,
 }
 
 /// Which series a trend or a capability is of.
@@ -298,7 +305,7 @@ impl History {
     ) -> Result<Vec<Entry>, String> {
         let q = format!(
             "SELECT key, instrument, grid_id, device_id, started, ended, verdict, coverage,
-                    points, fit_rms, form_max_abs, failure,
+                    points, fit_rms, form_max_abs, failure, warnings,
                     EXISTS (SELECT 1 FROM retired WHERE retired.key = newest.key)
              FROM (SELECT * FROM results WHERE {filter} ORDER BY ended DESC, key DESC LIMIT ?2)
                   AS newest
@@ -457,8 +464,8 @@ fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::
     tx.execute("DELETE FROM retired WHERE key = ?1", [&key])?;
     tx.execute(
         "INSERT INTO results (key, instrument, grid_id, device_id, started, ended, verdict,
-                              coverage, points, fit_rms, form_max_abs, failure, dir)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+                              coverage, points, fit_rms, form_max_abs, failure, warnings, dir)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
         params![
             key,
             grid.map_or("", |g| g.instrument.as_str()),
@@ -472,6 +479,7 @@ fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::
             fit_rms,
             form,
             failure,
+            serde_json::to_string(&record.verdict().warnings).unwrap_or_else(|_| "[]".into()),
             dir.display().to_string(),
         ],
     )?;
@@ -521,7 +529,10 @@ fn entry_of_row(r: &rusqlite::Row) -> rusqlite::Result<Entry> {
         fit_rms: r.get(9)?,
         form_max_abs: r.get(10)?,
         failure: r.get(11)?,
-        retired: r.get(12)?,
+        // Written by `insert` from typed warnings; unreadable text (a
+        // hand-edited database) is no warnings rather than no page.
+        warnings: serde_json::from_str(&r.get::<_, String>(12)?).unwrap_or_default(),
+        retired: r.get(13)?,
         values: Vec::new(),
     })
 }
@@ -537,6 +548,7 @@ fn value_of_row(r: &rusqlite::Row) -> rusqlite::Result<Option<Value>> {
             cutoff_mm: r.get(1).unwrap_or(f64::NAN),
             parameter,
             value: r.get(3).unwrap_or(f64::NAN),
+            unit: parameter.unit(),
         }))
 }
 

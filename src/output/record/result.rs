@@ -470,7 +470,7 @@ fn filter_records(p: &Processed, laplacian: MassKind) -> Vec<FilterRecord> {
             evaluated_points: f.evaluated_points,
             roughness: f.roughness.clone(),
             waviness: f.waviness.clone(),
-            warnings: f.warnings.clone(),
+            warnings: f.warnings.iter().map(|w| w.message.clone()).collect(),
         })
         .collect()
 }
@@ -498,26 +498,10 @@ fn timings(p: &Processed, read_ms: f64, total_ms: f64) -> Timings {
     }
 }
 
+/// The sentences of [`Processed::warnings`] (the typed warnings are the
+/// verdict's).
 fn warnings(p: &Processed) -> Vec<String> {
-    let fit = &p.fit;
-    let mut warnings: Vec<String> = p.filters.iter().flat_map(|f| f.warnings.clone()).collect();
-    if !fit.converged {
-        let what = match p.nominal {
-            None => "parameter correction",
-            Some(_) => "the rigid alignment to the nominal",
-        };
-        warnings.push(format!(
-            "{what} stopped after {} passes without reaching the tolerance",
-            fit.iterations
-        ));
-    }
-    if p.degenerate_triangles > 0 {
-        warnings.push(format!(
-            "{} triangles with (nearly) coincident foot points were left out of the operator",
-            p.degenerate_triangles
-        ));
-    }
-    warnings
+    p.warnings().into_iter().map(|w| w.message).collect()
 }
 
 fn fit_lattice(p: &Processed) -> (usize, usize) {

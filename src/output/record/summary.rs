@@ -292,6 +292,7 @@ pub(crate) mod tests {
                 reason: None,
                 violated: vec![],
                 checks: vec![],
+                warnings: vec![],
             },
             warnings: vec![],
             config: serde_json::Value::Null,
