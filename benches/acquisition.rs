@@ -4,9 +4,9 @@
 //!
 //!     cargo bench --bench acquisition
 
+use cmm_sim::modbus::{ModbusOptions, ModbusSim};
+use cmm_sim::serial::{SerialOptions, SerialSim};
 use freeformd::protocol::cmml::{parse_line, Chunk, LineSplitter, Message};
-use freeformd::sim::modbus::{ModbusOptions, ModbusSim};
-use freeformd::sim::serial::{SerialOptions, SerialSim};
 use freeformd::sim::{generate, ScanSpec, Surface};
 use std::process::Command;
 use std::time::{Duration, Instant};

@@ -92,14 +92,14 @@ fn absent() -> f64 {
 /// One Smr(c): the material ratio (%) at height `c_mm` above the mean.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RatioAtHeight {
-    pub c_mm: f64,
+    pub(crate) c_mm: f64,
     pub percent: f64,
 }
 
 /// One Smc(p): the height (mm, above the mean) at material ratio `p_percent`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct HeightAtRatio {
-    pub p_percent: f64,
+    pub(crate) p_percent: f64,
     pub mm: f64,
 }
 
@@ -127,29 +127,33 @@ impl Default for ParameterSettings {
     }
 }
 
-/// One of the areal parameters with a single value, by name (the
-/// ISO 25178-2 symbol). Smr(c) and Smc(p) are lists and not among them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Parameter {
-    Sa,
-    Sq,
-    Sp,
-    Sv,
-    Sz,
-    Ssk,
-    Sku,
-    Sdq,
-    Sdr,
-    Sk,
-    Spk,
-    Svk,
-    Smr1,
-    Smr2,
-    Sxp,
-    Vmp,
-    Vmc,
-    Vvc,
-    Vvv,
+crate::closed_set! {
+    /// One of the areal parameters with a single value, by name (the
+    /// ISO 25178-2 symbol). Smr(c) and Smc(p) are lists and not among them.
+    /// `Parameter::ALL` (the order result.json lists them) is generated with
+    /// the enum: a new parameter cannot be left out of what iterates it.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+    pub enum Parameter {
+        Sa,
+        Sq,
+        Sp,
+        Sv,
+        Sz,
+        Ssk,
+        Sku,
+        Sdq,
+        Sdr,
+        Sk,
+        Spk,
+        Svk,
+        Smr1,
+        Smr2,
+        Sxp,
+        Vmp,
+        Vmc,
+        Vvc,
+        Vvv,
+    }
 }
 
 /// The unit a parameter is stored in (result.json, the summary, the
@@ -168,6 +172,14 @@ pub enum Unit {
 }
 
 impl Unit {
+    /// Every unit.
+    pub const ALL: [Unit; 4] = [
+        Unit::Millimetre,
+        Unit::Dimensionless,
+        Unit::Percent,
+        Unit::CubicMillimetrePerSquareMillimetre,
+    ];
+
     /// The symbol of the stored value (`None`: dimensionless).
     pub fn symbol(self) -> Option<&'static str> {
         match self {
@@ -236,30 +248,25 @@ impl Serialize for Unit {
     }
 }
 
-impl Parameter {
-    /// Every parameter, in the order result.json lists them.
-    pub const ALL: [Parameter; 19] = [
-        Parameter::Sa,
-        Parameter::Sq,
-        Parameter::Sp,
-        Parameter::Sv,
-        Parameter::Sz,
-        Parameter::Ssk,
-        Parameter::Sku,
-        Parameter::Sdq,
-        Parameter::Sdr,
-        Parameter::Sk,
-        Parameter::Spk,
-        Parameter::Svk,
-        Parameter::Smr1,
-        Parameter::Smr2,
-        Parameter::Sxp,
-        Parameter::Vmp,
-        Parameter::Vmc,
-        Parameter::Vvc,
-        Parameter::Vvv,
-    ];
+/// Reads back what [`Serialize`] wrote (a summary waiting in an outbox),
+/// by the stored symbol.
+impl<'de> Deserialize<'de> for Unit {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Unit, D::Error> {
+        #[derive(Deserialize)]
+        struct Fields {
+            symbol: Option<String>,
+        }
+        let f = Fields::deserialize(d)?;
+        Unit::ALL
+            .into_iter()
+            .find(|u| u.symbol() == f.symbol.as_deref())
+            .ok_or_else(|| {
+                serde::de::Error::custom(format!("no parameter has the unit {:?}", f.symbol))
+            })
+    }
+}
 
+impl Parameter {
     pub fn as_str(self) -> &'static str {
         match self {
             Parameter::Sa => "Sa",
@@ -327,7 +334,11 @@ impl ArealParameters {
 /// The area-weighted mean of `heights` over the vertices where `select`
 /// holds (`None` when the selection has no area): the level every height
 /// parameter is taken about.
-pub fn weighted_mean(heights: &[f64], area: &[f64], select: impl Fn(usize) -> bool) -> Option<f64> {
+pub(crate) fn weighted_mean(
+    heights: &[f64],
+    area: &[f64],
+    select: impl Fn(usize) -> bool,
+) -> Option<f64> {
     let (mut a_sum, mut s1) = (0.0, 0.0);
     for (v, (&z, &a)) in heights.iter().zip(area).enumerate() {
         if select(v) {

@@ -8,7 +8,9 @@
 //! | layer | modules | what it is |
 //! |---|---|---|
 //! | 0 | `util` | file, time, backoff and fd helpers; imports nothing of the crate |
-//! | 1 | `scan` `surface` `mesh` `linalg` `diffusion` `areal` `pipeline` `verdict` `protocol` `sim` | the pure domain and the wire codecs shared with the simulator |
+//! | 1 | `scan` `surface` `cad` `mesh` `linalg` `diffusion` `areal` `pipeline` `verdict` | the pure numerical domain |
+//! | 1 | `protocol` | the wire codecs (CMML/1, the Modbus map, xyz formats, I++ DME), pure, shared with `cmm-sim` |
+//! | 1 | `sim` | the built-in instrument of `transport = "simulated"`: generated parts (pure) and the fault-free CMML/1 device on a pty (a thread and pty I/O) |
 //! | 2 | `config` | every TOML table: schema, defaults, validation, located errors |
 //! | 3 | `output` `runtime` | result files and typed records; the daemon's shared state |
 //! | 4 | `sources` `sinks` | one file per transport; one file per sink; never each other |
@@ -17,7 +19,10 @@
 //!
 //! The numerical core (layer 1 without `protocol` and `sim`) is pure: no
 //! I/O, no async, no global state. `pipeline` strings it together for one
-//! scan.
+//! scan. `sim::device` is the one part of layer 1 that runs a thread and
+//! does I/O: it sits there because it needs only the codecs and the parts.
+//! The simulators with faults, on TCP, over Modbus and I++ are the
+//! `cmm-sim` crate's (`simulators/cmm-sim`), not this library's.
 
 // `!(x > 0.0)` is deliberate throughout: it rejects NaN along with the
 // out-of-range values, which `x <= 0.0` would let through. Index loops mirror
@@ -29,6 +34,7 @@ pub mod util;
 
 // Layer 1.
 pub mod areal;
+pub mod cad;
 pub mod diffusion;
 pub mod linalg;
 pub mod mesh;

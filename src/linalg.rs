@@ -29,8 +29,8 @@ impl std::error::Error for NotPositiveDefinite {}
 #[derive(Clone, Debug)]
 pub struct LowerCsc {
     pub n: usize,
-    pub col_ptr: Vec<usize>,
-    pub row_idx: Vec<usize>,
+    pub(crate) col_ptr: Vec<usize>,
+    pub(crate) row_idx: Vec<usize>,
     pub values: Vec<f64>,
 }
 
@@ -72,7 +72,7 @@ impl SpdFactor {
     }
 
     /// Numeric factorisation of a matrix with the pattern given to `new`.
-    pub fn refactor(&mut self, a: &LowerCsc) -> Result<(), NotPositiveDefinite> {
+    pub(crate) fn refactor(&mut self, a: &LowerCsc) -> Result<(), NotPositiveDefinite> {
         let sym = SymbolicSparseColMatRef::new_checked(a.n, a.n, &a.col_ptr, None, &a.row_idx);
         let mat = SparseColMatRef::new(sym, &a.values);
         self.values.clear();
@@ -101,13 +101,13 @@ impl SpdFactor {
     }
 
     /// Non-zeros of the factor (memory and solve cost indicator).
-    pub fn factor_nnz(&self) -> usize {
+    pub(crate) fn factor_nnz(&self) -> usize {
         self.symbolic.len_val()
     }
 
     /// Solves `A X = B` in place for the columns of `b` (column-major,
     /// `b.len() = n * k`).
-    pub fn solve_in_place(&self, b: &mut [f64], k: usize) {
+    pub(crate) fn solve_in_place(&self, b: &mut [f64], k: usize) {
         assert_eq!(b.len(), self.n * k);
         // A single right-hand side is memory bound: the sequential solve is
         // faster (233 ms against 300-360 ms on a 1000x1000 lattice, 2 cores).
@@ -125,7 +125,7 @@ impl SpdFactor {
 
 /// Solves `A X = B` with `A`'s factor, for three right-hand sides given as
 /// points.
-pub fn solve_factored(factor: &SpdFactor, rhs: &[[f64; 3]]) -> Vec<[f64; 3]> {
+pub(crate) fn solve_factored(factor: &SpdFactor, rhs: &[[f64; 3]]) -> Vec<[f64; 3]> {
     let n = factor.n();
     let mut b = vec![0.0; 3 * n];
     for (k, r) in rhs.iter().enumerate() {

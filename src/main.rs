@@ -11,7 +11,7 @@ use freeformd::output::report::summary;
 use freeformd::output::{replace_result_dir, Job};
 use freeformd::pipeline::process;
 use freeformd::protocol::cmml::ScanOrder;
-use freeformd::scan::{CsvOptions, Scan};
+use freeformd::scan::{CsvOptions, FileDigest, Scan};
 use freeformd::surface::Align;
 use freeformd::util::cli_docs::DocsCommand;
 use std::path::{Path, PathBuf};
@@ -39,7 +39,10 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Fit, filter and characterise one recorded lattice scan.
-    Process(ProcessArgs),
+    Process(Box<ProcessArgs>),
+    /// Write the I++ plan (nominal points and normals, i,j,x,y,z,nx,ny,nz)
+    /// of a lattice on a CAD face.
+    Plan(PlanArgs),
     /// Run the acquisition daemon for one instrument.
     Run {
         /// The instrument's TOML configuration.
@@ -48,6 +51,23 @@ enum Command {
         /// Stop by itself after this many grids have a result (or a recorded failure).
         #[arg(long)]
         scans: Option<usize>,
+    },
+    /// Start one measurement on the running daemon of a configuration
+    /// (`[ipp] trigger = "command"`), through the socket in its state
+    /// directory.
+    ///
+    /// Exit status: 0 the daemon accepted the trigger; 1 it refused it
+    /// (busy measuring, not triggered by command, a bad serial); 3 no
+    /// daemon runs for the configuration. Each with a sentence.
+    Trigger {
+        /// The instrument's TOML configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// The part's serial (at most 32 printable ASCII characters, no
+        /// spaces): result.json `part.serial`, the DFQ's K0014, the QIF's
+        /// SerialNumber, the history.
+        #[arg(long)]
+        part: Option<String>,
     },
     /// Show what the instance of a configuration is doing (from its state directory).
     Status {
@@ -106,6 +126,9 @@ struct HistoryArgs {
     /// How many of the newest results.
     #[arg(long, default_value_t = 20)]
     last: usize,
+    /// Only the results of this part serial (result.json `part.serial`).
+    #[arg(long)]
+    part: Option<String>,
     /// An areal parameter by its ISO 25178-2 name (Sa, Sq, ..., Sdr, Sk, Spk, ..., Vvv): its column and statistics.
     #[arg(long, value_parser = parse_parameter, requires = "cutoff")]
     param: Option<freeformd::areal::Parameter>,
@@ -136,6 +159,10 @@ struct ProcessArgs {
     /// Directory for result.json and points.csv (created if missing).
     #[arg(long)]
     out: PathBuf,
+    /// The part's serial (at most 32 printable ASCII characters, no
+    /// spaces): result.json `part`, the DFQ's K0014, the QIF's SerialNumber.
+    #[arg(long)]
+    part: Option<String>,
     /// Configuration file; its [fit], [filter] and [parameters] tables are used.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -177,10 +204,39 @@ struct ProcessArgs {
     /// i,j,x,y,z[,nx,ny,nz] of the scan's lattice (normals derived when absent).
     #[arg(long)]
     nominal: Option<PathBuf>,
-    /// What to fit on top of the nominal (--nominal or the config's
-    /// [reference]): none or rigid (a best-fit rigid motion).
+    /// A face of the part's CAD model as the reference surface: a STEP
+    /// (AP203/AP214/AP242) or STL file.
+    #[arg(long, conflicts_with = "nominal")]
+    cad: Option<PathBuf>,
+    /// The CAD face, 1-based among the file's ADVANCED_FACEs in file
+    /// order (default: the face nearest the scan).
+    #[arg(long, requires = "cad")]
+    face: Option<usize>,
+    /// What to fit on top of the nominal or CAD face (--nominal, --cad or
+    /// the config's [reference]): none or rigid (a best-fit rigid motion).
     #[arg(long, value_parser = parse_enum::<Align>)]
     align: Option<Align>,
+}
+
+#[derive(clap::Args)]
+struct PlanArgs {
+    /// The CAD file (STEP or STL).
+    #[arg(long)]
+    cad: PathBuf,
+    /// The face, 1-based among the file's ADVANCED_FACEs in file order (an
+    /// STL is face 1).
+    #[arg(long)]
+    face: usize,
+    /// Nodes NU,NV of the lattice.
+    #[arg(long, value_parser = parse_pair)]
+    lattice: [usize; 2],
+    /// Distance between neighbouring nodes (mm), on the face's tangent
+    /// plane at its centre.
+    #[arg(long)]
+    spacing: f64,
+    /// Where to write the plan CSV (default: standard output).
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 impl ProcessArgs {
@@ -222,8 +278,10 @@ fn parse_pair(s: &str) -> Result<[usize; 2], String> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Process(args) => run_process(args),
+        Command::Process(args) => run_process(*args),
+        Command::Plan(args) => run_plan(&args),
         Command::Status { config } => freeformd::daemon::status::status(&config),
+        Command::Trigger { config, part } => trigger(&config, part.as_deref()),
         Command::Replay {
             config,
             dirs,
@@ -247,6 +305,7 @@ fn main() -> ExitCode {
                     });
             let q = freeformd::history::cli::HistoryQuery {
                 last: a.last,
+                part: a.part,
                 series,
             };
             freeformd::history::cli::history(&a.config, &q)
@@ -263,10 +322,19 @@ fn main() -> ExitCode {
 /// `check-config`: the effective configuration on stdout, then each
 /// environment problem as a located sentence on stderr.
 fn check_config(file: &Path, environment: bool) -> ExitCode {
-    let loaded = match DaemonConfig::load(file) {
+    let loaded = match DaemonConfig::load_reporting_all(file) {
         Ok(d) => d,
-        Err(e) => {
-            eprintln!("freeformd: {e}");
+        Err(problems) => {
+            for e in &problems {
+                eprintln!("freeformd: {e}");
+            }
+            if problems.len() > 1 {
+                eprintln!(
+                    "freeformd: {} problems in {}",
+                    problems.len(),
+                    file.display()
+                );
+            }
             return ExitCode::from(2);
         }
     };
@@ -275,7 +343,7 @@ fn check_config(file: &Path, environment: bool) -> ExitCode {
     }
     let cfg = &loaded.config;
     match toml::to_string_pretty(cfg) {
-        Ok(text) => println!("{text}"),
+        Ok(text) => freeformd::outln!("{text}"),
         Err(e) => {
             eprintln!("freeformd: cannot print the configuration: {e}");
             return ExitCode::from(2);
@@ -295,7 +363,7 @@ fn check_config(file: &Path, environment: bool) -> ExitCode {
         );
         return ExitCode::FAILURE;
     }
-    println!("ok: {}", ok_line(cfg));
+    freeformd::outln!("ok: {}", ok_line(cfg));
     ExitCode::SUCCESS
 }
 
@@ -321,7 +389,16 @@ fn ok_line(cfg: &Config) -> String {
 }
 
 fn run_process(args: ProcessArgs) -> ExitCode {
+    use freeformd::protocol::part::{PartId, PartSource, Serial};
     let started = Instant::now();
+    let part = match args.part.as_deref().map(|s| Serial::parse(s, "--part")) {
+        None => None,
+        Some(Ok(s)) => Some(PartId::new(Some(s), PartSource::File)),
+        Some(Err(e)) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let mut cfg = match &args.config {
         Some(path) => match Config::load(path) {
             Ok(c) => c,
@@ -360,6 +437,12 @@ fn run_process(args: ProcessArgs) -> ExitCode {
         cfg.reference.surface = SurfaceChoice::Nominal;
         cfg.reference.nominal = Some(n.clone());
     }
+    if let Some(c) = &args.cad {
+        cfg.reference.surface = SurfaceChoice::Cad;
+        cfg.reference.cad = Some(c.clone());
+        cfg.reference.nominal = None;
+        cfg.reference.face = args.face;
+    }
     if let Some(a) = args.align {
         cfg.reference.align = a;
     }
@@ -369,8 +452,8 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     }
 
     let t0 = Instant::now();
-    let (scan, bytes): (Scan, Vec<u8>) =
-        match freeformd::scan::read_scan_file_with(&args.scan, &args.csv_options()) {
+    let (scan, digest): (Scan, FileDigest) =
+        match freeformd::scan::read_scan_stream(&args.scan, &args.csv_options()) {
             Ok(read) => read,
             Err(e) => return fail(&args.scan, &e.to_string()),
         };
@@ -394,7 +477,11 @@ fn run_process(args: ProcessArgs) -> ExitCode {
             &format!("cannot create the output directory: {e}"),
         );
     }
-    let input = InputInfo::of(&args.scan, &bytes);
+    let input = InputInfo {
+        path: args.scan.display().to_string(),
+        bytes: digest.bytes as usize,
+        sha256: digest.hex(),
+    };
     let coverage = scan.measured() as f64 / (scan.nu * scan.nv).max(1) as f64;
     let job = Job {
         processed: &processed,
@@ -402,6 +489,7 @@ fn run_process(args: ProcessArgs) -> ExitCode {
         input,
         coverage,
         grid: None,
+        part,
         read_ms,
         started,
         time_the_write: true,
@@ -414,9 +502,37 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     if let Some(e) = &written.plots_error {
         eprintln!("freeformd: warning: no plots: {e}");
     }
-    print!("{}", summary(&written.record));
-    println!("results in {}", args.out.display());
+    freeformd::out!("{}", summary(&written.record));
+    freeformd::outln!("results in {}", args.out.display());
     ExitCode::SUCCESS
+}
+
+/// `plan`: the plan CSV of a lattice on a CAD face (exit 1 with the
+/// sentence when the file or the lattice does not do).
+fn run_plan(args: &PlanArgs) -> ExitCode {
+    use freeformd::cad::{file::read_cad_file, plan::plan_csv};
+    let model = match read_cad_file(&args.cad) {
+        Ok(m) => m,
+        Err(e) => return fail(&args.cad, &e.to_string()),
+    };
+    let [nu, nv] = args.lattice;
+    let csv = model
+        .face(args.face)
+        .and_then(|face| plan_csv(face, nu, nv, args.spacing));
+    let csv = match csv {
+        Ok(c) => c,
+        Err(e) => return fail(&args.cad, &e.to_string()),
+    };
+    match &args.out {
+        Some(out) => match freeformd::util::fs::write_atomic(out, csv.as_bytes()) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => fail(out, &format!("cannot write the plan: {e}")),
+        },
+        None => {
+            freeformd::out!("{csv}");
+            ExitCode::SUCCESS
+        }
+    }
 }
 
 fn file_stem(p: &Path) -> String {
@@ -432,4 +548,32 @@ fn fail(path: &Path, message: &str) -> ExitCode {
 
 fn ms(t0: Instant) -> f64 {
     t0.elapsed().as_secs_f64() * 1e3
+}
+
+/// `freeformd trigger`: the answer of the daemon of `config`, as an exit
+/// status with its sentence.
+fn trigger(config: &Path, part: Option<&str>) -> ExitCode {
+    use freeformd::daemon::trigger::{send, Answer};
+    let cfg = match Config::load_daemon(config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("freeformd: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let state_dir = cfg.state.dir.join(&cfg.instrument.name);
+    match send(&state_dir, part) {
+        Answer::Accepted(m) => {
+            freeformd::outln!("freeformd: trigger accepted: {m}");
+            ExitCode::SUCCESS
+        }
+        Answer::Refused(m) => {
+            eprintln!("freeformd: trigger refused: {m}");
+            ExitCode::from(1)
+        }
+        Answer::NotRunning(m) => {
+            eprintln!("freeformd: {m}");
+            ExitCode::from(3)
+        }
+    }
 }

@@ -20,7 +20,7 @@ use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
 /// No vertex at this lattice node.
-pub const NO_VERTEX: u32 = u32::MAX;
+pub(crate) const NO_VERTEX: u32 = u32::MAX;
 
 /// Triangulated lattice.
 #[derive(Clone, Debug)]
@@ -111,7 +111,7 @@ impl LatticeMesh {
     }
 
     /// Number of triangles incident to each vertex.
-    pub fn triangle_counts(&self) -> Vec<u8> {
+    pub(crate) fn triangle_counts(&self) -> Vec<u8> {
         let mut count = vec![0u8; self.n_vertices()];
         self.for_each_triangle(|t| {
             for v in t {
@@ -305,11 +305,11 @@ pub struct Operators {
     node_of_vertex: Vec<usize>,
     pub mass: Vec<f64>,
     /// `K_ii`.
-    pub diag: Vec<f64>,
+    pub(crate) diag: Vec<f64>,
     /// `w` of the edges to (i, j+1), (i+1, j), (i+1, j+1); `K_ij = −w`.
     pub forward: Vec<[f64; 3]>,
     /// Triangles skipped because their area vanished (coincident feet).
-    pub degenerate_triangles: usize,
+    pub(crate) degenerate_triangles: usize,
 }
 
 impl Operators {
@@ -338,8 +338,9 @@ impl Operators {
         (w != NO_VERTEX).then_some(w as usize)
     }
 
+    #[cfg(test)]
     /// `y = K x`.
-    pub fn apply_stiffness(&self, x: &[f64], y: &mut [f64]) {
+    pub(crate) fn apply_stiffness(&self, x: &[f64], y: &mut [f64]) {
         for (v, yv) in y.iter_mut().enumerate() {
             *yv = self.diag[v] * x[v];
         }
@@ -358,7 +359,7 @@ impl Operators {
 
     /// Lower triangle of `M + τ K` restricted to the vertices `active`
     /// (those with positive mass), renumbered `0..active.len()` in order.
-    pub fn shifted_matrix(&self, tau: f64, active: &[usize], index: &[u32]) -> LowerCsc {
+    pub(crate) fn shifted_matrix(&self, tau: f64, active: &[usize], index: &[u32]) -> LowerCsc {
         let n = active.len();
         let mut col_ptr = Vec::with_capacity(n + 1);
         let mut row_idx = Vec::with_capacity(4 * n);

@@ -3,6 +3,8 @@
 //! transmission at each cut-off. Pure: no I/O.
 
 use crate::areal::{areal_parameters, ArealParameters, Facets, ParameterSettings};
+use crate::cad::reference::{cad_feet, choose_face, Chosen, MAX_MEDIAN_DISTANCE_MM};
+use crate::cad::{CadError, CadModel};
 use crate::diffusion::robust::{robust_smooth, RobustReport};
 use crate::diffusion::{
     bias_correction, diffuse_corrected, time_for_cutoff, Diffused, Scheme, TimeReport,
@@ -12,13 +14,21 @@ use crate::scan::Scan;
 use crate::surface::nominal::{align_rigid, none_removed, rigid_removed};
 use crate::surface::{
     auto_shape, fit_reference, removed_fractions, Align, ControlPoints, Fit, FitError, FitSettings,
-    Nominal, NominalError, NormalSource, Probe, Removed, RigidAlignment, SurfaceKind,
+    FootPoint, Nominal, NominalError, NormalSource, Probe, Removed, RigidAlignment, SurfaceKind,
 };
 use std::fmt;
 use std::sync::Arc;
 use std::time::Instant;
 
+mod checks;
+mod evaluation;
+mod reference;
 pub mod warning;
+
+use checks::{check_filter_settings, check_scan};
+pub use checks::{s_filter_problem, scan_extent};
+use evaluation::{diffuse_residual, median_spacing, mesh_of_feet, ms, triangles, Evaluation};
+use reference::{fit_transmission, reference_surface};
 pub use warning::{Warning, WarningKind};
 
 /// Filter settings (`[filter]`).
@@ -67,6 +77,28 @@ pub enum Reference {
     Fit,
     /// A nominal lattice of the scan's nodes ([`crate::surface::nominal`]).
     Nominal(NominalReference),
+    /// A face of the part's CAD model ([`crate::cad`]).
+    Cad(CadReference),
+}
+
+/// A CAD reference: the parsed file, its name, the face (`None`: the
+/// nearest to the scan) and what is fitted on top of it.
+#[derive(Clone, Debug)]
+pub struct CadReference {
+    pub model: Arc<CadModel>,
+    /// The file it was read from, as result.json names it.
+    pub file: String,
+    pub face: Option<usize>,
+    pub align: Align,
+}
+
+impl PartialEq for CadReference {
+    /// The same parsed file (one parse per file version), face and
+    /// alignment.
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.model, &other.model)
+            && (&self.file, self.face, self.align) == (&other.file, other.face, other.align)
+    }
 }
 
 /// A nominal reference: the lattice, where it came from, and what is
@@ -99,15 +131,15 @@ pub struct FilterOutcome {
     /// The robust filter's iterations and down-weighted nodes, if robust.
     pub robust: Option<RobustReport>,
     /// `s` (mm²) of the bias correction this cut-off was diffused with.
-    pub correction_mm2: f64,
+    pub(crate) correction_mm2: f64,
     pub time: f64,
     pub steps: usize,
     pub time_error_bound: f64,
     /// The scheme used for this cut-off (`Scheme::name`).
     pub scheme: &'static str,
     pub pole: Option<f64>,
-    pub spectral_bound: Option<f64>,
-    pub margin_mm: f64,
+    pub(crate) spectral_bound: Option<f64>,
+    pub(crate) margin_mm: f64,
     pub evaluated_points: usize,
     /// Smooth (long-wave) part per measured node; `None` where not interior.
     pub smooth: Vec<Option<f64>>,
@@ -125,7 +157,7 @@ pub struct StageTimings {
     pub foot_points: f64,
     pub mesh: f64,
     pub operators: f64,
-    pub factorisation: f64,
+    pub(crate) factorisation: f64,
     pub solves: f64,
     /// The polynomial scheme's stencil products.
     pub polynomial: f64,
@@ -139,12 +171,12 @@ pub struct StageTimings {
 }
 
 /// Multiples of each cut-off at which the fit's transmission is measured.
-pub const TRANSMISSION_MULTIPLES: [f64; 3] = [1.0, 2.0, 4.0];
+pub(crate) const TRANSMISSION_MULTIPLES: [f64; 3] = [1.0, 2.0, 4.0];
 
 /// Above this fraction of a sinusoid of the longest cut-off removed by the
 /// fit (in either direction), the result carries a warning: the F-operator
 /// is eating the band the L-filter separates.
-pub const TRANSMISSION_WARNING: f64 = 0.10;
+pub(crate) const TRANSMISSION_WARNING: f64 = 0.10;
 
 /// The fit's transmission at one cut-off: the fraction of a sinusoid of
 /// wavelength λc, 2 λc and 4 λc ([`TRANSMISSION_MULTIPLES`]) it removes,
@@ -162,6 +194,50 @@ pub struct NominalOutcome {
     pub file: String,
     pub normals: NormalSource,
     pub alignment: Option<RigidAlignment>,
+    /// The CAD face's report when the nominal is a CAD model (its normals
+    /// are then the face's, reported as `File`).
+    pub cad: Option<CadOutcome>,
+}
+
+/// What a CAD reference did: the face, how it was chosen, the points left
+/// off it, and the deviation from it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CadOutcome {
+    /// 1-based among the file's faces.
+    pub face: usize,
+    pub(crate) chosen: Chosen,
+    /// The ADVANCED_FACE instance and its line (0 for an STL).
+    pub(crate) face_id: u64,
+    pub(crate) face_line: usize,
+    /// The face's surface entity (`B_SPLINE_SURFACE_WITH_KNOTS`, ...).
+    pub surface: &'static str,
+    /// `step` or `stl`.
+    pub format: &'static str,
+    /// The file's length unit as read.
+    pub unit: String,
+    /// How many faces the file has.
+    pub faces: usize,
+    /// The median distance of the scan from the face before any alignment
+    /// (mm).
+    pub(crate) median_distance_mm: f64,
+    /// The tolerance off the face: the scan's median spacing (mm).
+    pub(crate) spacing_mm: f64,
+    /// Measured points left out: their feet lie off the face by more than
+    /// `spacing_mm`.
+    pub left_out: usize,
+    /// Rounds of new feet the alignment took (0 without one).
+    pub rounds: usize,
+    /// The residual of the points kept: mean, RMS, smallest, largest (mm).
+    pub deviation: Deviation,
+}
+
+/// Statistics of the residual from a nominal.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Deviation {
+    pub(crate) mean_mm: f64,
+    pub rms_mm: f64,
+    pub(crate) min_mm: f64,
+    pub(crate) max_mm: f64,
 }
 
 /// The processed scan.
@@ -188,9 +264,9 @@ pub struct Processed {
     pub s_filter_report: Option<TimeReport>,
     pub filters: Vec<FilterOutcome>,
     pub factorizations: usize,
-    pub factor_nnz: usize,
+    pub(crate) factor_nnz: usize,
     pub median_spacing_mm: f64,
-    pub degenerate_triangles: usize,
+    pub(crate) degenerate_triangles: usize,
     pub timings: StageTimings,
 }
 
@@ -213,6 +289,8 @@ pub enum ProcessError {
     Settings(String),
     Fit(FitError),
     Nominal(NominalError),
+    /// The CAD reference: a sentence naming the face.
+    Cad(CadError),
     Mesh(String),
     Diffusion(String),
 }
@@ -223,6 +301,7 @@ impl fmt::Display for ProcessError {
             ProcessError::Settings(s) => write!(f, "invalid filter settings: {s}"),
             ProcessError::Fit(e) => e.fmt(f),
             ProcessError::Nominal(e) => e.fmt(f),
+            ProcessError::Cad(e) => e.fmt(f),
             ProcessError::Mesh(s) => write!(f, "the mesh cannot be built: {s}"),
             ProcessError::Diffusion(s) => write!(f, "{s}"),
         }
@@ -236,7 +315,9 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let filter = &settings.filter;
     check_filter_settings(filter)?;
     check_scan(scan, &filter.cutoffs_mm)?;
-    let (mut fit, nominal) = reference_surface(scan, settings)?;
+    let (mut fit, nominal, kept) = reference_surface(scan, settings)?;
+    // A CAD reference leaves out the points off its face.
+    let scan = kept.as_ref().unwrap_or(scan);
     let mut timings = StageTimings {
         fit: fit.lsq_ms,
         foot_points: fit.projection_ms,
@@ -426,457 +507,9 @@ impl FilterStage<'_> {
     }
 }
 
-/// The reference surface and the feet on it: the B-spline fit, or the
-/// nominal (aligned if asked).
-fn reference_surface(
-    scan: &Scan,
-    settings: &ProcessSettings,
-) -> Result<(Fit, Option<NominalOutcome>), ProcessError> {
-    match &settings.reference {
-        Reference::Fit => fit_reference(scan, &resolved_fit(scan, settings))
-            .map(|fit| (fit, None))
-            .map_err(ProcessError::Fit),
-        Reference::Nominal(n) => nominal_reference(scan, n).map(|(f, o)| (f, Some(o))),
-    }
-}
-
-/// The nominal's feet of the measured nodes, with the rigid alignment if
-/// asked, as a [`Fit`] without a spline (its iterations and RMS history are
-/// the alignment's).
-fn nominal_reference(
-    scan: &Scan,
-    n: &NominalReference,
-) -> Result<(Fit, NominalOutcome), ProcessError> {
-    let t0 = Instant::now();
-    let mut feet = n.lattice.feet(scan).map_err(ProcessError::Nominal)?;
-    let alignment = match n.align {
-        Align::None => None,
-        Align::Rigid => {
-            let points: Vec<[f64; 3]> = scan.iter_measured().map(|(_, _, p)| p).collect();
-            Some(align_rigid(&points, &mut feet))
-        }
-    };
-    let rms = (feet.iter().map(|f| f.residual * f.residual).sum::<f64>()
-        / feet.len().max(1) as f64)
-        .sqrt();
-    let fit = Fit {
-        kind: SurfaceKind::Nominal,
-        surface: None,
-        rms_history: alignment
-            .as_ref()
-            .map_or(vec![rms], |a| a.rms_history.clone()),
-        rms,
-        max_abs: feet.iter().map(|f| f.residual.abs()).fold(0.0, f64::max),
-        iterations: alignment.as_ref().map_or(0, |a| a.iterations),
-        converged: alignment.as_ref().is_none_or(|a| a.converged),
-        feet,
-        lsq_ms: ms(t0),
-        projection_ms: 0.0,
-        normal_equations: None,
-    };
-    let outcome = NominalOutcome {
-        file: n.file.clone(),
-        normals: n.lattice.normals,
-        alignment,
-    };
-    Ok((fit, outcome))
-}
-
-/// The fit settings with `ControlPoints::Auto` replaced by the degree and
-/// counts the longest cut-off calls for (`surface::auto`).
-fn resolved_fit(scan: &Scan, settings: &ProcessSettings) -> FitSettings {
-    let fit = &settings.fit;
-    let longest = settings.filter.cutoffs_mm.iter().copied().reduce(f64::max);
-    let (degree, (ncu, ncv)) = match fit.control_points {
-        ControlPoints::Explicit(a, b) => (fit.degree, (a, b)),
-        ControlPoints::Plane => return fit.clone(),
-        ControlPoints::Auto => {
-            let shape = auto_shape(scan, fit.degree, longest);
-            (shape.degree, shape.control_points)
-        }
-    };
-    // A line in both directions is the plane, not a bilinear patch (whose
-    // twist would take part of any diagonal waviness).
-    let control_points = match (degree, ncu, ncv) {
-        ((1, 1), 2, 2) if fit.control_points == ControlPoints::Auto => ControlPoints::Plane,
-        _ => ControlPoints::Explicit(ncu, ncv),
-    };
-    FitSettings {
-        degree,
-        control_points,
-        ..fit.clone()
-    }
-}
-
-/// The fit's transmission at every cut-off, over the nodes each evaluates
-/// (all measured nodes where it evaluates none), and the warning of
-/// [`TRANSMISSION_WARNING`] with the index of the longest cut-off it
-/// belongs to. A failure to compute it (the fit's own normal equations
-/// were solvable, so this does not happen in practice) is a warning, not a
-/// lost result.
-fn fit_transmission(
-    scan: &Scan,
-    fit: &Fit,
-    nominal: Option<&NominalOutcome>,
-    points: &[[f64; 3]],
-    filter: &FilterSettings,
-    regions: &[Vec<bool>],
-) -> (Vec<CutoffTransmission>, Option<(usize, Warning)>) {
-    let cutoffs = &filter.cutoffs_mm;
-    let longest = (0..cutoffs.len()).max_by(|&a, &b| cutoffs[a].total_cmp(&cutoffs[b]));
-    let Some(longest) = longest else {
-        return (Vec::new(), None);
-    };
-    let everywhere = vec![true; fit.feet.len()];
-    let probes: Vec<Probe> = cutoffs
-        .iter()
-        .zip(regions)
-        .flat_map(|(&cutoff, region)| {
-            let nodes = match region.contains(&true) {
-                true => &region[..],
-                false => &everywhere[..],
-            };
-            TRANSMISSION_MULTIPLES.map(|m| Probe {
-                wavelength_mm: m * cutoff,
-                nodes,
-            })
-        })
-        .collect();
-    let removed = match nominal {
-        None => removed_fractions(scan, fit, &probes),
-        Some(n) => Ok(match &n.alignment {
-            None => none_removed(&probes),
-            Some(a) => rigid_removed(scan, points, &fit.feet, a, &probes),
-        }),
-    };
-    let removed = match removed {
-        Ok(r) => r,
-        Err(e) => {
-            let warning = Warning::new(
-                WarningKind::TransmissionUnknown,
-                cutoffs.last().copied(),
-                format!("the fit's transmission could not be computed: {e}"),
-            );
-            return (Vec::new(), Some((cutoffs.len() - 1, warning)));
-        }
-    };
-    let per_cutoff = TRANSMISSION_MULTIPLES.len();
-    let transmission: Vec<CutoffTransmission> = cutoffs
-        .iter()
-        .zip(removed.chunks(per_cutoff))
-        .map(|(&cutoff_mm, r)| CutoffTransmission {
-            cutoff_mm,
-            removed: r.to_vec(),
-        })
-        .collect();
-    let hint = match (nominal, fit.kind) {
-        (None, SurfaceKind::Plane) => {
-            "even the least-squares plane does: the patch is shorter than about twice that \
-             cut-off; use a shorter cut-off, a larger patch or a nominal surface"
-        }
-        (None, _) => "fit with fewer control points (control_points = \"auto\")",
-        (Some(_), _) => "the patch is too small for the alignment to leave that wavelength alone",
-    };
-    let warning = transmission_warning(&transmission[longest].removed[0], hint);
-    (transmission, warning.map(|w| (longest, w)))
-}
-
-/// The warning when the fit removes more than [`TRANSMISSION_WARNING`] of a
-/// sinusoid of the longest cut-off along u or v.
-fn transmission_warning(at_cutoff: &Removed, hint: &str) -> Option<Warning> {
-    let worst = [('u', at_cutoff.u), ('v', at_cutoff.v)]
-        .into_iter()
-        .filter_map(|(d, r)| r.map(|r| (d, r)))
-        .max_by(|a, b| a.1.total_cmp(&b.1))?;
-    (worst.1 > TRANSMISSION_WARNING).then(|| {
-        let message = format!(
-            "the reference surface removes {:.0} % of a sinusoid of wavelength {} mm (the longest \
-             cut-off) along {}: roughness and waviness near that cut-off are lost before \
-             filtering; {hint}",
-            worst.1 * 100.0,
-            at_cutoff.wavelength_mm,
-            worst.0
-        );
-        Warning::new(
-            WarningKind::FitRemovesCutoff,
-            Some(at_cutoff.wavelength_mm),
-            message,
-        )
-    })
-}
-
-/// Refuses filter settings that cannot give a meaningful result: cut-offs
-/// that are not positive lengths or are listed twice, a negative margin, a
-/// degree or step count above its bound.
-fn check_filter_settings(filter: &FilterSettings) -> Result<(), ProcessError> {
-    let cutoffs = &filter.cutoffs_mm;
-    if let Some(c) = cutoffs.iter().find(|c| !(c.is_finite() && **c > 0.0)) {
-        return Err(ProcessError::Settings(format!(
-            "cut-off {c} mm is not a positive length"
-        )));
-    }
-    if let Some(c) = (1..cutoffs.len()).find_map(|k| {
-        let c = cutoffs[k];
-        cutoffs[..k].contains(&c).then_some(c)
-    }) {
-        let list: Vec<String> = cutoffs.iter().map(|c| c.to_string()).collect();
-        return Err(ProcessError::Settings(format!(
-            "cut-off {c} mm is listed twice (cut-offs {} mm); each gives one filter",
-            list.join(", ")
-        )));
-    }
-    if !(filter.margin_cutoffs.is_finite() && filter.margin_cutoffs >= 0.0) {
-        return Err(ProcessError::Settings(
-            "margin must be a non-negative number".into(),
-        ));
-    }
-    if let Some(message) = s_filter_problem(filter.s_filter_mm, cutoffs) {
-        return Err(ProcessError::Settings(message));
-    }
-    filter.scheme.check().map_err(ProcessError::Settings)
-}
-
-/// Why λs cannot nest inside the cut-offs, if it cannot: it must be a
-/// positive length shorter than every cut-off (the S-L band is empty
-/// otherwise).
-pub fn s_filter_problem(s_filter_mm: Option<f64>, cutoffs_mm: &[f64]) -> Option<String> {
-    let s = s_filter_mm?;
-    if !(s.is_finite() && s > 0.0) {
-        return Some(format!("the S-filter's λs {s} mm is not a positive length"));
-    }
-    let shortest = cutoffs_mm.iter().copied().reduce(f64::min)?;
-    (s >= shortest).then(|| {
-        format!(
-            "the S-filter's λs {s} mm is not shorter than the cut-off {shortest} mm: the S-L band \
-             between them would be empty"
-        )
-    })
-}
-
-/// Refuses a scan with too few points, and cut-offs longer than the scan.
-fn check_scan(scan: &Scan, cutoffs_mm: &[f64]) -> Result<(), ProcessError> {
-    if scan.measured() < 3 {
-        return Err(ProcessError::Fit(FitError::RankDeficient(format!(
-            "only {} point(s) measured; a surface needs many more",
-            scan.measured()
-        ))));
-    }
-    let longest = cutoffs_mm.iter().copied().fold(0.0, f64::max);
-    if longest > 0.0 {
-        let (extent, direction) = scan_extent(scan);
-        if longest > extent {
-            return Err(ProcessError::Settings(format!(
-                "cut-off {longest} mm is longer than the scan: its longest lattice direction \
-                 ({direction}) measures {} mm along the points",
-                four_digits(extent)
-            )));
-        }
-    }
-    Ok(())
-}
-
-/// The scan's extent: the longest polyline through the measured points of
-/// one lattice line (gaps bridged), over both lattice directions, and which
-/// direction it is.
-pub fn scan_extent(scan: &Scan) -> (f64, char) {
-    let line_length = |n: usize, get: &dyn Fn(usize) -> Option<[f64; 3]>| {
-        let mut length = 0.0;
-        let mut last: Option<[f64; 3]> = None;
-        for k in 0..n {
-            if let Some(p) = get(k) {
-                if let Some(q) = last {
-                    let d = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
-                    length += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                }
-                last = Some(p);
-            }
-        }
-        length
-    };
-    let along_i = (0..scan.nv)
-        .map(|j| line_length(scan.nu, &|i| scan.get(i, j)))
-        .fold(0.0, f64::max);
-    let along_j = (0..scan.nu)
-        .map(|i| line_length(scan.nv, &|j| scan.get(i, j)))
-        .fold(0.0, f64::max);
-    if along_i >= along_j {
-        (along_i, 'i')
-    } else {
-        (along_j, 'j')
-    }
-}
-
-/// `x` with four significant digits, trailing zeros dropped.
-fn four_digits(x: f64) -> String {
-    if !(x > 0.0 && x.is_finite()) {
-        return format!("{x}");
-    }
-    let decimals = (3 - x.log10().floor() as i64).clamp(0, 20) as usize;
-    let s = format!("{x:.decimals$}");
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
-    } else {
-        s
-    }
-}
-
-/// The lattice mesh on the foot points of the measured nodes.
-fn mesh_of_feet(scan: &Scan, nodes: &[(usize, usize)], fit: &Fit) -> LatticeMesh {
-    let mut feet_by_node = vec![None; scan.nu * scan.nv];
-    for (&(i, j), foot) in nodes.iter().zip(&fit.feet) {
-        feet_by_node[i * scan.nv + j] = Some(foot.point);
-    }
-    LatticeMesh::new(scan.nu, scan.nv, &feet_by_node)
-}
-
-/// Every triangle of the mesh (the slopes' facets).
-fn triangles(mesh: &LatticeMesh) -> Vec<[u32; 3]> {
-    let mut triangles = Vec::new();
-    mesh.for_each_triangle(|t| triangles.push(t.map(|v| v as u32)));
-    triangles
-}
-
-/// The residual diffused to the time of every cut-off (`None` without
-/// cut-offs).
-fn diffuse_residual(
-    ops: &Operators,
-    residual: &[f64],
-    filter: &FilterSettings,
-    correction: f64,
-) -> Result<Option<Diffused>, ProcessError> {
-    let times: Vec<f64> = filter
-        .cutoffs_mm
-        .iter()
-        .chain(&filter.s_filter_mm)
-        .map(|&c| time_for_cutoff(c))
-        .collect();
-    if filter.cutoffs_mm.is_empty() {
-        return Ok(None);
-    }
-    diffuse_corrected(ops, residual, &times, filter.scheme, correction)
-        .map(Some)
-        .map_err(|e| ProcessError::Diffusion(e.to_string()))
-}
-
-/// What the areal parameters of every cut-off are evaluated on.
-struct Evaluation<'a> {
-    /// The surface the rough part is taken from: the residual, or the
-    /// S-filtered residual with an S-filter.
-    residual: &'a [f64],
-    s_filter_mm: Option<f64>,
-    interior: &'a [bool],
-    mass: &'a [f64],
-    median_spacing_mm: f64,
-    margin_cutoffs: f64,
-    facets: Facets<'a>,
-    parameters: &'a ParameterSettings,
-}
-
-impl Evaluation<'_> {
-    /// Roughness and waviness of one cut-off from its smooth part.
-    fn outcome(
-        &self,
-        cutoff: f64,
-        region: &[bool],
-        smooth_all: &[f64],
-        report: &TimeReport,
-    ) -> FilterOutcome {
-        let interior = self.interior;
-        let margin_mm = self.margin_cutoffs * cutoff;
-        let evaluated = |v: usize| region[v];
-        let evaluated_points = region.iter().filter(|&&e| e).count();
-        let rough: Vec<f64> = self
-            .residual
-            .iter()
-            .zip(smooth_all)
-            .map(|(r, s)| r - s)
-            .collect();
-        // The two components' parameters are independent: one per core.
-        let parameters = |heights: &[f64]| {
-            areal_parameters(heights, self.mass, evaluated, &self.facets, self.parameters)
-        };
-        let (roughness, waviness) = rayon::join(|| parameters(&rough), || parameters(smooth_all));
-        FilterOutcome {
-            cutoff_mm: cutoff,
-            s_filter_mm: self.s_filter_mm,
-            robust: None,
-            correction_mm2: report.correction_mm2,
-            time: report.time,
-            steps: report.steps,
-            time_error_bound: report.time_error_bound,
-            scheme: report.scheme,
-            pole: report.pole,
-            spectral_bound: report.spectral_bound,
-            margin_mm,
-            evaluated_points,
-            evaluated: region.to_vec(),
-            smooth: smooth_all
-                .iter()
-                .enumerate()
-                .map(|(v, &s)| interior[v].then_some(s))
-                .collect(),
-            roughness,
-            waviness,
-            warnings: self.warnings(cutoff, margin_mm, evaluated_points),
-        }
-    }
-
-    fn warnings(&self, cutoff: f64, margin_mm: f64, evaluated_points: usize) -> Vec<Warning> {
-        let mut warnings: Vec<Warning> = Warning::of_spacings(cutoff, self.median_spacing_mm)
-            .into_iter()
-            .collect();
-        if evaluated_points == 0 {
-            warnings.push(Warning::new(
-                WarningKind::NoEvaluatedNodes,
-                Some(cutoff),
-                format!(
-                    "no interior node lies {margin_mm} mm or more from the boundary; areal \
-                     parameters are not evaluated for this cut-off"
-                ),
-            ));
-        }
-        warnings
-    }
-}
-
-fn ms(t0: Instant) -> f64 {
-    t0.elapsed().as_secs_f64() * 1e3
-}
-
-/// Median length of the lattice-axis edges between measured neighbours.
-fn median_spacing(mesh: &LatticeMesh) -> f64 {
-    let mut lengths = Vec::with_capacity(2 * mesh.n_vertices());
-    let (nu, nv) = (mesh.nu, mesh.nv);
-    let pos = |i: usize, j: usize| {
-        let v = mesh.vertex_of_node[i * nv + j];
-        (v != crate::mesh::NO_VERTEX).then(|| mesh.positions[v as usize])
-    };
-    for i in 0..nu {
-        for j in 0..nv {
-            if let Some(a) = pos(i, j) {
-                for b in [
-                    if i + 1 < nu { pos(i + 1, j) } else { None },
-                    if j + 1 < nv { pos(i, j + 1) } else { None },
-                ]
-                .into_iter()
-                .flatten()
-                {
-                    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-                    lengths.push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
-                }
-            }
-        }
-    }
-    if lengths.is_empty() {
-        return 0.0;
-    }
-    let mid = lengths.len() / 2;
-    let (_, m, _) = lengths.select_nth_unstable_by(mid, f64::total_cmp);
-    *m
-}
-
 #[cfg(test)]
 mod tests {
+    use super::checks::four_digits;
     use super::*;
 
     #[test]

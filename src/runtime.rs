@@ -7,11 +7,12 @@
 //! changes what a PLC sees.
 
 use crate::config::Config;
+use crate::protocol::part::{PartId, PartSource};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Condvar, Mutex, RwLock};
+use std::sync::{Arc, Condvar, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
 /// What the daemon is doing, as a closed set (the PLC's state register).
@@ -109,7 +110,7 @@ pub struct DiskWarning {
 }
 
 /// How many of a run's results `Shared::run_results` keeps.
-pub const RUN_RESULTS_KEPT: usize = 1000;
+pub(crate) const RUN_RESULTS_KEPT: usize = 1000;
 
 /// The newest result or failure written, for `freeformd status`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -144,7 +145,7 @@ impl Histogram {
         }
     }
 
-    pub fn observe(&mut self, v: f64) {
+    pub(crate) fn observe(&mut self, v: f64) {
         if let Some(i) = self.bounds.iter().position(|b| v <= *b) {
             self.counts[i] += 1;
         }
@@ -154,29 +155,30 @@ impl Histogram {
 }
 
 /// Seconds a grid takes from the queue to its result files.
-pub const PROCESSING_BUCKETS: &[f64] = &[0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0];
+pub(crate) const PROCESSING_BUCKETS: &[f64] =
+    &[0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0];
 /// Seconds of one journal fsync.
-pub const SYNC_BUCKETS: &[f64] = &[
+pub(crate) const SYNC_BUCKETS: &[f64] = &[
     0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0,
 ];
 
 /// What `/metrics` exports beyond the status: counters since the start.
 pub struct Metrics {
     /// Points stored in closed grids.
-    pub points_accepted: AtomicU64,
+    pub(crate) points_accepted: AtomicU64,
     /// Rejections of closed grids, by reason (the grid counters' names).
     pub rejected_lines: AtomicU64,
     pub duplicates: AtomicU64,
     pub conflicts: AtomicU64,
-    pub out_of_range: AtomicU64,
+    pub(crate) out_of_range: AtomicU64,
     pub gaps: AtomicU64,
     /// Results by verdict, and grids with a failure record.
     pub passed: AtomicU64,
-    pub failed_verdict: AtomicU64,
-    pub not_evaluated: AtomicU64,
-    pub failures: AtomicU64,
+    pub(crate) failed_verdict: AtomicU64,
+    pub(crate) not_evaluated: AtomicU64,
+    pub(crate) failures: AtomicU64,
     pub processing: Mutex<Histogram>,
-    pub journal_sync: Mutex<Histogram>,
+    pub(crate) journal_sync: Mutex<Histogram>,
 }
 
 impl Default for Metrics {
@@ -199,7 +201,7 @@ impl Default for Metrics {
 }
 
 impl Metrics {
-    pub fn observe(h: &Mutex<Histogram>, seconds: f64) {
+    pub(crate) fn observe(h: &Mutex<Histogram>, seconds: f64) {
         if let Ok(mut h) = h.lock() {
             h.observe(seconds);
         }
@@ -213,7 +215,9 @@ impl Metrics {
 /// State shared by the daemon's threads.
 pub struct Shared {
     pub instrument: String,
-    config: RwLock<Config>,
+    /// The configuration as one shared snapshot: a reader takes the `Arc`
+    /// (a reference count, not a copy of every table), a reload swaps it.
+    config: RwLock<Arc<Config>>,
     pub shutdown: AtomicBool,
     /// An unrecoverable error (the journal cannot be written): exit non-zero
     /// so systemd restarts us.
@@ -237,13 +241,15 @@ pub struct Shared {
     /// The nearly full file systems, as of the last check.
     disk: Mutex<Vec<DiskWarning>>,
     work: (Mutex<bool>, Condvar),
+    /// Where a measurement trigger waits for the source (`[ipp] trigger`).
+    pub triggers: Triggers,
 }
 
 impl Shared {
     pub fn new(cfg: Config) -> Shared {
         Shared {
             instrument: cfg.instrument.name.clone(),
-            config: RwLock::new(cfg),
+            config: RwLock::new(Arc::new(cfg)),
             shutdown: AtomicBool::new(false),
             fatal: AtomicBool::new(false),
             sinks_stop: AtomicBool::new(false),
@@ -257,25 +263,28 @@ impl Shared {
             sinks: Mutex::new(BTreeMap::new()),
             disk: Mutex::new(Vec::new()),
             work: (Mutex::new(false), Condvar::new()),
+            triggers: Triggers::default(),
         }
     }
 
-    /// A snapshot of the current configuration.
-    pub fn config(&self) -> Config {
+    /// A snapshot of the current configuration, cheap enough for every
+    /// point (it is shared, not copied); it stays as it is across a reload.
+    pub fn config(&self) -> Arc<Config> {
         match self.config.read() {
-            Ok(c) => c.clone(),
-            Err(p) => p.into_inner().clone(),
+            Ok(c) => Arc::clone(&c),
+            Err(p) => Arc::clone(&p.into_inner()),
         }
     }
 
-    pub fn set_config(&self, cfg: Config) {
+    /// Swaps in a reloaded configuration for every later snapshot.
+    pub(crate) fn set_config(&self, cfg: Config) {
         if let Ok(mut c) = self.config.write() {
-            *c = cfg;
+            *c = Arc::new(cfg);
         }
     }
 
     /// The state and the status line people read (systemd, `status`, MQTT).
-    pub fn set_status(&self, state: DaemonState, line: String) {
+    pub(crate) fn set_status(&self, state: DaemonState, line: String) {
         if let Ok(mut st) = self.status.lock() {
             *st = (state, line);
         }
@@ -292,7 +301,7 @@ impl Shared {
             .unwrap_or(DaemonState::WaitingForDevice)
     }
 
-    pub fn set_progress(&self, p: Progress) {
+    pub(crate) fn set_progress(&self, p: Progress) {
         if let Ok(mut cur) = self.progress.lock() {
             *cur = p;
         }
@@ -305,13 +314,13 @@ impl Shared {
             .unwrap_or(Progress::Starting)
     }
 
-    pub fn set_sink_state(&self, sink: &str, s: SinkState) {
+    pub(crate) fn set_sink_state(&self, sink: &str, s: SinkState) {
         if let Ok(mut m) = self.sinks.lock() {
             m.insert(sink.to_string(), s);
         }
     }
 
-    pub fn sink_states(&self) -> BTreeMap<String, SinkState> {
+    pub(crate) fn sink_states(&self) -> BTreeMap<String, SinkState> {
         self.sinks.lock().map(|m| m.clone()).unwrap_or_default()
     }
 
@@ -320,7 +329,7 @@ impl Shared {
         self.disk.lock().map(|d| d.clone()).unwrap_or_default()
     }
 
-    pub fn set_disk_warnings(&self, w: Vec<DiskWarning>) {
+    pub(crate) fn set_disk_warnings(&self, w: Vec<DiskWarning>) {
         if let Ok(mut d) = self.disk.lock() {
             *d = w;
         }
@@ -331,14 +340,14 @@ impl Shared {
     }
 
     /// The results of this run, oldest first.
-    pub fn run_results(&self) -> Vec<LastResult> {
+    pub(crate) fn run_results(&self) -> Vec<LastResult> {
         self.run_results
             .lock()
             .map(|l| l.clone())
             .unwrap_or_default()
     }
 
-    pub fn set_last_result(&self, r: LastResult) {
+    pub(crate) fn set_last_result(&self, r: LastResult) {
         if let Ok(mut l) = self.run_results.lock() {
             if l.len() == RUN_RESULTS_KEPT {
                 l.remove(0);
@@ -350,14 +359,14 @@ impl Shared {
         }
     }
 
-    pub fn wake_worker(&self) {
+    pub(crate) fn wake_worker(&self) {
         if let Ok(mut w) = self.work.0.lock() {
             *w = true;
             self.work.1.notify_all();
         }
     }
 
-    pub fn wait_for_work(&self, timeout: Duration) {
+    pub(crate) fn wait_for_work(&self, timeout: Duration) {
         if let Ok(w) = self.work.0.lock() {
             if let Ok((mut w, _)) = self
                 .work
@@ -375,6 +384,120 @@ impl Shared {
         while Instant::now() < end && !self.shutdown.load(Ordering::SeqCst) {
             std::thread::sleep((end - Instant::now()).min(Duration::from_millis(50)));
         }
+    }
+}
+
+/// Why a trigger was not taken (each with the sentence to show).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum TriggerRefusal {
+    /// This daemon is not started by that kind of trigger.
+    NotAccepted(String),
+    /// A measurement is under way (or the last trigger is not taken yet):
+    /// refused, never queued.
+    Busy(String),
+}
+
+impl TriggerRefusal {
+    pub fn message(&self) -> &str {
+        match self {
+            TriggerRefusal::NotAccepted(m) | TriggerRefusal::Busy(m) => m,
+        }
+    }
+}
+
+#[derive(Default)]
+struct TriggerSlot {
+    /// The channels the source takes triggers from (empty: none, it
+    /// measures continuously).
+    accepts: Vec<PartSource>,
+    /// The source waits for a trigger now.
+    waiting: bool,
+    /// A trigger taken and not yet picked up by the source.
+    pending: Option<PartId>,
+    /// What the source does while it does not wait (for `Busy`).
+    busy: String,
+}
+
+/// The one measurement trigger between the channels that deliver it (the
+/// state directory's socket, `POST /api/measure`, the PLC registers) and
+/// the source that waits for it: at most one is held, and only while the
+/// source waits, so a trigger while measuring is refused, not queued.
+#[derive(Default)]
+pub struct Triggers {
+    slot: Mutex<TriggerSlot>,
+    taken: Condvar,
+}
+
+impl Triggers {
+    /// The source takes triggers from `accepts` (called once at its start).
+    pub fn accept_from(&self, accepts: &[PartSource]) {
+        if let Ok(mut s) = self.slot.lock() {
+            s.accepts = accepts.to_vec();
+            s.busy = "it is starting".into();
+        }
+    }
+
+    /// Whether a trigger of `source` would be looked at (the PLC's
+    /// registers 100–116 are writable only then).
+    pub fn accepts(&self, source: PartSource) -> bool {
+        self.slot
+            .lock()
+            .map(|s| s.accepts.contains(&source))
+            .unwrap_or(false)
+    }
+
+    /// Offers a trigger: taken only while the source waits for one.
+    pub fn offer(&self, part: PartId) -> Result<(), TriggerRefusal> {
+        let Ok(mut s) = self.slot.lock() else {
+            return Err(TriggerRefusal::Busy("the trigger slot is poisoned".into()));
+        };
+        if !s.accepts.contains(&part.source) {
+            let how = match s.accepts.first() {
+                None => "it measures continuously (trigger = \"continuous\")".to_string(),
+                Some(PartSource::Plc) => "it takes triggers from the PLC only (trigger = \"plc\")".into(),
+                Some(_) => "it takes triggers from freeformd trigger and POST /api/measure only (trigger = \"command\")".into(),
+            };
+            return Err(TriggerRefusal::NotAccepted(format!(
+                "the daemon takes no {} trigger: {how}",
+                part.source.as_str()
+            )));
+        }
+        if !s.waiting || s.pending.is_some() {
+            return Err(TriggerRefusal::Busy(format!(
+                "the daemon is busy: {}; the trigger is refused, not queued",
+                s.busy
+            )));
+        }
+        s.pending = Some(part);
+        s.waiting = false;
+        s.busy = "the trigger is being taken".into();
+        self.taken.notify_all();
+        Ok(())
+    }
+
+    /// The source waits for a trigger from now on.
+    pub fn arm(&self) {
+        if let Ok(mut s) = self.slot.lock() {
+            s.waiting = true;
+        }
+    }
+
+    /// The source stops waiting (it measures `busy`, or resumes a grid).
+    pub fn disarm(&self, busy: String) {
+        if let Ok(mut s) = self.slot.lock() {
+            s.waiting = false;
+            s.busy = busy;
+        }
+    }
+
+    /// Takes the trigger offered, waiting up to `timeout` for one.
+    pub fn take(&self, timeout: Duration) -> Option<PartId> {
+        let s = self.slot.lock().ok()?;
+        let (mut s, _) = self
+            .taken
+            .wait_timeout_while(s, timeout, |s| s.pending.is_none())
+            .ok()?;
+        s.pending.take()
     }
 }
 
@@ -431,6 +554,56 @@ mod tests {
             h.observe(v);
         }
         assert_eq!((h.counts.clone(), h.count, h.sum), (vec![2, 1], 4, 10.0));
+    }
+
+    #[test]
+    fn a_configuration_snapshot_is_shared_not_copied() {
+        let mut cfg = Config::default();
+        cfg.instrument.name = "cmm-a".into();
+        let s = Shared::new(cfg);
+        // The accumulator asks for the configuration at every point and
+        // every 20 ms tick: two asks must be one Config, not two copies.
+        let (a, b) = (s.config(), s.config());
+        assert_eq!(
+            a.instrument.name.as_ptr(),
+            b.instrument.name.as_ptr(),
+            "each call copied the whole Config"
+        );
+        let mut next = Config::default();
+        next.instrument.name = "cmm-b".into();
+        s.set_config(next);
+        assert_eq!(s.config().instrument.name, "cmm-b");
+        assert_eq!(a.instrument.name, "cmm-a", "a snapshot outlives a reload");
+    }
+
+    #[test]
+    fn a_trigger_is_taken_only_while_the_source_waits_and_never_queued() {
+        let t = Triggers::default();
+        let http = PartId::new(None, PartSource::Http);
+        let refused = t.offer(http.clone()).unwrap_err();
+        assert!(
+            matches!(refused, TriggerRefusal::NotAccepted(_)),
+            "{refused:?}"
+        );
+        assert!(refused.message().contains("continuously"));
+        t.accept_from(&[PartSource::Command, PartSource::Http]);
+        assert!(matches!(
+            t.offer(http.clone()),
+            Err(TriggerRefusal::Busy(_))
+        ));
+        t.arm();
+        t.offer(http.clone()).unwrap();
+        let busy = t.offer(PartId::new(None, PartSource::Command)).unwrap_err();
+        assert!(busy.message().contains("busy"), "{busy:?}");
+        assert_eq!(t.take(Duration::from_millis(10)), Some(http));
+        t.disarm("measuring grid 3".into());
+        let busy = t.offer(PartId::new(None, PartSource::Command)).unwrap_err();
+        assert!(busy.message().contains("measuring grid 3"), "{busy:?}");
+        assert_eq!(t.take(Duration::from_millis(10)), None);
+        assert!(matches!(
+            t.offer(PartId::new(None, PartSource::Plc)),
+            Err(TriggerRefusal::NotAccepted(_))
+        ));
     }
 
     #[test]

@@ -9,7 +9,7 @@
 //! `on_warning = "not_evaluated"` every warning does (a cut-off's on the
 //! limits of that cut-off, the fit's on every limit).
 
-use crate::areal::Parameter;
+use crate::areal::{Parameter, Unit};
 use crate::pipeline::{Processed, Warning, WarningKind};
 use serde::{Deserialize, Serialize};
 
@@ -183,6 +183,22 @@ impl CheckKey {
                 format!("{c}-{}-{cutoff_mm}", parameter.as_str())
             }
         }
+    }
+
+    /// The unit of the measured value and of the limit.
+    pub fn unit(self) -> Unit {
+        match self {
+            CheckKey::FormMaxAbs | CheckKey::FitRms => Unit::Millimetre,
+            CheckKey::Areal { parameter, .. } => parameter.unit(),
+        }
+    }
+
+    /// The key whose [`CheckKey::display`] is `name`, among those of
+    /// `cutoffs` (a check read back from result.json).
+    pub fn named(name: &str, cutoffs: &[f64]) -> Option<CheckKey> {
+        CheckKey::all(cutoffs)
+            .into_iter()
+            .find(|k| k.display() == name)
     }
 
     /// The name people read (result.json `checks[].name`).
@@ -361,7 +377,7 @@ pub struct Verdict {
 }
 
 impl Verdict {
-    pub fn not_evaluated(reason: impl Into<String>) -> Verdict {
+    pub(crate) fn not_evaluated(reason: impl Into<String>) -> Verdict {
         Verdict {
             status: Status::NotEvaluated,
             reason: Some(reason.into()),

@@ -6,8 +6,8 @@
 
 mod common;
 
+use cmm_sim::serial::{SerialOptions, SerialSim};
 use common::{serial_instrument, small, Env};
-use freeformd::sim::serial::{SerialOptions, SerialSim};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;

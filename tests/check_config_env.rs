@@ -478,3 +478,57 @@ fn a_transport_table_the_transport_does_not_read_is_warned_at_its_header() {
     );
     assert!(o.err.contains(&want), "{}", o.err);
 }
+
+#[test]
+fn secrets_and_folders_are_checked_as_run_uses_them() {
+    let d = Dir::new("secrets");
+    let file = d.0.join("cmm.toml");
+    // An empty token file: the web server would refuse to start.
+    std::fs::write(d.0.join("http.token"), "\n  \n").unwrap();
+    let text = format!(
+        "{}\n[http]\nlisten = \"127.0.0.1:0\"\ntoken_file = \"{}/http.token\"\n",
+        good(&d.0),
+        d.0.display()
+    );
+    std::fs::write(&file, &text).unwrap();
+    let o = check(&file, &[], None);
+    assert_eq!(o.code, Some(1), "{}", o.err);
+    assert!(
+        o.err.contains(":16:1: key http.token_file:") && o.err.contains("is empty"),
+        "{}",
+        o.err
+    );
+    // A token with white space at its end: no client can send it.
+    let text = format!(
+        "{}\n[http]\nlisten = \"127.0.0.1:0\"\ntoken = \"s3cret \"\n",
+        good(&d.0)
+    );
+    std::fs::write(&file, &text).unwrap();
+    let o = check(&file, &[], None);
+    assert_eq!(o.code, Some(2), "{}", o.err);
+    assert!(
+        o.err.contains(":16:1: key http.token:") && o.err.contains("white space"),
+        "{}",
+        o.err
+    );
+    // The aqdef sink's import folder missing: the sink would wait forever.
+    let text = format!(
+        "{}\n[aqdef]\ndir = \"{}/qdas\"\n",
+        good(&d.0),
+        d.0.display()
+    );
+    std::fs::write(&file, &text).unwrap();
+    let o = check(&file, &[], None);
+    assert_eq!(o.code, Some(1), "{}", o.err);
+    assert!(
+        o.err.contains(":15:1: key aqdef.dir:") && o.err.contains("does not exist"),
+        "{}",
+        o.err
+    );
+    // MQTT port 0.
+    let text = format!("{}\n[mqtt]\nhost = \"localhost\"\nport = 0\n", good(&d.0));
+    std::fs::write(&file, &text).unwrap();
+    let o = check(&file, &[], None);
+    assert_eq!(o.code, Some(2), "{}", o.err);
+    assert!(o.err.contains(":16:1: key mqtt.port:"), "{}", o.err);
+}

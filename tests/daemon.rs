@@ -1,10 +1,10 @@
 //! `freeformd run` end to end against the simulated CMM over real pty pairs
 //! and loopback TCP: whole scans, faults, crash recovery, bad configs.
 
+use cmm_sim::modbus::{ModbusFaults, ModbusOptions, ModbusSim};
+use cmm_sim::serial::{SerialFaults, SerialOptions, SerialSim};
 use freeformd::protocol::modbus_map::WordOrder;
 use freeformd::scan::Scan;
-use freeformd::sim::modbus::{ModbusFaults, ModbusOptions, ModbusSim};
-use freeformd::sim::serial::{SerialFaults, SerialOptions, SerialSim};
 use freeformd::sim::Surface;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -81,7 +81,7 @@ fn modbus_rtu_over_a_pty_scans_arrive_whole_and_equal_process() {
 fn serial_fault(
     name: &str,
     faults: SerialFaults,
-) -> (serde_json::Value, Vec<freeformd::sim::serial::Injected>) {
+) -> (serde_json::Value, Vec<cmm_sim::serial::Injected>) {
     let env = Env::new(name);
     let scan = small(24, 20, 5);
     let sim = serial(vec![scan.clone()], true, SerialFaults { ..faults });
@@ -99,7 +99,7 @@ fn serial_fault(
     (r, injected)
 }
 
-fn count(injected: &[freeformd::sim::serial::Injected], kind: &str) -> u64 {
+fn count(injected: &[cmm_sim::serial::Injected], kind: &str) -> u64 {
     injected.iter().filter(|i| i.kind == kind).count() as u64
 }
 

@@ -386,3 +386,246 @@ fn a_file_larger_than_max_points_is_rejected_with_the_bound() {
     );
     assert!(result_dirs(&env).is_empty(), "{}", env.log());
 }
+
+/// Every file below `dir` (recursively), as text where it is text.
+fn every_text_below(dir: &Path) -> String {
+    let mut out = String::new();
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return out;
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        let Ok(t) = e.file_type() else { continue };
+        if t.is_dir() {
+            out.push_str(&every_text_below(&p));
+        } else if t.is_file() {
+            out.push_str(&String::from_utf8_lossy(
+                &std::fs::read(&p).unwrap_or_default(),
+            ));
+        }
+    }
+    out
+}
+
+#[test]
+fn a_link_to_a_file_outside_the_folder_leaves_no_trace_of_its_content_anywhere() {
+    let env = Env::new("folder-link-secret");
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let secret = env.dir.join("token");
+    let words = "TOPSECRET-3f9a1c token for the HTTP API";
+    std::fs::write(&secret, format!("{words}\nsecond line\n")).unwrap();
+    let outside = env.dir.join("outside.csv");
+    std::fs::write(&outside, small(20, 16, 7).to_csv()).unwrap();
+    let cfg = folder_config(&env, &inbox, "");
+    let mut daemon = env.spawn(&cfg, 100);
+    wait_for_log(&env, "watching the folder", 1);
+    std::os::unix::fs::symlink(&secret, inbox.join("secret.csv")).unwrap();
+    std::os::unix::fs::symlink(&outside, inbox.join("grid.csv")).unwrap();
+    // A file written afterwards is read: the links were dealt with first.
+    std::fs::write(inbox.join("real.csv"), small(20, 16, 8).to_csv()).unwrap();
+    wait_for_result(&env, 1);
+    let rejected = inbox.join("rejected");
+    env.wait_until(LIMIT, "the links not set aside", || {
+        names_in(&rejected).len() == 4
+    });
+    env.stop(&mut daemon);
+    assert_eq!(
+        names_in(&rejected),
+        [
+            "grid.csv",
+            "grid.csv.reason.txt",
+            "secret.csv",
+            "secret.csv.reason.txt"
+        ]
+    );
+    for name in ["grid.csv", "secret.csv"] {
+        let kept = std::fs::symlink_metadata(rejected.join(name)).unwrap();
+        assert!(kept.file_type().is_symlink(), "{name} is the link itself");
+        let why = std::fs::read_to_string(rejected.join(format!("{name}.reason.txt"))).unwrap();
+        assert!(why.contains("symbolic link"), "{why}");
+    }
+    assert_eq!(result_dirs(&env), ["1"], "{}", env.log());
+    let result = env.result(1);
+    assert_eq!(result["source_file"], "real.csv");
+    let traces = format!(
+        "{}{}{}",
+        env.log(),
+        every_text_below(&env.dir.join("results")),
+        every_text_below(&env.dir.join("state"))
+    ) + &every_text_below(&rejected);
+    assert!(!traces.contains("TOPSECRET"), "the secret leaked");
+    assert!(!traces.contains("second line"), "the secret leaked");
+}
+
+#[test]
+fn a_hard_link_to_another_file_is_set_aside_unread() {
+    let env = Env::new("folder-hard-link");
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let secret = env.dir.join("token.csv");
+    std::fs::write(&secret, "TOPSECRET-77 token\n").unwrap();
+    let cfg = folder_config(&env, &inbox, "");
+    let mut daemon = env.spawn(&cfg, 100);
+    wait_for_log(&env, "watching the folder", 1);
+    std::fs::hard_link(&secret, inbox.join("t.csv")).unwrap();
+    let reason = inbox.join("rejected").join("t.csv.reason.txt");
+    env.wait_until(LIMIT, "t.csv not set aside", || reason.exists());
+    env.stop(&mut daemon);
+    let why = std::fs::read_to_string(&reason).unwrap();
+    assert!(why.contains("other names"), "{why}");
+    assert!(!format!("{why}{}", env.log()).contains("TOPSECRET"));
+}
+
+#[test]
+fn rejected_files_and_their_reasons_are_not_world_readable() {
+    use std::os::unix::fs::PermissionsExt;
+    let env = Env::new("folder-reject-mode");
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let cfg = folder_config(&env, &inbox, "");
+    let mut daemon = env.spawn(&cfg, 100);
+    wait_for_log(&env, "watching the folder", 1);
+    let garbage = inbox.join("garbage.csv");
+    std::fs::write(&garbage, "hello, world\nno scan here\n").unwrap();
+    std::fs::set_permissions(&garbage, std::fs::Permissions::from_mode(0o666)).unwrap();
+    let rejected = inbox.join("rejected");
+    let reason = rejected.join("garbage.csv.reason.txt");
+    env.wait_until(LIMIT, "garbage.csv not rejected", || reason.exists());
+    env.stop(&mut daemon);
+    for name in ["garbage.csv", "garbage.csv.reason.txt"] {
+        let mode = std::fs::metadata(rejected.join(name))
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(mode & 0o777, 0o640, "{name}: {mode:o}");
+    }
+}
+
+#[test]
+fn a_writer_that_pauses_longer_than_settle_ms_holding_the_file_open_gives_the_whole_lattice() {
+    let env = Env::new("folder-pause");
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let cfg = folder_config(&env, &inbox, "");
+    let scan = small(20, 16, 9);
+    let text = scan.to_csv();
+    let mut daemon = env.spawn(&cfg, 100);
+    wait_for_log(&env, "watching the folder", 1);
+    // Half the rows ending on a complete row, then 1.5 s (settle_ms is
+    // 500) with the file open, then the rest, then the close.
+    let lines: Vec<&str> = text.lines().collect();
+    let half = 1 + (lines.len() - 1) / 2;
+    let mut f = std::fs::File::create(inbox.join("slow.csv")).unwrap();
+    f.write_all((lines[..half].join("\n") + "\n").as_bytes())
+        .unwrap();
+    f.flush().unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    f.write_all((lines[half..].join("\n") + "\n").as_bytes())
+        .unwrap();
+    drop(f);
+    wait_for_result(&env, 1);
+    std::thread::sleep(Duration::from_millis(800));
+    env.stop(&mut daemon);
+    assert_eq!(result_dirs(&env), ["1"], "{}", env.log());
+    let result = env.result(1);
+    assert_eq!(
+        result["points"].as_u64(),
+        Some(scan.iter_measured().count() as u64),
+        "{result}"
+    );
+    assert!(names_in(&inbox.join("rejected")).is_empty());
+}
+
+#[test]
+fn a_file_created_empty_and_filled_later_is_read_once_filled() {
+    let env = Env::new("folder-empty-first");
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let cfg = folder_config(&env, &inbox, "");
+    let scan = small(20, 16, 10);
+    let mut daemon = env.spawn(&cfg, 100);
+    wait_for_log(&env, "watching the folder", 1);
+    std::fs::write(inbox.join("later.csv"), "").unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    std::fs::write(inbox.join("later.csv"), scan.to_csv()).unwrap();
+    wait_for_result(&env, 1);
+    env.stop(&mut daemon);
+    assert!(
+        names_in(&inbox.join("rejected")).is_empty(),
+        "{}",
+        env.log()
+    );
+    assert_eq!(names_in(&inbox.join("archive")), ["1-later.csv"]);
+    env.assert_matches_process(1, &cfg, &scan);
+}
+
+#[test]
+fn a_file_left_in_place_because_the_disk_was_full_is_taken_when_space_returns() {
+    let env = Env::new("folder-full");
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let Some(fs) = common::Tmpfs::mount(&env.dir.join("rejected"), "64k") else {
+        eprintln!("skipped: mounting a tmpfs needs root");
+        return;
+    };
+    let cfg = folder_config(&env, &inbox, &format!("rejected = \"{}\"", fs.0.display()));
+    let filler = fs.fill();
+    let mut daemon = env.spawn(&cfg, 100);
+    wait_for_log(&env, "watching the folder", 1);
+    std::fs::write(
+        inbox.join("garbage.csv"),
+        "hello, world\nno scan here\n".repeat(50),
+    )
+    .unwrap();
+    wait_for_log(&env, "cannot take the file yet", 1);
+    assert!(inbox.join("garbage.csv").exists());
+    std::fs::remove_file(&filler).unwrap();
+    let reason = fs.0.join("garbage.csv.reason.txt");
+    env.wait_until(
+        LIMIT,
+        "garbage.csv not rejected once space returned",
+        || reason.exists() && !inbox.join("garbage.csv").exists(),
+    );
+    env.stop(&mut daemon);
+}
+
+#[test]
+fn a_file_changed_after_its_claim_is_read_again_as_a_new_version_not_archived() {
+    let env = Env::new("folder-changed");
+    if !common::is_root() {
+        eprintln!("skipped: holding the pending queue with chattr +i needs root");
+        return;
+    }
+    let inbox = env.dir.join("inbox");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let cfg = folder_config(&env, &inbox, "");
+    let (first, second) = (small(20, 16, 11), small(20, 16, 12));
+    let mut daemon = env.spawn(&cfg, 100);
+    wait_for_log(&env, "watching the folder", 1);
+    // The pending queue refuses entries: the claimed grid cannot become
+    // durable, so the file waits between its claim and its archive.
+    let pending = env.dir.join("state/cmm-t/pending");
+    std::fs::create_dir_all(&pending).unwrap();
+    let held = Command::new("chattr")
+        .arg("+i")
+        .arg(&pending)
+        .status()
+        .is_ok_and(|s| s.success());
+    if !held {
+        env.stop(&mut daemon);
+        eprintln!("skipped: chattr +i does not work here");
+        return;
+    }
+    std::fs::write(inbox.join("a.csv"), first.to_csv()).unwrap();
+    wait_for_log(&env, "file taken", 1);
+    std::fs::write(inbox.join("a.csv"), second.to_csv()).unwrap();
+    let _ = Command::new("chattr").arg("-i").arg(&pending).status();
+    wait_for_result(&env, 2);
+    env.stop(&mut daemon);
+    assert_eq!(result_dirs(&env), ["1", "2"], "{}", env.log());
+    assert_eq!(names_in(&inbox.join("archive")), ["2-a.csv"]);
+    assert!(env.log().contains("changed after it was claimed"));
+    env.assert_matches_process(1, &cfg, &first);
+    env.assert_matches_process(2, &cfg, &second);
+}

@@ -9,7 +9,7 @@ use freeformd::protocol::cmml::{
 use freeformd::protocol::modbus_map::{
     decode_window, encode_window, input, window_crc, Record, WordOrder, RECORDS_PER_WINDOW,
 };
-use freeformd::scan::{read_scan_file, Scan, MAX_NODES};
+use freeformd::scan::{read_scan_file, read_scan_stream, CsvOptions, FileDigest, Scan, MAX_NODES};
 use proptest::prelude::*;
 
 const CASES: u32 = 256;
@@ -234,6 +234,36 @@ proptest! {
         }
     }
 
+    /// The streamed reader (`process`, the folder) reads what the
+    /// whole-file reader reads, refuses what it refuses with the same
+    /// sentence, and hashes the same bytes.
+    #[test]
+    fn the_streamed_reader_agrees_with_the_whole_file_reader(
+        bytes in prop::collection::vec(any::<u8>(), 0..2048),
+        csv in csv_file(),
+        dialect in scan_in_a_dialect(),
+        pick in 0u8..3,
+    ) {
+        let path = std::env::temp_dir().join(format!("freeformd-fuzz-stream-{}.csv", std::process::id()));
+        let content = match pick {
+            0 => bytes,
+            1 => csv.into_bytes(),
+            _ => dialect.1.into_bytes(),
+        };
+        std::fs::write(&path, &content).unwrap();
+        let whole = read_scan_file(&path);
+        let stream = read_scan_stream(&path, &CsvOptions::default());
+        let _ = std::fs::remove_file(&path);
+        match (whole, stream) {
+            (Ok((a, raw)), Ok((b, digest))) => {
+                prop_assert_eq!(a, b);
+                prop_assert_eq!(digest, FileDigest::of(&raw));
+            }
+            (Err(a), Err(b)) => prop_assert_eq!(a.to_string(), b.to_string()),
+            (a, b) => prop_assert!(false, "whole {:?}, stream {:?}", a.map(|r| r.0), b.map(|r| r.0)),
+        }
+    }
+
     /// Any text in a coordinate field is read as exactly the number Rust
     /// reads it as (a decimal comma as a point), or refused naming the line.
     #[test]
@@ -391,6 +421,75 @@ proptest! {
         for (a, b) in back.iter().zip(&records) {
             prop_assert_eq!((a.seq, a.i, a.j), (b.seq, b.i, b.j));
             prop_assert_eq!(a.xyz.map(f64::to_bits), b.xyz.map(f64::to_bits));
+        }
+    }
+}
+
+/// A value for the key of `BOUNDS[which]` as TOML, and whether its range
+/// takes it.
+fn bound_case(which: usize, bits: u64, whole: bool) -> (String, String, bool) {
+    use freeformd::config::{Range, BOUNDS};
+    let b = BOUNDS[which % BOUNDS.len()];
+    let table = b.tables[(bits as usize) % b.tables.len()];
+    let (text, inside) = match (b.range, whole) {
+        (Range::Whole { min, max }, true) => {
+            let n = bits as i64;
+            (n.to_string(), (min..=max).contains(&n))
+        }
+        (range, _) => {
+            let x = f64::from_bits(bits);
+            let shown = if x.is_nan() {
+                "nan".to_string()
+            } else if x.is_infinite() {
+                if x > 0.0 { "inf" } else { "-inf" }.to_string()
+            } else {
+                format!("{x:?}")
+            };
+            let inside = match range {
+                Range::Real {
+                    min,
+                    max,
+                    above_min,
+                } => (if above_min { x > min } else { x >= min }) && x <= max,
+                Range::Whole { .. } => false,
+            };
+            (shown, inside)
+        }
+    };
+    let key = b.key.replace(".*", ".Sq_max_mm");
+    let assignment = match key.split_once('.') {
+        Some((head, inner)) => format!("{head} = {{ {inner} = {text} }}"),
+        None => format!("{key} = {text}"),
+    };
+    let header = if table == "tolerance.filter" {
+        "[[tolerance.filter]]".to_string()
+    } else {
+        format!("[{table}]")
+    };
+    (
+        format!("{header}\n{assignment}\n"),
+        format!("{table}.{key}"),
+        inside,
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: CASES, ..ProptestConfig::default() })]
+
+    /// Any number for any bounded key: never a panic; outside its range a
+    /// refusal at its line and key.
+    #[test]
+    fn any_number_for_any_configuration_key_is_taken_or_refused_at_its_key(
+        which in 0usize..1000,
+        bits in any::<u64>(),
+        whole in any::<bool>(),
+    ) {
+        let (text, key, inside) = bound_case(which, bits, whole);
+        let r = freeformd::config::Config::parse(&text, std::path::Path::new("f.toml"));
+        if !inside {
+            let e = r.unwrap_err();
+            prop_assert_eq!(e.line, Some(2), "{}: {}", text, e);
+            prop_assert_eq!(e.key.as_deref(), Some(key.as_str()), "{}: {}", text, e);
         }
     }
 }

@@ -5,6 +5,7 @@
 
 use freeformd::config::Config;
 use freeformd::daemon::journal::{replay, JournalWriter, Replay};
+use freeformd::protocol::part::PartId;
 use freeformd::sources::xyz::parse_xyz;
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
@@ -20,7 +21,7 @@ fn tmp(name: &str) -> PathBuf {
 /// The size of a journal's header record (the file before any point).
 fn header_len(dir: &Path) -> usize {
     let path = dir.join("empty.journal");
-    let mut w = JournalWriter::create(&path, 3, 10, 10, "FUZZ", 1).unwrap();
+    let mut w = JournalWriter::create(&path, 3, 10, 10, "FUZZ", 1, &PartId::device()).unwrap();
     w.sync().unwrap();
     drop(w);
     std::fs::metadata(&path).unwrap().len() as usize
@@ -82,7 +83,7 @@ proptest! {
     ) {
         let dir = tmp("journal-flip");
         let path = dir.join("grid-3.journal");
-        let mut w = JournalWriter::create(&path, 3, 10, 10, "FUZZ", 1).unwrap();
+        let mut w = JournalWriter::create(&path, 3, 10, 10, "FUZZ", 1, &PartId::device()).unwrap();
         for k in 0..n {
             let (i, j) = ((k / 10) as u32, (k % 10) as u32);
             w.point(k as u64 + 1, i, j, [i as f64, j as f64, 0.5]);

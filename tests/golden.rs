@@ -18,8 +18,8 @@
 
 mod common;
 
+use cmm_sim::serial::{SerialOptions, SerialSim};
 use common::{assert_schema, assert_summary, bin, free_port, small, validate_qif, Env};
-use freeformd::sim::serial::{SerialOptions, SerialSim};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -227,8 +227,11 @@ fn read_registers(addr: &str) -> Option<Vec<u16>> {
     )
 }
 
+/// `on_warning = "pass"`: the 0.8 mm cut-off spans 1.3 node spacings of
+/// this small scan, a warning that the filter is invalid there, which by
+/// default makes the verdict NOT_EVALUATED; the files pin the FAIL path.
 const EXTRA: &str = "[fit]\ncontrol_points = [8, 8]\n\n[filter]\ncutoffs_mm = [0.8, 2.5]\n\n\
-[tolerance]\nfit_rms_max_mm = 1.0\nform_max_abs_mm = 0.004\n\n[[tolerance.filter]]\ncutoff_mm = 0.8\n\
+[tolerance]\nfit_rms_max_mm = 1.0\nform_max_abs_mm = 0.004\non_warning = \"pass\"\n\n[[tolerance.filter]]\ncutoff_mm = 0.8\n\
 roughness = { Sq_max_mm = 0.01, Sa_max_mm = 0.00001 }\n\n[qif]\n\n[aqdef]\npart_number = \"GOLDEN-1\"\n";
 
 #[test]

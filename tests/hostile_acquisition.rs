@@ -7,12 +7,12 @@
 //! `chattr +i` when run as root, `chmod` otherwise; a test that cannot make
 //! its fault happen here says so and passes without checking).
 
+use cmm_sim::modbus::{ModbusDeviceFaults, ModbusFaults, ModbusOptions, ModbusSim};
+use cmm_sim::serial::{Hold, SerialDeviceFaults, SerialOptions, SerialSim};
 use freeformd::daemon::accumulator::GridMeta;
 use freeformd::daemon::journal::JournalWriter;
 use freeformd::output::record::Counters;
 use freeformd::scan::Scan;
-use freeformd::sim::modbus::{ModbusDeviceFaults, ModbusFaults, ModbusOptions, ModbusSim};
-use freeformd::sim::serial::{Hold, SerialDeviceFaults, SerialOptions, SerialSim};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -218,7 +218,8 @@ fn a_non_finite_xyz_point_leaves_its_node_empty_and_is_counted() {
 
 // ---------------------------------------------------------------- item 3
 
-const JOURNAL_HEADER: usize = 4 + 1 + 20 + 5 + 4; // device id "CMM01"
+// The header (device id "CMM01") and the PART record (no serial).
+const JOURNAL_HEADER: usize = 4 + 1 + 20 + 5 + 4 + (4 + 1 + 1 + 4);
 const JOURNAL_POINT: usize = 4 + 1 + 40 + 4;
 
 /// Writes the journal of grid `grid_id` holding every point of `scan`,
@@ -231,6 +232,7 @@ fn write_journal(path: &Path, grid_id: u32, scan: &Scan, started_ms: u64) {
         scan.nv as u32,
         "CMM01",
         started_ms,
+        &freeformd::protocol::part::PartId::device(),
     )
     .unwrap();
     let mut token = (1u64 << 32) | 2;
@@ -297,6 +299,163 @@ fn a_corrupt_journal_record_loses_only_that_record_and_the_grid_ends_with_a_reas
     assert!(why.contains("journal") && why.contains("header"), "{why}");
     assert!(state.join("grid-8.corrupt").exists());
     assert!(!j7.exists() && !j8.exists());
+}
+
+/// A CMML/1 device written in the test on the master side of a pty: it
+/// holds grid 7 of `scan` (GRID at SEQ 2, point k at SEQ 3 + k, END after)
+/// from SEQ `holds_from` on, sends nothing until asked, and answers each
+/// `$NAK,n` with everything it holds from n. Returns the NAKs it got.
+fn resending_device(
+    master: serialport::TTYPort,
+    scan: Scan,
+    holds_from: u32,
+) -> Arc<std::sync::Mutex<Vec<u32>>> {
+    use freeformd::protocol::cmml::{parse_host_line, HostMessage, Message};
+    use std::io::{Read, Write};
+    let naks = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let got = naks.clone();
+    std::thread::spawn(move || {
+        let mut port = master;
+        let mut frames: Vec<(u32, String)> = scan
+            .iter_measured()
+            .enumerate()
+            .map(|(k, (i, j, xyz))| {
+                let seq = 3 + k as u32;
+                let m = Message::Point {
+                    seq,
+                    grid_id: 7,
+                    i: i as u32,
+                    j: j as u32,
+                    xyz,
+                    probe_dir: None,
+                };
+                (seq, m.encode())
+            })
+            .collect();
+        let end = 3 + frames.len() as u32;
+        frames.push((
+            end,
+            Message::End {
+                seq: end,
+                grid_id: 7,
+                n_points: scan.measured() as u32,
+            }
+            .encode(),
+        ));
+        let mut line = Vec::new();
+        let mut buf = [0u8; 256];
+        loop {
+            let n = match port.read(&mut buf) {
+                Ok(0) => return,
+                Ok(n) => n,
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
+                Err(_) => return,
+            };
+            for &b in &buf[..n] {
+                line.push(b);
+                if b != b'\n' {
+                    continue;
+                }
+                let text = std::mem::take(&mut line);
+                let trimmed = text.strip_suffix(b"\r\n").unwrap_or(&text);
+                if let Ok(HostMessage::Nak(from)) = parse_host_line(trimmed) {
+                    got.lock().unwrap().push(from);
+                    for (seq, f) in &frames {
+                        if *seq >= from.max(holds_from) && port.write_all(f.as_bytes()).is_err() {
+                            return;
+                        }
+                    }
+                }
+            }
+        }
+    });
+    naks
+}
+
+/// Grid 7's journal as a crash left it: the GRID and points 0..60 of `scan`
+/// (SEQ 3..63, never acknowledged: the last sync did not complete), the
+/// record of point 30 damaged on disk, no END.
+fn damaged_open_journal(state: &Path, scan: &Scan) {
+    let j7 = state.join("grid-7.journal");
+    let now = freeformd::util::time::now_ms();
+    let mut w =
+        JournalWriter::create(&j7, 7, scan.nu as u32, scan.nv as u32, "CMM01", now - 500).unwrap();
+    for (k, (i, j, p)) in scan.iter_measured().enumerate().take(60) {
+        w.point((1u64 << 32) | (3 + k as u64), i as u32, j as u32, p);
+    }
+    w.sync().unwrap();
+    drop(w);
+    let mut b = std::fs::read(&j7).unwrap();
+    b[JOURNAL_HEADER + 30 * JOURNAL_POINT + 4 + 1 + 20] ^= 0x5A;
+    std::fs::write(&j7, &b).unwrap();
+}
+
+/// A journal record damaged on disk is asked for again at start: the NAK
+/// names the first SEQ after the last intact record before the damage, so
+/// a device that still holds it resends it and the grid completes.
+#[test]
+fn a_journal_record_lost_on_disk_is_asked_again_and_the_grid_completes() {
+    let env = Env::new("h-journal-resend");
+    let (master, _slave, instrument) = silent_serial();
+    let cfg = env.config(&format!("{instrument}\nack = \"cumulative\""), FAST);
+    let state = env.dir.join("state/cmm-t");
+    std::fs::create_dir_all(&state).unwrap();
+    let scan = small(10, 10, 41);
+    damaged_open_journal(&state, &scan);
+    let naks = resending_device(master, scan.clone(), 0);
+    let mut d = env.spawn(&cfg, 99);
+    env.wait_until(Duration::from_secs(30), "grid 7 got no result", || {
+        env.grid_dir(7).join("result.json").exists()
+            || env.grid_dir(7).join("failure.json").exists()
+    });
+    env.stop(&mut d);
+    assert_eq!(naks.lock().unwrap().first(), Some(&33), "{}", env.log());
+    let r = env.result(7);
+    assert_eq!(
+        (r["points"].as_u64(), r["complete"].as_bool()),
+        (Some(100), Some(true)),
+        "{r}"
+    );
+    env.assert_matches_process(7, &cfg, &scan);
+}
+
+/// What the device can no longer send is lost, and named: one that holds
+/// only from SEQ 40 on gives up SEQ 33 after its NAKs, and the grid ends
+/// incomplete with the damage in its reason.
+#[test]
+fn a_journal_record_the_device_no_longer_holds_is_lost_and_named() {
+    let env = Env::new("h-journal-gone");
+    let (master, _slave, instrument) = silent_serial();
+    let cfg = env.config(
+        &format!("{instrument}\nack = \"cumulative\""),
+        &format!("{FAST}\n[scan]\nmin_coverage = 0.9\n"),
+    );
+    let state = env.dir.join("state/cmm-t");
+    std::fs::create_dir_all(&state).unwrap();
+    let scan = small(10, 10, 42);
+    damaged_open_journal(&state, &scan);
+    let _naks = resending_device(master, scan.clone(), 40);
+    let mut d = env.spawn(&cfg, 99);
+    env.wait_until(Duration::from_secs(30), "grid 7 got no result", || {
+        env.grid_dir(7).join("result.json").exists()
+    });
+    env.stop(&mut d);
+    let r = env.result(7);
+    // Point 30 (SEQ 33) and the ones the device no longer had (SEQ 34..39)
+    // but the journal kept: only point 30 is missing.
+    assert_eq!(
+        (r["points"].as_u64(), r["complete"].as_bool()),
+        (Some(99), Some(false)),
+        "{r}"
+    );
+    let why = r["reason"].as_str().unwrap_or("");
+    assert!(why.contains("journal") && why.contains("checksum"), "{why}");
+    let log = env.log();
+    assert!(
+        log.lines()
+            .any(|l| l.contains("does not resend this SEQ") && l.contains("seq=33")),
+        "{log}"
+    );
 }
 
 // ---------------------------------------------------------------- item 4

@@ -1,5 +1,5 @@
 //! `freeformd run` with `transport = "ipp"` against the simulated I++ DME
-//! server (`freeformd::sim::ipp`) over loopback TCP: the daemon drives the
+//! server (`cmm_sim::ipp`) over loopback TCP: the daemon drives the
 //! probe over a 30 × 20 plan on the textured knee, placed in the machine at
 //! a non-trivial pose, and every stored point must lie on the server's true
 //! surface within 1e-6 mm, each node measured once, with no protocol rule
@@ -7,10 +7,10 @@
 
 mod common;
 
+use cmm_sim::ipp::{height, plan_csv, IppFaults, IppOptions, IppSim, SimStats};
 use common::{bin, Env, FAST};
 use freeformd::protocol::ipp::Csy;
 use freeformd::scan::Scan;
-use freeformd::sim::ipp::{height, plan_csv, IppFaults, IppOptions, IppSim, SimStats};
 use freeformd::sim::Surface;
 use std::process::Command;
 use std::time::Duration;
@@ -315,4 +315,179 @@ fn a_server_that_never_acknowledges_is_a_timeout_naming_the_command() {
     );
     assert!(String::from_utf8_lossy(&got).starts_with("00001 EndSession()\r\n"));
     env.stop(&mut d);
+}
+
+/// How the scripted server below departs from the simulator.
+#[derive(Clone, Copy)]
+enum Script {
+    /// Each `PtMeas` is acknowledged at once but its data and `%` follow
+    /// only the `%` of the next command (the `GoTo` the client pipelines
+    /// behind it), or 300 ms of silence: completions out of order, as the
+    /// specification's tags allow.
+    CompleteGoToFirst,
+    /// Node `row` of the plan is reported `off` mm out along its normal.
+    FarContact { row: usize, off: f64 },
+}
+
+/// An I++ server written in the test from the specification (1.4.3: `&`
+/// acknowledges, `#` data, `%` completes, per tag): every set-up command
+/// answered, `IsHomed` yes, the position far above the part, each `PtMeas`
+/// a contact at its nominal point (`IJK` the nominal normal, `ER(0)`),
+/// then `script`'s departure. Counts the PtMeas it answered.
+fn scripted_server(
+    script: Script,
+) -> (
+    std::net::SocketAddr,
+    std::sync::Arc<std::sync::atomic::AtomicUsize>,
+) {
+    use freeformd::protocol::ipp::{
+        calls, format_response, parse_command, LineSplitter, PtReport, Reply,
+    };
+    use std::io::{Read, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    let measured = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let count = measured.clone();
+    std::thread::spawn(move || {
+        // One connection at a time, as a controller takes them.
+        for sock in listener.incoming() {
+            let Ok(mut sock) = sock else { return };
+            sock.set_read_timeout(Some(Duration::from_millis(300)))
+                .unwrap();
+            let mut split = LineSplitter::default();
+            let mut held = String::new();
+            let mut rows = 0usize;
+            let mut buf = [0u8; 4096];
+            loop {
+                let n = match sock.read(&mut buf) {
+                    Ok(0) => break,
+                    Ok(n) => n,
+                    Err(_) => {
+                        // Silence: what was held goes out now.
+                        if !held.is_empty() && sock.write_all(held.as_bytes()).is_err() {
+                            break;
+                        }
+                        held.clear();
+                        continue;
+                    }
+                };
+                let mut out = String::new();
+                for line in split.push(&buf[..n]).into_iter().flatten() {
+                    let Ok(cmd) = parse_command(&line) else {
+                        continue;
+                    };
+                    out += &format_response(cmd.tag, &Reply::Ack);
+                    let mut done = format_response(cmd.tag, &Reply::Done);
+                    match cmd.name.as_str() {
+                        "IsHomed" => {
+                            out += &format_response(cmd.tag, &Reply::Data("IsHomed(1)".into()))
+                        }
+                        "Get" => {
+                            out += &format_response(
+                                cmd.tag,
+                                &Reply::Data("X(0), Y(0), Z(1000)".into()),
+                            )
+                        }
+                        "PtMeas" => {
+                            let args = calls(&cmd.args);
+                            let get = |name: &str| {
+                                args.iter()
+                                    .find(|(n, _)| *n == name)
+                                    .map(|(_, v)| v.clone())
+                                    .unwrap_or_default()
+                            };
+                            let p = [get("X")[0], get("Y")[0], get("Z")[0]];
+                            let ijk = get("IJK");
+                            let n = [ijk[0], ijk[1], ijk[2]];
+                            let off = match script {
+                                Script::FarContact { row, off } if row == rows => off,
+                                _ => 0.0,
+                            };
+                            rows += 1;
+                            count.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                            let report = PtReport {
+                                x: Some(p[0] + off * n[0]),
+                                y: Some(p[1] + off * n[1]),
+                                z: Some(p[2] + off * n[2]),
+                                ijk: Some(n),
+                                er: Some(0.0),
+                            };
+                            let reply =
+                                format_response(cmd.tag, &Reply::Data(report.format())) + &done;
+                            if matches!(script, Script::CompleteGoToFirst) {
+                                held += &reply;
+                                done.clear();
+                            } else {
+                                out += &reply;
+                                done.clear();
+                            }
+                        }
+                        _ => {}
+                    }
+                    out += &done;
+                    if !done.is_empty() {
+                        out += &held;
+                        held.clear();
+                    }
+                }
+                if sock.write_all(out.as_bytes()).is_err() {
+                    break;
+                }
+            }
+        }
+    });
+    (addr, measured)
+}
+
+fn scripted_run(name: &str, script: Script) -> (Env, std::process::Child) {
+    let env = Env::new(name);
+    let (addr, _) = scripted_server(script);
+    std::fs::write(
+        env.dir.join("plan.csv"),
+        plan_csv(&Surface::Knee, 6, 5, SPACING),
+    )
+    .unwrap();
+    let cfg = env.config(
+        &format!("transport = \"ipp\"\naddress = \"{addr}\"\ntimeout_ms = 2000"),
+        &format!("{FAST}\n[ipp]\nplan = \"plan.csv\"\nclearance_mm = 3\napproach_mm = 2\nsearch_mm = 4\n"),
+    );
+    let daemon = env.spawn(&cfg, 1);
+    (env, daemon)
+}
+
+#[test]
+fn a_server_that_completes_the_goto_before_the_ptmeas_gives_every_point_and_no_hang() {
+    let (env, mut daemon) = scripted_run("ipp-reorder", Script::CompleteGoToFirst);
+    env.wait_until(Duration::from_secs(60), "the plan measured", || {
+        env.log().contains("plan measured")
+    });
+    env.stop(&mut daemon);
+    let scan = stored(&env, 1);
+    assert_eq!(scan.nodes.iter().flatten().count(), 30, "{}", env.log());
+}
+
+#[test]
+fn a_contact_far_from_its_node_is_a_miss_named_with_its_distance_not_a_point() {
+    let (env, mut daemon) = scripted_run("ipp-far", Script::FarContact { row: 7, off: 50.0 });
+    env.wait_until(Duration::from_secs(60), "the plan measured", || {
+        env.log().contains("plan measured")
+    });
+    env.stop(&mut daemon);
+    let log = env.log();
+    let warning = log
+        .lines()
+        .find(|l| l.contains("farther from its node than the probe can reach"))
+        .unwrap_or_else(|| panic!("no warning for the far contact:\n{log}"));
+    // Row 7 of a 6 x 5 plan in row order is node (1, 2).
+    assert!(
+        warning.contains("i=1") && warning.contains("j=2") && warning.contains("distance_mm=50"),
+        "{warning}"
+    );
+    let scan = Scan::from_csv(&std::fs::read_to_string(env.grid_dir(1).join("scan.csv")).unwrap())
+        .unwrap();
+    assert_eq!(scan.nodes.iter().flatten().count(), 29, "{log}");
+    assert!(
+        scan.nodes[scan.nv + 2].is_none(),
+        "the far contact was stored"
+    );
 }

@@ -2,15 +2,15 @@
 //! the NIST I++ DME test suite's command and response files
 //! (`tests/ipp_nist/`, from the NIST test suite 3.0 for I++ DME 1.4) and the
 //! example dialogues of the I++ DME specification 1.4.3 (sections 6.2.3.1,
-//! 6.3.1.7, 7.1–7.3), replayed over loopback TCP against `sim::ipp`.
+//! 6.3.1.7, 7.1–7.3), replayed over loopback TCP against `cmm_sim::ipp`.
 //! Plus property tests: any bytes never panic the splitter or the parsers,
 //! and what the formatter writes parses back to the same value.
 
+use cmm_sim::ipp::{IppOptions, IppSim};
 use freeformd::protocol::ipp::{
     format_command, format_response, parse_command, parse_items, parse_response, LineSplitter,
     Reply, Tag, MAX_LINE,
 };
-use freeformd::sim::ipp::{IppOptions, IppSim};
 use proptest::prelude::*;
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
@@ -217,7 +217,7 @@ fn the_specification_dialogues_get_the_specified_replies() {
         ["00013 &", "00013 %"]
     );
     // The surface under (2, 4) of the part frame, 30 mm below its origin.
-    let z = freeformd::sim::ipp::height(&IppOptions::default(), 12.0, 24.0).unwrap() - 30.0;
+    let z = cmm_sim::ipp::height(&IppOptions::default(), 12.0, 24.0).unwrap() - 30.0;
     let m = c.say(&format!("00015 PtMeas(X(2), Y(4), Z({z}), IJK(0,0,1))"));
     assert_eq!(m.len(), 3, "{m:?}");
     assert_eq!(names(&m[1]), ["X", "Y", "Z", "IJK", "ER"]);
@@ -337,5 +337,112 @@ proptest! {
         prop_assert_eq!(out.len(), 2);
         prop_assert!(out[0].is_err());
         prop_assert_eq!(out[1].as_deref(), Ok("00001 %"));
+    }
+}
+
+/// A number as a server writes it (the codec's own formatting).
+fn num(v: f64) -> String {
+    freeformd::protocol::ipp::fmt_number(v)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// `PtMeas` replies name their properties; the order is the server's
+    /// (the `OnPtMeasReport` order, or any), and properties this project
+    /// does not read (`Tool.A(..)`, `R(..)`) may come between them.
+    #[test]
+    fn a_pt_report_reads_the_same_in_any_order_of_its_properties(
+        p in prop::array::uniform3(-1e4f64..1e4),
+        ijk in prop::array::uniform3(-1f64..1.0),
+        er in 0f64..10.0,
+        extra in prop::collection::vec(0usize..3, 0..3),
+        order in Just((0usize..5 + 3).collect::<Vec<_>>()).prop_shuffle(),
+    ) {
+        use freeformd::protocol::ipp::PtReport;
+        let mut items = vec![
+            format!("X({})", num(p[0])),
+            format!("Y({})", num(p[1])),
+            format!("Z({})", num(p[2])),
+            format!("IJK({}, {}, {})", num(ijk[0]), num(ijk[1]), num(ijk[2])),
+            format!("ER({})", num(er)),
+        ];
+        let others = ["Tool.A(45)", "R(1.5)", "Q(0, 1)"];
+        items.extend(extra.iter().map(|&k| others[k].to_string()));
+        let line: Vec<&str> = order
+            .iter()
+            .filter_map(|&k| items.get(k).map(String::as_str))
+            .collect();
+        let r = PtReport::parse(&line.join(", ")).unwrap();
+        // As written: the codec writes 15 significant digits.
+        let w = |v: f64| num(v).parse::<f64>().unwrap();
+        prop_assert_eq!(r.xyz(), Some(p.map(w)));
+        prop_assert_eq!(r.ijk, Some(ijk.map(w)));
+        prop_assert_eq!(r.er, Some(w(er)));
+    }
+
+    /// A property with the wrong count of numbers is refused, never read
+    /// as a shorter or longer one.
+    #[test]
+    fn a_property_with_the_wrong_count_of_numbers_is_refused(
+        name in prop::sample::select(vec!["X", "Y", "Z", "ER", "IJK"]),
+        values in prop::collection::vec(-1e3f64..1e3, 0..6),
+    ) {
+        use freeformd::protocol::ipp::PtReport;
+        let want = if name == "IJK" { 3 } else { 1 };
+        let args: Vec<String> = values.iter().map(|&v| num(v)).collect();
+        let line = format!("X(1), Y(2), Z(3), {name}({})", args.join(", "));
+        let r = PtReport::parse(&line);
+        if values.len() == want {
+            prop_assert!(r.is_ok(), "{line}: {r:?}");
+        } else {
+            prop_assert!(r.is_err(), "{line}: {r:?}");
+        }
+    }
+
+    /// The replies of pipelined commands (each `&`, data, `%`, errors,
+    /// interleaved between tags as a server completes them) split anywhere
+    /// by the network come out as the same lines, in order, none lost or
+    /// added, each parsing back to its reply.
+    #[test]
+    fn replies_split_anywhere_come_out_whole_counted_and_in_order(
+        replies in prop::collection::vec(
+            (1u32..=99_999, 0usize..4, -1e4f64..1e4),
+            1..40,
+        ),
+        cuts in prop::collection::vec(1usize..64, 0..40),
+    ) {
+        let expected: Vec<(Tag, Reply)> = replies
+            .iter()
+            .map(|&(n, kind, x)| {
+                let reply = match kind {
+                    0 => Reply::Ack,
+                    1 => Reply::Done,
+                    2 => Reply::Data(format!("X({}), Y(0), Z(0)", num(x))),
+                    _ => Reply::Error(freeformd::protocol::ipp::ErrorReply::new(
+                        2, 1006, "PtMeas", "no contact",
+                    )),
+                };
+                (Tag::Command(n), reply)
+            })
+            .collect();
+        let bytes: String = expected
+            .iter()
+            .map(|(t, r)| format_response(*t, r))
+            .collect();
+        let mut s = LineSplitter::default();
+        let mut got = Vec::new();
+        let mut at = 0usize;
+        for c in cuts.iter().chain(std::iter::once(&usize::MAX)) {
+            let end = at.saturating_add(*c).min(bytes.len());
+            got.extend(s.push(&bytes.as_bytes()[at..end]));
+            at = end;
+        }
+        prop_assert_eq!(got.len(), expected.len());
+        for (line, (tag, reply)) in got.iter().zip(&expected) {
+            let back = parse_response(line.as_ref().unwrap()).unwrap();
+            prop_assert_eq!(back.tag, *tag);
+            prop_assert_eq!(&back.reply, reply);
+        }
     }
 }

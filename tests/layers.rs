@@ -2,7 +2,8 @@
 //! `crate::` and `super::` path in every file under `src/` (test modules
 //! excluded) must name a module of the file's own layer or below, sources
 //! never reach sinks or output, sinks never reach sources, and the modules
-//! form no import cycle.
+//! form no import cycle. The layer table itself is the one `src/lib.rs`
+//! and ARCHITECTURE.md show: both are parsed and compared with it.
 //!
 //! Paths are read from the text, not from the compiler, so the check sees
 //! what a reviewer sees: `use` items and paths written inline alike.
@@ -10,20 +11,39 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
+/// The layer table this test enforces, top-level module by module. The
+/// tables heading `src/lib.rs` and ARCHITECTURE.md must say the same
+/// (`every_layer_table_is_the_one_this_test_enforces`).
+const LAYERS: [(&str, u8); 20] = [
+    ("util", 0),
+    ("scan", 1),
+    ("surface", 1),
+    ("cad", 1),
+    ("mesh", 1),
+    ("linalg", 1),
+    ("diffusion", 1),
+    ("areal", 1),
+    ("pipeline", 1),
+    ("verdict", 1),
+    ("protocol", 1),
+    ("sim", 1),
+    ("config", 2),
+    ("output", 3),
+    ("runtime", 3),
+    ("sources", 4),
+    ("sinks", 4),
+    ("history", 4),
+    ("http", 4),
+    ("daemon", 5),
+];
+
 /// The layer of a top-level module of the crate.
 fn layer(top: &str) -> Option<u8> {
-    Some(match top {
-        "util" => 0,
-        "areal" | "diffusion" | "linalg" | "mesh" | "pipeline" | "protocol" | "scan" | "sim"
-        | "surface" | "verdict" => 1,
-        "config" => 2,
-        "output" | "runtime" => 3,
-        "sources" | "sinks" | "history" | "http" => 4,
-        "daemon" => 5,
+    match top {
         // The binary and the module list sit above everything.
-        "main" | "lib" => 6,
-        _ => return None,
-    })
+        "main" | "lib" => Some(6),
+        _ => LAYERS.iter().find(|(m, _)| *m == top).map(|&(_, l)| l),
+    }
 }
 
 /// Pairs of top-level modules that must not import each other (in this
@@ -377,4 +397,135 @@ fn a_wrong_import_is_reported_with_its_file_and_line() {
         (b.clone(), BTreeSet::from([a.clone()])),
     ]);
     assert!(find_cycle(&graph).is_some());
+}
+
+/// The layer table in a document: the first Markdown table whose header
+/// starts with `layer`, in plain Markdown or in `//!` doc comments. Each
+/// module is the back-quoted words of a row's second cell, without a
+/// trailing `/` or `.rs` (ARCHITECTURE.md writes `surface/` and
+/// `runtime.rs`). An error names the line.
+fn layer_table(text: &str) -> Result<BTreeMap<String, u8>, String> {
+    let mut table = BTreeMap::new();
+    let mut in_table = false;
+    for (n, line) in text.lines().enumerate() {
+        let row = line.trim_start().trim_start_matches("//!").trim();
+        let Some(cells) = row
+            .strip_prefix('|')
+            .map(|r| r.split('|').map(str::trim).collect::<Vec<_>>())
+        else {
+            if in_table {
+                break;
+            }
+            continue;
+        };
+        if !in_table {
+            in_table = cells.first() == Some(&"layer");
+            continue;
+        }
+        if cells
+            .iter()
+            .all(|c| c.chars().all(|ch| ch == '-' || ch == ':'))
+        {
+            continue;
+        }
+        let layer: u8 = cells[0]
+            .parse()
+            .map_err(|_| format!("line {}: layer {:?} is not a number", n + 1, cells[0]))?;
+        let modules = cells.get(1).copied().unwrap_or_default();
+        for name in modules.split('`').skip(1).step_by(2) {
+            let name = name
+                .trim_end_matches('/')
+                .trim_end_matches(".rs")
+                .to_string();
+            if let Some(other) = table.insert(name.clone(), layer) {
+                if other != layer {
+                    return Err(format!(
+                        "line {}: `{name}` is in layers {other} and {layer}",
+                        n + 1
+                    ));
+                }
+            }
+        }
+    }
+    if table.is_empty() {
+        return Err("no table with a `layer` column".into());
+    }
+    Ok(table)
+}
+
+/// How the table in `doc` differs from [`LAYERS`], one sentence each.
+fn table_differences(doc: &str, table: &BTreeMap<String, u8>) -> Vec<String> {
+    let mut out = Vec::new();
+    for (module, layer) in LAYERS {
+        match table.get(module) {
+            None => out.push(format!(
+                "{doc} does not list `{module}` (layer {layer} in tests/layers.rs)"
+            )),
+            Some(&l) if l != layer => out.push(format!(
+                "{doc} puts `{module}` in layer {l}, tests/layers.rs in layer {layer}"
+            )),
+            Some(_) => {}
+        }
+    }
+    for (module, l) in table {
+        if !LAYERS.iter().any(|(m, _)| m == module) {
+            out.push(format!(
+                "{doc} lists `{module}` (layer {l}), which tests/layers.rs does not"
+            ));
+        }
+    }
+    out
+}
+
+#[test]
+fn every_layer_table_is_the_one_this_test_enforces() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut report = Vec::new();
+    for doc in ["src/lib.rs", "ARCHITECTURE.md"] {
+        let text = std::fs::read_to_string(root.join(doc)).unwrap();
+        match layer_table(&text) {
+            Ok(table) => report.extend(table_differences(doc, &table)),
+            Err(e) => report.push(format!("{doc}: {e}")),
+        }
+    }
+    assert!(
+        report.is_empty(),
+        "layer tables differ:\n{}",
+        report.join("\n")
+    );
+}
+
+#[test]
+fn a_layer_table_that_differs_is_reported_module_by_module() {
+    // LAYERS written as ARCHITECTURE.md writes it, then changed: `sim` one
+    // layer up, `http` left out, a module the test does not know added.
+    let mut text = String::from("## Layers\n\n| layer | modules | owns |\n|---|---|---|\n");
+    for (module, layer) in LAYERS {
+        let (module, layer) = match module {
+            "http" => continue,
+            "sim" => ("sim/", 2),
+            "runtime" => ("runtime.rs", layer),
+            m => (m, layer),
+        };
+        text.push_str(&format!("| {layer} | `{module}` | what it is |\n"));
+    }
+    text.push_str("| 4 | `plugins/` | new |\n\nAfter the table: `ignored`.\n");
+    let table = layer_table(&text).unwrap();
+    assert_eq!(
+        table_differences("ARCHITECTURE.md", &table),
+        [
+            "ARCHITECTURE.md puts `sim` in layer 2, tests/layers.rs in layer 1",
+            "ARCHITECTURE.md does not list `http` (layer 4 in tests/layers.rs)",
+            "ARCHITECTURE.md lists `plugins` (layer 4), which tests/layers.rs does not",
+        ]
+    );
+    // The same table in doc comments, as src/lib.rs holds it, reads the same.
+    let doc: String = text.lines().map(|l| format!("//! {l}\n")).collect();
+    assert_eq!(layer_table(&doc).unwrap(), table);
+    // A row that is not a layer, and a document without a table, are errors.
+    assert_eq!(
+        layer_table("| layer | modules |\n|---|---|\n| one | `util` |\n"),
+        Err("line 3: layer \"one\" is not a number".to_string())
+    );
+    assert!(layer_table("no table here\n").is_err());
 }

@@ -18,9 +18,9 @@
 
 mod common;
 
+use cmm_sim::modbus::{ModbusOptions, ModbusSim};
 use common::*;
 use freeformd::protocol::modbus_map::WordOrder;
-use freeformd::sim::modbus::{ModbusOptions, ModbusSim};
 use std::process::Command;
 use std::time::Duration;
 

@@ -4,7 +4,7 @@
 //! going away while a result is made and coming back; a daemon stopped with
 //! undelivered results delivering them after its restart; the last will.
 
-use freeformd::sim::serial::{SerialOptions, SerialSim};
+use cmm_sim::serial::{SerialOptions, SerialSim};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -698,7 +698,7 @@ fn a_result_whose_puback_is_lost_stays_queued_and_is_sent_again() {
 
 #[test]
 fn a_grid_that_cannot_be_evaluated_is_published_with_its_reason() {
-    use freeformd::sim::serial::SerialFaults;
+    use cmm_sim::serial::SerialFaults;
     let env = Env::new("mqtt-failure");
     let (port, mut broker, sub) = broker_and_subscriber(&env, "t-fail", "freeformd/cmm-t/result");
     // No acks and a fifth of the points lost: coverage below min_coverage.

@@ -17,7 +17,7 @@ mod periodic;
 
 use freeformd::areal::{areal_parameters, Facets, ParameterSettings};
 use freeformd::config::{nominal_reference, read_nominal};
-use freeformd::output::record::{AlignmentRecord, Record};
+use freeformd::output::record::{AlignmentRecord, Record, ReferenceRecord};
 use freeformd::pipeline::{process, ProcessSettings, Processed};
 use freeformd::scan::{read_scan_file, Scan};
 use freeformd::surface::{Align, NormalSource};
@@ -538,7 +538,11 @@ fn process_with_nominal_and_align_rigid_reports_the_motion_in_result_json() {
     let Record::Result(r) = Record::load(&d.join("out")).unwrap() else {
         panic!("no result")
     };
-    let reference = r.reference.expect("result.json names the reference");
+    let Some(ReferenceRecord::Nominal(reference)) =
+        r.reference.expect("result.json names the reference").into()
+    else {
+        panic!("a nominal reference")
+    };
     assert_eq!(reference.nominal_file, nominal);
     let AlignmentRecord::Rigid(a) = reference.alignment else {
         panic!("not rigid")
@@ -669,10 +673,10 @@ fn on_a_cylinder_the_alignment_holds_the_axial_translation_and_rotation_fixed() 
 /// here from scan.csv and plan.csv by plain parsing.
 #[test]
 fn with_transport_ipp_the_plan_is_the_nominal_reference() {
+    use cmm_sim::ipp::{plan_csv, IppOptions, IppSim};
     use common::Env;
     use freeformd::output::record::NormalsFrom;
     use freeformd::protocol::ipp::Csy;
-    use freeformd::sim::ipp::{plan_csv, IppOptions, IppSim};
     use freeformd::sim::Surface;
     const POSE: [f64; 6] = [120.0, 80.0, -40.0, 12.0, 30.0, -20.0];
     let env = Env::new("nominal-ipp");
@@ -699,7 +703,11 @@ fn with_transport_ipp_the_plan_is_the_nominal_reference() {
     let Record::Result(r) = Record::load(&env.grid_dir(1)).unwrap() else {
         panic!("no result: {}", env.log())
     };
-    let reference = r.reference.expect("the plan is the reference");
+    let Some(ReferenceRecord::Nominal(reference)) =
+        r.reference.expect("the plan is the reference").into()
+    else {
+        panic!("a nominal reference")
+    };
     assert_eq!(reference.nominal_file, plan.display().to_string());
     assert_eq!(reference.normals, NormalsFrom::File);
     assert!(matches!(reference.alignment, AlignmentRecord::None));

@@ -22,13 +22,17 @@
 //!
 //! Bad documents (garbage, truncated XML, a count mismatch, too many
 //! points, not QIF, no unit) are refused with a one-line sentence, exit 1
-//! and no output directory; mutated documents never panic the reader.
+//! and no output directory; mutated documents never panic the reader, and
+//! the depth the reader counts before parsing is the parser's own (random
+//! trees of elements, comments, CDATA and quoted `>`), so a document
+//! nested deeper than `MAX_XML_DEPTH` is refused before the parser could
+//! recurse into it.
 
 mod common;
 
 use common::{bin, csv_rows, process_in, textured_points, validate_qif};
 use freeformd::protocol::cmml::ScanOrder;
-use freeformd::scan::{scan_from_qif, PointSource, QifReadError, Scan};
+use freeformd::scan::{check_depth, scan_from_qif, PointSource, QifReadError, Scan, MAX_XML_DEPTH};
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -364,5 +368,107 @@ proptest! {
             }
             Err(e) => prop_assert!(is_sentence(&e.to_string()), "{:?}", e.to_string()),
         }
+    }
+}
+
+/// A piece of a generated XML tree.
+#[derive(Clone, Debug)]
+enum Piece {
+    /// `n` start tags, some with attributes holding `>` and `/>`.
+    Open(usize),
+    /// `n` end tags (of what is open).
+    Close(usize),
+    /// Markup that holds tags but opens no element.
+    Text(&'static str),
+}
+
+fn piece() -> impl Strategy<Value = Piece> {
+    prop_oneof![
+        (1usize..200).prop_map(Piece::Open),
+        (1usize..200).prop_map(Piece::Close),
+        prop::sample::select(vec![
+            "<e/>",
+            "<e a='/>' b=\"x>y\"/>",
+            "<!-- <e> <e> -->",
+            "<![CDATA[<e><e>]]>",
+            "<?pi <e> ?>",
+            "text &amp; more",
+        ])
+        .prop_map(Piece::Text),
+    ]
+}
+
+/// A well-formed document of `pieces` in a QIF root, and its depth (the
+/// root is level 1).
+fn tree(pieces: &[Piece]) -> (String, usize) {
+    let mut text = String::from(
+        "<?xml version=\"1.0\"?><QIFDocument xmlns=\"http://qifstandards.org/xsd/qif3\">",
+    );
+    let (mut open, mut deepest) = (0usize, 0usize);
+    for p in pieces {
+        match *p {
+            Piece::Open(n) => {
+                for k in 0..n {
+                    text.push_str(if k % 3 == 0 { "<e q=\"a>b\">" } else { "<e>" });
+                }
+                open += n;
+                deepest = deepest.max(open);
+            }
+            Piece::Close(n) => {
+                let n = n.min(open);
+                text.push_str(&"</e>".repeat(n));
+                open -= n;
+            }
+            Piece::Text(t) => {
+                text.push_str(t);
+                if t.starts_with("<e") {
+                    deepest = deepest.max(open + 1);
+                }
+            }
+        }
+    }
+    text.push_str(&"</e>".repeat(open));
+    text.push_str("</QIFDocument>");
+    (text, deepest + 1)
+}
+
+/// The deepest element of a parsed document (the root is level 1).
+fn parsed_depth(text: &str) -> usize {
+    let doc = roxmltree::Document::parse(text).unwrap();
+    doc.descendants()
+        .filter(|n| n.is_element())
+        .map(|n| n.ancestors().filter(|a| a.is_element()).count())
+        .max()
+        .unwrap_or(0)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    #[test]
+    fn the_depth_counted_before_parsing_is_the_parsers_and_bounds_it(
+        pieces in prop::collection::vec(piece(), 0..12),
+    ) {
+        let (text, depth) = tree(&pieces);
+        match check_depth(&text) {
+            Ok(()) => {
+                prop_assert!(depth <= MAX_XML_DEPTH, "depth {depth} passed");
+                prop_assert_eq!(parsed_depth(&text), depth);
+            }
+            Err(QifReadError::TooDeep { line }) => {
+                prop_assert!(depth > MAX_XML_DEPTH, "depth {depth} refused");
+                prop_assert_eq!(line, 1);
+            }
+            Err(e) => prop_assert!(false, "{e}"),
+        }
+        // The reader itself: refused with a sentence, on a small stack.
+        let outcome = std::thread::Builder::new()
+            .stack_size(256 << 10)
+            .spawn(move || scan_from_qif(&text, Some([1, 1]), ScanOrder::Raster))
+            .unwrap()
+            .join()
+            .unwrap();
+        let e = outcome.unwrap_err();
+        prop_assert!(is_sentence(&e.to_string()), "{:?}", e.to_string());
     }
 }

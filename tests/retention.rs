@@ -375,3 +375,39 @@ fn get_json(port: u16, path: &str) -> Value {
     assert!(head.starts_with("HTTP/1.1 200"), "{head}");
     serde_json::from_str(body).unwrap()
 }
+
+#[test]
+fn a_result_dated_in_the_future_does_not_cost_the_newest_real_results() {
+    let env = Env::new("ret-future");
+    let Some(_fs) = Tmpfs::mount(&env.dir.join("results"), "64m") else {
+        eprintln!("skipped: mounting a tmpfs needs root");
+        return;
+    };
+    env.run(&config(&env, ""), 4, LIMIT);
+    let old = keys(&env);
+    assert_eq!(old.len(), 4, "{old:?}");
+    // The oldest result's record says it was written a year from now.
+    let forged = &old[0];
+    std::fs::File::options()
+        .write(true)
+        .open(record_of(&results_dir(&env).join(forged)))
+        .unwrap()
+        .set_modified(SystemTime::now() + DAY * 365)
+        .unwrap();
+    let size = bytes(&results_dir(&env).join(&old[1]));
+    let max = size * 5 / 2;
+    let cfg = config(&env, &format!("[retention]\nmax_bytes = {max}\n"));
+    env.run(&cfg, 1, LIMIT);
+    let log = env.log();
+    let now = keys(&env);
+    assert!(
+        !now.contains(forged),
+        "the future-dated one stayed: {now:?}\n{log}"
+    );
+    assert!(
+        now.contains(&old[3]),
+        "the newest real result went: {now:?}\n{log}"
+    );
+    assert_eq!(now.len(), 2, "{now:?}");
+    assert_eq!(lines(&log, "dated in the future").len(), 1, "{log}");
+}

@@ -4,8 +4,8 @@
 //! arrive whole and equal `freeformd process` of what the device measured,
 //! through a dropped connection and a half-open one as well.
 
+use cmm_sim::serial::{SerialFaults, SerialOptions, SerialSim, TcpRole};
 use freeformd::scan::Scan;
-use freeformd::sim::serial::{SerialFaults, SerialOptions, SerialSim, TcpRole};
 use freeformd::sim::Surface;
 use std::io::Read;
 use std::net::TcpStream;
@@ -132,7 +132,7 @@ fn tcp_listen_takes_one_device_server_and_refuses_a_second_client() {
     let opts = SerialOptions {
         acks: true,
         linger: true,
-        hold: Some(freeformd::sim::serial::Hold {
+        hold: Some(cmm_sim::serial::Hold {
             before_point: 100,
             release: release.clone(),
         }),

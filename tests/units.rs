@@ -9,11 +9,14 @@
 
 mod common;
 
-use common::{bin, textured_rows};
+use common::{bin, free_port, textured_rows, wait};
 use freeformd::areal::Parameter;
 use serde_json::Value;
+use std::io::{Read, Write};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 const CUTOFF: f64 = 0.8;
 const COMPONENTS: [&str; 2] = ["roughness", "waviness"];
@@ -48,11 +51,13 @@ fn limit_key(p: Parameter) -> Option<String> {
 /// (so the result passes), with the QIF and DFQ written.
 fn config_text(dir: &Path, limits: &str) -> String {
     format!(
-        "[instrument]\nname = \"cmm-t\"\ntransport = \"simulated\"\n\
-         [output]\ndir = \"{}\"\n[state]\ndir = \"{}\"\n\
+        "[instrument]\nname = \"cmm-t\"\ntransport = \"folder\"\n\
+         [folder]\npath = \"{}\"\n\
+         [output]\ndir = \"{}\"\n[state]\ndir = \"{}\"\n[plots]\nenabled = false\n\
          [fit]\ncontrol_points = [5, 5]\n[filter]\ncutoffs_mm = [{CUTOFF}]\n\
          [qif]\nfile = \"result.qif\"\n[aqdef]\nall_parameters = true\n\
-         [tolerance]\nmin_coverage = 0.5\n{limits}",
+         [tolerance]\nmin_coverage = 0.5\non_warning = \"pass\"\n{limits}",
+        dir.join("inbox").display(),
         dir.join("results").display(),
         dir.join("state").display()
     )
@@ -81,6 +86,7 @@ fn one_result(name: &str) -> (PathBuf, PathBuf, Value) {
     let dir = std::env::temp_dir().join(format!("freeformd-units-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(dir.join("results").join("cmm-t")).unwrap();
+    std::fs::create_dir_all(dir.join("inbox")).unwrap();
     std::fs::write(dir.join("scan.csv"), textured_rows(&[])).unwrap();
     let cfg = dir.join("cmm.toml");
     let process = |cfg: &Path| {
@@ -158,4 +164,164 @@ fn history_shows_every_parameter_in_its_unit_with_its_statistics() {
             }
         }
     }
+}
+
+/// `unit` of the API as the test's table says it: the stored symbol, the
+/// shown one and the factor.
+fn assert_unit(p: Parameter, unit: &Value, what: &str) {
+    let (sym, scale) = shown(p);
+    let stored = match sym {
+        Some("µm") => Some("mm"),
+        Some("µm³/µm²") => Some("mm³/mm²"),
+        other => other,
+    };
+    assert_eq!(unit["symbol"].as_str(), stored, "{what} {p:?}: {unit}");
+    assert_eq!(unit["shown"].as_str(), sym, "{what} {p:?}: {unit}");
+    assert_eq!(unit["scale"].as_f64(), Some(scale), "{what} {p:?}: {unit}");
+}
+
+/// GET `path` from 127.0.0.1:`port` (`Connection: close`), the JSON body.
+fn get_json(port: u16, path: &str) -> Value {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").unwrap();
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).unwrap();
+    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    let head = String::from_utf8_lossy(&raw[..split]).to_ascii_lowercase();
+    assert!(head.starts_with("http/1.1 200"), "{path}: {head}");
+    let mut body = raw[split + 4..].to_vec();
+    if head.contains("transfer-encoding: chunked") {
+        let (mut b, mut out) = (&body[..], Vec::new());
+        loop {
+            let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
+            let size = usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16)
+                .unwrap();
+            if size == 0 {
+                break;
+            }
+            out.extend_from_slice(&b[eol + 2..eol + 2 + size]);
+            b = &b[eol + 4 + size..];
+        }
+        body = out;
+    }
+    serde_json::from_slice(&body).unwrap()
+}
+
+/// The daemon of `cfg` (an empty watched folder: it measures nothing)
+/// serving the web API on a free port, once it answers.
+fn serve(dir: &Path, cfg: &Path) -> (std::process::Child, u16) {
+    let port = free_port();
+    let text = std::fs::read_to_string(cfg).unwrap();
+    std::fs::write(cfg, format!("{text}\n[http]\nlisten = \"127.0.0.1:{port}\"\n")).unwrap();
+    let log = std::fs::File::create(dir.join("daemon.log")).unwrap();
+    let child = Command::new(bin())
+        .args(["run", "--config", cfg.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        let log = std::fs::read_to_string(dir.join("daemon.log")).unwrap_or_default();
+        assert!(t0.elapsed() < Duration::from_secs(60), "no web API\n{log}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (child, port)
+}
+
+#[test]
+fn the_api_the_summary_and_the_trends_give_every_parameter_with_its_unit() {
+    let (dir, cfg, r) = one_result("api");
+    let (mut daemon, port) = serve(&dir, &cfg);
+    let results = get_json(port, "/api/results?last=5");
+    let entry = results["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["key"] == "1")
+        .unwrap_or_else(|| panic!("no result 1: {results}"));
+    let summary = get_json(port, "/api/results/1");
+    let trends = get_json(port, "/api/trends?last=5");
+    for c in COMPONENTS {
+        for p in Parameter::ALL {
+            let v = stored(&r, c, p);
+            // /api/results: the history's value, exactly (SQLite REAL
+            // keeps every bit of an f64), with its unit.
+            let value = entry["values"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|x| x["component"] == c && x["parameter"] == p.as_str())
+                .unwrap_or_else(|| panic!("{c} {p:?} not in {entry}"));
+            assert_eq!(value["value"].as_f64(), Some(v), "{c} {p:?}");
+            assert_unit(p, &value["unit"], "/api/results");
+            // /api/results/<key>: the summary every sink sends.
+            assert_eq!(summary["filters"][0][c][p.as_str()].as_f64(), Some(v), "{c} {p:?}");
+            assert_unit(p, &summary["units"][p.as_str()], "/api/results/1");
+            // /api/trends: a trend per limited parameter, in its unit.
+            if limit_key(p).is_some() {
+                let t = trends["trends"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .find(|t| t["component"] == c && t["parameter"] == p.as_str())
+                    .unwrap_or_else(|| panic!("no trend of {c} {p:?}"));
+                assert_eq!(t["points"][0]["value"].as_f64(), Some(v), "{c} {p:?}");
+                assert_eq!(t["limit"].as_f64(), Some(2.0 * v.abs().max(1e-9)), "{c} {p:?}");
+                assert_unit(p, &t["unit"], "/api/trends");
+            }
+        }
+    }
+    common::terminate(daemon.id()).unwrap();
+    assert_eq!(wait(&mut daemon, Duration::from_secs(20)), Some(0));
+}
+
+/// The DFQ of the result: each characteristic's unit (K2142, none for the
+/// dimensionless) and value as result.json has them.
+#[test]
+fn the_dfq_gives_every_parameter_its_unit_and_value() {
+    let (dir, _cfg, r) = one_result("dfq");
+    let bytes = std::fs::read(dir.join("results/cmm-t/1/result.dfq")).unwrap();
+    // ISO 8859-1: each byte is its code point.
+    let text: String = bytes.iter().map(|&b| b as char).collect();
+    let field = |k: &str, i: usize| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(&format!("{k}/{i} ")))
+            .map(str::to_string)
+    };
+    let values: Vec<Vec<String>> = text
+        .lines()
+        .find(|l| l.contains('\u{14}'))
+        .unwrap()
+        .split('\u{0f}')
+        .map(|v| v.split('\u{14}').map(str::to_string).collect())
+        .collect();
+    let mut seen = 0;
+    for (i, v) in values.iter().enumerate() {
+        let number = field("K2001", i + 1).unwrap();
+        for c in COMPONENTS {
+            for p in Parameter::ALL {
+                let code = format!("{}-{}-{CUTOFF}", &c[..1].to_uppercase(), p.as_str());
+                if number != code {
+                    continue;
+                }
+                seen += 1;
+                let (sym, _) = shown(p);
+                let stored = match sym {
+                    Some("µm") => Some("mm"),
+                    Some("µm³/µm²") => Some("mm³/mm²"),
+                    other => other,
+                };
+                assert_eq!(field("K2142", i + 1).as_deref(), stored, "{code}");
+                assert_eq!(v[0].parse::<f64>().unwrap(), stored_value(&r, c, p), "{code}");
+                assert_eq!(v[1], "0", "{code}: a judged value is valid");
+            }
+        }
+    }
+    assert_eq!(seen, 2 * Parameter::ALL.len(), "{text}");
+}
+
+fn stored_value(r: &Value, c: &str, p: Parameter) -> f64 {
+    stored(r, c, p)
 }

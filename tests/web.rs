@@ -999,3 +999,51 @@ fn hostile_requests_and_a_damaged_history_get_clear_answers_and_the_page_keeps_s
     env.stop(&mut daemon);
     assert!(!env.log().contains("panicked"), "{}", env.log());
 }
+
+#[test]
+fn links_in_the_results_tree_serve_and_index_nothing() {
+    let (env, port, listen) = after_a_run("web-links", 1);
+    let dirs = result_dirs(&env);
+    let (key, dir) = dirs.iter().next().unwrap();
+    let secret = env.dir.join("shadow");
+    std::fs::write(&secret, "root:TOPSECRET-hash:19000:0:99999:7:::\n").unwrap();
+    // A file the page lists, replaced by a link to the secret.
+    let cfg = config(&env, &listen, 1, "");
+    let mut daemon = env.spawn(&cfg, 1);
+    wait_for_http(&env, port);
+    let summary = get(port, &format!("/api/results/{key}"), "").json();
+    let listed: Vec<String> = ["points", "scan", "qif"]
+        .iter()
+        .filter_map(|f| summary["files"][f].as_str().map(String::from))
+        .collect();
+    let name = listed.first().expect("a listed file besides the record");
+    std::fs::remove_file(dir.join(name)).unwrap();
+    std::os::unix::fs::symlink(&secret, dir.join(name)).unwrap();
+    // A result directory that is a link to one elsewhere, whose record
+    // is the secret.
+    let elsewhere = env.dir.join("elsewhere");
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    std::fs::copy(record_file(dir), elsewhere.join("result.json")).unwrap();
+    std::os::unix::fs::symlink(&secret, elsewhere.join(name)).unwrap();
+    let linked = dir.parent().unwrap().join("999");
+    std::os::unix::fs::symlink(&elsewhere, &linked).unwrap();
+    for path in [
+        format!("/api/results/{key}/files/{name}"),
+        format!("/api/results/999/files/{name}"),
+        "/api/results/999/files/result.json".to_string(),
+        "/api/results/999".to_string(),
+    ] {
+        let r = get(port, &path, "");
+        assert_eq!(r.status, 404, "{path}: {}", r.text());
+        assert!(!r.text().contains("TOPSECRET"), "{path}: {}", r.text());
+    }
+    env.stop(&mut daemon);
+    // reindex indexes the real result only, not the linked directory.
+    let o = Command::new(bin())
+        .args(["reindex", "--config", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    let real = result_dirs(&env).len() - 1;
+    assert!(out.starts_with(&format!("{real} results indexed")), "{out}");
+}

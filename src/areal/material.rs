@@ -15,7 +15,7 @@
 //! Material ratios `p` are fractions here and percent in the results.
 
 /// Material ratio width of the ISO 13565-2 central region (40 %).
-pub const CENTRAL_WIDTH: f64 = 0.4;
+pub(crate) const CENTRAL_WIDTH: f64 = 0.4;
 
 /// Positions tried for the start of the central region: `0, 1/STEPS, ...,
 /// 0.6` (a step of 0.01 % of material ratio).
@@ -42,7 +42,7 @@ pub struct MaterialCurve {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CoreParameters {
     /// Height of the equivalent line at 0 % minus at 100 % (mm).
-    pub sk: f64,
+    pub(crate) sk: f64,
     /// Reduced peak height: the triangle of the peak area over Smr1 (mm).
     pub spk: f64,
     /// Reduced dale depth: the triangle of the dale area over 100 % − Smr2 (mm).
@@ -96,7 +96,7 @@ impl MaterialCurve {
     }
 
     /// `Smc(p)`: the height at material ratio `p` (clamped to [0, 1]).
-    pub fn height_at(&self, p: f64) -> f64 {
+    pub(crate) fn height_at(&self, p: f64) -> f64 {
         let last = self.q.len() - 1;
         if p <= self.q[0] {
             return self.z[0];
@@ -125,7 +125,7 @@ impl MaterialCurve {
     /// `Smr(c)`: the material ratio at height `c`, the measure of the
     /// ratios where the curve lies above `c` (0 at or above the highest
     /// height, 1 below the lowest).
-    pub fn ratio_at(&self, c: f64) -> f64 {
+    pub(crate) fn ratio_at(&self, c: f64) -> f64 {
         let last = self.z.len() - 1;
         if c >= self.z[0] {
             return 0.0;
@@ -142,12 +142,12 @@ impl MaterialCurve {
 
     /// `Vm(p)`: the material volume per unit area above the height at `p`
     /// (mm³/mm² when heights are in mm).
-    pub fn material_volume(&self, p: f64) -> f64 {
+    pub(crate) fn material_volume(&self, p: f64) -> f64 {
         (self.integral_to(p) - p * self.height_at(p)).max(0.0)
     }
 
     /// `Vv(p)`: the void volume per unit area below the height at `p`.
-    pub fn void_volume(&self, p: f64) -> f64 {
+    pub(crate) fn void_volume(&self, p: f64) -> f64 {
         let above = self.integral_to(1.0) - self.integral_to(p);
         ((1.0 - p) * self.height_at(p) - above).max(0.0)
     }

@@ -34,7 +34,7 @@ impl Facets<'_> {
 /// `Sdq` (dimensionless) and `Sdr` (a fraction).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Slopes {
-    pub sdq: f64,
+    pub(crate) sdq: f64,
     pub sdr: f64,
 }
 

@@ -26,7 +26,7 @@ pub fn directory() -> Option<PathBuf> {
 }
 
 /// Where a secret file named `p` in the configuration is read from.
-pub fn resolve(p: &Path, base: &Path, credentials: Option<&Path>) -> PathBuf {
+pub(crate) fn resolve(p: &Path, base: &Path, credentials: Option<&Path>) -> PathBuf {
     match credentials {
         Some(dir) if p.is_relative() => super::lexically_normal(&dir.join(p)),
         Some(dir) => match under_credentials_root(p) {

@@ -65,12 +65,34 @@ fn findings(d: &DaemonConfig) -> Vec<Finding> {
         .and_then(|a| a.sink.as_ref())
         .map(|s| &s.dir)
     {
-        // The import folder may appear later (a share mounted after boot).
-        if dir.exists() {
-            out.extend(writable_problem(dir).map(|m| ("aqdef", "dir", m)));
+        out.extend(import_folder_problem(dir).map(|m| ("aqdef", "dir", m)));
+    }
+    if let Some(h) = &cfg.http {
+        if h.token_file.is_some() {
+            // As the web server reads it at start: the first line, trimmed.
+            out.extend(h.read_token().err().map(|m| ("http", "token_file", m)));
         }
     }
     out
+}
+
+/// The aqdef sink's import folder exists and takes a new file. The sink
+/// waits for a missing one (a share mounted after boot) and never creates
+/// it, so check-config says so, as for the watched folder.
+fn import_folder_problem(dir: &Path) -> Option<String> {
+    if !dir.exists() {
+        return Some(format!(
+            "the import folder {} does not exist (is the share mounted?); the sink would wait for it",
+            dir.display()
+        ));
+    }
+    if !dir.is_dir() {
+        return Some(format!(
+            "the import folder {} is not a directory",
+            dir.display()
+        ));
+    }
+    writable_problem(dir)
 }
 
 /// What the transport needs from this machine: its serial device (named

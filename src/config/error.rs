@@ -40,7 +40,7 @@ impl ConfigError {
             line,
             column,
             key,
-            message: e.message().trim().to_string(),
+            message: super::report::sentence(e.message()),
         }
     }
 }
@@ -102,9 +102,30 @@ fn key_at(text: &str, offset: usize) -> Option<String> {
     })
 }
 
+/// The text of a configuration file, at most [`super::MAX_CONFIG_BYTES`].
 pub(super) fn read_config_text(path: &Path) -> Result<String, ConfigError> {
-    std::fs::read_to_string(path)
-        .map_err(|e| ConfigError::in_file(path, None, format!("cannot read the file: {e}")))
+    use std::io::Read;
+    let max = super::MAX_CONFIG_BYTES;
+    let refuse = |message: String| ConfigError::in_file(path, None, message);
+    let cannot = |e: std::io::Error| refuse(format!("cannot read the file: {e}"));
+    let file = std::fs::File::open(path).map_err(cannot)?;
+    let size = file.metadata().map_err(cannot)?;
+    if size.is_file() && size.len() > max {
+        return Err(refuse(format!(
+            "the file is {} bytes, more than the {max} bytes (1 MiB) a configuration file may have; it was not read",
+            size.len()
+        )));
+    }
+    let mut text = String::new();
+    file.take(max + 1)
+        .read_to_string(&mut text)
+        .map_err(cannot)?;
+    if text.len() as u64 > max {
+        return Err(refuse(format!(
+            "the file goes on past {max} bytes (1 MiB), more than a configuration file may have"
+        )));
+    }
+    Ok(text)
 }
 
 pub(super) fn find_table_line(text: &str, table: &str) -> Option<usize> {
@@ -138,8 +159,11 @@ pub(super) struct Locator<'a> {
 
 impl Locator<'_> {
     pub fn error(&self, table: &str, key: &str, message: String) -> ConfigError {
-        let line =
-            find_key_line(self.text, table, key).or_else(|| find_table_line(self.text, table));
+        // `a.b`, a key of an inline table, is found at the line of `a`.
+        let head = key.split('.').next().unwrap_or(key);
+        let line = find_key_line(self.text, table, key)
+            .or_else(|| find_key_line(self.text, table, head))
+            .or_else(|| find_table_line(self.text, table));
         ConfigError {
             file: self.origin.to_path_buf(),
             line,

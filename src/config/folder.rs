@@ -11,6 +11,7 @@
 use super::instrument::{Decimal, Separator};
 use super::Problem;
 use crate::protocol::cmml::ScanOrder;
+use crate::protocol::part::{PartId, PartSource, Serial};
 use crate::scan::CsvOptions;
 use serde::{Deserialize, Deserializer, Serialize};
 use std::path::{Path, PathBuf};
@@ -52,14 +53,16 @@ pub struct FolderConfig {
     pub pattern: Option<String>,
     #[serde(default, deserialize_with = "known_format")]
     pub format: FolderFormat,
-    /// A file is taken once its size and mtime have not changed for this
-    /// long (a file renamed into the folder is taken at once).
+    /// A file is taken once its writer closed it and it then stayed still
+    /// this long; where no close can be heard (NFS, SMB), once its size
+    /// and mtime have not changed for this long. A file renamed into the
+    /// folder is taken at once; an empty file never.
     #[serde(default = "default_settle")]
     pub settle_ms: u64,
     /// How often the folder is listed again, for file systems whose
     /// changes inotify does not see (NFS, SMB/CIFS mounts).
     #[serde(default = "default_rescan")]
-    pub rescan_ms: u64,
+    pub(crate) rescan_ms: u64,
     /// Where processed files go (`<grid id>-<name>`); default
     /// `<path>/archive`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -80,6 +83,10 @@ pub struct FolderConfig {
     /// "raster" or "serpentine": how those rows fill the lattice.
     #[serde(default = "default_order")]
     pub order: ScanOrder,
+    /// A regular expression on the file name whose group `serial` is the
+    /// part's serial (`^(?P<serial>[A-Z0-9-]+)_`); none: no serial.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part_pattern: Option<String>,
 }
 
 fn default_settle() -> u64 {
@@ -106,7 +113,7 @@ fn known_format<'de, D: Deserializer<'de>>(d: D) -> Result<FolderFormat, D::Erro
 
 /// Shortest settle and rescan interval: below it a file being copied over
 /// a network share is likely taken between two writes.
-pub const MIN_SETTLE_MS: u64 = 100;
+pub(crate) const MIN_SETTLE_MS: u64 = 100;
 
 impl FolderConfig {
     /// The glob of the files taken.
@@ -116,13 +123,13 @@ impl FolderConfig {
             .unwrap_or(self.format.default_pattern())
     }
 
-    pub fn archive_dir(&self) -> PathBuf {
+    pub(crate) fn archive_dir(&self) -> PathBuf {
         self.archive
             .clone()
             .unwrap_or_else(|| self.path.join("archive"))
     }
 
-    pub fn rejected_dir(&self) -> PathBuf {
+    pub(crate) fn rejected_dir(&self) -> PathBuf {
         self.rejected
             .clone()
             .unwrap_or_else(|| self.path.join("rejected"))
@@ -149,7 +156,46 @@ impl FolderConfig {
         }
     }
 
+    /// The part a file of this name is: its serial from `part_pattern`
+    /// (none when there is no pattern or the name does not match), or a
+    /// sentence naming the file when the group holds no valid serial.
+    pub fn part_of(&self, file_name: &str) -> Result<PartId, String> {
+        let none = PartId::new(None, PartSource::File);
+        let Some(re) = self.part_regex() else {
+            return Ok(none);
+        };
+        let Some(m) = re.captures(file_name).and_then(|c| c.name("serial")) else {
+            return Ok(none);
+        };
+        let from = format!("the file name {:?}", file_name);
+        Serial::parse(m.as_str(), &from).map(|s| PartId::new(Some(s), PartSource::File))
+    }
+
+    fn part_regex(&self) -> Option<regex::Regex> {
+        regex::Regex::new(self.part_pattern.as_deref()?).ok()
+    }
+
+    fn part_pattern_problem(&self) -> Problem {
+        let p = self.part_pattern.as_deref()?;
+        match regex::Regex::new(p) {
+            Err(e) => Some((
+                "folder",
+                "part_pattern",
+                format!("{p:?} is not a regular expression: {e}"),
+            )),
+            Ok(re) if !re.capture_names().any(|n| n == Some("serial")) => Some((
+                "folder",
+                "part_pattern",
+                format!("{p:?} has no group named serial: write (?P<serial>...)"),
+            )),
+            Ok(_) => None,
+        }
+    }
+
     pub(super) fn problem(&self) -> Problem {
+        if let Some(p) = self.part_pattern_problem() {
+            return Some(p);
+        }
         if let Err(e) = glob::Pattern::new(self.pattern()) {
             return Some((
                 "folder",

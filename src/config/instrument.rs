@@ -279,7 +279,7 @@ impl Default for InstrumentConfig {
 }
 
 /// Longest instrument name (it names a directory and MQTT topics).
-pub const MAX_NAME_LEN: usize = 64;
+pub(crate) const MAX_NAME_LEN: usize = 64;
 
 impl InstrumentConfig {
     /// The deprecated transport keys this `[instrument]` gives, in the

@@ -10,13 +10,31 @@ use super::ConfigError;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// `trigger = "continuous"`: the plan is measured again as soon as the
-/// last measurement is done (`run --scans N` stops after N results).
+/// What starts a measurement of the plan.
 #[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum Trigger {
+    /// The plan is measured again as soon as the last measurement is done
+    /// (`run --scans N` stops after N results).
     #[default]
     Continuous,
+    /// Once per `freeformd trigger` or `POST /api/measure`; no motion
+    /// before it.
+    Command,
+    /// Once per write of 1 to the `[plc]` server's register 100.
+    Plc,
+}
+
+impl Trigger {
+    /// The channels a trigger is taken from (none: continuous).
+    pub fn sources(self) -> &'static [crate::protocol::part::PartSource] {
+        use crate::protocol::part::PartSource;
+        match self {
+            Trigger::Continuous => &[],
+            Trigger::Command => &[PartSource::Command, PartSource::Http],
+            Trigger::Plc => &[PartSource::Plc],
+        }
+    }
 }
 
 /// `[ipp]`.
@@ -36,28 +54,28 @@ pub struct IppConfig {
     /// Passes over the plan this run makes before it waits (`run --scans
     /// N`); not a configuration key.
     #[serde(skip)]
-    pub max_passes: Option<usize>,
+    pub(crate) max_passes: Option<usize>,
     /// `ChangeTool` name; none keeps the server's active tool.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tool: Option<String>,
     /// Safe distance along the normal for the moves between points.
     #[serde(default = "default_clearance")]
-    pub clearance_mm: f64,
+    pub(crate) clearance_mm: f64,
     /// `Tool.PtMeasPar.Approach`, `.Search`, `.Retract` (set after the
     /// tool change); none keeps the tool's own.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub approach_mm: Option<f64>,
+    pub(crate) approach_mm: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub search_mm: Option<f64>,
+    pub(crate) search_mm: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub retract_mm: Option<f64>,
+    pub(crate) retract_mm: Option<f64>,
     /// `[x0, y0, z0, theta, psi, phi]` (mm, degrees) of
     /// `SetCsyTransformation(PartCsy, ...)`; none measures in the server's
     /// active coordinate system.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub part_csy: Option<[f64; 6]>,
     #[serde(default)]
-    pub trigger: Trigger,
+    pub(crate) trigger: Trigger,
     /// How often one node is tried again after an error that is not a
     /// miss before it is recorded as missing.
     #[serde(default = "default_retries")]

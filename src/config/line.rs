@@ -74,14 +74,14 @@ pub struct XyzConfig {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scale: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub skip_header: Option<usize>,
+    pub(crate) skip_header: Option<usize>,
     /// `[nu, nv]`: a grid ends after nu * nv points. Required.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub lattice: Option<[u32; 2]>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub order: Option<ScanOrder>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub idle_gap_ms: Option<u64>,
+    pub(crate) idle_gap_ms: Option<u64>,
 }
 
 /// `transport = "serial"`.

@@ -5,6 +5,7 @@
 //! Every table denies unknown keys; errors name the file, line, column and
 //! key. `config/reference.toml` documents every key with its default.
 
+mod bounds;
 mod credentials;
 mod environment;
 mod error;
@@ -17,10 +18,12 @@ mod modbus;
 mod output;
 mod processing;
 mod reference;
+mod report;
 mod service;
 mod sinks;
 mod transport;
 
+pub use bounds::{Bound, Range, BOUNDS};
 pub use credentials::CREDENTIALS_VAR;
 pub use environment::environment_problems;
 pub use error::ConfigError;
@@ -35,17 +38,19 @@ use instrument::{
     DEFAULT_UNIT_ID,
 };
 pub use ipp::{IppConfig, Plan, PlanPoint, Trigger};
+pub use line::{SerialConfig, TcpConfig, XyzConfig};
+pub use modbus::ModbusConfig;
 pub use output::{
     aqdef_text_problem, is_figure_name, AqdefCharacteristic, AqdefConfig, FileName, OutputFormat,
     QifConfig, Writer, FAILURE_JSON, GRID_JSON, POINTS_CSV, RESULT_JSON, SCAN_CSV,
 };
-pub use line::{SerialConfig, TcpConfig, XyzConfig};
-pub use modbus::ModbusConfig;
 pub use processing::{ControlPointsChoice, FilterConfig, FitConfig, ParametersConfig, SchemeName};
-pub use reference::{nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice};
+pub use reference::{
+    cad_reference, nominal_reference, read_nominal, ReferenceConfig, SurfaceChoice,
+};
 pub use service::{
     LogConfig, LogFormat, OutputConfig, PlotsConfig, RetentionConfig, ScanConfig, SimulatedConfig,
-    SimulatedWaviness, StateConfig, DEFAULT_FONT,
+    SimulatedWaviness, StateConfig, SurfaceName, DEFAULT_FONT,
 };
 pub use sinks::{AqdefSinkConfig, MqttConfig, PlcConfig};
 pub use transport::{Line, ModbusOptions, Origins, Transport, Xyz};
@@ -55,6 +60,13 @@ use crate::verdict::Tolerance;
 use error::{read_config_text, Locator};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+
+/// Largest configuration file read (1 MiB; a full one is a few KB). The
+/// TOML parser keeps some 50 bytes per byte of a long array, so a 48 MB
+/// file would cost gigabytes before its error: a larger regular file is
+/// refused from its size, unread, and a stream once it passes the bound.
+/// The parser bounds nesting itself (80 levels, a sentence at the line).
+pub(crate) const MAX_CONFIG_BYTES: u64 = 1 << 20;
 
 /// `a/b/../c/./d` as `a/c/d`, without touching the file system (so a
 /// path that does not exist yet reads cleanly in logs and messages).
@@ -166,7 +178,7 @@ pub struct DaemonConfig {
     pub transport: Transport,
     /// The table each transport key was read from (`instrument` for a
     /// deprecated flat one), for what is located at a key later.
-    pub origins: Origins,
+    pub(crate) origins: Origins,
     /// Deprecated or unused keys and tables, located, in file order:
     /// `check-config` prints them and `run` logs them.
     pub warnings: Vec<ConfigError>,
@@ -177,10 +189,15 @@ impl DaemonConfig {
     /// are taken from its directory.
     pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
         let text = read_config_text(path)?;
-        let mut cfg = Config::parse(&text, path)?;
+        DaemonConfig::load_text(&text, path)
+    }
+
+    /// [`DaemonConfig::load`] of `text`, the contents of the file `path`.
+    fn load_text(text: &str, path: &Path) -> Result<DaemonConfig, ConfigError> {
+        let mut cfg = Config::parse(text, path)?;
         cfg.resolve_paths(&base_dir(path));
         let at = Locator {
-            text: &text,
+            text,
             origin: path,
         };
         let resolved = cfg.resolve_transport().map_err(|f| f.locate(&at))?;
@@ -202,6 +219,12 @@ impl DaemonConfig {
                 return Err(at.error("reference", "nominal", message));
             }
         }
+        if let Some(path) = &cfg.reference.cad {
+            if let Err(e) = std::fs::File::open(path) {
+                let message = format!("the CAD file {} cannot be read: {e}", path.display());
+                return Err(at.error("reference", "cad", message));
+            }
+        }
         cfg.process_settings()?;
         let mut warnings: Vec<ConfigError> =
             resolved.warnings.iter().map(|w| w.locate(&at)).collect();
@@ -219,9 +242,13 @@ impl Config {
     /// Settings for the numerical pipeline. A nominal reference is read
     /// here, from its file (errors name it, and its line where it has one).
     pub fn process_settings(&self) -> Result<ProcessSettings, ConfigError> {
-        let reference = match self.nominal_path() {
-            Some(path) => nominal_reference(&path, self.reference.align)?,
-            None => crate::pipeline::Reference::Fit,
+        let r = &self.reference;
+        let reference = match (self.nominal_path(), &r.cad) {
+            (_, Some(cad)) if r.surface == SurfaceChoice::Cad => {
+                cad_reference(cad, r.face, r.align)?
+            }
+            (Some(path), _) => nominal_reference(&path, r.align)?,
+            _ => crate::pipeline::Reference::Fit,
         };
         Ok(ProcessSettings {
             fit: self.fit.settings(),
@@ -233,21 +260,27 @@ impl Config {
 
     /// The nominal file of `surface = "nominal"`: `[reference] nominal`,
     /// or with `transport = "ipp"` the `[ipp] plan`; `None` for the fit.
-    pub fn nominal_path(&self) -> Option<PathBuf> {
+    pub(crate) fn nominal_path(&self) -> Option<PathBuf> {
         let ipp = (self.instrument.transport == TransportKind::Ipp)
             .then(|| self.ipp.as_ref().map(|i| i.plan.clone()))
             .flatten();
         match self.reference.surface {
-            SurfaceChoice::Fit => None,
+            SurfaceChoice::Fit | SurfaceChoice::Cad => None,
             SurfaceChoice::Nominal => self.reference.nominal.clone().or(ipp),
         }
     }
 
     /// Parses configuration text; `origin` names the file in errors.
     pub fn parse(text: &str, origin: &Path) -> Result<Config, ConfigError> {
+        let at = Locator { text, origin };
+        // Every number within its range first (`bounds.rs`), then the types.
+        let doc: toml::Table =
+            toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
+        if let Some(e) = bounds::problem(&doc, &at) {
+            return Err(e);
+        }
         let cfg: Config =
             toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
-        let at = Locator { text, origin };
         if let Some((table, key, message)) = cfg.problem() {
             return Err(at.error(table, key, message));
         }
@@ -266,13 +299,13 @@ impl Config {
     /// Reads a configuration for the daemon: everything `load` checks, plus
     /// the instrument, scan, state and simulated tables (the transport
     /// resolved and dropped: [`DaemonConfig::load`] keeps it).
-    pub fn load_daemon(path: &Path) -> Result<Config, ConfigError> {
+    pub(crate) fn load_daemon(path: &Path) -> Result<Config, ConfigError> {
         DaemonConfig::load(path).map(|d| d.config)
     }
 
     /// `[instrument]` and its transport's tables equal `other`'s: the
     /// running source took them at start.
-    pub fn same_instrument(&self, other: &Config) -> bool {
+    pub(crate) fn same_instrument(&self, other: &Config) -> bool {
         self.instrument == other.instrument
             && self.serial == other.serial
             && self.tcp == other.tcp
@@ -284,7 +317,7 @@ impl Config {
 
     /// Takes `[instrument]` and the transport tables from `old` (a reload
     /// keeps what the running source uses).
-    pub fn keep_instrument_of(&mut self, old: &Config) {
+    pub(crate) fn keep_instrument_of(&mut self, old: &Config) {
         self.instrument = old.instrument.clone();
         self.serial = old.serial.clone();
         self.tcp = old.tcp.clone();
@@ -297,7 +330,7 @@ impl Config {
     /// Makes every relative path absolute against `base` (the config
     /// file's directory), so the daemon, `status` and `replay` find the
     /// same directories wherever they are started from.
-    pub fn resolve_paths(&mut self, base: &Path) {
+    pub(crate) fn resolve_paths(&mut self, base: &Path) {
         self.resolve_paths_with(base, credentials::directory().as_deref());
     }
 
@@ -318,6 +351,9 @@ impl Config {
         }
         if let Some(n) = &mut self.reference.nominal {
             abs(n);
+        }
+        if let Some(c) = &mut self.reference.cad {
+            abs(c);
         }
         if let Some(f) = &mut self.folder {
             f.resolve_paths(abs);
@@ -490,7 +526,10 @@ mod tests {
             s.starts_with("part.toml:3:1: key fit.control_pionts"),
             "{s}"
         );
-        assert!(s.contains("unknown field"), "{s}");
+        assert!(
+            s.contains("unknown key `control_pionts`: did you mean `control_points`?"),
+            "{s}"
+        );
 
         let e = parse("[filter]\nlaplacian = \"cotan\"\n").unwrap_err();
         assert_eq!(
@@ -698,7 +737,7 @@ mod tests {
             assert_eq!((l, k.as_str()), (Some(line), key), "{text}: {m}");
         }
         let (_, _, m) = located("[retention]\nkeep_days = 0\n");
-        assert!(m.contains("days above 0"), "{m}");
+        assert!(m.contains("above 0 and at most 36525 (days)"), "{m}");
     }
 
     #[test]
@@ -723,9 +762,8 @@ mod tests {
 
     #[test]
     fn max_points_is_capped_and_checked_against_the_memory_limit() {
-        let cfg = parse("[scan]\nmax_points = 100_000_000_000\n").unwrap();
-        let p = cfg.scan.memory_problem(None).unwrap();
-        assert_eq!((p.0, p.1), ("scan", "max_points"));
+        let (_, key, message) = located("[scan]\nmax_points = 100_000_000_000\n");
+        assert_eq!(key, "scan.max_points", "{message}");
         let cfg = parse("[scan]\nmax_points = 4_000_000\n").unwrap();
         assert!(cfg.scan.memory_problem(None).is_none());
         let p = cfg.scan.memory_problem(Some(2 << 30)).unwrap();

@@ -44,7 +44,7 @@ pub struct ModbusConfig {
     pub word_order: Option<WordOrderSetting>,
     /// Default 20.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub poll_interval_ms: Option<u64>,
+    pub(crate) poll_interval_ms: Option<u64>,
     /// Every request runs under it; default 1000.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub timeout_ms: Option<u64>,

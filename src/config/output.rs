@@ -90,7 +90,7 @@ impl OutputFormat {
     ];
 
     /// The name of a format named alike in every configuration.
-    pub const fn fixed_name(self) -> Option<&'static str> {
+    pub(crate) const fn fixed_name(self) -> Option<&'static str> {
         match self {
             OutputFormat::GridJson => Some(GRID_JSON),
             OutputFormat::ScanCsv => Some(SCAN_CSV),
@@ -118,7 +118,7 @@ impl OutputFormat {
 
     /// Its one file's name with `cfg` (`None` for the figures, and for a
     /// format `cfg` has no table for).
-    pub fn one_name(self, cfg: &Config) -> Option<&str> {
+    pub(crate) fn one_name(self, cfg: &Config) -> Option<&str> {
         match self.file_name(cfg)? {
             FileName::One(name) => Some(name),
             FileName::Figures => None,
@@ -210,7 +210,7 @@ const LOCK: &str = "lock";
 /// must be a plain name (no separator, not `.` or `..`, no NUL), at most
 /// 255 bytes, and not one of the files freeformd writes (the figures
 /// included).
-pub fn plain_file_name_problem(name: &str) -> Option<String> {
+pub(crate) fn plain_file_name_problem(name: &str) -> Option<String> {
     if name.is_empty() || name == "." || name == ".." {
         return Some(format!("{name:?} is not a file name"));
     }
@@ -265,9 +265,9 @@ pub struct AqdefConfig {
     /// K1001, the part number.
     pub part_number: String,
     /// K1002, the part description.
-    pub part_description: String,
+    pub(crate) part_description: String,
     /// Put before every default characteristic number (K2001).
-    pub number_prefix: String,
+    pub(crate) number_prefix: String,
     /// Every reported parameter is a characteristic, not only the limited
     /// ones.
     pub all_parameters: bool,
@@ -350,11 +350,11 @@ fn default_part_description() -> String {
 }
 
 /// Longest K1001 (part number).
-pub const AQDEF_PART_NUMBER_MAX: usize = 30;
+pub(crate) const AQDEF_PART_NUMBER_MAX: usize = 30;
 /// Longest K1002 (part description) and K2002 (characteristic description).
-pub const AQDEF_DESCRIPTION_MAX: usize = 80;
+pub(crate) const AQDEF_DESCRIPTION_MAX: usize = 80;
 /// Longest K2001 (characteristic number).
-pub const AQDEF_NUMBER_MAX: usize = 20;
+pub(crate) const AQDEF_NUMBER_MAX: usize = 20;
 
 /// Why `text` cannot be an AQDEF text field of at most `max` characters:
 /// the file is ISO 8859-1 and one field per line, so only printable Latin-1

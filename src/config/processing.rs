@@ -26,7 +26,7 @@ pub struct FitConfig {
     /// Stop correcting when a pass lowers the RMS by less than this fraction
     /// of the uncorrected RMS.
     #[serde(default = "default_correction_tolerance")]
-    pub correction_tolerance: f64,
+    pub(crate) correction_tolerance: f64,
 }
 
 fn default_degree() -> [usize; 2] {
@@ -141,7 +141,7 @@ impl ControlPointsChoice {
 
 /// The longest cut-off accepted: a bound on nonsense such as `1e308`
 /// (the scan's own extent is checked when a scan is processed).
-pub const MAX_CUTOFF_MM: f64 = 10_000.0;
+pub(crate) const MAX_CUTOFF_MM: f64 = 10_000.0;
 
 /// `scheme = "auto" | "polynomial" | "chebyshev" | "backward-euler"`.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
@@ -365,7 +365,7 @@ pub struct ParametersConfig {
 
 /// At most this many Smr(c) or Smc(p) points (each is a number per
 /// component and cut-off in every result).
-pub const MAX_MATERIAL_POINTS: usize = 16;
+pub(crate) const MAX_MATERIAL_POINTS: usize = 16;
 
 fn default_smr_heights() -> Vec<f64> {
     ParameterSettings::default().smr_heights_mm
@@ -593,9 +593,9 @@ mod tests {
     #[test]
     fn a_wrong_threshold_is_named_with_its_line_and_key() {
         for (lines, line, key, says) in [
-            ("smc_ratios_percent = [10, 120]", 4, "smc_ratios_percent", "120 is not a material ratio"),
+            ("smc_ratios_percent = [10, 120]", 4, "smc_ratios_percent", "120 is out of range"),
             ("sxp_percent = [50, 2.5]", 4, "sxp_percent", "two material ratios p < q"),
-            ("\nvolume_percent = [10, 101]", 5, "volume_percent", "between 0 and 100 %"),
+            ("\nvolume_percent = [10, 101]", 5, "volume_percent", "from 0 to 100 (%)"),
             ("smr_heights_mm = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]", 4, "smr_heights_mm", "more than the 16"),
             ("sxp_percent = [2.5]", 4, "sxp_percent", ""),
             ("smr_height_mm = [0.0]", 4, "smr_height_mm", ""),

@@ -1,7 +1,8 @@
 //! `[reference]`: the surface the residual is measured from (the
-//! F-operator): the B-spline fit of `[fit]` (default), or a nominal lattice
-//! of the scan's nodes, optionally with a rigid alignment onto it; and the
-//! reader of the nominal file.
+//! F-operator): the B-spline fit of `[fit]` (default), a nominal lattice
+//! of the scan's nodes, or a face of the part's CAD model (STEP or STL),
+//! optionally with a rigid alignment onto it; and the readers of the
+//! nominal and CAD files (each parsed once per version of the file).
 //!
 //! A nominal file is the plan format (`i,j,x,y,z,nx,ny,nz`, read by
 //! [`Plan::parse`] with its line errors) or a scan-like `i,j,x,y,z` CSV
@@ -11,7 +12,9 @@
 //! file (same inode, size and modification time) is not parsed again.
 
 use super::{ConfigError, Plan, TransportKind};
-use crate::pipeline::{NominalReference, Reference};
+use crate::cad::file::read_cad_file;
+use crate::cad::CadModel;
+use crate::pipeline::{CadReference, NominalReference, Reference};
 use crate::scan::Scan;
 use crate::surface::{Align, Nominal, NominalNode};
 use serde::{Deserialize, Serialize};
@@ -30,6 +33,8 @@ pub enum SurfaceChoice {
     /// The nominal of `nominal`, or with `transport = "ipp"` the `[ipp]
     /// plan`.
     Nominal,
+    /// A face of the CAD model `cad`.
+    Cad,
 }
 
 /// `[reference]`.
@@ -41,6 +46,13 @@ pub struct ReferenceConfig {
     /// The nominal lattice file (relative to the configuration file).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub nominal: Option<PathBuf>,
+    /// The CAD file, STEP or STL (relative to the configuration file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cad: Option<PathBuf>,
+    /// The CAD face, 1-based among the file's ADVANCED_FACEs in file
+    /// order; absent: the face nearest the scan.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub face: Option<usize>,
     /// What is fitted on top of the nominal: `none` or `rigid`.
     #[serde(default)]
     pub align: Align,
@@ -49,20 +61,45 @@ pub struct ReferenceConfig {
 impl ReferenceConfig {
     /// The default table (the fit): not echoed, so results and the printed
     /// configuration are as before `[reference]` existed.
-    pub fn is_default(&self) -> bool {
+    pub(crate) fn is_default(&self) -> bool {
         *self == ReferenceConfig::default()
     }
 
     /// Keys that contradict each other or the transport.
     pub(super) fn problem(&self, transport: TransportKind) -> super::Problem {
         let fit = self.surface == SurfaceChoice::Fit;
+        let cad = self.surface == SurfaceChoice::Cad;
+        if !cad && self.cad.is_some() {
+            let m = "names a CAD file but surface is not \"cad\"; set surface = \"cad\" to use it";
+            return Some(("reference", "cad", m.into()));
+        }
+        if !cad && self.face.is_some() {
+            let m = "names a CAD face, so it needs surface = \"cad\" and cad = \"part.stp\"";
+            return Some(("reference", "face", m.into()));
+        }
+        if self.face == Some(0) {
+            let m = "faces are numbered from 1 (in the file's order of ADVANCED_FACEs)";
+            return Some(("reference", "face", m.into()));
+        }
+        if cad && self.nominal.is_some() {
+            let m = "names a nominal file but surface = \"cad\"; use one or the other";
+            return Some(("reference", "nominal", m.into()));
+        }
+        if cad && self.cad.is_none() {
+            let m = "surface = \"cad\" needs cad = \"part.stp\" (a STEP or STL file)";
+            return Some(("reference", "surface", m.into()));
+        }
+        if cad {
+            return None;
+        }
         if fit && self.nominal.is_some() {
             let m =
                 "names a nominal file but surface = \"fit\"; set surface = \"nominal\" to use it";
             return Some(("reference", "nominal", m.into()));
         }
         if fit && self.align != Align::None {
-            let m = "aligns the scan to a nominal surface, so it needs surface = \"nominal\"";
+            let m = "aligns the scan to a nominal surface, so it needs surface = \"nominal\" or \
+                     \"cad\"";
             return Some(("reference", "align", m.into()));
         }
         if !fit && self.nominal.is_none() && transport != TransportKind::Ipp {
@@ -81,6 +118,49 @@ pub fn nominal_reference(path: &Path, align: Align) -> Result<Reference, ConfigE
         file: path.display().to_string(),
         align,
     }))
+}
+
+/// The CAD settings of a CAD file.
+pub fn cad_reference(
+    path: &Path,
+    face: Option<usize>,
+    align: Align,
+) -> Result<Reference, ConfigError> {
+    Ok(Reference::Cad(CadReference {
+        model: cached_cad(path)?,
+        file: path.display().to_string(),
+        face,
+        align,
+    }))
+}
+
+/// The CAD models read so far, as [`READ`] for nominals: a STEP file of a
+/// large part takes a while to parse and the daemon makes its settings
+/// for every grid.
+static CAD_READ: Mutex<Vec<(Stamp, Arc<CadModel>)>> = Mutex::new(Vec::new());
+
+/// [`read_cad_file`], unless the file is unchanged since it was last read.
+fn cached_cad(path: &Path) -> Result<Arc<CadModel>, ConfigError> {
+    let stamp = stamp(path);
+    let mut read = CAD_READ
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    if let Some(s) = &stamp {
+        if let Some((_, model)) = read.iter().find(|(seen, _)| seen == s) {
+            return Ok(model.clone());
+        }
+    }
+    let model = read_cad_file(path)
+        .map(Arc::new)
+        .map_err(|e| ConfigError::in_file(path, e.line, e.message))?;
+    if let Some(s) = stamp {
+        read.retain(|(seen, _)| seen.path != s.path);
+        if read.len() >= READ_ENTRIES {
+            read.remove(0);
+        }
+        read.push((s, model.clone()));
+    }
+    Ok(model)
 }
 
 /// The nominals read so far, each with its file's stamp when it was. The

@@ -2,7 +2,6 @@
 //! `[simulated]`, `[plots]` and `[log]`.
 
 use super::Problem;
-use crate::sim::SurfaceName;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -15,7 +14,7 @@ pub const DEFAULT_FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf"
 pub struct ScanConfig {
     /// No point for this long during a grid: stalled (journal kept).
     #[serde(default = "default_stall")]
-    pub stall_timeout_s: f64,
+    pub(crate) stall_timeout_s: f64,
     /// A GRID larger than this is refused.
     #[serde(default = "default_max_points")]
     pub max_points: usize,
@@ -32,16 +31,16 @@ fn default_max_points() -> usize {
 }
 
 /// The most points a grid may have whatever the configuration says.
-pub const MAX_POINTS_LIMIT: usize = 16_000_000;
+pub(crate) const MAX_POINTS_LIMIT: usize = 16_000_000;
 
 /// Memory the daemon needs per lattice point while processing, measured on
 /// 60 000 to 1 000 000 point lattices (docs/benchmarks.md): about 1.25 GiB
 /// per million points.
-pub const BYTES_PER_POINT: u64 = 1_342;
+pub(crate) const BYTES_PER_POINT: u64 = 1_342;
 
 /// The memory limit of this process's cgroup (`MemoryMax=` of the unit),
 /// if there is one.
-pub fn cgroup_memory_limit() -> Option<u64> {
+pub(crate) fn cgroup_memory_limit() -> Option<u64> {
     let cg = std::fs::read_to_string("/proc/self/cgroup").ok()?;
     let rel = cg.lines().find_map(|l| l.strip_prefix("0::"))?;
     let path = std::path::Path::new("/sys/fs/cgroup")
@@ -109,14 +108,14 @@ pub struct StateConfig {
     pub dir: PathBuf,
     /// Sync the journal after this many points...
     #[serde(default = "default_sync_points")]
-    pub sync_points: usize,
+    pub(crate) sync_points: usize,
     /// ...or this long after the first unsynced one.
     #[serde(default = "default_sync_ms")]
-    pub sync_ms: u64,
+    pub(crate) sync_ms: u64,
     /// Finished grids waiting for processing; at this many, acquisition
     /// pauses (the device holds its data) until the worker catches up.
     #[serde(default = "default_max_pending")]
-    pub max_pending: usize,
+    pub(crate) max_pending: usize,
 }
 
 fn default_max_pending() -> usize {
@@ -144,6 +143,50 @@ impl Default for StateConfig {
     }
 }
 
+/// The parts the built-in instrument can play, by name (`[simulated]
+/// surface`, and `cmm-sim --surface`). A name, not the part: the daemon
+/// maps it to the simulator's `sim::Surface` (with the radius it uses), so
+/// the configuration does not depend on the simulator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SurfaceName {
+    Paper,
+    Knee,
+    Plane,
+    Sphere,
+    Cylinder,
+}
+
+impl SurfaceName {
+    pub const ALL: [SurfaceName; 5] = [
+        SurfaceName::Paper,
+        SurfaceName::Knee,
+        SurfaceName::Plane,
+        SurfaceName::Sphere,
+        SurfaceName::Cylinder,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SurfaceName::Paper => "paper",
+            SurfaceName::Knee => "knee",
+            SurfaceName::Plane => "plane",
+            SurfaceName::Sphere => "sphere",
+            SurfaceName::Cylinder => "cylinder",
+        }
+    }
+}
+
+impl std::str::FromStr for SurfaceName {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        SurfaceName::ALL
+            .into_iter()
+            .find(|n| n.as_str() == s)
+            .ok_or_else(|| format!("unknown surface {s:?} (paper, knee, plane, sphere, cylinder)"))
+    }
+}
+
 /// `[simulated]`: the built-in instrument of `transport = "simulated"`.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -158,7 +201,7 @@ pub struct SimulatedConfig {
     /// Node spacing on the instrument grid (mm); the surface's own when
     /// absent. Ignored by `paper`, whose lattice is in parameter space.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub spacing_mm: Option<f64>,
+    pub(crate) spacing_mm: Option<f64>,
     /// Points per second.
     #[serde(default = "default_sim_rate")]
     pub rate: f64,
@@ -174,10 +217,10 @@ pub struct SimulatedConfig {
         deserialize_with = "one_or_many",
         serialize_with = "one_or_many_out"
     )]
-    pub sq_mm: Vec<f64>,
+    pub(crate) sq_mm: Vec<f64>,
     /// Correlation length of the random texture (mm).
     #[serde(default = "default_sim_correlation")]
-    pub correlation_mm: f64,
+    pub(crate) correlation_mm: f64,
     /// A sinusoidal waviness along the first lattice direction; none when
     /// absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -192,7 +235,7 @@ pub struct SimulatedConfig {
 #[serde(deny_unknown_fields)]
 pub struct SimulatedWaviness {
     pub wavelength_mm: f64,
-    pub amplitude_mm: f64,
+    pub(crate) amplitude_mm: f64,
 }
 
 /// A number or an array of numbers (at least one).
@@ -259,7 +302,7 @@ impl Default for SimulatedConfig {
 
 impl SimulatedConfig {
     /// Texture Sq of the `k`-th part (0-based), cycling through `sq_mm`.
-    pub fn sq_of_part(&self, k: usize) -> f64 {
+    pub(crate) fn sq_of_part(&self, k: usize) -> f64 {
         self.sq_mm[k % self.sq_mm.len()]
     }
 
@@ -326,10 +369,10 @@ pub struct PlotsConfig {
 
 impl PlotsConfig {
     /// Nodes above which SVG figures are off unless `svg = true`.
-    pub const SVG_AUTO_MAX_NODES: usize = 100_000;
+    pub(crate) const SVG_AUTO_MAX_NODES: usize = 100_000;
 
     /// Whether a lattice of `nodes` gets SVG figures.
-    pub fn svg_for(&self, nodes: usize) -> bool {
+    pub(crate) fn svg_for(&self, nodes: usize) -> bool {
         self.svg.unwrap_or(nodes <= Self::SVG_AUTO_MAX_NODES)
     }
 }
@@ -490,6 +533,6 @@ impl RetentionConfig {
     /// `keep_days` as a duration.
     pub fn keep(&self) -> Option<std::time::Duration> {
         self.keep_days
-            .map(|d| std::time::Duration::from_secs_f64(d * 86_400.0))
+            .map(|d| std::time::Duration::try_from_secs_f64(d * 86_400.0).unwrap_or_default())
     }
 }

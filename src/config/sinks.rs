@@ -18,13 +18,13 @@ pub struct MqttConfig {
     pub port: Option<u16>,
     /// Default `freeformd-<instrument>`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub client_id: Option<String>,
+    pub(crate) client_id: Option<String>,
     #[serde(default = "default_prefix")]
-    pub topic_prefix: String,
+    pub(crate) topic_prefix: String,
     #[serde(default = "default_keep_alive")]
-    pub keep_alive_s: u64,
+    pub(crate) keep_alive_s: u64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub username: Option<String>,
+    pub(crate) username: Option<String>,
     /// Never echoed into result.json; prefer `password_file`.
     #[serde(default, skip_serializing)]
     pub password: Option<String>,
@@ -36,22 +36,22 @@ pub struct MqttConfig {
     /// PEM CA bundle that signs the broker's certificate; default the
     /// system bundle.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub ca_file: Option<PathBuf>,
+    pub(crate) ca_file: Option<PathBuf>,
     /// PEM client certificate and key, for brokers that require them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub client_cert: Option<PathBuf>,
+    pub(crate) client_cert: Option<PathBuf>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub client_key: Option<PathBuf>,
+    pub(crate) client_key: Option<PathBuf>,
     #[serde(default = "default_backoff_min")]
-    pub backoff_min_ms: u64,
+    pub(crate) backoff_min_ms: u64,
     #[serde(default = "default_backoff_max")]
-    pub backoff_max_ms: u64,
+    pub(crate) backoff_max_ms: u64,
     /// A result without PUBACK for this long: the session is dropped and
     /// the result sent again on the next one.
     #[serde(default = "default_ack_timeout")]
-    pub ack_timeout_ms: u64,
+    pub(crate) ack_timeout_ms: u64,
     #[serde(default = "default_progress_interval")]
-    pub progress_interval_ms: u64,
+    pub(crate) progress_interval_ms: u64,
 }
 
 fn default_host() -> String {
@@ -176,7 +176,7 @@ fn default_plc_idle() -> u64 {
 
 /// The most PLC connections a configuration may ask for (each costs a
 /// descriptor; the unit allows 1024).
-pub const MAX_PLC_CONNECTIONS: usize = 256;
+pub(crate) const MAX_PLC_CONNECTIONS: usize = 256;
 
 impl PlcConfig {
     pub(super) fn problem(&self) -> Problem {

@@ -86,12 +86,12 @@ pub enum Line {
 pub struct Xyz {
     pub format: PointFormat,
     /// Lines skipped at the start of every grid (a controller's header).
-    pub skip_header: usize,
+    pub(crate) skip_header: usize,
     /// `[nu, nv]`, at least 2 each: a grid ends after nu * nv points.
     pub lattice: [u32; 2],
     pub order: ScanOrder,
     /// A gap this long ends the grid early (incomplete).
-    pub idle_gap: Duration,
+    pub(crate) idle_gap: Duration,
 }
 
 /// What both Modbus transports poll with.
@@ -120,7 +120,7 @@ impl Transport {
     }
 
     /// Where the instrument is, for people: the device or the address.
-    pub fn device_label(&self) -> String {
+    pub(crate) fn device_label(&self) -> String {
         match self {
             Transport::Serial { path, baud, .. } => format!("{} at {baud} baud", path.display()),
             Transport::Tcp { address, .. } => format!("connect to {address}"),
@@ -146,7 +146,7 @@ pub(super) struct Finding {
     pub table: &'static str,
     pub key: &'static str,
     pub message: String,
-    pub asked_by: Option<(&'static str, &'static str)>,
+    pub(crate) asked_by: Option<(&'static str, &'static str)>,
 }
 
 impl Finding {
@@ -160,7 +160,7 @@ impl Finding {
     }
 
     /// The finding at its file, line and key.
-    pub fn locate(&self, at: &Locator) -> ConfigError {
+    pub(crate) fn locate(&self, at: &Locator) -> ConfigError {
         let (table, key) = self.asked_by.unwrap_or((self.table, self.key));
         let line = match key {
             "" => find_table_line(at.text, table),
@@ -208,7 +208,7 @@ pub struct Origins(Vec<(&'static str, &'static str)>);
 impl Origins {
     /// The table `key` was read from (`"instrument"` for a flat key);
     /// `None` when it was left at its default.
-    pub fn table_of(&self, key: &str) -> Option<&'static str> {
+    pub(crate) fn table_of(&self, key: &str) -> Option<&'static str> {
         self.0.iter().find(|(k, _)| *k == key).map(|(_, t)| *t)
     }
 }
@@ -217,7 +217,7 @@ impl Origins {
 /// what the file earns a warning for.
 pub(super) struct Resolved {
     pub transport: Transport,
-    pub origins: Origins,
+    pub(crate) origins: Origins,
     /// Deprecated and unused keys and tables.
     pub warnings: Vec<Finding>,
 }
@@ -274,7 +274,7 @@ impl<'a> Resolver<'a> {
     /// it belongs: in the old flat shape (`table` absent, flat keys
     /// standing in for it) as `instrument.key`, otherwise as `table.key`,
     /// shown at the table or at the key that asks for it.
-    pub fn require<T>(
+    pub(crate) fn require<T>(
         &self,
         table: Table,
         key: &'static str,

@@ -23,9 +23,12 @@ const POINT: u8 = 2;
 const END: u8 = 3;
 const ABORT: u8 = 4;
 const MARK: u8 = 5;
+/// The part the grid measured ([`PartId::to_bytes`]), right after the header.
+const PART: u8 = 6;
 
 /// Counters carried in MARK records (replayed after a restart).
 pub use crate::output::record::Counters;
+use crate::protocol::part::PartId;
 
 /// What a journal holds.
 #[derive(Clone, Debug, PartialEq)]
@@ -35,6 +38,8 @@ pub struct GridRecord {
     pub nv: u32,
     pub device_id: String,
     pub started_ms: u64,
+    /// The part (absent from a journal written before parts were recorded).
+    pub part: Option<PartId>,
     /// `(token, i, j, xyz)` in arrival order.
     pub points: Vec<(u64, u32, u32, [f64; 3])>,
     pub end: Option<u32>,
@@ -46,6 +51,10 @@ pub struct GridRecord {
     pub rejected: u64,
     /// What replay had to skip, for the grid's reason.
     pub damage: Vec<String>,
+    /// The highest token of the intact records before the first damaged
+    /// stretch (`None` without damage, or with none before it): what was
+    /// lost came after it, so a device that can resend is asked from there.
+    pub damaged_after: Option<u64>,
 }
 
 /// Appends records to a grid journal.
@@ -78,6 +87,7 @@ impl JournalWriter {
         nv: u32,
         device_id: &str,
         started_ms: u64,
+        part: &PartId,
     ) -> io::Result<JournalWriter> {
         let file = OpenOptions::new()
             .create(true)
@@ -98,6 +108,7 @@ impl JournalWriter {
         p.extend_from_slice(&started_ms.to_le_bytes());
         p.extend_from_slice(device_id.as_bytes());
         push_record(&mut w.buf, HEADER, &p);
+        push_record(&mut w.buf, PART, &part.to_bytes());
         w.sync()?;
         if let Some(dir) = path.parent() {
             File::open(dir)?.sync_all()?;
@@ -106,7 +117,7 @@ impl JournalWriter {
     }
 
     /// Reopens an existing (replayed, possibly truncated) journal for append.
-    pub fn append_to(path: &Path) -> io::Result<JournalWriter> {
+    pub(crate) fn append_to(path: &Path) -> io::Result<JournalWriter> {
         let file = OpenOptions::new().append(true).open(path)?;
         let written = file.metadata()?.len();
         Ok(JournalWriter {
@@ -144,7 +155,7 @@ impl JournalWriter {
     /// Records the durable token, the counters and the number of points
     /// rejected on arrival; written before each sync.
     pub fn mark(&mut self, token: u64, c: &Counters, rejected: u64) {
-        let mut p = Vec::with_capacity(56);
+        let mut p = Vec::with_capacity(64);
         p.extend_from_slice(&token.to_le_bytes());
         for v in [
             c.rejected_lines,
@@ -153,6 +164,7 @@ impl JournalWriter {
             c.out_of_range,
             c.gaps,
             rejected,
+            c.misses,
         ] {
             p.extend_from_slice(&v.to_le_bytes());
         }
@@ -175,10 +187,6 @@ impl JournalWriter {
         self.buf.clear();
         self.dirty = false;
         Ok(())
-    }
-
-    pub fn has_unsynced(&self) -> bool {
-        !self.buf.is_empty()
     }
 }
 
@@ -231,7 +239,8 @@ fn fits(kind: u8, len: usize) -> bool {
         POINT => len == 40,
         END => len == 4,
         ABORT => (1..=256).contains(&len),
-        MARK => len == 48 || len == 56,
+        MARK => len == 48 || len == 56 || len == 64,
+        PART => (1..=1 + crate::protocol::part::MAX_SERIAL).contains(&len),
         _ => false,
     }
 }
@@ -254,6 +263,7 @@ fn header(p: &[u8]) -> Option<GridRecord> {
         nv: read_u32(p, 8),
         started_ms: read_u64(p, 12),
         device_id: String::from_utf8_lossy(&p[20..]).into_owned(),
+        part: None,
         points: Vec::new(),
         end: None,
         abort: None,
@@ -261,6 +271,7 @@ fn header(p: &[u8]) -> Option<GridRecord> {
         counters: Counters::default(),
         rejected: 0,
         damage: Vec::new(),
+        damaged_after: None,
     })
 }
 
@@ -276,7 +287,11 @@ fn apply(r: &mut GridRecord, kind: u8, p: &[u8]) -> bool {
         )),
         END if p.len() == 4 => r.end = Some(read_u32(p, 0)),
         ABORT => r.abort = Some(String::from_utf8_lossy(p).into_owned()),
-        MARK if p.len() == 48 || p.len() == 56 => {
+        PART if r.part.is_none() => match PartId::from_bytes(p) {
+            Some(part) => r.part = Some(part),
+            None => return false,
+        },
+        MARK if p.len() == 48 || p.len() == 56 || p.len() == 64 => {
             r.mark = r.mark.max(read_u64(p, 0));
             r.counters = Counters {
                 rejected_lines: read_u64(p, 8),
@@ -284,8 +299,9 @@ fn apply(r: &mut GridRecord, kind: u8, p: &[u8]) -> bool {
                 conflicts: read_u64(p, 24),
                 out_of_range: read_u64(p, 32),
                 gaps: read_u64(p, 40),
+                misses: if p.len() == 64 { read_u64(p, 56) } else { 0 },
             };
-            if p.len() == 56 {
+            if p.len() >= 56 {
                 r.rejected = read_u64(p, 48);
             }
         }
@@ -328,6 +344,10 @@ pub fn replay(path: &Path) -> io::Result<Replay> {
         };
         match resync(&bytes, off + 1) {
             Some(next) => {
+                if record.damage.is_empty() {
+                    let before = record.points.iter().map(|p| p.0).max().unwrap_or(0);
+                    record.damaged_after = Some(before.max(record.mark)).filter(|&t| t > 0);
+                }
                 let lost = next - off;
                 record.damage.push(format!(
                     "journal {name}: {lost} bytes from byte {off} failed their checksum and were skipped (about {} points lost; {why})",
@@ -357,10 +377,10 @@ fn truncate_tail(path: &Path, record: GridRecord, off: usize, len: usize) -> io:
     })
 }
 
-/// Moves an unreadable journal aside as `<name>.corrupt`.
+/// Moves an unreadable journal aside as `<name>.corrupt` (`<name>.2.corrupt`
+/// and on when a journal of the same grid id was quarantined before).
 fn quarantine(path: &Path, reason: String) -> io::Result<Replay> {
-    let to = path.with_extension("corrupt");
-    std::fs::rename(path, &to)?;
+    let to = crate::util::fs::move_aside(path, &path.with_extension(""), "corrupt")?;
     Ok(Replay::Quarantined { to, reason })
 }
 
@@ -376,8 +396,13 @@ mod tests {
         d.join("grid-7.journal")
     }
 
+    fn part() -> PartId {
+        use crate::protocol::part::{PartSource, Serial};
+        PartId::new(Some(Serial::parse("SN-7", "t").unwrap()), PartSource::Plc)
+    }
+
     fn write_sample(path: &Path) {
-        let mut w = JournalWriter::create(path, 7, 3, 2, "CMM01", 1234).unwrap();
+        let mut w = JournalWriter::create(path, 7, 3, 2, "CMM01", 1234, &part()).unwrap();
         for k in 0..6u32 {
             w.point(
                 10 + k as u64,
@@ -391,6 +416,7 @@ mod tests {
             &Counters {
                 rejected_lines: 2,
                 gaps: 1,
+                misses: 3,
                 ..Counters::default()
             },
             1,
@@ -415,6 +441,8 @@ mod tests {
                     ),
                     (7, 3, 2, "CMM01")
                 );
+                assert_eq!(record.part, Some(part()));
+                assert_eq!(record.counters.misses, 3);
                 assert_eq!(record.points.len(), 6);
                 assert_eq!(record.points[5], (15, 2, 1, [5.0, -0.5, 5e-9]));
                 assert_eq!(record.mark, 15);
@@ -460,7 +488,8 @@ mod tests {
         let clean = std::fs::read(&p).unwrap();
         // A flipped coordinate byte of point 1, then a damaged length
         // field of point 3: each costs that point only.
-        for (at, lost) in [(34 + 49 + 30, 1usize), (34 + 3 * 49, 3)] {
+        // The header is 34 bytes, the PART record 14.
+        for (at, lost) in [(48 + 49 + 30, 1usize), (48 + 3 * 49, 3)] {
             let mut b = clean.clone();
             b[at] ^= 0xFF;
             std::fs::write(&p, &b).unwrap();
@@ -506,7 +535,7 @@ mod tests {
     #[test]
     fn a_sync_after_a_failed_one_writes_every_record_once() {
         let p = tmp("retry");
-        let mut w = JournalWriter::create(&p, 7, 3, 2, "CMM01", 1234).unwrap();
+        let mut w = JournalWriter::create(&p, 7, 3, 2, "CMM01", 1234, &part()).unwrap();
         w.point(10, 0, 0, [0.0, -0.5, 0.0]);
         w.sync().unwrap();
         // As after a write that reached the file only in part.

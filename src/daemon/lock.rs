@@ -9,13 +9,13 @@ use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 /// Held while the daemon runs; dropping it releases the lock.
-pub struct InstanceLock {
+pub(crate) struct InstanceLock {
     _file: File,
 }
 
 /// Why the lock could not be taken.
 #[derive(Debug)]
-pub enum LockError {
+pub(crate) enum LockError {
     /// Another process holds it (its pid, as it wrote it, if readable).
     Held { path: PathBuf, pid: Option<u32> },
     Io {
@@ -46,7 +46,7 @@ impl std::error::Error for LockError {}
 
 impl InstanceLock {
     /// Takes the lock of `state_dir` (which must exist) without waiting.
-    pub fn acquire(state_dir: &Path) -> Result<InstanceLock, LockError> {
+    pub(crate) fn acquire(state_dir: &Path) -> Result<InstanceLock, LockError> {
         let path = state_dir.join("lock");
         let io = |error| LockError::Io {
             path: path.clone(),

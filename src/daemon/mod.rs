@@ -18,12 +18,14 @@ pub mod logging;
 pub mod replay;
 pub mod retention;
 pub mod status;
+pub mod trigger;
 pub mod worker;
 
-use crate::config::{Config, DaemonConfig, Transport, TransportKind};
+use crate::config::{Config, DaemonConfig, SurfaceName, Transport, TransportKind};
 use crate::output::record::{Files, Record, Summary};
 use crate::runtime::{sd_notify, DaemonState, Shared};
-use crate::sim::serial::SerialSim;
+use crate::sim::device::{CmmlDevice, DeviceOptions};
+use crate::sim::Surface;
 use crate::sinks::plc::{PlcResult, PlcState};
 use crate::sinks::Outbox;
 use crate::sources::{Durable, Event};
@@ -51,7 +53,7 @@ struct Running {
     accumulator: JoinHandle<()>,
     worker: JoinHandle<()>,
     sinks: Vec<JoinHandle<()>>,
-    simulator: Option<SerialSim>,
+    simulator: Option<CmmlDevice>,
     span: tracing::Span,
 }
 
@@ -97,6 +99,7 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         device = %transport.device_label(),
         listen = %listen_addresses(&cfg, &transport),
         sinks = %if sinks.is_empty() { "none".to_string() } else { sinks.join(",") },
+        outputs = %output_files(&cfg),
         output = %cfg.output.dir.display(),
         "freeformd starting"
     );
@@ -129,10 +132,10 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     stop(running);
     if opts.scans.is_some() {
         if results.len() > 1 {
-            print!("{}", run_table(&results));
+            crate::out!("{}", run_table(&results));
         }
         if let Some(l) = results.last() {
-            print!("{}", last_result_summary(l));
+            crate::out!("{}", last_result_summary(l));
         }
     }
     exit
@@ -211,12 +214,20 @@ fn start(cfg: Config, transport: &Transport, state_dir: PathBuf) -> Result<Runni
     let worker = in_span("worker", Box::new(move || w.run()));
     let sinks = span.in_scope(|| start_sinks(&cfg, &shared, &state_dir));
     span.in_scope(|| start_http(&cfg, &shared, &state_dir));
-    let (simulator, link) = span.in_scope(|| start_simulator(&cfg, &state_dir, resume.grid_id))?;
+    span.in_scope(|| {
+        if let Err(e) = trigger::start(&state_dir, shared.clone()) {
+            tracing::warn!(socket = %trigger::socket_path(&state_dir).display(), error = %e, "no trigger socket: freeformd trigger cannot reach this daemon");
+        }
+    });
+    let (simulator, link) =
+        span.in_scope(|| start_simulator(&cfg, &state_dir, resume.last_grid_id))?;
     let ctx = crate::sources::Context {
         shared: shared.clone(),
         durable,
         tx,
         resume_token: resume.token,
+        resume_grid: resume.grid_id,
+        resend_after: resume.resend_after,
         state_dir: state_dir.clone(),
     };
     let source = span.in_scope(|| crate::sources::spawn(transport, link.as_deref(), ctx));
@@ -381,44 +392,82 @@ fn stop(r: Running) {
     tracing::info!("stopped");
 }
 
+/// Every file a result directory gets with `cfg`, in the order they are
+/// written (`failure.json` instead of the result's files when a grid
+/// fails): the start line names them beside the sinks, so an administrator
+/// sees that `[qif]` and `[aqdef]` were read.
+fn output_files(cfg: &Config) -> String {
+    use crate::config::{FileName, OutputFormat};
+    OutputFormat::ALL
+        .iter()
+        .filter_map(|f| match f.file_name(cfg)? {
+            FileName::One(name) => Some(name.to_string()),
+            FileName::Figures => cfg.plots.enabled.then(|| "figures".to_string()),
+        })
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
 /// What `run --scans N` prints when it is done: the last grid, then the
 /// summary `freeformd process` prints, and where the files are.
-/// One row per result of this run: grid, verdict, coverage and Sq of the
-/// roughness and waviness per cut-off (µm), then a blank line.
+/// One row per result of this run: grid, verdict, coverage, the nodes
+/// missed (`counters.misses`), the part serial and Sq of the roughness and
+/// waviness per cut-off (µm) with the number of the verdict's warnings (the
+/// summary of the last grid below says them), then a blank line.
 fn run_table(results: &[crate::runtime::LastResult]) -> String {
     use crate::util::num::sig;
     use std::fmt::Write as _;
     let mut s = String::from("this run's results (Sq in µm per cut-off, roughness / waviness):\n");
     let _ = writeln!(
         s,
-        "  {:>6}  {:<13}  {:>8}  parameters",
-        "grid", "verdict", "coverage"
+        "  {:>6}  {:<13}  {:>8}  {:>6}  {:<12}  parameters",
+        "grid", "verdict", "coverage", "misses", "part"
     );
     for l in results {
-        let params = match Record::load(Path::new(&l.dir)) {
-            Ok(Record::Result(r)) => r
-                .filters
-                .iter()
-                .map(|f| {
-                    let sq = |a: &Option<crate::areal::ArealParameters>| {
-                        a.as_ref().map_or("-".into(), |a| sig(a.Sq * 1e3, 3))
-                    };
-                    format!(
-                        "{} mm {} / {}",
-                        sig(f.cutoff_mm, 3),
-                        sq(&f.roughness),
-                        sq(&f.waviness)
-                    )
-                })
-                .collect::<Vec<_>>()
-                .join(", "),
+        let record = Record::load(Path::new(&l.dir));
+        let misses = record
+            .as_ref()
+            .ok()
+            .and_then(Record::grid)
+            .map_or("-".into(), |g| g.counters.misses.to_string());
+        let part = record
+            .as_ref()
+            .ok()
+            .and_then(Record::part)
+            .and_then(|p| p.serial_str())
+            .unwrap_or("-")
+            .to_string();
+        let params = match record {
+            Ok(Record::Result(r)) => {
+                let sq = r
+                    .filters
+                    .iter()
+                    .map(|f| {
+                        let sq = |a: &Option<crate::areal::ArealParameters>| {
+                            a.as_ref().map_or("-".into(), |a| sig(a.Sq * 1e3, 3))
+                        };
+                        format!(
+                            "{} mm {} / {}",
+                            sig(f.cutoff_mm, 3),
+                            sq(&f.roughness),
+                            sq(&f.waviness)
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                match r.verdict.warnings.len() {
+                    0 => sq,
+                    1 => format!("{sq}; 1 warning"),
+                    n => format!("{sq}; {n} warnings"),
+                }
+            }
             Ok(Record::Failure(f)) => f.failure,
             Err(e) => e.to_string(),
         };
         let coverage = format!("{} %", sig(l.coverage * 100.0, 3));
         let _ = writeln!(
             s,
-            "  {:>6}  {:<13}  {:>8}  {params}",
+            "  {:>6}  {:<13}  {:>8}  {misses:>6}  {part:<12}  {params}",
             l.grid_id, l.verdict, coverage
         );
     }
@@ -493,8 +542,8 @@ fn reload(shared: &Shared, path: &Path) {
             }
             let mut merged = new;
             merged.keep_instrument_of(&old);
-            merged.state = old.state;
-            merged.output = old.output;
+            merged.state = old.state.clone();
+            merged.output = old.output.clone();
             shared.set_config(merged);
             tracing::info!(config = %path.display(), "configuration reloaded");
         }
@@ -508,7 +557,7 @@ fn start_simulator(
     cfg: &Config,
     state_dir: &Path,
     open_grid: Option<u32>,
-) -> Result<(Option<SerialSim>, Option<PathBuf>), ExitCode> {
+) -> Result<(Option<CmmlDevice>, Option<PathBuf>), ExitCode> {
     if cfg.instrument.transport != TransportKind::Simulated {
         return Ok((None, None));
     }
@@ -525,30 +574,26 @@ fn start_simulator(
     }
 }
 
-fn simulator(cfg: &Config, link: &Path, open_grid: Option<u32>) -> std::io::Result<SerialSim> {
+fn simulator(cfg: &Config, link: &Path, open_grid: Option<u32>) -> std::io::Result<CmmlDevice> {
     let s = &cfg.simulated;
     let count = if s.scans == 0 { usize::MAX } else { s.scans };
     let parts = s.clone();
     let scans = (0..count).map(move |k| simulated_part(&parts, k));
     let first_grid_id = next_grid_id(&cfg.output.dir.join(&cfg.instrument.name))
         .max(open_grid.map_or(1, |g| g.saturating_add(1)));
-    let opts = crate::sim::serial::SerialOptions {
+    let opts = DeviceOptions {
+        first_grid_id,
         rate: s.rate,
         idle: Duration::from_millis(s.idle_ms),
-        acks: true,
-        linger: true,
-        link: Some(link.to_path_buf()),
-        seed: s.seed,
-        first_grid_id,
-        ..Default::default()
+        link: link.to_path_buf(),
     };
-    SerialSim::start(scans, opts)
+    CmmlDevice::start(scans, opts)
 }
 
 /// The `k`-th part (0-based) the built-in instrument measures.
 fn simulated_part(s: &crate::config::SimulatedConfig, k: usize) -> crate::scan::Scan {
     use crate::sim::{generate, ScanSpec};
-    let mut spec = ScanSpec::for_surface(s.surface.surface(10.0));
+    let mut spec = ScanSpec::for_surface(simulated_surface(s.surface));
     if let Some([nu, nv]) = s.lattice {
         (spec.nu, spec.nv) = (nu, nv);
     }
@@ -562,6 +607,18 @@ fn simulated_part(s: &crate::config::SimulatedConfig, k: usize) -> crate::scan::
     spec.texture.random = Some((s.sq_of_part(k), s.correlation_mm));
     spec.texture.sine = s.waviness.map(|w| (w.amplitude_mm, w.wavelength_mm));
     generate(&spec).scan
+}
+
+/// The part `[simulated] surface` names; the sphere and the cylinder have
+/// a radius of 10 mm.
+fn simulated_surface(name: SurfaceName) -> Surface {
+    match name {
+        SurfaceName::Paper => Surface::Paper,
+        SurfaceName::Knee => Surface::Knee,
+        SurfaceName::Plane => Surface::Plane,
+        SurfaceName::Sphere => Surface::Sphere { radius: 10.0 },
+        SurfaceName::Cylinder => Surface::Cylinder { radius: 10.0 },
+    }
 }
 
 /// One past the largest grid id with a result directory under `dir`, so

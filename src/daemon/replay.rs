@@ -92,7 +92,7 @@ fn regenerate_missing(dir: &Path, r: &Record, cfg: &Config) {
             continue;
         }
         match regenerate(dir, r, cfg) {
-            Ok(()) => println!("{}: {} regenerated", dir.display(), format.title()),
+            Ok(()) => crate::outln!("{}: {} regenerated", dir.display(), format.title()),
             Err(e) => eprintln!("freeformd: warning: no {}: {e}", format.title()),
         }
     }
@@ -137,9 +137,9 @@ pub fn replay(config_path: &Path, dirs: &[PathBuf], timeout: Duration) -> ExitCo
         return ExitCode::SUCCESS;
     }
     let names: Vec<&str> = targets.iter().map(|s| s.name()).collect();
-    println!("queued {queued} result(s) for {}", names.join(", "));
+    crate::outln!("queued {queued} result(s) for {}", names.join(", "));
     if let Some(pid) = daemon {
-        println!("the running daemon (pid {pid}) delivers them");
+        crate::outln!("the running daemon (pid {pid}) delivers them");
         return ExitCode::SUCCESS;
     }
     if targets.contains(&SinkKind::Aqdef) {
@@ -194,21 +194,26 @@ fn deliver_mqtt(mc: MqttConfig, cfg: Config, state_dir: &Path, timeout: Duration
     let s2 = shared.clone();
     let thread = std::thread::spawn(move || sink.run(s2));
     let t0 = Instant::now();
+    // Why the broker was not reached, as the sink said it while trying: at
+    // the end the stopped sink says nothing ("the connection was refused"
+    // would otherwise read "no acknowledgement").
+    let mut why: Option<String> = None;
     while !outbox.is_empty() && t0.elapsed() < timeout {
         std::thread::sleep(Duration::from_millis(50));
+        let now = shared
+            .sink_states()
+            .get(SinkKind::Mqtt.name())
+            .and_then(|s| s.detail.clone());
+        why = now.or(why);
     }
     shared.sinks_stop.store(true, Ordering::SeqCst);
     let _ = thread.join();
     let left = outbox.len();
     if left == 0 {
-        println!("delivered to MQTT broker {broker}");
+        crate::outln!("delivered to MQTT broker {broker}");
         return ExitCode::SUCCESS;
     }
-    let why = shared
-        .sink_states()
-        .get(SinkKind::Mqtt.name())
-        .and_then(|s| s.detail.clone())
-        .unwrap_or_else(|| "no acknowledgement".into());
+    let why = why.unwrap_or_else(|| "connected, but no acknowledgement came".into());
     eprintln!(
         "freeformd: {left} result(s) not delivered to {broker} within {} s ({why}); they stay queued in {} for the daemon's next start",
         timeout.as_secs(),
@@ -231,7 +236,7 @@ fn deliver_aqdef(cfg: &Config, state_dir: &Path) -> Option<ExitCode> {
     match sinks::aqdef::deliver_queued(a, &outbox) {
         Ok(n) => {
             let dir = a.sink.as_ref().map_or(Path::new(""), |s| s.dir.as_path());
-            println!("copied {n} AQDEF file(s) into {}", dir.display());
+            crate::outln!("copied {n} AQDEF file(s) into {}", dir.display());
             None
         }
         Err(e) => {

@@ -4,15 +4,19 @@
 //! and after every result, on its own thread, so no result is being
 //! written while a sweep runs.
 //!
-//! What a sweep may delete, oldest first (by the modification time of the
-//! directory's `result.json` or `failure.json`), and why the rest stays:
+//! What a sweep may delete, oldest first by record (the grid's end time,
+//! then its grid id, as `result.json` or `failure.json` says them: a
+//! modification time is no order, a file's date can be anything), and
+//! why the rest stays:
 //! - a result still queued in any sink's outbox stays: the sink has not
 //!   delivered it, and the aqdef sink copies its files at delivery;
 //! - a result the history has not indexed stays: its parameters would be
 //!   lost from the trends and Cp/Cpk. Before its directory goes its key is
 //!   marked retired, so the history keeps the entry (`history/mod.rs`);
-//! - the newest result stays whatever its age: the page, the PLC and an
-//!   operator at the machine always have the last part to look at;
+//! - the [`KEEP_NEWEST`] newest results by record stay whatever their age
+//!   or size: the page, the PLC and an operator at the machine always have
+//!   the last part to look at. A record whose modification time is in the
+//!   future is a clock problem (warned about), never "the newest";
 //! - a directory without a record (being written, or a crash's half) is
 //!   never a candidate.
 //!
@@ -39,26 +43,49 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 /// Use of a file system (percent of its blocks, as `df` counts them)
 /// above which the daemon warns.
-pub const FULL_PCT: f64 = 90.0;
+pub(crate) const FULL_PCT: f64 = 90.0;
+
+/// How many of the newest results (by record) no limit deletes.
+pub const KEEP_NEWEST: usize = 1;
 
 /// Prefix of a directory being deleted.
 const RETIRING: &str = ".retired-";
 
 /// One finished result directory.
 #[derive(Clone, Debug, PartialEq)]
-pub struct ResultDir {
+pub(crate) struct ResultDir {
     /// The directory's name (the result's key everywhere).
     pub key: String,
     pub path: PathBuf,
-    /// When its record was written.
+    /// When its record was written (its modification time: the age
+    /// `keep_days` counts, unless it is in the future).
     pub modified: SystemTime,
+    /// Its place in time by record: the grid's end time and grid id.
+    pub order: RecordOrder,
     /// The bytes of its files.
     pub bytes: u64,
 }
 
+/// A result's place in time by its record: the grid's end time (as the
+/// record writes it, `YYYY-MM-DDTHH:MM:SS.mmmZ`, which sorts as time) and
+/// grid id. Without a grid (a record `freeformd process` wrote) the
+/// modification time stands in, as no later than now.
+#[derive(Clone, Debug, Default, PartialEq, Eq, PartialOrd, Ord)]
+pub struct RecordOrder {
+    pub ended: String,
+    pub grid_id: u32,
+}
+
+impl RecordOrder {
+    /// The end time in Unix milliseconds, when it reads as one.
+    fn ended_ms(&self) -> Option<u64> {
+        crate::util::time::parse_iso8601(&self.ended)
+    }
+}
+
 /// Why a result is deleted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Why {
+pub(crate) enum Why {
     /// Older than `keep_days`.
     Expired,
     /// The results together are over `max_bytes`.
@@ -75,7 +102,7 @@ pub enum Hold {
 
 /// Which of `dirs` (oldest first) to delete under `cfg` at `now`, with
 /// why; `hold` says which must stay. Pure: the rules, without the files.
-pub fn choose(
+pub(crate) fn choose(
     dirs: &[ResultDir],
     cfg: &RetentionConfig,
     now: SystemTime,
@@ -85,14 +112,13 @@ pub fn choose(
     let mut total: u64 = dirs.iter().map(|d| d.bytes).sum();
     let mut out = Vec::new();
     for (i, d) in dirs.iter().enumerate() {
-        let age = now.duration_since(d.modified).unwrap_or(Duration::ZERO);
-        let why = if keep.is_some_and(|k| age > k) {
+        let why = if keep.is_some_and(|k| age_of(d, now) > k) {
             Why::Expired
         } else if cfg.max_bytes.is_some_and(|m| total > m) {
             Why::OverSize
         } else {
-            // Younger ones are younger still, and the total only fell.
-            break;
+            // The ages by modification time need not follow the order.
+            continue;
         };
         if hold(i, d).is_none() {
             out.push((i, why));
@@ -102,39 +128,66 @@ pub fn choose(
     out
 }
 
+/// How old a result is: since its record's modification time or its
+/// grid's end, whichever is earlier (a date in the future makes nothing
+/// younger than its record says).
+fn age_of(d: &ResultDir, now: SystemTime) -> Duration {
+    let ended = d
+        .order
+        .ended_ms()
+        .map(|ms| UNIX_EPOCH + Duration::from_millis(ms));
+    let when = ended.map_or(d.modified, |e| e.min(d.modified));
+    now.duration_since(when).unwrap_or(Duration::ZERO)
+}
+
+/// Whether a record's modification time is in the future by more than
+/// the slack of two clocks (a clock problem, or a forged date).
+fn is_future(d: &ResultDir, now: SystemTime) -> bool {
+    d.modified > now + FUTURE_SLACK
+}
+
+/// How far in the future a record's modification time may be before it
+/// is a clock problem.
+const FUTURE_SLACK: Duration = Duration::from_secs(60);
+
 /// What one sweep did, for its log line.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct Swept {
+pub(crate) struct Swept {
     pub deleted: usize,
-    pub deleted_bytes: u64,
-    pub expired: usize,
-    pub over_size: usize,
+    pub(crate) deleted_bytes: u64,
+    pub(crate) expired: usize,
+    pub(crate) over_size: usize,
     /// Quarantined journals and set-aside pending entries past keep_days.
     pub set_aside_deleted: usize,
     pub kept: usize,
-    pub kept_bytes: u64,
+    pub(crate) kept_bytes: u64,
     /// Key and record time of the oldest result kept.
     pub oldest_kept: Option<(String, SystemTime)>,
     /// Results a limit would have deleted, kept because queued or not indexed.
     pub held_queued: usize,
     pub held_unindexed: usize,
     /// Still over max_bytes after the sweep.
-    pub over_limit: bool,
+    pub(crate) over_limit: bool,
     /// The first deletion that failed (the sweep stops there).
     pub error: Option<String>,
+    /// Records whose modification time is in the future (a clock problem).
+    pub future_dated: usize,
 }
 
 /// The sweeper of one instrument: its directories and what it remembers
 /// between sweeps (directory sizes, which warnings are standing).
-pub struct Retention {
+pub(crate) struct Retention {
     /// `<output>/<instrument>`.
     results: PathBuf,
     /// `<state>/<instrument>`.
     state: PathBuf,
-    /// Sizes by directory, valid while its record's time is the same.
-    sizes: HashMap<PathBuf, (SystemTime, u64)>,
+    /// Sizes and record orders by directory, valid while its record's
+    /// time is the same.
+    sizes: HashMap<PathBuf, (SystemTime, u64, RecordOrder)>,
     /// Over max_bytes with nothing deletable: warned once per episode.
     over_limit_warned: bool,
+    /// Records dated in the future: warned once per episode.
+    future_warned: bool,
     /// The file systems warned about, by role.
     full: BTreeSet<&'static str>,
 }
@@ -146,6 +199,7 @@ impl Retention {
             state: state.to_path_buf(),
             sizes: HashMap::new(),
             over_limit_warned: false,
+            future_warned: false,
             full: BTreeSet::new(),
         }
     }
@@ -185,7 +239,7 @@ impl Retention {
             .and_then(|h| h.keys().ok())
             .unwrap_or_default();
         let held = |i: usize, d: &ResultDir| {
-            if i + 1 == dirs.len() {
+            if i + KEEP_NEWEST >= dirs.len() {
                 Some(Hold::Newest)
             } else if queued.contains(&Outbox::file_key(&d.key)) {
                 Some(Hold::Queued)
@@ -195,7 +249,10 @@ impl Retention {
                 None
             }
         };
-        let mut s = Swept::default();
+        let mut s = Swept {
+            future_dated: dirs.iter().filter(|d| is_future(d, now)).count(),
+            ..Swept::default()
+        };
         let all_held: Vec<Option<Hold>> =
             dirs.iter().enumerate().map(|(i, d)| held(i, d)).collect();
         let chosen = choose(dirs, cfg, now, |i, _| all_held[i]);
@@ -241,10 +298,7 @@ impl Retention {
             .first()
             .map(|&i| (dirs[i].key.clone(), dirs[i].modified));
         s.over_limit = cfg.max_bytes.is_some_and(|m| s.kept_bytes > m);
-        let expired = |d: &ResultDir| {
-            cfg.keep()
-                .is_some_and(|k| now.duration_since(d.modified).unwrap_or_default() > k)
-        };
+        let expired = |d: &ResultDir| cfg.keep().is_some_and(|k| age_of(d, now) > k);
         for &i in &kept {
             if !(s.over_limit || expired(&dirs[i])) {
                 continue;
@@ -273,34 +327,40 @@ impl Retention {
         std::fs::remove_dir_all(&hidden).map_err(cannot)
     }
 
-    /// The finished result directories, oldest first.
+    /// The finished result directories, oldest first by record.
     fn list(&mut self) -> Vec<ResultDir> {
         let mut dirs: Vec<ResultDir> = visible_entries(&self.results)
             .unwrap_or_default()
             .into_iter()
             .filter_map(|p| self.result_dir(p))
             .collect();
-        dirs.sort_by(|a, b| (a.modified, &a.key).cmp(&(b.modified, &b.key)));
+        dirs.sort_by(|a, b| (&a.order, &a.key).cmp(&(&b.order, &b.key)));
         dirs
     }
 
     fn result_dir(&mut self, path: PathBuf) -> Option<ResultDir> {
         let key = path.file_name()?.to_str()?.to_string();
-        let modified = [RESULT_JSON, FAILURE_JSON]
-            .iter()
-            .find_map(|f| path.join(f).metadata().and_then(|m| m.modified()).ok())?;
-        let bytes = match self.sizes.get(&path) {
-            Some(&(t, b)) if t == modified => b,
+        if !std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_dir()) {
+            return None;
+        }
+        let (record, modified) = [RESULT_JSON, FAILURE_JSON].iter().find_map(|f| {
+            let m = std::fs::symlink_metadata(path.join(f)).ok()?;
+            Some((path.join(f), m.is_file().then(|| m.modified().ok())??))
+        })?;
+        let (bytes, order) = match self.sizes.get(&path) {
+            Some((t, b, o)) if *t == modified => (*b, o.clone()),
             _ => {
                 let b = tree_bytes(&path);
-                self.sizes.insert(path.clone(), (modified, b));
-                b
+                let o = order_of(&record, modified);
+                self.sizes.insert(path.clone(), (modified, b, o.clone()));
+                (b, o)
             }
         };
         Some(ResultDir {
             key,
             path,
             modified,
+            order,
             bytes,
         })
     }
@@ -377,6 +437,13 @@ impl Retention {
         if let Some(e) = &s.error {
             tracing::error!(error = %e, "retention stopped deleting; the results stay");
         }
+        if s.future_dated > 0 && !self.future_warned {
+            tracing::warn!(
+                records = s.future_dated,
+                "result records are dated in the future (the clock was wrong, or a date was set): retention orders them by their grids' end times, and none counts as the newest for its date"
+            );
+        }
+        self.future_warned = s.future_dated > 0;
         if s.over_limit && !self.over_limit_warned {
             tracing::warn!(
                 kept_bytes = s.kept_bytes,
@@ -393,7 +460,7 @@ impl Retention {
 
     /// Checks the state and output file systems; warns (once per episode)
     /// and records in `shared` those over [`FULL_PCT`].
-    pub fn check_disks(&mut self, shared: &Shared) {
+    pub(crate) fn check_disks(&mut self, shared: &Shared) {
         let warnings = full_file_systems(&self.state, &self.results);
         let now_full: BTreeSet<&'static str> = warnings.iter().map(|w| w.role.as_str()).collect();
         for w in &warnings {
@@ -417,7 +484,7 @@ impl Retention {
 
 /// The file systems of `state` and `results` over [`FULL_PCT`] (one entry
 /// when both are on one file system).
-pub fn full_file_systems(state: &Path, results: &Path) -> Vec<DiskWarning> {
+pub(crate) fn full_file_systems(state: &Path, results: &Path) -> Vec<DiskWarning> {
     let (s, r) = (disk_use(state), disk_use(results));
     let mut out = Vec::new();
     let same = matches!((&s, &r), (Some(a), Some(b)) if a.0 == b.0);
@@ -440,7 +507,7 @@ pub fn full_file_systems(state: &Path, results: &Path) -> Vec<DiskWarning> {
 
 /// (file system id, percent used) of the file system holding `path`, as
 /// `df` computes Use%: used / (used + available to unprivileged users).
-pub fn disk_use(path: &Path) -> Option<(u64, f64)> {
+pub(crate) fn disk_use(path: &Path) -> Option<(u64, f64)> {
     let st = rustix::fs::statvfs(path).ok()?;
     let used = st.f_blocks.saturating_sub(st.f_bfree);
     let room = used + st.f_bavail;
@@ -459,6 +526,31 @@ fn tree_bytes(dir: &Path) -> u64 {
             Err(_) => 0,
         })
         .sum()
+}
+
+/// The grid's end time and id in the record at `path`; the modification
+/// time (no later than now) for a record without a grid.
+fn order_of(path: &Path, modified: SystemTime) -> RecordOrder {
+    /// The grid's fields, flattened into the record.
+    #[derive(serde::Deserialize)]
+    struct Grid {
+        grid_id: u32,
+        ended: String,
+    }
+    let grid = std::fs::read(path)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<Grid>(&b).ok())
+        .filter(|g| crate::util::time::parse_iso8601(&g.ended).is_some());
+    match grid {
+        Some(g) => RecordOrder {
+            ended: g.ended,
+            grid_id: g.grid_id,
+        },
+        None => RecordOrder {
+            ended: iso8601(ms_of(modified.min(SystemTime::now()))),
+            grid_id: 0,
+        },
+    }
 }
 
 fn ms_of(t: SystemTime) -> u64 {
@@ -483,6 +575,10 @@ mod tests {
                 key: (i + 1).to_string(),
                 path: PathBuf::from(format!("/r/{}", i + 1)),
                 modified: now - DAY * a as u32,
+                order: RecordOrder {
+                    ended: iso8601(ms_of(now - DAY * a as u32)),
+                    grid_id: i as u32 + 1,
+                },
                 bytes: 100,
             })
             .collect();
@@ -537,10 +633,41 @@ mod tests {
     }
 
     #[test]
-    fn a_record_dated_in_the_future_counts_as_new() {
+    fn a_record_dated_in_the_future_ages_by_its_grid_and_is_no_newer() {
         let (mut d, now) = dirs(&[10, 1]);
         d[0].modified = now + DAY;
-        assert!(choose(&d, &limits(Some(7.0), None), now, newest_only(2)).is_empty());
+        assert!(is_future(&d[0], now));
+        assert_eq!(
+            choose(&d, &limits(Some(7.0), None), now, newest_only(2)),
+            [(0, Why::Expired)]
+        );
+    }
+
+    #[test]
+    fn a_future_dated_result_does_not_cost_the_newest_real_results() {
+        // Ordered by record, the future-dated one (an old grid) is first
+        // to go when over max_bytes; the newest real ones stay.
+        let (mut d, now) = dirs(&[5, 4, 3, 2, 1]);
+        d[0].modified = now + DAY * 365;
+        let out = choose(&d, &limits(None, Some(300)), now, newest_only(5));
+        assert_eq!(out, [(0, Why::OverSize), (1, Why::OverSize)]);
+    }
+
+    #[test]
+    fn record_order_sorts_by_end_time_then_grid_id() {
+        let o = |ended: &str, grid_id| RecordOrder {
+            ended: ended.into(),
+            grid_id,
+        };
+        let mut v = [
+            o("2026-01-02T00:00:00.000Z", 1),
+            o("2025-12-31T23:59:59.999Z", 9),
+            o("2026-01-02T00:00:00.000Z", 0),
+        ];
+        v.sort();
+        assert_eq!(v[0].grid_id, 9);
+        assert_eq!((v[1].grid_id, v[2].grid_id), (0, 1));
+        assert_eq!(v[0].ended_ms(), Some(1_767_225_599_999));
     }
 
     #[test]

@@ -40,7 +40,7 @@ pub struct StatusFile {
 
 /// Rewrites `status.json` in the instrument's state directory. Not
 /// fsynced: it is a snapshot.
-pub fn write_status_file(shared: &Shared, state_dir: &Path, started_ms: u64) {
+pub(crate) fn write_status_file(shared: &Shared, state_dir: &Path, started_ms: u64) {
     let now = now_ms();
     let v = StatusFile {
         schema: STATUS_FILE_SCHEMA.into(),
@@ -84,7 +84,7 @@ pub fn snapshot(state_dir: &Path) -> Snapshot {
 
 /// The pid of the daemon running on `state_dir`, judged by its status file
 /// (rewritten twice a second) and `/proc`.
-pub fn running_pid(state_dir: &Path) -> Option<u32> {
+pub(crate) fn running_pid(state_dir: &Path) -> Option<u32> {
     let Snapshot::Read(s) = snapshot(state_dir) else {
         return None;
     };
@@ -108,7 +108,7 @@ pub fn status(config_path: &Path) -> ExitCode {
     let state_dir = cfg.state.dir.join(name);
     let snap = snapshot(&state_dir);
     let running = running_pid(&state_dir).is_some();
-    println!(
+    crate::outln!(
         "instrument {name}: {}",
         if running { "running" } else { "not running" }
     );
@@ -118,14 +118,14 @@ pub fn status(config_path: &Path) -> ExitCode {
             Some(&s.sinks)
         }
         Snapshot::Missing => {
-            println!(
+            crate::outln!(
                 "  no status file in {} (never started here?)",
                 state_dir.display()
             );
             None
         }
         Snapshot::Unreadable(e) => {
-            println!(
+            crate::outln!(
                 "  the status file {} cannot be read ({e}); the daemon rewrites it twice a second while it runs",
                 state_dir.join("status.json").display()
             );
@@ -141,15 +141,15 @@ pub fn status(config_path: &Path) -> ExitCode {
 }
 
 fn print_snapshot(s: &StatusFile) {
-    println!("  status:   {}", s.status);
-    println!("  since:    {} (pid {})", s.started, s.pid);
-    println!("  updated:  {}", s.updated);
-    println!(
+    crate::outln!("  status:   {}", s.status);
+    crate::outln!("  since:    {} (pid {})", s.started, s.pid);
+    crate::outln!("  updated:  {}", s.updated);
+    crate::outln!(
         "  grids:    {} closed, {} with a result or failure",
         s.grids_closed, s.results
     );
     if let Some(l) = &s.last_result {
-        println!(
+        crate::outln!(
             "  last:     grid {} at {}: {} ({})",
             l.grid_id,
             l.ended,
@@ -158,7 +158,7 @@ fn print_snapshot(s: &StatusFile) {
         );
     }
     for w in &s.disk_warnings {
-        println!(
+        crate::outln!(
             "  disk:     the {} file system of {} is {:.0} % full",
             w.role, w.path, w.used_pct
         );
@@ -184,26 +184,26 @@ fn list(dir: &Path, ext: Option<&str>) -> Vec<(String, u64)> {
 fn print_queues(state_dir: &Path, sinks: Option<&BTreeMap<String, SinkState>>) {
     for (j, bytes) in list(state_dir, Some("journal")) {
         // Each point record is 49 bytes: an estimate, without replaying.
-        println!("  open grid journal {j}: about {} points", bytes / 49);
+        crate::outln!("  open grid journal {j}: about {} points", bytes / 49);
     }
     let pending = list(&state_dir.join("pending"), None);
-    println!("  pending processing: {}", pending.len());
+    crate::outln!("  pending processing: {}", pending.len());
     for (p, _) in pending.iter().take(5) {
-        println!("    {p}");
+        crate::outln!("    {p}");
     }
     for (c, _) in list(state_dir, Some("corrupt")) {
-        println!("  quarantined journal: {c}");
+        crate::outln!("  quarantined journal: {c}");
     }
     let bad = state_dir.join("pending-bad");
     for (b, _) in list(&bad, None) {
         let why = std::fs::read_to_string(bad.join(&b).join("reason.txt")).unwrap_or_default();
         let why = why.lines().next().unwrap_or("no reason recorded");
-        println!("  unreadable pending grid set aside: {b} ({why})");
+        crate::outln!("  unreadable pending grid set aside: {b} ({why})");
     }
     if state_dir.join("short-grids.json").exists() {
-        println!("  short-lived failed grids are being merged (short-grids.json)");
+        crate::outln!("  short-lived failed grids are being merged (short-grids.json)");
     }
-    for &sink in SinkKind::ALL {
+    for sink in SinkKind::ALL {
         let dir = crate::sinks::outbox_dir(state_dir, sink);
         if !dir.exists() {
             continue;
@@ -220,9 +220,9 @@ fn print_queues(state_dir: &Path, sinks: Option<&BTreeMap<String, SinkState>>) {
             ),
             None => String::new(),
         };
-        println!("  sink {}: {queued} queued{how}", sink.name());
+        crate::outln!("  sink {}: {queued} queued{how}", sink.name());
         for (bad, _) in list(&dir, Some("bad")) {
-            println!("    unreadable entry set aside: {bad}");
+            crate::outln!("    unreadable entry set aside: {bad}");
         }
     }
 }

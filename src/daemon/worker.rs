@@ -33,7 +33,7 @@ use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-pub struct Worker {
+pub(crate) struct Worker {
     shared: Arc<Shared>,
     state_dir: PathBuf,
     pending: PathBuf,
@@ -59,7 +59,7 @@ impl Worker {
     }
 
     /// Indexes every result and failure written into `history`.
-    pub fn with_history(mut self, history: Option<History>) -> Worker {
+    pub(crate) fn with_history(mut self, history: Option<History>) -> Worker {
         self.history = history.map(Mutex::new);
         self
     }
@@ -214,6 +214,7 @@ impl Worker {
             input,
             coverage: meta.coverage,
             grid: Some(grid_info(meta)),
+            part: meta.part.clone(),
             read_ms: 0.0,
             started: t0,
             time_the_write: false,
@@ -224,6 +225,18 @@ impl Worker {
             tracing::warn!(grid = meta.grid_id, error = %e, "no plots");
         }
         let status = written.record.verdict.status.as_str();
+        // Once per grid, each warning of the verdict: a result the filter
+        // cannot be trusted on is never only a line in result.json.
+        for w in &written.record.verdict.warnings {
+            tracing::warn!(
+                grid = meta.grid_id,
+                kind = w.kind.as_str(),
+                cutoff_mm = %w.cutoff_mm.map_or("-".to_string(), |c| c.to_string()),
+                verdict = %status,
+                warning = %w.message,
+                "result warning"
+            );
+        }
         self.publish(
             cfg,
             out,
@@ -252,7 +265,8 @@ impl Worker {
         cfg: &Config,
         input: &InputInfo,
     ) -> std::io::Result<()> {
-        let record = FailureRecord::new(grid_info(meta), reason.clone(), input);
+        let mut record = FailureRecord::new(grid_info(meta), reason.clone(), input);
+        record.part = meta.part.clone();
         write_json_atomic(&out.join(FAILURE_JSON), &record)?;
         self.publish(cfg, out, &Record::Failure(Box::new(record)), meta.ended_ms)?;
         self.remember(meta, out, "NOT_EVALUATED", Some(reason.clone()));

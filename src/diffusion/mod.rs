@@ -63,7 +63,7 @@ pub fn gaussian_transmission(cutoff_mm: f64, wavelength_mm: f64) -> f64 {
 /// of the axis error), so the transmission `exp(−t g(μ))` is within
 /// `x² e⁻ˣ (h²/t)/48` of the Gaussian, `x = |k|²t`: 6.3e-4 at h = λc/32
 /// and 1.2e-3 at λ = λc for h = λc/16 (measured in tests/filter_exact.rs).
-pub const BIAS_CORRECTION_DIVISOR: f64 = 16.0;
+pub(crate) const BIAS_CORRECTION_DIVISOR: f64 = 16.0;
 
 /// `s` (mm²) of the discretisation-bias correction `exp(−t(A + sA²))` for
 /// this mesh: `h²/16` with `h²` the median area of the lattice quads whose
@@ -163,12 +163,12 @@ impl Scheme {
 /// setting may ask for. The automatic degree is at most 256 (about 20 at
 /// tolerance 1e-4); the coefficients cost `O(degree²)` and every degree one
 /// solve, so `steps = 100000` would run for hours.
-pub const MAX_CHEBYSHEV_DEGREE: usize = 1000;
+pub(crate) const MAX_CHEBYSHEV_DEGREE: usize = 1000;
 
 /// Most backward-Euler steps per cut-off ([`Scheme::BackwardEuler`]): one
 /// solve each; the default is 50, and the time error bound at 10 000 steps is
 /// about 3e-5 already.
-pub const MAX_BACKWARD_EULER_STEPS: usize = 10_000;
+pub(crate) const MAX_BACKWARD_EULER_STEPS: usize = 10_000;
 
 /// Above this degree `Auto` factorises instead. Measured on 10⁶ nodes
 /// (docs/benchmarks.md): one degree costs about 1/20 of a resolvent solve,
@@ -192,14 +192,14 @@ pub struct TimeReport {
     pub pole: Option<f64>,
     /// Gershgorin bound `L` (1/mm²) on the spectrum of `M⁻¹K`, for the
     /// polynomial scheme.
-    pub spectral_bound: Option<f64>,
+    pub(crate) spectral_bound: Option<f64>,
     /// Bound on `|transmission − exp(−μt)|` over all modes for the
     /// Chebyshev scheme; for backward Euler the maximum of
     /// `|(1 + x/n)⁻ⁿ − e⁻ˣ|` over x ≥ 0.
     pub time_error_bound: f64,
     /// `s` (mm²) of the bias correction applied, `exp(−t(μ + sμ²))`; 0 for
     /// none (and always for backward Euler).
-    pub correction_mm2: f64,
+    pub(crate) correction_mm2: f64,
 }
 
 /// Result of diffusing one function to several times.
@@ -212,12 +212,12 @@ pub struct Diffused {
     pub factorizations: usize,
     pub solves: usize,
     /// Non-zeros of the largest Cholesky factor.
-    pub factor_nnz: usize,
-    pub factor_ms: f64,
-    pub solve_ms: f64,
+    pub(crate) factor_nnz: usize,
+    pub(crate) factor_ms: f64,
+    pub(crate) solve_ms: f64,
     /// Stencil products of the polynomial scheme and their time.
     pub matvecs: usize,
-    pub matvec_ms: f64,
+    pub(crate) matvec_ms: f64,
 }
 
 /// The system matrix could not be factorised.
@@ -633,9 +633,10 @@ fn transfer(r: f64, q: f64, y: f64) -> f64 {
     }
 }
 
+#[cfg(test)]
 /// Chebyshev coefficients (in `x = 2y − 1`) of the degree-`d` interpolant
 /// of `g` (uncorrected) at the Lobatto points.
-pub fn chebyshev_coefficients(r: f64, d: usize) -> Vec<f64> {
+pub(crate) fn chebyshev_coefficients(r: f64, d: usize) -> Vec<f64> {
     lobatto_coefficients(|x| transfer(r, 0.0, 0.5 * (x + 1.0)), d)
 }
 
@@ -675,8 +676,9 @@ fn chebyshev_eval(c: &[f64], x: f64) -> f64 {
     x * b1 - b2 + c[0]
 }
 
+#[cfg(test)]
 /// `max_y |p(y) − g(y)|` over a dense grid clustered at both ends.
-pub fn uniform_error(r: f64, c: &[f64]) -> f64 {
+pub(crate) fn uniform_error(r: f64, c: &[f64]) -> f64 {
     dense_error(c, |x| transfer(r, 0.0, 0.5 * (x + 1.0)))
 }
 

@@ -113,12 +113,12 @@ pub(super) const MAX_BETA: f64 = 2.0e7;
 #[derive(Clone, Debug, PartialEq)]
 pub(super) struct Polynomial {
     /// `c_j` in `T_j(s)`, `s = 2x/L − 1`.
-    pub coefficients: Vec<f64>,
+    pub(crate) coefficients: Vec<f64>,
     /// `4 T_d`: bound on `|p(x) − e^{−tx}|` on `[0, L]` (corrected: the
     /// measured maximum of `|p(x) − e^{−t(x + sx²)}|` on a dense grid).
-    pub error_bound: f64,
+    pub(crate) error_bound: f64,
     /// `s` (mm²) of the bias correction the polynomial carries, 0 for none.
-    pub correction_mm2: f64,
+    pub(crate) correction_mm2: f64,
 }
 
 /// Above this degree the bias correction is left out (its coefficients

@@ -43,14 +43,14 @@ use crate::mesh::Operators;
 use serde::{Deserialize, Serialize};
 
 /// `c / median |r|` of Tukey's biweight: `3 × 1.4826`.
-pub const TUKEY_C_PER_MAD: f64 = 3.0 * 1.4826;
+pub(crate) const TUKEY_C_PER_MAD: f64 = 3.0 * 1.4826;
 /// Iterations at most.
 pub const MAX_ITERATIONS: usize = 30;
 /// Converged when no smooth value moves by more than this fraction of the
 /// rough part's scale `σ̂` in one iteration.
 pub const CONVERGENCE: f64 = 1e-4;
 /// A node whose weight is below this counts as down-weighted.
-pub const DOWN_WEIGHTED_BELOW: f64 = 0.5;
+pub(crate) const DOWN_WEIGHTED_BELOW: f64 = 0.5;
 
 /// What the robust filter did, for result.json.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

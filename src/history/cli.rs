@@ -15,12 +15,14 @@ use std::process::ExitCode;
 #[derive(Clone, Debug)]
 pub struct HistoryQuery {
     pub last: usize,
+    /// Only the results of this part serial.
+    pub part: Option<String>,
     /// A parameter's series and its statistics.
     pub series: Option<SeriesKey>,
 }
 
 /// The database and result directories of the instance `cfg` configures.
-pub fn locations(cfg: &Config) -> (PathBuf, PathBuf) {
+pub(crate) fn locations(cfg: &Config) -> (PathBuf, PathBuf) {
     let name = &cfg.instrument.name;
     (
         super::path(&cfg.state.dir.join(name)),
@@ -30,7 +32,7 @@ pub fn locations(cfg: &Config) -> (PathBuf, PathBuf) {
 
 /// Opens the instance's history and brings it up to date with the result
 /// directories (so it always agrees with the files).
-pub fn open_current(cfg: &Config) -> Result<History, String> {
+pub(crate) fn open_current(cfg: &Config) -> Result<History, String> {
     let (db, results) = locations(cfg);
     if let Some(dir) = db.parent() {
         std::fs::create_dir_all(dir)
@@ -60,7 +62,7 @@ pub fn history(config_path: &Path, q: &HistoryQuery) -> ExitCode {
     };
     match open_current(&cfg).and_then(|h| report(&h, &cfg, q)) {
         Ok(text) => {
-            print!("{text}");
+            crate::out!("{text}");
             ExitCode::SUCCESS
         }
         Err(e) => {
@@ -83,7 +85,7 @@ pub fn reindex(config_path: &Path) -> ExitCode {
             for e in &done.unreadable {
                 eprintln!("freeformd: warning: not in the history: {e}");
             }
-            println!(
+            crate::outln!(
                 "{} results indexed from {} into {}",
                 done.added,
                 results.display(),
@@ -99,7 +101,7 @@ pub fn reindex(config_path: &Path) -> ExitCode {
 }
 
 /// The upper limit `[tolerance]` sets on a series, if any.
-pub fn limit_of(cfg: &Config, s: SeriesKey) -> Option<f64> {
+pub(crate) fn limit_of(cfg: &Config, s: SeriesKey) -> Option<f64> {
     cfg.tolerance.limit(CheckKey::Areal {
         component: s.component,
         parameter: s.parameter,
@@ -109,7 +111,10 @@ pub fn limit_of(cfg: &Config, s: SeriesKey) -> Option<f64> {
 
 /// The table of the last results and, for a series, its statistics.
 pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, String> {
-    let entries = h.last(q.last)?;
+    let entries = match &q.part {
+        Some(serial) => h.of_part(serial, q.last)?,
+        None => h.last(q.last)?,
+    };
     let mut out = String::new();
     let head = q.series.map(|s| {
         format!(
@@ -122,7 +127,7 @@ pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, Str
     });
     let _ = writeln!(
         out,
-        "{:<10} {:>6}  {:<24} {:<13} {:>8} {:>12}{}",
+        "{:<10} {:>6}  {:<24} {:<13} {:>8} {:>12}{}  part",
         "key",
         "grid",
         "ended",
@@ -160,13 +165,16 @@ fn row(e: &Entry, series: Option<SeriesKey>) -> String {
             number(s.parameter.unit(), v.map(|v| v.value))
         )
     });
+    let part = e.part.as_ref().map_or("-".to_string(), |p| {
+        format!("{} ({})", p.serial_str().unwrap_or("-"), p.source.as_str())
+    });
     let retired = if e.retired {
         "  retired: files deleted"
     } else {
         ""
     };
     format!(
-        "{:<10} {:>6}  {:<24} {:<13} {:>7.1}% {:>12}{}{retired}\n",
+        "{:<10} {:>6}  {:<24} {:<13} {:>7.1}% {:>12}{}  {part}{retired}\n",
         e.key,
         e.grid_id,
         e.ended,

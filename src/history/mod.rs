@@ -23,7 +23,8 @@ pub mod stats;
 use crate::areal::{Parameter, Unit};
 use crate::output::record::Record;
 use crate::pipeline::Warning;
-use crate::util::fs::visible_entries;
+use crate::protocol::part::{PartId, PartSource, Serial};
+use crate::util::fs::{move_aside, visible_entries};
 use crate::verdict::{Component, Status};
 use rusqlite::{params, Connection, OptionalExtension};
 use serde::Serialize;
@@ -31,9 +32,27 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// Bumped when the tables change: an older database is rebuilt (3 added
-/// `results.warnings`).
-const SCHEMA_VERSION: i64 = 3;
+/// Bumped when the tables change: an older database is rebuilt, except
+/// versions 2 and 3, which are migrated in place ([`MIGRATE_2_TO_3`],
+/// [`MIGRATE_3_TO_4`]): a rebuild would forget the retired results.
+const SCHEMA_VERSION: i64 = 4;
+
+/// Version 3 added the part (`part_serial`, `part_source`, indexed by
+/// serial). Results indexed under version 2 predate parts: NULL is right.
+const MIGRATE_2_TO_3: &str = "
+ALTER TABLE results ADD COLUMN part_serial TEXT;
+ALTER TABLE results ADD COLUMN part_source TEXT;
+CREATE INDEX IF NOT EXISTS results_by_part ON results (part_serial, ended);
+PRAGMA user_version = 3;
+";
+
+/// Version 4 added the verdict's warnings. Results indexed under version 3
+/// predate them (their result.json has no `verdict.warnings`): `[]` is
+/// what a reindex would store too.
+const MIGRATE_3_TO_4: &str = "
+ALTER TABLE results ADD COLUMN warnings TEXT NOT NULL DEFAULT '[]';
+PRAGMA user_version = 4;
+";
 
 const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS results (
@@ -49,10 +68,13 @@ CREATE TABLE IF NOT EXISTS results (
     fit_rms REAL,
     form_max_abs REAL,
     failure TEXT,
-    warnings TEXT NOT NULL DEFAULT '[]',
-    dir TEXT NOT NULL
+    dir TEXT NOT NULL,
+    part_serial TEXT,
+    part_source TEXT,
+    warnings TEXT NOT NULL DEFAULT '[]'
 );
 CREATE INDEX IF NOT EXISTS results_by_end ON results (ended, key);
+CREATE INDEX IF NOT EXISTS results_by_part ON results (part_serial, ended);
 CREATE TABLE IF NOT EXISTS params (
     key TEXT NOT NULL REFERENCES results (key) ON DELETE CASCADE,
     component TEXT NOT NULL,
@@ -83,8 +105,11 @@ pub struct Entry {
     pub coverage: f64,
     pub points: Option<usize>,
     pub fit_rms: Option<f64>,
-    pub form_max_abs: Option<f64>,
+    pub(crate) form_max_abs: Option<f64>,
     pub failure: Option<String>,
+    /// The part (result.json's `part`), absent when unknown.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub part: Option<PartId>,
     /// Retention deleted its directory: its values still count in trends
     /// and Cp/Cpk, but it has no files to show or link to.
     pub retired: bool,
@@ -140,21 +165,22 @@ impl History {
     /// version is emptied, to be rebuilt by [`History::catch_up`]. A file
     /// that is not an SQLite database (or a damaged one: a bad header, or
     /// any page `quick_check` refuses) is moved aside to
-    /// `history.sqlite.corrupt` and a new one started: the index is
+    /// `history.sqlite.corrupt` (`history.sqlite.2.corrupt` and on when
+    /// that is taken: a second damage keeps the first copy) and a new one
+    /// started: the index is
     /// derived data, the result directories hold everything.
     pub fn open(path: &Path) -> Result<History, String> {
         let cannot =
             |e: rusqlite::Error| format!("cannot open the result history {}: {e}", path.display());
         match open_once(path) {
             Err(e) if is_damage(&e) => {
-                let aside = path.with_extension("sqlite.corrupt");
-                tracing::warn!(path = %path.display(), moved_to = %aside.display(), error = %e, "the result history is damaged; rebuilding it from the result directories");
-                std::fs::rename(path, &aside).map_err(|e| {
+                let aside = move_aside(path, path, "corrupt").map_err(|e| {
                     format!(
                         "the result history {} is damaged and cannot be moved aside: {e}",
                         path.display()
                     )
                 })?;
+                tracing::warn!(path = %path.display(), moved_to = %aside.display(), error = %e, "the result history is damaged; rebuilding it from the result directories");
                 for side in ["-wal", "-shm"] {
                     let _ = std::fs::remove_file(format!("{}{side}", path.display()));
                 }
@@ -166,7 +192,7 @@ impl History {
 
     /// Indexes the record in the result directory `dir` (replacing an
     /// earlier entry of the same key), in one transaction.
-    pub fn index_dir(&mut self, dir: &Path) -> Result<(), String> {
+    pub(crate) fn index_dir(&mut self, dir: &Path) -> Result<(), String> {
         let record = Record::load(dir)?;
         let tx = self
             .conn
@@ -224,7 +250,7 @@ impl History {
     /// Marks the indexed result `key` as deleted by retention: its entry
     /// stays when its directory goes. Fails for a key not indexed (the
     /// caller then keeps the directory).
-    pub fn retire(&mut self, key: &str) -> Result<(), String> {
+    pub(crate) fn retire(&mut self, key: &str) -> Result<(), String> {
         if !self.contains(key)? {
             return Err(format!("the result {key} is not in the history"));
         }
@@ -235,7 +261,7 @@ impl History {
     }
 
     /// Whether retention deleted the directory of `key`.
-    pub fn is_retired(&self, key: &str) -> Result<bool, String> {
+    pub(crate) fn is_retired(&self, key: &str) -> Result<bool, String> {
         self.conn
             .query_row("SELECT 1 FROM retired WHERE key = ?1", [key], |_| Ok(()))
             .optional()
@@ -244,7 +270,7 @@ impl History {
     }
 
     /// How many indexed results retention deleted the directory of.
-    pub fn retired_count(&self) -> Result<usize, String> {
+    pub(crate) fn retired_count(&self) -> Result<usize, String> {
         self.conn
             .query_row(
                 "SELECT count(*) FROM retired JOIN results USING (key)",
@@ -290,6 +316,13 @@ impl History {
         Ok(entries)
     }
 
+    /// The newest `n` entries of the part `serial`, oldest first.
+    pub fn of_part(&self, serial: &str, n: usize) -> Result<Vec<Entry>, String> {
+        let mut entries = self.entries("part_serial = ?1", &serial, n)?;
+        self.attach_values(&mut entries)?;
+        Ok(entries)
+    }
+
     /// The entry of `key`, if indexed.
     pub fn get(&self, key: &str) -> Result<Option<Entry>, String> {
         let mut e = self.entries("key = ?1", &key, 1)?;
@@ -305,8 +338,9 @@ impl History {
     ) -> Result<Vec<Entry>, String> {
         let q = format!(
             "SELECT key, instrument, grid_id, device_id, started, ended, verdict, coverage,
-                    points, fit_rms, form_max_abs, failure, warnings,
-                    EXISTS (SELECT 1 FROM retired WHERE retired.key = newest.key)
+                    points, fit_rms, form_max_abs, failure,
+                    EXISTS (SELECT 1 FROM retired WHERE retired.key = newest.key),
+                    part_serial, part_source, warnings
              FROM (SELECT * FROM results WHERE {filter} ORDER BY ended DESC, key DESC LIMIT ?2)
                   AS newest
              ORDER BY ended, key"
@@ -399,7 +433,12 @@ fn open_once(path: &Path) -> rusqlite::Result<History> {
     conn.execute_batch("PRAGMA journal_mode = WAL; PRAGMA foreign_keys = ON;")?;
     check_pages(&conn)?;
     let version: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
-    if version != SCHEMA_VERSION {
+    if version == 2 || version == 3 {
+        if version == 2 {
+            conn.execute_batch(MIGRATE_2_TO_3)?;
+        }
+        conn.execute_batch(MIGRATE_3_TO_4)?;
+    } else if version != SCHEMA_VERSION {
         conn.execute_batch(&format!(
             "DROP TABLE IF EXISTS params; DROP TABLE IF EXISTS results;
              DROP TABLE IF EXISTS retired;
@@ -434,14 +473,30 @@ fn is_damage(e: &rusqlite::Error) -> bool {
     matches!(e.sqlite_error_code(), Some(NotADatabase | DatabaseCorrupt))
 }
 
-/// The result directories below `results_dir` that hold a record, by key.
+/// The result directories below `results_dir` that hold a record, by key:
+/// directories and records reached without a link (a link in the results
+/// tree indexes nothing).
 fn result_dirs(results_dir: &Path) -> Vec<(String, PathBuf)> {
     visible_entries(results_dir)
         .unwrap_or_default()
         .into_iter()
-        .filter(|d| d.join("result.json").exists() || d.join("failure.json").exists())
+        .filter(|d| std::fs::symlink_metadata(d).is_ok_and(|m| m.is_dir()))
+        .filter(|d| has_plain_record(d))
         .filter_map(|d| Some((d.file_name()?.to_str()?.to_string(), d)))
         .collect()
+}
+
+/// Whether the record [`Record::load`] reads in `dir` (`result.json`, else
+/// `failure.json`) is a regular file, not a link.
+fn has_plain_record(dir: &Path) -> bool {
+    for name in ["result.json", "failure.json"] {
+        match std::fs::symlink_metadata(dir.join(name)) {
+            Ok(m) => return m.is_file(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(_) => return false,
+        }
+    }
+    false
 }
 
 fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::Result<()> {
@@ -464,8 +519,9 @@ fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::
     tx.execute("DELETE FROM retired WHERE key = ?1", [&key])?;
     tx.execute(
         "INSERT INTO results (key, instrument, grid_id, device_id, started, ended, verdict,
-                              coverage, points, fit_rms, form_max_abs, failure, warnings, dir)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
+                              coverage, points, fit_rms, form_max_abs, failure, dir,
+                              part_serial, part_source, warnings)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16)",
         params![
             key,
             grid.map_or("", |g| g.instrument.as_str()),
@@ -479,8 +535,10 @@ fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::
             fit_rms,
             form,
             failure,
-            serde_json::to_string(&record.verdict().warnings).unwrap_or_else(|_| "[]".into()),
             dir.display().to_string(),
+            record.part().and_then(|p| p.serial_str()),
+            record.part().map(|p| p.source.as_str()),
+            serde_json::to_string(&record.verdict().warnings).unwrap_or_else(|_| "[]".into()),
         ],
     )?;
     let Record::Result(r) = record else {
@@ -529,12 +587,22 @@ fn entry_of_row(r: &rusqlite::Row) -> rusqlite::Result<Entry> {
         fit_rms: r.get(9)?,
         form_max_abs: r.get(10)?,
         failure: r.get(11)?,
+        retired: r.get(12)?,
+        part: part_of(r.get(13)?, r.get(14)?),
         // Written by `insert` from typed warnings; unreadable text (a
         // hand-edited database) is no warnings rather than no page.
-        warnings: serde_json::from_str(&r.get::<_, String>(12)?).unwrap_or_default(),
-        retired: r.get(13)?,
+        warnings: serde_json::from_str(&r.get::<_, String>(15)?).unwrap_or_default(),
         values: Vec::new(),
     })
+}
+
+/// The part of a row (`None` for a source this version does not know).
+fn part_of(serial: Option<String>, source: Option<String>) -> Option<PartId> {
+    let source = PartSource::ALL
+        .into_iter()
+        .find(|s| Some(s.as_str()) == source.as_deref())?;
+    let serial = serial.and_then(|s| Serial::parse(&s, "the history").ok());
+    Some(PartId::new(serial, source))
 }
 
 /// A row of `params`; `None` for a name this version does not know.
@@ -563,7 +631,7 @@ pub fn parameter_named(s: &str) -> Option<Parameter> {
     Parameter::ALL.into_iter().find(|p| p.as_str() == s)
 }
 
-pub fn component_named(s: &str) -> Option<Component> {
+pub(crate) fn component_named(s: &str) -> Option<Component> {
     [Component::Roughness, Component::Waviness]
         .into_iter()
         .find(|c| c.as_str() == s)

@@ -14,12 +14,12 @@ use serde::Serialize;
 
 /// Mean, spread and capability of a series of values.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Capability {
+pub(crate) struct Capability {
     pub n: usize,
     pub mean: f64,
     /// Sample standard deviation; `None` below two values.
     pub sigma: Option<f64>,
-    pub lsl: f64,
+    pub(crate) lsl: f64,
     pub usl: Option<f64>,
     pub cp: Option<f64>,
     pub cpk: Option<f64>,
@@ -27,11 +27,11 @@ pub struct Capability {
 
 /// The lower specification limit of every limited parameter: 0, the
 /// natural bound of a length.
-pub const LSL: f64 = 0.0;
+pub(crate) const LSL: f64 = 0.0;
 
 /// The statistics of `values` against the upper limit `usl` (if any);
 /// `None` for an empty series.
-pub fn capability(values: &[f64], usl: Option<f64>) -> Option<Capability> {
+pub(crate) fn capability(values: &[f64], usl: Option<f64>) -> Option<Capability> {
     let n = values.len();
     if n == 0 {
         return None;

@@ -13,13 +13,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
-pub const STATUS_SCHEMA: &str = "freeformd.http-status/1";
-pub const RESULTS_SCHEMA: &str = "freeformd.http-results/1";
-pub const TRENDS_SCHEMA: &str = "freeformd.http-trends/1";
+pub(crate) const STATUS_SCHEMA: &str = "freeformd.http-status/1";
+pub(crate) const RESULTS_SCHEMA: &str = "freeformd.http-results/1";
+pub(crate) const TRENDS_SCHEMA: &str = "freeformd.http-trends/1";
 
 /// `/api/status`: what the daemon is doing now.
 #[derive(Clone, Debug, Serialize)]
-pub struct StatusView {
+pub(crate) struct StatusView {
     pub schema: &'static str,
     pub instrument: String,
     pub state: DaemonState,
@@ -31,7 +31,7 @@ pub struct StatusView {
     pub sinks: BTreeMap<String, SinkState>,
     /// The state and output file systems over 90 % full.
     pub disk_warnings: Vec<DiskWarning>,
-    pub trend_parts: usize,
+    pub(crate) trend_parts: usize,
 }
 
 impl StatusView {
@@ -52,25 +52,58 @@ impl StatusView {
     }
 }
 
-/// `/api/results?last=N`: the newest N indexed results, oldest first.
+/// `/api/results?last=N[&part=SERIAL]`: the newest N indexed results (of
+/// that part), oldest first.
 #[derive(Clone, Debug, Serialize)]
-pub struct ResultsView {
+pub(crate) struct ResultsView {
     pub schema: &'static str,
     /// Results in the history.
     pub total: usize,
     /// Of those, the ones whose directories `[retention]` deleted: they
     /// count in trends and Cp/Cpk, and have no files (`retired` entries).
     pub retired: usize,
-    pub results: Vec<Entry>,
+    pub results: Vec<EntryView>,
+}
+
+/// One entry of `/api/results`: the history's, and the files its
+/// directory holds (what the page's files column links; absent for a
+/// retired result, whose directory is gone).
+#[derive(Clone, Debug, Serialize)]
+pub(crate) struct EntryView {
+    #[serde(flatten)]
+    pub entry: Entry,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub files: Option<Files>,
 }
 
 impl ResultsView {
-    pub fn of(h: &History, last: usize) -> Result<ResultsView, String> {
+    /// The newest `last` results, or of those of the part `part`, with
+    /// the files of each in `results_dir`.
+    pub fn of(
+        h: &History,
+        last: usize,
+        part: Option<&str>,
+        results_dir: &Path,
+        cfg: &Config,
+    ) -> Result<ResultsView, String> {
+        let entries = match part {
+            Some(serial) => h.of_part(serial, last)?,
+            None => h.last(last)?,
+        };
         Ok(ResultsView {
             schema: RESULTS_SCHEMA,
             total: h.count()?,
             retired: h.retired_count()?,
-            results: h.last(last)?,
+            results: entries
+                .into_iter()
+                .map(|entry| EntryView {
+                    files: match entry.retired {
+                        true => None,
+                        false => result_dir(results_dir, &entry.key).map(|d| files_of(&d, cfg)),
+                    },
+                    entry,
+                })
+                .collect(),
         })
     }
 }
@@ -106,29 +139,33 @@ impl Missing {
     }
 }
 
-/// One point of a trend: the part's key and the value (mm).
+/// One point of a trend: the part's key and the value (in the trend's
+/// `unit`).
 #[derive(Clone, Debug, Serialize)]
-pub struct TrendPoint {
+pub(crate) struct TrendPoint {
     pub key: String,
     pub value: f64,
 }
 
 /// One parameter's series with its limit and statistics.
 #[derive(Clone, Debug, Serialize)]
-pub struct Trend {
+pub(crate) struct Trend {
     pub component: Component,
     pub parameter: crate::areal::Parameter,
     pub cutoff_mm: f64,
     /// Upper limit from `[tolerance]`; the lower one is 0.
     pub limit: Option<f64>,
     pub points: Vec<TrendPoint>,
-    pub capability: Option<Capability>,
+    pub(crate) capability: Option<Capability>,
+    /// The unit of the values, the limit and the statistics (the page
+    /// scales and labels by it).
+    pub unit: crate::areal::Unit,
 }
 
 /// `/api/trends?last=N`: every limited parameter (or, without limits,
 /// roughness Sq at each cut-off) over the newest N parts.
 #[derive(Clone, Debug, Serialize)]
-pub struct TrendsView {
+pub(crate) struct TrendsView {
     pub schema: &'static str,
     pub trends: Vec<Trend>,
 }
@@ -151,6 +188,7 @@ impl TrendsView {
                 limit,
                 capability: capability(&values, limit),
                 points,
+                unit: s.parameter.unit(),
             });
         }
         Ok(TrendsView {
@@ -193,28 +231,59 @@ fn trend_series(h: &History, cfg: &Config) -> Result<Vec<SeriesKey>, String> {
 }
 
 /// The result directory of `key` below `results_dir`, only when `key` is
-/// the name of one of its entries (so no path can lead elsewhere).
+/// the name of one of its entries (so no path can lead elsewhere) and that
+/// entry is a directory itself, not a link to one.
 pub fn result_dir(results_dir: &Path, key: &str) -> Option<PathBuf> {
     crate::util::fs::visible_entries(results_dir)
         .ok()?
         .into_iter()
-        .find(|d| d.file_name().is_some_and(|n| n == key) && d.is_dir())
+        .find(|d| {
+            d.file_name().is_some_and(|n| n == key)
+                && std::fs::symlink_metadata(d).is_ok_and(|m| m.is_dir())
+        })
+}
+
+/// The bytes of the file `name` of a result directory, read only when it
+/// is a regular file reached without a link (`O_NOFOLLOW`, then `fstat`
+/// of what was opened): a link in the results tree serves nothing.
+pub fn read_result_file(dir: &Path, name: &str) -> std::io::Result<Vec<u8>> {
+    use rustix::fs::{open, Mode, OFlags};
+    use std::io::Read;
+    let flags = OFlags::RDONLY | OFlags::NOFOLLOW | OFlags::NONBLOCK | OFlags::CLOEXEC;
+    let mut file = std::fs::File::from(open(dir.join(name), flags, Mode::empty()).map_err(
+        |e| match e {
+            rustix::io::Errno::LOOP => std::io::Error::other("a link, not a file of the result"),
+            e => e.into(),
+        },
+    )?);
+    if !file.metadata()?.is_file() {
+        return Err(std::io::Error::other("not a regular file"));
+    }
+    let mut bytes = Vec::new();
+    file.read_to_end(&mut bytes)?;
+    Ok(bytes)
 }
 
 /// `/api/results/<key>`: the result's summary (`freeformd.result/2`) with
 /// its checks and files.
-pub fn summary_of(dir: &Path, key: &str, cfg: &Config) -> Result<Summary, String> {
+pub(crate) fn summary_of(dir: &Path, key: &str, cfg: &Config) -> Result<Summary, String> {
+    for name in [crate::config::RESULT_JSON, crate::config::FAILURE_JSON] {
+        let link = std::fs::symlink_metadata(dir.join(name)).is_ok_and(|m| m.is_symlink());
+        if link {
+            return Err(format!("{key}/{name} is a link, not a record: not read"));
+        }
+    }
     let record = Record::load(dir)?;
     Ok(Summary::new(&record, key, files_of(dir, cfg)))
 }
 
 /// The files of the result in `dir` that `cfg`'s formats name: what the
 /// page links to and the only files served.
-pub fn files_of(dir: &Path, cfg: &Config) -> Files {
+pub(crate) fn files_of(dir: &Path, cfg: &Config) -> Files {
     Files::of(dir, cfg)
 }
 
 /// Whether `name` is one of the files a result's page links to.
-pub fn is_listed(files: &Files, name: &str) -> bool {
+pub(crate) fn is_listed(files: &Files, name: &str) -> bool {
     files.names().any(|n| n == name)
 }

@@ -7,6 +7,11 @@
 //! into the binary (no CDN: shop-floor networks are often offline); it
 //! polls `/api/status` and draws its trend charts as inline SVG.
 //!
+//! Bounds (`limits`): a connection limit held below the descriptor limit,
+//! a header timeout, an idle timeout and a body limit, all before any
+//! token is checked, so that no one can starve the acquisition of
+//! descriptors by opening connections.
+//!
 //! Access: on a loopback address anyone on the machine may read; on any
 //! other address the configuration must name a token, and every request
 //! but `/login` needs it, as `Authorization: Bearer <token>` or the cookie
@@ -15,6 +20,7 @@
 //! request path reaches anything else.
 
 pub mod api;
+pub mod limits;
 pub mod metrics;
 
 use crate::config::{Config, HttpConfig};
@@ -51,8 +57,8 @@ struct App {
     trend_parts: usize,
 }
 
-/// Binds `cfg.listen` and serves on a thread of its own; returns the bound
-/// address.
+/// Binds `cfg.listen` and serves on a thread of its own, under
+/// [`limits::Limits`]; returns the bound address.
 pub fn start(
     cfg: &HttpConfig,
     shared: Arc<Shared>,
@@ -69,6 +75,15 @@ pub fn start(
         .and_then(|l| l.set_nonblocking(true).map(|_| l))
         .map_err(|e| format!("cannot listen on {addr}: {e}"))?;
     let bound = listener.local_addr().map_err(|e| e.to_string())?;
+    let plc = shared
+        .config()
+        .plc
+        .as_ref()
+        .map_or(0, |p| p.max_connections + 1);
+    let (limits, lowered) = limits::Limits::of(cfg, limits::soft_nofile(), plc);
+    if let Some(why) = lowered {
+        tracing::warn!("{why}");
+    }
     let app = App {
         shared,
         history: Arc::new(Mutex::new(history)),
@@ -81,13 +96,13 @@ pub fn start(
         .name("http".into())
         .spawn(move || {
             let _in = span.enter();
-            serve(listener, app);
+            serve(listener, app, limits);
         })
         .map_err(|e| format!("cannot start the web server thread: {e}"))?;
     Ok(bound)
 }
 
-fn serve(listener: std::net::TcpListener, app: App) {
+fn serve(listener: std::net::TcpListener, app: App, limits: limits::Limits) {
     let rt = match crate::util::rt::current_thread("the web server") {
         Ok(rt) => rt,
         Err(e) => {
@@ -97,25 +112,16 @@ fn serve(listener: std::net::TcpListener, app: App) {
     };
     let shared = app.shared.clone();
     rt.block_on(async move {
-        let listener = match tokio::net::TcpListener::from_std(listener) {
-            Ok(l) => l,
-            Err(e) => return tracing::error!(error = %e, "the web server cannot listen"),
-        };
-        let stop = async move {
-            while !shared.sinks_stop.load(std::sync::atomic::Ordering::SeqCst) {
-                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        match tokio::net::TcpListener::from_std(listener) {
+            Ok(l) => {
+                limits::accept_loop(l, router(app, limits.max_body_bytes), limits, shared).await
             }
-        };
-        if let Err(e) = axum::serve(listener, router(app))
-            .with_graceful_shutdown(stop)
-            .await
-        {
-            tracing::error!(error = %e, "the web server stopped");
+            Err(e) => tracing::error!(error = %e, "the web server cannot listen"),
         }
     });
 }
 
-fn router(app: App) -> Router {
+fn router(app: App, max_body_bytes: u64) -> Router {
     Router::new()
         .route(
             "/",
@@ -131,12 +137,16 @@ fn router(app: App) -> Router {
         )
         .route("/api/status", get(status))
         .route("/api/results", get(results))
+        .route("/api/measure", axum::routing::post(measure))
         .route("/api/results/{key}", get(result))
         .route("/api/results/{key}/files/{name}", get(file))
         .route("/api/trends", get(trends))
         .route("/metrics", get(metrics_page))
         .layer(axum::middleware::from_fn_with_state(app.clone(), authorise))
         .route("/login", get(login))
+        .layer(axum::middleware::from_fn(move |req, next| {
+            limits::limit_body(max_body_bytes, req, next)
+        }))
         .with_state(app)
 }
 
@@ -223,6 +233,62 @@ struct LastQuery {
     last: Option<usize>,
 }
 
+#[derive(Deserialize)]
+struct ResultsQuery {
+    last: Option<usize>,
+    part: Option<String>,
+}
+
+/// The body of `POST /api/measure`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MeasureBody {
+    part: Option<String>,
+}
+
+/// `POST /api/measure` `{"part": "SERIAL"}` (or an empty body): 202 when
+/// the daemon takes the trigger, 409 while it is busy or when it is not
+/// triggered this way, 400 for a body or serial it cannot take.
+async fn measure(State(app): State<App>, body: axum::body::Bytes) -> Response {
+    use crate::protocol::part::{PartId, PartSource, Serial};
+    use crate::runtime::TriggerRefusal;
+    let body: MeasureBody = if body.iter().all(u8::is_ascii_whitespace) {
+        MeasureBody { part: None }
+    } else {
+        match serde_json::from_slice(&body) {
+            Ok(b) => b,
+            Err(e) => {
+                return refuse(
+                    StatusCode::BAD_REQUEST,
+                    format!("the body is not {{\"part\": \"SERIAL\"}}: {e}"),
+                )
+            }
+        }
+    };
+    let serial = match body
+        .part
+        .as_deref()
+        .map(|s| Serial::parse(s, "POST /api/measure"))
+    {
+        None => None,
+        Some(Ok(s)) => Some(s),
+        Some(Err(e)) => return refuse(StatusCode::BAD_REQUEST, e),
+    };
+    let part = PartId::new(serial, PartSource::Http);
+    let shown = part.serial_str().unwrap_or("no serial").to_string();
+    match app.shared.triggers.offer(part) {
+        Ok(()) => (
+            StatusCode::ACCEPTED,
+            Json(serde_json::json!({"accepted": true, "part": shown})),
+        )
+            .into_response(),
+        Err(TriggerRefusal::Busy(m) | TriggerRefusal::NotAccepted(m)) => {
+            tracing::warn!(reason = %m, "trigger refused (POST /api/measure)");
+            refuse(StatusCode::CONFLICT, m)
+        }
+    }
+}
+
 /// Runs `f` on the history off the runtime's thread. The handlers only
 /// read, so a lock poisoned by a panic in one of them leaves a connection
 /// with nothing half-written: the next request uses it again rather than
@@ -247,9 +313,15 @@ async fn with_history<T: Send + 'static>(
     }
 }
 
-async fn results(State(app): State<App>, Query(q): Query<LastQuery>) -> Response {
+async fn results(State(app): State<App>, Query(q): Query<ResultsQuery>) -> Response {
     let last = q.last.unwrap_or(50).min(MAX_LAST);
-    match with_history(&app, move |h, _| api::ResultsView::of(h, last)).await {
+    let part = q.part;
+    let results_dir = app.results_dir.clone();
+    match with_history(&app, move |h, cfg| {
+        api::ResultsView::of(h, last, part.as_deref(), &results_dir, cfg)
+    })
+    .await
+    {
         Ok(v) => Json(v).into_response(),
         Err(r) => r,
     }
@@ -284,8 +356,8 @@ async fn file(State(app): State<App>, UrlPath((key, name)): UrlPath<(String, Str
             format!("result {key} has no file {name:?}"),
         );
     }
-    let path = dir.join(&name);
-    match tokio::task::spawn_blocking(move || std::fs::read(path)).await {
+    let file = name.clone();
+    match tokio::task::spawn_blocking(move || api::read_result_file(&dir, &file)).await {
         Ok(Ok(bytes)) => ([(header::CONTENT_TYPE, content_type(&name))], bytes).into_response(),
         Ok(Err(e)) => refuse(StatusCode::NOT_FOUND, format!("{name}: {e}")),
         Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),

@@ -16,7 +16,9 @@
 //!   instrument) and `K2402` gage description (its device id);
 //! - one value line: per characteristic `value 0x14 attribute 0x14
 //!   date/time`, characteristics separated by 0x0F; attribute 0 (valid), or
-//!   255 with no value for a parameter that could not be evaluated;
+//!   255 with no value for a parameter that could not be evaluated, and 255
+//!   with its value for one the verdict could not judge (a warning said the
+//!   filter is invalid at that cut-off's lattice: `verdict.warnings`);
 //!   date/time `DD.MM.YYYY/HH:MM:SS` in UTC, the grid's end (`process`: the
 //!   time of processing);
 //! - then `K0014/i` part ident (the result's key: the grid id, or
@@ -33,11 +35,11 @@ use crate::verdict::{CheckKey, Component, Tolerance};
 use std::fmt::Write as _;
 
 /// Separates the characteristics of a value line.
-pub const VALUE_SEPARATOR: char = '\u{0f}';
+pub(crate) const VALUE_SEPARATOR: char = '\u{0f}';
 /// Separates the fields of one value.
-pub const FIELD_SEPARATOR: char = '\u{14}';
+pub(crate) const FIELD_SEPARATOR: char = '\u{14}';
 /// Decimal places Q-DAS shows (K2022): six in mm are 1 nm.
-pub const DECIMAL_PLACES: u32 = 6;
+pub(crate) const DECIMAL_PLACES: u32 = 6;
 
 /// One characteristic of a DFQ, as written.
 #[derive(Clone, Debug, PartialEq)]
@@ -45,14 +47,20 @@ pub struct Characteristic {
     pub key: CheckKey,
     pub number: String,
     pub description: String,
-    pub upper_limit: Option<f64>,
+    pub(crate) upper_limit: Option<f64>,
     pub unit: Option<&'static str>,
     /// `None`: not evaluated (attribute 255).
     pub value: Option<f64>,
+    /// The value is there but the verdict could not judge it: a warning
+    /// said the filter is invalid at the lattice of its cut-off
+    /// ([`crate::verdict::Verdict::unjudged_cutoffs`]). Written with
+    /// attribute 255 like a value that could not be evaluated, so SPC
+    /// programs leave it out of their statistics.
+    pub(crate) unjudged: bool,
 }
 
 /// The value `key` has in `r`.
-pub fn value_of(r: &ResultRecord, key: CheckKey) -> Option<f64> {
+pub(crate) fn value_of(r: &ResultRecord, key: CheckKey) -> Option<f64> {
     let v = match key {
         CheckKey::FormMaxAbs => Some(r.fit.max_abs),
         CheckKey::FitRms => Some(r.fit.rms),
@@ -81,6 +89,7 @@ pub fn characteristics(
     tolerance: &Tolerance,
     cutoffs: &[f64],
 ) -> Vec<Characteristic> {
+    let unjudged = r.verdict.unjudged_cutoffs(tolerance);
     cfg.keys(tolerance, cutoffs)
         .into_iter()
         .map(|key| Characteristic {
@@ -93,12 +102,16 @@ pub fn characteristics(
                 _ => Some("mm"),
             },
             value: value_of(r, key),
+            unjudged: match key {
+                CheckKey::Areal { cutoff_mm, .. } => unjudged.contains(&cutoff_mm),
+                CheckKey::FormMaxAbs | CheckKey::FitRms => false,
+            },
         })
         .collect()
 }
 
 /// `DD.MM.YYYY/HH:MM:SS` of an ISO 8601 UTC time (`YYYY-MM-DDTHH:MM:SS…`).
-pub fn date_time(iso: &str) -> Option<String> {
+pub(crate) fn date_time(iso: &str) -> Option<String> {
     let b = iso.as_bytes();
     let digits = |r: std::ops::Range<usize>| {
         iso.get(r.clone())
@@ -137,7 +150,7 @@ pub struct Part<'a> {
     /// When the part was measured, `DD.MM.YYYY/HH:MM:SS`.
     pub when: String,
     /// K0014: the result's key (daemon only).
-    pub part_id: Option<&'a str>,
+    pub(crate) part_id: Option<&'a str>,
     /// K2401/K2402: instrument name and device id (daemon only).
     pub instrument: Option<(&'a str, &'a str)>,
 }
@@ -176,6 +189,7 @@ pub fn dfq(cfg: &AqdefConfig, chars: &[Characteristic], part: &Part) -> Vec<u8> 
             values.push(VALUE_SEPARATOR);
         }
         let (v, attribute) = match c.value {
+            Some(v) if c.unjudged => (v.to_string(), 255),
             Some(v) => (v.to_string(), 0),
             None => (String::new(), 255),
         };
@@ -223,6 +237,7 @@ mod tests {
                 upper_limit: Some(0.01),
                 unit: Some("mm"),
                 value: Some(0.00123),
+                unjudged: false,
             },
             Characteristic {
                 key: CheckKey::FormMaxAbs,
@@ -231,6 +246,7 @@ mod tests {
                 upper_limit: None,
                 unit: Some("mm"),
                 value: None,
+                unjudged: false,
             },
         ];
         let part = Part {

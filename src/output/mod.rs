@@ -28,6 +28,9 @@ pub struct Job<'a> {
     pub coverage: f64,
     /// The daemon's identity of the grid; `None` for `freeformd process`.
     pub grid: Option<GridInfo>,
+    /// The part measured (a trigger's, a device's or a file name's serial;
+    /// `process --part`); `None`: result.json has no `part`.
+    pub part: Option<crate::protocol::part::PartId>,
     /// Time spent reading the input (ms).
     pub read_ms: f64,
     /// When the job began: `timings_ms.total` is measured from here.
@@ -50,7 +53,7 @@ pub struct Written {
 
 /// A file that could not be written.
 #[derive(Debug)]
-pub struct WriteError {
+pub(crate) struct WriteError {
     pub file: String,
     pub error: std::io::Error,
 }
@@ -74,12 +77,13 @@ fn io(file: &str) -> impl FnOnce(std::io::Error) -> WriteError + '_ {
 /// [`Writer::ResultDir`] writes that `cfg` asks for, in the order of
 /// [`OutputFormat::ALL`] (points.csv, the figures if enabled, result.json,
 /// the QIF document and the AQDEF file if configured).
-pub fn write_result_dir(dir: &Path, job: Job<'_>) -> Result<Written, WriteError> {
+pub(crate) fn write_result_dir(dir: &Path, job: Job<'_>) -> Result<Written, WriteError> {
     let p = job.processed;
     let cfg = job.cfg;
     let verdict = crate::verdict::judge(p, job.coverage, &cfg.tolerance);
     let mut record = ResultRecord::new(p, cfg, &job.input, &verdict, job.read_ms, 0.0);
     record.grid = job.grid;
+    record.part = job.part;
     let mut writing = Writing {
         dir,
         p,
@@ -170,7 +174,7 @@ impl Writing<'_> {
 /// Whether `name` is a file [`write_result_dir`] writes with `cfg` (the
 /// configured QIF and AQDEF names included, the figures whether enabled or
 /// not): what an earlier run of `freeformd process --out` left.
-pub fn is_own_file(name: &str, cfg: &Config) -> bool {
+pub(crate) fn is_own_file(name: &str, cfg: &Config) -> bool {
     OutputFormat::ALL
         .into_iter()
         .any(|f| f.writer() == Writer::ResultDir && f.names(name, cfg))
@@ -241,7 +245,7 @@ fn swap_into_place(tmp: &Path, out: &Path, old: &Path) -> std::io::Result<()> {
 }
 
 /// Writes the QIF document of `record` as `dir/file`.
-pub fn write_qif(
+pub(crate) fn write_qif(
     dir: &Path,
     file: &str,
     record: &ResultRecord,
@@ -255,7 +259,7 @@ pub fn write_qif(
 
 /// Writes the AQDEF file of `record` into `dir` (its name is the result's
 /// key), as `[aqdef] file`; nothing without `[aqdef]`.
-pub fn write_dfq(dir: &Path, record: &ResultRecord, cfg: &Config) -> Result<(), WriteError> {
+pub(crate) fn write_dfq(dir: &Path, record: &ResultRecord, cfg: &Config) -> Result<(), WriteError> {
     let Some(a) = &cfg.aqdef else {
         return Ok(());
     };
@@ -271,7 +275,12 @@ pub fn write_dfq(dir: &Path, record: &ResultRecord, cfg: &Config) -> Result<(), 
         .unwrap_or_default();
     let part = aqdef::Part {
         when,
-        part_id: g.map(|_| key.as_str()),
+        // The part's serial when one is known, the result's key otherwise.
+        part_id: record
+            .part
+            .as_ref()
+            .and_then(|p| p.serial_str())
+            .or(g.map(|_| key.as_str())),
         instrument: g.map(|g| (g.instrument.as_str(), g.device_id.as_str())),
     };
     let bytes = aqdef::dfq(a, &chars, &part);

@@ -57,7 +57,7 @@ fn ensure_font(path: &Path) -> Result<(), String> {
 
 /// Text for the figure titles, and which formats to write.
 #[derive(Clone, Debug)]
-pub struct Labels {
+pub(crate) struct Labels {
     pub instrument: String,
     pub grid: String,
     pub verdict: String,
@@ -672,7 +672,7 @@ fn cutoff_fields(p: &Processed, f: &FilterOutcome, head: &str) -> [Field; 2] {
 
 /// Writes `residual`, `smooth_λ` / `rough_λ` per cut-off and `surface_3d`
 /// into `dir`. Returns the files written.
-pub fn write_plots(
+pub(crate) fn write_plots(
     dir: &Path,
     p: &Processed,
     labels: &Labels,

@@ -47,7 +47,7 @@ use crate::pipeline::Processed;
 use crate::verdict::{CheckKey, Component, Status, Tolerance, Verdict};
 use std::fmt::Write;
 
-pub const NAMESPACE: &str = "http://qifstandards.org/xsd/qif3";
+pub(crate) const NAMESPACE: &str = "http://qifstandards.org/xsd/qif3";
 
 /// The QIF element family a characteristic is written as.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -239,11 +239,13 @@ struct Ids {
     fmeas: u32,
     pset: u32,
     cmeas: Vec<u32>,
+    /// The ActualComponent of a part with a serial (the last id).
+    component: Option<u32>,
     id_max: u32,
 }
 
 impl Ids {
-    fn new(n: usize, with_device: bool) -> Ids {
+    fn new(n: usize, with_device: bool, with_component: bool) -> Ids {
         let mut next = 0u32;
         let mut id = || {
             next += 1;
@@ -257,6 +259,7 @@ impl Ids {
         let citems: Vec<u32> = (0..n).map(|_| id()).collect();
         let (results_id, fmeas, pset) = (id(), id(), id());
         let cmeas: Vec<u32> = (0..n).map(|_| id()).collect();
+        let component = with_component.then(&mut id);
         Ids {
             standard,
             software,
@@ -271,6 +274,7 @@ impl Ids {
             fmeas,
             pset,
             cmeas,
+            component,
             id_max: next,
         }
     }
@@ -296,6 +300,11 @@ struct About<'a> {
     sha: &'a str,
     overall: &'static str,
     reason: Option<&'a str>,
+    /// The verdict's warnings: a note each (`AttributeStr` "freeformd
+    /// warning") on the measurement results.
+    warnings: &'a [crate::pipeline::Warning],
+    /// The part's serial: `ActualComponent/SerialNumber`.
+    serial: Option<&'a str>,
 }
 
 impl<'a> About<'a> {
@@ -313,6 +322,8 @@ impl<'a> About<'a> {
                 Status::NotEvaluated => "NOT_CALCULATED",
             },
             reason: verdict.reason.as_deref(),
+            warnings: &verdict.warnings,
+            serial: r.part.as_ref().and_then(|p| p.serial_str()),
         }
     }
 
@@ -329,7 +340,7 @@ impl<'a> About<'a> {
 pub fn document(r: &ResultRecord, verdict: &Verdict, p: &Processed, tol: &Tolerance) -> String {
     let chars = characteristics(r, verdict, tol);
     let about = About::of(r, verdict);
-    let ids = Ids::new(chars.len(), about.grid.is_some());
+    let ids = Ids::new(chars.len(), about.grid.is_some(), about.serial.is_some());
     let mut x = String::with_capacity(4000 + chars.len() * 1500 + p.points.len() * 130);
     header(&mut x, &ids, &about);
     features(&mut x, &ids, &about);
@@ -485,11 +496,28 @@ fn results(x: &mut String, ids: &Ids, about: &About, chars: &[Characteristic], p
         x,
         "  <Results>\n    <MeasurementResultsSet n=\"1\">\n      <MeasurementResults id=\"{results_id}\">"
     );
+    // The notes on the results: why they were not evaluated, and every
+    // warning (QIF has no warning element; an attribute is its note).
+    let mut notes: Vec<String> = Vec::new();
     if let Some(reason) = about.reason {
+        notes.push(format!(
+            "          <AttributeStr name=\"freeformd verdict\" value=\"NOT_EVALUATED: {}\"/>",
+            esc(reason)
+        ));
+    }
+    for w in about.warnings {
+        notes.push(format!(
+            "          <AttributeStr name=\"freeformd warning\" value=\"{}: {}\"/>",
+            w.kind.as_str(),
+            esc(&w.message)
+        ));
+    }
+    if !notes.is_empty() {
         let _ = writeln!(
             x,
-            "        <Attributes n=\"1\">\n          <AttributeStr name=\"freeformd verdict\" value=\"NOT_EVALUATED: {}\"/>\n        </Attributes>",
-            esc(reason)
+            "        <Attributes n=\"{}\">\n{}\n        </Attributes>",
+            notes.len(),
+            notes.join("\n")
         );
     }
     x.push_str("        <InspectionTraceability>\n");
@@ -687,7 +715,18 @@ fn measurements(x: &mut String, ids: &Ids, about: &About, chars: &[Characteristi
     }
     let _ = writeln!(
         x,
-        "          </CharacteristicMeasurements>\n        </MeasuredCharacteristics>\n        <InspectionStatus>\n          <InspectionStatusEnum>{overall}</InspectionStatusEnum>\n        </InspectionStatus>\n      </MeasurementResults>\n    </MeasurementResultsSet>\n  </Results>\n</QIFDocument>"
+        "          </CharacteristicMeasurements>\n        </MeasuredCharacteristics>\n        <InspectionStatus>\n          <InspectionStatusEnum>{overall}</InspectionStatusEnum>\n        </InspectionStatus>"
+    );
+    let (Some(id), Some(serial)) = (ids.component, about.serial) else {
+        x.push_str("      </MeasurementResults>\n    </MeasurementResultsSet>\n  </Results>\n</QIFDocument>\n");
+        return;
+    };
+    // The part measured, by its serial (QIFResults: ActualComponentIds
+    // of the results, the component in ActualComponentSets).
+    let _ = writeln!(
+        x,
+        "        <ActualComponentIds n=\"1\">\n          <Id>{id}</Id>\n        </ActualComponentIds>\n      </MeasurementResults>\n    </MeasurementResultsSet>\n    <ActualComponentSets n=\"1\">\n      <ActualComponentSet n=\"1\">\n        <ActualComponent id=\"{id}\">\n          <SerialNumber>{}</SerialNumber>\n          <Status>\n            <InspectionStatusEnum>{overall}</InspectionStatusEnum>\n          </Status>\n        </ActualComponent>\n      </ActualComponentSet>\n    </ActualComponentSets>\n  </Results>\n</QIFDocument>",
+        esc(serial)
     );
 }
 

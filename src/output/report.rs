@@ -3,13 +3,17 @@
 //! Numbers are written with Rust's shortest round-trip formatting, so every
 //! f64 in a file parses back to the same bits.
 
-use super::record::{AlignmentRecord, ControlPointsRule, ResultRecord, SurfaceRecord};
+use super::record::{
+    AlignmentRecord, ControlPointsRule, ReferenceRecord, ResultRecord, SurfaceRecord,
+};
+use crate::areal::Unit;
 use crate::pipeline::Processed;
+use crate::verdict::CheckKey;
 use std::fmt::Write as _;
 
 /// Column label of a cut-off: the shortest decimal that round-trips
 /// (`0.8` → `0.8`, `8.0` → `8`).
-pub fn cutoff_label(c: f64) -> String {
+pub(crate) fn cutoff_label(c: f64) -> String {
     format!("{c}")
 }
 
@@ -17,7 +21,7 @@ pub fn cutoff_label(c: f64) -> String {
 /// and then chunks of rows formatted in parallel; the file is their
 /// concatenation (`util::fs::write_atomic_parts` writes them without joining: at
 /// 10⁶ nodes that saves copying 300 MB).
-pub fn points_csv(p: &Processed) -> Vec<String> {
+pub(crate) fn points_csv(p: &Processed) -> Vec<String> {
     use rayon::prelude::*;
     let mut header = String::from("i,j,x,y,z,u,v,foot_x,foot_y,foot_z,residual,interior");
     for f in &p.filters {
@@ -85,7 +89,7 @@ pub fn points_csv(p: &Processed) -> Vec<String> {
 fn reference_line(r: &ResultRecord) -> String {
     let fit = &r.fit;
     if let Some(n) = &r.reference {
-        let align = match &n.alignment {
+        let align = match n.alignment() {
             AlignmentRecord::None => "not aligned".to_string(),
             AlignmentRecord::Rigid(a) => format!(
                 "rigidly aligned by {:.4} mm, {:.4}°",
@@ -93,7 +97,19 @@ fn reference_line(r: &ResultRecord) -> String {
                 a.rotation_deg
             ),
         };
-        return format!("nominal {} ({align})", n.nominal_file);
+        return match n {
+            ReferenceRecord::Nominal(n) => format!("nominal {} ({align})", n.nominal_file),
+            ReferenceRecord::Cad(c) => format!(
+                "cad {} face {}{} {} ({align})",
+                c.file,
+                c.face,
+                match c.face_chosen.as_str() {
+                    "nearest" => " (nearest)",
+                    _ => "",
+                },
+                c.surface
+            ),
+        };
     }
     let [cu, cv] = fit.control_points.unwrap_or_default();
     let [du, dv] = fit.degree.unwrap_or_default();
@@ -162,6 +178,11 @@ pub fn summary(r: &ResultRecord) -> String {
             let _ = writeln!(s, "  warning: {w}");
         }
     }
+    // The verdict's warnings of the whole result (the fit's); those of a
+    // cut-off are under its line above.
+    for w in verdict.warnings.iter().filter(|w| w.cutoff_mm.is_none()) {
+        let _ = writeln!(s, "warning: {}", w.message);
+    }
     let status = verdict.status.as_str();
     match (&verdict.reason, verdict.violated.is_empty()) {
         (Some(why), _) => {
@@ -176,13 +197,15 @@ pub fn summary(r: &ResultRecord) -> String {
         }
         (None, false) => {
             let _ = writeln!(s, "verdict: {status}");
+            let cutoffs: Vec<f64> = r.filters.iter().map(|f| f.cutoff_mm).collect();
             for c in &verdict.violated {
+                let unit = CheckKey::named(&c.name, &cutoffs).map_or(Unit::Millimetre, CheckKey::unit);
                 let _ = writeln!(
                     s,
-                    "  {}: {:.4} µm > limit {:.4} µm",
+                    "  {}: {} > limit {}",
                     c.name,
-                    c.measured * 1e3,
-                    c.limit * 1e3
+                    unit.format(c.measured),
+                    unit.format(c.limit)
                 );
             }
         }

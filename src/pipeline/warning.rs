@@ -43,12 +43,30 @@ pub enum WarningKind {
     FitNotConverged,
     /// Triangles with (nearly) coincident foot points left out.
     DegenerateTriangles,
+    /// Measured points left out of a CAD reference: their closest points
+    /// lie off the chosen face.
+    CadPointsLeftOut,
     /// A kind this version does not know (a result of a newer version).
     #[serde(other)]
     Other,
 }
 
 impl WarningKind {
+    /// The name result.json gives the kind.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            WarningKind::FilterUnresolved => "filter_unresolved",
+            WarningKind::FilterCoarse => "filter_coarse",
+            WarningKind::NoEvaluatedNodes => "no_evaluated_nodes",
+            WarningKind::FitRemovesCutoff => "fit_removes_cutoff",
+            WarningKind::TransmissionUnknown => "transmission_unknown",
+            WarningKind::FitNotConverged => "fit_not_converged",
+            WarningKind::DegenerateTriangles => "degenerate_triangles",
+            WarningKind::CadPointsLeftOut => "cad_points_left_out",
+            WarningKind::Other => "other",
+        }
+    }
+
     /// Whether a warning of this kind says the filter is not valid at the
     /// lattice, so the parameters it gives cannot be judged: by default
     /// (`[tolerance] on_warning` unset) such a warning makes the checks of
@@ -64,6 +82,7 @@ impl WarningKind {
             | WarningKind::TransmissionUnknown
             | WarningKind::FitNotConverged
             | WarningKind::DegenerateTriangles
+            | WarningKind::CadPointsLeftOut
             | WarningKind::Other => false,
         }
     }
@@ -93,34 +112,28 @@ impl Warning {
         }
     }
 
-    /// The warning of a cut-off of `spacings` node spacings, if any.
+    /// The warning of a cut-off of `cutoff_mm / median_spacing_mm` node
+    /// spacings, if any. Both kinds keep the one sentence results have
+    /// always carried (consumers match on it); the kind says which side of
+    /// [`INVALID_BELOW_SPACINGS`] it is.
     pub fn of_spacings(cutoff_mm: f64, median_spacing_mm: f64) -> Option<Warning> {
         let spacings = cutoff_mm / median_spacing_mm;
-        let head = format!(
-            "cut-off {cutoff_mm} mm spans only {spacings:.1} node spacings (median spacing \
-             {median_spacing_mm:.4} mm)"
-        );
-        if spacings < INVALID_BELOW_SPACINGS {
-            Some(Warning::new(
-                WarningKind::FilterUnresolved,
-                Some(cutoff_mm),
-                format!(
-                    "{head}; below {INVALID_BELOW_SPACINGS} the discrete operator is no Gaussian \
-                     filter: the filter is invalid at this lattice"
-                ),
-            ))
+        let kind = if spacings < INVALID_BELOW_SPACINGS {
+            WarningKind::FilterUnresolved
         } else if spacings < COARSE_BELOW_SPACINGS {
-            Some(Warning::new(
-                WarningKind::FilterCoarse,
-                Some(cutoff_mm),
-                format!(
-                    "{head}; at fewer than about {COARSE_BELOW_SPACINGS} the discrete operator \
-                     follows the Gaussian only roughly"
-                ),
-            ))
+            WarningKind::FilterCoarse
         } else {
-            None
-        }
+            return None;
+        };
+        Some(Warning::new(
+            kind,
+            Some(cutoff_mm),
+            format!(
+                "cut-off {cutoff_mm} mm spans only {spacings:.1} node spacings (median spacing \
+                 {median_spacing_mm:.4} mm); at fewer than about {COARSE_BELOW_SPACINGS} the \
+                 discrete operator no longer follows the Gaussian"
+            ),
+        ))
     }
 }
 
@@ -163,6 +176,19 @@ impl Processed {
                 ),
             ));
         }
+        if let Some(c) = self.nominal.as_ref().and_then(|n| n.cad.as_ref()) {
+            if c.left_out > 0 {
+                warnings.push(Warning::new(
+                    WarningKind::CadPointsLeftOut,
+                    None,
+                    format!(
+                        "{} measured points were left out: their closest points lie off CAD \
+                         face {} by more than one lattice spacing ({:.4} mm)",
+                        c.left_out, c.face, c.spacing_mm
+                    ),
+                ));
+            }
+        }
         warnings
     }
 }
@@ -193,5 +219,17 @@ mod tests {
         let back = serde_json::to_value(Warning::of_spacings(0.8, 0.5).unwrap()).unwrap();
         assert_eq!(back["kind"], "filter_unresolved");
         assert_eq!(back["cutoff_mm"], 0.8);
+        for kind in [
+            WarningKind::FilterUnresolved,
+            WarningKind::FilterCoarse,
+            WarningKind::NoEvaluatedNodes,
+            WarningKind::FitRemovesCutoff,
+            WarningKind::TransmissionUnknown,
+            WarningKind::FitNotConverged,
+            WarningKind::DegenerateTriangles,
+            WarningKind::CadPointsLeftOut,
+        ] {
+            assert_eq!(serde_json::to_value(kind).unwrap(), kind.as_str());
+        }
     }
 }

@@ -16,7 +16,7 @@ pub const MAX_LINE: usize = 200;
 pub const PROTO_VERSION: u32 = 1;
 
 /// CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no xor-out.
-pub fn crc16_ccitt_false(data: &[u8]) -> u16 {
+pub(crate) fn crc16_ccitt_false(data: &[u8]) -> u16 {
     let mut crc: u16 = 0xFFFF;
     for &b in data {
         crc ^= (b as u16) << 8;
@@ -87,7 +87,7 @@ pub enum Units {
 
 impl Units {
     /// The spellings accepted in HELLO, for messages.
-    pub const ACCEPTED: &'static str = "mm, in, inch (any letter case)";
+    pub(crate) const ACCEPTED: &'static str = "mm, in, inch (any letter case)";
 
     /// `mm`, `in` or `inch`, in any letter case; anything else is `None`
     /// (the session is refused, never guessed).
@@ -120,12 +120,15 @@ pub enum Message {
         units: String,
         resume_grid: Option<u32>,
     },
+    /// `serial`: the part's serial, an optional 7th field (printable
+    /// ASCII without spaces or `,` `*` `$`, at most 32 characters).
     Grid {
         seq: u32,
         grid_id: u32,
         nu: u32,
         nv: u32,
         order: ScanOrder,
+        serial: Option<String>,
     },
     Point {
         seq: u32,
@@ -204,8 +207,12 @@ impl Message {
                 nu,
                 nv,
                 order,
+                serial,
             } => {
                 let _ = write!(b, "GRID,{seq},{grid_id},{nu},{nv},{}", order.code());
+                if let Some(s) = serial {
+                    let _ = write!(b, ",{s}");
+                }
             }
             Message::Point {
                 seq,
@@ -512,7 +519,9 @@ fn parse_hello(f: &Fields) -> Result<Message, LineError> {
 }
 
 fn parse_grid(f: &Fields) -> Result<Message, LineError> {
-    f.count(f.f.len() == 6)?;
+    f.count(f.f.len() == 6 || f.f.len() == 7)?;
+    // The serial is checked by the source, which names where it came from.
+    let serial = f.f.get(6).map(|s| s.to_string());
     Ok(Message::Grid {
         seq: f.u32(1, "seq")?,
         grid_id: f.u32(2, "grid_id")?,
@@ -523,6 +532,7 @@ fn parse_grid(f: &Fields) -> Result<Message, LineError> {
             "SN" => ScanOrder::Serpentine,
             _ => return Err(f.bad("order")),
         },
+        serial,
     })
 }
 
@@ -726,6 +736,15 @@ mod tests {
                 nu: 60,
                 nv: 35,
                 order: ScanOrder::Serpentine,
+                serial: None,
+            },
+            Message::Grid {
+                seq: 3,
+                grid_id: 8,
+                nu: 2,
+                nv: 2,
+                order: ScanOrder::Raster,
+                serial: Some("SN-123".into()),
             },
             Message::Point {
                 seq: 3,

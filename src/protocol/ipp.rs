@@ -1,6 +1,6 @@
 //! The I++ DME line codec (specification 1.4.3, sections 6.1 and 6.2),
 //! shared by the daemon's client (`sources::ipp`) and the simulated server
-//! (`sim::ipp`). Pure: no I/O.
+//! (`cmm_sim::ipp`). Pure: no I/O.
 //!
 //! A line is ASCII 32–126 ended by CR LF, at most [`MAX_LINE`] characters.
 //! A client line is a 5-character tag, a space and a method call; a server
@@ -62,7 +62,7 @@ impl fmt::Display for Tag {
 /// Hands out tags in order, wrapping 99999 → 00001 (commands) and
 /// E9999 → E0001 (events); never `00000` or `E0000`.
 #[derive(Clone, Debug, Default)]
-pub struct Tags {
+pub(crate) struct Tags {
     command: u32,
     event: u16,
 }
@@ -78,7 +78,7 @@ impl Tags {
     }
 
     /// The tag for `method`: an event tag when its name ends in `E`.
-    pub fn for_method(&mut self, method: &str) -> Tag {
+    pub(crate) fn for_method(&mut self, method: &str) -> Tag {
         if method_name(method).ends_with('E') {
             self.event = self.event % 9_999 + 1;
             Tag::Event(self.event)
@@ -175,7 +175,7 @@ impl LineSplitter {
 }
 
 /// Every byte printable ASCII (32–126).
-pub fn check_ascii(line: &[u8]) -> Result<(), LineError> {
+pub(crate) fn check_ascii(line: &[u8]) -> Result<(), LineError> {
     match line.iter().position(|b| !(32..=126).contains(b)) {
         Some(at) => Err(LineError::IllegalCharacter(line[at], at)),
         None => Ok(()),
@@ -633,7 +633,7 @@ pub fn calls(args: &[Item]) -> Vec<(&str, Vec<f64>)> {
 pub struct Csy {
     pub origin: [f64; 3],
     /// Theta, Psi, Phi in degrees.
-    pub angles: [f64; 3],
+    pub(crate) angles: [f64; 3],
 }
 
 impl Csy {

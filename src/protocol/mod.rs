@@ -3,4 +3,5 @@
 pub mod cmml;
 pub mod ipp;
 pub mod modbus_map;
+pub mod part;
 pub mod xyz_format;

@@ -19,6 +19,12 @@ pub mod input {
     pub const AVAILABLE: u16 = 20;
     /// Registers 0..=20 form the status block.
     pub const STATUS_BLOCK_LEN: u16 = 21;
+    /// Registers 24..=39: the current grid's part serial (32 ASCII
+    /// characters, two per register, high byte first, NUL-padded; all NUL:
+    /// none). Read once per grid; a device without the block answers
+    /// ILLEGAL DATA ADDRESS and its grids have no serial.
+    pub const PART_SERIAL: u16 = 24;
+    pub const PART_SERIAL_LEN: u16 = 16;
     pub const FIRST_SEQ: u16 = 100;
     pub const COUNT: u16 = 102;
     pub const WIN_CRC: u16 = 103;
@@ -41,7 +47,7 @@ pub const PROTO: u16 = 1;
 pub const ENDIAN_PROBE_VALUE: f64 = 1234.5678;
 /// Records per window and registers per record.
 pub const RECORDS_PER_WINDOW: usize = 7;
-pub const RECORD_LEN: usize = 16;
+pub(crate) const RECORD_LEN: usize = 16;
 
 /// STATUS bits.
 pub mod status {
@@ -107,7 +113,7 @@ impl WordOrder {
         }
     }
 
-    pub fn decode_f64(self, r: [u16; 4]) -> f64 {
+    pub(crate) fn decode_f64(self, r: [u16; 4]) -> f64 {
         // Each permutation is an involution, so decoding re-applies it.
         let w = match self {
             WordOrder::ABCD => r,

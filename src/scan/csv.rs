@@ -688,19 +688,38 @@ impl Rows {
 /// [`Scan::from_csv_with`].
 pub(super) fn parse(text: &str, opts: &CsvOptions) -> Result<Scan, CsvError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let mut lines = lines(text).filter(|(_, l)| {
-        let t = l.trim();
-        !t.is_empty() && !t.starts_with('#')
+    let mut lines = lines(text).map(|(n, l)| Ok::<_, CsvError>((n, Cow::Borrowed(l))));
+    parse_lines(&mut lines, opts)
+}
+
+/// A line of a CSV: its 1-based number and its text (without the end).
+pub(super) type NumberedLine<'t> = (usize, Cow<'t, str>);
+
+/// [`parse`] of lines as they come (from a file being read, so that
+/// memory follows the rows, not the bytes): blank and `#` lines skipped,
+/// the first other one the header. A line the source cannot give ends
+/// the reading with its error.
+pub(super) fn parse_lines<'t, E: From<CsvError>>(
+    lines: &mut dyn Iterator<Item = Result<NumberedLine<'t>, E>>,
+    opts: &CsvOptions,
+) -> Result<Scan, E> {
+    let mut content = lines.filter(|r| match r {
+        Ok((_, l)) => {
+            let t = l.trim();
+            !t.is_empty() && !t.starts_with('#')
+        }
+        Err(_) => true,
     });
-    let (header_line, header) = lines.next().ok_or(CsvError::Empty)?;
+    let (header_line, header) = content.next().ok_or(CsvError::Empty)??;
     if header.len() > MAX_LINE_BYTES {
         return Err(CsvError::LineTooLong {
             line: header_line,
             bytes: header.len(),
-        });
+        }
+        .into());
     }
     let mut rows = Rows {
-        layout: layout(header, header_line, opts)?,
+        layout: layout(&header, header_line, opts)?,
         rows: Vec::new(),
         mark: None,
         decimal: opts.decimal.map(|d| d == ','),
@@ -708,17 +727,27 @@ pub(super) fn parse(text: &str, opts: &CsvOptions) -> Result<Scan, CsvError> {
         max_i: (0, 0),
         max_j: (0, 0),
     };
-    let mut fields = Vec::new();
-    for (line, text) in lines {
+    let mut spare: Vec<Cow<'static, str>> = Vec::new();
+    for item in content {
+        let (line, text) = item?;
         if text.len() > MAX_LINE_BYTES {
             return Err(CsvError::LineTooLong {
                 line,
                 bytes: text.len(),
-            });
+            }
+            .into());
         }
-        rows.read(line, text, &mut fields)?;
+        let mut fields = recycle(std::mem::take(&mut spare));
+        rows.read(line, &text, &mut fields)?;
+        spare = recycle(fields);
     }
-    rows.into_scan()
+    Ok(rows.into_scan()?)
+}
+
+/// The (emptied) allocation of a field list, for the next line's fields.
+fn recycle<'b>(mut v: Vec<Cow<'_, str>>) -> Vec<Cow<'b, str>> {
+    v.clear();
+    v.into_iter().map(|_| Cow::Borrowed("")).collect()
 }
 
 #[cfg(test)]

@@ -1,10 +1,24 @@
 //! A scan file from the disk, under a size bound: what `freeformd process`
-//! reads.
+//! and the watched folder read.
+//!
+//! A CSV is read as a stream ([`read_scan_stream`], [`read_csv_stream`]):
+//! each line is parsed as it arrives and the bytes are hashed on the way,
+//! so memory follows the rows, not the bytes. A file of a gigabyte of
+//! comments, or an endless FIFO, costs a chunk and a line, and is refused
+//! when it ends (no header) or passes [`MAX_INPUT_BYTES`]. A QIF document
+//! is a tree and is read whole (its bytes are its points), under the same
+//! bound.
 
-use super::{CsvError, CsvOptions, QifReadError, Scan, MAX_INPUT_BYTES};
+use super::csv::{parse_lines, NumberedLine};
+use super::{CsvError, CsvOptions, QifReadError, Scan, MAX_INPUT_BYTES, MAX_LINE_BYTES};
+use sha2::{Digest, Sha256};
+use std::borrow::Cow;
 use std::fmt;
 use std::io::Read;
 use std::path::Path;
+
+/// Bytes read from a file at a time.
+const CHUNK: usize = 1 << 16;
 
 /// Why a scan file could not be read. Displays as a sentence (the caller
 /// adds the path).
@@ -128,10 +142,292 @@ fn scan_of_qif(text: &str, opts: &CsvOptions) -> Result<Scan, ScanFileError> {
     Ok(super::scan_from_qif(text, lattice, opts.order)?)
 }
 
+/// What a scan file was, for its record: its size and SHA-256.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FileDigest {
+    pub bytes: u64,
+    pub sha256: [u8; 32],
+}
+
+impl FileDigest {
+    /// The digest of bytes in memory.
+    pub fn of(bytes: &[u8]) -> FileDigest {
+        FileDigest {
+            bytes: bytes.len() as u64,
+            sha256: Sha256::digest(bytes).into(),
+        }
+    }
+
+    /// The SHA-256 in lower-case hex.
+    pub fn hex(&self) -> String {
+        self.sha256.iter().map(|b| format!("{b:02x}")).collect()
+    }
+}
+
+/// [`read_scan_file_with`] as a stream: a CSV is parsed line by line as
+/// it is read (memory follows its rows); a QIF document (a `.qif` name,
+/// or first bytes like XML) is read whole. Returns the scan and the
+/// file's size and SHA-256.
+pub fn read_scan_stream(
+    path: &Path,
+    opts: &CsvOptions,
+) -> Result<(Scan, FileDigest), ScanFileError> {
+    let qif_name = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("qif"));
+    let mut source = Bounded::open(path)?;
+    source.fill()?;
+    if qif_name || super::looks_like_xml(&String::from_utf8_lossy(source.pending())) {
+        let bytes = source.into_bytes()?;
+        let scan = scan_of_qif(&String::from_utf8_lossy(&bytes), opts)?;
+        return Ok((scan, FileDigest::of(&bytes)));
+    }
+    csv_of(source, opts)
+}
+
+/// A CSV file read as a stream, whatever its name or first bytes (the
+/// watched folder's `format = "csv"`).
+pub fn read_csv_stream(
+    path: &Path,
+    opts: &CsvOptions,
+) -> Result<(Scan, FileDigest), ScanFileError> {
+    csv_of(Bounded::open(path)?, opts)
+}
+
+/// [`read_csv_stream`] of a file already open (the watched folder opens
+/// its candidates itself, without following links).
+pub fn read_csv_stream_of(
+    file: std::fs::File,
+    opts: &CsvOptions,
+) -> Result<(Scan, FileDigest), ScanFileError> {
+    csv_of(Bounded::of(file)?, opts)
+}
+
+fn csv_of(source: Bounded, opts: &CsvOptions) -> Result<(Scan, FileDigest), ScanFileError> {
+    let mut lines = Lines {
+        source,
+        number: 0,
+        after_cr: false,
+        done: false,
+    };
+    let scan = parse_lines(&mut lines, opts)?;
+    // What the parser did not need (none: it reads to the end) still
+    // counts towards the digest.
+    while lines.source.fill()? > 0 {
+        lines.source.pos = lines.source.len;
+    }
+    Ok((scan, lines.source.digest()))
+}
+
+/// A file read in chunks under the bounds of [`read_scan_file`] (size, no
+/// NUL byte, not UTF-16), hashed as it goes.
+struct Bounded {
+    reader: std::io::Take<std::fs::File>,
+    chunk: Vec<u8>,
+    pos: usize,
+    len: usize,
+    /// Bytes read so far.
+    read: u64,
+    hasher: Sha256,
+}
+
+impl Bounded {
+    fn open(path: &Path) -> Result<Bounded, ScanFileError> {
+        Bounded::of(std::fs::File::open(path).map_err(ScanFileError::Io)?)
+    }
+
+    fn of(file: std::fs::File) -> Result<Bounded, ScanFileError> {
+        let meta = file.metadata().map_err(ScanFileError::Io)?;
+        if meta.is_file() && meta.len() > MAX_INPUT_BYTES {
+            return Err(ScanFileError::TooLarge { bytes: meta.len() });
+        }
+        Ok(Bounded {
+            reader: file.take(MAX_INPUT_BYTES + 1),
+            chunk: vec![0; CHUNK],
+            pos: 0,
+            len: 0,
+            read: 0,
+            hasher: Sha256::new(),
+        })
+    }
+
+    /// The bytes read and not yet consumed.
+    fn pending(&self) -> &[u8] {
+        &self.chunk[self.pos..self.len]
+    }
+
+    /// Reads the next chunk once the last is consumed; how many bytes are
+    /// pending (0 at the end).
+    fn fill(&mut self) -> Result<usize, ScanFileError> {
+        if self.pos < self.len {
+            return Ok(self.len - self.pos);
+        }
+        let n = loop {
+            match self.reader.read(&mut self.chunk) {
+                Ok(n) => break n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(ScanFileError::Io(e)),
+            }
+        };
+        let got = &self.chunk[..n];
+        if self.read == 0 && (got.starts_with(&[0xFF, 0xFE]) || got.starts_with(&[0xFE, 0xFF])) {
+            return Err(ScanFileError::Utf16);
+        }
+        if let Some(k) = got.iter().position(|&b| b == 0) {
+            return Err(ScanFileError::Binary {
+                offset: self.read + k as u64,
+            });
+        }
+        self.hasher.update(got);
+        self.read += n as u64;
+        if self.read > MAX_INPUT_BYTES {
+            return Err(ScanFileError::Endless);
+        }
+        (self.pos, self.len) = (0, n);
+        Ok(n)
+    }
+
+    /// Everything from the pending bytes to the end, in memory.
+    fn into_bytes(mut self) -> Result<Vec<u8>, ScanFileError> {
+        let mut bytes = Vec::new();
+        while self.fill()? > 0 {
+            bytes.extend_from_slice(self.pending());
+            self.pos = self.len;
+        }
+        Ok(bytes)
+    }
+
+    fn digest(self) -> FileDigest {
+        FileDigest {
+            bytes: self.read,
+            sha256: self.hasher.finalize().into(),
+        }
+    }
+}
+
+/// What is kept of the line being read.
+enum Kept {
+    /// Its bytes (at most about [`MAX_LINE_BYTES`] plus a chunk).
+    Bytes,
+    /// A comment, or blanks, too long to keep: skipped.
+    Skipped,
+    /// Blanks too long to keep so far: skipped if only blanks follow.
+    Blank,
+    /// Text too long: refused with its length.
+    Long,
+}
+
+/// The lines of a [`Bounded`] file as [`csv::parse`](super::csv) reads
+/// them: `\n`, `\r\n` or a lone `\r` ends one, a UTF-8 byte-order mark is
+/// dropped, bytes that are not UTF-8 read as U+FFFD.
+struct Lines {
+    source: Bounded,
+    number: usize,
+    /// The last line ended in `\r`: a `\n` right after it belongs to it.
+    after_cr: bool,
+    done: bool,
+}
+
+impl Lines {
+    /// The next line, None at the end of the file.
+    fn line(&mut self) -> Result<Option<NumberedLine<'static>>, ScanFileError> {
+        let mut bytes = Vec::new();
+        let (mut kept, mut length) = (Kept::Bytes, 0usize);
+        let mut ended = false;
+        while !ended {
+            if self.source.fill()? == 0 {
+                self.done = true;
+                if bytes.is_empty() && length == 0 {
+                    return Ok(None);
+                }
+                break;
+            }
+            let at_start = self.source.read as usize == self.source.len && self.source.pos == 0;
+            if at_start && self.source.pending().starts_with(b"\xEF\xBB\xBF") {
+                self.source.pos = 3;
+                continue;
+            }
+            let pending = self.source.pending();
+            if std::mem::take(&mut self.after_cr) && pending[0] == b'\n' {
+                self.source.pos += 1;
+                continue;
+            }
+            let end = pending.iter().position(|&b| b == b'\n' || b == b'\r');
+            let piece = &pending[..end.unwrap_or(pending.len())];
+            length += piece.len();
+            kept = keep(kept, &mut bytes, piece);
+            if let Some(k) = end {
+                self.after_cr = pending[k] == b'\r';
+                ended = true;
+            }
+            self.source.pos += end.map_or(pending.len(), |k| k + 1);
+        }
+        self.number += 1;
+        let text = match kept {
+            Kept::Bytes => match String::from_utf8(bytes) {
+                Ok(t) => t,
+                Err(e) => String::from_utf8_lossy(e.as_bytes()).into_owned(),
+            },
+            Kept::Skipped | Kept::Blank => String::new(),
+            Kept::Long => {
+                return Err(CsvError::LineTooLong {
+                    line: self.number,
+                    bytes: length,
+                }
+                .into())
+            }
+        };
+        Ok(Some((self.number, Cow::Owned(text))))
+    }
+}
+
+/// Adds `piece` of the current line to what is kept of it.
+fn keep(kept: Kept, bytes: &mut Vec<u8>, piece: &[u8]) -> Kept {
+    match kept {
+        Kept::Bytes => {
+            bytes.extend_from_slice(piece);
+            if bytes.len() <= MAX_LINE_BYTES {
+                return Kept::Bytes;
+            }
+            let text = String::from_utf8_lossy(bytes);
+            let t = text.trim_start();
+            let next = match t.chars().next() {
+                None => Kept::Blank,
+                Some('#') => Kept::Skipped,
+                Some(_) => Kept::Long,
+            };
+            *bytes = Vec::new();
+            next
+        }
+        Kept::Blank if piece.iter().all(u8::is_ascii_whitespace) => Kept::Blank,
+        Kept::Blank => Kept::Long,
+        other => other,
+    }
+}
+
+impl Iterator for Lines {
+    type Item = Result<NumberedLine<'static>, ScanFileError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done {
+            return None;
+        }
+        let line = self.line();
+        if line.is_err() {
+            self.done = true;
+        }
+        line.transpose()
+    }
+}
+
 /// The bytes of a text file, under the bounds of [`read_scan_file`]
 /// (size, no NUL byte, not UTF-16), for a reader of any text format.
 pub fn read_scan_bytes(path: &Path) -> Result<Vec<u8>, ScanFileError> {
-    let file = std::fs::File::open(path).map_err(ScanFileError::Io)?;
+    read_scan_bytes_of(std::fs::File::open(path).map_err(ScanFileError::Io)?)
+}
+
+/// [`read_scan_bytes`] of a file already open.
+pub fn read_scan_bytes_of(file: std::fs::File) -> Result<Vec<u8>, ScanFileError> {
     let meta = file.metadata().map_err(ScanFileError::Io)?;
     if meta.is_file() && meta.len() > MAX_INPUT_BYTES {
         return Err(ScanFileError::TooLarge { bytes: meta.len() });
@@ -166,4 +462,82 @@ pub fn read_scan_bytes(path: &Path) -> Result<Vec<u8>, ScanFileError> {
         }
     }
     Ok(bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> std::path::PathBuf {
+        let d =
+            std::env::temp_dir().join(format!("freeformd-stream-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    /// The streamed reading of `bytes` is the whole-file one, digest too.
+    fn same_as_whole(bytes: &[u8]) -> Result<Scan, String> {
+        static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let d = dir(&format!("same-{n}"));
+        let path = d.join("s.csv");
+        std::fs::write(&path, bytes).unwrap();
+        let whole = read_scan_file(&path);
+        let stream = read_scan_stream(&path, &CsvOptions::default());
+        std::fs::remove_dir_all(&d).unwrap();
+        match (whole, stream) {
+            (Ok((a, raw)), Ok((b, digest))) => {
+                assert_eq!(a, b);
+                assert_eq!(digest, FileDigest::of(&raw));
+                Ok(b)
+            }
+            (Err(a), Err(b)) => {
+                assert_eq!(a.to_string(), b.to_string());
+                Err(b.to_string())
+            }
+            (a, b) => panic!("whole {:?}, stream {:?}", a.map(|r| r.0), b.map(|r| r.0)),
+        }
+    }
+
+    #[test]
+    fn a_streamed_csv_is_the_whole_files_scan_with_every_line_end_at_every_chunk_edge() {
+        let rows = "0,0,1,2,3|0,1,1,3,3|1,0,2,2,3|1,1,2,3,3";
+        for end in ["\n", "\r\n", "\r"] {
+            let body = format!("# µm\n\ni,j,x,y,z{end}{}{end}", rows.replace('|', end));
+            for pad in 0..6 {
+                // The comment pushes the line ends across the chunk edge.
+                let text = format!("\u{feff}#{}\n{body}", "c".repeat(CHUNK - 7 + pad));
+                assert_eq!(same_as_whole(text.as_bytes()).unwrap().measured(), 4);
+            }
+        }
+    }
+
+    #[test]
+    fn long_comments_are_skipped_unkept_and_long_data_refused_with_its_line() {
+        let comment = format!("  # {}\n", "x".repeat(5 * MAX_LINE_BYTES));
+        let blank = format!("{}\n", " ".repeat(3 * MAX_LINE_BYTES));
+        let text = format!("{comment}{blank}i,j,x,y,z\n{comment}0,0,1,2,3\n0,1,1,3,3\n");
+        assert_eq!(same_as_whole(text.as_bytes()).unwrap().measured(), 2);
+        let long = format!("i,j,x,y,z\n0,0,1,2,3{}\n", "0".repeat(2 * MAX_LINE_BYTES));
+        let e = same_as_whole(long.as_bytes()).unwrap_err();
+        assert!(e.starts_with("line 2 is "), "{e}");
+        let hidden = format!("{}0,0,1,2,3\n", " ".repeat(2 * MAX_LINE_BYTES));
+        let e = same_as_whole(format!("i,j,x,y,z\n{hidden}").as_bytes()).unwrap_err();
+        assert!(e.starts_with("line 2 is "), "{e}");
+    }
+
+    #[test]
+    fn binary_utf16_empty_and_non_utf8_files_read_as_the_whole_file_reads_them() {
+        for bytes in [
+            &b"i,j,x,y,z\n\0"[..],
+            b"\xff\xfei\0,\0",
+            b"",
+            b"# only a comment",
+            b"# \xb0C\ni,j,x,y,z\n0,0,1,2,3\n0,1,1,3,3",
+            b"i,j,x,y,z\n0,0,1,2,\xb03\n",
+        ] {
+            let _ = same_as_whole(bytes);
+        }
+    }
 }

@@ -16,12 +16,13 @@ mod qif;
 
 pub use csv::{CsvError, CsvOptions};
 pub use file::{
-    qif_scan_of_bytes, read_scan_bytes, read_scan_file, read_scan_file_with, scan_of_bytes,
+    qif_scan_of_bytes, read_csv_stream, read_csv_stream_of, read_scan_bytes, read_scan_bytes_of,
+    read_scan_file, read_scan_file_with, read_scan_stream, scan_of_bytes, FileDigest,
     ScanFileError,
 };
 pub use qif::{
-    format_ranges, looks_like_xml, scan_from_qif, PointSource, QifReadError, LATTICE_ATTRIBUTE,
-    MAX_QIF_BYTES, MAX_XML_NODES, MISSING_ATTRIBUTE,
+    check_depth, format_ranges, looks_like_xml, scan_from_qif, PointSource, QifReadError,
+    LATTICE_ATTRIBUTE, MAX_QIF_BYTES, MAX_XML_DEPTH, MAX_XML_NODES, MISSING_ATTRIBUTE,
 };
 
 /// Largest input file `freeformd process` reads (1 GiB): a 16 M node lattice
@@ -29,7 +30,7 @@ pub use qif::{
 /// are refused from their size before reading; streams and devices are read
 /// with `Read::take(MAX_INPUT_BYTES + 1)` and refused when the extra byte
 /// arrives.
-pub const MAX_INPUT_BYTES: u64 = 1 << 30;
+pub(crate) const MAX_INPUT_BYTES: u64 = 1 << 30;
 
 /// Largest lattice (`nu × nv` nodes, 16 Mi) a CSV may describe; guards
 /// against an index typo such as `i = 40000000` allocating gigabytes. It also
@@ -41,11 +42,11 @@ pub const MAX_NODES: usize = 1 << 24;
 /// something else), and the lattice would be mostly empty memory: the floor
 /// keeps the lattice within 100 nodes per point read. Checked before the
 /// lattice is allocated.
-pub const MIN_COVERAGE: f64 = 0.01;
+pub(crate) const MIN_COVERAGE: f64 = 0.01;
 
 /// Longest header or data line (64 KiB): bounds the fields one line can
 /// produce.
-pub const MAX_LINE_BYTES: usize = 1 << 16;
+pub(crate) const MAX_LINE_BYTES: usize = 1 << 16;
 
 /// Probe points on an `nu × nv` lattice; a node is `None` where the probe
 /// failed or never reported. Node `(i, j)` is stored at `i * nv + j`.
@@ -92,7 +93,7 @@ impl Scan {
         self.nodes.iter().filter(|n| n.is_some()).count()
     }
 
-    pub fn is_complete(&self) -> bool {
+    pub(crate) fn is_complete(&self) -> bool {
         self.nodes.iter().all(|n| n.is_some())
     }
 
@@ -134,7 +135,7 @@ impl Scan {
     /// [`Scan::from_csv`] with a fixed separator or decimal mark, or for a
     /// file of x, y, z rows without `i, j` columns, the lattice and order
     /// its rows fill (see [`CsvOptions`]).
-    pub fn from_csv_with(text: &str, opts: &CsvOptions) -> Result<Scan, CsvError> {
+    pub(crate) fn from_csv_with(text: &str, opts: &CsvOptions) -> Result<Scan, CsvError> {
         csv::parse(text, opts)
     }
 

@@ -27,10 +27,13 @@
 //! foot) when it has none. A document that declares no length unit is
 //! refused rather than guessed as mm or inch.
 //!
-//! Limits: at most [`MAX_QIF_BYTES`] of text, [`MAX_XML_NODES`] XML nodes
-//! (checked while parsing, so a document of a million tiny elements does
-//! not become a gigabyte tree), [`MAX_NODES`] points and lattice nodes;
-//! no DTD (so no entity expansion).
+//! Limits: at most [`MAX_QIF_BYTES`] of text, [`MAX_XML_DEPTH`] levels of
+//! nested elements (counted on the text before it is parsed: the parser
+//! recurses once per level, so a 40 KB file of a few thousand nested
+//! elements would overflow the reading thread's stack and abort the
+//! process), [`MAX_XML_NODES`] XML nodes (checked while parsing, so a
+//! document of a million tiny elements does not become a gigabyte tree),
+//! [`MAX_NODES`] points and lattice nodes; no DTD (so no entity expansion).
 
 use super::{Scan, MAX_INPUT_BYTES, MAX_NODES};
 use crate::protocol::cmml::ScanOrder;
@@ -49,6 +52,12 @@ pub const MAX_QIF_BYTES: usize = MAX_INPUT_BYTES as usize;
 /// measurement is about ten, so this allows lattices of some 800 000 single
 /// points.
 pub const MAX_XML_NODES: u32 = 1 << 23;
+
+/// Deepest nesting of elements a document may have. QIF documents nest a
+/// dozen levels or so (freeformd's own: 7); `roxmltree` spends a few
+/// hundred bytes of stack per level, so 256 levels stay far inside the
+/// smallest thread stack the daemon runs a reader on.
+pub const MAX_XML_DEPTH: usize = 256;
 
 /// Attribute (`AttributeI2`, value `nu nv`) of the point set freeformd
 /// writes: the lattice its points are on.
@@ -84,6 +93,11 @@ pub enum QifReadError {
     /// Not well-formed XML (the parser's message, with line and column).
     Xml(String),
     TooManyXmlNodes,
+    /// Elements nested deeper than [`MAX_XML_DEPTH`]; `line` is where the
+    /// first element past it opens.
+    TooDeep {
+        line: usize,
+    },
     NotQif {
         root: String,
     },
@@ -170,6 +184,10 @@ impl fmt::Display for QifReadError {
             E::TooManyXmlNodes => write!(
                 f,
                 "the QIF document has more than {MAX_XML_NODES} XML nodes, more than a scan may have"
+            ),
+            E::TooDeep { line } => write!(
+                f,
+                "line {line}: the elements nest more than {MAX_XML_DEPTH} deep; a QIF document nests a few dozen at most, so this is not one freeformd reads"
             ),
             E::NotQif { root } => write!(
                 f,
@@ -268,6 +286,7 @@ pub fn scan_from_qif(
     if text.len() > MAX_QIF_BYTES {
         return Err(QifReadError::TooLarge { bytes: text.len() });
     }
+    check_depth(text)?;
     let options = ParsingOptions {
         allow_dtd: false,
         nodes_limit: MAX_XML_NODES,
@@ -285,6 +304,78 @@ pub fn scan_from_qif(
     let units = Units::of(root)?;
     let found = collect_points(&doc, &units)?;
     place(found, lattice, order)
+}
+
+/// Refuses text whose elements nest deeper than [`MAX_XML_DEPTH`], from a
+/// scan of its markup (start and end tags; comments, CDATA sections,
+/// processing instructions and declarations skipped; `>` inside quoted
+/// attribute values is not a tag's end). Markup that does not close ends
+/// the scan: the parser then refuses the text with its own message.
+pub fn check_depth(text: &str) -> Result<(), QifReadError> {
+    let b = text.as_bytes();
+    let mut depth = 0usize;
+    let mut at = 0usize;
+    while let Some(k) = find(b, at, b"<") {
+        let tag = k + 1;
+        let rest = &b[tag..];
+        let end = if rest.starts_with(b"!--") {
+            find(b, tag + 3, b"-->").map(|e| e + 3)
+        } else if rest.starts_with(b"![CDATA[") {
+            find(b, tag + 8, b"]]>").map(|e| e + 3)
+        } else if rest.starts_with(b"?") {
+            find(b, tag + 1, b"?>").map(|e| e + 2)
+        } else if rest.starts_with(b"!") {
+            find(b, tag, b">").map(|e| e + 1)
+        } else if rest.starts_with(b"/") {
+            depth = depth.saturating_sub(1);
+            find(b, tag, b">").map(|e| e + 1)
+        } else {
+            let close = start_tag_end(b, tag);
+            if let Some(e) = close {
+                if depth >= MAX_XML_DEPTH {
+                    let line = b[..k].iter().filter(|&&c| c == b'\n').count() + 1;
+                    return Err(QifReadError::TooDeep { line });
+                }
+                // An empty element (`<a/>`) is as deep, but closes at once.
+                if b[e - 1] != b'/' {
+                    depth += 1;
+                }
+            }
+            close.map(|e| e + 1)
+        };
+        match end {
+            Some(e) => at = e,
+            None => return Ok(()),
+        }
+    }
+    Ok(())
+}
+
+/// Where `needle` starts in `b` at or after `from`.
+fn find(b: &[u8], from: usize, needle: &[u8]) -> Option<usize> {
+    let hay = b.get(from..)?;
+    if let [one] = needle {
+        return hay.iter().position(|c| c == one).map(|p| p + from);
+    }
+    hay.windows(needle.len())
+        .position(|w| w == needle)
+        .map(|p| p + from)
+}
+
+/// The `>` that ends the start tag whose name begins at `from`, outside
+/// quoted attribute values.
+fn start_tag_end(b: &[u8], from: usize) -> Option<usize> {
+    let mut quote = None;
+    for (k, &c) in b.iter().enumerate().skip(from) {
+        match (quote, c) {
+            (Some(q), c) if c == q => quote = None,
+            (Some(_), _) => {}
+            (None, b'"' | b'\'') => quote = Some(c),
+            (None, b'>') => return Some(k),
+            (None, _) => {}
+        }
+    }
+    None
 }
 
 /// An element of the QIF namespace named `name`.
@@ -784,6 +875,66 @@ mod tests {
             matches!(e, QifReadError::CountMismatch { numbers: 3, .. }),
             "{e}"
         );
+    }
+
+    fn nested(depth: usize) -> String {
+        format!(
+            "{}{}",
+            "<Attributes>".repeat(depth),
+            "</Attributes>".repeat(depth)
+        )
+    }
+
+    #[test]
+    fn a_hundred_thousand_nested_elements_are_refused_at_their_line() {
+        let body = format!("<Deep>\n{}", nested(100_000));
+        let text = doc(&file_units("mm", None), &body);
+        let e = scan_from_qif(&text, Some([1, 1]), ScanOrder::Raster).unwrap_err();
+        assert_eq!(e, QifReadError::TooDeep { line: 5 });
+        assert!(
+            e.to_string()
+                .starts_with("line 5: the elements nest more than 256 deep"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_deepest_document_allowed_parses_on_a_small_stack() {
+        // The root is level 1, so MAX_XML_DEPTH - 1 more levels are allowed.
+        let text = doc(&file_units("mm", None), &nested(MAX_XML_DEPTH - 1));
+        let over = doc(&file_units("mm", None), &nested(MAX_XML_DEPTH));
+        let outcome = std::thread::Builder::new()
+            .stack_size(256 << 10)
+            .spawn(move || scan_from_qif(&text, Some([1, 1]), ScanOrder::Raster))
+            .unwrap()
+            .join()
+            .unwrap();
+        assert_eq!(outcome.unwrap_err(), QifReadError::NoPoints);
+        assert!(matches!(
+            check_depth(&over),
+            Err(QifReadError::TooDeep { .. })
+        ));
+    }
+
+    #[test]
+    fn only_elements_count_towards_the_depth() {
+        let deep = MAX_XML_DEPTH + 10;
+        let hidden = [
+            format!("<!-- {} -->", "<a>".repeat(deep)),
+            format!("<![CDATA[{}]]>", "<a>".repeat(deep)),
+            format!("<?pi {} ?>", "<a>".repeat(deep)),
+            "<a/>".repeat(deep),
+            "<a b=\"x>y\" c='/>'></a>".repeat(deep),
+        ];
+        for h in hidden {
+            assert_eq!(check_depth(&format!("<r>{h}</r>")), Ok(()), "{h}");
+        }
+        let quoted = format!("{}{}", "<a b='>'>".repeat(deep), "</a>".repeat(deep));
+        assert!(check_depth(&quoted).is_err());
+        // Unclosed markup ends the scan; the parser names the fault.
+        for t in ["<a", "<!-- x", "<![CDATA[", "<?x", "<a b='>", "<", ""] {
+            assert_eq!(check_depth(t), Ok(()), "{t}");
+        }
     }
 
     #[test]

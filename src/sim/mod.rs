@@ -1,6 +1,8 @@
-//! The simulated CMM (the `cmm-sim` binary and the daemon's built-in
-//! `simulated` transport): deterministic lattice scans of known parts, and the
-//! serial and Modbus devices that stream them.
+//! The simulated CMM the daemon runs itself (`transport = "simulated"`):
+//! deterministic lattice scans of known parts, and the fault-free CMML/1
+//! device that streams them over a pty pair (`device`, on `pty`). The
+//! `cmm-sim` crate builds its devices (faults, TCP, Modbus, I++) on these
+//! parts; they are not in this library.
 //!
 //! Surfaces are in mm. A scan is `form + texture · n`, where `form` is the
 //! part's nominal point at a lattice node, `n` its unit normal and `texture`
@@ -9,68 +11,13 @@
 //! texture value per node) is returned with the scan so tests can check
 //! results against it.
 
-pub mod ipp;
-pub mod modbus;
-pub mod serial;
-pub mod wire;
+pub mod device;
+pub mod pty;
 
 use crate::scan::Scan;
 use crate::surface::{BSplineSurface, KnotVector};
 use crate::util::vec3::normalise;
 use std::f64::consts::PI;
-
-/// The parts the built-in instrument can play, by name
-/// (`[simulated] surface`, `cmm-sim --surface`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum SurfaceName {
-    Paper,
-    Knee,
-    Plane,
-    Sphere,
-    Cylinder,
-}
-
-impl SurfaceName {
-    pub const ALL: [SurfaceName; 5] = [
-        SurfaceName::Paper,
-        SurfaceName::Knee,
-        SurfaceName::Plane,
-        SurfaceName::Sphere,
-        SurfaceName::Cylinder,
-    ];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            SurfaceName::Paper => "paper",
-            SurfaceName::Knee => "knee",
-            SurfaceName::Plane => "plane",
-            SurfaceName::Sphere => "sphere",
-            SurfaceName::Cylinder => "cylinder",
-        }
-    }
-
-    /// The part; `radius` (mm) is used by the sphere and the cylinder.
-    pub fn surface(self, radius: f64) -> Surface {
-        match self {
-            SurfaceName::Paper => Surface::Paper,
-            SurfaceName::Knee => Surface::Knee,
-            SurfaceName::Plane => Surface::Plane,
-            SurfaceName::Sphere => Surface::Sphere { radius },
-            SurfaceName::Cylinder => Surface::Cylinder { radius },
-        }
-    }
-}
-
-impl std::str::FromStr for SurfaceName {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        SurfaceName::ALL
-            .into_iter()
-            .find(|n| n.as_str() == s)
-            .ok_or_else(|| format!("unknown surface {s:?} (paper, knee, plane, sphere, cylinder)"))
-    }
-}
 
 /// A part to probe.
 #[derive(Clone, Debug, PartialEq)]
@@ -350,30 +297,6 @@ pub fn generate(spec: &ScanSpec) -> Generated {
         }
     }
     Generated { scan, truth }
-}
-
-/// Ground truth as CSV: `i,j,form_x,form_y,form_z,nx,ny,nz,texture`.
-pub fn truth_csv(g: &Generated) -> String {
-    use std::fmt::Write;
-    let mut s = String::from("i,j,form_x,form_y,form_z,nx,ny,nz,texture\n");
-    for (k, t) in g.truth.iter().enumerate() {
-        if let Some(t) = t {
-            let _ = writeln!(
-                s,
-                "{},{},{},{},{},{},{},{},{}",
-                k / g.scan.nv,
-                k % g.scan.nv,
-                t.form[0],
-                t.form[1],
-                t.form[2],
-                t.normal[0],
-                t.normal[1],
-                t.normal[2],
-                t.texture
-            );
-        }
-    }
-    s
 }
 
 #[cfg(test)]

@@ -41,7 +41,7 @@ pub enum Problem {
 }
 
 /// The name of `e`'s copy in the import folder.
-pub fn target_name(cfg: &AqdefConfig, e: &Entry) -> String {
+pub(crate) fn target_name(cfg: &AqdefConfig, e: &Entry) -> String {
     let s = &e.publication.summary;
     let instrument = s.instrument.as_deref().unwrap_or("process");
     format!("{instrument}-{}-{}", e.publication.key, cfg.file)
@@ -67,7 +67,7 @@ pub fn deliver(cfg: &AqdefConfig, dir: &Path, e: &Entry) -> Result<Outcome, Prob
 /// Delivers what is queued in `outbox` now, oldest first, until it is empty
 /// or the folder refuses a copy (`freeformd replay` without a daemon).
 /// Returns the number copied, or why the rest stays queued.
-pub fn deliver_queued(cfg: &AqdefConfig, outbox: &Outbox) -> Result<usize, String> {
+pub(crate) fn deliver_queued(cfg: &AqdefConfig, outbox: &Outbox) -> Result<usize, String> {
     let Some(dir) = cfg.sink.as_ref().map(|s| &s.dir) else {
         return Ok(0);
     };

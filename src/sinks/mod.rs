@@ -69,14 +69,14 @@ pub fn enabled(cfg: &Config) -> Vec<SinkKind> {
 }
 
 /// `<state>/<instrument>/outbox/<sink>`.
-pub fn outbox_dir(state_dir: &Path, sink: SinkKind) -> PathBuf {
+pub(crate) fn outbox_dir(state_dir: &Path, sink: SinkKind) -> PathBuf {
     state_dir.join("outbox").join(sink.name())
 }
 
 /// The keys (in [`Outbox::file_key`] form) queued in the outbox of any
 /// sink below `state_dir`, enabled or not: a sink switched off keeps its
 /// queue for when it is back, and an aqdef entry still needs its files.
-pub fn queued_keys(state_dir: &Path) -> BTreeSet<String> {
+pub(crate) fn queued_keys(state_dir: &Path) -> BTreeSet<String> {
     SinkKind::ALL
         .iter()
         .map(|&s| outbox_dir(state_dir, s))
@@ -87,7 +87,7 @@ pub fn queued_keys(state_dir: &Path) -> BTreeSet<String> {
 }
 
 /// The publication of `record`, stored in `dir` (its name is the key).
-pub fn publication(dir: &Path, record: &Record, cfg: &Config) -> Publication {
+pub(crate) fn publication(dir: &Path, record: &Record, cfg: &Config) -> Publication {
     let grid_id = record.grid().map_or(0, |g| g.grid_id);
     let key = dir
         .file_name()
@@ -104,7 +104,7 @@ pub fn publication(dir: &Path, record: &Record, cfg: &Config) -> Publication {
 
 /// Queues `p` in the outbox of every sink in `sinks` below `state_dir`.
 /// `order` sorts deliveries (the grid's end time, ms).
-pub fn enqueue(
+pub(crate) fn enqueue(
     state_dir: &Path,
     sinks: &[SinkKind],
     order: u64,

@@ -39,7 +39,7 @@ const STOP_GRACE: Duration = Duration::from_secs(3);
 
 /// The progress message's schema and version
 /// (`schemas/progress.schema.json`).
-pub const PROGRESS_SCHEMA: &str = "freeformd.progress/1";
+pub(crate) const PROGRESS_SCHEMA: &str = "freeformd.progress/1";
 
 /// A progress message: the grid's progress and the daemon's status line.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -146,8 +146,8 @@ pub struct MqttSink {
     pub outbox: Outbox,
     /// Publish `status` (online / offline last will) and `progress`: the
     /// daemon does, a `replay` does not.
-    pub announce: bool,
-    pub client_id: String,
+    pub(crate) announce: bool,
+    pub(crate) client_id: String,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -35,7 +35,7 @@ pub struct Publication {
 #[derive(Clone, Debug)]
 pub struct Entry {
     pub path: PathBuf,
-    pub publication: Publication,
+    pub(crate) publication: Publication,
 }
 
 #[derive(Clone, Debug)]
@@ -55,7 +55,7 @@ impl Outbox {
     /// Removes temporaries a crash left behind: only ones older than a
     /// minute, so a `replay` writing into the same outbox from another
     /// process at that moment keeps its file.
-    pub fn remove_stale_temporaries(&self) {
+    pub(crate) fn remove_stale_temporaries(&self) {
         let Ok(rd) = std::fs::read_dir(&self.dir) else {
             return;
         };
@@ -77,7 +77,7 @@ impl Outbox {
     }
 
     /// `key` as it appears in an entry's file name.
-    pub fn file_key(key: &str) -> String {
+    pub(crate) fn file_key(key: &str) -> String {
         key.chars()
             .map(|c| {
                 if c.is_ascii_alphanumeric() || c == '.' || c == '-' || c == '_' {
@@ -154,7 +154,7 @@ impl Outbox {
 
     /// Sets an entry that can never be delivered aside as `*.bad` (kept
     /// for people, never delivered, shown by `freeformd status`).
-    pub fn set_aside(&self, e: &Entry) {
+    pub(crate) fn set_aside(&self, e: &Entry) {
         let _ = std::fs::rename(&e.path, e.path.with_extension("bad"));
         let _ = sync_dir(&self.dir);
     }

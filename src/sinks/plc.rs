@@ -7,6 +7,7 @@
 use crate::config::PlcConfig;
 use crate::output::record::Summary;
 use crate::protocol::modbus_map::{encode_u32, WordOrder};
+use crate::protocol::part::{serial_from_registers, serial_registers, PartId, PartSource, Serial};
 use crate::runtime::Shared;
 use crate::verdict::Status;
 use std::net::SocketAddr;
@@ -17,8 +18,15 @@ use std::time::{Duration, Instant};
 pub const MAGIC: u16 = 0x4646;
 pub const VERSION: u16 = 1;
 pub const MAX_CUTOFFS: usize = 4;
-/// Registers in the image (0..IMAGE_LEN).
-pub const IMAGE_LEN: usize = 18 + 12 * MAX_CUTOFFS;
+/// The serial of the latest result (16 registers, 66–81).
+pub const RESULT_SERIAL: usize = 18 + 12 * MAX_CUTOFFS;
+/// The trigger register a PLC writes 1 to (`[ipp] trigger = "plc"`); the
+/// daemon sets it back to 0 when it accepts the trigger.
+pub const TRIGGER: usize = 100;
+/// The part serial of the next trigger (16 registers, 101–116).
+pub const TRIGGER_SERIAL: usize = 101;
+/// Registers in the image (0..IMAGE_LEN); 82–99 read as 0.
+pub const IMAGE_LEN: usize = TRIGGER_SERIAL + 16;
 
 /// The latest result as the PLC sees it.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -27,9 +35,11 @@ pub struct PlcResult {
     /// 1 PASS, 2 FAIL, 3 NOT_EVALUATED.
     pub verdict: u16,
     pub coverage: f64,
-    pub fit_rms_mm: f64,
+    pub(crate) fit_rms_mm: f64,
     /// (cut-off, roughness Sq, roughness Sa), mm.
     pub cutoffs: Vec<(f64, f64, f64)>,
+    /// The part serial, if the result has one.
+    pub serial: Option<Serial>,
 }
 
 /// Shows each queued publication in the registers (and bumps the counter
@@ -80,6 +90,7 @@ impl PlcResult {
             coverage: s.coverage.unwrap_or(f64::NAN),
             fit_rms_mm: s.fit.as_ref().map_or(f64::NAN, |f| f.rms),
             cutoffs,
+            serial: s.part.as_ref().and_then(|p| p.serial.clone()),
         }
     }
 }
@@ -89,6 +100,9 @@ impl PlcResult {
 pub struct PlcState {
     pub result: Option<PlcResult>,
     pub counter: u16,
+    /// Registers 100–116 as the PLC last wrote them (100 back to 0 once a
+    /// trigger is accepted).
+    pub writable: [u16; 17],
 }
 
 /// Builds the register image.
@@ -111,7 +125,10 @@ pub fn image(state: &PlcState, shared: &Shared, started: Instant, order: WordOrd
             r[b + 4..b + 8].copy_from_slice(&order.encode_f64(*sq));
             r[b + 8..b + 12].copy_from_slice(&order.encode_f64(*sa));
         }
+        r[RESULT_SERIAL..RESULT_SERIAL + 16]
+            .copy_from_slice(&serial_registers(res.serial.as_ref()));
     }
+    r[TRIGGER..IMAGE_LEN].copy_from_slice(&state.writable);
     r
 }
 
@@ -129,6 +146,7 @@ const ILLEGAL_FUNCTION: u8 = 1;
 const ILLEGAL_DATA_ADDRESS: u8 = 2;
 const ILLEGAL_DATA_VALUE: u8 = 3;
 const SERVER_DEVICE_FAILURE: u8 = 4;
+const SERVER_DEVICE_BUSY: u8 = 6;
 
 impl Service {
     /// The response PDU to a request PDU: FC 03 and 04 read the image; any
@@ -138,6 +156,13 @@ impl Service {
             return vec![0x80, ILLEGAL_FUNCTION];
         };
         let exception = |code: u8| vec![fc | 0x80, code];
+        if fc == 6 || fc == 16 {
+            return match self.write(fc, &pdu[1..]) {
+                Ok(()) if fc == 6 => pdu.to_vec(),
+                Ok(()) => pdu[..5].to_vec(),
+                Err(code) => exception(code),
+            };
+        }
         if fc != 3 && fc != 4 {
             return exception(ILLEGAL_FUNCTION);
         }
@@ -163,6 +188,74 @@ impl Service {
             out.extend_from_slice(&r.to_be_bytes());
         }
         out
+    }
+}
+
+impl Service {
+    /// FC 06 (`addr, value`) or FC 16 (`addr, count, bytes, values`): only
+    /// registers 100–116, only with `trigger = "plc"`, all or nothing; a 1
+    /// in register 100 offers the trigger with the serial in 101–116.
+    fn write(&self, fc: u8, body: &[u8]) -> Result<(), u8> {
+        let be = |k: usize| u16::from_be_bytes([body[k], body[k + 1]]);
+        let (addr, values): (usize, Vec<u16>) = match fc {
+            6 if body.len() == 4 => (be(0) as usize, vec![be(2)]),
+            16 if body.len() >= 5 => {
+                let n = be(2) as usize;
+                if n == 0 || n > 123 || body[4] as usize != 2 * n || body.len() != 5 + 2 * n {
+                    return Err(ILLEGAL_DATA_VALUE);
+                }
+                (be(0) as usize, (0..n).map(|k| be(5 + 2 * k)).collect())
+            }
+            _ => return Err(ILLEGAL_DATA_VALUE),
+        };
+        let writable = TRIGGER..IMAGE_LEN;
+        if addr < writable.start || addr + values.len() > writable.end {
+            tracing::warn!(
+                address = addr,
+                count = values.len(),
+                "PLC write refused: registers 0-99 are read-only (only 100-116 may be written)"
+            );
+            return Err(ILLEGAL_DATA_ADDRESS);
+        }
+        if !self.shared.triggers.accepts(PartSource::Plc) {
+            tracing::warn!(
+                address = addr,
+                "PLC write refused: registers 100-116 are writable only with [ipp] trigger = \"plc\""
+            );
+            return Err(ILLEGAL_DATA_ADDRESS);
+        }
+        let Ok(mut st) = self.state.lock() else {
+            return Err(SERVER_DEVICE_FAILURE);
+        };
+        let mut next = st.writable;
+        next[addr - TRIGGER..addr - TRIGGER + values.len()].copy_from_slice(&values);
+        match next[0] {
+            0 => {}
+            1 => {
+                let serial = serial_from_registers(&next[1..], "the PLC registers 101-116")
+                    .map_err(|e| {
+                        tracing::warn!(error = %e, "PLC trigger refused");
+                        ILLEGAL_DATA_VALUE
+                    })?;
+                match self
+                    .shared
+                    .triggers
+                    .offer(PartId::new(serial, PartSource::Plc))
+                {
+                    Ok(()) => next[0] = 0,
+                    Err(r) => {
+                        tracing::warn!(reason = r.message(), "PLC trigger refused");
+                        return Err(SERVER_DEVICE_BUSY);
+                    }
+                }
+            }
+            v => {
+                tracing::warn!(value = v, "PLC write refused: register 100 takes 0 or 1");
+                return Err(ILLEGAL_DATA_VALUE);
+            }
+        }
+        st.writable = next;
+        Ok(())
     }
 }
 
@@ -343,7 +436,11 @@ mod tests {
     fn service(result: Option<PlcResult>) -> Service {
         Service {
             shared: Arc::new(Shared::new(Config::default())),
-            state: Arc::new(Mutex::new(PlcState { result, counter: 3 })),
+            state: Arc::new(Mutex::new(PlcState {
+                result,
+                counter: 3,
+                writable: [0; 17],
+            })),
             started: Instant::now(),
             order: WordOrder::CDAB,
         }
@@ -371,7 +468,10 @@ mod tests {
             (f(&img[18..22]), f(&img[22..26]), f(&img[26..30])),
             (0.8, 0.0002, 0.0001)
         );
-        assert!(img[30..].iter().all(|&w| w == 0), "no second cut-off");
+        assert!(
+            img[30..].iter().all(|&w| w == 0),
+            "no second cut-off, no serial"
+        );
     }
 
     #[test]
@@ -380,7 +480,8 @@ mod tests {
         // FC 04, 2 registers from 0: MAGIC and VERSION.
         assert_eq!(svc.respond(&[4, 0, 0, 0, 2]), [4, 4, 0x46, 0x46, 0, 1]);
         assert_eq!(svc.respond(&[3, 0, 1, 0, 1]), [3, 2, 0, 1]);
-        assert_eq!(svc.respond(&[6, 0, 0, 0, 1]), [0x86, ILLEGAL_FUNCTION]);
+        assert_eq!(svc.respond(&[6, 0, 0, 0, 1]), [0x86, ILLEGAL_DATA_ADDRESS]);
+        assert_eq!(svc.respond(&[5, 0, 0, 0, 1]), [0x85, ILLEGAL_FUNCTION]);
         let past = (IMAGE_LEN as u16).to_be_bytes();
         assert_eq!(
             svc.respond(&[4, past[0], past[1], 0, 1]),
@@ -388,5 +489,47 @@ mod tests {
         );
         assert_eq!(svc.respond(&[4, 0, 0, 0, 126]), [0x84, ILLEGAL_DATA_VALUE]);
         assert_eq!(svc.respond(&[4, 0, 0]), [0x84, ILLEGAL_DATA_VALUE]);
+    }
+
+    #[test]
+    fn a_plc_trigger_takes_the_serial_and_clears_register_100_and_read_only_writes_are_refused() {
+        let svc = service(None);
+        svc.shared.triggers.accept_from(&[PartSource::Plc]);
+        svc.shared.triggers.arm();
+        // A write that touches register 99 is refused whole.
+        assert_eq!(
+            svc.respond(&[16, 0, 99, 0, 2, 4, 0, 0, 0, 1]),
+            [0x90, ILLEGAL_DATA_ADDRESS]
+        );
+        // The serial "SN-1", then the trigger in one FC 16 write.
+        let mut w = vec![16, 0, 100, 0, 3, 6, 0, 1];
+        w.extend_from_slice(b"SN-1");
+        assert_eq!(svc.respond(&w), [16, 0, 100, 0, 3]);
+        let img = image(
+            &svc.state.lock().unwrap(),
+            &svc.shared,
+            svc.started,
+            svc.order,
+        );
+        assert_eq!((img[TRIGGER], img[101], img[102]), (0, 0x534E, 0x2D31));
+        let part = svc.shared.triggers.take(Duration::from_millis(10)).unwrap();
+        assert_eq!(part.serial_str(), Some("SN-1"));
+        assert_eq!(part.source, PartSource::Plc);
+        // Busy: the source has not armed again.
+        assert_eq!(svc.respond(&[6, 0, 100, 0, 1]), [0x86, SERVER_DEVICE_BUSY]);
+        // A serial with a space is refused, nothing stored.
+        svc.shared.triggers.arm();
+        assert_eq!(
+            svc.respond(&[16, 0, 100, 0, 2, 4, 0, 1, b'A', b' ']),
+            [0x90, ILLEGAL_DATA_VALUE]
+        );
+        let img = image(
+            &svc.state.lock().unwrap(),
+            &svc.shared,
+            svc.started,
+            svc.order,
+        );
+        assert_eq!(img[101], 0x534E, "the refused write stored nothing");
+        assert_eq!(svc.respond(&[6, 0, 100, 0, 2]), [0x86, ILLEGAL_DATA_VALUE]);
     }
 }

@@ -13,7 +13,7 @@ use std::task::{Context, Poll};
 use tokio::io::unix::AsyncFd;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 
-pub struct AsyncTty {
+pub(crate) struct AsyncTty {
     fd: AsyncFd<File>,
 }
 

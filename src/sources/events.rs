@@ -1,6 +1,7 @@
 //! The typed messages between acquisition sources, the accumulator and the
 //! processing worker.
 
+use crate::protocol::part::PartId;
 use crate::scan::Scan;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Condvar, Mutex};
@@ -17,10 +18,13 @@ pub enum Event {
         resume_grid: Option<u32>,
         token: u64,
     },
+    /// A grid begins; `part` is the part it measures (journaled with the
+    /// header, so a restart keeps it).
     GridStarted {
         grid_id: u32,
         nu: u32,
         nv: u32,
+        part: PartId,
         token: u64,
     },
     Point {
@@ -40,6 +44,14 @@ pub enum Event {
     Aborted {
         grid_id: u32,
         code: String,
+        token: u64,
+    },
+    /// The probe found no surface at a node of `grid_id` (or reported it
+    /// bad): counted in `counters.misses`, the node stays empty.
+    Missed {
+        grid_id: u32,
+        i: u32,
+        j: u32,
         token: u64,
     },
     /// Heartbeat or device error: nothing to store, but covered by acks.
@@ -81,6 +93,8 @@ pub struct WholeGrid {
     pub source_file: String,
     /// Who delivered it (`folder:<path>`).
     pub device_id: String,
+    /// The part: a serial from the file name (`[folder] part_pattern`).
+    pub part: PartId,
     pub started_ms: u64,
     pub ended_ms: u64,
     pub token: u64,
@@ -130,11 +144,11 @@ impl Event {
 }
 
 impl Durable {
-    pub fn storage_down(&self) -> bool {
+    pub(crate) fn storage_down(&self) -> bool {
         self.storage_down.load(Ordering::SeqCst)
     }
 
-    pub fn set_storage_down(&self, down: bool) {
+    pub(crate) fn set_storage_down(&self, down: bool) {
         self.storage_down.store(down, Ordering::SeqCst);
     }
 
@@ -142,7 +156,7 @@ impl Durable {
         self.token.lock().map(|t| *t).unwrap_or(0)
     }
 
-    pub fn advance(&self, token: u64) {
+    pub(crate) fn advance(&self, token: u64) {
         if let Ok(mut t) = self.token.lock() {
             if token > *t {
                 *t = token;

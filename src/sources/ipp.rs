@@ -23,13 +23,16 @@
 //! probe first retreats along the nearest node's normal to clearance.
 
 use super::events::{Durable, Event};
-use crate::config::{IppConfig, Plan, PlanPoint};
+use crate::config::{IppConfig, Plan, PlanPoint, Trigger};
 use crate::protocol::ipp::{
     self as codec, format_command, parse_response, Csy, ErrorReply, LineSplitter, PtReport, Reply,
     Tag, Tags,
 };
+use crate::protocol::part::PartId;
 use crate::runtime::{DaemonState, Shared};
 use crate::util::backoff::Backoff;
+use crate::util::episode::Episode;
+use crate::util::text::escaped;
 use std::collections::VecDeque;
 use std::io::{Read, Write};
 use std::net::{TcpStream, ToSocketAddrs};
@@ -39,16 +42,16 @@ use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-pub struct IppSource {
+pub(crate) struct IppSource {
     pub address: String,
     /// Per command, for the `&` and for the `%`.
     pub timeout: Duration,
     pub cfg: IppConfig,
     pub shared: Arc<Shared>,
-    pub durable: Arc<Durable>,
-    pub tx: SyncSender<Event>,
-    pub resume_token: Option<u64>,
-    pub grid_counter: PathBuf,
+    pub(crate) durable: Arc<Durable>,
+    pub(crate) tx: SyncSender<Event>,
+    pub(crate) resume_token: Option<u64>,
+    pub(crate) grid_counter: PathBuf,
 }
 
 /// Why a session ended.
@@ -82,6 +85,7 @@ struct Grid {
 
 impl IppSource {
     pub fn run(self) {
+        self.shared.triggers.accept_from(self.cfg.trigger.sources());
         let plan = match Plan::read(&self.cfg.plan) {
             Ok(p) => p,
             Err(e) => {
@@ -105,7 +109,16 @@ impl IppSource {
                 self.shared.sleep(Duration::from_millis(200));
                 continue;
             }
-            let g = grid.get_or_insert_with(|| self.start_grid(&plan));
+            if grid.is_none() {
+                let Some(part) = self.wait_for_trigger() else {
+                    continue;
+                };
+                grid = self.start_grid(&plan, part);
+            }
+            // None: the daemon stops before the grid's id could be kept.
+            let Some(g) = grid.as_mut() else {
+                continue;
+            };
             let result = self.session(&plan, g, &mut last_tag, &mut backoff);
             match result {
                 Ok(()) => {
@@ -120,7 +133,7 @@ impl IppSource {
                 }
                 Err(End::Shutdown) => break,
                 Err(End::Fatal(e)) => {
-                    tracing::error!(grid = g.id, severity = e.severity, code = e.code, method = %e.method, text = %e.text, "fatal I++ server error: the grid ends");
+                    tracing::error!(grid = g.id, severity = e.severity, code = e.code, method = %escaped(&e.method), text = %escaped(&e.text), "fatal I++ server error: the grid ends");
                     self.send(Event::Aborted {
                         grid_id: g.id,
                         code: format!("I++ {e}"),
@@ -136,7 +149,7 @@ impl IppSource {
 
     fn wait(&self, backoff: &mut Backoff, why: &str) {
         let d = backoff.next_delay();
-        tracing::warn!(address = %self.address, error = %why, retry_in_ms = d.as_millis() as u64, "I++ session ended");
+        tracing::warn!(address = %self.address, error = %escaped(why), retry_in_ms = d.as_millis() as u64, "I++ session ended");
         self.shared
             .set_status(DaemonState::WaitingForDevice, format!("I++: {why}"));
         self.shared.sleep(d);
@@ -171,26 +184,54 @@ impl IppSource {
         })
     }
 
-    fn start_grid(&self, plan: &Plan) -> Grid {
-        let id = std::fs::read_to_string(&self.grid_counter)
-            .ok()
-            .and_then(|s| s.trim().parse::<u32>().ok())
-            .unwrap_or(1);
-        let _ =
-            crate::util::fs::write_atomic(&self.grid_counter, format!("{}\n", id + 1).as_bytes());
+    /// The part of the next measurement: at once with `trigger =
+    /// "continuous"`, else once a trigger arrives (nothing is connected,
+    /// so nothing moves, until then); `None` when the daemon stops first.
+    fn wait_for_trigger(&self) -> Option<PartId> {
+        if self.cfg.trigger == Trigger::Continuous {
+            return Some(PartId::device());
+        }
+        let triggers = &self.shared.triggers;
+        triggers.arm();
+        self.shared.set_status(
+            DaemonState::Idle,
+            format!(
+                "idle: waiting for a trigger ({})",
+                trigger_name(self.cfg.trigger)
+            ),
+        );
+        while !self.stopping() {
+            if let Some(part) = triggers.take(Duration::from_millis(200)) {
+                triggers.disarm("a measurement is under way".into());
+                tracing::info!(part = %escaped(part.serial_str().unwrap_or("-")), source = part.source.as_str(), "trigger accepted: measuring the plan once");
+                return Some(part);
+            }
+        }
+        triggers.disarm("it is stopping".into());
+        None
+    }
+
+    /// A new grid of `part` under an id kept on disk first; `None` when the
+    /// daemon stops while the counter cannot be written.
+    fn start_grid(&self, plan: &Plan, part: PartId) -> Option<Grid> {
+        let id = super::grid_counter::take_retrying(&self.grid_counter, &self.shared)?;
+        self.shared
+            .triggers
+            .disarm(format!("it is measuring grid {id}"));
         self.send(Event::GridStarted {
             grid_id: id,
             nu: plan.nu,
             nv: plan.nv,
+            part,
             token: token(id, 0),
         });
-        Grid {
+        Some(Grid {
             id,
             next: 0,
             tries: 0,
             misses: 0,
             at: None,
-        }
+        })
     }
 
     /// One connection: set up, then measure from `g.next` to the end.
@@ -272,7 +313,7 @@ impl IppSource {
         match link.transact("OnPtMeasReport(X(), Y(), Z(), IJK(), ER())", self)? {
             Outcome::Ok(_) => Ok(()),
             Outcome::Err(e) => {
-                tracing::warn!(error = %e, "the server cannot report IJK and ER: points are the reported positions, without probe compensation along the nominal normal");
+                tracing::warn!(error = %escaped(&e), "the server cannot report IJK and ER: points are the reported positions, without probe compensation along the nominal normal");
                 self.clear(link)?;
                 self.expect_ok(link, "OnPtMeasReport(X(), Y(), Z())")
                     .map(|_| ())
@@ -283,7 +324,7 @@ impl IppSource {
     /// A command the server does not support (0501) is cleared and left out.
     fn unsupported(&self, link: &mut Link, cmd: &str, e: &ErrorReply) -> Result<(), End> {
         if e.code == 501 || e.severity < 2 {
-            tracing::info!(command = cmd, error = %e, "the server does not support it: carrying on without");
+            tracing::info!(command = cmd, error = %escaped(e), "the server does not support it: carrying on without");
             return self.clear(link);
         }
         Err(End::Link(format!("{cmd} failed: {e}")))
@@ -310,8 +351,10 @@ impl IppSource {
         loop {
             match link.transact("ClearAllErrors()", self)? {
                 Outcome::Ok(_) => {
-                    if logged || link.estop {
-                        tracing::info!("the machine is released: measuring resumes");
+                    let reports = link.stops.end();
+                    if logged || link.estop || reports.is_some() {
+                        let reports = reports.unwrap_or(0);
+                        tracing::info!(reports, "the machine is released: measuring resumes");
                     }
                     link.estop = false;
                     return Ok(());
@@ -319,7 +362,7 @@ impl IppSource {
                 Outcome::Err(e) if e.severity == 9 => return Err(End::Fatal(e)),
                 Outcome::Err(e) => {
                     if !logged {
-                        tracing::error!(severity = e.severity, code = e.code, text = %e.text, "the machine needs the operator (ClearAllErrors refused): waiting");
+                        tracing::error!(severity = e.severity, code = e.code, text = %escaped(&e.text), "the machine needs the operator (ClearAllErrors refused): waiting");
                         self.shared.set_status(
                             DaemonState::WaitingForDevice,
                             format!("I++: waiting for the operator: {e}"),
@@ -352,13 +395,21 @@ impl IppSource {
 
     /// Sends the commands of rows from `g.next` on until the plan ends or
     /// an error stops it (returned after every open command completed).
+    ///
+    /// A `PtMeas` waits for the journal to hold every row before it, but
+    /// the socket is read meanwhile: a server may complete the `GoTo`
+    /// pipelined behind a `PtMeas` before that `PtMeas` (completions are
+    /// per tag), and the reply the journal waits for is then still unread.
+    /// Reading on keeps the open commands' timeouts running too.
     fn run_rows(
         &self,
         link: &mut Link,
         plan: &Plan,
         g: &mut Grid,
     ) -> Result<Option<ErrorReply>, End> {
-        let mut ops = (g.next..plan.points.len()).flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)]);
+        let mut ops = (g.next..plan.points.len())
+            .flat_map(|k| [Op::GoTo(k), Op::PtMeas(k)])
+            .peekable();
         let mut failed: Option<ErrorReply> = None;
         loop {
             let may_send = failed.is_none()
@@ -366,16 +417,22 @@ impl IppSource {
                 && link.open.len() < 2
                 && link.open.back().is_none_or(|t| t.acked);
             if may_send {
-                if let Some(op) = ops.next() {
-                    if let Op::PtMeas(k) = op {
-                        self.wait_durable(g.id, k)?;
+                match ops.peek().copied() {
+                    Some(Op::PtMeas(k)) if !self.durable_now(g.id, k, link.open.is_empty())? => {}
+                    Some(op) => {
+                        ops.next();
+                        g.at = Some(op.row());
+                        link.send(&op.command(&plan.points, self.cfg.clearance_mm), Some(op))?;
+                        continue;
                     }
-                    g.at = Some(op.row());
-                    link.send(&op.command(&plan.points, self.cfg.clearance_mm), Some(op))?;
-                    continue;
+                    None => {}
                 }
             }
             if link.open.is_empty() {
+                if may_send && ops.peek().is_some() {
+                    // Waiting for the journal alone: nothing to read.
+                    continue;
+                }
                 return Ok(failed);
             }
             let Some(done) = link.next_completion(self)? else {
@@ -407,6 +464,12 @@ impl IppSource {
         let n = r.ijk.and_then(unit).unwrap_or(pt.n);
         let er = r.er.unwrap_or(0.0);
         let xyz = [0, 1, 2].map(|a| c[a] - er * n[a]);
+        let distance = dist2(xyz, pt.p).sqrt();
+        let reach = self.reach_mm();
+        if !(distance <= reach) {
+            self.implausible(g, pt, k, distance, reach);
+            return Ok(());
+        }
         self.send(Event::point(
             g.id,
             pt.i,
@@ -422,12 +485,48 @@ impl IppSource {
         Ok(())
     }
 
+    /// The farthest a contact can lie from its node: the probe starts
+    /// `approach` before it and searches `search` past it (an unset one,
+    /// the tool's own, counted as the clearance the probe starts from),
+    /// plus [`CONTACT_TOLERANCE_MM`].
+    fn reach_mm(&self) -> f64 {
+        let c = self.cfg.clearance_mm;
+        let approach = self.cfg.approach_mm.unwrap_or(c).max(c);
+        approach + self.cfg.search_mm.unwrap_or(c) + CONTACT_TOLERANCE_MM
+    }
+
+    /// A contact the probe cannot have made at its node (a wrong report, a
+    /// collision with a fixture, a wrong csy): not a point; the node is
+    /// left missing like a miss, with a warning naming it and the distance.
+    fn implausible(&self, g: &mut Grid, pt: &PlanPoint, k: usize, distance: f64, reach: f64) {
+        g.misses += 1;
+        tracing::warn!(
+            grid = g.id,
+            i = pt.i,
+            j = pt.j,
+            distance_mm = %format!("{distance:.3}"),
+            reach_mm = %format!("{reach:.3}"),
+            "a contact farther from its node than the probe can reach: not a point, the node is left missing"
+        );
+        self.send(Event::Device {
+            state: format!(
+                "contact {distance:.3} mm from node ({}, {}): left missing",
+                pt.i, pt.j
+            ),
+            token: token(g.id, k + 1),
+        });
+        g.next = k + 1;
+        g.tries = 0;
+    }
+
     fn missed(&self, g: &mut Grid, plan: &Plan, k: usize, e: &ErrorReply) {
         let pt = &plan.points[k];
         g.misses += 1;
-        tracing::warn!(grid = g.id, i = pt.i, j = pt.j, severity = e.severity, code = e.code, text = %e.text, "no surface at the node: left missing");
-        self.send(Event::Device {
-            state: format!("miss at ({}, {})", pt.i, pt.j),
+        tracing::warn!(grid = g.id, i = pt.i, j = pt.j, severity = e.severity, code = e.code, text = %escaped(&e.text), "no surface at the node: left missing");
+        self.send(Event::Missed {
+            grid_id: g.id,
+            i: pt.i,
+            j: pt.j,
             token: token(g.id, k + 1),
         });
         g.next = k + 1;
@@ -449,7 +548,7 @@ impl IppSource {
         // An emergency stop is the operator's, not the node's fault.
         let operator = link.estop || e.code == 500;
         if !is_miss(&e) {
-            tracing::warn!(grid = g.id, row = g.next, severity = e.severity, code = e.code, method = %e.method, text = %e.text, "I++ server error: cleared, the node is measured again");
+            tracing::warn!(grid = g.id, row = g.next, severity = e.severity, code = e.code, method = %escaped(&e.method), text = %escaped(&e.text), "I++ server error: cleared, the node is measured again");
             g.tries += u32::from(!operator);
         }
         self.clear(link)?;
@@ -495,15 +594,35 @@ impl IppSource {
         Ok(())
     }
 
-    /// Waits until every row before `k` of grid `id` is on disk.
-    fn wait_durable(&self, id: u32, k: usize) -> Result<(), End> {
+    /// Every row before `k` of grid `id` is on disk. With nothing open on
+    /// the link it waits a moment for that; otherwise it only looks, and
+    /// the caller reads the socket.
+    fn durable_now(&self, id: u32, k: usize, idle: bool) -> Result<bool, End> {
         let t = token(id, k);
-        while !self.durable.wait_for(t, Duration::from_millis(200)) {
-            if self.stopping() {
-                return Err(End::Shutdown);
-            }
+        let wait = if idle {
+            Duration::from_millis(200)
+        } else {
+            Duration::ZERO
+        };
+        if self.durable.wait_for(t, wait) {
+            return Ok(true);
         }
-        Ok(())
+        if self.stopping() {
+            return Err(End::Shutdown);
+        }
+        Ok(false)
+    }
+}
+
+/// How far beyond approach + search a contact may still lie from its
+/// node (mm): the tip's compensation and a skid along a steep surface.
+pub const CONTACT_TOLERANCE_MM: f64 = 1.0;
+
+fn trigger_name(t: Trigger) -> &'static str {
+    match t {
+        Trigger::Continuous => "continuous",
+        Trigger::Command => "freeformd trigger or POST /api/measure",
+        Trigger::Plc => "the PLC's register 100",
     }
 }
 
@@ -584,6 +703,18 @@ struct Link {
     open: VecDeque<Open>,
     /// An emergency stop was reported and not yet cleared.
     estop: bool,
+    /// The stop reports (unsolicited, or commands refused with 0500) of
+    /// one emergency stop: logged once, counted, the count logged when
+    /// the machine is released or the link ends.
+    stops: Episode,
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        if let Some(reports) = self.stops.end() {
+            tracing::info!(reports, "emergency stop reports while the link was up");
+        }
+    }
 }
 
 impl Link {
@@ -611,6 +742,7 @@ impl Link {
             timeout,
             open: VecDeque::new(),
             estop: false,
+            stops: Episode::new(Duration::from_secs(10)),
         })
     }
 
@@ -674,7 +806,7 @@ impl Link {
         let r = match parse_response(&line) {
             Ok(r) => r,
             Err(e) => {
-                tracing::debug!(%line, error = %e, "I++ line refused");
+                tracing::debug!(line = %escaped(&line), error = %escaped(&e), "I++ line refused");
                 src.send(Event::Rejected {
                     reason: format!("I++ line: {e}"),
                 });
@@ -686,7 +818,7 @@ impl Link {
             return Ok(None);
         }
         let Some(pos) = self.open.iter().position(|o| o.tag == r.tag) else {
-            tracing::warn!(%line, "I++ reply for no open command: ignored");
+            tracing::warn!(line = %escaped(&line), "I++ reply for no open command: ignored");
             return Ok(None);
         };
         let o = &mut self.open[pos];
@@ -697,7 +829,11 @@ impl Link {
             }
             Reply::Data(d) => o.data.push(d),
             Reply::Error(e) => {
-                log_error(&o.command, &e);
+                // An emergency stop refuses every command until released:
+                // one line for the episode, not one per refusal.
+                if e.code != 500 || self.stops.begins() {
+                    log_error(&o.command, &e);
+                }
                 if e.code == 500 {
                     self.estop = true;
                 }
@@ -722,13 +858,15 @@ impl Link {
             Reply::Error(e) => {
                 if e.severity >= 3 {
                     self.estop = true;
-                    tracing::error!(severity = e.severity, code = e.code, text = %e.text, "I++ server: the machine stopped (unsolicited)");
+                    if self.stops.begins() {
+                        tracing::error!(severity = e.severity, code = e.code, text = %escaped(&e.text), "I++ server: the machine stopped (unsolicited); further stop reports are counted until it is released");
+                    }
                 } else {
-                    tracing::warn!(severity = e.severity, code = e.code, text = %e.text, "I++ server event");
+                    tracing::warn!(severity = e.severity, code = e.code, text = %escaped(&e.text), "I++ server event");
                 }
             }
             Reply::Data(d) => {
-                tracing::info!(data = %d, "I++ server event (manual hit or key): ignored")
+                tracing::info!(data = %escaped(&d), "I++ server event (manual hit or key): ignored")
             }
             _ => {}
         }
@@ -746,7 +884,7 @@ impl Link {
                     match l {
                         Ok(l) => self.lines.push_back(l),
                         Err(e) => {
-                            tracing::warn!(error = %e, "I++ line refused");
+                            tracing::warn!(error = %escaped(&e), "I++ line refused");
                             src.send(Event::Rejected {
                                 reason: format!("I++ line: {e}"),
                             });
@@ -769,10 +907,10 @@ fn log_error(command: &str, e: &ErrorReply) {
     let cmd = command.split('(').next().unwrap_or(command);
     match e.severity {
         0 | 1 => {
-            tracing::info!(command = cmd, severity = e.severity, code = e.code, text = %e.text, "I++ server note")
+            tracing::info!(command = %escaped(cmd), severity = e.severity, code = e.code, text = %escaped(&e.text), "I++ server note")
         }
         _ => {
-            tracing::warn!(command = cmd, severity = e.severity, code = e.code, text = %e.text, "I++ server error")
+            tracing::warn!(command = %escaped(cmd), severity = e.severity, code = e.code, text = %escaped(&e.text), "I++ server error")
         }
     }
 }

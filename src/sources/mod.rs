@@ -14,6 +14,7 @@
 pub mod async_tty;
 pub mod events;
 pub mod folder;
+pub mod grid_counter;
 pub mod ipp;
 pub mod modbus;
 pub mod seq;
@@ -34,7 +35,7 @@ use stream::{Endpoint, Opener};
 /// held back in between (a noisy line must not flood the journal of the
 /// system, nor go unmentioned).
 #[derive(Debug)]
-pub struct LogThrottle {
+pub(crate) struct LogThrottle {
     every: Duration,
     last: Option<Instant>,
     held_back: u64,
@@ -66,13 +67,18 @@ impl LogThrottle {
 /// What every source is given.
 pub struct Context {
     pub shared: Arc<crate::runtime::Shared>,
-    pub durable: Arc<Durable>,
-    pub tx: SyncSender<Event>,
-    /// Highest journaled token of the grid open at start-up.
-    pub resume_token: Option<u64>,
+    pub(crate) durable: Arc<Durable>,
+    pub(crate) tx: SyncSender<Event>,
+    /// Highest journaled token at start-up (where the stream goes on).
+    pub(crate) resume_token: Option<u64>,
+    /// The grid still open at start-up, which the source resumes.
+    pub resume_grid: Option<u32>,
+    /// The open grid's journal lost records after this token (CMML/1 with
+    /// acks asks the device for them again).
+    pub resend_after: Option<u64>,
     /// The instance's state directory (the xyz source keeps its grid
     /// counter there).
-    pub state_dir: PathBuf,
+    pub(crate) state_dir: PathBuf,
 }
 
 /// A serial port is never dropped for silence (only a TCP link to a
@@ -172,6 +178,8 @@ fn line_source(opener: Opener, line: &Line, ctx: Context) -> Box<dyn FnOnce() + 
                 durable: ctx.durable,
                 tx: ctx.tx,
                 resume_token: ctx.resume_token,
+                resume_grid: ctx.resume_grid,
+                resend_after: ctx.resend_after,
             };
             Box::new(move || s.run(opener))
         }

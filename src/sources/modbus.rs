@@ -18,6 +18,7 @@ use crate::config::{Parity, StopBits, WordOrderSetting};
 use crate::protocol::modbus_map::{
     self as map, decode_u32, decode_window, holding, input, status, WordOrder,
 };
+use crate::protocol::part::{serial_from_registers, PartId, PartSource};
 use crate::runtime::{DaemonState, Shared};
 use crate::util::backoff::Backoff;
 use std::path::PathBuf;
@@ -29,7 +30,7 @@ use tokio_modbus::client::{Context, Reader, Writer};
 use tokio_modbus::Slave;
 
 #[derive(Clone, Debug)]
-pub enum Link {
+pub(crate) enum Link {
     Tcp(String),
     Rtu {
         path: PathBuf,
@@ -63,17 +64,17 @@ impl std::fmt::Display for Link {
     }
 }
 
-pub struct ModbusSource {
+pub(crate) struct ModbusSource {
     pub link: Link,
     pub unit_id: u8,
     pub word_order: WordOrderSetting,
     pub poll: Duration,
     pub timeout: Duration,
     pub shared: Arc<Shared>,
-    pub durable: Arc<Durable>,
-    pub tx: SyncSender<Event>,
+    pub(crate) durable: Arc<Durable>,
+    pub(crate) tx: SyncSender<Event>,
     /// Highest journaled token of the grid open at start-up.
-    pub resume_token: Option<u64>,
+    pub(crate) resume_token: Option<u64>,
 }
 
 /// Why a session ended.
@@ -253,7 +254,12 @@ impl ModbusSource {
             }
             let r = self.read_input(ctx, 0, input::STATUS_BLOCK_LEN).await?;
             let s = Status::decode(&r);
-            self.watch(st, &s)?;
+            let part = if begins_grid(st, &s) {
+                self.part_of(ctx, s.grid_id).await
+            } else {
+                PartId::device()
+            };
+            self.watch(st, &s, part)?;
             if s.produced > s.acked && self.take_window(ctx, st, &s).await? {
                 continue; // more may be waiting
             }
@@ -264,7 +270,31 @@ impl ModbusSource {
 
     /// What the status block says beyond points: the heartbeat, a reset
     /// device, a new grid, an overrun.
-    fn watch(&self, st: &mut GridTracker, s: &Status) -> Result<(), SessionError> {
+    /// The serial block of grid `grid` (input 24..=39): `None` from a
+    /// device without it (an exception) or when it is all NUL; a serial
+    /// that is none is logged with where it came from and left out.
+    async fn part_of(&self, ctx: &mut Context, grid: u32) -> PartId {
+        let regs = match self
+            .read_input(ctx, input::PART_SERIAL, input::PART_SERIAL_LEN)
+            .await
+        {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::debug!(grid, error = %e, "no serial block: the grid has no part serial");
+                return PartId::device();
+            }
+        };
+        let from = format!("the Modbus serial block (input 24-39) of grid {grid}");
+        match serial_from_registers(&regs, &from) {
+            Ok(serial) => PartId::new(serial, PartSource::Device),
+            Err(e) => {
+                tracing::warn!(grid, error = %crate::util::text::escaped(&e), "part serial refused: the grid has none");
+                PartId::device()
+            }
+        }
+    }
+
+    fn watch(&self, st: &mut GridTracker, s: &Status, part: PartId) -> Result<(), SessionError> {
         match st.last_hb {
             Some((v, at)) if v == s.heartbeat && at.elapsed() > Duration::from_secs(5) => {
                 tracing::warn!("device heartbeat frozen for 5 s");
@@ -282,14 +312,14 @@ impl ModbusSource {
             st.epoch += 1;
             st.forwarded = 0;
         }
-        let (active, done) = (s.has(status::GRID_ACTIVE), s.has(status::GRID_DONE));
-        if (active || done) && s.grid_id != 0 && st.grid != Some(s.grid_id) && s.nu > 0 {
+        if begins_grid(st, s) {
             st.grid = Some(s.grid_id);
             st.ended = false;
             self.send(Event::GridStarted {
                 grid_id: s.grid_id,
                 nu: s.nu,
                 nv: s.nv,
+                part,
                 token: st.token(s.acked),
             })?;
         }
@@ -446,4 +476,10 @@ impl GridTracker {
     fn token(&self, seq: u32) -> u64 {
         (self.epoch << 32) | seq as u64
     }
+}
+
+/// Whether the status block shows a grid the tracker has not started.
+fn begins_grid(st: &GridTracker, s: &Status) -> bool {
+    let (active, done) = (s.has(status::GRID_ACTIVE), s.has(status::GRID_DONE));
+    (active || done) && s.grid_id != 0 && st.grid != Some(s.grid_id) && s.nu > 0
 }

@@ -24,13 +24,13 @@
 use std::time::{Duration, Instant};
 
 /// A step back this small is a repeat of a frame already delivered.
-pub const REPEAT_WINDOW: u64 = 16;
+pub(crate) const REPEAT_WINDOW: u64 = 16;
 /// A step forward at most this large can be lost messages (a gap); a
 /// larger one is a wild SEQ or a new numbering. Also the farthest back a
 /// go-back-N resend is looked for.
-pub const GAP_WINDOW: u64 = 65_536;
+pub(crate) const GAP_WINDOW: u64 = 65_536;
 /// NAKs for one SEQ before it is given up as never sent.
-pub const NAK_ATTEMPTS: u32 = 4;
+pub(crate) const NAK_ATTEMPTS: u32 = 4;
 /// A NAK for the same SEQ is not repeated sooner than this on new frames...
 const NAK_QUIET: Duration = Duration::from_millis(200);
 /// ...and is repeated after this when nothing answers it.
@@ -67,7 +67,7 @@ struct Held<T> {
 /// The SEQ bookkeeping of one serial source (across port reopenings and
 /// device sessions).
 #[derive(Debug)]
-pub struct SeqTracker<T> {
+pub(crate) struct SeqTracker<T> {
     acks: bool,
     session: u64,
     /// Next SEQ expected (u64: after SEQ u32::MAX comes 2^32); `None` until
@@ -101,24 +101,48 @@ impl<T> SeqTracker<T> {
         }
     }
 
+    /// With acks, asks again from after `t` rather than after the resume
+    /// token: the journal lost records after `t` (damaged on disk, never
+    /// acknowledged), and the device still holds what it was not told was
+    /// stored. A `t` of another session, or without acks, changes nothing.
+    pub fn resending_after(mut self, t: Option<u64>) -> SeqTracker<T> {
+        let Some(t) = t.filter(|t| self.acks && t >> 32 == self.session) else {
+            return self;
+        };
+        let e = (t & 0xFFFF_FFFF) + 1;
+        if self.expected.is_some_and(|x| e < x) {
+            self.expected = Some(e);
+        }
+        self
+    }
+
     pub fn token(&self, seq: u32) -> u64 {
         (self.session << 32) | seq as u64
     }
 
-    pub fn expected(&self) -> Option<u64> {
+    #[cfg(test)]
+    pub(crate) fn expected(&self) -> Option<u64> {
         self.expected
     }
 
     /// With acks, the `$NAK` to send as soon as the port is open: ask for
     /// everything after what is journaled.
-    pub fn on_open(&mut self, now: Instant) -> Option<u32> {
+    pub(crate) fn on_open(&mut self, now: Instant) -> Option<u32> {
         let e = self.expected.filter(|_| self.acks)?;
         self.record_nak(e, now);
         Some(e as u32)
     }
 
     /// The `$ACK` due now that `durable` is on disk, if any.
-    pub fn ack_due(&mut self, durable: u64) -> Option<u32> {
+    pub(crate) fn ack_due(&mut self, durable: u64) -> Option<u32> {
+        // Never past what this run delivered: while a resend fills what
+        // the journal lost, the durable token (the highest journaled) is
+        // ahead of it, and acknowledging it would let the device drop the
+        // very messages asked for.
+        let delivered = self
+            .expected
+            .map_or(durable, |e| self.token(0) | e.saturating_sub(1));
+        let durable = durable.min(delivered);
         if !self.acks || durable <= self.last_ack || durable >> 32 != self.session {
             return None;
         }
@@ -134,6 +158,10 @@ impl<T> SeqTracker<T> {
             return None;
         }
         self.last_nak = Some((n, now));
+        // A repeat is an attempt too: a device whose every resend starts
+        // past `e` (it no longer holds `e`) is then given up, not asked
+        // forever.
+        self.nak_attempts += 1;
         Some(n)
     }
 
@@ -299,6 +327,29 @@ mod tests {
             t.frame(s, s, now, &mut out);
         }
         render(&out)
+    }
+
+    #[test]
+    fn records_the_journal_lost_are_asked_again_and_not_acknowledged_before_they_come() {
+        let now = Instant::now();
+        let session = 1u64 << 32;
+        // Journaled up to SEQ 40; the records after SEQ 20 were damaged.
+        let mut t =
+            SeqTracker::<u32>::new(true, Some(session | 40)).resending_after(Some(session | 20));
+        assert_eq!(t.on_open(now), Some(21));
+        // The durable token is the journal's highest: no ack beyond 20.
+        assert_eq!(t.ack_due(session | 40), None);
+        let seqs: Vec<u32> = (21..=45).collect();
+        let got = run(&mut t, &seqs, now);
+        let want: Vec<String> = seqs.iter().map(|s| format!("D{s}")).collect();
+        assert_eq!(got, want);
+        assert_eq!(t.ack_due(session | 45), Some(45));
+        // Without acks nothing changes, nor for another session.
+        let t =
+            SeqTracker::<u32>::new(false, Some(session | 40)).resending_after(Some(session | 20));
+        assert_eq!(t.expected(), Some(41));
+        let t = SeqTracker::<u32>::new(true, Some(session | 40)).resending_after(Some(20));
+        assert_eq!(t.expected(), Some(41));
     }
 
     fn render(out: &[Step<u32>]) -> Vec<String> {

@@ -11,18 +11,24 @@ use super::stream::{self, LineHandler, Opener, Stream};
 use super::LogThrottle;
 use crate::protocol::cmml::{parse_line, Chunk, HostMessage, LineSplitter, Message, Units};
 use crate::runtime::Shared;
+use crate::util::text::escaped;
 use std::io::Write;
 use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-pub struct SerialSource {
+pub(crate) struct SerialSource {
     pub acks: bool,
     pub shared: Arc<Shared>,
-    pub durable: Arc<Durable>,
-    pub tx: SyncSender<Event>,
-    /// Highest journaled token of the grid open at start-up.
-    pub resume_token: Option<u64>,
+    pub(crate) durable: Arc<Durable>,
+    pub(crate) tx: SyncSender<Event>,
+    /// Highest journaled token at start-up (where the stream goes on).
+    pub(crate) resume_token: Option<u64>,
+    /// The grid still open at start-up: its silence watch is armed at once.
+    pub resume_grid: Option<u32>,
+    /// The open grid's journal lost records after this token: with acks
+    /// the first NAK asks from there (`SeqTracker::resending_after`).
+    pub resend_after: Option<u64>,
 }
 
 /// How the coordinates of the current device session are read.
@@ -69,10 +75,11 @@ impl SerialSource {
         let shared = self.shared.clone();
         let mut session = Session {
             link: Link {
-                seq: SeqTracker::new(self.acks, self.resume_token),
+                seq: SeqTracker::new(self.acks, self.resume_token)
+                    .resending_after(self.resend_after),
                 units: SessionUnits::Convert(1.0),
                 bad_lines: LogThrottle::new(Duration::from_secs(10)),
-                grid_open: self.resume_token.is_some(),
+                grid_open: self.resume_grid.is_some(),
             },
             source: &self,
             splitter: LineSplitter::new(),
@@ -104,7 +111,7 @@ impl SerialSource {
             Chunk::Truncated => "truncated line".into(),
         };
         if let Some(more) = link.bad_lines.allow(Instant::now()) {
-            tracing::warn!(%reason, also_since_last_report = more, "line rejected");
+            tracing::warn!(reason = %escaped(&reason), also_since_last_report = more, "line rejected");
         }
         out.events.push(Event::Rejected { reason });
     }
@@ -147,7 +154,7 @@ impl SerialSource {
         match Units::parse(&units) {
             Some(u) => {
                 if u != Units::Millimetre {
-                    tracing::info!(device = %device_id, %units, "coordinates converted to mm");
+                    tracing::info!(device = %escaped(&device_id), units = %escaped(&units), "coordinates converted to mm");
                 }
                 link.units = SessionUnits::Convert(u.mm_per_unit());
                 out.events.push(Event::Hello {
@@ -251,16 +258,36 @@ impl LineHandler for Session<'_> {
     }
 }
 
+/// The part of a GRID message: its serial field, checked; a serial that is
+/// none is logged with where it came from and left out (the grid goes on).
+fn grid_part(grid_id: u32, serial: Option<&str>) -> crate::protocol::part::PartId {
+    use crate::protocol::part::{PartId, PartSource, Serial};
+    let from = format!("the CMML/1 GRID message of grid {grid_id}");
+    match serial.map(|s| Serial::parse(s, &from)) {
+        None => PartId::device(),
+        Some(Ok(s)) => PartId::new(Some(s), PartSource::Device),
+        Some(Err(e)) => {
+            tracing::warn!(grid = grid_id, error = %crate::util::text::escaped(&e), "part serial refused: the grid has none");
+            PartId::device()
+        }
+    }
+}
+
 /// The event of a delivered message; coordinates in mm (`scale` mm per
 /// unit), a point with a non-finite one rejected.
 fn event(m: Message, token: u64, scale: f64) -> Event {
     match m {
         Message::Grid {
-            grid_id, nu, nv, ..
+            grid_id,
+            nu,
+            nv,
+            serial,
+            ..
         } => Event::GridStarted {
             grid_id,
             nu,
             nv,
+            part: grid_part(grid_id, serial.as_deref()),
             token,
         },
         Message::Point {
@@ -295,7 +322,7 @@ fn event(m: Message, token: u64, scale: f64) -> Event {
             text,
             ..
         } => {
-            tracing::warn!(severity, %code, %text, "device error");
+            tracing::warn!(severity, code = %escaped(&code), text = %escaped(&text), "device error");
             Event::Device {
                 state: format!("error {code}: {text}"),
                 token,

@@ -47,7 +47,7 @@ pub enum Endpoint {
 
 impl Endpoint {
     /// What the log calls the link.
-    pub fn noun(&self) -> &'static str {
+    pub(crate) fn noun(&self) -> &'static str {
         match self {
             Endpoint::Serial { .. } => "serial port",
             Endpoint::TcpConnect { .. } | Endpoint::TcpListen { .. } => "TCP connection",
@@ -55,7 +55,7 @@ impl Endpoint {
     }
 
     /// The device path or address, for logs and the status line.
-    pub fn describe(&self) -> String {
+    pub(crate) fn describe(&self) -> String {
         match self {
             Endpoint::Serial { path, .. } => path.display().to_string(),
             Endpoint::TcpConnect { address } => address.clone(),
@@ -146,9 +146,9 @@ fn prepare(conn: &TcpStream) -> io::Result<()> {
 /// Opens an [`Endpoint`]; a listening one keeps its socket between
 /// connections.
 pub struct Opener {
-    pub endpoint: Endpoint,
+    pub(crate) endpoint: Endpoint,
     /// Silence this long while a grid is open drops a TCP link.
-    pub idle_timeout: Duration,
+    pub(crate) idle_timeout: Duration,
     listener: Option<TcpListener>,
 }
 

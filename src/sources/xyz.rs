@@ -21,22 +21,22 @@ use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-pub struct XyzSource {
+pub(crate) struct XyzSource {
     /// The line format (`format`, `separator`, `decimal`, `scale`).
     pub format: PointFormat,
-    pub skip_header: usize,
+    pub(crate) skip_header: usize,
     pub nu: u32,
     pub nv: u32,
     pub order: ScanOrder,
-    pub idle_gap: Duration,
+    pub(crate) idle_gap: Duration,
     pub shared: Arc<Shared>,
-    pub tx: SyncSender<Event>,
+    pub(crate) tx: SyncSender<Event>,
     /// Where the next grid id is kept across restarts.
-    pub grid_counter: PathBuf,
+    pub(crate) grid_counter: PathBuf,
 }
 
 /// Reads `x y z` with the given (or any common) separator.
-pub fn parse_xyz_line(line: &str, sep: Option<char>) -> XyzLine {
+pub(crate) fn parse_xyz_line(line: &str, sep: Option<char>) -> XyzLine {
     let format = PointFormat {
         separator: sep,
         ..PointFormat::default()
@@ -70,14 +70,10 @@ struct Lists {
 }
 
 impl XyzSource {
-    fn next_grid_id(&self) -> u32 {
-        let id = std::fs::read_to_string(&self.grid_counter)
-            .ok()
-            .and_then(|s| s.trim().parse::<u32>().ok())
-            .unwrap_or(1);
-        let _ =
-            crate::util::fs::write_atomic(&self.grid_counter, format!("{}\n", id + 1).as_bytes());
-        id
+    /// The next grid id, kept on disk before it is used; `None` when the
+    /// daemon stops while the counter cannot be written.
+    fn next_grid_id(&self) -> Option<u32> {
+        super::grid_counter::take_retrying(&self.grid_counter, &self.shared)
     }
 
     fn total(&self) -> usize {
@@ -117,7 +113,9 @@ impl XyzSource {
         if text.is_empty() {
             return;
         }
-        let g = self.grid(st);
+        let Some(g) = self.grid(st) else {
+            return;
+        };
         g.last = Instant::now();
         if g.header_left > 0 {
             g.header_left -= 1;
@@ -163,25 +161,27 @@ impl XyzSource {
         }
     }
 
-    /// The grid being filled, begun (announced) on its first line.
-    fn grid<'a>(&self, st: &'a mut Lists) -> &'a mut Grid {
-        let token = &mut st.token;
-        st.grid.get_or_insert_with(|| {
-            let id = self.next_grid_id();
-            *token += 1;
+    /// The grid being filled, begun (announced) on its first line; `None`
+    /// when the daemon stops before its id could be kept.
+    fn grid<'a>(&self, st: &'a mut Lists) -> Option<&'a mut Grid> {
+        if st.grid.is_none() {
+            let id = self.next_grid_id()?;
+            st.token += 1;
             self.send(Event::GridStarted {
                 grid_id: id,
                 nu: self.nu,
                 nv: self.nv,
-                token: *token,
+                part: crate::protocol::part::PartId::device(),
+                token: st.token,
             });
-            Grid {
+            st.grid = Some(Grid {
                 id,
                 next: 0,
                 header_left: self.skip_header,
                 last: Instant::now(),
-            }
-        })
+            });
+        }
+        st.grid.as_mut()
     }
 
     /// An idle gap ends the grid early: the full lattice is announced, so
@@ -246,7 +246,57 @@ impl LineHandler for ListSession<'_> {
 
 #[cfg(test)]
 mod tests {
-    use super::{parse_xyz, parse_xyz_line, XyzLine};
+    use super::{parse_xyz, parse_xyz_line, Lists, XyzLine, XyzSource};
+    use crate::config::Config;
+    use crate::protocol::cmml::ScanOrder;
+    use crate::runtime::Shared;
+    use crate::sources::Event;
+    use std::sync::Arc;
+    use std::time::Duration;
+
+    #[test]
+    fn no_grid_is_begun_under_an_id_the_counter_could_not_keep() {
+        let dir =
+            std::env::temp_dir().join(format!("freeformd-xyz-counter-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // The counter's directory is a file: no write there can succeed.
+        let blocked = dir.join("state");
+        std::fs::write(&blocked, b"not a directory").unwrap();
+        let counter = blocked.join("xyz-next-grid");
+        let (tx, rx) = std::sync::mpsc::sync_channel(16);
+        let src = XyzSource {
+            format: Default::default(),
+            skip_header: 0,
+            nu: 2,
+            nv: 2,
+            order: ScanOrder::Raster,
+            idle_gap: Duration::from_secs(60),
+            shared: Arc::new(Shared::new(Config::default())),
+            tx,
+            grid_counter: counter.clone(),
+        };
+        let reader = std::thread::spawn(move || {
+            let mut st = Lists::default();
+            src.on_line("1 2 3", &mut st);
+            src.on_line("1 2 4", &mut st);
+        });
+        std::thread::sleep(Duration::from_millis(500));
+        assert!(
+            rx.try_recv().is_err(),
+            "a grid was begun under an id that was not kept"
+        );
+        std::fs::remove_file(&blocked).unwrap();
+        std::fs::create_dir_all(&blocked).unwrap();
+        let first = rx.recv_timeout(Duration::from_secs(20)).unwrap();
+        assert!(
+            matches!(first, Event::GridStarted { grid_id: 1, .. }),
+            "{first:?}"
+        );
+        reader.join().unwrap();
+        assert_eq!(std::fs::read_to_string(&counter).unwrap().trim(), "2");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn parses_common_point_list_forms() {

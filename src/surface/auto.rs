@@ -48,7 +48,7 @@ pub const AUTO_KNOT_SPACING_CUTOFFS: f64 = 2.0;
 /// fit may remove along a direction (half the 10 % at which a result is
 /// warned about, leaving room for what the estimate on the lattice
 /// parameters does not see: curvature, holes, the evaluated region).
-pub const AUTO_MAX_REMOVED: f64 = 0.05;
+pub(crate) const AUTO_MAX_REMOVED: f64 = 0.05;
 
 /// What `ControlPoints::Auto` resolves to.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -151,7 +151,7 @@ fn candidates(degree: usize, spans: usize) -> impl Iterator<Item = (usize, usize
 /// `Σ_φ <P s_φ, s_φ> / Σ_φ <s_φ, s_φ>` over the sine and cosine phases,
 /// with P the orthogonal projection onto the spline space. `None` when the
 /// basis is rank deficient at these parameters.
-pub fn removed_1d(
+pub(crate) fn removed_1d(
     t: &[f64],
     length: f64,
     degree: usize,

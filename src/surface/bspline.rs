@@ -49,7 +49,7 @@ impl KnotVector {
 
     /// Knot span index `s` with `knots[s] <= u < knots[s+1]` (P&T A2.1);
     /// `u` at or beyond the last knot maps to the last non-empty span.
-    pub fn find_span(&self, u: f64) -> usize {
+    pub(crate) fn find_span(&self, u: f64) -> usize {
         let n = self.n_ctrl() - 1;
         let p = self.degree;
         if u >= self.knots[n + 1] {
@@ -92,7 +92,7 @@ impl KnotVector {
     /// applied once and twice, with the same divisions A2.3 makes but
     /// without its general-order bookkeeping (it is the inner loop of every
     /// foot-point projection). Checked against A2.3 in the tests.
-    pub fn basis_derivs2(&self, span: usize, u: f64, ders: &mut [[f64; MAX_DEGREE + 1]; 3]) {
+    pub(crate) fn basis_derivs2(&self, span: usize, u: f64, ders: &mut [[f64; MAX_DEGREE + 1]; 3]) {
         // One copy per common degree with `p` a constant, so the loops
         // unroll (the same operations in the same order: the same digits).
         let k = &self.knots;
@@ -206,17 +206,17 @@ fn basis_derivs2(
 
 /// Highest supported degree in either direction; fixed-size scratch keeps
 /// evaluation allocation-free.
-pub const MAX_DEGREE: usize = 7;
+pub(crate) const MAX_DEGREE: usize = 7;
 
 /// A point and its partial derivatives up to second order.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct SurfaceDerivs {
+pub(crate) struct SurfaceDerivs {
     pub s: [f64; 3],
     pub su: [f64; 3],
     pub sv: [f64; 3],
-    pub suu: [f64; 3],
-    pub suv: [f64; 3],
-    pub svv: [f64; 3],
+    pub(crate) suu: [f64; 3],
+    pub(crate) suv: [f64; 3],
+    pub(crate) svv: [f64; 3],
 }
 
 /// Tensor-product B-spline surface.
@@ -272,7 +272,7 @@ impl BSplineSurface {
     }
 
     /// Point and derivatives up to second order at `(u, v)` (P&T A3.6).
-    pub fn eval_derivs(&self, u: f64, v: f64) -> SurfaceDerivs {
+    pub(crate) fn eval_derivs(&self, u: f64, v: f64) -> SurfaceDerivs {
         // The inner loop of every foot-point projection: one copy for the
         // common degrees with them constant, so the loops unroll (the same
         // operations in the same order: the same digits).

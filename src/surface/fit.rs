@@ -109,7 +109,9 @@ pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
         )));
     }
     // A gross outlier ruins the chord-length parameters and the spread of
-    // the points: whatever that makes fail, name the outlier instead.
+    // the points: whatever that makes fail, name the outlier instead (a
+    // point far from the scan's middle, or far from its lattice
+    // neighbours: 25 mm off on a 0.5 mm lattice is both only on a big part).
     fit_measured(scan, settings, &measured).map_err(|e| match e {
         FitError::Degenerate(_) | FitError::RankDeficient(_) | FitError::NonFinite(_) => {
             diagnose_outliers(&measured).unwrap_or(e)
@@ -121,7 +123,7 @@ pub fn fit_scan(scan: &Scan, settings: &FitSettings) -> Result<Fit, FitError> {
 /// Points whose distance from the scan's median point is more than this
 /// many times the median distance are reported as outliers when a fit
 /// fails (and the other points span a surface).
-pub const OUTLIER_FACTOR: f64 = 100.0;
+pub(crate) const OUTLIER_FACTOR: f64 = 100.0;
 
 impl FitSettings {
     /// The explicit control-point counts; `Auto` must have been resolved
@@ -195,7 +197,10 @@ fn diagnose_outliers(measured: &[(usize, usize, [f64; 3])]) -> Option<FitError> 
     if !(typical > 0.0 && typical.is_finite()) {
         return None;
     }
-    let is_far: Vec<bool> = dist.iter().map(|&d| d > OUTLIER_FACTOR * typical).collect();
+    let strays = lattice_strays(measured);
+    let is_far: Vec<bool> = (0..n)
+        .map(|k| dist[k] > OUTLIER_FACTOR * typical || strays[k])
+        .collect();
     let mut far: Vec<usize> = (0..n).filter(|&k| is_far[k]).collect();
     if far.is_empty() || far.len() > n / 10 {
         return None;
@@ -242,6 +247,45 @@ fn diagnose_outliers(measured: &[(usize, usize, [f64; 3])]) -> Option<FitError> 
     };
     Some(FitError::Outliers(sentence))
 }
+
+/// Points farther than [`NEIGHBOUR_FACTOR`] × the median lattice edge
+/// from every measured lattice neighbour (at least two of them): a
+/// contact on a fixture, a wrong report. Their neighbours are not, as
+/// each has other neighbours at the usual spacing.
+fn lattice_strays(measured: &[(usize, usize, [f64; 3])]) -> Vec<bool> {
+    let at: std::collections::HashMap<(usize, usize), [f64; 3]> =
+        measured.iter().map(|&(i, j, p)| ((i, j), p)).collect();
+    let edges = |&(i, j, p): &(usize, usize, [f64; 3])| -> Vec<f64> {
+        let near = [
+            (i.wrapping_sub(1), j),
+            (i + 1, j),
+            (i, j.wrapping_sub(1)),
+            (i, j + 1),
+        ];
+        near.iter()
+            .filter_map(|n| at.get(n))
+            .map(|q| norm(sub(*q, p)))
+            .collect()
+    };
+    let per_node: Vec<Vec<f64>> = measured.iter().map(edges).collect();
+    let mut all: Vec<f64> = per_node.iter().flatten().copied().collect();
+    if all.is_empty() {
+        return vec![false; measured.len()];
+    }
+    let mid = all.len() / 2;
+    let typical = *all.select_nth_unstable_by(mid, f64::total_cmp).1;
+    if !(typical > 0.0 && typical.is_finite()) {
+        return vec![false; measured.len()];
+    }
+    per_node
+        .iter()
+        .map(|e| e.len() >= 2 && e.iter().all(|&d| !(d <= NEIGHBOUR_FACTOR * typical)))
+        .collect()
+}
+
+/// A point this many median lattice edges from each of its neighbours
+/// is named as an outlier when a fit fails.
+pub const NEIGHBOUR_FACTOR: f64 = 20.0;
 
 /// A length for a sentence: four significant digits, or `1e10` style
 /// from 1e5 mm on.
@@ -413,6 +457,29 @@ mod tests {
         // Measured: 1.98e-3 -> 0.99e-3 mm in 10 passes. Point-distance
         // correction converges linearly; the first pass does most of the work.
         assert!(fit.rms < 0.6 * h[0], "{h:?}");
+    }
+
+    #[test]
+    fn points_far_from_their_lattice_neighbours_are_named_not_rank_deficient() {
+        // A 30 x 20 plan at 0.5 mm, two contacts 25 mm off (within 100 x
+        // the median distance from the median point, so that rule misses
+        // them); the chord-length parameters bunch up around them.
+        let mut s = lattice(30, 20, |i, j| {
+            let (x, y) = (i as f64 * 0.5, j as f64 * 0.5);
+            [x, y, 0.1 * x + 0.2 * y]
+        });
+        s.set(5, 6, [2.5 + 25.0, 3.0, 0.5 + 0.6]);
+        s.set(20, 12, [10.0, 6.0 - 25.0, 1.0 + 1.2]);
+        // Whatever makes the fit fail (here a hole wider than a knot span
+        // under too many control points), the two are what it names.
+        let measured: Vec<_> = s.iter_measured().collect();
+        let e = diagnose_outliers(&measured).expect("no outlier named");
+        let shown = e.to_string();
+        assert!(matches!(e, FitError::Outliers(_)), "{shown}");
+        assert!(
+            shown.contains("(5, 6)") && shown.contains("(20, 12)"),
+            "{shown}"
+        );
     }
 
     #[test]

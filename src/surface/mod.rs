@@ -31,7 +31,10 @@ pub use types::{Fit, FitError, FootPoint, NormalEquations, SurfaceKind};
 /// The reference surface `settings` ask for: the least-squares plane for
 /// `ControlPoints::Plane`, otherwise the B-spline fit (`Auto` must have
 /// been resolved with [`auto_shape`]).
-pub fn fit_reference(scan: &crate::scan::Scan, settings: &FitSettings) -> Result<Fit, FitError> {
+pub(crate) fn fit_reference(
+    scan: &crate::scan::Scan,
+    settings: &FitSettings,
+) -> Result<Fit, FitError> {
     match settings.control_points {
         ControlPoints::Plane => plane::fit_plane(scan),
         _ => fit_scan(scan, settings),

@@ -31,17 +31,17 @@ use std::fmt;
 
 /// A normal from a file may differ from unit length by this much (the
 /// plan's rule: six printed digits).
-pub const NORMAL_TOLERANCE: f64 = 1e-6;
+pub(crate) const NORMAL_TOLERANCE: f64 = 1e-6;
 
 /// A rigid mode whose eigenvalue of the (scaled) normal equations is below
 /// this fraction of the largest is not determined by the nominal's shape
 /// (a lever ratio below 1e-3) and is held fixed.
-pub const MODE_CUTOFF: f64 = 1e-6;
+pub(crate) const MODE_CUTOFF: f64 = 1e-6;
 
 /// The rigid alignment stops when a step moves no point by more than this
 /// (mm), or after [`MAX_ALIGN_ITERATIONS`].
-pub const ALIGN_STEP_MM: f64 = 1e-12;
-pub const MAX_ALIGN_ITERATIONS: usize = 30;
+pub(crate) const ALIGN_STEP_MM: f64 = 1e-12;
+pub(crate) const MAX_ALIGN_ITERATIONS: usize = 30;
 
 /// One node of a nominal file.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -346,7 +346,7 @@ pub struct RigidAlignment {
     /// The rotation as a rotation vector (axis × angle, rad).
     pub rotation_rad: [f64; 3],
     /// The nominal points' centroid: the centre the modes are solved about.
-    pub centre_mm: [f64; 3],
+    pub(crate) centre_mm: [f64; 3],
     pub iterations: usize,
     pub converged: bool,
     /// RMS of the residual before the alignment and after each step (mm).
@@ -416,7 +416,7 @@ impl Modes {
 /// The measured points moved by the rigid motion that best fits them to
 /// the nominal, the feet's residuals recomputed at that pose, and the
 /// motion.
-pub fn align_rigid(points: &[[f64; 3]], feet: &mut [FootPoint]) -> RigidAlignment {
+pub(crate) fn align_rigid(points: &[[f64; 3]], feet: &mut [FootPoint]) -> RigidAlignment {
     let centre = centroid(feet);
     let scale = (feet
         .iter()
@@ -545,7 +545,7 @@ fn tidy(v: [f64; 3]) -> [f64; 3] {
 /// out of the residual, defined as in [`super::transmission`]: `Σ_φ <P
 /// s_φ, s_φ> / Σ_φ <s_φ, s_φ>` over the probe's nodes, `P` the
 /// least-squares projection onto the determined rigid modes over all nodes.
-pub fn rigid_removed(
+pub(crate) fn rigid_removed(
     scan: &Scan,
     points: &[[f64; 3]],
     feet: &[FootPoint],
@@ -596,7 +596,7 @@ fn rotate(alignment: &RigidAlignment, p: [f64; 3]) -> [f64; 3] {
 
 /// Nothing is removed without an alignment: every probe's fraction is 0
 /// where it has nodes.
-pub fn none_removed(probes: &[Probe]) -> Vec<Removed> {
+pub(crate) fn none_removed(probes: &[Probe]) -> Vec<Removed> {
     probes
         .iter()
         .map(|probe| {

@@ -18,7 +18,7 @@ use std::sync::Arc;
 /// side (the transmission brings its own). Refused when a control point
 /// has no data under its basis function or the matrix is not positive
 /// definite.
-pub fn factored(
+pub(crate) fn factored(
     params: Vec<(f64, f64)>,
     ku: &KnotVector,
     kv: &KnotVector,
@@ -33,7 +33,7 @@ pub fn factored(
 
 /// The least-squares surface through `points` at `params` with the knots
 /// `ku`, `kv`, and the normal equations it was solved from.
-pub fn solve(
+pub(crate) fn solve(
     points: &[[f64; 3]],
     params: Vec<(f64, f64)>,
     ku: &KnotVector,
@@ -66,14 +66,14 @@ const CHUNK: usize = 4096;
 
 /// The basis functions that do not vanish at `(u, v)`: the first control
 /// point's `(a, b)` and the values in u and v.
-pub struct LocalBasis {
-    pub a0: usize,
-    pub b0: usize,
+pub(crate) struct LocalBasis {
+    pub(crate) a0: usize,
+    pub(crate) b0: usize,
     pub nu: [f64; MAX_DEGREE + 1],
     pub nv: [f64; MAX_DEGREE + 1],
 }
 
-pub fn local_basis(ku: &KnotVector, kv: &KnotVector, u: f64, v: f64) -> LocalBasis {
+pub(crate) fn local_basis(ku: &KnotVector, kv: &KnotVector, u: f64, v: f64) -> LocalBasis {
     let su = ku.find_span(u);
     let sv = kv.find_span(v);
     let mut b = LocalBasis {
@@ -90,7 +90,7 @@ pub fn local_basis(ku: &KnotVector, kv: &KnotVector, u: f64, v: f64) -> LocalBas
 /// The length of the fixed chunks a parallel sum over `len` points is cut
 /// into: at most 32, so the partial sums stay few, and at least
 /// [`CHUNK`] points each.
-pub fn sum_chunk(len: usize) -> usize {
+pub(crate) fn sum_chunk(len: usize) -> usize {
     len.div_ceil(32).max(CHUNK)
 }
 
@@ -153,7 +153,7 @@ impl CellSums {
 ///
 /// Kept whole on purpose: assembling NᵀN in a band and compressing it is
 /// one algorithm (Piegl & Tiller 9.4.3), read against the book.
-pub fn normal_matrix(
+pub(crate) fn normal_matrix(
     params: &[(f64, f64)],
     ku: &KnotVector,
     kv: &KnotVector,

@@ -18,7 +18,7 @@ use nalgebra::DMatrix;
 /// Mean length along the measured points of the lattice lines in i and in
 /// j (gaps bridged by their chord; lines with fewer than two points left
 /// out).
-pub fn mean_line_lengths(scan: &Scan) -> (f64, f64) {
+pub(crate) fn mean_line_lengths(scan: &Scan) -> (f64, f64) {
     let mean_of = |n_lines: usize, n: usize, get: &dyn Fn(usize, usize) -> Option<[f64; 3]>| {
         let (mut sum, mut lines) = (0.0, 0usize);
         for line in 0..n_lines {
@@ -53,7 +53,7 @@ pub fn mean_line_lengths(scan: &Scan) -> (f64, f64) {
 
 /// Chord-length parameters averaged over the lattice rows and columns
 /// (P&T §9.2.5). Rows with missing nodes contribute the chords they have.
-pub fn lattice_parameters(scan: &Scan) -> Result<(Vec<f64>, Vec<f64>), FitError> {
+pub(crate) fn lattice_parameters(scan: &Scan) -> Result<(Vec<f64>, Vec<f64>), FitError> {
     let u = averaged_chords(scan.nu, scan.nv, |a, b| scan.get(a, b)).ok_or_else(|| {
         FitError::Degenerate("all points coincide along the lattice direction i".into())
     })?;
@@ -136,7 +136,7 @@ fn averaged_chords(
 }
 
 /// Knots by averaging (P&T eq. 9.68–9.69) for `n_ctrl` control points.
-pub fn averaging_knots(params: &[f64], degree: usize, n_ctrl: usize) -> KnotVector {
+pub(crate) fn averaging_knots(params: &[f64], degree: usize, n_ctrl: usize) -> KnotVector {
     let m1 = params.len() as f64; // m + 1 data points
     let p = degree;
     let n = n_ctrl - 1;
@@ -154,7 +154,7 @@ pub fn averaging_knots(params: &[f64], degree: usize, n_ctrl: usize) -> KnotVect
 }
 
 /// Dense basis matrix `N[r][c] = N_c(t_r)`.
-pub fn basis_matrix(params: &[f64], knots: &KnotVector) -> DMatrix<f64> {
+pub(crate) fn basis_matrix(params: &[f64], knots: &KnotVector) -> DMatrix<f64> {
     let p = knots.degree();
     let mut m = DMatrix::zeros(params.len(), knots.n_ctrl());
     let mut n = [0.0; MAX_DEGREE + 1];
@@ -171,7 +171,7 @@ pub fn basis_matrix(params: &[f64], knots: &KnotVector) -> DMatrix<f64> {
 /// Arc length of every measured node along its lattice line in i and in j,
 /// on the foot points (gaps bridged by their chord), from the line's first
 /// measured node.
-pub fn arc_lengths(scan: &Scan, feet: &[FootPoint]) -> Vec<[f64; 2]> {
+pub(crate) fn arc_lengths(scan: &Scan, feet: &[FootPoint]) -> Vec<[f64; 2]> {
     let (nu, nv) = (scan.nu, scan.nv);
     let mut index = vec![usize::MAX; nu * nv];
     for (k, (i, j, _)) in scan.iter_measured().enumerate() {

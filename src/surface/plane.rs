@@ -21,7 +21,7 @@ use crate::util::vec3::{add, cross, dot, norm, normalise, scale, sub};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 /// Fits the least-squares plane to the measured nodes of `scan`.
-pub fn fit_plane(scan: &Scan) -> Result<Fit, FitError> {
+pub(crate) fn fit_plane(scan: &Scan) -> Result<Fit, FitError> {
     let t0 = std::time::Instant::now();
     check_spans_a_surface(&scan.iter_measured().collect::<Vec<_>>())?;
     let points: Vec<[f64; 3]> = scan.iter_measured().map(|(_, _, p)| p).collect();

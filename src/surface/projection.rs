@@ -23,7 +23,7 @@ use rayon::prelude::*;
 use std::time::Instant;
 
 /// Projects every point, starting from the given parameters.
-pub fn project_all(
+pub(crate) fn project_all(
     surface: &BSplineSurface,
     points: &[[f64; 3]],
     start: &[(f64, f64)],
@@ -151,22 +151,22 @@ fn newton_step(d: &SurfaceDerivs, e: [f64; 3]) -> Option<(f64, f64)> {
 
 /// A least-squares surface solved at the lattice parameters, before its
 /// feet are known: where parameter correction starts.
-pub struct Uncorrected {
+pub(crate) struct Uncorrected {
     pub surface: BSplineSurface,
     /// The normal equations it was solved from (`None`: the separable fit
     /// of a complete lattice).
-    pub normal_equations: Option<NormalEquations>,
+    pub(crate) normal_equations: Option<NormalEquations>,
     /// One `(u, v)` per point: where its projection starts.
     pub params: Vec<(f64, f64)>,
     /// Wall time of the solve (ms).
-    pub lsq_ms: f64,
+    pub(crate) lsq_ms: f64,
 }
 
 /// The fit of `points` from `first`: its feet, then up to `passes`
 /// corrections (refit at the feet, project again), stopped when a pass
 /// lowers the RMS by at most `tolerance` × the uncorrected RMS or raises
 /// it (round-off at convergence: that pass is not taken).
-pub fn correct_parameters(
+pub(crate) fn correct_parameters(
     first: Uncorrected,
     points: &[[f64; 3]],
     passes: usize,

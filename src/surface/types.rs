@@ -41,12 +41,12 @@ pub struct Fit {
     /// Whether the RMS change fell below the tolerance within the pass limit.
     pub converged: bool,
     /// Wall time spent in least-squares solves and in point inversion (ms).
-    pub lsq_ms: f64,
-    pub projection_ms: f64,
+    pub(crate) lsq_ms: f64,
+    pub(crate) projection_ms: f64,
     /// The normal equations the surface was last solved from; `None` where
     /// it was not (a complete lattice fitted once, separably; the plane; a
     /// nominal).
-    pub normal_equations: Option<NormalEquations>,
+    pub(crate) normal_equations: Option<NormalEquations>,
 }
 
 /// The parameters and the factor of `NᵀN` of the least-squares solve that
@@ -125,7 +125,7 @@ impl std::error::Error for FitError {}
 /// Rejects point sets that lie on a line (or a point): no surface passes
 /// through them in a determined way, and the fit would be singular. The
 /// spline fit and the plane both ask this before anything else.
-pub fn check_spans_a_surface(measured: &[(usize, usize, [f64; 3])]) -> Result<(), FitError> {
+pub(crate) fn check_spans_a_surface(measured: &[(usize, usize, [f64; 3])]) -> Result<(), FitError> {
     let n = measured.len() as f64;
     let mut mean = [0.0; 3];
     for m in measured {

@@ -3,7 +3,7 @@
 use std::time::Duration;
 
 /// Exponential backoff with jitter (±20 %).
-pub struct Backoff {
+pub(crate) struct Backoff {
     min: Duration,
     max: Duration,
     cur: Duration,
@@ -20,7 +20,7 @@ impl Backoff {
         }
     }
 
-    pub fn next_delay(&mut self) -> Duration {
+    pub(crate) fn next_delay(&mut self) -> Duration {
         self.seed ^= self.seed << 13;
         self.seed ^= self.seed >> 7;
         self.seed ^= self.seed << 17;

@@ -41,7 +41,7 @@ impl DocsCommand {
         match written {
             Ok(files) => {
                 for f in files {
-                    println!("{}", f.display());
+                    crate::outln!("{}", f.display());
                 }
                 ExitCode::SUCCESS
             }
@@ -55,7 +55,7 @@ impl DocsCommand {
 
 /// `NAME.1` and one `NAME-SUB.1` per visible subcommand into `dir`
 /// (created if missing); returns the man pages now in `dir`.
-pub fn write_man_pages(cmd: clap::Command, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+pub(crate) fn write_man_pages(cmd: clap::Command, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir)?;
     clap_mangen::generate_to(cmd, dir)?;
     pages_in(dir)
@@ -86,7 +86,10 @@ fn completion_path(shell: Shell, name: &str) -> PathBuf {
 
 /// bash, zsh and fish completions of `cmd` under `dir/bash/NAME`,
 /// `dir/zsh/_NAME` and `dir/fish/NAME.fish`; returns the files written.
-pub fn write_completions(mut cmd: clap::Command, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+pub(crate) fn write_completions(
+    mut cmd: clap::Command,
+    dir: &Path,
+) -> std::io::Result<Vec<PathBuf>> {
     let name = cmd.get_name().to_string();
     let mut written = Vec::new();
     for shell in [Shell::Bash, Shell::Zsh, Shell::Fish] {

@@ -5,7 +5,7 @@
 //! sinks to start, the outboxes to scan) then silently skips the new one.
 //! The macro declares both from one variant list, so they cannot drift.
 
-/// Declares `enum $name { ... }` and `impl $name { pub const ALL: &[$name] }`
+/// Declares `enum $name { ... }` and `impl $name { pub const ALL: [$name; N] }`
 /// with the variants in declaration order. Unit variants only.
 #[macro_export]
 macro_rules! closed_set {
@@ -22,7 +22,8 @@ macro_rules! closed_set {
 
         impl $name {
             /// Every variant, in declaration order (generated with the enum).
-            pub const ALL: &'static [$name] = &[$( $name::$variant ),+];
+            pub const ALL: [$name; [$(stringify!($variant)),+].len()] =
+                [$( $name::$variant ),+];
         }
     };
 }
@@ -45,7 +46,7 @@ mod tests {
     fn all_lists_every_variant_once_in_declaration_order() {
         assert_eq!(
             Colour::ALL,
-            &[Colour::Red, Colour::Green, Colour::Blue, Colour::Added]
+            [Colour::Red, Colour::Green, Colour::Blue, Colour::Added]
         );
     }
 }

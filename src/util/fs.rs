@@ -14,7 +14,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 }
 
 /// Writes the concatenation of `parts` to `path` atomically and durably.
-pub fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std::io::Result<()> {
+pub(crate) fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std::io::Result<()> {
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
@@ -33,13 +33,13 @@ pub fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std::io::R
 }
 
 /// Pretty JSON and a newline, written atomically and durably.
-pub fn write_json_atomic(path: &Path, v: &impl serde::Serialize) -> std::io::Result<()> {
+pub(crate) fn write_json_atomic(path: &Path, v: &impl serde::Serialize) -> std::io::Result<()> {
     let text = serde_json::to_string_pretty(v).map_err(std::io::Error::other)?;
     write_atomic(path, (text + "\n").as_bytes())
 }
 
 /// Makes the directory's entries (creations, renames, removals) durable.
-pub fn sync_dir(dir: &Path) -> std::io::Result<()> {
+pub(crate) fn sync_dir(dir: &Path) -> std::io::Result<()> {
     std::fs::File::open(dir)?.sync_all()
 }
 
@@ -63,7 +63,7 @@ pub fn visible_entries(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
 
 /// Writes a snapshot (a file rewritten often, whose loss costs nothing but
 /// a moment of staleness) atomically, without the fsyncs.
-pub fn write_snapshot(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+pub(crate) fn write_snapshot(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
@@ -74,9 +74,71 @@ pub fn write_snapshot(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     std::fs::rename(&tmp, path)
 }
 
+/// Moves `path` aside as `<base>.<ext>`, or `<base>.2.<ext>`, `.3.` ... the
+/// first name not taken, and returns it: a second damaged copy never
+/// replaces the first (the one an operator may still want to look at).
+/// The rename itself refuses an existing target (`RENAME_NOREPLACE`), so
+/// two processes cannot pick the same name; where the file system does
+/// not support that, the name is checked first.
+pub(crate) fn move_aside(path: &Path, base: &Path, ext: &str) -> std::io::Result<PathBuf> {
+    use rustix::fs::{renameat_with, RenameFlags, CWD};
+    let name = base
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
+    for n in 1u32.. {
+        let target = match n {
+            1 => base.with_file_name(format!("{name}.{ext}")),
+            n => base.with_file_name(format!("{name}.{n}.{ext}")),
+        };
+        match renameat_with(CWD, path, CWD, &target, RenameFlags::NOREPLACE) {
+            Ok(()) => return Ok(target),
+            Err(rustix::io::Errno::EXIST) => continue,
+            Err(rustix::io::Errno::INVAL | rustix::io::Errno::NOSYS) if !target.exists() => {
+                std::fs::rename(path, &target)?;
+                return Ok(target);
+            }
+            Err(rustix::io::Errno::INVAL | rustix::io::Errno::NOSYS) => continue,
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Err(std::io::Error::other("no free name to move the file aside"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_second_file_moved_aside_keeps_the_first() {
+        let dir = std::env::temp_dir().join(format!("freeformd-aside-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let db = dir.join("history.sqlite");
+        let mut aside = Vec::new();
+        for text in ["first", "second", "third"] {
+            std::fs::write(&db, text).unwrap();
+            aside.push(move_aside(&db, &db, "corrupt").unwrap());
+        }
+        let names: Vec<_> = aside
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "history.sqlite.corrupt",
+                "history.sqlite.2.corrupt",
+                "history.sqlite.3.corrupt"
+            ]
+        );
+        for (p, text) in aside.iter().zip(["first", "second", "third"]) {
+            assert_eq!(std::fs::read_to_string(p).unwrap(), text);
+            assert_eq!(p.extension().unwrap(), "corrupt");
+        }
+        assert!(!db.exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn an_atomic_write_leaves_only_the_file_and_listing_hides_dot_files() {

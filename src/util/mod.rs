@@ -4,9 +4,12 @@
 pub mod backoff;
 pub mod cli_docs;
 pub mod closed_set;
+pub mod episode;
 pub mod fs;
 pub mod num;
 pub mod rt;
+pub mod stdout;
+pub mod text;
 pub mod time;
 pub mod unix;
 pub mod vec3;

@@ -8,7 +8,7 @@
 
 /// A current-thread runtime with the I/O and time drivers, for the calling
 /// thread. `what` names the component in the error ("the web server").
-pub fn current_thread(what: &str) -> Result<tokio::runtime::Runtime, String> {
+pub(crate) fn current_thread(what: &str) -> Result<tokio::runtime::Runtime, String> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

@@ -5,7 +5,7 @@ use std::os::fd::{AsRawFd, BorrowedFd};
 
 /// Which flag word to change.
 #[derive(Clone, Copy, Debug)]
-pub enum FdFlag {
+pub(crate) enum FdFlag {
     /// `FD_CLOEXEC` (descriptor flags): not inherited by child processes.
     CloseOnExec,
     /// `O_NONBLOCK` (file status flags).
@@ -15,7 +15,7 @@ pub enum FdFlag {
 /// Adds `flag` to the descriptor that `owner` holds, keeping its other
 /// flags. It takes the owner, not a bare number, so the descriptor is open
 /// for the whole call (serialport's `TTYPort` offers only `AsRawFd`).
-pub fn add_fd_flag(owner: &impl AsRawFd, flag: FdFlag) -> io::Result<()> {
+pub(crate) fn add_fd_flag(owner: &impl AsRawFd, flag: FdFlag) -> io::Result<()> {
     // SAFETY: `borrow_raw` needs the descriptor to stay open while the
     // `BorrowedFd` lives. `owner` owns it and is borrowed for this whole
     // call, and `fd` does not escape the call, so it cannot be closed

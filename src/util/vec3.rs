@@ -8,7 +8,7 @@
 //! every published number.
 
 /// A point or a direction in mm.
-pub type Vec3 = [f64; 3];
+pub(crate) type Vec3 = [f64; 3];
 
 /// `a + b`.
 #[inline]

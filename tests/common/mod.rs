@@ -2,9 +2,9 @@
 // Each test crate uses its own subset.
 #![allow(dead_code)]
 
+use cmm_sim::serial::SerialSim;
 use freeformd::pipeline::{FilterSettings, ProcessSettings};
 use freeformd::scan::Scan;
-use freeformd::sim::serial::SerialSim;
 use freeformd::sim::{generate, ScanSpec, Surface};
 use freeformd::surface::{ControlPoints, FitSettings};
 use std::path::{Path, PathBuf};

@@ -109,6 +109,10 @@ struct ServeArgs {
     /// Stable symlink to the pty (serial, modbus-rtu).
     #[arg(long)]
     link: Option<PathBuf>,
+    /// A part serial for GRID's serial field (serial, tcp), one per scan in
+    /// turn; repeat it for several.
+    #[arg(long = "part-serial")]
+    part_serials: Vec<String>,
     /// Listen address (modbus-tcp, tcp); port 0 picks a free one.
     #[arg(long, default_value = "127.0.0.1:1502")]
     listen: String,
@@ -245,17 +249,13 @@ fn main() -> ExitCode {
 }
 
 fn spec_of(part: &PartArgs) -> Result<ScanSpec, String> {
-    let surface = part
-        .surface
-        .parse::<SurfaceName>()
-        .map_err(|_| {
-            format!(
-                "unknown surface {:?} (paper, knee, plane, sphere, cylinder, file:PATH)",
-                part.surface
-            )
-        })?
-        .surface(part.radius);
-    let mut spec = ScanSpec::for_surface(surface);
+    let name = part.surface.parse::<SurfaceName>().map_err(|_| {
+        format!(
+            "unknown surface {:?} (paper, knee, plane, sphere, cylinder, file:PATH)",
+            part.surface
+        )
+    })?;
+    let mut spec = ScanSpec::for_surface(cmm_sim::part(name, part.radius));
     if let Some(l) = &part.lattice {
         let parts: Vec<Option<usize>> = l.split(',').map(|s| s.trim().parse().ok()).collect();
         match parts.as_slice() {
@@ -306,8 +306,7 @@ fn scans_of(part: &PartArgs, count: usize) -> Result<Vec<Scan>, String> {
 
 /// `generate --plan`: the nominal lattice of the part's form for `[ipp]`.
 fn run_plan(part: &PartArgs, plan: &PathBuf) -> Result<(), ExitCode> {
-    let text =
-        spec_of(part).map(|s| freeformd::sim::ipp::plan_csv(&s.surface, s.nu, s.nv, s.spacing));
+    let text = spec_of(part).map(|s| cmm_sim::ipp::plan_csv(&s.surface, s.nu, s.nv, s.spacing));
     match text.map(|t| std::fs::write(plan, t).map_err(|e| format!("{}: {e}", plan.display()))) {
         Ok(Ok(())) => Ok(()),
         Ok(Err(e)) | Err(e) => {
@@ -393,6 +392,7 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
                 acks: a.acks,
                 linger: forever,
                 link: a.link.clone(),
+                serials: a.part_serials.clone(),
                 faults: SerialFaults {
                     garbage: a.garbage,
                     bad_crc: a.bad_crc,

@@ -1,8 +1,8 @@
-//! `cmm-sim serve-ipp`: the I++ DME server of `freeformd::sim::ipp`.
+//! `cmm-sim serve-ipp`: the I++ DME server of `cmm_sim::ipp`.
 
+use cmm_sim::ipp::{IppFaults, IppOptions, IppSim};
+use cmm_sim::SurfaceName;
 use freeformd::protocol::ipp::Csy;
-use freeformd::sim::ipp::{IppFaults, IppOptions, IppSim};
-use freeformd::sim::SurfaceName;
 use std::time::Duration;
 
 #[derive(clap::Args)]
@@ -61,7 +61,7 @@ fn numbers<const N: usize>(s: &str, what: &str) -> Result<[f64; N], String> {
 }
 
 pub fn run(a: ServeIppArgs) -> Result<(), String> {
-    let surface = a.surface.parse::<SurfaceName>()?.surface(a.radius);
+    let surface = cmm_sim::part(a.surface.parse::<SurfaceName>()?, a.radius);
     let opts = IppOptions {
         surface,
         sine: a.amplitude.map(|amp| (amp, a.wavelength)),

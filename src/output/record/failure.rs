@@ -15,6 +15,9 @@ pub struct FailureRecord {
     pub schema: String,
     #[serde(flatten)]
     pub grid: GridInfo,
+    /// Which part it was (as result.json's `part`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<crate::protocol::part::PartId>,
     pub verdict: Verdict,
     pub failure: String,
     pub input: InputDigest,
@@ -32,6 +35,7 @@ impl FailureRecord {
         FailureRecord {
             schema: FAILURE_FILE_SCHEMA.into(),
             grid,
+            part: None,
             verdict: Verdict::not_evaluated(reason.clone()),
             failure: reason,
             input: InputDigest {

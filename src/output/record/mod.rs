@@ -16,10 +16,10 @@ mod summary;
 
 pub use failure::{FailureRecord, InputDigest, FAILURE_FILE_SCHEMA};
 pub use result::{
-    AlignmentRecord, ControlPointsRule, FilterRecord, FitRecord, HeightReference, HeldFixedRecord,
-    HeldRotationRecord, NormalsFrom, ParameterUnits, ParametersRecord, ReferenceKind,
-    ReferenceRecord, RemovedRecord, ResultRecord, RigidRecord, Software, SurfaceRecord, Timings,
-    TransmissionRecord, RESULT_FILE_SCHEMA,
+    AlignmentRecord, CadRecord, ControlPointsRule, DeviationRecord, FilterRecord, FitRecord,
+    HeightReference, HeldFixedRecord, HeldRotationRecord, NominalRecord, NormalsFrom,
+    ParameterUnits, ParametersRecord, ReferenceRecord, RemovedRecord, ResultRecord, RigidRecord,
+    Software, SurfaceRecord, Timings, TransmissionRecord, RESULT_FILE_SCHEMA,
 };
 pub use summary::{Files, FilterSummary, FitSummary, Summary, SUMMARY_SCHEMA};
 
@@ -59,8 +59,13 @@ pub struct Counters {
     pub rejected_lines: u64,
     pub duplicates: u64,
     pub conflicts: u64,
-    pub out_of_range: u64,
+    pub(crate) out_of_range: u64,
     pub gaps: u64,
+    /// Nodes the probe found no surface at, or reported as bad (I++: a
+    /// miss, a node that failed every try, a scan point of Q ≥ 100); 0 in
+    /// a file written before it was counted.
+    #[serde(default)]
+    pub misses: u64,
 }
 
 /// What the daemon knows of a grid beyond its points (absent for
@@ -119,6 +124,14 @@ impl Record {
         match self {
             Record::Result(r) => r.grid.as_ref(),
             Record::Failure(f) => Some(&f.grid),
+        }
+    }
+
+    /// The part the record is of, if known.
+    pub fn part(&self) -> Option<&crate::protocol::part::PartId> {
+        match self {
+            Record::Result(r) => r.part.as_ref(),
+            Record::Failure(f) => f.part.as_ref(),
         }
     }
 

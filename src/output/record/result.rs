@@ -7,7 +7,8 @@ use crate::config::Config;
 use crate::diffusion::robust::RobustReport;
 use crate::mesh::MassKind;
 use crate::pipeline::Processed;
-use crate::surface::{ControlPoints, SurfaceKind};
+use crate::protocol::part::PartId;
+use crate::surface::{Align, ControlPoints, SurfaceKind};
 use crate::verdict::Verdict;
 use serde::{Deserialize, Serialize};
 
@@ -92,10 +93,30 @@ pub struct FitRecord {
     pub transmission: Vec<TransmissionRecord>,
 }
 
-/// `reference`: the nominal surface the residual is measured from.
+/// `reference`: the nominal surface the residual is measured from, by
+/// its `kind`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ReferenceRecord {
-    pub kind: ReferenceKind,
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum ReferenceRecord {
+    /// A nominal lattice file.
+    Nominal(NominalRecord),
+    /// A face of a CAD model.
+    Cad(Box<CadRecord>),
+}
+
+impl ReferenceRecord {
+    /// What was fitted on top of the nominal.
+    pub fn alignment(&self) -> &AlignmentRecord {
+        match self {
+            ReferenceRecord::Nominal(n) => &n.alignment,
+            ReferenceRecord::Cad(c) => &c.alignment,
+        }
+    }
+}
+
+/// `reference` of a nominal lattice.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NominalRecord {
     /// The nominal file (the `[ipp] plan`, `[reference] nominal` or
     /// `--nominal`).
     pub nominal_file: String,
@@ -103,11 +124,51 @@ pub struct ReferenceRecord {
     pub alignment: AlignmentRecord,
 }
 
-/// Which reference surface.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ReferenceKind {
-    Nominal,
+/// `reference` of a CAD face.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CadRecord {
+    /// The CAD file (`[reference] cad` or `--cad`).
+    pub file: String,
+    /// `step` or `stl`.
+    pub format: String,
+    /// The file's length unit as read (STL: mm).
+    pub unit: String,
+    /// The face, 1-based among the file's ADVANCED_FACEs in file order.
+    pub face: usize,
+    /// How many faces the file has.
+    pub faces: usize,
+    /// `given` (face = N, --face N) or `nearest` (the face with the
+    /// smallest median distance from the scan).
+    pub face_chosen: String,
+    /// The ADVANCED_FACE instance `#n` and its line (absent for an STL).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub entity: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub line: Option<usize>,
+    /// The face's surface entity.
+    pub surface: String,
+    /// `none` or `rigid`.
+    pub align: Align,
+    pub alignment: AlignmentRecord,
+    /// The scan's median distance from the face before any alignment (mm).
+    pub(crate) median_distance_mm: f64,
+    /// Points whose foot lay off the face by more than `spacing_mm` (the
+    /// scan's median lattice spacing): left out of the result.
+    pub left_out_points: usize,
+    pub(crate) spacing_mm: f64,
+    /// Rounds of new closest points the alignment took (0 without one).
+    pub(crate) alignment_rounds: usize,
+    /// The residual of the points kept from the face, after any alignment.
+    pub deviation: DeviationRecord,
+}
+
+/// The nominal deviation statistics (mm).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DeviationRecord {
+    pub(crate) mean_mm: f64,
+    pub rms_mm: f64,
+    pub(crate) min_mm: f64,
+    pub(crate) max_mm: f64,
 }
 
 /// Where the nominal normals came from.
@@ -134,11 +195,11 @@ pub enum AlignmentRecord {
 pub struct RigidRecord {
     pub translation_mm: [f64; 3],
     /// `R` as a rotation vector: axis times angle, radians.
-    pub rotation_vector_rad: [f64; 3],
+    pub(crate) rotation_vector_rad: [f64; 3],
     /// The rotation angle, degrees.
     pub rotation_deg: f64,
     /// `R`, row by row.
-    pub rotation_matrix: [[f64; 3]; 3],
+    pub(crate) rotation_matrix: [[f64; 3]; 3],
     pub iterations: usize,
     pub converged: bool,
     /// The rigid modes the nominal does not determine, held at zero.
@@ -165,17 +226,50 @@ pub struct HeldRotationRecord {
 impl ReferenceRecord {
     fn of(n: &crate::pipeline::NominalOutcome) -> ReferenceRecord {
         use crate::surface::NormalSource;
-        ReferenceRecord {
-            kind: ReferenceKind::Nominal,
-            nominal_file: n.file.clone(),
-            normals: match n.normals {
-                NormalSource::File => NormalsFrom::File,
-                NormalSource::Lattice => NormalsFrom::Lattice,
+        let alignment = n.alignment.as_ref().map_or(AlignmentRecord::None, |a| {
+            AlignmentRecord::Rigid(Box::new(rigid(a)))
+        });
+        let Some(c) = &n.cad else {
+            return ReferenceRecord::Nominal(NominalRecord {
+                nominal_file: n.file.clone(),
+                normals: match n.normals {
+                    NormalSource::File => NormalsFrom::File,
+                    NormalSource::Lattice => NormalsFrom::Lattice,
+                },
+                alignment,
+            });
+        };
+        let step = c.format == "step";
+        let d = c.deviation;
+        ReferenceRecord::Cad(Box::new(CadRecord {
+            file: n.file.clone(),
+            format: c.format.into(),
+            unit: c.unit.clone(),
+            face: c.face,
+            faces: c.faces,
+            face_chosen: match c.chosen {
+                crate::cad::reference::Chosen::Given => "given".into(),
+                crate::cad::reference::Chosen::Nearest => "nearest".into(),
             },
-            alignment: n.alignment.as_ref().map_or(AlignmentRecord::None, |a| {
-                AlignmentRecord::Rigid(Box::new(rigid(a)))
-            }),
-        }
+            entity: step.then(|| format!("#{}", c.face_id)),
+            line: step.then_some(c.face_line),
+            surface: c.surface.into(),
+            align: match n.alignment {
+                Some(_) => Align::Rigid,
+                None => Align::None,
+            },
+            alignment,
+            median_distance_mm: c.median_distance_mm,
+            left_out_points: c.left_out,
+            spacing_mm: c.spacing_mm,
+            alignment_rounds: c.rounds,
+            deviation: DeviationRecord {
+                mean_mm: d.mean_mm,
+                rms_mm: d.rms_mm,
+                min_mm: d.min_mm,
+                max_mm: d.max_mm,
+            },
+        }))
     }
 }
 
@@ -227,9 +321,9 @@ pub struct FilterRecord {
     pub scheme: String,
     pub laplacian: MassKind,
     pub time_error_bound: Option<f64>,
-    pub pole_mm2: Option<f64>,
-    pub spectral_bound_per_mm2: Option<f64>,
-    pub margin_mm: f64,
+    pub(crate) pole_mm2: Option<f64>,
+    pub(crate) spectral_bound_per_mm2: Option<f64>,
+    pub(crate) margin_mm: f64,
     pub evaluated_points: usize,
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
@@ -250,13 +344,13 @@ pub struct ParameterUnits {
     /// Sa Sq Sp Sv Sz Sk Spk Svk Sxp, Smc(p).
     pub heights: String,
     /// Ssk Sku Sdq.
-    pub dimensionless: Vec<String>,
+    pub(crate) dimensionless: Vec<String>,
     /// Sdr (developed area over reference area, minus one).
-    pub area_ratio: String,
+    pub(crate) area_ratio: String,
     /// Smr1 Smr2, Smr(c).
-    pub material_ratios: String,
+    pub(crate) material_ratios: String,
     /// Vmp Vmc Vvc Vvv.
-    pub volumes: String,
+    pub(crate) volumes: String,
 }
 
 /// `parameters`: how the areal parameters of every filter are defined and
@@ -275,7 +369,7 @@ pub struct ParametersRecord {
     /// The material ratios of `Smc(p)`, %.
     pub smc_ratios_percent: Vec<f64>,
     /// How Sk, Spk, Svk, Smr1 and Smr2 are found.
-    pub core_method: String,
+    pub(crate) core_method: String,
     /// What Sdq and Sdr are taken on.
     pub slopes: String,
 }
@@ -347,6 +441,10 @@ pub struct ResultRecord {
     pub schema: String,
     pub software: Software,
     pub input: InputInfo,
+    /// Which part this is: its serial (`null` when none was given) and
+    /// where the identity came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<PartId>,
     pub points: usize,
     pub lattice: [usize; 2],
     pub interior_points: usize,
@@ -361,7 +459,7 @@ pub struct ResultRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub parameters: Option<ParametersRecord>,
     pub factorizations: usize,
-    pub factor_nnz: usize,
+    pub(crate) factor_nnz: usize,
     pub timings_ms: Timings,
     pub verdict: Verdict,
     pub warnings: Vec<String>,
@@ -390,6 +488,7 @@ impl ResultRecord {
                 version: env!("CARGO_PKG_VERSION").into(),
             },
             input: input.clone(),
+            part: None,
             points: p.nodes.len(),
             lattice: [nu, nv],
             interior_points: p.interior.iter().filter(|&&b| b).count(),

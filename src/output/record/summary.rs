@@ -2,10 +2,11 @@
 //! its [`Files`], the list of a result directory's files by format.
 
 use super::{FilterRecord, Record};
-use crate::areal::ArealParameters;
+use crate::areal::{ArealParameters, Parameter, Unit};
 use crate::config::{is_figure_name, Config, OutputFormat};
 use crate::verdict::Verdict;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// `fit` of a summary.
@@ -123,6 +124,9 @@ pub struct Summary {
     pub instrument: Option<String>,
     pub grid_id: Option<u32>,
     pub device_id: Option<String>,
+    /// The part (result.json's `part`), absent when unknown.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<crate::protocol::part::PartId>,
     pub started: Option<String>,
     pub ended: Option<String>,
     pub coverage: Option<f64>,
@@ -132,6 +136,11 @@ pub struct Summary {
     pub fit: Option<FitSummary>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub filters: Option<Vec<FilterSummary>>,
+    /// The unit of every areal parameter by name ([`Parameter::unit`]),
+    /// so a consumer scales and labels `filters` without a table of its
+    /// own.
+    #[serde(default)]
+    pub units: BTreeMap<String, Unit>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<String>,
     pub files: Files,
@@ -155,6 +164,7 @@ impl Summary {
             instrument: g.map(|g| g.instrument.clone()),
             grid_id: g.map(|g| g.grid_id),
             device_id: g.map(|g| g.device_id.clone()),
+            part: record.part().cloned(),
             started: g.map(|g| g.started.clone()),
             ended: g.map(|g| g.ended.clone()),
             coverage: g.map(|g| g.coverage),
@@ -162,6 +172,10 @@ impl Summary {
             verdict: record.verdict().clone(),
             fit: None,
             filters: None,
+            units: Parameter::ALL
+                .into_iter()
+                .map(|p| (p.as_str().to_string(), p.unit()))
+                .collect(),
             failure: None,
             files,
             input_sha256: String::new(),
@@ -203,7 +217,7 @@ impl FilterSummary {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::areal::ArealParameters;
+    use crate::areal::{ArealParameters, Parameter, Unit};
     use crate::mesh::MassKind;
     use crate::output::record::{
         ControlPointsRule, Counters, FailureRecord, FilterRecord, FitRecord, GridInfo, InputInfo,
@@ -224,6 +238,7 @@ pub(crate) mod tests {
                 bytes: 1,
                 sha256: "ab".into(),
             },
+            part: None,
             points: 4,
             lattice: [2, 2],
             interior_points: 0,

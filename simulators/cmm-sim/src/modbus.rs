@@ -4,12 +4,12 @@
 //! injection: slow and missing replies, exception responses, a wrong word
 //! order, and dropped connections.
 
-use crate::protocol::cmml::ScanOrder;
-use crate::protocol::modbus_map::{
+use freeformd::protocol::cmml::ScanOrder;
+use freeformd::protocol::modbus_map::{
     self as map, command, encode_u32, encode_window, holding, input, status, Record, WordOrder,
 };
-use crate::scan::Scan;
-use crate::sim::Rng;
+use freeformd::scan::Scan;
+use freeformd::sim::Rng;
 use std::collections::VecDeque;
 use std::io;
 use std::net::SocketAddr;
@@ -72,6 +72,9 @@ pub struct ModbusOptions {
     pub faults: ModbusFaults,
     pub device_faults: ModbusDeviceFaults,
     pub seed: u64,
+    /// The part serials of the serial block (input 24..=39), one per scan
+    /// in turn (none: the block reads as NUL).
+    pub serials: Vec<String>,
 }
 
 impl Default for ModbusOptions {
@@ -90,6 +93,7 @@ impl Default for ModbusOptions {
             faults: ModbusFaults::default(),
             device_faults: ModbusDeviceFaults::default(),
             seed: 1,
+            serials: Vec::new(),
         }
     }
 }
@@ -134,6 +138,8 @@ pub struct RegisterDevice {
     grid_id: u32,
     nu: u16,
     nv: u16,
+    /// The serial block of the current grid.
+    serial: [u16; 16],
     produced: u32,
     acked: u32,
     queue: VecDeque<Record>,
@@ -159,6 +165,7 @@ impl RegisterDevice {
             grid_id: 0,
             nu: 0,
             nv: 0,
+            serial: [0; 16],
             produced: 0,
             acked: 0,
             queue: VecDeque::new(),
@@ -218,6 +225,7 @@ impl RegisterDevice {
             .filter(|&(i, j)| scan.get(i, j).is_some())
             .collect();
         self.grid_id = grid_id;
+        self.serial = self.serial_of(grid_id);
         self.nu = scan.nu as u16;
         self.nv = scan.nv as u16;
         self.status = (self.status | status::GRID_ACTIVE)
@@ -308,6 +316,20 @@ impl RegisterDevice {
         true
     }
 
+    /// The serial block of grid `grid_id`: its serial's bytes as they are
+    /// (so a test can send one the host must refuse), NUL-padded.
+    fn serial_of(&self, grid_id: u32) -> [u16; 16] {
+        let s = &self.opts.serials;
+        let mut b = [0u8; 32];
+        if !s.is_empty() {
+            let k = grid_id.wrapping_sub(self.opts.first_grid_id) as usize % s.len();
+            for (d, c) in b.iter_mut().zip(s[k].bytes()) {
+                *d = c;
+            }
+        }
+        std::array::from_fn(|k| u16::from_be_bytes([b[2 * k], b[2 * k + 1]]))
+    }
+
     fn input_image(&self, order: WordOrder) -> Vec<u16> {
         let mut r = vec![0u16; 216];
         r[input::MAGIC as usize] = map::MAGIC;
@@ -324,6 +346,8 @@ impl RegisterDevice {
         r[16..18].copy_from_slice(&encode_u32(self.produced));
         r[18..20].copy_from_slice(&encode_u32(self.acked));
         r[input::AVAILABLE as usize] = self.queue.len().min(u16::MAX as usize) as u16;
+        let at = input::PART_SERIAL as usize;
+        r[at..at + 16].copy_from_slice(&self.serial);
         let recs: Vec<Record> = self
             .queue
             .iter()
@@ -346,7 +370,10 @@ impl RegisterDevice {
         let (a, n) = (addr as usize, count as usize);
         let in_status = a + n <= input::STATUS_BLOCK_LEN as usize;
         let in_window = a >= 100 && a + n <= 216;
-        if n == 0 || n > 125 || !(in_status || in_window) {
+        let serial =
+            input::PART_SERIAL as usize..(input::PART_SERIAL + input::PART_SERIAL_LEN) as usize;
+        let in_serial = a >= serial.start && a + n <= serial.end;
+        if n == 0 || n > 125 || !(in_status || in_window || in_serial) {
             return Err(Exception::IllegalDataAddress);
         }
         if self.opts.device_faults.grid_id_every_poll && in_status && a + n > 13 {
@@ -647,8 +674,8 @@ impl ModbusSim {
         link: Option<PathBuf>,
     ) -> io::Result<ModbusSim> {
         use serialport::SerialPort;
-        let (mut master, slave) = crate::sim::serial::open_pair(link.as_deref())?;
-        let path = crate::sim::serial::port_path(&slave, link.as_deref());
+        let (mut master, slave) = freeformd::sim::pty::open_pair(link.as_deref())?;
+        let path = freeformd::sim::pty::port_path(&slave, link.as_deref());
         let line = slave.try_clone_native().map_err(io::Error::other)?;
         master
             .set_timeout(Duration::from_millis(5))

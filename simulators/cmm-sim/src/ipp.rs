@@ -19,12 +19,12 @@
 //! delay, a dropped connection, slow acknowledgements, and the formatting of
 //! other servers (F3 unquoted, `#` without a space).
 
-use super::Surface;
-use crate::protocol::ipp::{
+use freeformd::protocol::ipp::{
     self, calls, format_response, parse_command, CommandLine, Csy, ErrorReply, Item, LineSplitter,
     PtReport, Reply, Tag,
 };
-use crate::util::vec3::{add, cross, dot, scale, sub};
+use freeformd::sim::Surface;
+use freeformd::util::vec3::{add, cross, dot, scale, sub};
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -10,7 +10,8 @@
 //! (the peer vanished without FIN) is [`Wire::go_silent`]: nothing is sent
 //! or acted on any more until the host gives the connection up.
 
-use serialport::{SerialPort, TTYPort};
+use freeformd::sim::pty::{open_pair, port_path};
+use serialport::TTYPort;
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
@@ -207,33 +208,5 @@ impl Wire {
         let path = port_path(&s, link);
         *slave = Some(s);
         Ok(Some(path))
-    }
-}
-
-/// A pty pair, close-on-exec, with `link` (if given) pointing at the slave.
-pub(crate) fn open_pair(link: Option<&Path>) -> io::Result<(TTYPort, TTYPort)> {
-    let (master, slave) = TTYPort::pair().map_err(io::Error::other)?;
-    set_cloexec(&master)?;
-    set_cloexec(&slave)?;
-    if let (Some(link), Some(name)) = (link, slave.name()) {
-        let tmp = link.with_extension("tmp-link");
-        let _ = std::fs::remove_file(&tmp);
-        std::os::unix::fs::symlink(&name, &tmp)?;
-        std::fs::rename(&tmp, link)?;
-    }
-    Ok((master, slave))
-}
-
-/// `TTYPort::pair` opens both ends without `O_CLOEXEC`: a child process
-/// (a daemon under test, spawned by the process hosting the simulator) would
-/// inherit the master and keep the pty alive after a simulated hang-up.
-pub(crate) fn set_cloexec(port: &TTYPort) -> io::Result<()> {
-    crate::util::unix::add_fd_flag(port, crate::util::unix::FdFlag::CloseOnExec)
-}
-
-pub(crate) fn port_path(slave: &TTYPort, link: Option<&Path>) -> PathBuf {
-    match link {
-        Some(l) => l.to_path_buf(),
-        None => PathBuf::from(slave.name().unwrap_or_default()),
     }
 }

@@ -7,14 +7,19 @@
 //! logged through `tracing` at DEBUG (one INFO line per grid counts them)
 //! and recorded in [`SerialSim::injected`] so tests
 //! can compare what the host saw with what was done.
+//!
+//! The daemon's `transport = "simulated"` runs its own device,
+//! `freeformd::sim::device`: this one without faults, options or TCP (the
+//! library carries only what the daemon runs). A change to how the device
+//! side of CMML/1 behaves belongs in both.
 
 pub use super::wire::TcpRole;
 use super::wire::Wire;
-use crate::protocol::cmml::{
+use freeformd::protocol::cmml::{
     parse_host_line, Chunk, DeviceState, HostMessage, LineSplitter, Message, ScanOrder, Units,
 };
-use crate::scan::Scan;
-use crate::sim::Rng;
+use freeformd::scan::Scan;
+use freeformd::sim::Rng;
 use std::collections::VecDeque;
 use std::io::{self, Read};
 use std::path::PathBuf;
@@ -106,6 +111,9 @@ pub struct SerialOptions {
     pub units: String,
     pub hold: Option<Hold>,
     pub seed: u64,
+    /// The part serials GRID carries, one per scan in turn (none: GRID
+    /// has no serial field).
+    pub serials: Vec<String>,
 }
 
 impl Default for SerialOptions {
@@ -126,6 +134,7 @@ impl Default for SerialOptions {
             units: "mm".into(),
             hold: None,
             seed: 1,
+            serials: Vec::new(),
         }
     }
 }
@@ -288,8 +297,6 @@ impl Drop for SerialSim {
         }
     }
 }
-
-pub(crate) use super::wire::{open_pair, port_path};
 
 /// One line from the host: `$ACK` and `$NAK` update what the device knows.
 fn host_line(c: Chunk<'_>, host: &Mutex<HostState>) {
@@ -663,12 +670,18 @@ impl Device {
     fn scan(&mut self, grid_id: u32, scan: &Scan, point_index: &mut usize) -> io::Result<bool> {
         let (nu, nv) = (scan.nu as u32, scan.nv as u32);
         let order = self.opts.order;
+        let serials = &self.opts.serials;
+        let serial = (!serials.is_empty()).then(|| {
+            let k = grid_id.wrapping_sub(self.opts.first_grid_id) as usize;
+            serials[k % serials.len()].clone()
+        });
         self.send(|seq| Message::Grid {
             seq,
             grid_id,
             nu,
             nv,
             order,
+            serial: serial.clone(),
         })?;
         let faults_before = self.injected.lock().map_or(0, |v| v.len());
         let nodes = self.visiting_order(scan);

@@ -1,0 +1,165 @@
+//! The mesh on the feet, the heat-equation filter of the residual per
+//! cut-off and the areal parameters of each band: the stages after the
+//! reference.
+
+use super::*;
+
+/// The lattice mesh on the foot points of the measured nodes.
+pub(super) fn mesh_of_feet(scan: &Scan, nodes: &[(usize, usize)], fit: &Fit) -> LatticeMesh {
+    let mut feet_by_node = vec![None; scan.nu * scan.nv];
+    for (&(i, j), foot) in nodes.iter().zip(&fit.feet) {
+        feet_by_node[i * scan.nv + j] = Some(foot.point);
+    }
+    LatticeMesh::new(scan.nu, scan.nv, &feet_by_node)
+}
+
+/// Every triangle of the mesh (the slopes' facets).
+pub(super) fn triangles(mesh: &LatticeMesh) -> Vec<[u32; 3]> {
+    let mut triangles = Vec::new();
+    mesh.for_each_triangle(|t| triangles.push(t.map(|v| v as u32)));
+    triangles
+}
+
+/// The residual diffused to the time of every cut-off (`None` without
+/// cut-offs).
+pub(super) fn diffuse_residual(
+    ops: &Operators,
+    residual: &[f64],
+    filter: &FilterSettings,
+    correction: f64,
+) -> Result<Option<Diffused>, ProcessError> {
+    let times: Vec<f64> = filter
+        .cutoffs_mm
+        .iter()
+        .chain(&filter.s_filter_mm)
+        .map(|&c| time_for_cutoff(c))
+        .collect();
+    if filter.cutoffs_mm.is_empty() {
+        return Ok(None);
+    }
+    diffuse_corrected(ops, residual, &times, filter.scheme, correction)
+        .map(Some)
+        .map_err(|e| ProcessError::Diffusion(e.to_string()))
+}
+
+/// What the areal parameters of every cut-off are evaluated on.
+pub(super) struct Evaluation<'a> {
+    /// The surface the rough part is taken from: the residual, or the
+    /// S-filtered residual with an S-filter.
+    pub(super) residual: &'a [f64],
+    pub(super) s_filter_mm: Option<f64>,
+    pub(super) interior: &'a [bool],
+    pub(super) mass: &'a [f64],
+    pub(super) median_spacing_mm: f64,
+    pub(super) margin_cutoffs: f64,
+    pub(super) facets: Facets<'a>,
+    pub(super) parameters: &'a ParameterSettings,
+}
+
+impl Evaluation<'_> {
+    /// Roughness and waviness of one cut-off from its smooth part.
+    pub(super) fn outcome(
+        &self,
+        cutoff: f64,
+        region: &[bool],
+        smooth_all: &[f64],
+        report: &TimeReport,
+    ) -> FilterOutcome {
+        let interior = self.interior;
+        let margin_mm = self.margin_cutoffs * cutoff;
+        let evaluated = |v: usize| region[v];
+        let evaluated_points = region.iter().filter(|&&e| e).count();
+        let rough: Vec<f64> = self
+            .residual
+            .iter()
+            .zip(smooth_all)
+            .map(|(r, s)| r - s)
+            .collect();
+        // The two components' parameters are independent: one per core.
+        let parameters = |heights: &[f64]| {
+            areal_parameters(heights, self.mass, evaluated, &self.facets, self.parameters)
+        };
+        let (roughness, waviness) = rayon::join(|| parameters(&rough), || parameters(smooth_all));
+        FilterOutcome {
+            cutoff_mm: cutoff,
+            s_filter_mm: self.s_filter_mm,
+            robust: None,
+            correction_mm2: report.correction_mm2,
+            time: report.time,
+            steps: report.steps,
+            time_error_bound: report.time_error_bound,
+            scheme: report.scheme,
+            pole: report.pole,
+            spectral_bound: report.spectral_bound,
+            margin_mm,
+            evaluated_points,
+            evaluated: region.to_vec(),
+            smooth: smooth_all
+                .iter()
+                .enumerate()
+                .map(|(v, &s)| interior[v].then_some(s))
+                .collect(),
+            roughness,
+            waviness,
+            warnings: self.warnings(cutoff, margin_mm, evaluated_points),
+        }
+    }
+
+    pub(super) fn warnings(
+        &self,
+        cutoff: f64,
+        margin_mm: f64,
+        evaluated_points: usize,
+    ) -> Vec<Warning> {
+        let mut warnings: Vec<Warning> = Warning::of_spacings(cutoff, self.median_spacing_mm)
+            .into_iter()
+            .collect();
+        if evaluated_points == 0 {
+            warnings.push(Warning::new(
+                WarningKind::NoEvaluatedNodes,
+                Some(cutoff),
+                format!(
+                    "no interior node lies {margin_mm} mm or more from the boundary; areal \
+                     parameters are not evaluated for this cut-off"
+                ),
+            ));
+        }
+        warnings
+    }
+}
+
+pub(super) fn ms(t0: Instant) -> f64 {
+    t0.elapsed().as_secs_f64() * 1e3
+}
+
+/// Median length of the lattice-axis edges between measured neighbours.
+pub(super) fn median_spacing(mesh: &LatticeMesh) -> f64 {
+    let mut lengths = Vec::with_capacity(2 * mesh.n_vertices());
+    let (nu, nv) = (mesh.nu, mesh.nv);
+    let pos = |i: usize, j: usize| {
+        let v = mesh.vertex_of_node[i * nv + j];
+        (v != crate::mesh::NO_VERTEX).then(|| mesh.positions[v as usize])
+    };
+    for i in 0..nu {
+        for j in 0..nv {
+            if let Some(a) = pos(i, j) {
+                for b in [
+                    if i + 1 < nu { pos(i + 1, j) } else { None },
+                    if j + 1 < nv { pos(i, j + 1) } else { None },
+                ]
+                .into_iter()
+                .flatten()
+                {
+                    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                    lengths.push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
+                }
+            }
+        }
+    }
+    if lengths.is_empty() {
+        return 0.0;
+    }
+    let mid = lengths.len() / 2;
+    let (_, m, _) = lengths.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
+}

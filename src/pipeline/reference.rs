@@ -1,0 +1,301 @@
+//! The reference surface of a scan and the feet on it: the B-spline fit
+//! (its knots resolved from the cut-offs, its transmission at each), the
+//! nominal lattice or the CAD face, with the rigid alignment if asked.
+
+use super::*;
+
+/// The reference surface and the feet on it: the B-spline fit, or the
+/// nominal (aligned if asked).
+pub(super) fn reference_surface(
+    scan: &Scan,
+    settings: &ProcessSettings,
+) -> Result<(Fit, Option<NominalOutcome>, Option<Scan>), ProcessError> {
+    match &settings.reference {
+        Reference::Fit => fit_reference(scan, &resolved_fit(scan, settings))
+            .map(|fit| (fit, None, None))
+            .map_err(ProcessError::Fit),
+        Reference::Nominal(n) => nominal_reference(scan, n).map(|(f, o)| (f, Some(o), None)),
+        Reference::Cad(c) => cad_reference(scan, c).map(|(f, o, kept)| (f, Some(o), Some(kept))),
+    }
+}
+
+/// The feet of the measured nodes on the CAD face (the nearest, unless
+/// one is named), with the rigid alignment if asked, as a [`Fit`] without
+/// a spline; the scan without the nodes off the face.
+pub(super) fn cad_reference(
+    scan: &Scan,
+    c: &CadReference,
+) -> Result<(Fit, NominalOutcome, Scan), ProcessError> {
+    let t0 = Instant::now();
+    let points: Vec<[f64; 3]> = scan.iter_measured().map(|(_, _, p)| p).collect();
+    let choice = choose_face(&c.model, c.face, &points).map_err(ProcessError::Cad)?;
+    let face = choice.face;
+    if !(choice.median_distance_mm <= MAX_MEDIAN_DISTANCE_MM) {
+        return Err(ProcessError::Cad(CadError::new(format!(
+            "the scan lies a median {:.4} mm from face {} of the CAD model ({}{}), more than the \
+             {MAX_MEDIAN_DISTANCE_MM} mm a CAD reference allows: the wrong face or file, or the \
+             scan is not in the CAD model's coordinates",
+            choice.median_distance_mm,
+            face.number,
+            face.surface_name(),
+            match choice.chosen {
+                Chosen::Nearest => ", the nearest",
+                Chosen::Given => "",
+            }
+        ))));
+    }
+    let rigid = c.align == Align::Rigid;
+    let on_face = cad_feet(scan, face, rigid).map_err(ProcessError::Cad)?;
+    let mut kept_scan = Scan::new(scan.nu, scan.nv);
+    let mut feet = Vec::with_capacity(points.len());
+    let surface_parameters = matches!(face.geometry, crate::cad::Geometry::Surface(_));
+    let scale = |k: usize, n: usize| k as f64 / (n.max(2) - 1) as f64;
+    for (k, (i, j, p)) in scan.iter_measured().enumerate() {
+        if !on_face.kept(k) {
+            continue;
+        }
+        kept_scan.set(i, j, p);
+        let f = on_face.feet[k];
+        let (u, v) = match surface_parameters {
+            true => (f.u, f.v),
+            false => (scale(i, scan.nu), scale(j, scan.nv)),
+        };
+        feet.push(FootPoint {
+            u,
+            v,
+            point: f.point,
+            normal: f.normal,
+            residual: f.residual,
+        });
+    }
+    let left_out = points.len() - feet.len();
+    if kept_scan.measured() < 3 {
+        return Err(ProcessError::Cad(CadError::new(format!(
+            "only {} of the {} measured points lie on face {} (within one lattice spacing, {:.4} \
+             mm, of its edges): the scan is not on that face",
+            kept_scan.measured(),
+            points.len(),
+            face.number,
+            on_face.spacing_mm
+        ))));
+    }
+    let deviation = deviation(&feet);
+    let alignment = on_face.alignment;
+    let fit = Fit {
+        kind: SurfaceKind::Nominal,
+        surface: None,
+        rms_history: alignment
+            .as_ref()
+            .map_or(vec![deviation.rms_mm], |a| a.rms_history.clone()),
+        rms: deviation.rms_mm,
+        max_abs: deviation.max_mm.abs().max(deviation.min_mm.abs()),
+        iterations: alignment.as_ref().map_or(0, |a| a.iterations),
+        converged: on_face.converged && alignment.as_ref().is_none_or(|a| a.converged),
+        feet,
+        lsq_ms: 0.0,
+        projection_ms: ms(t0),
+        normal_equations: None,
+    };
+    let (format, unit) = match &c.model.format {
+        crate::cad::CadFormat::Step { unit, .. } => ("step", unit.clone()),
+        crate::cad::CadFormat::Stl { .. } => ("stl", "mm".to_string()),
+    };
+    let outcome = NominalOutcome {
+        file: c.file.clone(),
+        normals: NormalSource::File,
+        alignment,
+        cad: Some(CadOutcome {
+            face: face.number,
+            chosen: choice.chosen,
+            face_id: face.id,
+            face_line: face.line,
+            surface: face.surface_name(),
+            format,
+            unit,
+            faces: c.model.face_count(),
+            median_distance_mm: choice.median_distance_mm,
+            spacing_mm: on_face.spacing_mm,
+            left_out,
+            rounds: on_face.rounds,
+            deviation,
+        }),
+    };
+    Ok((fit, outcome, kept_scan))
+}
+
+pub(super) fn deviation(feet: &[FootPoint]) -> Deviation {
+    let n = feet.len().max(1) as f64;
+    let r = || feet.iter().map(|f| f.residual);
+    Deviation {
+        mean_mm: r().sum::<f64>() / n,
+        rms_mm: (r().map(|x| x * x).sum::<f64>() / n).sqrt(),
+        min_mm: r().fold(f64::INFINITY, f64::min),
+        max_mm: r().fold(f64::NEG_INFINITY, f64::max),
+    }
+}
+
+/// The nominal's feet of the measured nodes, with the rigid alignment if
+/// asked, as a [`Fit`] without a spline (its iterations and RMS history are
+/// the alignment's).
+pub(super) fn nominal_reference(
+    scan: &Scan,
+    n: &NominalReference,
+) -> Result<(Fit, NominalOutcome), ProcessError> {
+    let t0 = Instant::now();
+    let mut feet = n.lattice.feet(scan).map_err(ProcessError::Nominal)?;
+    let alignment = match n.align {
+        Align::None => None,
+        Align::Rigid => {
+            let points: Vec<[f64; 3]> = scan.iter_measured().map(|(_, _, p)| p).collect();
+            Some(align_rigid(&points, &mut feet))
+        }
+    };
+    let rms = (feet.iter().map(|f| f.residual * f.residual).sum::<f64>()
+        / feet.len().max(1) as f64)
+        .sqrt();
+    let fit = Fit {
+        kind: SurfaceKind::Nominal,
+        surface: None,
+        rms_history: alignment
+            .as_ref()
+            .map_or(vec![rms], |a| a.rms_history.clone()),
+        rms,
+        max_abs: feet.iter().map(|f| f.residual.abs()).fold(0.0, f64::max),
+        iterations: alignment.as_ref().map_or(0, |a| a.iterations),
+        converged: alignment.as_ref().is_none_or(|a| a.converged),
+        feet,
+        lsq_ms: ms(t0),
+        projection_ms: 0.0,
+        normal_equations: None,
+    };
+    let outcome = NominalOutcome {
+        file: n.file.clone(),
+        normals: n.lattice.normals,
+        alignment,
+        cad: None,
+    };
+    Ok((fit, outcome))
+}
+
+/// The fit settings with `ControlPoints::Auto` replaced by the degree and
+/// counts the longest cut-off calls for (`surface::auto`).
+pub(super) fn resolved_fit(scan: &Scan, settings: &ProcessSettings) -> FitSettings {
+    let fit = &settings.fit;
+    let longest = settings.filter.cutoffs_mm.iter().copied().reduce(f64::max);
+    let (degree, (ncu, ncv)) = match fit.control_points {
+        ControlPoints::Explicit(a, b) => (fit.degree, (a, b)),
+        ControlPoints::Plane => return fit.clone(),
+        ControlPoints::Auto => {
+            let shape = auto_shape(scan, fit.degree, longest);
+            (shape.degree, shape.control_points)
+        }
+    };
+    // A line in both directions is the plane, not a bilinear patch (whose
+    // twist would take part of any diagonal waviness).
+    let control_points = match (degree, ncu, ncv) {
+        ((1, 1), 2, 2) if fit.control_points == ControlPoints::Auto => ControlPoints::Plane,
+        _ => ControlPoints::Explicit(ncu, ncv),
+    };
+    FitSettings {
+        degree,
+        control_points,
+        ..fit.clone()
+    }
+}
+
+/// The fit's transmission at every cut-off, over the nodes each evaluates
+/// (all measured nodes where it evaluates none), and the warning of
+/// [`TRANSMISSION_WARNING`] with the index of the longest cut-off it
+/// belongs to. A failure to compute it (the fit's own normal equations
+/// were solvable, so this does not happen in practice) is a warning, not a
+/// lost result.
+pub(super) fn fit_transmission(
+    scan: &Scan,
+    fit: &Fit,
+    nominal: Option<&NominalOutcome>,
+    points: &[[f64; 3]],
+    filter: &FilterSettings,
+    regions: &[Vec<bool>],
+) -> (Vec<CutoffTransmission>, Option<(usize, Warning)>) {
+    let cutoffs = &filter.cutoffs_mm;
+    let longest = (0..cutoffs.len()).max_by(|&a, &b| cutoffs[a].total_cmp(&cutoffs[b]));
+    let Some(longest) = longest else {
+        return (Vec::new(), None);
+    };
+    let everywhere = vec![true; fit.feet.len()];
+    let probes: Vec<Probe> = cutoffs
+        .iter()
+        .zip(regions)
+        .flat_map(|(&cutoff, region)| {
+            let nodes = match region.contains(&true) {
+                true => &region[..],
+                false => &everywhere[..],
+            };
+            TRANSMISSION_MULTIPLES.map(|m| Probe {
+                wavelength_mm: m * cutoff,
+                nodes,
+            })
+        })
+        .collect();
+    let removed = match nominal {
+        None => removed_fractions(scan, fit, &probes),
+        Some(n) => Ok(match &n.alignment {
+            None => none_removed(&probes),
+            Some(a) => rigid_removed(scan, points, &fit.feet, a, &probes),
+        }),
+    };
+    let removed = match removed {
+        Ok(r) => r,
+        Err(e) => {
+            let warning = Warning::new(
+                WarningKind::TransmissionUnknown,
+                cutoffs.last().copied(),
+                format!("the fit's transmission could not be computed: {e}"),
+            );
+            return (Vec::new(), Some((cutoffs.len() - 1, warning)));
+        }
+    };
+    let per_cutoff = TRANSMISSION_MULTIPLES.len();
+    let transmission: Vec<CutoffTransmission> = cutoffs
+        .iter()
+        .zip(removed.chunks(per_cutoff))
+        .map(|(&cutoff_mm, r)| CutoffTransmission {
+            cutoff_mm,
+            removed: r.to_vec(),
+        })
+        .collect();
+    let hint = match (nominal, fit.kind) {
+        (None, SurfaceKind::Plane) => {
+            "even the least-squares plane does: the patch is shorter than about twice that \
+             cut-off; use a shorter cut-off, a larger patch or a nominal surface"
+        }
+        (None, _) => "fit with fewer control points (control_points = \"auto\")",
+        (Some(_), _) => "the patch is too small for the alignment to leave that wavelength alone",
+    };
+    let warning = transmission_warning(&transmission[longest].removed[0], hint);
+    (transmission, warning.map(|w| (longest, w)))
+}
+
+/// The warning when the fit removes more than [`TRANSMISSION_WARNING`] of a
+/// sinusoid of the longest cut-off along u or v.
+pub(super) fn transmission_warning(at_cutoff: &Removed, hint: &str) -> Option<Warning> {
+    let worst = [('u', at_cutoff.u), ('v', at_cutoff.v)]
+        .into_iter()
+        .filter_map(|(d, r)| r.map(|r| (d, r)))
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    (worst.1 > TRANSMISSION_WARNING).then(|| {
+        let message = format!(
+            "the reference surface removes {:.0} % of a sinusoid of wavelength {} mm (the longest \
+             cut-off) along {}: roughness and waviness near that cut-off are lost before \
+             filtering; {hint}",
+            worst.1 * 100.0,
+            at_cutoff.wavelength_mm,
+            worst.0
+        );
+        Warning::new(
+            WarningKind::FitRemovesCutoff,
+            Some(at_cutoff.wavelength_mm),
+            message,
+        )
+    })
+}
