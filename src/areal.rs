@@ -631,8 +631,14 @@ mod tests {
         assert_eq!(Parameter::Sku.unit().heading(), "");
         assert_eq!(Parameter::Sa.unit().format(f64::NAN), "-");
         let json = serde_json::to_value(Parameter::Sa.unit()).unwrap();
-        assert_eq!(json, serde_json::json!({"symbol": "mm", "shown": "µm", "scale": 1000.0}));
+        assert_eq!(
+            json,
+            serde_json::json!({"symbol": "mm", "shown": "µm", "scale": 1000.0})
+        );
         let json = serde_json::to_value(Parameter::Sdq.unit()).unwrap();
-        assert_eq!(json, serde_json::json!({"symbol": null, "shown": null, "scale": 1.0}));
+        assert_eq!(
+            json,
+            serde_json::json!({"symbol": null, "shown": null, "scale": 1.0})
+        );
     }
 }

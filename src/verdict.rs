@@ -630,7 +630,10 @@ mod tests {
         assert_eq!(v.warnings.len(), 1, "{:?}", v.warnings);
         assert_eq!(v.warnings[0].kind, WarningKind::FilterUnresolved);
         let reason = v.reason.clone().unwrap();
-        assert!(reason.contains("the limits at 0.8 mm cannot be judged"), "{reason}");
+        assert!(
+            reason.contains("the limits at 0.8 mm cannot be judged"),
+            "{reason}"
+        );
         assert!(reason.contains("2.7 node spacings"), "{reason}");
         assert_eq!(v.unjudged_cutoffs(&tol), [0.8]);
         tol.on_warning = Some(OnWarning::Pass);
@@ -663,7 +666,10 @@ mod tests {
         p.fit.converged = false;
         let w = p.warnings();
         assert_eq!(w.len(), 1);
-        assert_eq!((w[0].kind, w[0].cutoff_mm), (WarningKind::FitNotConverged, None));
+        assert_eq!(
+            (w[0].kind, w[0].cutoff_mm),
+            (WarningKind::FitNotConverged, None)
+        );
         let mut tol = Tolerance {
             form_max_abs_mm: Some(1.0),
             ..Tolerance::default()

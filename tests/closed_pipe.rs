@@ -51,7 +51,10 @@ fn into_closed_pipe(args: &[&str]) -> Output {
 fn assert_quiet_success(what: &str, o: &Output) {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(0), "{what}: {stderr}");
-    assert!(stderr.is_empty(), "{what} wrote to standard error: {stderr}");
+    assert!(
+        stderr.is_empty(),
+        "{what} wrote to standard error: {stderr}"
+    );
 }
 
 fn s(p: &Path) -> &str {
@@ -67,9 +70,7 @@ fn every_command_that_prints_exits_0_quietly_into_a_closed_pipe() {
     let commands: Vec<Vec<&str>> = vec![
         vec!["status", "--config", c],
         vec!["history", "--config", c],
-        vec![
-            "history", "--config", c, "--param", "Sq", "--cutoff", "0.8",
-        ],
+        vec!["history", "--config", c, "--param", "Sq", "--cutoff", "0.8"],
         vec!["reindex", "--config", c],
         vec!["check-config", c, "--no-environment"],
         vec!["process", s(&scan), "--out", s(&again), "--config", c],
@@ -102,7 +103,10 @@ fn status_and_history_piped_into_head_exit_quietly() {
             "{line}: {:?} {stderr}",
             o.status
         );
-        assert!(stderr.is_empty(), "{line} wrote to standard error: {stderr}");
+        assert!(
+            stderr.is_empty(),
+            "{line} wrote to standard error: {stderr}"
+        );
         assert_eq!(stdout.lines().count(), 1, "{stdout}");
     }
 }

@@ -416,15 +416,23 @@ fn check_config_reports_three_mistakes_of_one_file_in_one_run() {
         "{err}"
     );
     assert!(
-        lines[1].starts_with(&format!("freeformd: {path}:7")) && lines[1].contains("key plc.max_connections")
+        lines[1].starts_with(&format!("freeformd: {path}:7"))
+            && lines[1].contains("key plc.max_connections")
             && lines[1].contains("found the string \"16\""),
         "{err}"
     );
-    assert!(!lines[1].contains("usize") && !lines[1].contains("u16"), "{err}");
+    assert!(
+        !lines[1].contains("usize") && !lines[1].contains("u16"),
+        "{err}"
+    );
     assert!(
         lines[2].contains("key tolerance.filter.cutoff_mm")
             && lines[2].contains("cut-off 2.5 mm has limits but is not in [filter] cutoffs_mm"),
         "{err}"
     );
-    assert_eq!(lines[3], format!("freeformd: 3 problems in {path}"), "{err}");
+    assert_eq!(
+        lines[3],
+        format!("freeformd: 3 problems in {path}"),
+        "{err}"
+    );
 }

@@ -111,7 +111,10 @@ fn the_auto_fit_leaves_at_least_90_percent_of_a_sinusoid_of_the_cutoff() {
             let removed = &p.transmission[0].removed[0];
             let reported = if along_u { removed.u } else { removed.v }.unwrap();
             assert!(reported <= 0.1, "reported removal {reported}");
-            assert!(p.filters[0].warnings.iter().all(|w| !w.message.contains("removes")));
+            assert!(p.filters[0]
+                .warnings
+                .iter()
+                .all(|w| !w.message.contains("removes")));
         }
     }
 }
@@ -199,7 +202,10 @@ fn a_fit_that_removes_the_cutoff_band_is_warned_about() {
     assert!(w.contains("wavelength 0.8 mm (the longest cut-off)"), "{w}");
     assert!(w.contains("control_points = \"auto\""), "{w}");
     let p = process(&scan, &settings(ControlPoints::Auto, lc)).unwrap();
-    assert!(p.filters[0].warnings.iter().all(|w| !w.message.contains("removes")));
+    assert!(p.filters[0]
+        .warnings
+        .iter()
+        .all(|w| !w.message.contains("removes")));
 }
 
 /// A rigid rotation by `angle` about the y axis, then a shift.

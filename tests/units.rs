@@ -146,10 +146,13 @@ fn history_shows_every_parameter_in_its_unit_with_its_statistics() {
                 p.as_str(),
                 sym.map_or(String::new(), |s| format!(" ({s})"))
             );
-            assert!(out.lines().next().unwrap().ends_with(&head), "{head}\n{out}");
+            // The series column comes last but for the part's.
+            let columns = out.lines().next().unwrap().trim_end();
+            assert!(columns.ends_with(&format!("{head}  part")), "{head}\n{out}");
             let row = out.lines().nth(1).unwrap();
             let number = format!("{:.4}", v * scale);
-            assert!(row.trim_end().ends_with(&number), "{p:?} {c}: {number}\n{out}");
+            let cell = row.split_whitespace().rev().nth(1);
+            assert_eq!(cell, Some(number.as_str()), "{p:?} {c}\n{out}");
             // One value: its mean is the value, σ needs two.
             let stats = format!(
                 "{c} {} at 0.8 mm: n = 1, mean = {}, σ = - (needs two values)",
@@ -184,7 +187,11 @@ fn assert_unit(p: Parameter, unit: &Value, what: &str) {
 fn get_json(port: u16, path: &str) -> Value {
     let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-    write!(s, "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
     let mut raw = Vec::new();
     s.read_to_end(&mut raw).unwrap();
     let split = raw.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
@@ -195,8 +202,8 @@ fn get_json(port: u16, path: &str) -> Value {
         let (mut b, mut out) = (&body[..], Vec::new());
         loop {
             let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
-            let size = usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16)
-                .unwrap();
+            let size =
+                usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
             if size == 0 {
                 break;
             }
@@ -213,7 +220,11 @@ fn get_json(port: u16, path: &str) -> Value {
 fn serve(dir: &Path, cfg: &Path) -> (std::process::Child, u16) {
     let port = free_port();
     let text = std::fs::read_to_string(cfg).unwrap();
-    std::fs::write(cfg, format!("{text}\n[http]\nlisten = \"127.0.0.1:{port}\"\n")).unwrap();
+    std::fs::write(
+        cfg,
+        format!("{text}\n[http]\nlisten = \"127.0.0.1:{port}\"\n"),
+    )
+    .unwrap();
     let log = std::fs::File::create(dir.join("daemon.log")).unwrap();
     let child = Command::new(bin())
         .args(["run", "--config", cfg.to_str().unwrap()])
@@ -257,7 +268,11 @@ fn the_api_the_summary_and_the_trends_give_every_parameter_with_its_unit() {
             assert_eq!(value["value"].as_f64(), Some(v), "{c} {p:?}");
             assert_unit(p, &value["unit"], "/api/results");
             // /api/results/<key>: the summary every sink sends.
-            assert_eq!(summary["filters"][0][c][p.as_str()].as_f64(), Some(v), "{c} {p:?}");
+            assert_eq!(
+                summary["filters"][0][c][p.as_str()].as_f64(),
+                Some(v),
+                "{c} {p:?}"
+            );
             assert_unit(p, &summary["units"][p.as_str()], "/api/results/1");
             // /api/trends: a trend per limited parameter, in its unit.
             if limit_key(p).is_some() {
@@ -268,7 +283,11 @@ fn the_api_the_summary_and_the_trends_give_every_parameter_with_its_unit() {
                     .find(|t| t["component"] == c && t["parameter"] == p.as_str())
                     .unwrap_or_else(|| panic!("no trend of {c} {p:?}"));
                 assert_eq!(t["points"][0]["value"].as_f64(), Some(v), "{c} {p:?}");
-                assert_eq!(t["limit"].as_f64(), Some(2.0 * v.abs().max(1e-9)), "{c} {p:?}");
+                assert_eq!(
+                    t["limit"].as_f64(),
+                    Some(2.0 * v.abs().max(1e-9)),
+                    "{c} {p:?}"
+                );
                 assert_unit(p, &t["unit"], "/api/trends");
             }
         }
@@ -314,7 +333,11 @@ fn the_dfq_gives_every_parameter_its_unit_and_value() {
                     other => other,
                 };
                 assert_eq!(field("K2142", i + 1).as_deref(), stored, "{code}");
-                assert_eq!(v[0].parse::<f64>().unwrap(), stored_value(&r, c, p), "{code}");
+                assert_eq!(
+                    v[0].parse::<f64>().unwrap(),
+                    stored_value(&r, c, p),
+                    "{code}"
+                );
                 assert_eq!(v[1], "0", "{code}: a judged value is valid");
             }
         }

@@ -8,7 +8,8 @@
 //! value attribute 255 of the characteristics at that cut-off). With
 //! `[tolerance] on_warning = "pass"` the same grid is judged.
 //!
-//! The lattice: 24 × 24 nodes 0.25 mm apart, cut-off 0.8 mm, so 3.2
+//! The lattice: 24 × 24 nodes of the simulated part, whose median spacing
+//! along the surface is 0.2965 mm; cut-off 0.8 mm, so 2.7
 //! spacings per cut-off (below 4: `WarningKind::FilterUnresolved`).
 
 mod common;
@@ -88,7 +89,7 @@ fn the_warning(result: &Value) -> Value {
         w["message"]
             .as_str()
             .unwrap()
-            .starts_with("cut-off 0.8 mm spans only 3.2 node spacings"),
+            .starts_with("cut-off 0.8 mm spans only 2.7 node spacings"),
         "{w}"
     );
     w
@@ -103,17 +104,27 @@ fn a_filter_invalid_at_the_lattice_is_not_evaluated_and_said_everywhere() {
     let cfg = config(
         &env,
         "",
-        &format!("[http]\nlisten = \"127.0.0.1:{port}\"\n[mqtt]\nhost = \"127.0.0.1\"\nport = {mqtt}\n"),
+        &format!(
+            "[http]\nlisten = \"127.0.0.1:{port}\"\n[mqtt]\nhost = \"127.0.0.1\"\nport = {mqtt}\n"
+        ),
     );
-    let mut daemon = env.spawn(&cfg, 1);
+    // More scans than the simulated device makes: the daemon stays up to
+    // serve the page after its one grid.
+    let mut daemon = env.spawn(&cfg, 99);
     env.wait_until(Duration::from_secs(120), "no result", || {
         env.grid_dir(1).join("result.json").exists()
     });
     let result = env.result(1);
-    assert_eq!(result["verdict"]["status"], "NOT_EVALUATED", "{}", result["verdict"]);
+    assert_eq!(
+        result["verdict"]["status"], "NOT_EVALUATED",
+        "{}",
+        result["verdict"]
+    );
     let reason = result["verdict"]["reason"].as_str().unwrap();
     assert!(
-        reason.starts_with("the limits at 0.8 mm cannot be judged: the filter is invalid at this lattice"),
+        reason.starts_with(
+            "the limits at 0.8 mm cannot be judged: the filter is invalid at this lattice"
+        ),
         "{reason}"
     );
     let w = the_warning(&result);
@@ -128,8 +139,16 @@ fn a_filter_invalid_at_the_lattice_is_not_evaluated_and_said_everywhere() {
         .map(String::from)
         .collect();
     assert_eq!(lines.len(), 1, "{lines:?}");
-    assert!(lines[0].contains("WARN") && lines[0].contains("grid=1"), "{}", lines[0]);
-    assert!(lines[0].contains(w["message"].as_str().unwrap()), "{}", lines[0]);
+    assert!(
+        lines[0].contains("WARN") && lines[0].contains("grid=1"),
+        "{}",
+        lines[0]
+    );
+    assert!(
+        lines[0].contains(w["message"].as_str().unwrap()),
+        "{}",
+        lines[0]
+    );
     // The MQTT summary, as queued for the broker.
     let outbox = env.dir.join("state/cmm-t/outbox/mqtt");
     env.wait_until(Duration::from_secs(30), "nothing queued for MQTT", || {
@@ -137,7 +156,13 @@ fn a_filter_invalid_at_the_lattice_is_not_evaluated_and_said_everywhere() {
     });
     let summary = queued(&outbox).unwrap();
     common::assert_summary(&summary);
-    assert!(summary["verdict"]["warnings"].as_array().unwrap().contains(&w), "{summary}");
+    assert!(
+        summary["verdict"]["warnings"]
+            .as_array()
+            .unwrap()
+            .contains(&w),
+        "{summary}"
+    );
     // The API: the list and the result.
     env.wait_until(Duration::from_secs(30), "the API lists no result", || {
         get_json(port, "/api/results?last=5")["results"]
@@ -146,15 +171,24 @@ fn a_filter_invalid_at_the_lattice_is_not_evaluated_and_said_everywhere() {
     });
     let list = get_json(port, "/api/results?last=5");
     common::assert_schema("http-results", &list);
-    assert!(list["results"][0]["warnings"].as_array().unwrap().contains(&w), "{list}");
+    assert!(
+        list["results"][0]["warnings"]
+            .as_array()
+            .unwrap()
+            .contains(&w),
+        "{list}"
+    );
     let one = get_json(port, "/api/results/1");
     common::assert_summary(&one);
-    assert!(one["verdict"]["warnings"].as_array().unwrap().contains(&w), "{one}");
+    assert!(
+        one["verdict"]["warnings"].as_array().unwrap().contains(&w),
+        "{one}"
+    );
     // The QIF: a note; the DFQ: the value of the 0.8 mm characteristic
     // there, marked 255 (not to be used).
     let qif = std::fs::read_to_string(env.grid_dir(1).join("result.qif")).unwrap();
     assert!(
-        qif.contains("<AttributeStr name=\"freeformd warning\" value=\"filter_unresolved: cut-off 0.8 mm spans only 3.2"),
+        qif.contains("<AttributeStr name=\"freeformd warning\" value=\"filter_unresolved: cut-off 0.8 mm spans only 2.7"),
         "{qif}"
     );
     let dfq: String = std::fs::read(env.grid_dir(1).join("result.dfq"))
@@ -246,13 +280,19 @@ fn page_shows_the_warning(port: u16, message: &str) {
     let row = &list[row_start..row_start + list[row_start..].find("</tr>").unwrap()];
     assert!(row.contains("class=\"warn-badge\""), "{row}");
     let view = dom(browser, &format!("http://127.0.0.1:{port}/#/result/1"));
-    let escaped = message.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;");
+    let escaped = message
+        .replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;");
     assert!(
         view.contains("<ul class=\"warnings\"><li data-kind=\"filter_unresolved\">0.8 mm: "),
         "{view}"
     );
     assert!(view.contains(&escaped), "{view}");
-    assert!(view.contains("(the filter is invalid at this lattice)"), "{view}");
+    assert!(
+        view.contains("(the filter is invalid at this lattice)"),
+        "{view}"
+    );
 }
 
 /// `process` of the daemon's grid: NOT_EVALUATED by default, judged with
@@ -270,7 +310,9 @@ fn on_warning_pass_judges_the_same_grid() {
         ("on_warning = \"not_evaluated\"", "NOT_EVALUATED"),
     ] {
         let cfg = config(&env, setting, "");
-        let out = env.dir.join(format!("process-{}", status.len() + setting.len()));
+        let out = env
+            .dir
+            .join(format!("process-{}", status.len() + setting.len()));
         let o = Command::new(bin())
             .arg("process")
             .arg(&scan)
@@ -283,11 +325,15 @@ fn on_warning_pass_judges_the_same_grid() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let text = std::fs::read_to_string(out.join("result.json")).unwrap();
         let r: Value = serde_json::from_str(&text).unwrap();
-        assert_eq!(r["verdict"]["status"], status, "{setting}: {}", r["verdict"]);
+        assert_eq!(
+            r["verdict"]["status"], status,
+            "{setting}: {}",
+            r["verdict"]
+        );
         the_warning(&r);
         let stdout = String::from_utf8_lossy(&o.stdout);
         assert!(
-            stdout.contains("  warning: cut-off 0.8 mm spans only 3.2 node spacings"),
+            stdout.contains("  warning: cut-off 0.8 mm spans only 2.7 node spacings"),
             "{stdout}"
         );
     }

@@ -145,14 +145,16 @@ fn unknown(what: &str, rest: &str) -> String {
 }
 
 /// The choice closest to `name` by edit distance (ignoring case), when it
-/// is close: at most a third of the name's length, and at least 1 edit
-/// allowed, 2 for names of 6 characters or more.
+/// is close: at most a third of the name's length (at least 1 edit), or a
+/// choice of 3 or more characters the name begins with (`baudrate` for
+/// `baud`).
 fn nearest<'a>(name: &str, choices: &[&'a str]) -> Option<&'a str> {
+    let name = name.to_lowercase();
     let allowed = (name.chars().count() / 3).max(1);
     choices
         .iter()
-        .map(|c| (edit_distance(&name.to_lowercase(), &c.to_lowercase()), *c))
-        .filter(|(d, _)| *d <= allowed)
+        .map(|c| (edit_distance(&name, &c.to_lowercase()), *c))
+        .filter(|(d, c)| *d <= allowed || (c.len() >= 3 && name.starts_with(&c.to_lowercase())))
         .min_by_key(|(d, _)| *d)
         .map(|(_, c)| c)
 }
@@ -192,8 +194,10 @@ fn expected_text(expected: &str) -> String {
         _ if e.starts_with("struct ") => "a table".into(),
         _ if e.starts_with("enum ") => "one of its values (a string)".into(),
         _ if e.starts_with("tuple of ") || e.starts_with("a tuple of size ") => {
-            format!("an array of {}", e.rsplit(' ').next().unwrap_or("the right number of"))
-                + " values"
+            format!(
+                "an array of {}",
+                e.rsplit(' ').next().unwrap_or("the right number of")
+            ) + " values"
         }
         _ => e.to_string(),
     }
@@ -257,9 +261,15 @@ mod tests {
 
     #[test]
     fn the_nearest_choice_is_within_a_third_of_the_name() {
-        assert_eq!(nearest("control_pionts", &["degree", "control_points"]), Some("control_points"));
+        assert_eq!(
+            nearest("control_pionts", &["degree", "control_points"]),
+            Some("control_points")
+        );
         assert_eq!(nearest("Sq_max", &["Sq_max_mm", "Sa_max_mm"]), None);
-        assert_eq!(nearest("Sq_max_m", &["Sq_max_mm", "Sa_max_mm"]), Some("Sq_max_mm"));
+        assert_eq!(
+            nearest("Sq_max_m", &["Sq_max_mm", "Sa_max_mm"]),
+            Some("Sq_max_mm")
+        );
         assert_eq!(edit_distance("kitten", "sitting"), 3);
     }
 

@@ -146,7 +146,8 @@ fn print_snapshot(s: &StatusFile) {
     crate::outln!("  updated:  {}", s.updated);
     crate::outln!(
         "  grids:    {} closed, {} with a result or failure",
-        s.grids_closed, s.results
+        s.grids_closed,
+        s.results
     );
     if let Some(l) = &s.last_result {
         crate::outln!(
@@ -160,7 +161,9 @@ fn print_snapshot(s: &StatusFile) {
     for w in &s.disk_warnings {
         crate::outln!(
             "  disk:     the {} file system of {} is {:.0} % full",
-            w.role, w.path, w.used_pct
+            w.role,
+            w.path,
+            w.used_pct
         );
     }
 }

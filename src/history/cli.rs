@@ -160,10 +160,7 @@ fn row(e: &Entry, series: Option<SeriesKey>) -> String {
         let v = e.values.iter().find(|v| {
             v.component == s.component && v.parameter == s.parameter && v.cutoff_mm == s.cutoff_mm
         });
-        format!(
-            "  {:>12}",
-            number(s.parameter.unit(), v.map(|v| v.value))
-        )
+        format!("  {:>12}", number(s.parameter.unit(), v.map(|v| v.value)))
     });
     let part = e.part.as_ref().map_or("-".to_string(), |p| {
         format!("{} ({})", p.serial_str().unwrap_or("-"), p.source.as_str())

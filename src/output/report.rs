@@ -199,7 +199,8 @@ pub fn summary(r: &ResultRecord) -> String {
             let _ = writeln!(s, "verdict: {status}");
             let cutoffs: Vec<f64> = r.filters.iter().map(|f| f.cutoff_mm).collect();
             for c in &verdict.violated {
-                let unit = CheckKey::named(&c.name, &cutoffs).map_or(Unit::Millimetre, CheckKey::unit);
+                let unit =
+                    CheckKey::named(&c.name, &cutoffs).map_or(Unit::Millimetre, CheckKey::unit);
                 let _ = writeln!(
                     s,
                     "  {}: {} > limit {}",

@@ -149,8 +149,11 @@ impl Processed {
     /// longest), then the fit's own.
     pub fn warnings(&self) -> Vec<Warning> {
         let fit = &self.fit;
-        let mut warnings: Vec<Warning> =
-            self.filters.iter().flat_map(|f| f.warnings.clone()).collect();
+        let mut warnings: Vec<Warning> = self
+            .filters
+            .iter()
+            .flat_map(|f| f.warnings.clone())
+            .collect();
         if !fit.converged {
             let what = match self.nominal {
                 None => "parameter correction",
@@ -206,7 +209,9 @@ mod tests {
         assert_eq!(at(0.8), None);
         let w = Warning::of_spacings(0.8, 0.5983).unwrap();
         assert!(w.invalidates_filter && w.cutoff_mm == Some(0.8));
-        assert!(w.message.starts_with("cut-off 0.8 mm spans only 1.3 node spacings"));
+        assert!(w
+            .message
+            .starts_with("cut-off 0.8 mm spans only 1.3 node spacings"));
     }
 
     #[test]

@@ -282,10 +282,14 @@ pub fn files_ending(dir: &Path, suffix: &str) -> Vec<PathBuf> {
     v
 }
 
-/// The official QIF 3.0 schema: `shared/qif3/` beside the repository.
+/// The official QIF 3.0 schema: `shared/qif3/` beside the repository, or
+/// the directory `$FREEFORMD_QIF3_DIR` (a git worktree elsewhere).
 pub fn qif_schema() -> PathBuf {
-    let xsd = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/qif3/QIFApplications/QIFDocument.xsd");
+    let qif3 = std::env::var_os("FREEFORMD_QIF3_DIR").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/qif3"),
+        PathBuf::from,
+    );
+    let xsd = qif3.join("QIFApplications/QIFDocument.xsd");
     assert!(
         xsd.exists(),
         "{}: the QIF 3.0 XSDs are not there (shared/qif3/ must sit beside the repository)",

@@ -138,8 +138,8 @@ pub struct Summary {
     pub filters: Option<Vec<FilterSummary>>,
     /// The unit of every areal parameter by name ([`Parameter::unit`]),
     /// so a consumer scales and labels `filters` without a table of its
-    /// own.
-    #[serde(default)]
+    /// own (a result's; a failure has no parameters).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub units: BTreeMap<String, Unit>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<String>,
@@ -172,10 +172,7 @@ impl Summary {
             verdict: record.verdict().clone(),
             fit: None,
             filters: None,
-            units: Parameter::ALL
-                .into_iter()
-                .map(|p| (p.as_str().to_string(), p.unit()))
-                .collect(),
+            units: BTreeMap::new(),
             failure: None,
             files,
             input_sha256: String::new(),
@@ -192,6 +189,10 @@ impl Summary {
                     converged: r.fit.converged,
                 });
                 s.filters = Some(r.filters.iter().map(FilterSummary::of).collect());
+                s.units = Parameter::ALL
+                    .into_iter()
+                    .map(|p| (p.as_str().to_string(), p.unit()))
+                    .collect();
                 s.input_sha256 = r.input.sha256.clone();
             }
             Record::Failure(f) => {
@@ -217,7 +218,7 @@ impl FilterSummary {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::areal::{ArealParameters, Parameter, Unit};
+    use crate::areal::ArealParameters;
     use crate::mesh::MassKind;
     use crate::output::record::{
         ControlPointsRule, Counters, FailureRecord, FilterRecord, FitRecord, GridInfo, InputInfo,
@@ -387,6 +388,7 @@ pub(crate) mod tests {
                 "verdict",
                 "fit",
                 "filters",
+                "units",
                 "files",
                 "input_sha256"
             ]
