@@ -277,6 +277,11 @@ fn parse_pair(s: &str) -> Result<[usize; 2], String> {
 /// configuration.
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Some(config) = instance_config(&cli.command) {
+        if let Some(code) = freeformd::daemon::owner::as_instance_owner(config) {
+            return code;
+        }
+    }
     match cli.command {
         Command::Process(args) => run_process(*args),
         Command::Plan(args) => run_plan(&args),
@@ -316,6 +321,21 @@ fn main() -> ExitCode {
             no_environment,
         } => check_config(&file, !no_environment),
         Command::Docs(d) => d.run(Cli::command()),
+    }
+}
+
+/// The configuration of the instance a command reads (run as root, it
+/// runs as the instance's owner: `daemon::owner`); `None` for `run`, which
+/// the unit starts as its user, and the commands that read no instance.
+fn instance_config(c: &Command) -> Option<&Path> {
+    match c {
+        Command::Status { config }
+        | Command::Trigger { config, .. }
+        | Command::Replay { config, .. }
+        | Command::Reindex { config } => Some(config),
+        Command::History(a) => Some(&a.config),
+        Command::CheckConfig { file, .. } => Some(file),
+        Command::Process(_) | Command::Plan(_) | Command::Run { .. } | Command::Docs(_) => None,
     }
 }
 

@@ -196,10 +196,7 @@ impl DaemonConfig {
     fn load_text(text: &str, path: &Path) -> Result<DaemonConfig, ConfigError> {
         let mut cfg = Config::parse(text, path)?;
         cfg.resolve_paths(&base_dir(path));
-        let at = Locator {
-            text,
-            origin: path,
-        };
+        let at = Locator { text, origin: path };
         let resolved = cfg.resolve_transport().map_err(|f| f.locate(&at))?;
         if let Some((table, key, message)) = cfg.daemon_problem() {
             return Err(at.error(table, key, message));
@@ -279,8 +276,9 @@ impl Config {
         if let Some(e) = bounds::problem(&doc, &at) {
             return Err(e);
         }
-        let cfg: Config =
+        let mut cfg: Config =
             toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
+        service::instance_defaults(&mut cfg.state, &mut cfg.output, &doc, origin);
         if let Some((table, key, message)) = cfg.problem() {
             return Err(at.error(table, key, message));
         }

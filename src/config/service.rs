@@ -3,7 +3,7 @@
 
 use super::Problem;
 use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// DejaVu Sans as Debian's fonts-dejavu-core installs it.
 pub const DEFAULT_FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
@@ -80,16 +80,67 @@ fn default_output_dir() -> PathBuf {
 /// `$STATE_DIRECTORY`, the only place `ProtectSystem=strict` leaves
 /// writable), else under `/var/lib/freeformd`.
 fn service_dir(leaf: &str) -> PathBuf {
-    let unit_dir = std::env::var_os("STATE_DIRECTORY")
+    unit_state_directory()
+        .unwrap_or_else(|| PathBuf::from(SERVICE_ROOT))
+        .join(leaf)
+}
+
+/// The parent of every instance's `StateDirectory=freeformd/%i`.
+const SERVICE_ROOT: &str = "/var/lib/freeformd";
+
+/// The directory of the unit's instance configurations
+/// (`ExecStart=… --config /etc/freeformd/%i.toml`).
+const UNIT_CONFIG_DIR: &str = "/etc/freeformd";
+
+/// `$STATE_DIRECTORY` (its first entry), when systemd set it.
+fn unit_state_directory() -> Option<PathBuf> {
+    std::env::var_os("STATE_DIRECTORY")
         .and_then(|v| {
             v.to_str()
                 .and_then(|s| s.split(':').next())
                 .map(PathBuf::from)
         })
-        .filter(|p| p.is_absolute());
-    unit_dir
-        .unwrap_or_else(|| PathBuf::from("/var/lib/freeformd"))
-        .join(leaf)
+        .filter(|p| p.is_absolute())
+}
+
+/// The directory the unit `freeformd@<instance>.service` gives the
+/// instance configured in `/etc/freeformd/<instance>.toml`:
+/// `/var/lib/freeformd/<instance>` (its `StateDirectory=freeformd/%i`).
+/// `None` for a file anywhere else: its defaults stay as they are.
+pub(crate) fn instance_home(config: &Path) -> Option<PathBuf> {
+    let abs = std::path::absolute(config).ok()?;
+    let in_unit_dir = abs.parent() == Some(Path::new(UNIT_CONFIG_DIR));
+    let instance = abs.file_stem()?.to_str()?;
+    (in_unit_dir && abs.extension()? == "toml" && !instance.is_empty())
+        .then(|| Path::new(SERVICE_ROOT).join(instance))
+}
+
+/// What an administrator's shell resolves for the defaults of the file
+/// at `origin` (`doc`, its table): the unit's layout. The unit sets
+/// `$STATE_DIRECTORY`, so the defaults are already its directories there;
+/// a root shell does not, and without this `status`, `history` and
+/// `check-config` of `/etc/freeformd/x.toml` looked under
+/// `/var/lib/freeformd/state` instead of `/var/lib/freeformd/x/state`. A
+/// `dir` the file sets is kept.
+pub(crate) fn instance_defaults(
+    state: &mut StateConfig,
+    output: &mut OutputConfig,
+    doc: &toml::Table,
+    origin: &Path,
+) {
+    if unit_state_directory().is_some() {
+        return;
+    }
+    let Some(home) = instance_home(origin) else {
+        return;
+    };
+    let set = |table: &str| doc.get(table).and_then(|t| t.get("dir")).is_some();
+    if !set("state") {
+        state.dir = home.join("state");
+    }
+    if !set("output") {
+        output.dir = home.join("results");
+    }
 }
 
 impl Default for OutputConfig {
@@ -534,5 +585,24 @@ impl RetentionConfig {
     pub fn keep(&self) -> Option<std::time::Duration> {
         self.keep_days
             .map(|d| std::time::Duration::try_from_secs_f64(d * 86_400.0).unwrap_or_default())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_instance_of_the_unit_lives_where_the_unit_puts_it() {
+        assert_eq!(
+            instance_home(Path::new("/etc/freeformd/cmm-01.toml")),
+            Some(PathBuf::from("/var/lib/freeformd/cmm-01"))
+        );
+        assert_eq!(instance_home(Path::new("/etc/freeformd/cmm-01.conf")), None);
+        assert_eq!(
+            instance_home(Path::new("/etc/freeformd/sub/cmm-01.toml")),
+            None
+        );
+        assert_eq!(instance_home(Path::new("/home/me/cmm-01.toml")), None);
     }
 }

@@ -15,6 +15,7 @@ pub mod accumulator;
 pub mod journal;
 pub mod lock;
 pub mod logging;
+pub mod owner;
 pub mod replay;
 pub mod retention;
 pub mod status;
