@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# Builds the freeformd Debian package with cargo-deb
+# Builds the freeformd and freeformd-sim Debian packages with cargo-deb
 # (`cargo install --locked cargo-deb --version 3.8.0`): the binaries, then
 # the man pages and completions from their clap definitions into
-# target/generated/, then `cargo deb --no-build`. Prints the .deb's path
-# on its last line.
+# target/generated/, then `cargo deb --no-build` of each. Prints
+# freeformd-sim's .deb path, then freeformd's on the last line.
 #   --release (default): the release profile, for shipping;
 #   --dev: the binaries `cargo test` already built (CI: no second
 #          optimised build of the whole dependency tree; the dependencies
@@ -26,7 +26,10 @@ for bin in freeformd cmm-sim; do
     "target/$dir/$bin" generate-man "$gen/man" > /dev/null
     "target/$dir/$bin" generate-completions "$gen/completions" > /dev/null
 done
-out=$(cargo deb -p freeformd --no-build --profile "$deb_profile" --fast 2>&1) || { echo "$out" >&2; exit 1; }
-deb=$(printf '%s\n' "$out" | grep '\.deb$' | tail -1)
-[ -f "$deb" ] || { echo "$out" >&2; echo "cargo deb made no package" >&2; exit 1; }
-echo "$deb"
+# freeformd-sim (cmm-sim) first, on its own line; freeformd's on the last.
+for pkg in cmm-sim freeformd; do
+    out=$(cargo deb -p "$pkg" --no-build --profile "$deb_profile" --fast --strip 2>&1) || { echo "$out" >&2; exit 1; }
+    deb=$(printf '%s\n' "$out" | grep '\.deb$' | tail -1)
+    [ -f "$deb" ] || { echo "$out" >&2; echo "cargo deb made no package of $pkg" >&2; exit 1; }
+    echo "$deb"
+done

@@ -34,7 +34,6 @@ subcommands() { "$1" help | awk '/^Commands:/ { on = 1; next } /^$/ { on = 0 } o
 {
     grep -v '^#' packaging/expected-files.txt | sed '/^$/d'
     for s in $(subcommands "$bin/freeformd"); do echo "/usr/share/man/man1/freeformd-$s.1.gz"; done
-    for s in $(subcommands "$bin/cmm-sim"); do echo "/usr/share/man/man1/cmm-sim-$s.1.gz"; done
     for f in docs/*.md docs/img/*.png; do echo "/usr/share/doc/freeformd/$f"; done
 } | sort > "$work/expected"
 dpkg-deb --contents "$deb" | awk '$1 !~ /^d/ { print $6 }' | sed 's#^\./#/#' | sort > "$work/actual"
@@ -45,6 +44,11 @@ fi
 dpkg-deb --info "$deb" conffiles | grep -qx '/etc/freeformd/example.toml' \
     || fail "/etc/freeformd/example.toml is not a conffile"
 echo "package file list: $(wc -l < "$work/actual") files as expected"
+# Stripped: no symbol table and no debug sections in the shipped binary.
+if readelf -S "$bin/freeformd" | grep -Eq '\.(symtab|debug_)'; then
+    fail "/usr/bin/freeformd is not stripped ([profile.release] strip)"
+fi
+echo "package: $(du -k "$deb" | cut -f1) KiB, /usr/bin/freeformd $(du -k "$bin/freeformd" | cut -f1) KiB, stripped"
 [ -n "$install" ] || exit 0
 
 [ "$(id -u)" = 0 ] || fail "--install needs root"
