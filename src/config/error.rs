@@ -40,7 +40,7 @@ impl ConfigError {
             line,
             column,
             key,
-            message: super::report::sentence(e.message()),
+            message: super::wording::sentence(e.message()),
         }
     }
 }

@@ -22,6 +22,7 @@ mod report;
 mod service;
 mod sinks;
 mod transport;
+mod wording;
 
 pub use bounds::{Bound, Range, BOUNDS};
 pub use credentials::CREDENTIALS_VAR;
