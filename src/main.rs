@@ -320,7 +320,39 @@ fn main() -> ExitCode {
             file,
             no_environment,
         } => check_config(&file, !no_environment),
-        Command::Docs(d) => d.run(Cli::command()),
+        Command::Docs(d) => docs(d),
+    }
+}
+
+/// The man pages and completions; with the man pages, `freeformd.toml(5)`
+/// from the reference and the administrator's sections of `freeformd(1)`.
+fn docs(d: DocsCommand) -> ExitCode {
+    use freeformd::config::manual;
+    let man_dir = match &d {
+        DocsCommand::GenerateMan { dir } => Some(dir.clone()),
+        DocsCommand::GenerateCompletions { .. } => None,
+    };
+    let code = d.run(Cli::command());
+    let Some(dir) = man_dir else { return code };
+    let page = manual::man_page(manual::REFERENCE, env!("CARGO_PKG_VERSION"));
+    let main_page = dir.join("freeformd.1");
+    let written = std::fs::write(dir.join("freeformd.toml.5"), page).and_then(|()| {
+        let mut text = std::fs::read_to_string(&main_page)?;
+        text.push_str(manual::ADMIN_SECTIONS);
+        std::fs::write(&main_page, text)
+    });
+    match written {
+        Ok(()) => {
+            freeformd::outln!("{}", dir.join("freeformd.toml.5").display());
+            code
+        }
+        Err(e) => {
+            eprintln!(
+                "freeformd: cannot write freeformd.toml.5 or freeformd.1 in {}: {e}",
+                dir.display()
+            );
+            ExitCode::FAILURE
+        }
     }
 }
 

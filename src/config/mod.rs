@@ -14,6 +14,7 @@ mod http;
 mod instrument;
 mod ipp;
 mod line;
+pub mod manual;
 mod modbus;
 mod output;
 mod processing;
