@@ -130,7 +130,7 @@ struct HistoryArgs {
     #[arg(long)]
     part: Option<String>,
     /// An areal parameter by its ISO 25178-2 name (Sa, Sq, ..., Sdr, Sk, Spk, ..., Vvv): its column and statistics.
-    #[arg(long, value_parser = parse_parameter, requires = "cutoff")]
+    #[arg(long, value_parser = parameter_parser(), requires = "cutoff")]
     param: Option<freeformd::areal::Parameter>,
     /// The cut-off (mm) of --param.
     #[arg(long, requires = "param")]
@@ -138,6 +138,16 @@ struct HistoryArgs {
     /// roughness or waviness, for --param.
     #[arg(long, value_parser = parse_enum::<freeformd::verdict::Component>, default_value = "roughness")]
     component: freeformd::verdict::Component,
+}
+
+/// `--param`: the parameter names as clap's possible values (so the
+/// shell completions offer them), each mapped to its `Parameter`.
+fn parameter_parser() -> impl clap::builder::TypedValueParser<Value = freeformd::areal::Parameter> {
+    use clap::builder::TypedValueParser as _;
+    clap::builder::PossibleValuesParser::new(
+        freeformd::areal::Parameter::ALL.map(|p| clap::builder::PossibleValue::new(p.as_str())),
+    )
+    .try_map(|s| parse_parameter(&s))
 }
 
 fn parse_parameter(s: &str) -> Result<freeformd::areal::Parameter, String> {

@@ -70,6 +70,8 @@ fn every_visible_subcommand_has_a_man_page_and_the_hidden_ones_none() {
     );
     let mut want: Vec<String> = subs.iter().map(|s| format!("freeformd-{s}.1")).collect();
     want.push("freeformd.1".into());
+    // The configuration's page (tests/manual.rs checks its content).
+    want.push("freeformd.toml.5".into());
     want.sort();
     let mut have: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()

@@ -84,3 +84,32 @@ fn freeformd_toml_5_documents_every_key_of_the_reference_and_freeformd_1_the_adm
     assert!(main.contains("STATE_DIRECTORY") && main.contains("SIGHUP"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The completions offer no hidden subcommand (`generate-*`, packaging's)
+/// and complete `history --param` with the parameter names.
+#[test]
+fn completions_offer_no_hidden_subcommand_and_the_parameter_names() {
+    let dir = std::env::temp_dir().join(format!("freeformd-comp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let o = Command::new(common::bin())
+        .arg("generate-completions")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in ["bash/freeformd", "zsh/_freeformd", "fish/freeformd.fish"] {
+        let text = std::fs::read_to_string(dir.join(f)).unwrap();
+        assert!(
+            !text.contains("generate-"),
+            "{f} offers a hidden subcommand"
+        );
+        assert!(text.contains("history"), "{f} has no history");
+        for p in freeformd::areal::Parameter::ALL {
+            assert!(
+                text.contains(p.as_str()),
+                "{f} does not complete --param {p:?}"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

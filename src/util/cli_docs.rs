@@ -91,6 +91,7 @@ pub(crate) fn write_completions(
     dir: &Path,
 ) -> std::io::Result<Vec<PathBuf>> {
     let name = cmd.get_name().to_string();
+    cmd = visible(&cmd);
     let mut written = Vec::new();
     for shell in [Shell::Bash, Shell::Zsh, Shell::Fish] {
         let path = dir.join(completion_path(shell, &name));
@@ -102,4 +103,22 @@ pub(crate) fn write_completions(
         written.push(path);
     }
     Ok(written)
+}
+
+/// `cmd` without its hidden subcommands and arguments (the packaging's
+/// `generate-*`): what the completions offer. clap_complete offers hidden
+/// subcommands too. The names are leaked (clap without its `string`
+/// feature takes `'static` text): a few bytes, once, in a process that
+/// writes the files and exits.
+fn visible(cmd: &clap::Command) -> clap::Command {
+    let mut out = clap::Command::new(cmd.get_name().to_string().leak() as &'static str);
+    if let Some(v) = cmd.get_version() {
+        out = out.version(v.to_string().leak() as &'static str);
+    }
+    out.args(cmd.get_arguments().filter(|a| !a.is_hide_set()).cloned())
+        .subcommands(
+            cmd.get_subcommands()
+                .filter(|s| !s.is_hide_set())
+                .map(visible),
+        )
 }
