@@ -102,6 +102,21 @@ fn the_demo_gives_one_pass_and_one_fail_without_warnings_and_says_so() {
             "no row for grid {grid}:\n{stdout}"
         );
     }
+    // The README shows the table as this run prints it, number for number.
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let printed: Vec<&str> = stdout.lines().map(str::trim).collect();
+    for grid in ["1", "2"] {
+        let row = readme
+            .lines()
+            .map(str::trim)
+            .find(|l| l.split_whitespace().next() == Some(grid) && l.contains("0.8 mm"))
+            .unwrap_or_else(|| panic!("no row of grid {grid} in the README's demo table"));
+        assert!(
+            printed.contains(&row),
+            "the README's row '{row}' is not what the demo prints:\n{stdout}"
+        );
+    }
     assert!(stdout.contains("roughness Sq at 0.8 mm"), "{stdout}");
     // One INFO line per grid with verdict, coverage and Sa/Sq per cut-off
     // in µm with 3 significant digits; no Rust debug formatting anywhere.

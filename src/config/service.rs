@@ -412,15 +412,15 @@ pub struct PlotsConfig {
     #[serde(default = "default_font")]
     pub font: PathBuf,
     /// An SVG beside every PNG: `true`, `false`, or absent for "up to
-    /// 100 000 nodes" (an SVG of a larger lattice is tens of MB that no
-    /// browser draws quickly).
+    /// 10 000 nodes" (an SVG is about 85 bytes a node per figure: the
+    /// demo's 250 × 150 lattice made 3.2 MB SVGs, 59 MB for two parts).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub svg: Option<bool>,
 }
 
 impl PlotsConfig {
     /// Nodes above which SVG figures are off unless `svg = true`.
-    pub(crate) const SVG_AUTO_MAX_NODES: usize = 100_000;
+    pub(crate) const SVG_AUTO_MAX_NODES: usize = 10_000;
 
     /// Whether a lattice of `nodes` gets SVG figures.
     pub(crate) fn svg_for(&self, nodes: usize) -> bool {
