@@ -322,7 +322,10 @@ fn every_kind_of_result_gives_a_document_that_validates() {
                Svk_max_mm = 1, Smr1_max_percent = 101, Smr2_max_percent = 101, Sxp_max_mm = 1, \
                Vmp_max_mm3_per_mm2 = 1, Vmc_max_mm3_per_mm2 = 1, Vvc_max_mm3_per_mm2 = 1, \
                Vvv_max_mm3_per_mm2 = 1";
-    let mut cfg = format!("{base}[filter]\ncutoffs_mm = [0.25, 0.5, 0.8]\n{limits}");
+    // 0.25 mm spans fewer than 4 node spacings: on_warning = "pass" so the
+    // limits there are judged (by default NOT_EVALUATED, tests/warnings.rs).
+    let mut cfg =
+        format!("{base}[filter]\ncutoffs_mm = [0.25, 0.5, 0.8]\n{limits}on_warning = \"pass\"\n");
     for c in ["0.25", "0.5", "0.8"] {
         cfg.push_str(&format!(
             "[[tolerance.filter]]\ncutoff_mm = {c}\nroughness = {{ {all} }}\nwaviness = {{ {all} }}\n"
