@@ -130,7 +130,7 @@ struct HistoryArgs {
     #[arg(long)]
     part: Option<String>,
     /// An areal parameter by its ISO 25178-2 name (Sa, Sq, ..., Sdr, Sk, Spk, ..., Vvv): its column and statistics.
-    #[arg(long, value_parser = parse_parameter, requires = "cutoff")]
+    #[arg(long, value_parser = parameter_parser(), requires = "cutoff")]
     param: Option<freeformd::areal::Parameter>,
     /// The cut-off (mm) of --param.
     #[arg(long, requires = "param")]
@@ -138,6 +138,16 @@ struct HistoryArgs {
     /// roughness or waviness, for --param.
     #[arg(long, value_parser = parse_enum::<freeformd::verdict::Component>, default_value = "roughness")]
     component: freeformd::verdict::Component,
+}
+
+/// `--param`: the parameter names as clap's possible values (so the
+/// shell completions offer them), each mapped to its `Parameter`.
+fn parameter_parser() -> impl clap::builder::TypedValueParser<Value = freeformd::areal::Parameter> {
+    use clap::builder::TypedValueParser as _;
+    clap::builder::PossibleValuesParser::new(
+        freeformd::areal::Parameter::ALL.map(|p| clap::builder::PossibleValue::new(p.as_str())),
+    )
+    .try_map(|s| parse_parameter(&s))
 }
 
 fn parse_parameter(s: &str) -> Result<freeformd::areal::Parameter, String> {
@@ -281,6 +291,11 @@ fn parse_pair(s: &str) -> Result<[usize; 2], String> {
 /// configuration.
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Some(config) = instance_config(&cli.command) {
+        if let Some(code) = freeformd::daemon::owner::as_instance_owner(config) {
+            return code;
+        }
+    }
     match cli.command {
         Command::Process(args) => run_process(*args),
         Command::Plan(args) => run_plan(&args),
@@ -319,17 +334,73 @@ fn main() -> ExitCode {
             file,
             no_environment,
         } => check_config(&file, !no_environment),
-        Command::Docs(d) => d.run(Cli::command()),
+        Command::Docs(d) => docs(d),
+    }
+}
+
+/// The man pages and completions; with the man pages, `freeformd.toml(5)`
+/// from the reference and the administrator's sections of `freeformd(1)`.
+fn docs(d: DocsCommand) -> ExitCode {
+    use freeformd::config::manual;
+    let man_dir = match &d {
+        DocsCommand::GenerateMan { dir } => Some(dir.clone()),
+        DocsCommand::GenerateCompletions { .. } => None,
+    };
+    let code = d.run(Cli::command());
+    let Some(dir) = man_dir else { return code };
+    let page = manual::man_page(manual::REFERENCE, env!("CARGO_PKG_VERSION"));
+    let main_page = dir.join("freeformd.1");
+    let written = std::fs::write(dir.join("freeformd.toml.5"), page).and_then(|()| {
+        let mut text = std::fs::read_to_string(&main_page)?;
+        text.push_str(manual::ADMIN_SECTIONS);
+        std::fs::write(&main_page, text)
+    });
+    match written {
+        Ok(()) => {
+            freeformd::outln!("{}", dir.join("freeformd.toml.5").display());
+            code
+        }
+        Err(e) => {
+            eprintln!(
+                "freeformd: cannot write freeformd.toml.5 or freeformd.1 in {}: {e}",
+                dir.display()
+            );
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The configuration of the instance a command reads (run as root, it
+/// runs as the instance's owner: `daemon::owner`); `None` for `run`, which
+/// the unit starts as its user, and the commands that read no instance.
+fn instance_config(c: &Command) -> Option<&Path> {
+    match c {
+        Command::Status { config }
+        | Command::Trigger { config, .. }
+        | Command::Replay { config, .. }
+        | Command::Reindex { config } => Some(config),
+        Command::History(a) => Some(&a.config),
+        Command::CheckConfig { file, .. } => Some(file),
+        Command::Process(_) | Command::Plan(_) | Command::Run { .. } | Command::Docs(_) => None,
     }
 }
 
 /// `check-config`: the effective configuration on stdout, then each
 /// environment problem as a located sentence on stderr.
 fn check_config(file: &Path, environment: bool) -> ExitCode {
-    let loaded = match DaemonConfig::load(file) {
+    let loaded = match DaemonConfig::load_reporting_all(file) {
         Ok(d) => d,
-        Err(e) => {
-            eprintln!("freeformd: {e}");
+        Err(problems) => {
+            for e in &problems {
+                eprintln!("freeformd: {e}");
+            }
+            if problems.len() > 1 {
+                eprintln!(
+                    "freeformd: {} problems in {}",
+                    problems.len(),
+                    file.display()
+                );
+            }
             return ExitCode::from(2);
         }
     };
@@ -338,7 +409,7 @@ fn check_config(file: &Path, environment: bool) -> ExitCode {
     }
     let cfg = &loaded.config;
     match toml::to_string_pretty(cfg) {
-        Ok(text) => println!("{text}"),
+        Ok(text) => freeformd::outln!("{text}"),
         Err(e) => {
             eprintln!("freeformd: cannot print the configuration: {e}");
             return ExitCode::from(2);
@@ -358,7 +429,7 @@ fn check_config(file: &Path, environment: bool) -> ExitCode {
         );
         return ExitCode::FAILURE;
     }
-    println!("ok: {}", ok_line(cfg));
+    freeformd::outln!("ok: {}", ok_line(cfg));
     ExitCode::SUCCESS
 }
 
@@ -501,8 +572,8 @@ fn run_process(args: ProcessArgs) -> ExitCode {
     if let Some(e) = &written.plots_error {
         eprintln!("freeformd: warning: no plots: {e}");
     }
-    print!("{}", summary(&written.record));
-    println!("results in {}", args.out.display());
+    freeformd::out!("{}", summary(&written.record));
+    freeformd::outln!("results in {}", args.out.display());
     ExitCode::SUCCESS
 }
 
@@ -528,7 +599,7 @@ fn run_plan(args: &PlanArgs) -> ExitCode {
             Err(e) => fail(out, &format!("cannot write the plan: {e}")),
         },
         None => {
-            print!("{csv}");
+            freeformd::out!("{csv}");
             ExitCode::SUCCESS
         }
     }
@@ -563,7 +634,7 @@ fn trigger(config: &Path, part: Option<&str>) -> ExitCode {
     let state_dir = cfg.state.dir.join(&cfg.instrument.name);
     match send(&state_dir, part) {
         Answer::Accepted(m) => {
-            println!("freeformd: trigger accepted: {m}");
+            freeformd::outln!("freeformd: trigger accepted: {m}");
             ExitCode::SUCCESS
         }
         Answer::Refused(m) => {

@@ -23,11 +23,13 @@ use std::time::Instant;
 mod checks;
 mod evaluation;
 mod reference;
+pub mod warning;
 
 use checks::{check_filter_settings, check_scan};
 pub use checks::{s_filter_problem, scan_extent, waviness_max_problem};
 use evaluation::{diffuse_residual, median_spacing, mesh_of_feet, ms, triangles, Evaluation};
 use reference::{fit_transmission, reference_surface};
+pub use warning::{Warning, WarningKind};
 
 /// Filter settings (`[filter]`).
 #[derive(Clone, Debug, PartialEq)]
@@ -176,7 +178,7 @@ pub struct FilterOutcome {
     pub evaluated: Vec<bool>,
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
-    pub warnings: Vec<String>,
+    pub warnings: Vec<Warning>,
 }
 
 /// What lies above λf on a cut-off's evaluated nodes: the residual diffused

@@ -387,3 +387,52 @@ fn docs_limits_lists_every_bound_of_the_configuration() {
         assert!(doc.contains(&row), "docs/limits.md has no row {row}");
     }
 }
+
+/// Three mistakes of different kinds in one file, each reported in the one
+/// run with its line and key, in sentences: a misspelt key (with the key
+/// meant), a number written as a string (named as what TOML holds, not
+/// as a Rust type), and a limit on a cut-off that is not filtered.
+#[test]
+fn check_config_reports_three_mistakes_of_one_file_in_one_run() {
+    let env = Env::new("cfg-three");
+    let file = env.dir.join("cmm.toml");
+    std::fs::write(
+        &file,
+        "[instrument]\ntransport = \"simulated\"\n\
+         [fit]\ncontrol_pionts = [5, 5]\n\
+         [plc]\nlisten = \"127.0.0.1:1503\"\nmax_connections = \"16\"\n\
+         [filter]\ncutoffs_mm = [0.8]\n\
+         [[tolerance.filter]]\ncutoff_mm = 2.5\nroughness = { Sq_max_mm = 0.001 }\n",
+    )
+    .unwrap();
+    let (code, out, err) = check_config(&file, &env.dir);
+    assert_eq!(code, 2, "{err}");
+    assert!(out.is_empty(), "{out}");
+    let lines: Vec<&str> = err.lines().collect();
+    let path = file.display().to_string();
+    assert_eq!(lines.len(), 4, "{err}");
+    assert!(
+        lines[0].starts_with(&format!("freeformd: {path}:4:1: key fit.control_pionts: unknown key `control_pionts`: did you mean `control_points`?")),
+        "{err}"
+    );
+    assert!(
+        lines[1].starts_with(&format!("freeformd: {path}:7"))
+            && lines[1].contains("key plc.max_connections")
+            && lines[1].contains("found the string \"16\""),
+        "{err}"
+    );
+    assert!(
+        !lines[1].contains("usize") && !lines[1].contains("u16"),
+        "{err}"
+    );
+    assert!(
+        lines[2].contains("key tolerance.filter.cutoff_mm")
+            && lines[2].contains("cut-off 2.5 mm has limits but is not in [filter] cutoffs_mm"),
+        "{err}"
+    );
+    assert_eq!(
+        lines[3],
+        format!("freeformd: 3 problems in {path}"),
+        "{err}"
+    );
+}

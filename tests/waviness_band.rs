@@ -276,7 +276,11 @@ fn run(p: &Patch) -> (Outcome, Processed) {
         wavy: wm.Sq / expected_w - 1.0,
         wavy_sq_um: wm.Sq * 1e3,
         kept_mm: f.waviness_kept_mm,
-        warning: f.warnings.iter().find(|w| w.contains(KEPT)).cloned(),
+        warning: f
+            .warnings
+            .iter()
+            .find(|w| w.message.contains(KEPT))
+            .map(|w| w.message.clone()),
         fit: match &processed.fit.surface {
             Some(s) => format!(
                 "{:?} degree ({}, {}), {} x {}",

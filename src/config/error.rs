@@ -40,7 +40,7 @@ impl ConfigError {
             line,
             column,
             key,
-            message: e.message().trim().to_string(),
+            message: super::wording::sentence(e.message()),
         }
     }
 }

@@ -14,13 +14,16 @@ mod http;
 mod instrument;
 mod ipp;
 mod line;
+pub mod manual;
 mod modbus;
 mod output;
 mod processing;
 mod reference;
+mod report;
 mod service;
 mod sinks;
 mod transport;
+mod wording;
 
 pub use bounds::{Bound, Range, BOUNDS};
 pub use credentials::CREDENTIALS_VAR;
@@ -188,12 +191,14 @@ impl DaemonConfig {
     /// are taken from its directory.
     pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
         let text = read_config_text(path)?;
-        let mut cfg = Config::parse(&text, path)?;
+        DaemonConfig::load_text(&text, path)
+    }
+
+    /// [`DaemonConfig::load`] of `text`, the contents of the file `path`.
+    fn load_text(text: &str, path: &Path) -> Result<DaemonConfig, ConfigError> {
+        let mut cfg = Config::parse(text, path)?;
         cfg.resolve_paths(&base_dir(path));
-        let at = Locator {
-            text: &text,
-            origin: path,
-        };
+        let at = Locator { text, origin: path };
         let resolved = cfg.resolve_transport().map_err(|f| f.locate(&at))?;
         if let Some((table, key, message)) = cfg.daemon_problem() {
             return Err(at.error(table, key, message));
@@ -273,8 +278,9 @@ impl Config {
         if let Some(e) = bounds::problem(&doc, &at) {
             return Err(e);
         }
-        let cfg: Config =
+        let mut cfg: Config =
             toml::from_str(text).map_err(|e| ConfigError::from_toml(&e, text, origin))?;
+        service::instance_defaults(&mut cfg.state, &mut cfg.output, &doc, origin);
         if let Some((table, key, message)) = cfg.problem() {
             return Err(at.error(table, key, message));
         }
@@ -520,7 +526,10 @@ mod tests {
             s.starts_with("part.toml:3:1: key fit.control_pionts"),
             "{s}"
         );
-        assert!(s.contains("unknown field"), "{s}");
+        assert!(
+            s.contains("unknown key `control_pionts`: did you mean `control_points`?"),
+            "{s}"
+        );
 
         let e = parse("[filter]\nlaplacian = \"cotan\"\n").unwrap_err();
         assert_eq!(

@@ -15,6 +15,7 @@ pub mod accumulator;
 pub mod journal;
 pub mod lock;
 pub mod logging;
+pub mod owner;
 pub mod replay;
 pub mod retention;
 pub mod status;
@@ -99,6 +100,7 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
         device = %transport.device_label(),
         listen = %listen_addresses(&cfg, &transport),
         sinks = %if sinks.is_empty() { "none".to_string() } else { sinks.join(",") },
+        outputs = %output_files(&cfg),
         output = %cfg.output.dir.display(),
         "freeformd starting"
     );
@@ -131,10 +133,10 @@ pub fn run(config_path: &Path, opts: RunOptions) -> ExitCode {
     stop(running);
     if opts.scans.is_some() {
         if results.len() > 1 {
-            print!("{}", run_table(&results));
+            crate::out!("{}", run_table(&results));
         }
         if let Some(l) = results.last() {
-            print!("{}", last_result_summary(l));
+            crate::out!("{}", last_result_summary(l));
         }
     }
     exit
@@ -391,11 +393,28 @@ fn stop(r: Running) {
     tracing::info!("stopped");
 }
 
+/// Every file a result directory gets with `cfg`, in the order they are
+/// written (`failure.json` instead of the result's files when a grid
+/// fails): the start line names them beside the sinks, so an administrator
+/// sees that `[qif]` and `[aqdef]` were read.
+fn output_files(cfg: &Config) -> String {
+    use crate::config::{FileName, OutputFormat};
+    OutputFormat::ALL
+        .iter()
+        .filter_map(|f| match f.file_name(cfg)? {
+            FileName::One(name) => Some(name.to_string()),
+            FileName::Figures => cfg.plots.enabled.then(|| "figures".to_string()),
+        })
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
 /// What `run --scans N` prints when it is done: the last grid, then the
 /// summary `freeformd process` prints, and where the files are.
 /// One row per result of this run: grid, verdict, coverage, the nodes
 /// missed (`counters.misses`), the part serial and Sq of the roughness and
-/// waviness per cut-off (µm), then a blank line.
+/// waviness per cut-off (µm) with the number of the verdict's warnings (the
+/// summary of the last grid below says them), then a blank line.
 fn run_table(results: &[crate::runtime::LastResult]) -> String {
     use crate::util::num::sig;
     use std::fmt::Write as _;
@@ -420,22 +439,29 @@ fn run_table(results: &[crate::runtime::LastResult]) -> String {
             .unwrap_or("-")
             .to_string();
         let params = match record {
-            Ok(Record::Result(r)) => r
-                .filters
-                .iter()
-                .map(|f| {
-                    let sq = |a: &Option<crate::areal::ArealParameters>| {
-                        a.as_ref().map_or("-".into(), |a| sig(a.Sq * 1e3, 3))
-                    };
-                    format!(
-                        "{} mm {} / {}",
-                        sig(f.cutoff_mm, 3),
-                        sq(&f.roughness),
-                        sq(&f.waviness)
-                    )
-                })
-                .collect::<Vec<_>>()
-                .join(", "),
+            Ok(Record::Result(r)) => {
+                let sq = r
+                    .filters
+                    .iter()
+                    .map(|f| {
+                        let sq = |a: &Option<crate::areal::ArealParameters>| {
+                            a.as_ref().map_or("-".into(), |a| sig(a.Sq * 1e3, 3))
+                        };
+                        format!(
+                            "{} mm {} / {}",
+                            sig(f.cutoff_mm, 3),
+                            sq(&f.roughness),
+                            sq(&f.waviness)
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                match r.verdict.warnings.len() {
+                    0 => sq,
+                    1 => format!("{sq}; 1 warning"),
+                    n => format!("{sq}; {n} warnings"),
+                }
+            }
             Ok(Record::Failure(f)) => f.failure,
             Err(e) => e.to_string(),
         };

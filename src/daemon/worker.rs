@@ -226,6 +226,18 @@ impl Worker {
             tracing::warn!(grid = meta.grid_id, error = %e, "no plots");
         }
         let status = written.record.verdict.status.as_str();
+        // Once per grid, each warning of the verdict: a result the filter
+        // cannot be trusted on is never only a line in result.json.
+        for w in &written.record.verdict.warnings {
+            tracing::warn!(
+                grid = meta.grid_id,
+                kind = w.kind.as_str(),
+                cutoff_mm = %w.cutoff_mm.map_or("-".to_string(), |c| c.to_string()),
+                verdict = %status,
+                warning = %w.message,
+                "result warning"
+            );
+        }
         self.publish(
             cfg,
             out,

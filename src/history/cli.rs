@@ -4,6 +4,7 @@
 
 use super::stats::{capability, Capability};
 use super::{Entry, History, SeriesKey};
+use crate::areal::Unit;
 use crate::config::Config;
 use crate::verdict::CheckKey;
 use std::fmt::Write as _;
@@ -61,7 +62,7 @@ pub fn history(config_path: &Path, q: &HistoryQuery) -> ExitCode {
     };
     match open_current(&cfg).and_then(|h| report(&h, &cfg, q)) {
         Ok(text) => {
-            print!("{text}");
+            crate::out!("{text}");
             ExitCode::SUCCESS
         }
         Err(e) => {
@@ -84,7 +85,7 @@ pub fn reindex(config_path: &Path) -> ExitCode {
             for e in &done.unreadable {
                 eprintln!("freeformd: warning: not in the history: {e}");
             }
-            println!(
+            crate::outln!(
                 "{} results indexed from {} into {}",
                 done.added,
                 results.display(),
@@ -117,10 +118,11 @@ pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, Str
     let mut out = String::new();
     let head = q.series.map(|s| {
         format!(
-            "  {} {} {} mm (µm)",
+            "  {} {} {} mm{}",
             s.component.as_str(),
             s.parameter.as_str(),
-            s.cutoff_mm
+            s.cutoff_mm,
+            s.parameter.unit().heading()
         )
     });
     let _ = writeln!(
@@ -131,7 +133,7 @@ pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, Str
         "ended",
         "verdict",
         "coverage",
-        "fit RMS (µm)",
+        format!("fit RMS{}", Unit::Millimetre.heading()),
         head.as_deref().unwrap_or("")
     );
     for e in &entries {
@@ -153,12 +155,12 @@ pub fn report(h: &History, cfg: &Config, q: &HistoryQuery) -> Result<String, Str
 }
 
 fn row(e: &Entry, series: Option<SeriesKey>) -> String {
-    let um = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{:.4}", v * 1e3));
+    let number = |unit: Unit, v: Option<f64>| unit.number(v.unwrap_or(f64::NAN));
     let value = series.map(|s| {
         let v = e.values.iter().find(|v| {
             v.component == s.component && v.parameter == s.parameter && v.cutoff_mm == s.cutoff_mm
         });
-        format!("  {:>12}", um(v.map(|v| v.value)))
+        format!("  {:>12}", number(s.parameter.unit(), v.map(|v| v.value)))
     });
     let part = e.part.as_ref().map_or("-".to_string(), |p| {
         format!("{} ({})", p.serial_str().unwrap_or("-"), p.source.as_str())
@@ -175,7 +177,7 @@ fn row(e: &Entry, series: Option<SeriesKey>) -> String {
         e.ended,
         e.verdict.as_str(),
         e.coverage * 100.0,
-        um(e.fit_rms),
+        number(Unit::Millimetre, e.fit_rms),
         value.unwrap_or_default()
     )
 }
@@ -191,19 +193,20 @@ fn stats_text(s: SeriesKey, c: Option<Capability>) -> String {
         return format!("{name}: no values\n");
     };
     let num = |v: Option<f64>, what: &str| v.map_or(format!("- ({what})"), |v| format!("{v:.3}"));
+    let unit = s.parameter.unit();
     let mut out = format!(
-        "{name}: n = {}, mean = {:.4} µm, σ = {} µm\n",
+        "{name}: n = {}, mean = {}, σ = {}\n",
         c.n,
-        c.mean * 1e3,
+        unit.format(c.mean),
         c.sigma
-            .map_or("- (needs two values)".into(), |s| format!("{:.4}", s * 1e3))
+            .map_or("- (needs two values)".into(), |s| unit.format(s))
     );
     match c.usl {
         Some(usl) => {
             let _ = writeln!(
                 out,
-                "limits: LSL = 0 (natural), USL = {:.4} µm; Cp = {}, Cpk = {}",
-                usl * 1e3,
+                "limits: LSL = 0 (natural), USL = {}; Cp = {}, Cpk = {}",
+                unit.format(usl),
                 num(c.cp, "σ is 0 or unknown"),
                 num(c.cpk, "σ is 0 or unknown")
             );

@@ -20,8 +20,9 @@
 pub mod cli;
 pub mod stats;
 
-use crate::areal::Parameter;
+use crate::areal::{Parameter, Unit};
 use crate::output::record::Record;
+use crate::pipeline::Warning;
 use crate::protocol::part::{PartId, PartSource, Serial};
 use crate::util::fs::{move_aside, visible_entries};
 use crate::verdict::{Component, Status};
@@ -32,8 +33,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// Bumped when the tables change: an older database is rebuilt, except
-/// version 2, which is migrated in place ([`MIGRATE_2_TO_3`]).
-const SCHEMA_VERSION: i64 = 3;
+/// versions 2 and 3, which are migrated in place ([`MIGRATE_2_TO_3`],
+/// [`MIGRATE_3_TO_4`]): a rebuild would forget the retired results.
+const SCHEMA_VERSION: i64 = 4;
 
 /// Version 3 added the part (`part_serial`, `part_source`, indexed by
 /// serial). Results indexed under version 2 predate parts: NULL is right.
@@ -42,6 +44,14 @@ ALTER TABLE results ADD COLUMN part_serial TEXT;
 ALTER TABLE results ADD COLUMN part_source TEXT;
 CREATE INDEX IF NOT EXISTS results_by_part ON results (part_serial, ended);
 PRAGMA user_version = 3;
+";
+
+/// Version 4 added the verdict's warnings. Results indexed under version 3
+/// predate them (their result.json has no `verdict.warnings`): `[]` is
+/// what a reindex would store too.
+const MIGRATE_3_TO_4: &str = "
+ALTER TABLE results ADD COLUMN warnings TEXT NOT NULL DEFAULT '[]';
+PRAGMA user_version = 4;
 ";
 
 const SCHEMA: &str = "
@@ -60,7 +70,8 @@ CREATE TABLE IF NOT EXISTS results (
     failure TEXT,
     dir TEXT NOT NULL,
     part_serial TEXT,
-    part_source TEXT
+    part_source TEXT,
+    warnings TEXT NOT NULL DEFAULT '[]'
 );
 CREATE INDEX IF NOT EXISTS results_by_end ON results (ended, key);
 CREATE INDEX IF NOT EXISTS results_by_part ON results (part_serial, ended);
@@ -102,16 +113,20 @@ pub struct Entry {
     /// Retention deleted its directory: its values still count in trends
     /// and Cp/Cpk, but it has no files to show or link to.
     pub retired: bool,
+    /// The verdict's warnings (the filters' and the fit's).
+    pub warnings: Vec<Warning>,
     pub values: Vec<Value>,
 }
 
-/// One areal parameter of one component at one cut-off.
+/// One areal parameter of one component at one cut-off, in its unit
+/// (`unit`: the parameter's, [`Parameter::unit`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Value {
     pub component: Component,
     pub cutoff_mm: f64,
     pub parameter: Parameter,
     pub value: f64,
+    pub unit: Unit,
 }
 
 /// Which series a trend or a capability is of.
@@ -325,7 +340,7 @@ impl History {
             "SELECT key, instrument, grid_id, device_id, started, ended, verdict, coverage,
                     points, fit_rms, form_max_abs, failure,
                     EXISTS (SELECT 1 FROM retired WHERE retired.key = newest.key),
-                    part_serial, part_source
+                    part_serial, part_source, warnings
              FROM (SELECT * FROM results WHERE {filter} ORDER BY ended DESC, key DESC LIMIT ?2)
                   AS newest
              ORDER BY ended, key"
@@ -418,8 +433,11 @@ fn open_once(path: &Path) -> rusqlite::Result<History> {
     conn.execute_batch("PRAGMA journal_mode = WAL; PRAGMA foreign_keys = ON;")?;
     check_pages(&conn)?;
     let version: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
-    if version == 2 {
-        conn.execute_batch(MIGRATE_2_TO_3)?;
+    if version == 2 || version == 3 {
+        if version == 2 {
+            conn.execute_batch(MIGRATE_2_TO_3)?;
+        }
+        conn.execute_batch(MIGRATE_3_TO_4)?;
     } else if version != SCHEMA_VERSION {
         conn.execute_batch(&format!(
             "DROP TABLE IF EXISTS params; DROP TABLE IF EXISTS results;
@@ -502,8 +520,8 @@ fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::
     tx.execute(
         "INSERT INTO results (key, instrument, grid_id, device_id, started, ended, verdict,
                               coverage, points, fit_rms, form_max_abs, failure, dir,
-                              part_serial, part_source)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
+                              part_serial, part_source, warnings)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16)",
         params![
             key,
             grid.map_or("", |g| g.instrument.as_str()),
@@ -520,6 +538,7 @@ fn insert(tx: &rusqlite::Transaction, dir: &Path, record: &Record) -> rusqlite::
             dir.display().to_string(),
             record.part().and_then(|p| p.serial_str()),
             record.part().map(|p| p.source.as_str()),
+            serde_json::to_string(&record.verdict().warnings).unwrap_or_else(|_| "[]".into()),
         ],
     )?;
     let Record::Result(r) = record else {
@@ -570,6 +589,9 @@ fn entry_of_row(r: &rusqlite::Row) -> rusqlite::Result<Entry> {
         failure: r.get(11)?,
         retired: r.get(12)?,
         part: part_of(r.get(13)?, r.get(14)?),
+        // Written by `insert` from typed warnings; unreadable text (a
+        // hand-edited database) is no warnings rather than no page.
+        warnings: serde_json::from_str(&r.get::<_, String>(15)?).unwrap_or_default(),
         values: Vec::new(),
     })
 }
@@ -594,6 +616,7 @@ fn value_of_row(r: &rusqlite::Row) -> rusqlite::Result<Option<Value>> {
             cutoff_mm: r.get(1).unwrap_or(f64::NAN),
             parameter,
             value: r.get(3).unwrap_or(f64::NAN),
+            unit: parameter.unit(),
         }))
 }
 

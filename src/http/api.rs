@@ -62,20 +62,48 @@ pub(crate) struct ResultsView {
     /// Of those, the ones whose directories `[retention]` deleted: they
     /// count in trends and Cp/Cpk, and have no files (`retired` entries).
     pub retired: usize,
-    pub results: Vec<Entry>,
+    pub results: Vec<EntryView>,
+}
+
+/// One entry of `/api/results`: the history's, and the files its
+/// directory holds (what the page's files column links; absent for a
+/// retired result, whose directory is gone).
+#[derive(Clone, Debug, Serialize)]
+pub(crate) struct EntryView {
+    #[serde(flatten)]
+    pub entry: Entry,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub files: Option<Files>,
 }
 
 impl ResultsView {
-    /// The newest `last` results, or of those of the part `part`.
-    pub fn of(h: &History, last: usize, part: Option<&str>) -> Result<ResultsView, String> {
+    /// The newest `last` results, or of those of the part `part`, with
+    /// the files of each in `results_dir`.
+    pub fn of(
+        h: &History,
+        last: usize,
+        part: Option<&str>,
+        results_dir: &Path,
+        cfg: &Config,
+    ) -> Result<ResultsView, String> {
+        let entries = match part {
+            Some(serial) => h.of_part(serial, last)?,
+            None => h.last(last)?,
+        };
         Ok(ResultsView {
             schema: RESULTS_SCHEMA,
             total: h.count()?,
             retired: h.retired_count()?,
-            results: match part {
-                Some(serial) => h.of_part(serial, last)?,
-                None => h.last(last)?,
-            },
+            results: entries
+                .into_iter()
+                .map(|entry| EntryView {
+                    files: match entry.retired {
+                        true => None,
+                        false => result_dir(results_dir, &entry.key).map(|d| files_of(&d, cfg)),
+                    },
+                    entry,
+                })
+                .collect(),
         })
     }
 }
@@ -111,7 +139,8 @@ impl Missing {
     }
 }
 
-/// One point of a trend: the part's key and the value (mm).
+/// One point of a trend: the part's key and the value (in the trend's
+/// `unit`).
 #[derive(Clone, Debug, Serialize)]
 pub(crate) struct TrendPoint {
     pub key: String,
@@ -128,6 +157,9 @@ pub(crate) struct Trend {
     pub limit: Option<f64>,
     pub points: Vec<TrendPoint>,
     pub(crate) capability: Option<Capability>,
+    /// The unit of the values, the limit and the statistics (the page
+    /// scales and labels by it).
+    pub unit: crate::areal::Unit,
 }
 
 /// `/api/trends?last=N`: every limited parameter (or, without limits,
@@ -156,6 +188,7 @@ impl TrendsView {
                 limit,
                 capability: capability(&values, limit),
                 points,
+                unit: s.parameter.unit(),
             });
         }
         Ok(TrendsView {

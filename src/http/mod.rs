@@ -316,8 +316,9 @@ async fn with_history<T: Send + 'static>(
 async fn results(State(app): State<App>, Query(q): Query<ResultsQuery>) -> Response {
     let last = q.last.unwrap_or(50).min(MAX_LAST);
     let part = q.part;
-    match with_history(&app, move |h, _| {
-        api::ResultsView::of(h, last, part.as_deref())
+    let results_dir = app.results_dir.clone();
+    match with_history(&app, move |h, cfg| {
+        api::ResultsView::of(h, last, part.as_deref(), &results_dir, cfg)
     })
     .await
     {

@@ -16,7 +16,9 @@
 //!   instrument) and `K2402` gage description (its device id);
 //! - one value line: per characteristic `value 0x14 attribute 0x14
 //!   date/time`, characteristics separated by 0x0F; attribute 0 (valid), or
-//!   255 with no value for a parameter that could not be evaluated;
+//!   255 with no value for a parameter that could not be evaluated, and 255
+//!   with its value for one the verdict could not judge (a warning said the
+//!   filter is invalid at that cut-off's lattice: `verdict.warnings`);
 //!   date/time `DD.MM.YYYY/HH:MM:SS` in UTC, the grid's end (`process`: the
 //!   time of processing);
 //! - then `K0014/i` part ident (the result's key: the grid id, or
@@ -49,6 +51,12 @@ pub struct Characteristic {
     pub unit: Option<&'static str>,
     /// `None`: not evaluated (attribute 255).
     pub value: Option<f64>,
+    /// The value is there but the verdict could not judge it: a warning
+    /// said the filter is invalid at the lattice of its cut-off
+    /// ([`crate::verdict::Verdict::unjudged_cutoffs`]). Written with
+    /// attribute 255 like a value that could not be evaluated, so SPC
+    /// programs leave it out of their statistics.
+    pub(crate) unjudged: bool,
 }
 
 /// The value `key` has in `r`.
@@ -81,6 +89,7 @@ pub fn characteristics(
     tolerance: &Tolerance,
     cutoffs: &[f64],
 ) -> Vec<Characteristic> {
+    let unjudged = r.verdict.unjudged_cutoffs(tolerance);
     cfg.keys(tolerance, cutoffs)
         .into_iter()
         .map(|key| Characteristic {
@@ -93,6 +102,10 @@ pub fn characteristics(
                 _ => Some("mm"),
             },
             value: value_of(r, key),
+            unjudged: match key {
+                CheckKey::Areal { cutoff_mm, .. } => unjudged.contains(&cutoff_mm),
+                CheckKey::FormMaxAbs | CheckKey::FitRms => false,
+            },
         })
         .collect()
 }
@@ -176,6 +189,7 @@ pub fn dfq(cfg: &AqdefConfig, chars: &[Characteristic], part: &Part) -> Vec<u8> 
             values.push(VALUE_SEPARATOR);
         }
         let (v, attribute) = match c.value {
+            Some(v) if c.unjudged => (v.to_string(), 255),
             Some(v) => (v.to_string(), 0),
             None => (String::new(), 255),
         };
@@ -223,6 +237,7 @@ mod tests {
                 upper_limit: Some(0.01),
                 unit: Some("mm"),
                 value: Some(0.00123),
+                unjudged: false,
             },
             Characteristic {
                 key: CheckKey::FormMaxAbs,
@@ -231,6 +246,7 @@ mod tests {
                 upper_limit: None,
                 unit: Some("mm"),
                 value: None,
+                unjudged: false,
             },
         ];
         let part = Part {

@@ -300,6 +300,9 @@ struct About<'a> {
     sha: &'a str,
     overall: &'static str,
     reason: Option<&'a str>,
+    /// The verdict's warnings: a note each (`AttributeStr` "freeformd
+    /// warning") on the measurement results.
+    warnings: &'a [crate::pipeline::Warning],
     /// The part's serial: `ActualComponent/SerialNumber`.
     serial: Option<&'a str>,
 }
@@ -319,6 +322,7 @@ impl<'a> About<'a> {
                 Status::NotEvaluated => "NOT_CALCULATED",
             },
             reason: verdict.reason.as_deref(),
+            warnings: &verdict.warnings,
             serial: r.part.as_ref().and_then(|p| p.serial_str()),
         }
     }
@@ -492,11 +496,28 @@ fn results(x: &mut String, ids: &Ids, about: &About, chars: &[Characteristic], p
         x,
         "  <Results>\n    <MeasurementResultsSet n=\"1\">\n      <MeasurementResults id=\"{results_id}\">"
     );
+    // The notes on the results: why they were not evaluated, and every
+    // warning (QIF has no warning element; an attribute is its note).
+    let mut notes: Vec<String> = Vec::new();
     if let Some(reason) = about.reason {
+        notes.push(format!(
+            "          <AttributeStr name=\"freeformd verdict\" value=\"NOT_EVALUATED: {}\"/>",
+            esc(reason)
+        ));
+    }
+    for w in about.warnings {
+        notes.push(format!(
+            "          <AttributeStr name=\"freeformd warning\" value=\"{}: {}\"/>",
+            w.kind.as_str(),
+            esc(&w.message)
+        ));
+    }
+    if !notes.is_empty() {
         let _ = writeln!(
             x,
-            "        <Attributes n=\"1\">\n          <AttributeStr name=\"freeformd verdict\" value=\"NOT_EVALUATED: {}\"/>\n        </Attributes>",
-            esc(reason)
+            "        <Attributes n=\"{}\">\n{}\n        </Attributes>",
+            notes.len(),
+            notes.join("\n")
         );
     }
     x.push_str("        <InspectionTraceability>\n");

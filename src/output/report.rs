@@ -6,7 +6,9 @@
 use super::record::{
     AlignmentRecord, ControlPointsRule, ReferenceRecord, ResultRecord, SurfaceRecord,
 };
+use crate::areal::Unit;
 use crate::pipeline::Processed;
+use crate::verdict::CheckKey;
 use std::fmt::Write as _;
 
 /// Column label of a cut-off: the shortest decimal that round-trips
@@ -190,6 +192,11 @@ pub fn summary(r: &ResultRecord) -> String {
             let _ = writeln!(s, "  warning: {w}");
         }
     }
+    // The verdict's warnings of the whole result (the fit's); those of a
+    // cut-off are under its line above.
+    for w in verdict.warnings.iter().filter(|w| w.cutoff_mm.is_none()) {
+        let _ = writeln!(s, "warning: {}", w.message);
+    }
     let status = verdict.status.as_str();
     match (&verdict.reason, verdict.violated.is_empty()) {
         (Some(why), _) => {
@@ -204,13 +211,16 @@ pub fn summary(r: &ResultRecord) -> String {
         }
         (None, false) => {
             let _ = writeln!(s, "verdict: {status}");
+            let cutoffs: Vec<f64> = r.filters.iter().map(|f| f.cutoff_mm).collect();
             for c in &verdict.violated {
+                let unit =
+                    CheckKey::named(&c.name, &cutoffs).map_or(Unit::Millimetre, CheckKey::unit);
                 let _ = writeln!(
                     s,
-                    "  {}: {:.4} µm > limit {:.4} µm",
+                    "  {}: {} > limit {}",
                     c.name,
-                    c.measured * 1e3,
-                    c.limit * 1e3
+                    unit.format(c.measured),
+                    unit.format(c.limit)
                 );
             }
         }

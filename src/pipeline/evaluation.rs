@@ -126,21 +126,18 @@ impl Evaluation<'_> {
         cutoff: f64,
         margin_mm: f64,
         evaluated_points: usize,
-    ) -> Vec<String> {
-        let median_spacing_mm = self.median_spacing_mm;
-        let mut warnings = Vec::new();
-        if cutoff < 8.0 * median_spacing_mm {
-            warnings.push(format!(
-                "cut-off {cutoff} mm spans only {:.1} node spacings (median spacing {:.4} mm); \
-                 at fewer than about 8 the discrete operator no longer follows the Gaussian",
-                cutoff / median_spacing_mm,
-                median_spacing_mm
-            ));
-        }
+    ) -> Vec<Warning> {
+        let mut warnings: Vec<Warning> = Warning::of_spacings(cutoff, self.median_spacing_mm)
+            .into_iter()
+            .collect();
         if evaluated_points == 0 {
-            warnings.push(format!(
-                "no interior node lies {margin_mm} mm or more from the boundary; areal parameters \
-                 are not evaluated for this cut-off"
+            warnings.push(Warning::new(
+                WarningKind::NoEvaluatedNodes,
+                Some(cutoff),
+                format!(
+                    "no interior node lies {margin_mm} mm or more from the boundary; areal \
+                     parameters are not evaluated for this cut-off"
+                ),
             ));
         }
         warnings

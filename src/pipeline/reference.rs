@@ -209,7 +209,7 @@ pub(super) fn resolved_fit(scan: &Scan, settings: &ProcessSettings) -> FitSettin
 /// λf.
 pub(super) struct Transmission {
     pub(super) per_cutoff: Vec<CutoffTransmission>,
-    pub(super) warnings: Vec<(usize, String)>,
+    pub(super) warnings: Vec<(usize, Warning)>,
     pub(super) kept_mm: Option<f64>,
 }
 
@@ -270,7 +270,11 @@ pub(super) fn fit_transmission(
     let removed = match removed_of(&probes) {
         Ok(r) => r,
         Err(e) => {
-            let warning = format!("the fit's transmission could not be computed: {e}");
+            let warning = Warning::new(
+                WarningKind::TransmissionUnknown,
+                cutoffs.last().copied(),
+                format!("the fit's transmission could not be computed: {e}"),
+            );
             out.warnings.push((cutoffs.len() - 1, warning));
             return out;
         }
@@ -307,13 +311,17 @@ pub(super) fn fit_transmission(
         let why = kept_hint(nominal.is_some(), explicit);
         out.warnings.push((
             longest,
-            format!(
+            Warning::new(
+                WarningKind::WavinessBandNotKept,
+                Some(cutoffs[longest]),
+                format!(
                 "the reference surface removes {:.1} % of a sinusoid of λf = {waviness_max} mm, the \
                  top of the waviness band: it keeps 97 % only up to {} mm, so the waviness \
                  parameters are low for wavelengths between that and λf ({why}); a shorter \
                  waviness_max_mm narrows the band to what the reference keeps",
                 at_top.unwrap_or(0.0) * 100.0,
-                super::checks::four_digits(kept),
+                    super::checks::four_digits(kept),
+                ),
             ),
         ));
     }
@@ -381,19 +389,24 @@ fn kept_wavelength(
 
 /// The warning when the fit removes more than [`TRANSMISSION_WARNING`] of a
 /// sinusoid of the longest cut-off along u or v.
-pub(super) fn transmission_warning(at_cutoff: &Removed, hint: &str) -> Option<String> {
+pub(super) fn transmission_warning(at_cutoff: &Removed, hint: &str) -> Option<Warning> {
     let worst = [('u', at_cutoff.u), ('v', at_cutoff.v)]
         .into_iter()
         .filter_map(|(d, r)| r.map(|r| (d, r)))
         .max_by(|a, b| a.1.total_cmp(&b.1))?;
     (worst.1 > TRANSMISSION_WARNING).then(|| {
-        format!(
+        let message = format!(
             "the reference surface removes {:.0} % of a sinusoid of wavelength {} mm (the longest \
              cut-off) along {}: roughness and waviness near that cut-off are lost before \
              filtering; {hint}",
             worst.1 * 100.0,
             at_cutoff.wavelength_mm,
             worst.0
+        );
+        Warning::new(
+            WarningKind::FitRemovesCutoff,
+            Some(at_cutoff.wavelength_mm),
+            message,
         )
     })
 }

@@ -8,6 +8,7 @@ pub mod episode;
 pub mod fs;
 pub mod num;
 pub mod rt;
+pub mod stdout;
 pub mod text;
 pub mod time;
 pub mod unix;

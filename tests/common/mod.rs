@@ -283,17 +283,18 @@ pub fn files_ending(dir: &Path, suffix: &str) -> Vec<PathBuf> {
 }
 
 /// The official QIF 3.0 schema: `shared/qif3/` beside the repository (or
-/// beside the directory of its worktrees, `wt/<name>`).
+/// beside the directory of its worktrees, `wt/<name>`), or the directory
+/// `$FREEFORMD_QIF3_DIR`.
 pub fn qif_schema() -> PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let at = |up: &str| {
-        root.join(up)
-            .join("shared/qif3/QIFApplications/QIFDocument.xsd")
-    };
-    let xsd = [at(".."), at("../..")]
+    let at = |up: &str| root.join(up).join("shared/qif3");
+    let qif3 = std::env::var_os("FREEFORMD_QIF3_DIR")
+        .map(PathBuf::from)
         .into_iter()
+        .chain([at(".."), at("../..")])
         .find(|p| p.exists())
         .unwrap_or_else(|| at(".."));
+    let xsd = qif3.join("QIFApplications/QIFDocument.xsd");
     assert!(
         xsd.exists(),
         "{}: the QIF 3.0 XSDs are not there (shared/qif3/ must sit beside the repository)",

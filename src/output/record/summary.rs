@@ -2,10 +2,11 @@
 //! its [`Files`], the list of a result directory's files by format.
 
 use super::{FilterRecord, Record, RemainderRecord};
-use crate::areal::ArealParameters;
+use crate::areal::{ArealParameters, Parameter, Unit};
 use crate::config::{is_figure_name, Config, OutputFormat};
 use crate::verdict::Verdict;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// `fit` of a summary.
@@ -145,6 +146,11 @@ pub struct Summary {
     pub fit: Option<FitSummary>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub filters: Option<Vec<FilterSummary>>,
+    /// The unit of every areal parameter by name ([`Parameter::unit`]),
+    /// so a consumer scales and labels `filters` without a table of its
+    /// own (a result's; a failure has no parameters).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub units: BTreeMap<String, Unit>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<String>,
     pub files: Files,
@@ -176,6 +182,7 @@ impl Summary {
             verdict: record.verdict().clone(),
             fit: None,
             filters: None,
+            units: BTreeMap::new(),
             failure: None,
             files,
             input_sha256: String::new(),
@@ -192,6 +199,10 @@ impl Summary {
                     converged: r.fit.converged,
                 });
                 s.filters = Some(r.filters.iter().map(FilterSummary::of).collect());
+                s.units = Parameter::ALL
+                    .into_iter()
+                    .map(|p| (p.as_str().to_string(), p.unit()))
+                    .collect();
                 s.input_sha256 = r.input.sha256.clone();
             }
             Record::Failure(f) => {
@@ -313,6 +324,7 @@ pub(crate) mod tests {
                 reason: None,
                 violated: vec![],
                 checks: vec![],
+                warnings: vec![],
             },
             warnings: vec![],
             config: serde_json::Value::Null,
@@ -392,6 +404,7 @@ pub(crate) mod tests {
                 "verdict",
                 "fit",
                 "filters",
+                "units",
                 "files",
                 "input_sha256"
             ]
