@@ -525,6 +525,10 @@ mod tests {
             ..ProcessSettings::default()
         };
         settings.filter.cutoffs_mm = vec![0.8];
+        // A band the 5 × 5 fit keeps, so that these tests see only the
+        // warnings they are about (the default λf, 4 mm, is longer than
+        // the patch at 0.1 mm spacing).
+        settings.filter.waviness_max_mm = Some(1.0);
         process(&s, &settings).unwrap()
     }
 
