@@ -84,12 +84,18 @@ fn the_demo_gives_one_pass_and_one_fail_without_warnings_and_says_so() {
             );
         }
     }
-    // The waviness (3 µm amplitude: Sq 2.1 µm) is in the smooth part, not
-    // taken by the reference surface nor left in the rough part: the
-    // 0.8 mm waviness Sq is above 1.5 µm on both parts, the roughness Sq
-    // well below it on the first.
+    // The 5 mm waviness (3 µm amplitude: Sq 2.1 µm) lies above the band's
+    // top λf = 2.9 mm, which is all the 7 × 7 reference keeps: it is the
+    // long-wave remainder (what the reference left of it: above 1 µm on
+    // both parts), not waviness, and not in the rough part: the roughness
+    // Sq is well below it on the first part.
     let sq = |r: &serde_json::Value, part: &str| r["filters"][0][part]["Sq"].as_f64().unwrap();
-    assert!(sq(&first, "waviness") > 0.0015 && sq(&second, "waviness") > 0.0015);
+    for r in [&first, &second] {
+        let f = &r["filters"][0];
+        assert_eq!(f["waviness_band_mm"], serde_json::json!([0.8, 2.9]), "{f}");
+        assert!(f["remainder"]["Sq"].as_f64().unwrap() > 0.001, "{f}");
+        assert!(sq(r, "waviness") < f["remainder"]["Sq"].as_f64().unwrap());
+    }
     assert!(sq(&first, "roughness") < 0.0008 && sq(&second, "roughness") > 0.0008);
     // What the run says: a table of both results, then the last summary.
     assert!(stdout.contains("this run's results"), "{stdout}");
