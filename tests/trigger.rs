@@ -9,7 +9,7 @@
 
 mod common;
 
-use cmm_sim::ipp::{plan_csv, IppOptions, IppSim};
+use cmm_sim::ipp::{plan_csv, IppFaults, IppOptions, IppSim};
 use common::{bin, free_port, Env, FAST};
 use freeformd::protocol::ipp::Csy;
 use freeformd::sim::Surface;
@@ -28,6 +28,14 @@ fn sim() -> (IppSim, IppOptions) {
         surface: Surface::Knee,
         sine: Some((0.003, 2.0)),
         pose: Csy::new(POSE),
+        // Every `&` 200 ms late: a pass (about 35 commands, scanned) takes
+        // seconds, so the trigger sent right after an accepted one finds
+        // the daemon measuring (scanning the 12 × 10 plan at full speed
+        // could end before the second trigger is sent).
+        faults: IppFaults {
+            slow_ack: Duration::from_millis(200),
+            ..IppFaults::default()
+        },
         ..IppOptions::default()
     };
     let sim = IppSim::start(opts.clone(), "127.0.0.1:0".parse().unwrap()).unwrap();
