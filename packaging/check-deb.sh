@@ -44,8 +44,10 @@ fi
 dpkg-deb --info "$deb" conffiles | grep -qx '/etc/freeformd/example.toml' \
     || fail "/etc/freeformd/example.toml is not a conffile"
 echo "package file list: $(wc -l < "$work/actual") files as expected"
-# Stripped: no symbol table and no debug sections in the shipped binary.
-if readelf -S "$bin/freeformd" | grep -Eq '\.(symtab|debug_)'; then
+# Stripped: no symbol table and no debug information in the shipped
+# binary (.debug_gdb_scripts, which rustc always emits to name gdb's pretty
+# printers, is not debug information and survives strip).
+if readelf -S "$bin/freeformd" | grep -Eq '\.symtab|\.debug_(info|line|str|abbrev|ranges|loc|aranges)'; then
     fail "/usr/bin/freeformd is not stripped ([profile.release] strip)"
 fi
 echo "package: $(du -k "$deb" | cut -f1) KiB, /usr/bin/freeformd $(du -k "$bin/freeformd" | cut -f1) KiB, stripped"
