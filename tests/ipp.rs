@@ -8,19 +8,14 @@
 
 mod common;
 
-use cmm_sim::ipp::{height, plan_csv, IppFaults, IppOptions, IppSim, SimStats};
+use cmm_sim::ipp::{plan_csv, IppFaults, IppOptions, IppSim, SimStats};
+use common::ipp::{assert_on_surface, configure, start, stored, NU, NV, POSE, SPACING};
 use common::{bin, Env, FAST};
 use freeformd::protocol::ipp::Csy;
 use freeformd::scan::Scan;
 use freeformd::sim::Surface;
 use std::process::Command;
 use std::time::Duration;
-
-/// The part's pose in the machine (mm, degrees), also the client's part_csy.
-const POSE: [f64; 6] = [120.0, 80.0, -40.0, 12.0, 30.0, -20.0];
-const NU: usize = 30;
-const NV: usize = 20;
-const SPACING: f64 = 0.5;
 
 fn options(tip_radius: f64, faults: IppFaults) -> IppOptions {
     IppOptions {
@@ -30,46 +25,6 @@ fn options(tip_radius: f64, faults: IppFaults) -> IppOptions {
         pose: Csy::new(POSE),
         faults,
         ..IppOptions::default()
-    }
-}
-
-fn start(opts: &IppOptions) -> IppSim {
-    IppSim::start(opts.clone(), "127.0.0.1:0".parse().unwrap()).unwrap()
-}
-
-/// The plan beside the config, and the config.
-fn configure(env: &Env, sim: &IppSim, ipp_extra: &str) -> std::path::PathBuf {
-    std::fs::write(
-        env.dir.join("plan.csv"),
-        plan_csv(&Surface::Knee, NU, NV, SPACING),
-    )
-    .unwrap();
-    let instrument = format!(
-        "transport = \"ipp\"\naddress = \"{}\"\ntimeout_ms = 3000",
-        sim.addr
-    );
-    let extra = format!(
-        "{FAST}\n[ipp]\nplan = \"plan.csv\"\ntool = \"Probe1\"\nclearance_mm = 3\napproach_mm = 2\nsearch_mm = 4\nretract_mm = 1\npart_csy = {POSE:?}\nmethod = \"touch\"\n{ipp_extra}\n"
-    );
-    env.config(&instrument, &extra)
-}
-
-fn stored(env: &Env, grid: u32) -> Scan {
-    let path = env.grid_dir(grid).join("scan.csv");
-    let text = std::fs::read_to_string(&path)
-        .unwrap_or_else(|e| panic!("{}: {e}\n{}", path.display(), env.log()));
-    Scan::from_csv(&text).unwrap()
-}
-
-/// Every stored point on the true surface (part frame) within 1e-6 mm.
-fn assert_on_surface(scan: &Scan, opts: &IppOptions) {
-    for p in scan.nodes.iter().flatten() {
-        let h = height(opts, p[0], p[1]).unwrap();
-        assert!(
-            (p[2] - h).abs() < 1e-6,
-            "point {p:?} is {} mm off the true surface",
-            p[2] - h
-        );
     }
 }
 
@@ -93,7 +48,7 @@ fn assert_clean(stats: &SimStats, max: usize) {
 fn run_plan(name: &str, opts: &IppOptions, ipp_extra: &str) -> (Env, IppSim, Scan) {
     let env = Env::new(name);
     let sim = start(opts);
-    let cfg = configure(&env, &sim, ipp_extra);
+    let cfg = configure(&env, &sim, &format!("method = \"touch\"\n{ipp_extra}"));
     env.run(&cfg, 1, Duration::from_secs(240));
     let scan = stored(&env, 1);
     (env, sim, scan)
@@ -243,7 +198,7 @@ fn kill_9_mid_plan_then_a_restart_measures_only_what_is_not_journaled() {
     let env = Env::new("ipp-kill9");
     let opts = options(1.0, IppFaults::default());
     let sim = start(&opts);
-    let cfg = configure(&env, &sim, "");
+    let cfg = configure(&env, &sim, "method = \"touch\"");
     let mut d = env.spawn(&cfg, 1);
     env.wait_until(Duration::from_secs(120), "250 nodes measured", || {
         first_pass(&sim.stats()).len() >= 250
@@ -270,7 +225,7 @@ fn kill_9_mid_plan_then_a_restart_measures_only_what_is_not_journaled() {
 fn a_plan_with_a_missing_column_is_refused_with_its_file_and_line() {
     let env = Env::new("ipp-bad-plan");
     let sim = start(&options(1.0, IppFaults::default()));
-    let cfg = configure(&env, &sim, "");
+    let cfg = configure(&env, &sim, "method = \"touch\"");
     std::fs::write(env.dir.join("plan.csv"), "i,j,x,y,z\n0,0,1,2,3\n").unwrap();
     let o = Command::new(bin())
         .args(["check-config", cfg.to_str().unwrap()])

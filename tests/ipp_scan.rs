@@ -8,18 +8,13 @@
 
 mod common;
 
-use cmm_sim::ipp::{height, plan_csv, IppFaults, IppOptions, IppSim, ScanOptions, SimStats};
+use cmm_sim::ipp::{plan_csv, IppFaults, IppOptions, IppSim, ScanOptions, SimStats};
+use common::ipp::{assert_on_surface, configure, start, stored, NU, NV, POSE, SPACING};
 use common::{Env, FAST};
 use freeformd::protocol::ipp::Csy;
 use freeformd::scan::Scan;
 use freeformd::sim::Surface;
 use std::time::Duration;
-
-/// The part's pose in the machine (mm, degrees), also the client's part_csy.
-const POSE: [f64; 6] = [120.0, 80.0, -40.0, 12.0, 30.0, -20.0];
-const NU: usize = 30;
-const NV: usize = 20;
-const SPACING: f64 = 0.5;
 
 fn options(faults: IppFaults, scan: ScanOptions) -> IppOptions {
     IppOptions {
@@ -33,42 +28,9 @@ fn options(faults: IppFaults, scan: ScanOptions) -> IppOptions {
     }
 }
 
-fn start(opts: &IppOptions) -> IppSim {
-    IppSim::start(opts.clone(), "127.0.0.1:0".parse().unwrap()).unwrap()
-}
-
-fn configure(env: &Env, sim: &IppSim, method: &str) -> std::path::PathBuf {
-    std::fs::write(
-        env.dir.join("plan.csv"),
-        plan_csv(&Surface::Knee, NU, NV, SPACING),
-    )
-    .unwrap();
-    let instrument = format!(
-        "transport = \"ipp\"\naddress = \"{}\"\ntimeout_ms = 3000",
-        sim.addr
-    );
-    let extra = format!(
-        "{FAST}\n[ipp]\nplan = \"plan.csv\"\ntool = \"Probe1\"\nclearance_mm = 3\napproach_mm = 2\nsearch_mm = 4\nretract_mm = 1\npart_csy = {POSE:?}\nmethod = \"{method}\"\nscan_speed_mm_s = 10\n"
-    );
-    env.config(&instrument, &extra)
-}
-
-fn stored(env: &Env, grid: u32) -> Scan {
-    let path = env.grid_dir(grid).join("scan.csv");
-    let text = std::fs::read_to_string(&path)
-        .unwrap_or_else(|e| panic!("{}: {e}\n{}", path.display(), env.log()));
-    Scan::from_csv(&text).unwrap()
-}
-
-fn assert_on_surface(scan: &Scan, opts: &IppOptions) {
-    for p in scan.nodes.iter().flatten() {
-        let h = height(opts, p[0], p[1]).unwrap();
-        assert!(
-            (p[2] - h).abs() < 1e-6,
-            "point {p:?} is {} mm off the true surface",
-            p[2] - h
-        );
-    }
+/// The `[ipp]` lines of a scanning test: the method, a scan speed.
+fn scan_lines(method: &str) -> String {
+    format!("method = \"{method}\"\nscan_speed_mm_s = 10")
 }
 
 fn count(stats: &SimStats, name: &str) -> usize {
@@ -87,7 +49,7 @@ fn assert_complete(env: &Env, scan: &Scan) {
 fn run_plan(name: &str, opts: &IppOptions, method: &str) -> (Env, IppSim, Scan) {
     let env = Env::new(name);
     let sim = start(opts);
-    let cfg = configure(&env, &sim, method);
+    let cfg = configure(&env, &sim, &scan_lines(method));
     env.run(&cfg, 1, Duration::from_secs(240));
     let scan = stored(&env, 1);
     (env, sim, scan)
@@ -195,7 +157,7 @@ fn a_server_that_cannot_scan_fails_the_grid_naming_the_error_under_scan() {
         let opts = options(IppFaults::default(), scan_opts);
         let env = Env::new(&format!("scan-refused-strict-{code}"));
         let sim = start(&opts);
-        let cfg = configure(&env, &sim, "scan");
+        let cfg = configure(&env, &sim, &scan_lines("scan"));
         env.run(&cfg, 1, Duration::from_secs(120));
         let reason = env.failure(1).to_string();
         assert!(reason.contains(&format!("{code:04}")), "{reason}");
@@ -250,7 +212,7 @@ fn kill_9_mid_scan_then_a_restart_scans_only_the_rows_not_journaled() {
     let env = Env::new("scan-kill9");
     let opts = options(IppFaults::default(), ScanOptions::default());
     let sim = start(&opts);
-    let cfg = configure(&env, &sim, "scan");
+    let cfg = configure(&env, &sim, &scan_lines("scan"));
     let mut d = env.spawn(&cfg, 1);
     env.wait_until(Duration::from_secs(120), "10 rows scanned", || {
         sim.stats().scans >= 10

@@ -7,6 +7,8 @@ use freeformd::pipeline::{FilterSettings, ProcessSettings};
 use freeformd::scan::Scan;
 use freeformd::sim::{generate, ScanSpec, Surface};
 use freeformd::surface::{ControlPoints, FitSettings};
+pub mod ipp;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
