@@ -17,6 +17,17 @@ use std::process::{Command, Output};
 
 const NOBODY: u32 = 65534;
 
+/// The user the instance's files belong to, as the unit's would: the
+/// owner of /var/lib/freeformd where the package made it (its `freeformd`
+/// user; the directory is 0750, so nobody else could reach the instance),
+/// otherwise `nobody`.
+fn service_user() -> (u32, u32) {
+    match std::fs::metadata("/var/lib/freeformd") {
+        Ok(m) if m.uid() != 0 => (m.uid(), m.gid()),
+        _ => (NOBODY, NOBODY),
+    }
+}
+
 /// Removes the instance's configuration and directory when the test ends.
 struct Instance {
     config: PathBuf,
@@ -80,10 +91,11 @@ fn a_root_shell_reads_the_units_directories_and_creates_nothing_owned_by_root() 
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // The service's: every file of the instance belongs to its user.
+    let (user, group) = service_user();
     let mut all = Vec::new();
     owners(&inst.home, &mut all);
     for (p, _) in &all {
-        chown(p, Some(NOBODY), Some(NOBODY)).unwrap();
+        chown(p, Some(user), Some(group)).unwrap();
     }
 
     let o = run(&["history", "--config", config]);
@@ -108,7 +120,7 @@ fn a_root_shell_reads_the_units_directories_and_creates_nothing_owned_by_root() 
     owners(&inst.home, &mut all);
     let roots: Vec<&PathBuf> = all
         .iter()
-        .filter(|(_, u)| *u != NOBODY)
+        .filter(|(_, u)| *u != user)
         .map(|(p, _)| p)
         .collect();
     assert!(
