@@ -8,6 +8,7 @@
 
 mod common;
 
+use common::browser::{self, chromium};
 use common::{free_port, Env};
 use freeformd::areal::Parameter;
 use std::io::{Read, Write};
@@ -15,44 +16,9 @@ use std::net::TcpStream;
 use std::process::Command;
 use std::time::Duration;
 
-fn chromium() -> Option<&'static str> {
-    for name in ["chromium", "chromium-browser"] {
-        if Command::new(name)
-            .arg("--version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-        {
-            return Some(name);
-        }
-    }
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI is set but chromium is not installed (.ci/run installs it)"
-    );
-    eprintln!("skipped: no chromium on this machine (apt-get install chromium)");
-    None
-}
-
 /// The DOM Chromium renders at `url`, in the time zone `tz`.
 fn dom(browser: &str, url: &str, tz: &str) -> String {
-    let profile =
-        std::env::temp_dir().join(format!("freeformd-chromium-page-{}", std::process::id()));
-    let o = Command::new(browser)
-        .env("TZ", tz)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-dev-shm-usage",
-            "--lang=en-US",
-        ])
-        .arg(format!("--user-data-dir={}", profile.display()))
-        .args(["--virtual-time-budget=8000", "--dump-dom"])
-        .arg(url)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    String::from_utf8_lossy(&o.stdout).into_owned()
+    browser::dom(browser, "page", &[("TZ", tz)], &["--lang=en-US"], url)
 }
 
 /// The number of results `/api/status` reports (0 while the page is not up).

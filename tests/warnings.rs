@@ -14,6 +14,7 @@
 
 mod common;
 
+use common::browser::{self, chromium};
 use common::{bin, free_port, Env};
 use serde_json::Value;
 use std::io::{Read, Write};
@@ -231,43 +232,9 @@ fn queued(outbox: &Path) -> Option<Value> {
     Some(v["summary"].clone())
 }
 
-/// `chromium` on the PATH, or `None` outside CI (CI must have it).
-fn chromium() -> Option<&'static str> {
-    for name in ["chromium", "chromium-browser"] {
-        if Command::new(name)
-            .arg("--version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-        {
-            return Some(name);
-        }
-    }
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI is set but chromium is not installed (.ci/run installs it)"
-    );
-    eprintln!("skipped: no chromium on this machine (apt-get install chromium)");
-    None
-}
-
 /// The DOM headless Chromium renders at `url`.
 fn dom(browser: &str, url: &str) -> String {
-    let profile =
-        std::env::temp_dir().join(format!("freeformd-chromium-warn-{}", std::process::id()));
-    let o = Command::new(browser)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-dev-shm-usage",
-        ])
-        .arg(format!("--user-data-dir={}", profile.display()))
-        .args(["--virtual-time-budget=8000", "--dump-dom"])
-        .arg(url)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    String::from_utf8_lossy(&o.stdout).into_owned()
+    browser::dom(browser, "warn", &[], &[], url)
 }
 
 /// The row of the result has a badge, the result view the sentence.

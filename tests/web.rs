@@ -7,6 +7,7 @@
 
 mod common;
 
+use common::browser::chromium;
 use common::{assert_schema, bin, free_port, Env};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -634,41 +635,12 @@ fn the_history_agrees_with_the_files_after_a_kill_9() {
     assert!(db.with_extension("sqlite.corrupt").exists());
 }
 
-/// `chromium` on the PATH, or `None` outside CI (CI must have it).
-fn chromium() -> Option<&'static str> {
-    for name in ["chromium", "chromium-browser"] {
-        if Command::new(name)
-            .arg("--version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-        {
-            return Some(name);
-        }
-    }
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI is set but chromium is not installed (.ci/run installs it)"
-    );
-    eprintln!("skipped: no chromium on this machine (apt-get install chromium)");
-    None
-}
-
+/// Headless Chromium at `url` in a 1280 × 1000 window without scroll
+/// bars (the screenshot's size), `args` after the common flags.
 fn headless(browser: &str, args: &[&str], url: &str) -> std::process::Output {
-    let profile = std::env::temp_dir().join(format!("freeformd-chromium-{}", std::process::id()));
-    Command::new(browser)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-dev-shm-usage",
-            "--hide-scrollbars",
-        ])
-        .arg(format!("--user-data-dir={}", profile.display()))
-        .args(["--virtual-time-budget=8000", "--window-size=1280,1000"])
-        .args(args)
-        .arg(url)
-        .output()
-        .unwrap()
+    let mut all = vec!["--hide-scrollbars", "--window-size=1280,1000"];
+    all.extend_from_slice(args);
+    common::browser::headless(browser, "web", &[], &all, url)
 }
 
 #[test]

@@ -7,6 +7,7 @@ use freeformd::pipeline::{FilterSettings, ProcessSettings};
 use freeformd::scan::Scan;
 use freeformd::sim::{generate, ScanSpec, Surface};
 use freeformd::surface::{ControlPoints, FitSettings};
+pub mod browser;
 pub mod ipp;
 
 use std::path::{Path, PathBuf};
