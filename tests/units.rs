@@ -12,7 +12,6 @@ mod common;
 use common::{bin, free_port, textured_rows, wait};
 use freeformd::areal::Parameter;
 use serde_json::Value;
-use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -183,36 +182,9 @@ fn assert_unit(p: Parameter, unit: &Value, what: &str) {
     assert_eq!(unit["scale"].as_f64(), Some(scale), "{what} {p:?}: {unit}");
 }
 
-/// GET `path` from 127.0.0.1:`port` (`Connection: close`), the JSON body.
+/// GET `path` from 127.0.0.1:`port`: the JSON body of a 200 reply.
 fn get_json(port: u16, path: &str) -> Value {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
-    )
-    .unwrap();
-    let mut raw = Vec::new();
-    s.read_to_end(&mut raw).unwrap();
-    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
-    let head = String::from_utf8_lossy(&raw[..split]).to_ascii_lowercase();
-    assert!(head.starts_with("http/1.1 200"), "{path}: {head}");
-    let mut body = raw[split + 4..].to_vec();
-    if head.contains("transfer-encoding: chunked") {
-        let (mut b, mut out) = (&body[..], Vec::new());
-        loop {
-            let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
-            let size =
-                usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
-            if size == 0 {
-                break;
-            }
-            out.extend_from_slice(&b[eol + 2..eol + 2 + size]);
-            b = &b[eol + 4 + size..];
-        }
-        body = out;
-    }
-    serde_json::from_slice(&body).unwrap()
+    common::http::get(port, path, "").json()
 }
 
 /// The daemon of `cfg` (an empty watched folder: it measures nothing)

@@ -17,8 +17,6 @@ mod common;
 use common::browser::{self, chromium};
 use common::{bin, free_port, Env};
 use serde_json::Value;
-use std::io::{Read, Write};
-use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -38,41 +36,9 @@ fn config(env: &Env, on_warning: &str, tables: &str) -> PathBuf {
     )
 }
 
-/// GET `path` (`Connection: close`): status line and body.
-fn get(port: u16, path: &str) -> (String, Vec<u8>) {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
-    )
-    .unwrap();
-    let mut raw = Vec::new();
-    s.read_to_end(&mut raw).unwrap();
-    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
-    let head = String::from_utf8_lossy(&raw[..split]).to_ascii_lowercase();
-    let mut body = raw[split + 4..].to_vec();
-    if head.contains("transfer-encoding: chunked") {
-        let (mut b, mut out) = (&body[..], Vec::new());
-        loop {
-            let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
-            let size =
-                usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
-            if size == 0 {
-                break;
-            }
-            out.extend_from_slice(&b[eol + 2..eol + 2 + size]);
-            b = &b[eol + 4 + size..];
-        }
-        body = out;
-    }
-    (head.lines().next().unwrap_or("").to_string(), body)
-}
-
+/// GET `path`: the JSON body of a 200 reply.
 fn get_json(port: u16, path: &str) -> Value {
-    let (status, body) = get(port, path);
-    assert!(status.starts_with("http/1.1 200"), "{path}: {status}");
-    serde_json::from_slice(&body).unwrap()
+    common::http::get(port, path, "").json()
 }
 
 /// The one warning every consumer must show, from result.json.

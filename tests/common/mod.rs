@@ -8,6 +8,7 @@ use freeformd::scan::Scan;
 use freeformd::sim::{generate, ScanSpec, Surface};
 use freeformd::surface::{ControlPoints, FitSettings};
 pub mod browser;
+pub mod http;
 pub mod ipp;
 
 use std::path::{Path, PathBuf};
