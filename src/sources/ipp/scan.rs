@@ -25,7 +25,7 @@ use crate::config::{Method, Plan};
 use crate::protocol::ipp::scan::{
     density_at_nominals, scan_on_curve, scan_speed, ScanCollector, ScanField, ScanFormat, ScanPoint,
 };
-use crate::protocol::ipp::{self as codec, calls, parse_items, ErrorReply, PtReport};
+use crate::protocol::ipp::{self as codec, calls, parse_items, ErrorReply};
 use crate::sources::events::Event;
 use crate::util::text::escaped;
 use std::sync::atomic::Ordering;
@@ -401,14 +401,7 @@ impl IppSource {
         from: usize,
         to: usize,
     ) -> Result<Option<usize>, End> {
-        let d = self.expect_ok(link, "Get(X(), Y(), Z())")?;
-        let Some(q) = d
-            .first()
-            .and_then(|l| PtReport::parse(l).ok())
-            .and_then(|r| r.xyz())
-        else {
-            return Err(End::Link(format!("Get(X(), Y(), Z()) answered {d:?}")));
-        };
+        let q = self.position(link)?;
         let pts = &plan.points;
         let Some(k) = (from..to)
             .min_by(|a, b| super::dist2(pts[*a].p, q).total_cmp(&super::dist2(pts[*b].p, q)))

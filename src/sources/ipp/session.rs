@@ -135,6 +135,15 @@ impl IppSource {
         }
     }
 
+    /// The probe's position now (`Get(X(), Y(), Z())`).
+    pub(super) fn position(&self, link: &mut Link) -> Result<[f64; 3], End> {
+        let d = self.expect_ok(link, "Get(X(), Y(), Z())")?;
+        d.first()
+            .and_then(|l| PtReport::parse(l).ok())
+            .and_then(|r| r.xyz())
+            .ok_or_else(|| End::Link(format!("Get(X(), Y(), Z()) answered {d:?}")))
+    }
+
     /// Reads the position and moves along the normal of the row last sent
     /// (else the nearest node's) out to the clearance distance: a move along
     /// the line the probe came in on, which cannot go through the part.
@@ -144,14 +153,7 @@ impl IppSource {
         plan: &Plan,
         at: Option<usize>,
     ) -> Result<(), End> {
-        let d = self.expect_ok(link, "Get(X(), Y(), Z())")?;
-        let Some(q) = d
-            .first()
-            .and_then(|l| PtReport::parse(l).ok())
-            .and_then(|r| r.xyz())
-        else {
-            return Err(End::Link(format!("Get(X(), Y(), Z()) answered {d:?}")));
-        };
+        let q = self.position(link)?;
         let near = at.and_then(|k| plan.points.get(k)).copied().or_else(|| {
             plan.points
                 .iter()
