@@ -298,6 +298,15 @@ pub struct ScanCollector {
     points: Vec<ScanPoint>,
 }
 
+/// `values` numbers are a whole number of points of `width` values, at
+/// least one: anything else is [`ScanError::Ragged`].
+fn whole_points(values: usize, width: usize) -> Result<(), ScanError> {
+    match values != 0 && values.is_multiple_of(width) {
+        true => Ok(()),
+        false => Err(ScanError::Ragged { values, width }),
+    }
+}
+
 impl ScanCollector {
     pub fn new(format: ScanFormat) -> ScanCollector {
         ScanCollector {
@@ -310,12 +319,7 @@ impl ScanCollector {
     pub fn push_line(&mut self, data: &str) -> Result<(), ScanError> {
         let values = scan_values(data)?;
         let width = self.format.width();
-        if values.is_empty() || values.len() % width != 0 {
-            return Err(ScanError::Ragged {
-                values: values.len(),
-                width,
-            });
-        }
+        whole_points(values.len(), width)?;
         let points = values
             .chunks(width)
             .map(|v| self.format.point(v))
@@ -427,12 +431,7 @@ impl Curve {
         })?;
         let values: Option<Vec<f64>> = data.iter().map(Item::number).collect();
         let values = values.ok_or_else(|| bad("Data holds a value that is not a number"))?;
-        if values.is_empty() || values.len() % width != 0 {
-            return Err(ScanError::Ragged {
-                values: values.len(),
-                width,
-            });
-        }
+        whole_points(values.len(), width)?;
         let points = values
             .chunks(width)
             .map(|v| match v[6] {
