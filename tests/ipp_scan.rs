@@ -210,7 +210,14 @@ fn a_dropped_connection_mid_scan_is_reconnected_and_the_plan_resumes() {
 #[test]
 fn kill_9_mid_scan_then_a_restart_scans_only_the_rows_not_journaled() {
     let env = Env::new("scan-kill9");
-    let opts = options(IppFaults::default(), ScanOptions::default());
+    // Every `&` 100 ms late: the 30 rows take seconds, so the kill after
+    // the 10th scan lands mid-plan (at full speed on a quiet machine the
+    // whole plan could be scanned before the test saw the 10th).
+    let slow = IppFaults {
+        slow_ack: Duration::from_millis(100),
+        ..IppFaults::default()
+    };
+    let opts = options(slow, ScanOptions::default());
     let sim = start(&opts);
     let cfg = configure(&env, &sim, &scan_lines("scan"));
     let mut d = env.spawn(&cfg, 1);
