@@ -5,18 +5,20 @@
 # target/generated/, then `cargo deb --no-build` of each. Prints
 # freeformd-sim's .deb path, then freeformd's on the last line.
 #   --release (default): the release profile, for shipping;
-#   --dev: the binaries `cargo test` already built (CI: no second
-#          optimised build of the whole dependency tree; the dependencies
-#          are optimised in the dev profile too, see Cargo.toml).
+#   --dev: the binaries `cargo run` and `cargo test` already built (CI:
+#          no second optimised build of the whole dependency tree; the dev
+#          profile is optimised, and the test profile is the dev profile,
+#          see Cargo.toml).
 # usage: packaging/build-deb.sh [--release | --dev]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# --dev builds with the test profile (what `cargo test` built, in
-# target/debug/, so nothing is compiled again) and packages target/debug/
-# (cargo-deb's --profile dev; it warns that dev is not for releases).
+# --dev builds with the dev profile (what `cargo run` and `cargo test`
+# built, in target/debug/, so nothing is compiled again) and packages
+# target/debug/ (cargo-deb's --profile dev; it warns that dev is not for
+# releases).
 case "${1:---release}" in
     --release) build=release; deb_profile=release; dir=release ;;
-    --dev) build=test; deb_profile=dev; dir=debug ;;
+    --dev) build=dev; deb_profile=dev; dir=debug ;;
     *) echo "usage: packaging/build-deb.sh [--release | --dev]" >&2; exit 2 ;;
 esac
 cargo build --profile "$build" -p freeformd -p cmm-sim --bins

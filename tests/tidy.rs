@@ -1,8 +1,10 @@
 //! House rules read off the source tree, as rust-analyzer's tidy tests do:
-//! a file a reader can hold at once, and a product library that carries no
-//! simulator servers. Each failure names the file and what to do.
+//! a file a reader can hold at once, a product library that carries no
+//! simulator servers, and one build for `cargo run` and `cargo test`.
+//! Each failure names the file and what to do.
 
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 /// "About 800 lines" of code before a file's test module (ARCHITECTURE.md,
 /// invariants): past this a file does more than one job and is split by
@@ -92,5 +94,62 @@ fn the_library_sim_module_runs_no_tcp_or_modbus_server() {
     assert!(
         !src_files("src/sim").is_empty(),
         "src/sim is where the built-in device lives"
+    );
+}
+
+/// Every crate of the build as `cargo tree` prints it with `args`: `name
+/// version [features]`, sorted, once each.
+fn crates_with_features(args: &[&str]) -> Vec<String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_string());
+    let o = Command::new(cargo)
+        .args(["tree", "--offline", "--locked", "--prefix", "none"])
+        .args(["--format", "{p} [{f}]"])
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo tree runs");
+    assert!(
+        o.status.success(),
+        "cargo tree {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let mut lines: Vec<String> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| l.trim_end_matches(" (*)").to_string())
+        .filter(|l| !l.is_empty())
+        .collect();
+    lines.sort();
+    lines.dedup();
+    lines
+}
+
+/// The README's `cargo run` and `cargo test --workspace` share one build
+/// (docs/install.md, "The first build"): one profile (Cargo.toml), and
+/// every crate `cargo run` builds has the features the tests'
+/// dev-dependencies unify into it. A crate with other features would be
+/// built twice, with everything above it.
+#[test]
+fn cargo_run_builds_every_crate_with_the_features_cargo_test_builds_it_with() {
+    let run = crates_with_features(&["-p", "freeformd", "-e", "no-dev"]);
+    let test = crates_with_features(&["--workspace"]);
+    let differ: Vec<String> = run
+        .iter()
+        .filter(|l| !test.contains(l))
+        .map(|l| {
+            let name = l.split(" [").next().unwrap_or(l);
+            let in_test = test.iter().find(|t| t.starts_with(&format!("{name} [")));
+            format!("cargo run: {l}\ncargo test: {}", in_test.map_or("-", |t| t))
+        })
+        .collect();
+    assert!(
+        differ.is_empty(),
+        "these crates are built twice, once for `cargo run` and again for `cargo test`: \
+         turn the test build's features on in Cargo.toml's [dependencies] (\"One build\"):\n{}",
+        differ.join("\n")
+    );
+    assert!(
+        run.len() > 100,
+        "{} crates in the daemon's build",
+        run.len()
     );
 }
