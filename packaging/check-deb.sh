@@ -58,7 +58,7 @@ DEBIAN_FRONTEND=noninteractive dpkg -i "$deb" > "$work/dpkg.log" 2>&1 || { cat "
 version=$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
 [ "$(freeformd --version)" = "freeformd $version" ] || fail "freeformd --version says '$(freeformd --version)', not 'freeformd $version'"
 page=$(man -w freeformd) || fail "man -w freeformd finds no page"
-[ "$page" = /usr/share/man/man1/freeformd.1.gz ] || fail "man -w freeformd gives $page"
+[ "$page" = /usr/share/man/man8/freeformd.8.gz ] || fail "man -w freeformd gives $page"
 man -w freeformd-check-config > /dev/null || fail "no man page freeformd-check-config"
 id -nG freeformd | tr ' ' '\n' | grep -qx dialout || fail "the freeformd user is not in dialout"
 [ "$(stat -c '%a %U %G' /var/lib/freeformd)" = "750 freeformd freeformd" ] \

@@ -339,17 +339,19 @@ fn main() -> ExitCode {
 }
 
 /// The man pages and completions; with the man pages, `freeformd.toml(5)`
-/// from the reference and the administrator's sections of `freeformd(1)`.
+/// from the reference and the administrator's sections of `freeformd(8)`
+/// (a daemon an administrator runs: section 8; the subcommands' pages are
+/// in section 1).
 fn docs(d: DocsCommand) -> ExitCode {
     use freeformd::config::manual;
     let man_dir = match &d {
         DocsCommand::GenerateMan { dir } => Some(dir.clone()),
         DocsCommand::GenerateCompletions { .. } => None,
     };
-    let code = d.run(Cli::command());
+    let code = d.run(Cli::command(), "8");
     let Some(dir) = man_dir else { return code };
     let page = manual::man_page(manual::REFERENCE, env!("CARGO_PKG_VERSION"));
-    let main_page = dir.join("freeformd.1");
+    let main_page = dir.join("freeformd.8");
     let written = std::fs::write(dir.join("freeformd.toml.5"), page).and_then(|()| {
         let mut text = std::fs::read_to_string(&main_page)?;
         text.push_str(manual::ADMIN_SECTIONS);
@@ -362,7 +364,7 @@ fn docs(d: DocsCommand) -> ExitCode {
         }
         Err(e) => {
             eprintln!(
-                "freeformd: cannot write freeformd.toml.5 or freeformd.1 in {}: {e}",
+                "freeformd: cannot write freeformd.toml.5 or freeformd.8 in {}: {e}",
                 dir.display()
             );
             ExitCode::FAILURE

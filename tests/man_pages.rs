@@ -69,7 +69,7 @@ fn every_visible_subcommand_has_a_man_page_and_the_hidden_ones_none() {
         "{subs:?}"
     );
     let mut want: Vec<String> = subs.iter().map(|s| format!("freeformd-{s}.1")).collect();
-    want.push("freeformd.1".into());
+    want.push("freeformd.8".into());
     // The configuration's page (tests/manual.rs checks its content).
     want.push("freeformd.toml.5".into());
     want.sort();
@@ -87,7 +87,7 @@ fn every_visible_subcommand_has_a_man_page_and_the_hidden_ones_none() {
 fn man_renders_the_pages_with_the_options_and_the_exit_status() {
     let dir = tmp("render");
     stdout(Command::new(bin()).arg("generate-man").arg(&dir));
-    let Some(main) = rendered(&dir.join("freeformd.1")) else {
+    let Some(main) = rendered(&dir.join("freeformd.8")) else {
         eprintln!("skipped: man (man-db) is not installed");
         return;
     };

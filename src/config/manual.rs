@@ -131,11 +131,11 @@ pub fn man_page(text: &str, version: &str) -> String {
             m.push('\n');
         }
     }
-    m.push_str(".SH SEE ALSO\n\\fBfreeformd\\fR(1), \\fBfreeformd-check-config\\fR(1)\n");
+    m.push_str(".SH SEE ALSO\n\\fBfreeformd\\fR(8), \\fBfreeformd-check-config\\fR(1)\n");
     m
 }
 
-/// The sections of `freeformd(1)` an administrator reads that clap does
+/// The sections of `freeformd(8)` an administrator reads that clap does
 /// not write: EXIT STATUS, FILES, ENVIRONMENT and SIGNALS.
 pub const ADMIN_SECTIONS: &str = r#".SH "EXIT STATUS"
 .TP

@@ -12,8 +12,8 @@ use std::process::ExitCode;
 /// them the same way and they answer the same way.
 #[derive(Clone, Debug, clap::Subcommand)]
 pub enum DocsCommand {
-    /// Write the man pages (NAME.1, NAME-SUBCOMMAND.1) into DIR; for
-    /// packaging.
+    /// Write the man pages (NAME.8 for the daemon, NAME.1 for the
+    /// simulator, NAME-SUBCOMMAND.1) into DIR; for packaging.
     #[command(hide = true)]
     GenerateMan {
         /// Created if missing.
@@ -29,13 +29,14 @@ pub enum DocsCommand {
 }
 
 impl DocsCommand {
-    /// Writes the files for `cmd` (the binary's whole command line) and
+    /// Writes the files for `cmd` (the binary's whole command line; its
+    /// own page in man `section`: "8" for a daemon, "1" for a command) and
     /// names each on stdout: exit 0; or says on stderr why it could not,
     /// after the binary's name: exit 1.
-    pub fn run(self, cmd: clap::Command) -> ExitCode {
+    pub fn run(self, cmd: clap::Command, section: &str) -> ExitCode {
         let name = cmd.get_name().to_string();
         let written = match self {
-            DocsCommand::GenerateMan { dir } => write_man_pages(cmd, &dir),
+            DocsCommand::GenerateMan { dir } => write_man_pages(cmd, &dir, section),
             DocsCommand::GenerateCompletions { dir } => write_completions(cmd, &dir),
         };
         match written {
@@ -53,19 +54,51 @@ impl DocsCommand {
     }
 }
 
-/// `NAME.1` and one `NAME-SUB.1` per visible subcommand into `dir`
-/// (created if missing); returns the man pages now in `dir`.
-pub(crate) fn write_man_pages(cmd: clap::Command, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+/// `NAME.SECTION` and one `NAME-SUB.1` per visible subcommand into `dir`
+/// (created if missing); returns the man pages now in `dir`. The
+/// subcommands are commands (section 1) whatever the main page's section.
+pub(crate) fn write_man_pages(
+    cmd: clap::Command,
+    dir: &Path,
+    section: &str,
+) -> std::io::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir)?;
+    let name = cmd.get_name().to_string();
+    let mut title = Vec::new();
+    clap_mangen::Man::new(cmd.clone())
+        .section(section)
+        .render_title(&mut title)?;
     clap_mangen::generate_to(cmd, dir)?;
-    pages_in(dir)
+    if section != "1" {
+        // clap writes NAME.1, whose SUBCOMMANDS name NAME-SUB(1) as they
+        // are: only its title line (.TH) says the section.
+        let one = dir.join(format!("{name}.1"));
+        let page = retitled(&std::fs::read_to_string(&one)?, &title);
+        std::fs::write(dir.join(format!("{name}.{section}")), page)?;
+        std::fs::remove_file(&one)?;
+    }
+    pages_in(dir, section)
 }
 
-fn pages_in(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+/// `page` with its `.TH` line replaced by the one in `title` (clap's
+/// rendering of a title alone).
+fn retitled(page: &str, title: &[u8]) -> String {
+    let title = String::from_utf8_lossy(title);
+    let th = title.lines().find(|l| l.starts_with(".TH "));
+    page.lines()
+        .map(|l| match (l.starts_with(".TH "), th) {
+            (true, Some(th)) => th,
+            _ => l,
+        })
+        .flat_map(|l| [l, "\n"])
+        .collect()
+}
+
+fn pages_in(dir: &Path, section: &str) -> std::io::Result<Vec<PathBuf>> {
     let mut pages = Vec::new();
     for entry in std::fs::read_dir(dir)? {
         let path = entry?.path();
-        if path.extension().is_some_and(|e| e == "1") {
+        if path.extension().is_some_and(|e| e == "1" || e == section) {
             pages.push(path);
         }
     }

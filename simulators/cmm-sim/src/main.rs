@@ -230,7 +230,7 @@ fn main() -> ExitCode {
             Some(Err(code)) => code,
             _ => run_generate(&part, &out, truth.as_ref()),
         },
-        Command::Docs(d) => d.run(Cli::command()),
+        Command::Docs(d) => d.run(Cli::command(), "1"),
         Command::ServeIpp(args) => match serve_ipp::run(*args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
