@@ -338,7 +338,8 @@ fn main() -> ExitCode {
     }
 }
 
-/// The man pages and completions; with the man pages, `freeformd.toml(5)`
+/// The man pages and completions (`--cutoff` completed from the
+/// configuration: `completion_extras`); with the man pages, `freeformd.toml(5)`
 /// from the reference and the administrator's sections of `freeformd(8)`
 /// (a daemon an administrator runs: section 8; the subcommands' pages are
 /// in section 1).
@@ -346,7 +347,11 @@ fn docs(d: DocsCommand) -> ExitCode {
     use freeformd::config::manual;
     let man_dir = match &d {
         DocsCommand::GenerateMan { dir } => Some(dir.clone()),
-        DocsCommand::GenerateCompletions { .. } => None,
+        DocsCommand::GenerateCompletions { dir } => {
+            let dir = dir.clone();
+            let code = d.run(Cli::command(), "8");
+            return completion_extras(&dir, code);
+        }
     };
     let code = d.run(Cli::command(), "8");
     let Some(dir) = man_dir else { return code };
@@ -366,6 +371,32 @@ fn docs(d: DocsCommand) -> ExitCode {
             eprintln!(
                 "freeformd: cannot write freeformd.toml.5 or freeformd.8 in {}: {e}",
                 dir.display()
+            );
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The bash completion written under `dir` with `--cutoff` (history,
+/// process) completed from the cut-offs of the `--config` on the line.
+fn completion_extras(dir: &Path, code: ExitCode) -> ExitCode {
+    use freeformd::util::cli_docs::bash_values_from;
+    let path = dir.join("bash/freeformd");
+    let defaults = Config::default().filter.cutoffs_mm;
+    let written = std::fs::read_to_string(&path).and_then(|script| {
+        let (mut script, changed) = bash_values_from(&script, "--cutoff", "_freeformd_cutoffs");
+        if changed == 0 {
+            return Err(std::io::Error::other("it completes no --cutoff"));
+        }
+        script.push_str(&freeformd::config::manual::bash_cutoffs_function(&defaults));
+        std::fs::write(&path, script)
+    });
+    match written {
+        Ok(()) => code,
+        Err(e) => {
+            eprintln!(
+                "freeformd: cannot complete --cutoff in {}: {e}",
+                path.display()
             );
             ExitCode::FAILURE
         }

@@ -126,3 +126,85 @@ fn completions_offer_no_hidden_subcommand_and_the_parameter_names() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The words bash's completion of freeformd offers for `line` (the word
+/// being completed last, maybe empty), the generated script sourced in a
+/// real bash with COMP_WORDS and COMP_CWORD set as bash sets them.
+fn bash_offers(script: &std::path::Path, line: &[&str]) -> Vec<String> {
+    let words: Vec<String> = line.iter().map(|w| format!("'{w}'")).collect();
+    let cur = line.last().copied().unwrap_or("");
+    let prev = line.len().checked_sub(2).map_or("", |i| line[i]);
+    let text = format!(
+        "source '{}'; COMP_WORDS=({}); COMP_CWORD={}; COMP_LINE='{}'; COMP_POINT=${{#COMP_LINE}}; \
+         _freeformd freeformd '{cur}' '{prev}'; printf '%s\\n' \"${{COMPREPLY[@]}}\"",
+        script.display(),
+        words.join(" "),
+        line.len() - 1,
+        line.join(" "),
+    );
+    let o = Command::new("bash").arg("-c").arg(&text).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout)
+        .split_whitespace()
+        .map(str::to_owned)
+        .collect()
+}
+
+/// `--cutoff` (history, process) completes with the `cutoffs_mm` of the
+/// file `--config` names on the line (one line or several, with
+/// comments), and with freeformd's default cut-offs without one.
+#[test]
+fn bash_completes_cutoff_with_the_cutoffs_of_the_config_on_the_command_line() {
+    let dir = std::env::temp_dir().join(format!("freeformd-cut-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let o = Command::new(common::bin())
+        .arg("generate-completions")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let script = dir.join("bash/freeformd");
+    let one = dir.join("one.toml");
+    std::fs::write(
+        &one,
+        "[filter]\n# cutoffs_mm = [9]\ncutoffs_mm = [0.08, 0.25] # fine\n",
+    )
+    .unwrap();
+    let several = dir.join("several.toml");
+    std::fs::write(
+        &several,
+        "[filter]\ncutoffs_mm = [\n  0.8,  # roughness\n  8,\n]\n",
+    )
+    .unwrap();
+    let (one, several) = (one.to_str().unwrap(), several.to_str().unwrap());
+    let history = [
+        "freeformd",
+        "history",
+        "--config",
+        one,
+        "--param",
+        "Sq",
+        "--cutoff",
+        "",
+    ];
+    assert_eq!(bash_offers(&script, &history), ["0.08", "0.25"]);
+    let mut started = history;
+    started[7] = "0.2";
+    assert_eq!(bash_offers(&script, &started), ["0.25"]);
+    let process = [
+        "freeformd",
+        "process",
+        "scan.csv",
+        "--config",
+        several,
+        "--cutoff",
+        "",
+    ];
+    assert_eq!(bash_offers(&script, &process), ["0.8", "8"]);
+    let bare = ["freeformd", "process", "scan.csv", "--cutoff", ""];
+    assert_eq!(bash_offers(&script, &bare), ["0.25", "0.8", "2.5"]);
+    let demo = concat!(env!("CARGO_MANIFEST_DIR"), "/config/demo.toml");
+    let demo_line = ["freeformd", "history", "--config", demo, "--cutoff", ""];
+    assert_eq!(bash_offers(&script, &demo_line), ["0.8", "2.5"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -135,6 +135,36 @@ pub fn man_page(text: &str, version: &str) -> String {
     m
 }
 
+/// The bash function `--cutoff` completes from (`cli_docs::bash_values_from`):
+/// the `cutoffs_mm` of the file `--config` names on the command line, read
+/// with awk (one line or several, comments dropped), else `defaults`, the
+/// cut-offs freeformd takes without a `[filter]` table.
+pub fn bash_cutoffs_function(defaults: &[f64]) -> String {
+    let defaults: Vec<String> = defaults.iter().map(f64::to_string).collect();
+    format!(
+        r#"
+# The cut-offs --cutoff offers: [filter] cutoffs_mm of the file --config
+# names on this command line, else freeformd's default ones.
+_freeformd_cutoffs() {{
+    local i file="" found=""
+    for ((i = 1; i < ${{#COMP_WORDS[@]}}; i++)); do
+        if [[ "${{COMP_WORDS[i]}}" == --config ]]; then
+            file="${{COMP_WORDS[i+1]}}"
+            [[ "$file" == "=" ]] && file="${{COMP_WORDS[i+2]}}"
+        fi
+    done
+    file="${{file/#\~/$HOME}}"
+    if [[ -n "$file" && -r "$file" ]]; then
+        found=$(awk '/^[[:space:]]*cutoffs_mm[[:space:]]*=/ {{ on = 1; sub(/^[^=]*=/, "") }}
+            on {{ sub(/#.*/, ""); last = /\]/; gsub(/[][,]/, " "); printf "%s ", $0; if (last) exit }}' "$file" 2>/dev/null)
+    fi
+    if [[ -n "${{found// /}}" ]]; then echo $found; else echo "{}"; fi
+}}
+"#,
+        defaults.join(" ")
+    )
+}
+
 /// The sections of `freeformd(8)` an administrator reads that clap does
 /// not write: EXIT STATUS, FILES, ENVIRONMENT and SIGNALS.
 pub const ADMIN_SECTIONS: &str = r#".SH "EXIT STATUS"

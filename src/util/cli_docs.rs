@@ -138,6 +138,32 @@ pub(crate) fn write_completions(
     Ok(written)
 }
 
+/// `script` (clap's bash completion) with the value of every `option`
+/// (`--cutoff`) completed from the words the shell function `function`
+/// prints instead of as a file name, clap's completion of a free value;
+/// and how many options it changed (0: clap's script has no such case).
+pub fn bash_values_from(script: &str, option: &str, function: &str) -> (String, usize) {
+    let case = format!("{option})");
+    let file_names = "COMPREPLY=($(compgen -f \"${cur}\"))";
+    let words = format!("COMPREPLY=($(compgen -W \"$({function})\" -- \"${{cur}}\"))");
+    let mut out = String::with_capacity(script.len() + 256);
+    let mut changed = 0;
+    let mut in_case = false;
+    for line in script.lines() {
+        let indent = &line[..line.len() - line.trim_start().len()];
+        if in_case && line.trim() == file_names {
+            out.push_str(indent);
+            out.push_str(&words);
+            changed += 1;
+        } else {
+            out.push_str(line);
+        }
+        out.push('\n');
+        in_case = line.trim() == case;
+    }
+    (out, changed)
+}
+
 /// `cmd` without its hidden subcommands and arguments (the packaging's
 /// `generate-*`): what the completions offer. clap_complete offers hidden
 /// subcommands too. The names are leaked (clap without its `string`
