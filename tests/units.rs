@@ -1,7 +1,8 @@
 //! Units from one place: every areal parameter of one result, limited in
 //! `[tolerance]`, walked through every consumer — `freeformd history` (its
 //! column and its statistics), the web API's tables and trends, the
-//! summary every sink sends, the PLC registers, the DFQ and the QIF — and
+//! summary every sink sends, the PLC registers (the parameters they hold,
+//! read over Modbus TCP), the DFQ and the QIF (validated by xmllint) — and
 //! compared with result.json. The expected numbers and symbols are the
 //! test's own table (heights mm shown as µm, volumes mm³/mm² as µm³/µm²,
 //! Sdr and the material ratios %, Ssk, Sku and Sdq dimensionless), not
@@ -319,4 +320,183 @@ fn the_dfq_gives_every_parameter_its_unit_and_value() {
 
 fn stored_value(r: &Value, c: &str, p: Parameter) -> f64 {
     stored(r, c, p)
+}
+
+/// The unit result.json and the files for machines keep `p` in (the
+/// test's table: the shown unit before its scaling), or "dimensionless".
+fn stored_unit(p: Parameter) -> &'static str {
+    match shown(p).0 {
+        Some("µm") => "mm",
+        Some("µm³/µm²") => "mm³/mm²",
+        Some(other) => other,
+        None => "dimensionless",
+    }
+}
+
+/// Input registers `start..start + count` of the Modbus TCP server at
+/// `addr`, by the test's own request and reply framing (FC 04).
+fn input_registers(addr: &str, start: u16, count: u16) -> Option<Vec<u16>> {
+    use std::io::{Read, Write};
+    let mut s = TcpStream::connect(addr).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    let mut req = vec![0x00, 0x01, 0, 0, 0, 6, 1, 4];
+    req.extend_from_slice(&start.to_be_bytes());
+    req.extend_from_slice(&count.to_be_bytes());
+    s.write_all(&req).ok()?;
+    let mut head = [0u8; 9];
+    s.read_exact(&mut head).ok()?;
+    let mut body = vec![0u8; head[8] as usize];
+    s.read_exact(&mut body).ok()?;
+    Some(
+        body.chunks(2)
+            .map(|c| u16::from_be_bytes([c[0], c[1]]))
+            .collect(),
+    )
+}
+
+/// An f64 in four registers, word order ABCD (high word first).
+fn f64_abcd(w: &[u16]) -> f64 {
+    let bits = w.iter().fold(0u64, |acc, &x| (acc << 16) | u64::from(x));
+    f64::from_bits(bits)
+}
+
+/// The PLC registers hold the roughness Sq and Sa of each cut-off (docs/
+/// plc-map.md, at 22 + 12k and 26 + 12k), in mm as result.json keeps them
+/// (scale 1), with the cut-off, the fit RMS and the coverage; the real
+/// daemon serves them over Modbus TCP from the result on disk. The slots
+/// of cut-offs past the result's read 0.
+#[test]
+fn the_plc_registers_give_their_parameters_in_result_json_s_unit_and_value() {
+    let (dir, cfg, r) = one_result("plc");
+    assert_eq!(
+        r["parameters"]["units"]["heights"], "mm",
+        "result.json's unit"
+    );
+    let plc = format!("127.0.0.1:{}", free_port());
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    let plc_table = format!("\n[plc]\nlisten = \"{plc}\"\nword_order = \"ABCD\"\n");
+    std::fs::write(&cfg, text + &plc_table).unwrap();
+    let (mut daemon, _port) = serve(&dir, &cfg);
+    let t0 = Instant::now();
+    let regs = loop {
+        match input_registers(&plc, 0, 42) {
+            Some(regs) if regs[8] != 0 => break regs,
+            _ => {
+                let log = std::fs::read_to_string(dir.join("daemon.log")).unwrap_or_default();
+                assert!(
+                    t0.elapsed() < Duration::from_secs(30),
+                    "no result in the registers\n{log}"
+                );
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+    };
+    assert_eq!(regs[0], 0x4646, "MAGIC");
+    assert_eq!(regs[8], 1, "VERDICT: PASS");
+    assert_eq!(regs[9], 1, "N_CUTOFFS");
+    // `freeformd process` writes no coverage (a daemon's acquisition
+    // does): a value not available is NaN.
+    let coverage = f64_abcd(&regs[10..14]);
+    match r["coverage"].as_f64() {
+        Some(c) => assert_eq!(coverage, c, "COVERAGE"),
+        None => assert!(coverage.is_nan(), "COVERAGE {coverage} of no coverage"),
+    }
+    assert_eq!(f64_abcd(&regs[14..18]), r["fit"]["rms"].as_f64().unwrap());
+    // The parameters the registers hold, by the test's own map.
+    let held = [
+        (22, "roughness", Parameter::Sq),
+        (26, "roughness", Parameter::Sa),
+    ];
+    assert_eq!(f64_abcd(&regs[18..22]), CUTOFF, "CUTOFF_0");
+    for (at, c, p) in held {
+        assert_eq!(stored_unit(p), "mm", "{p:?}: the registers are in mm");
+        let v = f64_abcd(&regs[at..at + 4]);
+        assert_eq!(v, stored(&r, c, p), "{c} {p:?} at register {at}");
+    }
+    // The slots of cut-offs past N_CUTOFFS hold nothing (docs/plc-map.md).
+    assert!(regs[30..42].iter().all(|&w| w == 0), "{:?}", &regs[30..42]);
+    common::terminate(daemon.id()).unwrap();
+    assert_eq!(wait(&mut daemon, Duration::from_secs(20)), Some(0));
+}
+
+/// The text of `n`'s child `name` (any namespace).
+fn child_text<'a>(n: roxmltree::Node<'a, 'a>, name: &str) -> Option<&'a str> {
+    n.children()
+        .find(|c| c.tag_name().name() == name)
+        .and_then(|c| c.text())
+}
+
+/// Each characteristic of the QIF document by its name: (value, the unit
+/// its definition's text ends with, the limit), found through the ids
+/// measurement → item → nominal → definition.
+fn qif_characteristics(doc: &roxmltree::Document) -> Vec<(String, f64, String, Option<f64>)> {
+    let by_id: std::collections::HashMap<&str, roxmltree::Node> = doc
+        .descendants()
+        .filter_map(|n| n.attribute("id").map(|id| (id, n)))
+        .collect();
+    let follow = |n: roxmltree::Node, link: &str| by_id[child_text(n, link).unwrap()];
+    doc.descendants()
+        .filter(|n| n.tag_name().name().ends_with("CharacteristicMeasurement"))
+        .map(|m| {
+            let item = follow(m, "CharacteristicItemId");
+            let definition = follow(
+                follow(item, "CharacteristicNominalId"),
+                "CharacteristicDefinitionId",
+            );
+            let what = child_text(definition, "WhatToMeasure")
+                .or_else(|| child_text(definition, "Description"))
+                .unwrap();
+            let limit = definition
+                .descendants()
+                .find(|d| matches!(d.tag_name().name(), "MaxValue" | "RoughnessAverage"))
+                .and_then(|d| d.text())
+                .map(|t| t.parse::<f64>().unwrap());
+            let value = child_text(m, "Value")
+                .or_else(|| child_text(m, "RoughnessAverageValue"))
+                .unwrap();
+            let unit = what.rsplit(", ").next().unwrap().to_string();
+            let name = child_text(item, "Name").unwrap().to_string();
+            (name, value.parse::<f64>().unwrap(), unit, limit)
+        })
+        .collect()
+}
+
+/// The QIF document of the result validates against the QIF 3.0 XSDs
+/// (xmllint), declares mm, and has every parameter of result.json with a
+/// limit, each with result.json's value, its unit and its limit; Ssk and
+/// Sku, which have no limit, are not in it (docs/formats.md).
+#[test]
+fn the_qif_gives_every_limited_parameter_its_value_unit_and_limit_and_validates() {
+    let (dir, _cfg, r) = one_result("qif");
+    let path = dir.join("results/cmm-t/1/result.qif");
+    common::validate_qif(&path);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap();
+    let linear = doc
+        .descendants()
+        .find(|n| n.tag_name().name() == "LinearUnit")
+        .and_then(|n| child_text(n, "UnitName"));
+    assert_eq!(linear, Some("mm"), "FileUnits");
+    let chars = qif_characteristics(&doc);
+    let mut seen = 0;
+    for c in COMPONENTS {
+        for p in Parameter::ALL {
+            let name = format!("{} {c} λc {CUTOFF} mm", p.as_str());
+            let found = chars.iter().find(|(n, ..)| *n == name);
+            let Some((_, value, unit, limit)) = found else {
+                assert!(limit_key(p).is_none(), "{name} is not in the QIF");
+                continue;
+            };
+            assert!(
+                limit_key(p).is_some(),
+                "{name} has no limit but is in the QIF"
+            );
+            seen += 1;
+            let v = stored(&r, c, p);
+            assert_eq!(*value, v, "{name}: the value");
+            assert_eq!(unit, stored_unit(p), "{name}: the unit");
+            assert_eq!(*limit, Some(2.0 * v.abs().max(1e-9)), "{name}: the limit");
+        }
+    }
+    assert_eq!(seen, 2 * (Parameter::ALL.len() - 2), "{chars:?}");
 }
