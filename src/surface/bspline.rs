@@ -276,9 +276,18 @@ impl BSplineSurface {
         // The inner loop of every foot-point projection: one copy for the
         // common degrees with them constant, so the loops unroll (the same
         // operations in the same order: the same digits).
+        // Every pair of degrees up to 3 (auto fits mix them: a cubic u
+        // with a quadratic v on a short patch); higher ones stay generic.
         match (self.knots_u.degree(), self.knots_v.degree()) {
             (3, 3) => eval_derivs(self, 3, 3, u, v),
+            (3, 2) => eval_derivs(self, 3, 2, u, v),
+            (2, 3) => eval_derivs(self, 2, 3, u, v),
             (2, 2) => eval_derivs(self, 2, 2, u, v),
+            (3, 1) => eval_derivs(self, 3, 1, u, v),
+            (1, 3) => eval_derivs(self, 1, 3, u, v),
+            (2, 1) => eval_derivs(self, 2, 1, u, v),
+            (1, 2) => eval_derivs(self, 1, 2, u, v),
+            (1, 1) => eval_derivs(self, 1, 1, u, v),
             (p, q) => eval_derivs(self, p, q, u, v),
         }
     }
