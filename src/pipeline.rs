@@ -27,7 +27,10 @@ pub mod warning;
 
 use checks::{check_filter_settings, check_scan};
 pub use checks::{s_filter_problem, scan_extent, waviness_max_problem};
-use evaluation::{diffuse_residual, median_spacing, mesh_of_feet, ms, triangles, Evaluation};
+use evaluation::{
+    coarse_long_step, diffuse_residual, long_on_coarse_lattice, longest_index, median_spacing,
+    mesh_of_feet, ms, triangles, Evaluation,
+};
 use reference::{fit_transmission, reference_surface};
 pub use warning::{Warning, WarningKind};
 
@@ -524,7 +527,10 @@ impl FilterStage<'_> {
             factor_nnz: 0,
             degenerate_triangles: ops.degenerate_triangles,
         };
-        if let Some(mut d) = diffuse_residual(&ops, &residual, filter, correction)? {
+        let coarse = coarse_long_step(mesh, filter);
+        if let Some(mut d) =
+            diffuse_residual(&ops, &residual, filter, correction, coarse.is_some())?
+        {
             timings.factorisation = d.factor_ms;
             timings.solves = d.solve_ms;
             timings.polynomial = d.matvec_ms;
@@ -535,9 +541,21 @@ impl FilterStage<'_> {
                 out.s_filtered = d.values.pop();
                 out.s_filter_report = d.reports.pop();
             }
-            // λf's time comes before λs's, after the cut-offs'.
-            let long = d.values.pop().unwrap_or_default();
-            d.reports.pop();
+            // λf's time comes before λs's, after the cut-offs', unless the
+            // coarse lattice continues it from the longest cut-off's.
+            let long = match coarse {
+                Some(c) => {
+                    let t0 = Instant::now();
+                    let longest = longest_index(&filter.cutoffs_mm);
+                    let long = long_on_coarse_lattice(mesh, filter, &d.values[longest], c)?;
+                    timings.polynomial += ms(t0);
+                    long
+                }
+                None => {
+                    d.reports.pop();
+                    d.values.pop().unwrap_or_default()
+                }
+            };
             let evaluation = Evaluation {
                 residual: out.s_filtered.as_deref().unwrap_or(&residual),
                 long: &long,

@@ -34,6 +34,7 @@
 //! cotangent stiffness), so `A = M⁻¹K` has eigenvalues `μ ≥ 0` and diffusion
 //! damps every mode by `exp(−μt)`.
 
+pub(crate) mod coarse;
 pub mod polynomial;
 pub mod robust;
 

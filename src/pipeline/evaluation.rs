@@ -3,6 +3,7 @@
 //! reference.
 
 use super::*;
+use crate::diffusion::coarse::{coarse_fits, coarse_step, coarser_spacing, continue_coarse};
 
 /// The lattice mesh on the foot points of the measured nodes.
 pub(super) fn mesh_of_feet(scan: &Scan, nodes: &[(usize, usize)], fit: &Fit) -> LatticeMesh {
@@ -23,17 +24,21 @@ pub(super) fn triangles(mesh: &LatticeMesh) -> Vec<[u32; 3]> {
 /// The residual diffused to the time of every cut-off, then λf's (the top
 /// of the waviness band, one more time of the same solve), then λs's if
 /// there is an S-filter (`None` without cut-offs).
+///
+/// With `coarse_long` λf is left out: [`long_on_coarse_lattice`] diffuses it.
 pub(super) fn diffuse_residual(
     ops: &Operators,
     residual: &[f64],
     filter: &FilterSettings,
     correction: f64,
+    coarse_long: bool,
 ) -> Result<Option<Diffused>, ProcessError> {
+    let long = filter.waviness_max().filter(|_| !coarse_long);
     let times: Vec<f64> = filter
         .cutoffs_mm
         .iter()
         .copied()
-        .chain(filter.waviness_max())
+        .chain(long)
         .chain(filter.s_filter_mm)
         .map(time_for_cutoff)
         .collect();
@@ -43,6 +48,60 @@ pub(super) fn diffuse_residual(
     diffuse_corrected(ops, residual, &times, filter.scheme, correction)
         .map(Some)
         .map_err(|e| ProcessError::Diffusion(e.to_string()))
+}
+
+/// The coarse lattice step for λf, when `auto` may continue it there from
+/// the longest cut-off (`crate::diffusion::coarse`): a complete lattice,
+/// fine enough that the step is at least 2.
+pub(super) fn coarse_long_step(mesh: &LatticeMesh, filter: &FilterSettings) -> Option<CoarseLong> {
+    let Scheme::Auto { tolerance } = filter.scheme else {
+        return None;
+    };
+    let longest = filter.cutoffs_mm.iter().copied().reduce(f64::max)?;
+    let step = coarse_step(coarser_spacing(mesh), longest, &[filter.waviness_max()?])?;
+    coarse_fits(mesh, step).then_some(CoarseLong { step, tolerance })
+}
+
+/// How λf is continued on the coarse lattice: its step and the scheme's
+/// tolerance.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct CoarseLong {
+    step: usize,
+    tolerance: f64,
+}
+
+/// The index of the longest cut-off (0 when there is none).
+pub(super) fn longest_index(cutoffs_mm: &[f64]) -> usize {
+    (0..cutoffs_mm.len())
+        .max_by(|&a, &b| cutoffs_mm[a].total_cmp(&cutoffs_mm[b]))
+        .unwrap_or(0)
+}
+
+/// λf's smooth part continued on the coarse lattice from the longest
+/// cut-off's (`plain`, one value per vertex).
+pub(super) fn long_on_coarse_lattice(
+    mesh: &LatticeMesh,
+    filter: &FilterSettings,
+    plain: &[f64],
+    coarse: CoarseLong,
+) -> Result<Vec<f64>, ProcessError> {
+    let longest = filter.cutoffs_mm.iter().copied().fold(0.0, f64::max);
+    let top = filter.waviness_max().unwrap_or(longest);
+    let settings = (coarse.tolerance, filter.bias_correction);
+    let lengths = (longest, &[top][..]);
+    let (mut values, _) = continue_coarse(
+        mesh,
+        filter.laplacian,
+        plain,
+        lengths,
+        coarse.step,
+        settings,
+    )
+    .ok_or_else(|| ProcessError::Diffusion("the lattice has no coarse lattice".into()))?
+    .map_err(|e| ProcessError::Diffusion(e.to_string()))?;
+    values
+        .pop()
+        .ok_or_else(|| ProcessError::Diffusion("the coarse lattice gave no value".into()))
 }
 
 /// What the areal parameters of every cut-off are evaluated on.
