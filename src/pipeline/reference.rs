@@ -352,10 +352,13 @@ fn worst(r: &Removed) -> Option<f64> {
 const KEPT_LADDER_RATIO: f64 = 0.9;
 /// Rungs of that ladder: down to 0.9⁴⁰ ≈ 1.5 % of λf.
 const KEPT_LADDER_RUNGS: usize = 40;
+/// The first pass probes every fifth rung (9 of 41), the second the four
+/// between the bracket's ends.
+const KEPT_LADDER_STRIDE: usize = 5;
 
 /// The longest wavelength below λf whose sinusoid the reference removes at
 /// most [`WAVINESS_KEPT_WARNING`] of (in both directions, over `region`):
-/// a ladder of wavelengths λf·0.9ᵏ probed in one solve, the first rung
+/// a ladder of wavelengths λf·0.9ᵏ probed in two solves, the first rung
 /// that passes and the one above it interpolated linearly in the removed
 /// fraction. The removal falls with the wavelength on every reference
 /// freeformd fits, so the first passing rung is the answer to 10 %, the
@@ -365,24 +368,50 @@ fn kept_wavelength(
     region: &[bool],
     removed_of: impl Fn(&[Probe]) -> Option<Vec<Removed>>,
 ) -> f64 {
-    let ladder: Vec<Probe> = (0..=KEPT_LADDER_RUNGS)
-        .map(|k| Probe {
-            wavelength_mm: waviness_max * KEPT_LADDER_RATIO.powi(k as i32),
-            nodes: region,
-        })
+    let rung = |k: usize| waviness_max * KEPT_LADDER_RATIO.powi(k as i32);
+    let fractions_at = |rungs: &[usize]| -> Option<Vec<f64>> {
+        let probes: Vec<Probe> = rungs
+            .iter()
+            .map(|&k| Probe {
+                wavelength_mm: rung(k),
+                nodes: region,
+            })
+            .collect();
+        let removed = removed_of(&probes)?;
+        Some(removed.iter().map(|r| worst(r).unwrap_or(0.0)).collect())
+    };
+    // Every KEPT_LADDER_STRIDE-th rung first, then the rungs between the
+    // first that passes and the one above it: the rungs the whole ladder
+    // would compare, at a third of its cost (the removal falls with the
+    // wavelength, so the first passing rung is in that bracket).
+    let coarse: Vec<usize> = (0..=KEPT_LADDER_RUNGS)
+        .step_by(KEPT_LADDER_STRIDE)
         .collect();
-    let Some(removed) = removed_of(&ladder) else {
+    let Some(coarse_fractions) = fractions_at(&coarse) else {
         return 0.0;
     };
-    let fractions: Vec<f64> = removed.iter().map(|r| worst(r).unwrap_or(0.0)).collect();
-    let Some(k) = fractions.iter().position(|&r| r <= WAVINESS_KEPT_WARNING) else {
-        return ladder[KEPT_LADDER_RUNGS].wavelength_mm;
+    let Some(c) = coarse_fractions
+        .iter()
+        .position(|&r| r <= WAVINESS_KEPT_WARNING)
+    else {
+        return rung(KEPT_LADDER_RUNGS);
     };
-    if k == 0 {
+    if c == 0 {
         return waviness_max;
     }
+    let (top, bottom) = (coarse[c - 1], coarse[c]);
+    let between: Vec<usize> = (top + 1..bottom).collect();
+    let Some(mut fractions) = fractions_at(&between) else {
+        return 0.0;
+    };
+    fractions.insert(0, coarse_fractions[c - 1]);
+    fractions.push(coarse_fractions[c]);
+    let k = fractions
+        .iter()
+        .position(|&r| r <= WAVINESS_KEPT_WARNING)
+        .unwrap_or(fractions.len() - 1);
     let (above, below) = (fractions[k - 1], fractions[k]);
-    let (l_above, l_below) = (ladder[k - 1].wavelength_mm, ladder[k].wavelength_mm);
+    let (l_above, l_below) = (rung(top + k - 1), rung(top + k));
     let s = ((WAVINESS_KEPT_WARNING - below) / (above - below)).clamp(0.0, 1.0);
     l_below + s * (l_above - l_below)
 }
@@ -409,4 +438,48 @@ pub(super) fn transmission_warning(at_cutoff: &Removed, hint: &str) -> Option<Wa
             message,
         )
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The whole ladder as one pass walks it: the first rung removing at
+    /// most 3 %, interpolated with the one above.
+    fn whole_ladder(waviness_max: f64, removed: impl Fn(f64) -> f64) -> f64 {
+        let rung = |k: usize| waviness_max * KEPT_LADDER_RATIO.powi(k as i32);
+        let fractions: Vec<f64> = (0..=KEPT_LADDER_RUNGS).map(|k| removed(rung(k))).collect();
+        let Some(k) = fractions.iter().position(|&r| r <= WAVINESS_KEPT_WARNING) else {
+            return rung(KEPT_LADDER_RUNGS);
+        };
+        if k == 0 {
+            return waviness_max;
+        }
+        let s = ((WAVINESS_KEPT_WARNING - fractions[k]) / (fractions[k - 1] - fractions[k]))
+            .clamp(0.0, 1.0);
+        rung(k) + s * (rung(k - 1) - rung(k))
+    }
+
+    #[test]
+    fn the_two_pass_ladder_finds_what_the_whole_ladder_finds() {
+        let region = [true];
+        // Removal rising with the wavelength past λ0, as a fit's does.
+        for lambda0 in [0.2, 1.0, 3.3, 7.9, 11.0, 40.0] {
+            let removed = |l: f64| 1.0 - (-(l / lambda0).powi(4)).exp();
+            let probe = |probes: &[Probe]| {
+                Some(
+                    probes
+                        .iter()
+                        .map(|p| Removed {
+                            wavelength_mm: p.wavelength_mm,
+                            u: Some(removed(p.wavelength_mm)),
+                            v: Some(0.5 * removed(p.wavelength_mm)),
+                        })
+                        .collect(),
+                )
+            };
+            let two_pass = kept_wavelength(12.5, &region, probe);
+            assert_eq!(two_pass, whole_ladder(12.5, removed), "λ0 = {lambda0} mm");
+        }
+    }
 }

@@ -97,10 +97,10 @@ impl KnotVector {
         // unroll (the same operations in the same order: the same digits).
         let k = &self.knots;
         match self.degree {
-            1 => basis_derivs2(1, k, span, u, ders),
-            2 => basis_derivs2(2, k, span, u, ders),
-            3 => basis_derivs2(3, k, span, u, ders),
-            p => basis_derivs2(p, k, span, u, ders),
+            1 => basis_derivs2::<{ MAX_DEGREE + 1 }>(1, k, span, u, ders),
+            2 => basis_derivs2::<{ MAX_DEGREE + 1 }>(2, k, span, u, ders),
+            3 => basis_derivs2::<{ MAX_DEGREE + 1 }>(3, k, span, u, ders),
+            p => basis_derivs2::<{ MAX_DEGREE + 1 }>(p, k, span, u, ders),
         }
     }
 }
@@ -126,16 +126,14 @@ fn basis(p: usize, k: &[f64], span: usize, u: f64, out: &mut [f64]) {
 /// The triangular table of P&T A2.3: `ndu[r][j]` (r ≤ j) is
 /// `N[span−j+r]` of degree j, `ndu[j][r]` (r < j) the knot difference
 /// that divides it.
+///
+/// `N > p` is the tables' size: `p + 1` where the degree is a constant
+/// (nothing to clear beyond the table), `MAX_DEGREE + 1` otherwise.
 #[inline(always)]
-fn basis_triangle(
-    p: usize,
-    k: &[f64],
-    span: usize,
-    u: f64,
-) -> [[f64; MAX_DEGREE + 1]; MAX_DEGREE + 1] {
-    let mut ndu = [[0.0f64; MAX_DEGREE + 1]; MAX_DEGREE + 1];
-    let mut left = [0.0f64; MAX_DEGREE + 1];
-    let mut right = [0.0f64; MAX_DEGREE + 1];
+fn basis_triangle<const N: usize>(p: usize, k: &[f64], span: usize, u: f64) -> [[f64; N]; N] {
+    let mut ndu = [[0.0f64; N]; N];
+    let mut left = [0.0f64; N];
+    let mut right = [0.0f64; N];
     ndu[0][0] = 1.0;
     for j in 1..=p {
         left[j] = u - k[span + 1 - j];
@@ -153,14 +151,14 @@ fn basis_triangle(
 }
 
 #[inline(always)]
-fn basis_derivs2(
+fn basis_derivs2<const N: usize>(
     p: usize,
     knots: &[f64],
     span: usize,
     u: f64,
-    ders: &mut [[f64; MAX_DEGREE + 1]; 3],
+    ders: &mut [[f64; N]; 3],
 ) {
-    let ndu = basis_triangle(p, knots, span, u);
+    let ndu = basis_triangle::<N>(p, knots, span, u);
     for row in ders.iter_mut() {
         row.fill(0.0);
     }
@@ -171,7 +169,7 @@ fn basis_derivs2(
         return;
     }
     // First derivatives: q_r = N_{r, p−1} / D_r, D_r = ndu[p][r].
-    let mut q = [0.0f64; MAX_DEGREE + 1];
+    let mut q = [0.0f64; N];
     for r in 0..p {
         q[r] = ndu[r][p - 1] / ndu[p][r];
     }
@@ -186,11 +184,11 @@ fn basis_derivs2(
     }
     // Second: g_s = N_{s, p−2} / E_s (E_s = ndu[p−1][s]), the degree
     // p−1 derivatives (p−1)(g_{r−1} − g_r), each divided by D_r.
-    let mut g = [0.0f64; MAX_DEGREE + 1];
+    let mut g = [0.0f64; N];
     for s in 0..p - 1 {
         g[s] = ndu[s][p - 2] / ndu[p - 1][s];
     }
-    let mut h = [0.0f64; MAX_DEGREE + 1];
+    let mut h = [0.0f64; N];
     let p1 = (p - 1) as f64;
     for r in 0..p {
         let below = if r >= 1 { g[r - 1] } else { 0.0 };
@@ -278,17 +276,18 @@ impl BSplineSurface {
         // operations in the same order: the same digits).
         // Every pair of degrees up to 3 (auto fits mix them: a cubic u
         // with a quadratic v on a short patch); higher ones stay generic.
+        const M: usize = MAX_DEGREE + 1;
         match (self.knots_u.degree(), self.knots_v.degree()) {
-            (3, 3) => eval_derivs(self, 3, 3, u, v),
-            (3, 2) => eval_derivs(self, 3, 2, u, v),
-            (2, 3) => eval_derivs(self, 2, 3, u, v),
-            (2, 2) => eval_derivs(self, 2, 2, u, v),
-            (3, 1) => eval_derivs(self, 3, 1, u, v),
-            (1, 3) => eval_derivs(self, 1, 3, u, v),
-            (2, 1) => eval_derivs(self, 2, 1, u, v),
-            (1, 2) => eval_derivs(self, 1, 2, u, v),
-            (1, 1) => eval_derivs(self, 1, 1, u, v),
-            (p, q) => eval_derivs(self, p, q, u, v),
+            (3, 3) => eval_derivs::<4, 4>(self, 3, 3, u, v),
+            (3, 2) => eval_derivs::<4, 3>(self, 3, 2, u, v),
+            (2, 3) => eval_derivs::<3, 4>(self, 2, 3, u, v),
+            (2, 2) => eval_derivs::<3, 3>(self, 2, 2, u, v),
+            (3, 1) => eval_derivs::<4, 2>(self, 3, 1, u, v),
+            (1, 3) => eval_derivs::<2, 4>(self, 1, 3, u, v),
+            (2, 1) => eval_derivs::<3, 2>(self, 2, 1, u, v),
+            (1, 2) => eval_derivs::<2, 3>(self, 1, 2, u, v),
+            (1, 1) => eval_derivs::<2, 2>(self, 1, 1, u, v),
+            (p, q) => eval_derivs::<M, M>(self, p, q, u, v),
         }
     }
 
@@ -300,14 +299,21 @@ impl BSplineSurface {
     }
 }
 
+/// `NU > p` and `NV > q` size the basis tables (see [`basis_triangle`]).
 #[inline(always)]
-fn eval_derivs(s: &BSplineSurface, p: usize, q: usize, u: f64, v: f64) -> SurfaceDerivs {
+fn eval_derivs<const NU: usize, const NV: usize>(
+    s: &BSplineSurface,
+    p: usize,
+    q: usize,
+    u: f64,
+    v: f64,
+) -> SurfaceDerivs {
     let su = s.knots_u.find_span(u);
     let sv = s.knots_v.find_span(v);
-    let mut du = [[0.0; MAX_DEGREE + 1]; 3];
-    let mut dv = [[0.0; MAX_DEGREE + 1]; 3];
-    basis_derivs2(p, &s.knots_u.knots, su, u, &mut du);
-    basis_derivs2(q, &s.knots_v.knots, sv, v, &mut dv);
+    let mut du = [[0.0; NU]; 3];
+    let mut dv = [[0.0; NV]; 3];
+    basis_derivs2::<NU>(p, &s.knots_u.knots, su, u, &mut du);
+    basis_derivs2::<NV>(q, &s.knots_v.knots, sv, v, &mut dv);
     let ncv = s.ncv();
     let mut out = SurfaceDerivs::default();
     for r in 0..=p {
@@ -350,7 +356,7 @@ mod tests {
         // The table is shared (it is A2.2's); the derivative part below is
         // A2.3's as printed.
         let p = kv.degree;
-        let ndu = basis_triangle(p, &kv.knots, span, u);
+        let ndu = basis_triangle::<{ MAX_DEGREE + 1 }>(p, &kv.knots, span, u);
         for row in ders.iter_mut() {
             row.fill(0.0);
         }
