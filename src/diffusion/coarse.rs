@@ -70,7 +70,9 @@ pub(crate) fn coarse_step(h: f64, from_mm: f64, to_mm: &[f64]) -> Option<usize> 
     let shortest = to_mm.iter().copied().fold(f64::INFINITY, f64::min);
     let spacing =
         (shortest / COARSE_WAVELENGTHS_PER_SPACING).min(from_mm / COARSE_CUTOFF_PER_SPACING);
-    let step = (spacing / h).floor();
+    // A measured spacing is a few ulp off the nominal one: 0.02 / 0.01 is a
+    // step of 2, not of 1.
+    let step = (spacing / h * (1.0 + 1e-9)).floor();
     (h > 0.0 && step.is_finite() && step >= 2.0).then_some(step as usize)
 }
 
