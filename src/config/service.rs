@@ -27,16 +27,19 @@ fn default_stall() -> f64 {
     30.0
 }
 fn default_max_points() -> usize {
-    1_000_000
+    2_000_000
 }
 
 /// The most points a grid may have whatever the configuration says.
 pub(crate) const MAX_POINTS_LIMIT: usize = 16_000_000;
 
-/// Memory the daemon needs per lattice point while processing, measured on
-/// 60 000 to 1 000 000 point lattices (docs/benchmarks.md): about 1.25 GiB
-/// per million points.
-pub(crate) const BYTES_PER_POINT: u64 = 1_342;
+/// Memory the daemon needs per lattice point while processing: the
+/// daemon's peak RSS over a whole simulated grid, 677 016 KiB for 10⁶
+/// points and 1 252 464 KiB for 2 × 10⁶ (three cut-offs, 40 × 40 control
+/// points, λf on the coarse lattice; docs/limits.md), so 700 bytes covers
+/// both with the fixed part included. It was 1 342 while λf took the
+/// resolvent's factor.
+pub(crate) const BYTES_PER_POINT: u64 = 700;
 
 /// The memory limit of this process's cgroup (`MemoryMax=` of the unit),
 /// if there is one.
