@@ -352,13 +352,13 @@ fn worst(r: &Removed) -> Option<f64> {
 const KEPT_LADDER_RATIO: f64 = 0.9;
 /// Rungs of that ladder: down to 0.9⁴⁰ ≈ 1.5 % of λf.
 const KEPT_LADDER_RUNGS: usize = 40;
-/// The first pass probes every fifth rung (9 of 41), the second the four
-/// between the bracket's ends.
-const KEPT_LADDER_STRIDE: usize = 5;
+/// Rungs probed in one solve: the ladder stops after the stretch holding
+/// the first rung that passes.
+const KEPT_LADDER_STRETCH: usize = 10;
 
 /// The longest wavelength below λf whose sinusoid the reference removes at
 /// most [`WAVINESS_KEPT_WARNING`] of (in both directions, over `region`):
-/// a ladder of wavelengths λf·0.9ᵏ probed in two solves, the first rung
+/// a ladder of wavelengths λf·0.9ᵏ probed ten at a time, the first rung
 /// that passes and the one above it interpolated linearly in the removed
 /// fraction. The removal falls with the wavelength on every reference
 /// freeformd fits, so the first passing rung is the answer to 10 %, the
@@ -369,49 +369,39 @@ fn kept_wavelength(
     removed_of: impl Fn(&[Probe]) -> Option<Vec<Removed>>,
 ) -> f64 {
     let rung = |k: usize| waviness_max * KEPT_LADDER_RATIO.powi(k as i32);
-    let fractions_at = |rungs: &[usize]| -> Option<Vec<f64>> {
-        let probes: Vec<Probe> = rungs
-            .iter()
-            .map(|&k| Probe {
+    // Down the ladder a stretch at a time, stopping at the stretch with the
+    // first passing rung: the whole ladder's answer (the removal need not
+    // fall monotonically: a spline keeps some wavelengths near its knot
+    // spacing worse than longer ones), at the cost of the rungs above it.
+    let mut fractions: Vec<f64> = Vec::with_capacity(KEPT_LADDER_RUNGS + 1);
+    while fractions.len() <= KEPT_LADDER_RUNGS {
+        let from = fractions.len();
+        let to = (from + KEPT_LADDER_STRETCH).min(KEPT_LADDER_RUNGS + 1);
+        let probes: Vec<Probe> = (from..to)
+            .map(|k| Probe {
                 wavelength_mm: rung(k),
                 nodes: region,
             })
             .collect();
-        let removed = removed_of(&probes)?;
-        Some(removed.iter().map(|r| worst(r).unwrap_or(0.0)).collect())
-    };
-    // Every KEPT_LADDER_STRIDE-th rung first, then the rungs between the
-    // first that passes and the one above it: the rungs the whole ladder
-    // would compare, at a third of its cost (the removal falls with the
-    // wavelength, so the first passing rung is in that bracket).
-    let coarse: Vec<usize> = (0..=KEPT_LADDER_RUNGS)
-        .step_by(KEPT_LADDER_STRIDE)
-        .collect();
-    let Some(coarse_fractions) = fractions_at(&coarse) else {
-        return 0.0;
-    };
-    let Some(c) = coarse_fractions
-        .iter()
-        .position(|&r| r <= WAVINESS_KEPT_WARNING)
-    else {
+        let Some(removed) = removed_of(&probes) else {
+            return 0.0;
+        };
+        fractions.extend(removed.iter().map(|r| worst(r).unwrap_or(0.0)));
+        if fractions[from..]
+            .iter()
+            .any(|&r| r <= WAVINESS_KEPT_WARNING)
+        {
+            break;
+        }
+    }
+    let Some(k) = fractions.iter().position(|&r| r <= WAVINESS_KEPT_WARNING) else {
         return rung(KEPT_LADDER_RUNGS);
     };
-    if c == 0 {
+    if k == 0 {
         return waviness_max;
     }
-    let (top, bottom) = (coarse[c - 1], coarse[c]);
-    let between: Vec<usize> = (top + 1..bottom).collect();
-    let Some(mut fractions) = fractions_at(&between) else {
-        return 0.0;
-    };
-    fractions.insert(0, coarse_fractions[c - 1]);
-    fractions.push(coarse_fractions[c]);
-    let k = fractions
-        .iter()
-        .position(|&r| r <= WAVINESS_KEPT_WARNING)
-        .unwrap_or(fractions.len() - 1);
     let (above, below) = (fractions[k - 1], fractions[k]);
-    let (l_above, l_below) = (rung(top + k - 1), rung(top + k));
+    let (l_above, l_below) = (rung(k - 1), rung(k));
     let s = ((WAVINESS_KEPT_WARNING - below) / (above - below)).clamp(0.0, 1.0);
     l_below + s * (l_above - l_below)
 }
@@ -461,11 +451,16 @@ mod tests {
     }
 
     #[test]
-    fn the_two_pass_ladder_finds_what_the_whole_ladder_finds() {
+    fn the_ladder_in_stretches_finds_what_the_whole_ladder_finds() {
         let region = [true];
-        // Removal rising with the wavelength past λ0, as a fit's does.
+        // Removal rising with the wavelength past λ0, as a fit's does, with
+        // a bump near the knot spacing below it (not monotone: a spline
+        // keeps some short wavelengths worse than longer ones).
         for lambda0 in [0.2, 1.0, 3.3, 7.9, 11.0, 40.0] {
-            let removed = |l: f64| 1.0 - (-(l / lambda0).powi(4)).exp();
+            let removed = |l: f64| {
+                let bump = 0.2 * (-((l - 0.3 * lambda0) / (0.05 * lambda0)).powi(2)).exp();
+                1.0 - (-(l / lambda0).powi(4)).exp() + bump
+            };
             let probe = |probes: &[Probe]| {
                 Some(
                     probes
@@ -478,8 +473,8 @@ mod tests {
                         .collect(),
                 )
             };
-            let two_pass = kept_wavelength(12.5, &region, probe);
-            assert_eq!(two_pass, whole_ladder(12.5, removed), "λ0 = {lambda0} mm");
+            let stretches = kept_wavelength(12.5, &region, probe);
+            assert_eq!(stretches, whole_ladder(12.5, removed), "λ0 = {lambda0} mm");
         }
     }
 }
