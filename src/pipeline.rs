@@ -22,12 +22,14 @@ use std::time::Instant;
 
 mod checks;
 mod evaluation;
+mod form;
 mod reference;
 pub mod warning;
 
-use checks::{check_filter_settings, check_scan};
+use checks::{check_filter_settings, check_scan, scan_extents};
 pub use checks::{s_filter_problem, scan_extent, waviness_max_problem};
 use evaluation::{diffuse_residual, median_spacing, mesh_of_feet, ms, triangles, Evaluation};
+use form::{form_check_applies, form_times, form_warning};
 use reference::{fit_transmission, reference_surface};
 pub use warning::{Warning, WarningKind};
 
@@ -172,6 +174,11 @@ pub struct FilterOutcome {
     /// The longest wavelength the reference surface keeps to 97 % when that
     /// is shorter than λf (the band is then not whole); `None`: it keeps λf.
     pub waviness_kept_mm: Option<f64>,
+    /// The Sq (mm) of the form the band λc … λf passes: the residual above
+    /// 3 λf, band-passed, over the evaluated nodes ([`form`]); `None` where
+    /// the check is skipped (a nominal or CAD reference, a fit whose spans
+    /// are at most λf).
+    pub form_leak_mm: Option<f64>,
     /// Smooth (long-wave) part per measured node; `None` where not interior.
     pub smooth: Vec<Option<f64>>,
     /// Nodes the areal parameters use (interior and beyond the margin).
@@ -388,6 +395,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let dist = mesh.boundary_distance();
     let median_spacing_mm = median_spacing(&mesh);
     let regions = evaluated_regions(&interior, &dist, filter);
+    let form_check = form_check_applies(scan, &fit, filter.waviness_max());
     timings.mesh = ms(t0);
 
     // The fit's transmission needs only the fit and the regions, so it runs
@@ -415,6 +423,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
                 regions: &regions,
                 median_spacing_mm,
                 settings,
+                form_check,
             };
             stage.run(&fit, &mut timings)
         },
@@ -433,6 +442,7 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     }
     for f in &mut filtered.filters {
         f.waviness_kept_mm = transmission.kept_mm;
+        f.warnings.extend(form_warning(f));
     }
     let transmission = transmission.per_cutoff;
     Ok(Processed {
@@ -481,6 +491,8 @@ struct FilterStage<'a> {
     regions: &'a [Vec<bool>],
     median_spacing_mm: f64,
     settings: &'a ProcessSettings,
+    /// Whether the form left in the band is estimated ([`form`]).
+    form_check: bool,
 }
 
 /// What [`FilterStage::run`] hands back to [`Processed`].
@@ -524,13 +536,21 @@ impl FilterStage<'_> {
             factor_nnz: 0,
             degenerate_triangles: ops.degenerate_triangles,
         };
-        if let Some(mut d) = diffuse_residual(&ops, &residual, filter, correction)? {
+        let extra = match self.form_check {
+            true => form_times(filter),
+            false => Vec::new(),
+        };
+        if let Some(mut d) = diffuse_residual(&ops, &residual, filter, correction, &extra)? {
             timings.factorisation = d.factor_ms;
             timings.solves = d.solve_ms;
             timings.polynomial = d.matvec_ms;
             out.factorizations = d.factorizations;
             out.factor_nnz = d.factor_nnz;
-            // The S-filter's time is the last one diffused.
+            // The form check's times are the last ones diffused.
+            let kept = d.values.len().saturating_sub(extra.len());
+            let form = d.values.split_off(kept);
+            d.reports.truncate(kept);
+            // The S-filter's time is the last one before them.
             if filter.s_filter_mm.is_some() {
                 out.s_filtered = d.values.pop();
                 out.s_filter_report = d.reports.pop();
@@ -541,6 +561,7 @@ impl FilterStage<'_> {
             let evaluation = Evaluation {
                 residual: out.s_filtered.as_deref().unwrap_or(&residual),
                 long: &long,
+                form: &form,
                 waviness_max_mm: filter.waviness_max().unwrap_or(f64::INFINITY),
                 s_filter_mm: filter.s_filter_mm,
                 interior: self.interior,
@@ -554,8 +575,9 @@ impl FilterStage<'_> {
                 parameters: &self.settings.parameters,
             };
             let cutoffs = filter.cutoffs_mm.iter().zip(self.regions);
-            for ((&cutoff, region), (plain, report)) in
-                cutoffs.zip(d.values.into_iter().zip(&d.reports))
+            for (index, ((&cutoff, region), (plain, report))) in cutoffs
+                .zip(d.values.into_iter().zip(&d.reports))
+                .enumerate()
             {
                 let t0 = Instant::now();
                 let (smooth, robust) = match filter.robust {
@@ -573,7 +595,7 @@ impl FilterStage<'_> {
                 };
                 timings.robust += ms(t0);
                 let t0 = Instant::now();
-                let mut outcome = evaluation.outcome(cutoff, region, &smooth, report);
+                let mut outcome = evaluation.outcome(index, cutoff, region, &smooth, report);
                 timings.parameters += ms(t0);
                 outcome.robust = robust;
                 out.filters.push(outcome);

@@ -20,7 +20,7 @@
 mod common;
 
 use common::{csv_rows, process_in};
-use freeformd::pipeline::{process, FilterSettings, ProcessSettings, Processed};
+use freeformd::pipeline::{process, FilterSettings, ProcessSettings, Processed, WarningKind};
 use freeformd::scan::Scan;
 use std::f64::consts::PI;
 
@@ -28,6 +28,8 @@ const CUTOFF: f64 = 0.8;
 /// The default λf: 5 × the longest cut-off.
 const TOP: f64 = 4.0;
 const KEPT: &str = "keeps 97 % only up to";
+/// The form check's warning ([`freeformd::pipeline::WarningKind::FormInWavinessBand`]).
+const FORM: &str = "leaves form in the waviness band";
 
 /// How the developed lattice (s across, y along) sits in space.
 #[derive(Clone, Copy, Debug)]
@@ -36,6 +38,35 @@ enum Shape {
     Plane,
     /// A cylinder of this radius (mm) about y, curved across.
     Cylinder(f64),
+    /// `z = A cos(2π x / L)` across (A, L in mm), crest in the middle: a
+    /// curved form no quadratic follows, with L a bit longer than the
+    /// patch. The developed s is its arc length ([`cosine_x`]).
+    Cosine(f64, f64),
+}
+
+/// The x at arc length `s` from the crest of `z = a cos(2π x / l)`:
+/// Newton on the arc length, itself by Simpson's rule (256 intervals; the
+/// integrand is smooth, so far below 1e-12 mm).
+fn cosine_x(a: f64, l: f64, s: f64) -> f64 {
+    let k = 2.0 * PI / l;
+    let speed = |x: f64| (1.0 + (a * k * (k * x).sin()).powi(2)).sqrt();
+    let arc = |x: f64| {
+        let n = 256;
+        let h = x / n as f64;
+        let inner: f64 = (1..n)
+            .map(|i| speed(i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 })
+            .sum();
+        h / 3.0 * (speed(0.0) + inner + speed(x))
+    };
+    let mut x = s;
+    for _ in 0..50 {
+        let step = (arc(x) - s) / speed(x);
+        x -= step;
+        if step.abs() < 1e-13 {
+            break;
+        }
+    }
+    x
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -80,6 +111,15 @@ impl Patch {
                 let theta = (s - self.lx / 2.0) / r;
                 let n = [theta.sin(), 0.0, theta.cos()];
                 ([r * n[0], y, r * n[2] - r + 3.0], n)
+            }
+            Shape::Cosine(a, l) => {
+                let (x, k) = (cosine_x(a, l, s - self.lx / 2.0), 2.0 * PI / l);
+                let slope = -a * k * (k * x).sin();
+                let norm = (1.0 + slope * slope).sqrt();
+                (
+                    [x, y, 3.0 + a * (k * x).cos()],
+                    [-slope / norm, 0.0, 1.0 / norm],
+                )
             }
         }
     }
@@ -216,6 +256,9 @@ struct Outcome {
     wavy_sq_um: f64,
     kept_mm: Option<f64>,
     warning: Option<String>,
+    /// The form check's estimate (µm) and warning.
+    leak_um: Option<f64>,
+    form_warning: Option<String>,
     fit: String,
 }
 
@@ -281,6 +324,12 @@ fn run(p: &Patch) -> (Outcome, Processed) {
             .iter()
             .find(|w| w.message.contains(KEPT))
             .map(|w| w.message.clone()),
+        leak_um: f.form_leak_mm.map(|l| l * 1e3),
+        form_warning: f
+            .warnings
+            .iter()
+            .find(|w| w.kind == WarningKind::FormInWavinessBand)
+            .map(|w| w.message.clone()),
         fit: match &processed.fit.surface {
             Some(s) => format!(
                 "{:?} degree ({}, {}), {} x {}",
@@ -294,7 +343,7 @@ fn run(p: &Patch) -> (Outcome, Processed) {
         },
     };
     eprintln!(
-        "{:?} {} x {} mm: {}: roughness Sq {:+.3} %, waviness Sq {:.4} µm ({:+.2} % of {:.4}), kept {:?}",
+        "{:?} {} x {} mm: {}: roughness Sq {:+.3} %, waviness Sq {:.4} µm ({:+.2} % of {:.4}), kept {:?}, form leak {:?} µm, form warning {}",
         p.shape,
         p.lx,
         p.ly,
@@ -303,23 +352,35 @@ fn run(p: &Patch) -> (Outcome, Processed) {
         outcome.wavy_sq_um,
         outcome.wavy * 100.0,
         expected_w * 1e3,
-        outcome.kept_mm
+        outcome.kept_mm,
+        outcome.leak_um,
+        outcome.form_warning.is_some()
     );
+    if let Some(w) = &outcome.form_warning {
+        assert!(w.contains(FORM) && w.contains("CAD reference"), "{w}");
+    }
     (outcome, processed)
 }
 
-/// Within 3 % of the band, or warned with the wavelength the fit keeps.
+/// Within 3 % of the band, or warned: with the wavelength the fit keeps,
+/// or of the form it leaves. Within 3 % the form check stays quiet (no
+/// false alarm where the band is met).
 fn met_or_warned(what: &str, o: &Outcome) {
     assert!(o.rough.abs() < 0.01, "{what}: roughness {}", o.rough);
-    if o.wavy.abs() >= 0.03 {
-        let (Some(w), Some(kept)) = (&o.warning, o.kept_mm) else {
-            panic!(
-                "{what}: waviness {:+.2} % of its band and no warning",
-                o.wavy * 100.0
-            );
-        };
-        assert!(kept < TOP && w.contains(KEPT), "{what}: {w}");
+    if o.wavy.abs() < 0.03 {
+        assert!(o.form_warning.is_none(), "{what}: the band is met: {o:?}");
+        return;
     }
+    if o.form_warning.is_some() {
+        return;
+    }
+    let (Some(w), Some(kept)) = (&o.warning, o.kept_mm) else {
+        panic!(
+            "{what}: waviness {:+.2} % of its band and no warning",
+            o.wavy * 100.0
+        );
+    };
+    assert!(kept < TOP && w.contains(KEPT), "{what}: {w}");
 }
 
 #[test]
@@ -334,6 +395,7 @@ fn default_settings_on_a_12_mm_plane_meet_1_percent_roughness_and_3_percent_of_t
     assert!(o.rough.abs() < 0.01, "roughness {}", o.rough);
     assert!(o.wavy.abs() < 0.03, "waviness {}", o.wavy);
     assert!(o.warning.is_none() && o.kept_mm.is_none(), "{o:?}");
+    assert!(o.form_warning.is_none(), "{o:?}");
     let r = processed.filters[0].remainder.unwrap();
     assert!(r.sq >= 0.0 && r.max >= r.sq, "{r:?}");
 }
@@ -454,5 +516,140 @@ fn waviness_max_sets_the_band_top_and_one_not_above_the_cutoff_is_refused_with_a
     assert!(
         text.contains("the waviness band's top λf 0.8 mm is not longer than the cut-off 0.8 mm"),
         "{text}"
+    );
+}
+
+#[test]
+fn a_curved_non_quadratic_patch_meets_the_band_or_warns_of_the_form_the_fit_leaves() {
+    // 19.5 mm across a cosine of 21 mm (and 10.5 mm of one of 12 mm): the
+    // quadratic (at 1 µm, the plane) leaves the form's quartic and higher
+    // terms, which the band passes in part. On 19.5 mm the fit keeps λf, so
+    // main warned of nothing there (+12.7 % at A = 0.03 mm, +99 % at 0.1).
+    // Above A 0.1 mm the form's curvature reaches the roughness too.
+    let outcomes: Vec<(f64, Outcome)> = [
+        (0.1, 19.5),
+        (0.03, 19.5),
+        (0.01, 19.5),
+        (0.003, 19.5),
+        (0.03, 10.5),
+        (0.01, 10.5),
+        (0.001, 10.5),
+    ]
+    .into_iter()
+    .map(|(a, l)| {
+        let p = Patch {
+            lx: l,
+            ly: 10.5,
+            h: 0.05,
+            shape: Shape::Cosine(a, l + 1.5),
+        };
+        (a, run(&p).0)
+    })
+    .collect();
+    for (a, o) in &outcomes {
+        let what = format!("cosine A {a} mm");
+        assert!(o.rough.abs() < 0.01, "{what}: roughness {}", o.rough);
+        // Where the fit keeps λf (main was silent there) a waviness 3 % off
+        // has the form warning; where it does not, the λf warning is there
+        // too (and says the form left can raise the waviness as well).
+        let explained = match o.kept_mm {
+            None => o.form_warning.is_some(),
+            Some(_) => o.warning.is_some(),
+        };
+        assert!(
+            o.wavy.abs() < 0.03 || explained,
+            "{what}: waviness {:+.2} % of its band and not warned why",
+            o.wavy * 100.0
+        );
+        assert!(
+            o.wavy.abs() >= 0.03 || o.form_warning.is_none(),
+            "{what}: {o:?}"
+        );
+    }
+    assert!(
+        outcomes
+            .iter()
+            .any(|(_, o)| o.kept_mm.is_none() && o.wavy > 0.03 && o.form_warning.is_some()),
+        "no case where the fit keeps λf and still leaves the band 3 % off"
+    );
+}
+
+/// The sim's knee as the demo scans it (20 × 12 mm at 0.08 mm, no
+/// jitter), 1 µm random texture and 3 µm of 5 mm waviness.
+fn condyle() -> freeformd::sim::Generated {
+    use freeformd::sim::{generate, ScanSpec, Surface, Texture};
+    generate(&ScanSpec {
+        surface: Surface::Knee,
+        nu: 250,
+        nv: 150,
+        spacing: 0.08,
+        jitter: 0.0,
+        texture: Texture {
+            sine: Some((0.003, 5.0)),
+            random: Some((0.001, 0.1)),
+        },
+        seed: 1,
+    })
+}
+
+#[test]
+fn the_demo_s_condyle_with_auto_and_a_6_mm_band_warns_of_the_form_the_fit_leaves() {
+    let (nu, nv, h, top) = (250, 150, 0.08, 6.0);
+    let g = condyle();
+    let texture: Vec<f64> = g.truth.iter().map(|t| t.unwrap().texture).collect();
+    // The band's truth, approximately: the convolution on the lattice at
+    // the grid spacing (the knee's slopes, up to 0.75 along x, stretch the
+    // arc length by up to 25 % at its edge, so a few % at most).
+    let band: Vec<f64> = gaussian(&texture, nu, nv, h, CUTOFF)
+        .iter()
+        .zip(gaussian(&texture, nu, nv, h, top))
+        .map(|(a, b)| a - b)
+        .collect();
+    let mut settings = default_settings();
+    settings.filter.waviness_max_mm = Some(top);
+    let processed = process(&g.scan, &settings).unwrap();
+    let f = &processed.filters[0];
+    let truth = weighted_sq(&band, &processed.vertex_area, &f.evaluated);
+    let measured = f.waviness.as_ref().unwrap().Sq;
+    let warning = f
+        .warnings
+        .iter()
+        .find(|w| w.kind == WarningKind::FormInWavinessBand);
+    eprintln!(
+        "condyle, auto, λf {top}: {:?}, waviness Sq {:.4} µm against the band's {:.4} ({:+.1} %), \
+         form leak {:?} µm, warned {}",
+        processed.fit.kind,
+        measured * 1e3,
+        truth * 1e3,
+        (measured / truth - 1.0) * 100.0,
+        f.form_leak_mm.map(|l| l * 1e3),
+        warning.is_some()
+    );
+    // Far beyond 3 % (and beyond the truth's approximation): main gave it
+    // silently; now result.json warns.
+    assert!(measured / truth - 1.0 > 0.5, "{measured} {truth}");
+    let w = warning.expect("the form warning on the condyle");
+    assert!(
+        w.message.contains("CAD reference") && !w.invalidates_filter,
+        "{w:?}"
+    );
+    // The same through `freeformd process`: the filter's sentence and the
+    // verdict's typed warning in result.json.
+    let points: Vec<(usize, usize, [f64; 3])> = g.scan.iter_measured().collect();
+    let config =
+        "[filter]\ncutoffs_mm = [0.8]\nwaviness_max_mm = 6.0\n\n[plots]\nenabled = false\n";
+    let (_, r) = process_in("waviness-band-condyle", &csv_rows(&points), config);
+    let sentences = r["filters"][0]["warnings"].as_array().unwrap();
+    assert!(
+        sentences.iter().any(|s| s.as_str().unwrap().contains(FORM)),
+        "{sentences:?}"
+    );
+    assert!(r["filters"][0]["form_leak_mm"].as_f64().unwrap() > 0.03 * measured);
+    let typed = r["verdict"]["warnings"].as_array().unwrap();
+    assert!(
+        typed.iter().any(|w| w["kind"] == "form_in_waviness_band"
+            && w["cutoff_mm"] == 0.8
+            && w["invalidates_filter"] == false),
+        "{typed:?}"
     );
 }

@@ -100,6 +100,17 @@ pub(super) fn check_scan(scan: &Scan, cutoffs_mm: &[f64]) -> Result<(), ProcessE
 /// one lattice line (gaps bridged), over both lattice directions, and which
 /// direction it is.
 pub fn scan_extent(scan: &Scan) -> (f64, char) {
+    let (along_i, along_j) = scan_extents(scan);
+    if along_i >= along_j {
+        (along_i, 'i')
+    } else {
+        (along_j, 'j')
+    }
+}
+
+/// The longest polyline through the measured points of one lattice line
+/// along i, and along j (gaps bridged).
+pub(super) fn scan_extents(scan: &Scan) -> (f64, f64) {
     let line_length = |n: usize, get: &dyn Fn(usize) -> Option<[f64; 3]>| {
         let mut length = 0.0;
         let mut last: Option<[f64; 3]> = None;
@@ -120,11 +131,7 @@ pub fn scan_extent(scan: &Scan) -> (f64, char) {
     let along_j = (0..scan.nu)
         .map(|i| line_length(scan.nv, &|j| scan.get(i, j)))
         .fold(0.0, f64::max);
-    if along_i >= along_j {
-        (along_i, 'i')
-    } else {
-        (along_j, 'j')
-    }
+    (along_i, along_j)
 }
 
 /// `x` with four significant digits, trailing zeros dropped.

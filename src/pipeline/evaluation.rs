@@ -22,12 +22,14 @@ pub(super) fn triangles(mesh: &LatticeMesh) -> Vec<[u32; 3]> {
 
 /// The residual diffused to the time of every cut-off, then λf's (the top
 /// of the waviness band, one more time of the same solve), then λs's if
-/// there is an S-filter (`None` without cut-offs).
+/// there is an S-filter, then the `extra` times (the form check's; `None`
+/// without cut-offs).
 pub(super) fn diffuse_residual(
     ops: &Operators,
     residual: &[f64],
     filter: &FilterSettings,
     correction: f64,
+    extra: &[f64],
 ) -> Result<Option<Diffused>, ProcessError> {
     let times: Vec<f64> = filter
         .cutoffs_mm
@@ -36,6 +38,7 @@ pub(super) fn diffuse_residual(
         .chain(filter.waviness_max())
         .chain(filter.s_filter_mm)
         .map(time_for_cutoff)
+        .chain(extra.iter().copied())
         .collect();
     if filter.cutoffs_mm.is_empty() {
         return Ok(None);
@@ -52,6 +55,9 @@ pub(super) struct Evaluation<'a> {
     pub(super) residual: &'a [f64],
     /// The residual diffused to λf: what the waviness band stops at.
     pub(super) long: &'a [f64],
+    /// The form check's diffusions ([`super::form`]): per cut-off
+    /// `D(t_c + T) r`, then `D(t_f + T) r` (empty: the check is skipped).
+    pub(super) form: &'a [Vec<f64>],
     pub(super) waviness_max_mm: f64,
     pub(super) s_filter_mm: Option<f64>,
     pub(super) interior: &'a [bool],
@@ -64,10 +70,12 @@ pub(super) struct Evaluation<'a> {
 
 impl Evaluation<'_> {
     /// Roughness and waviness (the band λc … λf: the smooth part less the
-    /// smooth part at λf) of one cut-off from its smooth part, and the
-    /// long-wave remainder above λf on the same nodes.
+    /// smooth part at λf) of one cut-off (the `index`-th) from its smooth
+    /// part, the long-wave remainder above λf and the form's leak into the
+    /// band on the same nodes.
     pub(super) fn outcome(
         &self,
+        index: usize,
         cutoff: f64,
         region: &[bool],
         smooth_all: &[f64],
@@ -109,6 +117,7 @@ impl Evaluation<'_> {
             waviness_band_mm: [cutoff, self.waviness_max_mm],
             remainder: remainder(self.long, self.mass, region),
             waviness_kept_mm: None,
+            form_leak_mm: self.form_leak(index, region, &band),
             evaluated: region.to_vec(),
             smooth: smooth_all
                 .iter()
@@ -119,6 +128,15 @@ impl Evaluation<'_> {
             waviness,
             warnings: self.warnings(cutoff, margin_mm, evaluated_points),
         }
+    }
+
+    /// The form's leak into the waviness `band` over the region, along the
+    /// template `D(t_c + T) r − D(t_f + T) r` ([`super::form`]); `None`
+    /// where the check is skipped.
+    fn form_leak(&self, index: usize, region: &[bool], band: &[f64]) -> Option<f64> {
+        let (at_cutoff, at_top) = (self.form.get(index)?, self.form.last()?);
+        let template: Vec<f64> = at_cutoff.iter().zip(at_top).map(|(a, b)| a - b).collect();
+        super::form::form_leak(band, &template, self.mass, region)
     }
 
     pub(super) fn warnings(

@@ -337,8 +337,9 @@ fn kept_hint(nominal: bool, explicit: bool) -> &'static str {
              the patch allows, a CAD reference (--cad, [reference] surface = \"cad\") everywhere"
         }
         (false, false) => {
-            "the patch is too small for the form and λf together; a CAD reference (--cad, \
-             [reference] surface = \"cad\") removes the limit"
+            "the patch is too small for the form and λf together, and the form the fit leaves \
+             can raise them as well; a CAD reference (--cad, [reference] surface = \"cad\") \
+             removes the limit"
         }
     }
 }

@@ -41,6 +41,10 @@ pub enum WarningKind {
     /// the top of the waviness band (`pipeline::WAVINESS_KEPT_WARNING`):
     /// the warning names the longest wavelength it keeps to 97 %.
     WavinessBandNotKept,
+    /// The reference surface leaves form the band λc … λf passes: the part
+    /// of the residual above 3 λf, band-passed, can move the waviness Sq by
+    /// more than 3 % (`pipeline::FORM_LEAK_WARNING`).
+    FormInWavinessBand,
     /// The fit's transmission could not be computed.
     TransmissionUnknown,
     /// Parameter correction or the rigid alignment stopped unconverged.
@@ -64,6 +68,7 @@ impl WarningKind {
             WarningKind::NoEvaluatedNodes => "no_evaluated_nodes",
             WarningKind::FitRemovesCutoff => "fit_removes_cutoff",
             WarningKind::WavinessBandNotKept => "waviness_band_not_kept",
+            WarningKind::FormInWavinessBand => "form_in_waviness_band",
             WarningKind::TransmissionUnknown => "transmission_unknown",
             WarningKind::FitNotConverged => "fit_not_converged",
             WarningKind::DegenerateTriangles => "degenerate_triangles",
@@ -77,7 +82,10 @@ impl WarningKind {
     /// (`[tolerance] on_warning` unset) such a warning makes the checks of
     /// its cut-off NOT_EVALUATED. Only [`WarningKind::FilterUnresolved`] is
     /// of that kind: the coarse filter and the fit's warnings leave numbers
-    /// that are biased but still what the filter computes.
+    /// that are biased but still what the filter computes. Form in the
+    /// waviness band biases the waviness only, not the roughness of its
+    /// cut-off, so it does not either (`on_warning = "not_evaluated"` makes
+    /// it count).
     pub fn invalidates_filter(self) -> bool {
         match self {
             WarningKind::FilterUnresolved => true,
@@ -85,6 +93,7 @@ impl WarningKind {
             | WarningKind::NoEvaluatedNodes
             | WarningKind::FitRemovesCutoff
             | WarningKind::WavinessBandNotKept
+            | WarningKind::FormInWavinessBand
             | WarningKind::TransmissionUnknown
             | WarningKind::FitNotConverged
             | WarningKind::DegenerateTriangles
@@ -235,6 +244,8 @@ mod tests {
             WarningKind::FilterCoarse,
             WarningKind::NoEvaluatedNodes,
             WarningKind::FitRemovesCutoff,
+            WarningKind::WavinessBandNotKept,
+            WarningKind::FormInWavinessBand,
             WarningKind::TransmissionUnknown,
             WarningKind::FitNotConverged,
             WarningKind::DegenerateTriangles,

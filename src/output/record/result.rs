@@ -334,6 +334,11 @@ pub struct FilterRecord {
     /// is shorter than λf: the band is not whole (absent: it is).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub waviness_kept_mm: Option<f64>,
+    /// The Sq (mm) of the form the reference left that the band passes:
+    /// the residual above 3 λf, band-passed (absent: the check was skipped,
+    /// for a nominal or CAD reference or a fit whose spans are at most λf).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub form_leak_mm: Option<f64>,
     pub roughness: Option<ArealParameters>,
     pub waviness: Option<ArealParameters>,
     /// What lies above λf on the same nodes: the long-wave remainder, not
@@ -594,6 +599,7 @@ fn filter_records(p: &Processed, laplacian: MassKind) -> Vec<FilterRecord> {
             evaluated_points: f.evaluated_points,
             waviness_band_mm: Some(f.waviness_band_mm),
             waviness_kept_mm: f.waviness_kept_mm,
+            form_leak_mm: f.form_leak_mm.and_then(finite),
             roughness: f.roughness.clone(),
             waviness: f.waviness.clone(),
             remainder: f.remainder.map(|r| RemainderRecord {

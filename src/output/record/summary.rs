@@ -288,6 +288,7 @@ pub(crate) mod tests {
                 evaluated_points: 3,
                 waviness_band_mm: Some([0.8, 4.0]),
                 waviness_kept_mm: None,
+                form_leak_mm: None,
                 remainder: None,
                 roughness: Some(ArealParameters {
                     Sa: 0.0001,
