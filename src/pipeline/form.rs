@@ -17,7 +17,9 @@
 //! the measured waviness `w` along it, `⟨w, E⟩ / ‖E‖` (area-weighted, about
 //! the means, over the evaluated nodes), less what `E`'s own share of the
 //! band (at most `2^(−9)` of anything at or below λf) can put there. The
-//! waviness the band's truth would give is then `√(Sq² − leak²)`.
+//! waviness the band's truth would give is then `√(Sq² − leak²)`. What lies
+//! between λf and about 2 λf is not called form: it may as well be
+//! waviness above the band, whose band-pass the truth holds too.
 
 use super::*;
 
@@ -27,6 +29,11 @@ pub(crate) const FORM_WAVELENGTHS: f64 = 3.0;
 /// Above this share of the waviness band's Sq the leak of the form can move
 /// the waviness parameters by more than the 3 %.
 pub(crate) const FORM_LEAK_WARNING: f64 = 0.03;
+
+/// The least mean transmission through `D(3 λf)`, `‖E‖ / leak`, of what
+/// the template holds for it to be called form: a single wavelength λ gives
+/// `2^(−(3 λf / λ)²)`, so 1/4 is λ = 3 λf / √2 ≈ 2.1 λf.
+pub(crate) const FORM_MIN_TRANSMISSION: f64 = 0.25;
 
 /// A leak below this (mm) is rounding, whatever the waviness (a field of
 /// zeros has both zero).
@@ -73,7 +80,9 @@ pub(super) fn form_times(filter: &FilterSettings) -> Vec<f64> {
 /// The leak (mm) of the form into the measured waviness `band` over the
 /// region: its component along the template `e` ([`form_times`]' band-pass),
 /// less the most the template's own share of the band can contribute
-/// (twice the bound, for the region's edges); `None`: no evaluated node.
+/// (twice the bound, for the region's edges); 0 when the template holds
+/// mostly wavelengths below about 2 λf ([`FORM_MIN_TRANSMISSION`]); `None`:
+/// no evaluated node.
 pub(super) fn form_leak(band: &[f64], e: &[f64], mass: &[f64], region: &[bool]) -> Option<f64> {
     let nodes = || {
         band.iter()
@@ -103,9 +112,14 @@ pub(super) fn form_leak(band: &[f64], e: &[f64], mass: &[f64], region: &[bool]) 
     if !(ee > 0.0) {
         return Some(0.0);
     }
-    let norm_e = ee.sqrt();
+    let (norm_e, along) = (ee.sqrt(), we / ee.sqrt());
+    // Mostly between λf and about 2 λf: waviness above the band as well as
+    // form, and the band's truth holds its band-pass too.
+    if !(norm_e >= FORM_MIN_TRANSMISSION * along) {
+        return Some(0.0);
+    }
     let own_share = 2.0 * 2f64.powf(-FORM_WAVELENGTHS * FORM_WAVELENGTHS) * ww / norm_e;
-    Some((we / norm_e - own_share).max(0.0))
+    Some((along - own_share).max(0.0))
 }
 
 /// The warning of a cut-off whose form leak moves its waviness Sq by more
