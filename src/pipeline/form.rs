@@ -134,8 +134,11 @@ pub(super) fn form_warning(f: &FilterOutcome) -> Option<Warning> {
         return None;
     }
     let moved = match rest > 0.0 {
-        true => format!("{:.0} %", (waviness / rest - 1.0) * 100.0),
-        false => "all of it".to_string(),
+        true => format!(
+            "raises it by {:.0} % or more",
+            (waviness / rest - 1.0) * 100.0
+        ),
+        false => "is all of it".to_string(),
     };
     let [cutoff, top] = f.waviness_band_mm;
     let four = super::checks::four_digits;
@@ -143,13 +146,13 @@ pub(super) fn form_warning(f: &FilterOutcome) -> Option<Warning> {
         WarningKind::FormInWavinessBand,
         Some(f.cutoff_mm),
         format!(
-            "the reference surface leaves form in the waviness band: the form above {} mm (3 \
-             λf) puts Sq {} µm into the band {cutoff}–{top} mm, whose waviness Sq {} µm it \
-             raises by about {moved} (the fit cannot follow the part's form on this patch and \
-             keep λf); a CAD reference (--cad, [reference] surface = \"cad\") removes the form, \
-             more control points ([fit] control_points) follow it at the cost of λf, a shorter \
-             waviness_max_mm narrows the band",
-            four(FORM_WAVELENGTHS * top),
+            "the reference surface leaves form in the waviness band: the form it leaves (longer \
+             than about {} mm, 2 λf) puts Sq {} µm into the band {cutoff}–{top} mm, whose \
+             waviness Sq of {} µm it {moved} (the fit cannot follow the part's form on this \
+             patch and keep λf); a CAD reference (--cad, [reference] surface = \"cad\") removes \
+             the form, more control points ([fit] control_points) follow it at the cost of λf, \
+             a shorter waviness_max_mm narrows the band",
+            four(2.0 * top),
             four(leak * 1e3),
             four(waviness * 1e3),
         ),
