@@ -158,3 +158,54 @@ pub(super) fn form_warning(f: &FilterOutcome) -> Option<Warning> {
         ),
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two fields orthogonal and of zero mean under the weights `mass`
+    /// over all nodes: `e` a cosine, `g` the next one.
+    fn fields(n: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let x = |k: usize| (k as f64 + 0.5) / n as f64;
+        let e = (0..n)
+            .map(|k| (std::f64::consts::PI * x(k)).cos())
+            .collect();
+        let g = (0..n)
+            .map(|k| (2.0 * std::f64::consts::PI * x(k)).cos())
+            .collect();
+        (e, g, vec![1.0; n])
+    }
+
+    #[test]
+    fn the_leak_is_the_waviness_component_along_the_template_less_its_own_share() {
+        let (e, g, mass) = (fields(64).0, fields(64).1, fields(64).2);
+        let region = vec![true; 64];
+        let (a, b, scale) = (0.3, 2.0, 0.5);
+        let w: Vec<f64> = e.iter().zip(&g).map(|(e, g)| a * e + b * g).collect();
+        let template: Vec<f64> = e.iter().map(|e| scale * e).collect();
+        // ‖e‖ = 1/√2 over the midpoints, so the component along it is a/√2
+        // whatever the template's scale; ‖w‖² = (a² + b²)/2.
+        let norm_e = scale / 2f64.sqrt();
+        let own = 2.0 * 2f64.powi(-9) * (a * a + b * b) / 2.0 / norm_e;
+        let leak = form_leak(&w, &template, &mass, &region).unwrap();
+        assert!((leak - (a / 2f64.sqrt() - own)).abs() < 1e-12, "{leak}");
+        // A waviness orthogonal to the template leaks nothing.
+        assert_eq!(form_leak(&g, &template, &mass, &region), Some(0.0));
+        // No evaluated node: no leak at all; no template: none either.
+        assert_eq!(form_leak(&w, &template, &mass, &[false; 64]), None);
+        assert_eq!(form_leak(&w, &[0.0; 64], &mass, &region), Some(0.0));
+    }
+
+    #[test]
+    fn a_template_passing_less_than_a_quarter_of_what_it_holds_is_not_called_form() {
+        let (e, _, mass) = fields(64);
+        let region = vec![true; 64];
+        // The waviness along the template is 1/√2; the template's norm is
+        // its scale / √2, so r = scale.
+        for (scale, form) in [(0.26, true), (0.24, false)] {
+            let template: Vec<f64> = e.iter().map(|e| scale * e).collect();
+            let leak = form_leak(&e, &template, &mass, &region).unwrap();
+            assert_eq!(leak > 0.0, form, "r = {scale}: {leak}");
+        }
+    }
+}
