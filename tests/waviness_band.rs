@@ -605,9 +605,16 @@ fn the_demo_s_condyle_with_auto_and_a_6_mm_band_warns_of_the_form_the_fit_leaves
         .zip(gaussian(&texture, nu, nv, h, top))
         .map(|(a, b)| a - b)
         .collect();
+    // The demo's cut-offs: the λf test runs on the 2.5 mm cut-off's nodes,
+    // where the quadratic keeps λf, so main warned of nothing here.
     let mut settings = default_settings();
+    settings.filter.cutoffs_mm = vec![CUTOFF, 2.5];
     settings.filter.waviness_max_mm = Some(top);
     let processed = process(&g.scan, &settings).unwrap();
+    assert!(processed
+        .filters
+        .iter()
+        .all(|f| f.waviness_kept_mm.is_none()));
     let f = &processed.filters[0];
     let truth = weighted_sq(&band, &processed.vertex_area, &f.evaluated);
     let measured = f.waviness.as_ref().unwrap().Sq;
@@ -633,11 +640,15 @@ fn the_demo_s_condyle_with_auto_and_a_6_mm_band_warns_of_the_form_the_fit_leaves
         w.message.contains("CAD reference") && !w.invalidates_filter,
         "{w:?}"
     );
+    assert!(processed.filters[1]
+        .warnings
+        .iter()
+        .any(|w| w.kind == WarningKind::FormInWavinessBand));
     // The same through `freeformd process`: the filter's sentence and the
     // verdict's typed warning in result.json.
     let points: Vec<(usize, usize, [f64; 3])> = g.scan.iter_measured().collect();
     let config =
-        "[filter]\ncutoffs_mm = [0.8]\nwaviness_max_mm = 6.0\n\n[plots]\nenabled = false\n";
+        "[filter]\ncutoffs_mm = [0.8, 2.5]\nwaviness_max_mm = 6.0\n\n[plots]\nenabled = false\n";
     let (_, r) = process_in("waviness-band-condyle", &csv_rows(&points), config);
     let sentences = r["filters"][0]["warnings"].as_array().unwrap();
     assert!(

@@ -133,28 +133,28 @@ pub(super) fn form_warning(f: &FilterOutcome) -> Option<Warning> {
     if !(leak > FORM_LEAK_FLOOR_MM && waviness > (1.0 + FORM_LEAK_WARNING) * rest) {
         return None;
     }
-    let moved = match rest > 0.0 {
-        true => format!(
-            "raises it by {:.0} % or more",
-            (waviness / rest - 1.0) * 100.0
-        ),
-        false => "is all of it".to_string(),
-    };
     let [cutoff, top] = f.waviness_band_mm;
     let four = super::checks::four_digits;
+    let sq = four(waviness * 1e3);
+    let moved = match rest > 0.0 {
+        true => format!(
+            "raises its waviness Sq of {sq} µm by {:.0} % or more",
+            (waviness / rest - 1.0) * 100.0
+        ),
+        false => format!("is all of its waviness Sq of {sq} µm"),
+    };
     Some(Warning::new(
         WarningKind::FormInWavinessBand,
         Some(f.cutoff_mm),
         format!(
             "the reference surface leaves form in the waviness band: the form it leaves (longer \
-             than about {} mm, 2 λf) puts Sq {} µm into the band {cutoff}–{top} mm, whose \
-             waviness Sq of {} µm it {moved} (the fit cannot follow the part's form on this \
-             patch and keep λf); a CAD reference (--cad, [reference] surface = \"cad\") removes \
-             the form, more control points ([fit] control_points) follow it at the cost of λf, \
-             a shorter waviness_max_mm narrows the band",
+             than about {} mm, 2 λf) puts Sq {} µm into the band {cutoff}–{top} mm and {moved} \
+             (the fit cannot follow the part's form on this patch and keep λf); a CAD reference \
+             (--cad, [reference] surface = \"cad\") removes the form, more control points ([fit] \
+             control_points) follow it at the cost of λf, a shorter waviness_max_mm narrows the \
+             band",
             four(2.0 * top),
             four(leak * 1e3),
-            four(waviness * 1e3),
         ),
     ))
 }
