@@ -117,15 +117,15 @@ pub(crate) fn coarse_fits(mesh: &LatticeMesh, step: usize) -> bool {
 }
 
 /// Continues `start` (one value per fine vertex, the field diffused to
-/// the cut-off `from_mm`) to each wavelength of `to_mm` (all longer) on
-/// the lattice of every `step`-th line, and interpolates back to every fine
-/// vertex. `None` where the lattice is not complete or too small for two
-/// coarse lines each way.
+/// the cut-off `from_mm`) to each of the diffusion times `to` (mm², all
+/// longer than the cut-off's) on the lattice of every `step`-th line, and
+/// interpolates back to every fine vertex. `None` where the lattice is not
+/// complete or too small for two coarse lines each way.
 pub(crate) fn continue_coarse(
     mesh: &LatticeMesh,
     mass_kind: MassKind,
     start: &[f64],
-    (from_mm, to_mm): (f64, &[f64]),
+    (from_mm, to): (f64, &[f64]),
     step: usize,
     (tolerance, bias): (f64, bool),
 ) -> Option<Result<(Vec<Vec<f64>>, CoarseReport), DiffusionError>> {
@@ -147,7 +147,7 @@ pub(crate) fn continue_coarse(
     let ops = coarse.operators(mass_kind);
     let correction = if bias { bias_correction(&coarse) } else { 0.0 };
     let from = time_for_cutoff(from_mm);
-    let times: Vec<f64> = to_mm.iter().map(|&l| time_for_cutoff(l) - from).collect();
+    let times: Vec<f64> = to.iter().map(|&t| t - from).collect();
     let scheme = Scheme::Polynomial { tolerance };
     Some(
         diffuse_corrected(&ops, &coarse_start, &times, scheme, correction).map(|d| {
@@ -249,7 +249,7 @@ mod tests {
                 &mesh,
                 MassKind::Meyer,
                 &start,
-                (from, &[to]),
+                (from, &[time_for_cutoff(to)]),
                 step,
                 (1e-4, true),
             )

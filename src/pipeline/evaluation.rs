@@ -23,7 +23,8 @@ pub(super) fn triangles(mesh: &LatticeMesh) -> Vec<[u32; 3]> {
 
 /// The residual diffused to the time of every cut-off, then λf's (the top
 /// of the waviness band, one more time of the same solve), then λs's if
-/// there is an S-filter (`None` without cut-offs).
+/// there is an S-filter, then the `extra` times (the form check's; `None`
+/// without cut-offs).
 ///
 /// With `coarse_long` λf is left out: [`long_on_coarse_lattice`] diffuses it.
 pub(super) fn diffuse_residual(
@@ -32,6 +33,7 @@ pub(super) fn diffuse_residual(
     filter: &FilterSettings,
     correction: f64,
     coarse_long: bool,
+    extra: &[f64],
 ) -> Result<Option<Diffused>, ProcessError> {
     let long = filter.waviness_max().filter(|_| !coarse_long);
     let times: Vec<f64> = filter
@@ -41,6 +43,7 @@ pub(super) fn diffuse_residual(
         .chain(long)
         .chain(filter.s_filter_mm)
         .map(time_for_cutoff)
+        .chain(extra.iter().copied())
         .collect();
     if filter.cutoffs_mm.is_empty() {
         return Ok(None);
@@ -78,30 +81,38 @@ pub(super) fn longest_index(cutoffs_mm: &[f64]) -> usize {
 }
 
 /// λf's smooth part continued on the coarse lattice from the longest
-/// cut-off's (`plain`, one value per vertex).
+/// cut-off's (`plain`, one value per vertex), and the residual at each of
+/// the `extra` times (all longer than λf's: the form check's).
 pub(super) fn long_on_coarse_lattice(
     mesh: &LatticeMesh,
     filter: &FilterSettings,
     plain: &[f64],
     coarse: CoarseLong,
-) -> Result<Vec<f64>, ProcessError> {
+    extra: &[f64],
+) -> Result<(Vec<f64>, Vec<Vec<f64>>), ProcessError> {
     let longest = filter.cutoffs_mm.iter().copied().fold(0.0, f64::max);
     let top = filter.waviness_max().unwrap_or(longest);
+    let times: Vec<f64> = std::iter::once(time_for_cutoff(top))
+        .chain(extra.iter().copied())
+        .collect();
     let settings = (coarse.tolerance, filter.bias_correction);
-    let lengths = (longest, &[top][..]);
     let (mut values, _) = continue_coarse(
         mesh,
         filter.laplacian,
         plain,
-        lengths,
+        (longest, &times),
         coarse.step,
         settings,
     )
     .ok_or_else(|| ProcessError::Diffusion("the lattice has no coarse lattice".into()))?
     .map_err(|e| ProcessError::Diffusion(e.to_string()))?;
-    values
-        .pop()
-        .ok_or_else(|| ProcessError::Diffusion("the coarse lattice gave no value".into()))
+    if values.is_empty() {
+        return Err(ProcessError::Diffusion(
+            "the coarse lattice gave no value".into(),
+        ));
+    }
+    let rest = values.split_off(1);
+    Ok((values.remove(0), rest))
 }
 
 /// What the areal parameters of every cut-off are evaluated on.
@@ -111,6 +122,9 @@ pub(super) struct Evaluation<'a> {
     pub(super) residual: &'a [f64],
     /// The residual diffused to λf: what the waviness band stops at.
     pub(super) long: &'a [f64],
+    /// The form check's diffusions ([`super::form`]): per cut-off
+    /// `D(t_c + T) r`, then `D(t_f + T) r` (empty: the check is skipped).
+    pub(super) form: &'a [Vec<f64>],
     pub(super) waviness_max_mm: f64,
     pub(super) s_filter_mm: Option<f64>,
     pub(super) interior: &'a [bool],
@@ -123,10 +137,12 @@ pub(super) struct Evaluation<'a> {
 
 impl Evaluation<'_> {
     /// Roughness and waviness (the band λc … λf: the smooth part less the
-    /// smooth part at λf) of one cut-off from its smooth part, and the
-    /// long-wave remainder above λf on the same nodes.
+    /// smooth part at λf) of one cut-off (the `index`-th) from its smooth
+    /// part, the long-wave remainder above λf and the form's leak into the
+    /// band on the same nodes.
     pub(super) fn outcome(
         &self,
+        index: usize,
         cutoff: f64,
         region: &[bool],
         smooth_all: &[f64],
@@ -168,6 +184,7 @@ impl Evaluation<'_> {
             waviness_band_mm: [cutoff, self.waviness_max_mm],
             remainder: remainder(self.long, self.mass, region),
             waviness_kept_mm: None,
+            form_leak_mm: self.form_leak(index, region, &band),
             evaluated: region.to_vec(),
             smooth: smooth_all
                 .iter()
@@ -178,6 +195,15 @@ impl Evaluation<'_> {
             waviness,
             warnings: self.warnings(cutoff, margin_mm, evaluated_points),
         }
+    }
+
+    /// The form's leak into the waviness `band` over the region, along the
+    /// template `D(t_c + T) r − D(t_f + T) r` ([`super::form`]); `None`
+    /// where the check is skipped.
+    fn form_leak(&self, index: usize, region: &[bool], band: &[f64]) -> Option<f64> {
+        let (at_cutoff, at_top) = (self.form.get(index)?, self.form.last()?);
+        let template: Vec<f64> = at_cutoff.iter().zip(at_top).map(|(a, b)| a - b).collect();
+        super::form::form_leak(band, &template, self.mass, region)
     }
 
     pub(super) fn warnings(
