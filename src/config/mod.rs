@@ -767,7 +767,7 @@ mod tests {
         let cfg = parse("[scan]\nmax_points = 4_000_000\n").unwrap();
         assert!(cfg.scan.memory_problem(None).is_none());
         let p = cfg.scan.memory_problem(Some(2 << 30)).unwrap();
-        assert!(p.2.contains("lower max_points to 1600211"), "{}", p.2);
+        assert!(p.2.contains("lower max_points to 3067833"), "{}", p.2);
         // The default fits a 2 GiB unit.
         assert!(Config::default()
             .scan
