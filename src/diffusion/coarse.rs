@@ -47,6 +47,10 @@ pub struct CoarseReport {
     pub degree: usize,
 }
 
+/// The continued fields (one per time, one value per fine vertex) and
+/// what the continuation did.
+pub(crate) type Continued = (Vec<Vec<f64>>, CoarseReport);
+
 /// Which lattice lines carry a coarse node: every `step`-th and the last.
 fn coarse_lines(n: usize, step: usize) -> Vec<usize> {
     let mut lines: Vec<usize> = (0..n).step_by(step).collect();
@@ -128,7 +132,7 @@ pub(crate) fn continue_coarse(
     (from_mm, to): (f64, &[f64]),
     step: usize,
     (tolerance, bias): (f64, bool),
-) -> Option<Result<(Vec<Vec<f64>>, CoarseReport), DiffusionError>> {
+) -> Option<Result<Continued, DiffusionError>> {
     let (nu, nv) = (mesh.nu, mesh.nv);
     if !coarse_fits(mesh, step) {
         return None;
