@@ -38,16 +38,23 @@ fn reference_keys() -> Vec<(String, String)> {
     out
 }
 
-#[test]
-fn freeformd_toml_5_documents_every_key_of_the_reference_and_freeformd_8_the_admin_sections() {
-    let dir = std::env::temp_dir().join(format!("freeformd-man-{}", std::process::id()));
+/// A fresh temporary directory `freeformd-NAME-PID` that the hidden
+/// subcommand `generate` (generate-man, generate-completions) wrote into.
+fn generated(generate: &str, name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("freeformd-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let o = Command::new(common::bin())
-        .arg("generate-man")
+        .arg(generate)
         .arg(&dir)
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    dir
+}
+
+#[test]
+fn freeformd_toml_5_documents_every_key_of_the_reference_and_freeformd_8_the_admin_sections() {
+    let dir = generated("generate-man", "man");
     let page = std::fs::read_to_string(dir.join("freeformd.toml.5")).unwrap();
     assert!(page.starts_with(".TH FREEFORMD.TOML 5"), "{}", &page[..80]);
     let keys = reference_keys();
@@ -155,14 +162,7 @@ fn bash_offers(script: &std::path::Path, line: &[&str]) -> Vec<String> {
 /// comments), and with freeformd's default cut-offs without one.
 #[test]
 fn bash_completes_cutoff_with_the_cutoffs_of_the_config_on_the_command_line() {
-    let dir = std::env::temp_dir().join(format!("freeformd-cut-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let o = Command::new(common::bin())
-        .arg("generate-completions")
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dir = generated("generate-completions", "cut");
     let script = dir.join("bash/freeformd");
     let one = dir.join("one.toml");
     std::fs::write(
