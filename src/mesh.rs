@@ -22,6 +22,15 @@ use std::collections::BinaryHeap;
 /// No vertex at this lattice node.
 pub(crate) const NO_VERTEX: u32 = u32::MAX;
 
+/// The median of `values` (the upper one of an even count), 0 for none.
+pub(crate) fn median(mut values: Vec<f64>) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mid = values.len() / 2;
+    *values.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
 /// Triangulated lattice.
 #[derive(Clone, Debug)]
 pub struct LatticeMesh {
@@ -79,6 +88,35 @@ impl LatticeMesh {
 
     pub fn n_vertices(&self) -> usize {
         self.positions.len()
+    }
+
+    /// The lengths of the lattice-axis edges between measured neighbours:
+    /// `[along i, along j]`.
+    pub(crate) fn axis_edge_lengths(&self) -> [Vec<f64>; 2] {
+        let (nu, nv) = (self.nu, self.nv);
+        let at = |i: usize, j: usize| {
+            let v = self.v(i, j);
+            (v != NO_VERTEX).then(|| self.positions[v as usize])
+        };
+        let mut along = [
+            Vec::with_capacity(self.n_vertices()),
+            Vec::with_capacity(self.n_vertices()),
+        ];
+        for i in 0..nu {
+            for j in 0..nv {
+                let Some(a) = at(i, j) else { continue };
+                let next = [
+                    (i + 1 < nu).then(|| at(i + 1, j)),
+                    (j + 1 < nv).then(|| at(i, j + 1)),
+                ];
+                for (lengths, b) in along.iter_mut().zip(next) {
+                    if let Some(b) = b.flatten() {
+                        lengths.push(norm(sub(b, a)));
+                    }
+                }
+            }
+        }
+        along
     }
 
     fn v(&self, i: usize, j: usize) -> u32 {

@@ -30,7 +30,7 @@
 //! the fine lattice with the cut-offs, as before.
 
 use super::{bias_correction, diffuse_corrected, time_for_cutoff, DiffusionError, Scheme};
-use crate::mesh::{LatticeMesh, MassKind, NO_VERTEX};
+use crate::mesh::{median, LatticeMesh, MassKind, NO_VERTEX};
 
 /// The coarse spacing is at most λf divided by this (see the module).
 pub(crate) const COARSE_WAVELENGTHS_PER_SPACING: f64 = 200.0;
@@ -83,34 +83,7 @@ pub(crate) fn coarse_step(h: f64, from_mm: f64, to_mm: &[f64]) -> Option<usize> 
 /// The larger of the median edge lengths along u and along v (mm): the
 /// coarse spacing along the coarser direction is `step` times this.
 pub(crate) fn coarser_spacing(mesh: &LatticeMesh) -> f64 {
-    let (nu, nv) = (mesh.nu, mesh.nv);
-    let at = |i: usize, j: usize| {
-        let v = mesh.vertex_of_node[i * nv + j];
-        (v != NO_VERTEX).then(|| mesh.positions[v as usize])
-    };
-    let length = |a: [f64; 3], b: [f64; 3]| {
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
-    let median = |mut x: Vec<f64>| {
-        if x.is_empty() {
-            return 0.0;
-        }
-        let mid = x.len() / 2;
-        *x.select_nth_unstable_by(mid, f64::total_cmp).1
-    };
-    let mut along = [Vec::new(), Vec::new()];
-    for i in 0..nu {
-        for j in 0..nv {
-            let Some(a) = at(i, j) else { continue };
-            if let Some(b) = (i + 1 < nu).then(|| at(i + 1, j)).flatten() {
-                along[0].push(length(a, b));
-            }
-            if let Some(b) = (j + 1 < nv).then(|| at(i, j + 1)).flatten() {
-                along[1].push(length(a, b));
-            }
-        }
-    }
-    let [u, v] = along;
+    let [u, v] = mesh.axis_edge_lengths();
     median(u).max(median(v))
 }
 

@@ -97,12 +97,7 @@ pub fn bias_correction(mesh: &LatticeMesh) -> f64 {
             }
         }
     }
-    if areas.is_empty() {
-        return 0.0;
-    }
-    let mid = areas.len() / 2;
-    let (_, median, _) = areas.select_nth_unstable_by(mid, f64::total_cmp);
-    *median / BIAS_CORRECTION_DIVISOR
+    crate::mesh::median(areas) / BIAS_CORRECTION_DIVISOR
 }
 
 /// Time integrator.

@@ -255,32 +255,7 @@ pub(super) fn ms(t0: Instant) -> f64 {
 
 /// Median length of the lattice-axis edges between measured neighbours.
 pub(super) fn median_spacing(mesh: &LatticeMesh) -> f64 {
-    let mut lengths = Vec::with_capacity(2 * mesh.n_vertices());
-    let (nu, nv) = (mesh.nu, mesh.nv);
-    let pos = |i: usize, j: usize| {
-        let v = mesh.vertex_of_node[i * nv + j];
-        (v != crate::mesh::NO_VERTEX).then(|| mesh.positions[v as usize])
-    };
-    for i in 0..nu {
-        for j in 0..nv {
-            if let Some(a) = pos(i, j) {
-                for b in [
-                    if i + 1 < nu { pos(i + 1, j) } else { None },
-                    if j + 1 < nv { pos(i, j + 1) } else { None },
-                ]
-                .into_iter()
-                .flatten()
-                {
-                    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-                    lengths.push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
-                }
-            }
-        }
-    }
-    if lengths.is_empty() {
-        return 0.0;
-    }
-    let mid = lengths.len() / 2;
-    let (_, m, _) = lengths.select_nth_unstable_by(mid, f64::total_cmp);
-    *m
+    let [mut lengths, along_j] = mesh.axis_edge_lengths();
+    lengths.extend(along_j);
+    crate::mesh::median(lengths)
 }
