@@ -29,8 +29,8 @@ pub mod warning;
 use checks::{check_filter_settings, check_scan, scan_extents};
 pub use checks::{s_filter_problem, scan_extent, waviness_max_problem};
 use evaluation::{
-    coarse_long_step, diffuse_residual, long_on_coarse_lattice, longest_index, median_spacing,
-    mesh_of_feet, ms, triangles, Evaluation,
+    coarse_long_step, diffuse_residual, long_on_coarse_lattice, median_spacing, mesh_of_feet, ms,
+    triangles, Evaluation,
 };
 use form::{form_check_applies, form_times, form_warning};
 use reference::{fit_transmission, reference_surface};
@@ -578,8 +578,7 @@ impl FilterStage<'_> {
             let long = match coarse {
                 Some(c) => {
                     let t0 = Instant::now();
-                    let longest = longest_index(&filter.cutoffs_mm);
-                    let plain = &d.values[longest];
+                    let plain = &d.values[c.longest];
                     let (long, coarse_form) =
                         long_on_coarse_lattice(mesh, filter, plain, c, &extra)?;
                     form = coarse_form;

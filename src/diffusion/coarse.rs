@@ -37,20 +37,6 @@ pub(crate) const COARSE_WAVELENGTHS_PER_SPACING: f64 = 200.0;
 /// … and at most the cut-off it continues from divided by this.
 pub(crate) const COARSE_CUTOFF_PER_SPACING: f64 = 8.0;
 
-/// What the continuation did (for the log and the benchmarks).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CoarseReport {
-    /// Every `step`-th lattice line (and the last) carries a coarse node.
-    pub step: usize,
-    pub coarse_nodes: usize,
-    /// The polynomial's degree on the coarse lattice.
-    pub degree: usize,
-}
-
-/// The continued fields (one per time, one value per fine vertex) and
-/// what the continuation did.
-pub(crate) type Continued = (Vec<Vec<f64>>, CoarseReport);
-
 /// Which lattice lines carry a coarse node: every `step`-th and the last.
 fn coarse_lines(n: usize, step: usize) -> Vec<usize> {
     let mut lines: Vec<usize> = (0..n).step_by(step).collect();
@@ -105,7 +91,7 @@ pub(crate) fn continue_coarse(
     (from_mm, to): (f64, &[f64]),
     step: usize,
     (tolerance, bias): (f64, bool),
-) -> Option<Result<Continued, DiffusionError>> {
+) -> Option<Result<Vec<Vec<f64>>, DiffusionError>> {
     let (nu, nv) = (mesh.nu, mesh.nv);
     if !coarse_fits(mesh, step) {
         return None;
@@ -128,18 +114,10 @@ pub(crate) fn continue_coarse(
     let scheme = Scheme::Polynomial { tolerance };
     Some(
         diffuse_corrected(&ops, &coarse_start, &times, scheme, correction).map(|d| {
-            let degree = d.reports.iter().map(|r| r.steps).max().unwrap_or(0);
-            let report = CoarseReport {
-                step,
-                coarse_nodes: lu.len() * lv.len(),
-                degree,
-            };
-            let fine = d
-                .values
+            d.values
                 .iter()
                 .map(|c| interpolate(mesh, (&lu, &lv), step, c))
-                .collect();
-            (fine, report)
+                .collect()
         }),
     )
 }
@@ -213,6 +191,8 @@ mod tests {
         let (from, to) = (0.5, 5.0);
         let step = coarse_step(h, from, &[to]).unwrap();
         assert_eq!(step, 2);
+        let coarse_nodes = coarse_lines(nu, step).len() * coarse_lines(nv, step).len();
+        assert_eq!(coarse_nodes, 201 * 101);
         for (m, n) in [(1, 0), (2, 0), (3, 0), (0, 1), (1, 1), (2, 1)] {
             let (kx, ky) = (m as f64 * PI / lx, n as f64 * PI / ly);
             let lambda = 2.0 * PI / (kx * kx + ky * ky).sqrt();
@@ -222,7 +202,7 @@ mod tests {
                 .iter()
                 .map(|p| gaussian_transmission(from, lambda) * mode(p))
                 .collect();
-            let (out, report) = continue_coarse(
+            let out = continue_coarse(
                 &mesh,
                 MassKind::Meyer,
                 &start,
@@ -232,7 +212,6 @@ mod tests {
             )
             .unwrap()
             .unwrap();
-            assert_eq!(report.coarse_nodes, 201 * 101);
             let expected = gaussian_transmission(to, lambda);
             let worst = mesh
                 .positions

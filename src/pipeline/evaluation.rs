@@ -60,24 +60,32 @@ pub(super) fn coarse_long_step(mesh: &LatticeMesh, filter: &FilterSettings) -> O
     let Scheme::Auto { tolerance } = filter.scheme else {
         return None;
     };
-    let longest = filter.cutoffs_mm.iter().copied().reduce(f64::max)?;
-    let step = coarse_step(coarser_spacing(mesh), longest, &[filter.waviness_max()?])?;
-    coarse_fits(mesh, step).then_some(CoarseLong { step, tolerance })
+    let longest = longest_index(&filter.cutoffs_mm)?;
+    let (longest_mm, top_mm) = (filter.cutoffs_mm[longest], filter.waviness_max()?);
+    let step = coarse_step(coarser_spacing(mesh), longest_mm, &[top_mm])?;
+    coarse_fits(mesh, step).then_some(CoarseLong {
+        step,
+        tolerance,
+        longest,
+        longest_mm,
+        top_mm,
+    })
 }
 
-/// How λf is continued on the coarse lattice: its step and the scheme's
-/// tolerance.
+/// How λf is continued on the coarse lattice: its step, the scheme's
+/// tolerance, the longest cut-off it continues from (index and mm) and λf.
 #[derive(Clone, Copy, Debug)]
 pub(super) struct CoarseLong {
     step: usize,
     tolerance: f64,
+    pub(super) longest: usize,
+    longest_mm: f64,
+    top_mm: f64,
 }
 
-/// The index of the longest cut-off (0 when there is none).
-pub(super) fn longest_index(cutoffs_mm: &[f64]) -> usize {
-    (0..cutoffs_mm.len())
-        .max_by(|&a, &b| cutoffs_mm[a].total_cmp(&cutoffs_mm[b]))
-        .unwrap_or(0)
+/// The index of the longest cut-off (`None` when there is none).
+pub(super) fn longest_index(cutoffs_mm: &[f64]) -> Option<usize> {
+    (0..cutoffs_mm.len()).max_by(|&a, &b| cutoffs_mm[a].total_cmp(&cutoffs_mm[b]))
 }
 
 /// λf's smooth part continued on the coarse lattice from the longest
@@ -90,17 +98,15 @@ pub(super) fn long_on_coarse_lattice(
     coarse: CoarseLong,
     extra: &[f64],
 ) -> Result<(Vec<f64>, Vec<Vec<f64>>), ProcessError> {
-    let longest = filter.cutoffs_mm.iter().copied().fold(0.0, f64::max);
-    let top = filter.waviness_max().unwrap_or(longest);
-    let times: Vec<f64> = std::iter::once(time_for_cutoff(top))
+    let times: Vec<f64> = std::iter::once(time_for_cutoff(coarse.top_mm))
         .chain(extra.iter().copied())
         .collect();
     let settings = (coarse.tolerance, filter.bias_correction);
-    let (mut values, _) = continue_coarse(
+    let mut values = continue_coarse(
         mesh,
         filter.laplacian,
         plain,
-        (longest, &times),
+        (coarse.longest_mm, &times),
         coarse.step,
         settings,
     )

@@ -236,7 +236,7 @@ pub(super) fn fit_transmission(
         warnings: Vec::new(),
         kept_mm: None,
     };
-    let longest = (0..cutoffs.len()).max_by(|&a, &b| cutoffs[a].total_cmp(&cutoffs[b]));
+    let longest = super::evaluation::longest_index(cutoffs);
     let (Some(longest), Some(waviness_max)) = (longest, filter.waviness_max()) else {
         return out;
     };
