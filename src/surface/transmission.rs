@@ -26,6 +26,7 @@ use super::normal_equations::{factored, local_basis, sum_chunk};
 use super::parameterisation::arc_lengths;
 use super::types::{Fit, FitError};
 use crate::scan::Scan;
+use crate::util::trig::sin_cos_many;
 use rayon::prelude::*;
 
 /// One probe: a wavelength, and over which measured nodes (in
@@ -76,15 +77,14 @@ pub fn removed_fractions(
     let mut coef = vec![0.0; n * functions];
     for col in 0..n {
         for f in 0..functions {
-            coef[f * n + col] = sums.rhs_all[col * functions + f];
+            let i = col * functions + f;
+            coef[f * n + col] = sums.rhs_inside[i] + sums.rhs_outside[i];
         }
     }
     factor.solve_in_place(&mut coef, functions);
-    // Nᵀ s over a probe's nodes: over all, less over those outside.
-    let rhs_nodes = |i: usize| sums.rhs_all[i] - sums.rhs_outside[i];
     let in_phase = |f: usize| -> f64 {
         (0..n)
-            .map(|col| coef[f * n + col] * rhs_nodes(col * functions + f))
+            .map(|col| coef[f * n + col] * sums.rhs_inside[col * functions + f])
             .sum()
     };
     Ok(probes
@@ -104,36 +104,19 @@ pub fn removed_fractions(
         .collect())
 }
 
-/// Every probe in an order where each comes after the probe of twice its
-/// wavelength, if there is one, paired with that probe's index (whose sin
-/// and cos give its own by the double-angle formulas).
-fn half_wavenumber_sources(probes: &[Probe]) -> Vec<(usize, Option<usize>)> {
-    let mut order: Vec<usize> = (0..probes.len()).collect();
-    order.sort_by(|&a, &b| probes[b].wavelength_mm.total_cmp(&probes[a].wavelength_mm));
-    order
-        .into_iter()
-        .map(|k| {
-            let twice = 2.0 * probes[k].wavelength_mm;
-            (
-                k,
-                (0..probes.len()).find(|&j| probes[j].wavelength_mm == twice),
-            )
-        })
-        .collect()
-}
-
 /// `acc += w · x`, element by element.
 fn add_scaled(acc: &mut [f64], w: f64, x: &[f64]) {
     acc.iter_mut().zip(x).for_each(|(a, x)| *a += w * x);
 }
 
-/// The sums every probe needs: `Nᵀ s` over all nodes (the fit), `Nᵀ s`
-/// over the nodes outside the probe's region (most nodes are inside every
-/// region, so this is the cheaper half of `Nᵀ s` over the region) and
-/// `<s, s>` over the probe's nodes. Function `4k + 2d + φ` is probe k along
-/// direction d (0 = u) in phase φ (0 = sine).
+/// The sums every probe needs: `Nᵀ s` over the nodes inside the probe's
+/// region and over those outside it (their sum is the fit's `Nᵀ s`, over
+/// all nodes), and `<s, s>` over the probe's nodes. Function `4k + 2d + φ`
+/// is probe k along direction d (0 = u) in phase φ (0 = sine). Each node
+/// adds to one of the two halves of a function, so the cost is that of the
+/// fit's own right-hand side whatever the regions.
 struct ProbeSums {
-    rhs_all: Vec<f64>,
+    rhs_inside: Vec<f64>,
     rhs_outside: Vec<f64>,
     norm: Vec<f64>,
 }
@@ -141,7 +124,7 @@ struct ProbeSums {
 impl ProbeSums {
     fn zeros(n: usize, functions: usize) -> ProbeSums {
         ProbeSums {
-            rhs_all: vec![0.0; n * functions],
+            rhs_inside: vec![0.0; n * functions],
             rhs_outside: vec![0.0; n * functions],
             norm: vec![0.0; functions],
         }
@@ -149,9 +132,54 @@ impl ProbeSums {
 
     fn add(&mut self, other: &ProbeSums) {
         let add = |a: &mut Vec<f64>, b: &Vec<f64>| a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
-        add(&mut self.rhs_all, &other.rhs_all);
+        add(&mut self.rhs_inside, &other.rhs_inside);
         add(&mut self.rhs_outside, &other.rhs_outside);
         add(&mut self.norm, &other.norm);
+    }
+}
+
+/// One node's probe values: the arguments `ω·arc` per probe and direction,
+/// their sines and cosines, the values in function order, and which probes
+/// count the node.
+struct NodeValues {
+    args: Vec<f64>,
+    sin: Vec<f64>,
+    cos: Vec<f64>,
+    values: Vec<f64>,
+    inside: Vec<bool>,
+}
+
+impl NodeValues {
+    fn new(probes: usize) -> NodeValues {
+        NodeValues {
+            args: vec![0.0; 2 * probes],
+            sin: vec![0.0; 2 * probes],
+            cos: vec![0.0; 2 * probes],
+            values: vec![0.0; 4 * probes],
+            inside: vec![false; probes],
+        }
+    }
+
+    /// The sinusoids of every probe at arc lengths `arc`, and the node's
+    /// region flags; how many probes count it.
+    fn at(&mut self, wavenumbers: &[f64], arc: [f64; 2], probes: &[Probe], k: usize) -> usize {
+        for (pk, w) in wavenumbers.iter().enumerate() {
+            self.args[2 * pk] = w * arc[0];
+            self.args[2 * pk + 1] = w * arc[1];
+        }
+        sin_cos_many(&self.args, &mut self.sin, &mut self.cos);
+        for (f, (s, c)) in self
+            .values
+            .chunks_exact_mut(2)
+            .zip(self.sin.iter().zip(&self.cos))
+        {
+            f[0] = *s;
+            f[1] = *c;
+        }
+        for (flag, probe) in self.inside.iter_mut().zip(probes) {
+            *flag = probe.nodes.get(k).copied().unwrap_or(false);
+        }
+        self.inside.iter().filter(|f| **f).count()
     }
 }
 
@@ -170,56 +198,41 @@ fn probe_sums(
         .iter()
         .map(|pr| 2.0 * std::f64::consts::PI / pr.wavelength_mm)
         .collect();
-    let halves = half_wavenumber_sources(probes);
-    let add_node =
-        |sums: &mut ProbeSums, values: &mut [f64], inside_flags: &mut [bool], k: usize| {
-            let b = local_basis(ku, kv, params[k].0, params[k].1);
-            for &(pk, half) in &halves {
-                for d in 0..2 {
-                    // sin and cos of 2x from those of x (λc from 2 λc from
-                    // 4 λc): a third of the sin_cos calls, a few ulp apart.
-                    let (s, c) = match half {
-                        Some(h) => {
-                            let (s, c) = (values[4 * h + 2 * d], values[4 * h + 2 * d + 1]);
-                            (2.0 * s * c, (c - s) * (c + s))
-                        }
-                        None => (wavenumbers[pk] * arc[k][d]).sin_cos(),
-                    };
-                    values[4 * pk + 2 * d] = s;
-                    values[4 * pk + 2 * d + 1] = c;
-                }
+    let add_node = |sums: &mut ProbeSums, node: &mut NodeValues, k: usize| {
+        let b = local_basis(ku, kv, params[k].0, params[k].1);
+        let inside = node.at(&wavenumbers, arc[k], probes, k);
+        let values = &node.values;
+        for (pk, _) in node.inside.iter().enumerate().filter(|f| *f.1) {
+            for f in 4 * pk..4 * pk + 4 {
+                sums.norm[f] += values[f] * values[f];
             }
-            // Which probes count this node; the norms take only those.
-            let mut all_inside = true;
-            for (pk, probe) in probes.iter().enumerate() {
-                let inside = probe.nodes.get(k).copied().unwrap_or(false);
-                inside_flags[pk] = inside;
-                all_inside &= inside;
-                if inside {
-                    for f in 4 * pk..4 * pk + 4 {
-                        sums.norm[f] += values[f] * values[f];
+        }
+        // Contiguous in the function index, so the loops vectorise; only a
+        // node inside some probes' regions and outside others' goes probe by
+        // probe.
+        for r in 0..=p {
+            for c in 0..=q {
+                let w = b.nu[r] * b.nv[c];
+                let base = ((b.a0 + r) * ncv + b.b0 + c) * functions;
+                let range = base..base + functions;
+                if inside == probes.len() {
+                    add_scaled(&mut sums.rhs_inside[range], w, values);
+                } else if inside == 0 {
+                    add_scaled(&mut sums.rhs_outside[range], w, values);
+                } else {
+                    for (pk, &is_in) in node.inside.iter().enumerate() {
+                        let f = base + 4 * pk..base + 4 * pk + 4;
+                        let half = if is_in {
+                            &mut sums.rhs_inside
+                        } else {
+                            &mut sums.rhs_outside
+                        };
+                        add_scaled(&mut half[f], w, &values[4 * pk..4 * pk + 4]);
                     }
                 }
             }
-            // Contiguous in the function index, so the loops vectorise; a
-            // node outside some probe's region adds to that probe's outside
-            // sums too.
-            for r in 0..=p {
-                for c in 0..=q {
-                    let w = b.nu[r] * b.nv[c];
-                    let base = ((b.a0 + r) * ncv + b.b0 + c) * functions;
-                    add_scaled(&mut sums.rhs_all[base..base + functions], w, values);
-                    if all_inside {
-                        continue;
-                    }
-                    let outside = &mut sums.rhs_outside[base..base + functions];
-                    for (pk, _) in inside_flags.iter().enumerate().filter(|f| !*f.1) {
-                        let f = 4 * pk..4 * pk + 4;
-                        add_scaled(&mut outside[f.clone()], w, &values[f]);
-                    }
-                }
-            }
-        };
+        }
+    };
     // Fixed chunks (at most 32, so the partial sums stay small) summed in
     // order: the same digits on every run.
     let len = params.len();
@@ -228,10 +241,9 @@ fn probe_sums(
         .into_par_iter()
         .map(|c| {
             let mut sums = ProbeSums::zeros(n, functions);
-            let mut values = vec![0.0; functions];
-            let mut inside_flags = vec![false; probes.len()];
+            let mut node = NodeValues::new(probes.len());
             for k in c * chunk..((c + 1) * chunk).min(len) {
-                add_node(&mut sums, &mut values, &mut inside_flags, k);
+                add_node(&mut sums, &mut node, k);
             }
             sums
         })

@@ -11,5 +11,6 @@ pub mod rt;
 pub mod stdout;
 pub mod text;
 pub mod time;
+pub mod trig;
 pub mod unix;
 pub mod vec3;
