@@ -126,13 +126,9 @@ impl Writing<'_> {
     fn write(&mut self, format: OutputFormat) -> Result<(), WriteError> {
         let (dir, cfg) = (self.dir, self.cfg);
         match format {
-            OutputFormat::PointsCsv => self.points_csv(),
-            OutputFormat::Figures => {
-                if cfg.plots.enabled {
-                    self.plots_error = self.figures().err();
-                }
-                Ok(())
-            }
+            OutputFormat::PointsCsv => self.points_csv_and_figures(),
+            // Drawn beside points.csv.
+            OutputFormat::Figures => Ok(()),
             OutputFormat::ResultJson => {
                 write_json_atomic(&dir.join(RESULT_JSON), &self.record).map_err(io(RESULT_JSON))
             }
@@ -148,18 +144,33 @@ impl Writing<'_> {
         }
     }
 
-    /// points.csv; `timings_ms.total` runs to its end, and with
-    /// `time_the_write` its write time is `timings_ms.write`.
-    fn points_csv(&mut self) -> Result<(), WriteError> {
+    /// points.csv and, beside it, the figures if enabled: the figures are
+    /// drawn while points.csv is formatted and synced (both only read the
+    /// result; at 10⁶ nodes each takes about half a second), and
+    /// result.json still comes after both. `timings_ms.total` runs to the
+    /// end of points.csv, and with `time_the_write` its write time is
+    /// `timings_ms.write`.
+    fn points_csv_and_figures(&mut self) -> Result<(), WriteError> {
+        let enabled = self.cfg.plots.enabled;
+        let (csv, figures) = rayon::join(|| self.points_csv(), || enabled.then(|| self.figures()));
+        let (write_ms, total_ms) = csv?;
+        let timings = &mut self.record.timings_ms;
+        if self.time_the_write {
+            timings.write = Some(write_ms);
+        }
+        timings.total = total_ms;
+        self.plots_error = figures.and_then(Result::err);
+        Ok(())
+    }
+
+    /// points.csv; how long writing it took and the time since the job
+    /// began at its end (ms).
+    fn points_csv(&self) -> Result<(f64, f64), WriteError> {
         let t0 = Instant::now();
         write_atomic_parts(&self.dir.join(POINTS_CSV), &report::points_csv(self.p))
             .map_err(io(POINTS_CSV))?;
-        let timings = &mut self.record.timings_ms;
-        if self.time_the_write {
-            timings.write = Some(t0.elapsed().as_secs_f64() * 1e3);
-        }
-        timings.total = self.started.elapsed().as_secs_f64() * 1e3;
-        Ok(())
+        let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+        Ok((ms(t0), ms(self.started)))
     }
 
     /// The figures; an error is returned for the caller to report (figures

@@ -687,30 +687,55 @@ pub(crate) fn write_plots(
     let xy = developed(p, &frame);
     let fields = fields(p, &head);
     let scales = Scales::of(&fields);
+    // One figure per task: at 10⁶ nodes each takes a tenth of a second or
+    // more, and nothing is shared but what they read.
+    let (maps, surface) = rayon::join(
+        || {
+            use rayon::prelude::*;
+            fields
+                .par_iter()
+                .map(|f| write_map(dir, f, &xy, p, &scales, labels.svg))
+                .collect::<Vec<_>>()
+        },
+        || write_3d(dir, &head, p, &frame, &scales, labels.svg),
+    );
     let mut written = Vec::new();
-    for f in &fields {
-        written.extend(write_map(dir, f, &xy, p, &scales, labels.svg)?);
+    for map in maps {
+        written.extend(map?);
     }
+    written.extend(surface?);
+    Ok(written)
+}
+
+/// `surface_3d.png` (and `.svg` with `svg`).
+fn write_3d(
+    dir: &Path,
+    head: &str,
+    p: &Processed,
+    frame: &Frame,
+    scales: &Scales,
+    svg: bool,
+) -> Result<Vec<PathBuf>, Err> {
     let title = format!("{head}: measured surface coloured by residual");
     let png = dir.join("surface_3d.png");
     draw_3d(
         &BitMapBackend::new(&png, (WIDTH, HEIGHT)).into_drawing_area(),
         &title,
         p,
-        &frame,
-        &scales,
+        frame,
+        scales,
     )?;
-    written.push(png);
-    if labels.svg {
-        let svg = dir.join("surface_3d.svg");
+    let mut written = vec![png];
+    if svg {
+        let path = dir.join("surface_3d.svg");
         draw_3d(
-            &SVGBackend::new(&svg, (WIDTH, HEIGHT)).into_drawing_area(),
+            &SVGBackend::new(&path, (WIDTH, HEIGHT)).into_drawing_area(),
             &title,
             p,
-            &frame,
-            &scales,
+            frame,
+            scales,
         )?;
-        written.push(svg);
+        written.push(path);
     }
     Ok(written)
 }
