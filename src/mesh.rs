@@ -193,6 +193,17 @@ impl LatticeMesh {
     /// non-interior vertex (0 on the boundary and around holes; infinite
     /// when the mesh has no boundary vertex in the vertex's component).
     pub fn boundary_distance(&self) -> Vec<f64> {
+        self.boundary_distance_within(f64::INFINITY)
+    }
+
+    /// [`boundary_distance`](Self::boundary_distance) where it is below
+    /// `limit`, and some value of at least `limit` (possibly infinite)
+    /// elsewhere: what a test `distance ≥ margin` needs for every margin up
+    /// to `limit`. The search stops at `limit`, so its cost follows the
+    /// band along the boundary, not the whole mesh. Exact below `limit`
+    /// because every vertex on a shortest path to a vertex nearer than
+    /// `limit` is nearer still, so it is reached and settled first.
+    pub fn boundary_distance_within(&self, limit: f64) -> Vec<f64> {
         let n = self.n_vertices();
         let interior = self.interior();
         #[derive(PartialEq)]
@@ -217,6 +228,9 @@ impl LatticeMesh {
             }
         }
         while let Some(Item(d, v)) = heap.pop() {
+            if d >= limit {
+                break;
+            }
             if d > dist[v as usize] {
                 continue;
             }
@@ -495,6 +509,35 @@ mod tests {
         let v = |i: usize, j: usize| m.vertex_of_node[i * nv + j] as usize;
         assert!(!interior[v(3, 3)] && !interior[v(2, 4)] && !interior[v(4, 5)]);
         assert!(interior[v(6, 2)]);
+    }
+
+    /// The search cut at a limit gives the whole search's distances below
+    /// it and at least the limit elsewhere, holes and a jittered lattice
+    /// included.
+    #[test]
+    fn the_boundary_distance_within_a_limit_is_exact_below_it() {
+        let (nu, nv) = (23, 31);
+        let mut nodes = vec![None; nu * nv];
+        for i in 0..nu {
+            for j in 0..nv {
+                let hole =
+                    (7..10).contains(&i) && (12..16).contains(&j) || (i * 7 + j * 3) % 41 == 0;
+                let jitter = ((i * 31 + j * 17) % 13) as f64 * 0.01;
+                nodes[i * nv + j] =
+                    (!hole).then_some([i as f64 * 0.5 + jitter, j as f64 * 0.4 - jitter, jitter]);
+            }
+        }
+        let m = LatticeMesh::new(nu, nv, &nodes);
+        let whole = m.boundary_distance();
+        for limit in [0.0, 0.3, 1.0, 1.7, 2.5, 100.0] {
+            let within = m.boundary_distance_within(limit);
+            for (w, c) in whole.iter().zip(&within) {
+                match *w < limit {
+                    true => assert_eq!(w.to_bits(), c.to_bits(), "limit {limit}"),
+                    false => assert!(*c >= limit, "limit {limit}: {c} for {w}"),
+                }
+            }
+        }
     }
 
     #[test]

@@ -395,7 +395,11 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let t0 = Instant::now();
     let mesh = mesh_of_feet(scan, &nodes, &fit);
     let interior = mesh.interior();
-    let dist = mesh.boundary_distance();
+    // Only `distance ≥ margin` is asked of it, for margins up to the
+    // longest cut-off's.
+    let widest_margin =
+        filter.cutoffs_mm.iter().fold(0.0, |m: f64, &c| m.max(c)) * filter.margin_cutoffs;
+    let dist = mesh.boundary_distance_within(widest_margin);
     let median_spacing_mm = median_spacing(&mesh);
     let regions = evaluated_regions(&interior, &dist, filter);
     let form_check = form_check_applies(scan, &fit, filter.waviness_max());
