@@ -13,7 +13,7 @@ pub mod report;
 
 use crate::config::{Config, OutputFormat, Writer, POINTS_CSV, RESULT_JSON};
 use crate::pipeline::Processed;
-use crate::util::fs::{write_atomic, write_atomic_parts, write_json_atomic};
+use crate::util::fs::{write_atomic, write_atomic_with, write_json_atomic};
 use record::{GridInfo, InputInfo, ResultRecord};
 use std::fmt;
 use std::path::Path;
@@ -167,8 +167,10 @@ impl Writing<'_> {
     /// began at its end (ms).
     fn points_csv(&self) -> Result<(f64, f64), WriteError> {
         let t0 = Instant::now();
-        write_atomic_parts(&self.dir.join(POINTS_CSV), &report::points_csv(self.p))
-            .map_err(io(POINTS_CSV))?;
+        write_atomic_with(&self.dir.join(POINTS_CSV), |f| {
+            report::write_points_csv(self.p, f)
+        })
+        .map_err(io(POINTS_CSV))?;
         let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
         Ok((ms(t0), ms(self.started)))
     }

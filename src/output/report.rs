@@ -26,11 +26,14 @@ pub(crate) fn band_label(band: Option<[f64; 2]>) -> String {
     }
 }
 
-/// `points.csv`: one row per measured node in `(i, j)` order, as the header
-/// and then chunks of rows formatted in parallel; the file is their
-/// concatenation (`util::fs::write_atomic_parts` writes them without joining: at
-/// 10⁶ nodes that saves copying 300 MB).
-pub(crate) fn points_csv(p: &Processed) -> Vec<String> {
+/// `points.csv` into `out`: one row per measured node in `(i, j)` order,
+/// the header and then windows of rows, each formatted in parallel chunks
+/// and written before the next is made: at 10⁶ nodes the file is 300 MB,
+/// of which only a window (about 40 MB) is ever held.
+pub(crate) fn write_points_csv(
+    p: &Processed,
+    out: &mut impl std::io::Write,
+) -> std::io::Result<()> {
     use rayon::prelude::*;
     let mut header = String::from("i,j,x,y,z,u,v,foot_x,foot_y,foot_z,residual,interior");
     for f in &p.filters {
@@ -38,59 +41,63 @@ pub(crate) fn points_csv(p: &Processed) -> Vec<String> {
         let _ = write!(header, ",smooth_{l},rough_{l}");
     }
     header.push('\n');
+    out.write_all(header.as_bytes())?;
     const CHUNK: usize = 8192;
-    let chunks: Vec<String> = (0..p.nodes.len())
-        .collect::<Vec<_>>()
-        .par_chunks(CHUNK)
-        .map(|ks| {
-            let mut out = String::with_capacity(ks.len() * (220 + 50 * p.filters.len()));
-            let mut buf = ryu::Buffer::new();
-            let mut int = itoa::Buffer::new();
-            let mut num = |out: &mut String, x: f64| {
-                out.push(',');
-                if x.is_finite() {
-                    out.push_str(buf.format_finite(x));
+    const WINDOW: usize = 16 * CHUNK;
+    let nodes: Vec<usize> = (0..p.nodes.len()).collect();
+    for window in nodes.chunks(WINDOW) {
+        let chunks: Vec<String> = window.par_chunks(CHUNK).map(|ks| rows(p, ks)).collect();
+        for chunk in chunks {
+            out.write_all(chunk.as_bytes())?;
+        }
+    }
+    Ok(())
+}
+
+/// The rows of nodes `ks` of points.csv.
+fn rows(p: &Processed, ks: &[usize]) -> String {
+    let mut out = String::with_capacity(ks.len() * (220 + 50 * p.filters.len()));
+    let mut buf = ryu::Buffer::new();
+    let mut int = itoa::Buffer::new();
+    let mut num = |out: &mut String, x: f64| {
+        out.push(',');
+        if x.is_finite() {
+            out.push_str(buf.format_finite(x));
+        }
+    };
+    for &k in ks {
+        let (i, j) = p.nodes[k];
+        let pt = p.points[k];
+        let foot = &p.fit.feet[k];
+        out.push_str(int.format(i));
+        out.push(',');
+        out.push_str(int.format(j));
+        for x in [
+            pt[0],
+            pt[1],
+            pt[2],
+            foot.u,
+            foot.v,
+            foot.point[0],
+            foot.point[1],
+            foot.point[2],
+            foot.residual,
+        ] {
+            num(&mut out, x);
+        }
+        out.push_str(if p.interior[k] { ",1" } else { ",0" });
+        for f in &p.filters {
+            match (f.smooth[k], p.rough_at(f, k)) {
+                (Some(s), Some(r)) => {
+                    num(&mut out, s);
+                    num(&mut out, r);
                 }
-            };
-            for &k in ks {
-                let (i, j) = p.nodes[k];
-                let pt = p.points[k];
-                let foot = &p.fit.feet[k];
-                out.push_str(int.format(i));
-                out.push(',');
-                out.push_str(int.format(j));
-                for x in [
-                    pt[0],
-                    pt[1],
-                    pt[2],
-                    foot.u,
-                    foot.v,
-                    foot.point[0],
-                    foot.point[1],
-                    foot.point[2],
-                    foot.residual,
-                ] {
-                    num(&mut out, x);
-                }
-                out.push_str(if p.interior[k] { ",1" } else { ",0" });
-                for f in &p.filters {
-                    match (f.smooth[k], p.rough_at(f, k)) {
-                        (Some(s), Some(r)) => {
-                            num(&mut out, s);
-                            num(&mut out, r);
-                        }
-                        _ => out.push_str(",,"),
-                    }
-                }
-                out.push('\n');
+                _ => out.push_str(",,"),
             }
-            out
-        })
-        .collect();
-    let mut parts = Vec::with_capacity(chunks.len() + 1);
-    parts.push(header);
-    parts.extend(chunks);
-    parts
+        }
+        out.push('\n');
+    }
+    out
 }
 
 /// The reference surface in a few words: the spline's size and degree, the

@@ -10,12 +10,16 @@ use std::path::{Path, PathBuf};
 
 /// Writes `bytes` to `path` atomically and durably.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    write_atomic_parts(path, &[bytes])
+    write_atomic_as(path, |f| f.write_all(bytes), None)
 }
 
-/// Writes the concatenation of `parts` to `path` atomically and durably.
-pub(crate) fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std::io::Result<()> {
-    write_atomic_as(path, parts, None)
+/// Writes what `fill` writes to `path` atomically and durably: for a file
+/// made piece by piece that should not be held whole in memory.
+pub(crate) fn write_atomic_with(
+    path: &Path,
+    fill: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+) -> std::io::Result<()> {
+    write_atomic_as(path, fill, None)
 }
 
 /// Writes `bytes` to `path` atomically and durably with the permission
@@ -23,12 +27,12 @@ pub(crate) fn write_atomic_parts(path: &Path, parts: &[impl AsRef<[u8]>]) -> std
 /// temporary file exists: a file that must never be readable by everyone
 /// is not, not even for a moment.
 pub(crate) fn write_atomic_mode(path: &Path, bytes: &[u8], mode: u32) -> std::io::Result<()> {
-    write_atomic_as(path, &[bytes], Some(mode))
+    write_atomic_as(path, |f| f.write_all(bytes), Some(mode))
 }
 
 fn write_atomic_as(
     path: &Path,
-    parts: &[impl AsRef<[u8]>],
+    fill: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
     mode: Option<u32>,
 ) -> std::io::Result<()> {
     use std::os::unix::fs::{OpenOptionsExt as _, PermissionsExt as _};
@@ -50,9 +54,7 @@ fn write_atomic_as(
             // one does not.
             f.set_permissions(std::fs::Permissions::from_mode(mode))?;
         }
-        for part in parts {
-            f.write_all(part.as_ref())?;
-        }
+        fill(&mut f)?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)
     })();
@@ -176,7 +178,11 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("freeformd-fs-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        write_atomic_parts(&dir.join("b.txt"), &["he", "llo"]).unwrap();
+        write_atomic_with(&dir.join("b.txt"), |f| {
+            f.write_all(b"he")?;
+            f.write_all(b"llo")
+        })
+        .unwrap();
         write_json_atomic(&dir.join("a.json"), &[1, 2]).unwrap();
         std::fs::write(dir.join(".hidden"), "x").unwrap();
         assert_eq!(std::fs::read_to_string(dir.join("b.txt")).unwrap(), "hello");
