@@ -306,7 +306,7 @@ pub(super) fn fit_transmission(
             true => &regions[longest][..],
             false => &everywhere[..],
         };
-        let kept = kept_wavelength(waviness_max, region, |p| removed_of(p).ok());
+        let kept = kept_wavelength(waviness_max, at_top, region, |p| removed_of(p).ok());
         out.kept_mm = Some(kept);
         let why = kept_hint(nominal.is_some(), explicit);
         out.warnings.push((
@@ -354,18 +354,22 @@ const KEPT_LADDER_RATIO: f64 = 0.9;
 /// Rungs of that ladder: down to 0.9⁴⁰ ≈ 1.5 % of λf.
 const KEPT_LADDER_RUNGS: usize = 40;
 /// Rungs probed in one solve: the ladder stops after the stretch holding
-/// the first rung that passes.
-const KEPT_LADDER_STRETCH: usize = 10;
+/// the first rung that passes. Each rung costs a pass of sines and sums
+/// over every node, so a short stretch wastes fewer rungs below the
+/// answer; eight keep the passes few as well.
+const KEPT_LADDER_STRETCH: usize = 8;
 
 /// The longest wavelength below λf whose sinusoid the reference removes at
 /// most [`WAVINESS_KEPT_WARNING`] of (in both directions, over `region`):
-/// a ladder of wavelengths λf·0.9ᵏ probed ten at a time, the first rung
+/// a ladder of wavelengths λf·0.9ᵏ probed eight at a time (the first,
+/// λf itself, is `at_top`, already measured), the first rung
 /// that passes and the one above it interpolated linearly in the removed
 /// fraction. The removal falls with the wavelength on every reference
 /// freeformd fits, so the first passing rung is the answer to 10 %, the
 /// interpolation to about 1 %.
 fn kept_wavelength(
     waviness_max: f64,
+    at_top: Option<f64>,
     region: &[bool],
     removed_of: impl Fn(&[Probe]) -> Option<Vec<Removed>>,
 ) -> f64 {
@@ -375,7 +379,10 @@ fn kept_wavelength(
     // fall monotonically: a spline keeps some wavelengths near its knot
     // spacing worse than longer ones), at the cost of the rungs above it.
     let mut fractions: Vec<f64> = Vec::with_capacity(KEPT_LADDER_RUNGS + 1);
-    while fractions.len() <= KEPT_LADDER_RUNGS {
+    fractions.extend(at_top);
+    while fractions.len() <= KEPT_LADDER_RUNGS
+        && !fractions.iter().any(|&r| r <= WAVINESS_KEPT_WARNING)
+    {
         let from = fractions.len();
         let to = (from + KEPT_LADDER_STRETCH).min(KEPT_LADDER_RUNGS + 1);
         let probes: Vec<Probe> = (from..to)
@@ -388,12 +395,6 @@ fn kept_wavelength(
             return 0.0;
         };
         fractions.extend(removed.iter().map(|r| worst(r).unwrap_or(0.0)));
-        if fractions[from..]
-            .iter()
-            .any(|&r| r <= WAVINESS_KEPT_WARNING)
-        {
-            break;
-        }
     }
     let Some(k) = fractions.iter().position(|&r| r <= WAVINESS_KEPT_WARNING) else {
         return rung(KEPT_LADDER_RUNGS);
@@ -474,8 +475,15 @@ mod tests {
                         .collect(),
                 )
             };
-            let stretches = kept_wavelength(12.5, &region, probe);
-            assert_eq!(stretches, whole_ladder(12.5, removed), "λ0 = {lambda0} mm");
+            let whole = whole_ladder(12.5, removed);
+            let stretches = kept_wavelength(12.5, None, &region, probe);
+            assert_eq!(stretches, whole, "λ0 = {lambda0} mm");
+            let top = Some(removed(12.5));
+            assert_eq!(
+                kept_wavelength(12.5, top, &region, probe),
+                whole,
+                "λ0 = {lambda0} mm"
+            );
         }
     }
 }
