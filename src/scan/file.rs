@@ -204,13 +204,17 @@ pub fn read_csv_stream_of(
 }
 
 fn csv_of(source: Bounded, opts: &CsvOptions) -> Result<(Scan, FileDigest), ScanFileError> {
+    let big = source.size.is_some_and(|s| s >= THREADED_FROM_BYTES);
     let mut lines = Lines {
         source,
         number: 0,
         after_cr: false,
         done: false,
     };
-    let scan = parse_lines(&mut lines, opts)?;
+    let scan = match big {
+        true => parse_beside_reading(&mut lines, opts)?,
+        false => parse_lines(&mut lines, opts)?,
+    };
     // What the parser did not need (none: it reads to the end) still
     // counts towards the digest.
     while lines.source.fill()? > 0 {
@@ -219,9 +223,46 @@ fn csv_of(source: Bounded, opts: &CsvOptions) -> Result<(Scan, FileDigest), Scan
     Ok((scan, lines.source.digest()))
 }
 
+/// From this size on a CSV's lines are cut, decoded and hashed on one
+/// thread while the rows are parsed on another (a thread costs tens of
+/// microseconds; at 10⁶ rows each half takes a quarter of a second).
+const THREADED_FROM_BYTES: u64 = 4 << 20;
+/// Lines handed from the reading thread to the parser at a time, and
+/// batches in flight: a few megabytes at most, so memory still follows
+/// the rows.
+const LINE_BATCH: usize = 4096;
+const BATCHES_IN_FLIGHT: usize = 4;
+
+/// [`parse_lines`] of `lines` read on a second thread: the same rows and
+/// the same first error (the lines arrive in order, and a parser that
+/// stops early stops the reader by dropping its end of the channel).
+fn parse_beside_reading(lines: &mut Lines, opts: &CsvOptions) -> Result<Scan, ScanFileError> {
+    type Batch = Vec<Result<NumberedLine<'static>, ScanFileError>>;
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Batch>(BATCHES_IN_FLIGHT);
+    std::thread::scope(|scope| {
+        scope.spawn(move || {
+            let mut batch = Vec::with_capacity(LINE_BATCH);
+            for line in lines.by_ref() {
+                batch.push(line);
+                if batch.len() == LINE_BATCH {
+                    let full = std::mem::replace(&mut batch, Vec::with_capacity(LINE_BATCH));
+                    if tx.send(full).is_err() {
+                        return;
+                    }
+                }
+            }
+            let _ = tx.send(batch);
+        });
+        let mut received = rx.into_iter().flatten();
+        parse_lines(&mut received, opts)
+    })
+}
+
 /// A file read in chunks under the bounds of [`read_scan_file`] (size, no
 /// NUL byte, not UTF-16), hashed as it goes.
 struct Bounded {
+    /// A regular file's size (streams and devices have none).
+    size: Option<u64>,
     reader: std::io::Take<std::fs::File>,
     chunk: Vec<u8>,
     pos: usize,
@@ -242,6 +283,7 @@ impl Bounded {
             return Err(ScanFileError::TooLarge { bytes: meta.len() });
         }
         Ok(Bounded {
+            size: meta.is_file().then_some(meta.len()),
             reader: file.take(MAX_INPUT_BYTES + 1),
             chunk: vec![0; CHUNK],
             pos: 0,
@@ -511,6 +553,49 @@ mod tests {
                 assert_eq!(same_as_whole(text.as_bytes()).unwrap().measured(), 4);
             }
         }
+    }
+
+    /// Past [`THREADED_FROM_BYTES`] the lines are read on a second thread:
+    /// the same scan and digest, and the same first error, whether it is
+    /// a bad row, a line the reader refuses or a binary byte late in the
+    /// file.
+    #[test]
+    fn a_large_csv_read_beside_its_parsing_is_the_whole_files_scan_and_error() {
+        let (nu, nv) = (300, 400);
+        let mut text = String::from("i,j,x,y,z\n");
+        for i in 0..nu {
+            for j in 0..nv {
+                let z = 0.001 * ((i * 7 + j * 13) % 29) as f64 + 0.123_456_789;
+                text.push_str(&format!(
+                    "{i},{j},{:.9},{:.9},{z:.12}\n",
+                    i as f64 * 0.5,
+                    j as f64 * 0.5
+                ));
+            }
+        }
+        assert!(
+            text.len() as u64 > THREADED_FROM_BYTES,
+            "{} bytes",
+            text.len()
+        );
+        assert_eq!(same_as_whole(text.as_bytes()).unwrap().measured(), nu * nv);
+        let line_of = |k: usize| text.match_indices('\n').nth(k).unwrap().0 + 1;
+        let mut bad = text.clone();
+        bad.insert_str(line_of(100_000), "3,4,x,5,6\n");
+        let e = same_as_whole(bad.as_bytes()).unwrap_err();
+        assert!(e.contains("line 100002"), "{e}");
+        let mut long = text.clone();
+        long.insert_str(
+            line_of(90_000),
+            &format!("1,2,{},3\n", "9".repeat(2 * MAX_LINE_BYTES)),
+        );
+        let e = same_as_whole(long.as_bytes()).unwrap_err();
+        assert!(e.starts_with("line 90002 is "), "{e}");
+        let mut binary = text.into_bytes();
+        let at = binary.len() - 1000;
+        binary[at] = 0;
+        let e = same_as_whole(&binary).unwrap_err();
+        assert!(e.contains(&at.to_string()), "{e}");
     }
 
     #[test]
