@@ -23,8 +23,12 @@ pub(crate) fn factored(
     ku: &KnotVector,
     kv: &KnotVector,
 ) -> Result<NormalEquations, FitError> {
-    let gram = normal_matrix(&params, ku, kv)?;
-    let factor = SpdFactor::new(&gram, None).map_err(|_| not_positive_definite())?;
+    let (gram, _) = normal_system(&params, None, ku, kv)?;
+    factor(&gram, params)
+}
+
+fn factor(gram: &LowerCsc, params: Vec<(f64, f64)>) -> Result<NormalEquations, FitError> {
+    let factor = SpdFactor::new(gram, None).map_err(|_| not_positive_definite())?;
     Ok(NormalEquations {
         params: Arc::new(params),
         factor: Arc::new(factor),
@@ -39,8 +43,8 @@ pub(crate) fn solve(
     ku: &KnotVector,
     kv: &KnotVector,
 ) -> Result<(BSplineSurface, NormalEquations), FitError> {
-    let equations = factored(params, ku, kv)?;
-    let rhs = normal_rhs(points, &equations.params, ku, kv);
+    let (gram, rhs) = normal_system(&params, Some(points), ku, kv)?;
+    let equations = factor(&gram, params)?;
     let control = crate::linalg::solve_factored(&equations.factor, &rhs);
     if control.iter().any(|c| !c.iter().all(|x| x.is_finite())) {
         return Err(FitError::NonFinite("control points".into()));
@@ -59,9 +63,9 @@ fn not_positive_definite() -> FitError {
     )
 }
 
-/// Points per chunk of the parallel sums: fixed chunks summed in chunk
-/// order, so the result does not depend on thread scheduling and a rerun
-/// reproduces every digit.
+/// Points per chunk of the parallel sums (at least): fixed chunks summed
+/// in chunk order, so the result does not depend on thread scheduling and
+/// a rerun reproduces every digit.
 const CHUNK: usize = 4096;
 
 /// The basis functions that do not vanish at `(u, v)`: the first control
@@ -126,9 +130,12 @@ impl CellSums {
             self.m.fill(0.0);
         }
         self.cell = Some(cell);
-        let q1 = self.q1;
-        for (i, w) in self.w.iter_mut().enumerate() {
-            *w = b.nu[i / q1] * b.nv[i % q1];
+        // Row by row: an index division per product cost more than the
+        // product.
+        for (row, &nu) in self.w.chunks_exact_mut(self.q1).zip(&b.nu) {
+            for (w, &nv) in row.iter_mut().zip(&b.nv) {
+                *w = nu * nv;
+            }
         }
         let k = self.w.len();
         for (i, row) in self.m.chunks_exact_mut(k).enumerate() {
@@ -150,14 +157,31 @@ impl CellSums {
 
 /// `NᵀN` at the parameters, as a lower-triangular CSC matrix; refused when
 /// a control point has no data under its basis function.
-///
-/// Kept whole on purpose: assembling NᵀN in a band and compressing it is
-/// one algorithm (Piegl & Tiller 9.4.3), read against the book.
-pub(crate) fn normal_matrix(
+#[cfg(test)]
+fn normal_matrix(
     params: &[(f64, f64)],
     ku: &KnotVector,
     kv: &KnotVector,
 ) -> Result<LowerCsc, FitError> {
+    normal_system(params, None, ku, kv).map(|(gram, _)| gram)
+}
+
+/// `NᵀN` at the parameters, as a lower-triangular CSC matrix (refused when
+/// a control point has no data under its basis function), and, given the
+/// points, `Nᵀ Q` for their three coordinates (empty without them).
+///
+/// The right-hand side is summed in the same loop and chunks as the
+/// matrix, from the same basis values, instead of evaluating the basis
+/// again for it (every parameter-correction pass solves these equations).
+///
+/// Kept whole on purpose: assembling NᵀN in a band and compressing it is
+/// one algorithm (Piegl & Tiller 9.4.3), read against the book.
+fn normal_system(
+    params: &[(f64, f64)],
+    points: Option<&[[f64; 3]]>,
+    ku: &KnotVector,
+    kv: &KnotVector,
+) -> Result<(LowerCsc, Vec<[f64; 3]>), FitError> {
     let (p, q) = (ku.degree(), kv.degree());
     let (ncu, ncv) = (ku.n_ctrl(), kv.n_ctrl());
     let n = ncu * ncv;
@@ -177,22 +201,36 @@ pub(crate) fn normal_matrix(
             }
         }
     };
-    let partials: Vec<Vec<f64>> = params
-        .par_chunks(sum_chunk(params.len()))
-        .map(|prm| {
+    let chunk = sum_chunk(params.len());
+    let partials: Vec<(Vec<f64>, Vec<[f64; 3]>)> = params
+        .par_chunks(chunk)
+        .enumerate()
+        .map(|(c, prm)| {
+            let pts = points.map(|pts| &pts[c * chunk..c * chunk + prm.len()]);
             let mut gram = vec![0.0; n * width];
+            let mut rhs = vec![[0.0; 3]; if pts.is_some() { n } else { 0 }];
             let mut flush = |cell, m: &[f64]| into_band(&mut gram, cell, m);
             let mut cells = CellSums::new(p, q);
-            for &(u, v) in prm {
-                cells.add(&local_basis(ku, kv, u, v), &mut flush);
+            for (k, &(u, v)) in prm.iter().enumerate() {
+                let b = local_basis(ku, kv, u, v);
+                if let Some(pts) = pts {
+                    add_rhs(&mut rhs, &b, pts[k], (p, q, ncv));
+                }
+                cells.add(&b, &mut flush);
             }
             cells.finish(&mut flush);
-            gram
+            (gram, rhs)
         })
         .collect();
     let mut gram = vec![0.0; n * width];
-    for g in &partials {
+    let mut rhs = vec![[0.0; 3]; if points.is_some() { n } else { 0 }];
+    for (g, r) in &partials {
         gram.iter_mut().zip(g).for_each(|(a, b)| *a += b);
+        rhs.iter_mut().zip(r).for_each(|(a, b)| {
+            for d in 0..3 {
+                a[d] += b[d];
+            }
+        });
     }
     // A control point whose support holds no data makes the system singular.
     let max_diag = (0..n)
@@ -225,51 +263,27 @@ pub(crate) fn normal_matrix(
         }
         col_ptr.push(row_idx.len());
     }
-    Ok(LowerCsc {
+    let gram = LowerCsc {
         n,
         col_ptr,
         row_idx,
         values,
-    })
+    };
+    Ok((gram, rhs))
 }
 
-/// `Nᵀ Q` for the three coordinates of the points.
-fn normal_rhs(
-    points: &[[f64; 3]],
-    params: &[(f64, f64)],
-    ku: &KnotVector,
-    kv: &KnotVector,
-) -> Vec<[f64; 3]> {
-    let (p, q) = (ku.degree(), kv.degree());
-    let ncv = kv.n_ctrl();
-    let n = ku.n_ctrl() * ncv;
-    let accumulate = |mut rhs: Vec<[f64; 3]>, (pt, &(u, v)): (&[f64; 3], &(f64, f64))| {
-        let b = local_basis(ku, kv, u, v);
-        for r1 in 0..=p {
-            for c1 in 0..=q {
-                let w1 = b.nu[r1] * b.nv[c1];
-                let col = (b.a0 + r1) * ncv + b.b0 + c1;
-                for d in 0..3 {
-                    rhs[col][d] += w1 * pt[d];
-                }
+/// Adds the point `pt`, whose non-zero basis functions are `b`, to
+/// `Nᵀ Q` (degrees `p`, `q`; `ncv` control points in v).
+fn add_rhs(rhs: &mut [[f64; 3]], b: &LocalBasis, pt: [f64; 3], (p, q, ncv): (usize, usize, usize)) {
+    for r1 in 0..=p {
+        for c1 in 0..=q {
+            let w1 = b.nu[r1] * b.nv[c1];
+            let col = (b.a0 + r1) * ncv + b.b0 + c1;
+            for d in 0..3 {
+                rhs[col][d] += w1 * pt[d];
             }
         }
-        rhs
-    };
-    let partials: Vec<Vec<[f64; 3]>> = points
-        .par_chunks(CHUNK)
-        .zip(params.par_chunks(CHUNK))
-        .map(|(pts, prm)| pts.iter().zip(prm).fold(vec![[0.0; 3]; n], accumulate))
-        .collect();
-    let mut rhs = vec![[0.0; 3]; n];
-    for r in &partials {
-        rhs.iter_mut().zip(r).for_each(|(a, b)| {
-            for d in 0..3 {
-                a[d] += b[d];
-            }
-        });
     }
-    rhs
 }
 
 #[cfg(test)]
