@@ -9,8 +9,8 @@
 //! vertex areas and a handful of nodes all give a continuous, monotone curve
 //! whose integral over `[0, 1]` is the mean height for equal areas; every
 //! parameter below is an exact functional of that curve (no histogram), and
-//! each evaluation is a binary search, so the whole family costs
-//! `O(n log n)`: the sort.
+//! each evaluation is a binary search (a walk, for the central region's
+//! increasing ratios), so the whole family costs `O(n log n)`: the sort.
 //!
 //! Material ratios `p` are fractions here and percent in the results.
 
@@ -98,15 +98,35 @@ impl MaterialCurve {
     /// `Smc(p)`: the height at material ratio `p` (clamped to [0, 1]).
     pub(crate) fn height_at(&self, p: f64) -> f64 {
         let last = self.q.len() - 1;
-        if p <= self.q[0] {
-            return self.z[0];
+        if p <= self.q[0] || p >= self.q[last] {
+            return self.z[if p <= self.q[0] { 0 } else { last }];
         }
-        if p >= self.q[last] {
-            return self.z[last];
-        }
-        let k = self.segment(p);
+        self.height_in(self.segment(p), p)
+    }
+
+    /// The curve at `p` on the segment `[k, k + 1]` that holds it.
+    fn height_in(&self, k: usize, p: f64) -> f64 {
         let t = (p - self.q[k]) / (self.q[k + 1] - self.q[k]);
         self.z[k] + t * (self.z[k + 1] - self.z[k])
+    }
+
+    /// [`Self::height_at`] for increasing `p`, walking the segments instead
+    /// of searching them: the central region and its line read the curve
+    /// at 14 000 increasing ratios, the same for 2 000 nodes as for 10⁶,
+    /// so on a small lattice the searches were most of the parameters'
+    /// time. The same segment, the same arithmetic: the same digits.
+    fn walk(&self) -> impl FnMut(f64) -> f64 + '_ {
+        let mut k = 0;
+        move |p| {
+            let last = self.q.len() - 1;
+            if p <= self.q[0] || p >= self.q[last] {
+                return self.height_at(p);
+            }
+            while self.q[k + 1] <= p {
+                k += 1;
+            }
+            self.height_in(k, p)
+        }
     }
 
     /// `∫₀^p c(s) ds`.
@@ -181,10 +201,11 @@ impl MaterialCurve {
     fn central_region(&self) -> f64 {
         let span = 1.0 - CENTRAL_WIDTH;
         let mut best = (f64::NEG_INFINITY, 0.0);
+        let (mut top, mut bottom) = (self.walk(), self.walk());
         for k in 0..=SECANT_STEPS {
             let p = span * k as f64 / SECANT_STEPS as f64;
             // Non-positive: the curve falls; the least gradient is the largest.
-            let fall = self.height_at(p + CENTRAL_WIDTH) - self.height_at(p);
+            let fall = bottom(p + CENTRAL_WIDTH) - top(p);
             if fall > best.0 {
                 best = (fall, p);
             }
@@ -197,10 +218,11 @@ impl MaterialCurve {
     fn least_squares_line(&self, start: f64) -> (f64, f64) {
         let n = LINE_SAMPLES as f64;
         let (mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0);
+        let mut curve = self.walk();
         for k in 0..LINE_SAMPLES {
             // Centred abscissa: the normal equations stay well conditioned.
             let x = CENTRAL_WIDTH * ((k as f64 + 0.5) / n - 0.5);
-            let y = self.height_at(start + 0.5 * CENTRAL_WIDTH + x);
+            let y = curve(start + 0.5 * CENTRAL_WIDTH + x);
             sx += x;
             sy += y;
             sxx += x * x;
