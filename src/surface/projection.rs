@@ -51,19 +51,11 @@ pub fn project_point(surface: &BSplineSurface, r: [f64; 3], u0: f64, v0: f64) ->
         let Some((du, dv)) = newton_step(&at.d, at.e) else {
             break;
         };
-        let Some((du, dv)) = at.line_search(surface, r, du, dv) else {
+        if step_mm(&at.d, du, dv) < LAST_STEP_MM {
+            at.last_step(surface, r, du, dv);
             break;
-        };
-        // Newton converges quadratically: after a step of 1e-9 mm the
-        // remaining error is of order step²/R (R the radius of curvature),
-        // far below 1e-12 mm for any real part.
-        let d = &at.d;
-        let step = norm([
-            du * d.su[0] + dv * d.sv[0],
-            du * d.su[1] + dv * d.sv[1],
-            du * d.su[2] + dv * d.sv[2],
-        ]);
-        if step < 1e-9 {
+        }
+        if !at.line_search(surface, r, du, dv) {
             break;
         }
     }
@@ -77,6 +69,28 @@ pub fn project_point(surface: &BSplineSurface, r: [f64; 3], u0: f64, v0: f64) ->
         normal,
         residual,
     }
+}
+
+/// A Newton step shorter than this (mm) is the last one: 1 nm.
+///
+/// Newton converges quadratically: after a step s the foot is within
+/// about s²/R of the exact one (R the radius of curvature), below 1e-13 mm
+/// here for R ≥ 10 mm, where until issue 27 the iteration went on until a
+/// step taken was below 1e-9 mm. That cost one more evaluation of the
+/// surface and, more often than not, a few line-search halvings, which
+/// round-off in the distance comparison decides at that size: a
+/// parameter-correction pass, whose starts are the last feet a few µm
+/// away, needed 5.8 evaluations a point on the 60 × 35 knee.
+const LAST_STEP_MM: f64 = 1e-6;
+
+/// The length on the surface of the parameter step `(du, dv)`, to first
+/// order.
+fn step_mm(d: &SurfaceDerivs, du: f64, dv: f64) -> f64 {
+    norm([
+        du * d.su[0] + dv * d.sv[0],
+        du * d.su[1] + dv * d.sv[1],
+        du * d.su[2] + dv * d.sv[2],
+    ])
 }
 
 /// Where the inversion stands: the parameters, the surface's derivatives
@@ -102,16 +116,26 @@ impl Iterate {
         }
     }
 
+    /// Takes the last step `(du, dv)` ([`LAST_STEP_MM`]) unless the
+    /// distance grows, which at that size only round-off makes it do.
+    fn last_step(&mut self, surface: &BSplineSurface, r: [f64; 3], du: f64, dv: f64) {
+        let (un, vn) = ((self.u + du).clamp(0.0, 1.0), (self.v + dv).clamp(0.0, 1.0));
+        let next = Iterate::at(surface, r, un, vn);
+        if next.dist2 <= self.dist2 {
+            *self = next;
+        }
+    }
+
     /// Takes the step `(du, dv)`, halved up to 20 times until the distance
-    /// does not grow, and returns the step taken; `None` when none was, or
-    /// the one taken moved or gained nothing (the iterate still moves).
+    /// does not grow; false when none was taken, or the one taken moved or
+    /// gained nothing (the iterate still moves).
     fn line_search(
         &mut self,
         surface: &BSplineSurface,
         r: [f64; 3],
         mut du: f64,
         mut dv: f64,
-    ) -> Option<(f64, f64)> {
+    ) -> bool {
         for _ in 0..20 {
             let (un, vn) = ((self.u + du).clamp(0.0, 1.0), (self.v + dv).clamp(0.0, 1.0));
             let next = Iterate::at(surface, r, un, vn);
@@ -119,12 +143,12 @@ impl Iterate {
                 let moved = (un - self.u).abs() + (vn - self.v).abs();
                 let improved = self.dist2 - next.dist2;
                 *self = next;
-                return (!(moved < 1e-15 || improved <= 1e-30)).then_some((du, dv));
+                return !(moved < 1e-15 || improved <= 1e-30);
             }
             du *= 0.5;
             dv *= 0.5;
         }
-        None
+        false
     }
 }
 
@@ -297,6 +321,22 @@ mod tests {
             assert!((f.u - u).abs() < 1e-8 && (f.v - v).abs() < 1e-8, "{f:?}");
             assert!(norm(sub(f.point, foot)) < 1e-7, "{f:?}");
             assert!(norm(sub(f.normal, n)) < 1e-8, "{f:?}");
+        }
+    }
+
+    #[test]
+    fn a_start_a_few_micrometres_off_finds_the_foot_to_a_picometre() {
+        // As in a parameter-correction pass: the last foot on a surface
+        // that moved by micrometres. The iteration ends with a step below
+        // 1 nm, so the foot is within about (1e-6)²/R mm of the exact one
+        // and the distance, stationary there, is exact to round-off.
+        let s = saddle();
+        for (u, v, h) in [(0.3, 0.6, 0.003), (0.7, 0.2, -0.004), (0.45, 0.55, 0.0)] {
+            let foot = s.eval(u, v);
+            let r = add(foot, scale(s.normal(u, v).unwrap(), h));
+            let f = project_point(&s, r, u + 4e-7, v - 3e-7);
+            assert!(norm(sub(f.point, foot)) < 1e-9, "{f:?}");
+            assert!((f.residual - h).abs() < 1e-15, "{f:?}");
         }
     }
 
