@@ -20,10 +20,11 @@
 //!
 //! The degree grows like `√(tL)`, i.e. like cut-off / node spacing: about
 //! 270 for a 2.5 mm cut-off on a regular 0.01 mm lattice, 298 on the
-//! benchmark's lattice with 10 % probe jitter (closer nodes raise `L`). Each degree costs one pass
-//! over the lattice (memory bound, both cores), against a factor with
-//! ~55 non-zeros per node read twice per solve for the resolvent scheme; see
-//! `docs/benchmarks.md` for where one beats the other.
+//! benchmark's lattice with 10 % probe jitter (closer nodes raise `L`). Each degree costs one
+//! stencil product per node, several degrees fused per pass over the
+//! lattice so that the passes are not memory bound ([`apply`]), against a
+//! factor with ~55 non-zeros per node read twice per solve for the
+//! resolvent scheme; see `docs/benchmarks.md` for where one beats the other.
 
 use crate::mesh::Operators;
 use rayon::prelude::*;
