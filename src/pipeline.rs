@@ -13,8 +13,8 @@ use crate::mesh::{LatticeMesh, MassKind, Operators};
 use crate::scan::Scan;
 use crate::surface::nominal::{align_rigid, none_removed, rigid_removed};
 use crate::surface::{
-    auto_shape, fit_reference, removed_fractions, Align, ControlPoints, Fit, FitError, FitSettings,
-    FootPoint, Nominal, NominalError, NormalSource, Probe, Removed, RigidAlignment, SurfaceKind,
+    auto_shape, fit_reference, Align, ControlPoints, Fit, FitError, FitSettings, FootPoint,
+    Nominal, NominalError, NormalSource, Probe, Removed, RigidAlignment, SplineProbes, SurfaceKind,
 };
 use std::fmt;
 use std::sync::Arc;

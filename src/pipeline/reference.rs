@@ -260,25 +260,28 @@ pub(super) fn fit_transmission(
                 })
         })
         .collect();
-    let removed_of = |probes: &[Probe]| match nominal {
-        None => removed_fractions(scan, fit, probes),
-        Some(n) => Ok(match &n.alignment {
-            None => none_removed(probes),
-            Some(a) => rigid_removed(scan, points, &fit.feet, a, probes),
-        }),
+    let spline = match nominal {
+        None => match SplineProbes::new(scan, fit) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                let warning = Warning::new(
+                    WarningKind::TransmissionUnknown,
+                    cutoffs.last().copied(),
+                    format!("the fit's transmission could not be computed: {e}"),
+                );
+                out.warnings.push((cutoffs.len() - 1, warning));
+                return out;
+            }
+        },
+        Some(_) => None,
     };
-    let removed = match removed_of(&probes) {
-        Ok(r) => r,
-        Err(e) => {
-            let warning = Warning::new(
-                WarningKind::TransmissionUnknown,
-                cutoffs.last().copied(),
-                format!("the fit's transmission could not be computed: {e}"),
-            );
-            out.warnings.push((cutoffs.len() - 1, warning));
-            return out;
-        }
+    let removed_of = |probes: &[Probe]| match (&spline, nominal.and_then(|n| n.alignment.as_ref()))
+    {
+        (Some(s), _) => s.removed(probes),
+        (None, None) => none_removed(probes),
+        (None, Some(a)) => rigid_removed(scan, points, &fit.feet, a, probes),
     };
+    let removed = removed_of(&probes);
     let per_cutoff = TRANSMISSION_MULTIPLES.len() + 1;
     out.per_cutoff = cutoffs
         .iter()
@@ -306,7 +309,7 @@ pub(super) fn fit_transmission(
             true => &regions[longest][..],
             false => &everywhere[..],
         };
-        let kept = kept_wavelength(waviness_max, at_top, region, |p| removed_of(p).ok());
+        let kept = kept_wavelength(waviness_max, at_top, region, removed_of);
         out.kept_mm = Some(kept);
         let why = kept_hint(nominal.is_some(), explicit);
         out.warnings.push((
@@ -371,7 +374,7 @@ fn kept_wavelength(
     waviness_max: f64,
     at_top: Option<f64>,
     region: &[bool],
-    removed_of: impl Fn(&[Probe]) -> Option<Vec<Removed>>,
+    removed_of: impl Fn(&[Probe]) -> Vec<Removed>,
 ) -> f64 {
     let rung = |k: usize| waviness_max * KEPT_LADDER_RATIO.powi(k as i32);
     // Down the ladder a stretch at a time, stopping at the stretch with the
@@ -391,9 +394,7 @@ fn kept_wavelength(
                 nodes: region,
             })
             .collect();
-        let Some(removed) = removed_of(&probes) else {
-            return 0.0;
-        };
+        let removed = removed_of(&probes);
         fractions.extend(removed.iter().map(|r| worst(r).unwrap_or(0.0)));
     }
     let Some(k) = fractions.iter().position(|&r| r <= WAVINESS_KEPT_WARNING) else {
@@ -464,16 +465,14 @@ mod tests {
                 1.0 - (-(l / lambda0).powi(4)).exp() + bump
             };
             let probe = |probes: &[Probe]| {
-                Some(
-                    probes
-                        .iter()
-                        .map(|p| Removed {
-                            wavelength_mm: p.wavelength_mm,
-                            u: Some(removed(p.wavelength_mm)),
-                            v: Some(0.5 * removed(p.wavelength_mm)),
-                        })
-                        .collect(),
-                )
+                probes
+                    .iter()
+                    .map(|p| Removed {
+                        wavelength_mm: p.wavelength_mm,
+                        u: Some(removed(p.wavelength_mm)),
+                        v: Some(0.5 * removed(p.wavelength_mm)),
+                    })
+                    .collect()
             };
             let whole = whole_ladder(12.5, removed);
             let stretches = kept_wavelength(12.5, None, &region, probe);

@@ -25,7 +25,7 @@ pub use bspline::{BSplineSurface, KnotVector};
 pub use fit::{fit_scan, ControlPoints, FitSettings};
 pub use nominal::{Align, Nominal, NominalError, NominalNode, NormalSource, RigidAlignment};
 pub use projection::project_point;
-pub use transmission::{removed_fractions, Probe, Removed};
+pub use transmission::{removed_fractions, Probe, Removed, SplineProbes};
 pub use types::{Fit, FitError, FootPoint, NormalEquations, SurfaceKind};
 
 /// The reference surface `settings` ask for: the least-squares plane for

@@ -24,7 +24,7 @@
 use super::bspline::BSplineSurface;
 use super::normal_equations::{factored, local_basis, sum_chunk};
 use super::parameterisation::arc_lengths;
-use super::types::{Fit, FitError};
+use super::types::{Fit, FitError, NormalEquations};
 use crate::scan::Scan;
 use crate::util::trig::sin_cos_many;
 use rayon::prelude::*;
@@ -53,55 +53,84 @@ pub fn removed_fractions(
     fit: &Fit,
     probes: &[Probe],
 ) -> Result<Vec<Removed>, FitError> {
-    if probes.is_empty() {
-        return Ok(Vec::new());
-    }
-    let Some(surface) = &fit.surface else {
-        return Err(FitError::BadSettings(
-            "a nominal reference has no spline to measure the transmission of".into(),
-        ));
-    };
-    let (ku, kv) = (&surface.knots_u, &surface.knots_v);
-    // The fit's own last solve where it made one; otherwise the normal
-    // equations at the feet (the complete lattice fitted once, the plane).
-    let equations = match &fit.normal_equations {
-        Some(ne) => ne.clone(),
-        None => factored(fit.feet.iter().map(|f| (f.u, f.v)).collect(), ku, kv)?,
-    };
-    let (params, factor) = (&equations.params[..], &*equations.factor);
-    let arc = arc_lengths(scan, &fit.feet);
-    let sums = probe_sums(params, &arc, probes, surface);
-    let n = factor.n();
-    let functions = 4 * probes.len();
-    // Column-major right-hand sides, one column per function.
-    let mut coef = vec![0.0; n * functions];
-    for col in 0..n {
-        for f in 0..functions {
-            let i = col * functions + f;
-            coef[f * n + col] = sums.rhs_inside[i] + sums.rhs_outside[i];
-        }
-    }
-    factor.solve_in_place(&mut coef, functions);
-    let in_phase = |f: usize| -> f64 {
-        (0..n)
-            .map(|col| coef[f * n + col] * sums.rhs_inside[col * functions + f])
-            .sum()
-    };
-    Ok(probes
-        .iter()
-        .enumerate()
-        .map(|(k, probe)| {
-            let fraction = |first: usize| {
-                let norm = sums.norm[first] + sums.norm[first + 1];
-                (norm > 0.0).then(|| (in_phase(first) + in_phase(first + 1)) / norm)
-            };
-            Removed {
-                wavelength_mm: probe.wavelength_mm,
-                u: fraction(4 * k),
-                v: fraction(4 * k + 2),
+    Ok(SplineProbes::new(scan, fit)?.removed(probes))
+}
+
+/// What every probe of one fit shares: the spline, its normal equations
+/// at the parameters it was solved at (factored) and the nodes' arc
+/// lengths along the lattice lines. Made once for all the probes a
+/// processing asks (the cut-offs' and a kept-wavelength ladder's, five
+/// passes on a large patch), not once a pass.
+pub struct SplineProbes<'a> {
+    surface: &'a BSplineSurface,
+    equations: std::borrow::Cow<'a, NormalEquations>,
+    arc: Vec<[f64; 2]>,
+}
+
+impl<'a> SplineProbes<'a> {
+    /// The shared part of `fit`'s probes; an error for a reference that is
+    /// no spline (a nominal surface) or whose equations cannot be solved.
+    pub fn new(scan: &Scan, fit: &'a Fit) -> Result<SplineProbes<'a>, FitError> {
+        let Some(surface) = &fit.surface else {
+            return Err(FitError::BadSettings(
+                "a nominal reference has no spline to measure the transmission of".into(),
+            ));
+        };
+        // The fit's own last solve where it made one; otherwise the normal
+        // equations at the feet (the complete lattice fitted once, the plane).
+        let equations = match &fit.normal_equations {
+            Some(ne) => std::borrow::Cow::Borrowed(ne),
+            None => {
+                let params = fit.feet.iter().map(|f| (f.u, f.v)).collect();
+                std::borrow::Cow::Owned(factored(params, &surface.knots_u, &surface.knots_v)?)
             }
+        };
+        Ok(SplineProbes {
+            surface,
+            equations,
+            arc: arc_lengths(scan, &fit.feet),
         })
-        .collect())
+    }
+
+    /// The removed fraction of every probe.
+    pub fn removed(&self, probes: &[Probe]) -> Vec<Removed> {
+        if probes.is_empty() {
+            return Vec::new();
+        }
+        let (params, factor) = (&self.equations.params[..], &*self.equations.factor);
+        let sums = probe_sums(params, &self.arc, probes, self.surface);
+        let n = factor.n();
+        let functions = 4 * probes.len();
+        // Column-major right-hand sides, one column per function.
+        let mut coef = vec![0.0; n * functions];
+        for col in 0..n {
+            for f in 0..functions {
+                let i = col * functions + f;
+                coef[f * n + col] = sums.rhs_inside[i] + sums.rhs_outside[i];
+            }
+        }
+        factor.solve_in_place(&mut coef, functions);
+        let in_phase = |f: usize| -> f64 {
+            (0..n)
+                .map(|col| coef[f * n + col] * sums.rhs_inside[col * functions + f])
+                .sum()
+        };
+        probes
+            .iter()
+            .enumerate()
+            .map(|(k, probe)| {
+                let fraction = |first: usize| {
+                    let norm = sums.norm[first] + sums.norm[first + 1];
+                    (norm > 0.0).then(|| (in_phase(first) + in_phase(first + 1)) / norm)
+                };
+                Removed {
+                    wavelength_mm: probe.wavelength_mm,
+                    u: fraction(4 * k),
+                    v: fraction(4 * k + 2),
+                }
+            })
+            .collect()
+    }
 }
 
 /// `acc += w · x`, element by element.
