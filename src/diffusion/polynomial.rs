@@ -702,6 +702,7 @@ impl<'a> View<'a> {
         &self.values[positions.start - self.origin..positions.end - self.origin]
     }
 }
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -805,22 +806,9 @@ mod tests {
                 std::mem::swap(&mut w, &mut w_prev);
             }
         }
-        let mut values = vec![Vec::new(); polynomials.len()];
-        for (q, sum) in sums.iter().enumerate() {
-            values[order[q]] = stencil
-                .position_of_vertex
-                .iter()
-                .enumerate()
-                .map(|(v, &p)| {
-                    if stencil.inv_mass[p] > 0.0 {
-                        sum[p - pad]
-                    } else {
-                        f[v]
-                    }
-                })
-                .collect();
-        }
-        (values, degree.max(1))
+        // The layout back to vertices is shared: only the recurrence is
+        // the reference.
+        (by_vertex(stencil, f, &sums, &order), degree.max(1))
     }
 
     /// splitmix64: a small generator, so that the tests need no crate.

@@ -12,6 +12,11 @@
 //! `|x| ≤` [`REDUCED_UP_TO`]; beyond that (and for non-finite arguments)
 //! `f64::sin_cos` takes over.
 
+// The constants are written as fdlibm publishes them, so that each can be
+// checked against its source; the decimal text carries more digits than a
+// double holds and rounds to the double fdlibm means.
+#![allow(clippy::excessive_precision)]
+
 /// Largest `|x|` the three-part reduction serves (`2¹⁹·π/2`, well inside
 /// `|n| < 2²⁰`).
 pub const REDUCED_UP_TO: f64 = 823_549.665_582_002_8;
