@@ -22,7 +22,7 @@
 //! it).
 
 use super::bspline::BSplineSurface;
-use super::normal_equations::{factored, local_basis, sum_chunk};
+use super::normal_equations::{factored, local_basis, sum_chunk, LocalBasis};
 use super::parameterisation::arc_lengths;
 use super::types::{Fit, FitError, NormalEquations};
 use crate::scan::Scan;
@@ -227,24 +227,29 @@ fn probe_sums(
         .iter()
         .map(|pr| 2.0 * std::f64::consts::PI / pr.wavelength_mm)
         .collect();
-    let add_node = |sums: &mut ProbeSums, node: &mut NodeValues, k: usize| {
+    let all = probes.len();
+    // A node's basis, values and norms; how many probes count it.
+    let prepare = |sums: &mut ProbeSums, node: &mut NodeValues, k: usize| {
         let b = local_basis(ku, kv, params[k].0, params[k].1);
         let inside = node.at(&wavenumbers, arc[k], probes, k);
-        let values = &node.values;
         for (pk, _) in node.inside.iter().enumerate().filter(|f| *f.1) {
             for f in 4 * pk..4 * pk + 4 {
-                sums.norm[f] += values[f] * values[f];
+                sums.norm[f] += node.values[f] * node.values[f];
             }
         }
-        // Contiguous in the function index, so the loops vectorise; only a
-        // node inside some probes' regions and outside others' goes probe by
-        // probe.
+        (b, inside)
+    };
+    // Contiguous in the function index, so the loops vectorise; only a
+    // node inside some probes' regions and outside others' goes probe by
+    // probe.
+    let add_one = |sums: &mut ProbeSums, node: &NodeValues, b: &LocalBasis, inside: usize| {
+        let values = &node.values;
         for r in 0..=p {
             for c in 0..=q {
                 let w = b.nu[r] * b.nv[c];
                 let base = ((b.a0 + r) * ncv + b.b0 + c) * functions;
                 let range = base..base + functions;
-                if inside == probes.len() {
+                if inside == all {
                     add_scaled(&mut sums.rhs_inside[range], w, values);
                 } else if inside == 0 {
                     add_scaled(&mut sums.rhs_outside[range], w, values);
@@ -262,6 +267,23 @@ fn probe_sums(
             }
         }
     };
+    // Two neighbours in one knot cell and one half (the common case in
+    // lattice order) in one pass over the cell's rows: half the loads and
+    // stores of the sums.
+    let add_two = |half: &mut [f64],
+                   (n0, b0): (&NodeValues, &LocalBasis),
+                   (n1, b1): (&NodeValues, &LocalBasis)| {
+        for r in 0..=p {
+            for c in 0..=q {
+                let (w0, w1) = (b0.nu[r] * b0.nv[c], b1.nu[r] * b1.nv[c]);
+                let base = ((b0.a0 + r) * ncv + b0.b0 + c) * functions;
+                let row = &mut half[base..base + functions];
+                for ((a, x), y) in row.iter_mut().zip(&n0.values).zip(&n1.values) {
+                    *a += w0 * x + w1 * y;
+                }
+            }
+        }
+    };
     // Fixed chunks (at most 32, so the partial sums stay small) summed in
     // order: the same digits on every run.
     let len = params.len();
@@ -270,9 +292,26 @@ fn probe_sums(
         .into_par_iter()
         .map(|c| {
             let mut sums = ProbeSums::zeros(n, functions);
-            let mut node = NodeValues::new(probes.len());
-            for k in c * chunk..((c + 1) * chunk).min(len) {
-                add_node(&mut sums, &mut node, k);
+            let (mut first, mut second) = (NodeValues::new(all), NodeValues::new(all));
+            let nodes = c * chunk..((c + 1) * chunk).min(len);
+            for k in nodes.clone().step_by(2) {
+                let (b0, in0) = prepare(&mut sums, &mut first, k);
+                if k + 1 == nodes.end {
+                    add_one(&mut sums, &first, &b0, in0);
+                    break;
+                }
+                let (b1, in1) = prepare(&mut sums, &mut second, k + 1);
+                let uniform = in0 == in1 && (in0 == 0 || in0 == all);
+                if uniform && (b0.a0, b0.b0) == (b1.a0, b1.b0) {
+                    let half = match in0 {
+                        0 => &mut sums.rhs_outside,
+                        _ => &mut sums.rhs_inside,
+                    };
+                    add_two(half, (&first, &b0), (&second, &b1));
+                } else {
+                    add_one(&mut sums, &first, &b0, in0);
+                    add_one(&mut sums, &second, &b1, in1);
+                }
             }
             sums
         })
