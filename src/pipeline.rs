@@ -395,13 +395,8 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
     let t0 = Instant::now();
     let mesh = mesh_of_feet(scan, &nodes, &fit);
     let interior = mesh.interior();
-    // Only `distance ≥ margin` is asked of it, for margins up to the
-    // longest cut-off's.
-    let widest_margin =
-        filter.cutoffs_mm.iter().fold(0.0, |m: f64, &c| m.max(c)) * filter.margin_cutoffs;
-    let dist = mesh.boundary_distance_within(widest_margin);
     let median_spacing_mm = median_spacing(&mesh);
-    let regions = evaluated_regions(&interior, &dist, filter);
+    let regions = evaluated_regions(&mesh, &interior, filter);
     let form_check = form_check_applies(scan, &fit, filter.waviness_max());
     timings.mesh = ms(t0);
 
@@ -474,16 +469,26 @@ pub fn process(scan: &Scan, settings: &ProcessSettings) -> Result<Processed, Pro
 }
 
 /// Which measured nodes each cut-off evaluates: interior ones at least
-/// `margin_cutoffs × λc` along the mesh from the boundary.
-fn evaluated_regions(interior: &[bool], dist: &[f64], filter: &FilterSettings) -> Vec<Vec<bool>> {
-    filter
+/// `margin_cutoffs × λc` along the mesh from the boundary. Only
+/// `distance ≥ margin` is asked, so the distance is searched only as far
+/// as the widest of these margins.
+fn evaluated_regions(
+    mesh: &LatticeMesh,
+    interior: &[bool],
+    filter: &FilterSettings,
+) -> Vec<Vec<bool>> {
+    let margins: Vec<f64> = filter
         .cutoffs_mm
         .iter()
-        .map(|&cutoff| {
-            let margin_mm = filter.margin_cutoffs * cutoff;
+        .map(|&cutoff| filter.margin_cutoffs * cutoff)
+        .collect();
+    let dist = mesh.boundary_distance_within(margins.iter().copied().fold(0.0, f64::max));
+    margins
+        .iter()
+        .map(|&margin_mm| {
             interior
                 .iter()
-                .zip(dist)
+                .zip(&dist)
                 .map(|(&inside, &d)| inside && d >= margin_mm)
                 .collect()
         })
